@@ -1,0 +1,60 @@
+"""Excess kurtosis of Δx against Δt, and the lag where it first falls below a threshold.
+
+Each direction is centred on its own mean (a drift along one axis, e.g. from
+polar order, must not read as non-Gaussianity); the three directions are then
+pooled: kappa = <m4> / <m2>^2 - 3 with <.> the mean over x, y, z.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .blocks import jackknife
+from .displacements import DEFAULT_BUDGET, Moments, central_moments, iter_displacements
+from .scene import Scene
+
+
+def default_frame_lags(n_frames: int, n_lags: int = 30, max_fraction: float = 0.5) -> np.ndarray:
+    """About n_lags log-spaced frame lags from 1 to max_fraction of the run."""
+    kmax = max(1, int(max_fraction * (n_frames - 1)))
+    return np.unique(np.round(np.geomspace(1, kmax, n_lags)).astype(np.int64))
+
+
+def excess_kurtosis(sums: np.ndarray) -> np.ndarray:
+    """From power sums (..., 3, 5) per direction to pooled excess kurtosis (...)."""
+    _, var, m4 = central_moments(sums)
+    return m4.mean(axis=-1) / var.mean(axis=-1) ** 2 - 3.0
+
+
+@dataclass
+class KurtosisResult:
+    lags: np.ndarray        # time lags
+    frame_lags: np.ndarray
+    kurtosis: np.ndarray
+    kurtosis_se: np.ndarray
+    msd: np.ndarray         # <Δx²> per direction, pooled over x, y, z
+    n_samples: np.ndarray
+
+    def gaussian_time(self, threshold: float):
+        """First lag where |kurtosis| < threshold, or None."""
+        below = np.nonzero(np.abs(self.kurtosis) < threshold)[0]
+        return float(self.lags[below[0]]) if below.size else None
+
+
+def kurtosis_vs_lag(scene: Scene, frame_lags, budget: int = DEFAULT_BUDGET) -> KurtosisResult:
+    ks = np.asarray(frame_lags, dtype=np.int64)
+    moments = Moments(len(ks), scene.n_blocks)
+    for j, blocks, dx in iter_displacements(scene, ks, budget, label="kurtosis"):
+        moments.add(j, blocks, dx)
+    kurt, se = jackknife(excess_kurtosis, moments.sums, axis=1)
+    pooled = moments.pooled()
+    return KurtosisResult(
+        lags=ks * scene.frame_dt,
+        frame_lags=ks,
+        kurtosis=kurt,
+        kurtosis_se=se,
+        msd=pooled[:, :, 2].sum(axis=1) / pooled[:, :, 0].sum(axis=1),
+        n_samples=pooled[:, :, 0].sum(axis=1),
+    )

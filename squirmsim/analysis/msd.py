@@ -1,0 +1,97 @@
+"""Mean-squared displacement by the FFT algorithm (Calandrini et al., nMoldyn).
+
+For one series x_0 .. x_{T-1}, averaged over all T - m origins,
+
+    MSD(m) = S1(m) - 2 S2(m),
+    S1(m)  = [sum_{i<T-m} x_i² + sum_{i>=m} x_i²] / (T - m)     (cumulative sums)
+    S2(m)  = sum_{i<T-m} x_i x_{i+m} / (T - m)                   (autocorrelation by FFT)
+
+O(T log T) instead of O(T²). It needs each particle's whole series, so the file
+is read in batches of particles (all frames of a few particles at a time).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .displacements import DEFAULT_BUDGET
+from .progress import Progress
+from .scene import Scene
+
+
+def msd_fft(x: np.ndarray) -> np.ndarray:
+    """Origin-averaged MSD of each series along axis 0: (T, ...) -> (T, ...)."""
+    x = np.asarray(x, dtype=np.float64)
+    T = x.shape[0]
+    # MSD is shift invariant; centring avoids round-off from large unwrapped coordinates.
+    x = x - x.mean(axis=0)
+    n = 1 << int(2 * T - 1).bit_length()  # zero padding: linear, not circular, correlation
+    spec = np.fft.rfft(x, n=n, axis=0)
+    acf = np.fft.irfft(spec * spec.conj(), n=n, axis=0)[:T]
+    norm = (T - np.arange(T)).reshape((T,) + (1,) * (x.ndim - 1))
+    sq = x * x
+    cs = np.concatenate([np.zeros((1,) + x.shape[1:]), np.cumsum(sq, axis=0)])
+    m = np.arange(T)
+    s1 = cs[T - m] + (cs[T] - cs[m])
+    out = (s1 - 2.0 * acf) / norm
+    out[0] = 0.0
+    return np.maximum(out, 0.0)  # round-off can leave -1e-16 at tiny lags
+
+
+@dataclass
+class MSDResult:
+    lags: np.ndarray          # (K,) time lags, K = max frame lag + 1 (lag 0 included)
+    block_sums: np.ndarray    # (blocks, K, 3): sum over particles of each one's MSD
+    block_counts: np.ndarray  # (blocks,) particles per block
+
+    @property
+    def per_direction(self) -> np.ndarray:
+        """(K, 3) MSD along x, y, z, averaged over particles."""
+        return self.block_sums.sum(axis=0) / self.block_counts.sum()
+
+    @property
+    def pooled(self) -> np.ndarray:
+        """(K,) <Δx²> per direction, averaged over x, y, z."""
+        return self.per_direction.mean(axis=1)
+
+    def truncated(self, max_frame_lag: int) -> "MSDResult":
+        k = max_frame_lag + 1
+        return MSDResult(self.lags[:k], self.block_sums[:, :k], self.block_counts)
+
+    def block_pooled(self) -> np.ndarray:
+        """(blocks, K+1): per-block additive data [sum of pooled MSD, count] for the jackknife."""
+        return np.column_stack([self.block_sums.mean(axis=2), self.block_counts])
+
+
+def scene_msd(scene: Scene, max_frame_lag: int | None = None, budget: int = DEFAULT_BUDGET) -> MSDResult:
+    """MSD of every particle of every file, summed per block; lags up to max_frame_lag."""
+    kmax = scene.min_frames - 1 if max_frame_lag is None else min(int(max_frame_lag), scene.min_frames - 1)
+    sums = np.zeros((scene.n_blocks, kmax + 1, 3))
+    counts = np.zeros(scene.n_blocks)
+    total = sum(scene.counts)
+    with Progress(f"msd {scene.species}", total) as progress:
+        for fi, traj in enumerate(scene.trajs):
+            T, N = scene.n_frames[fi], scene.counts[fi]
+            batch = max(1, budget // (3 * 4 * T))  # FFT work arrays are ~4x the series
+            for p0 in range(0, N, batch):
+                parts = slice(p0, min(p0 + batch, N))
+                x = traj.unwrapped(scene.species, slice(None), parts)  # (T, b, 3)
+                m = msd_fft(x)[: kmax + 1]  # (K, b, 3)
+                blocks = scene.block_ids[fi][parts]
+                for b in np.unique(blocks):
+                    sel = blocks == b
+                    sums[b] += m[:, sel, :].sum(axis=1)
+                    counts[b] += sel.sum()
+                progress.advance(parts.stop - parts.start)
+    return MSDResult(lags=np.arange(kmax + 1) * scene.frame_dt, block_sums=sums, block_counts=counts)
+
+
+def local_slope(lags: np.ndarray, msd: np.ndarray) -> np.ndarray:
+    """d log MSD / d log Δt (second-order differences on the log-log curve; nan at lag 0)."""
+    out = np.full(len(lags), np.nan)
+    ok = (lags > 0) & (msd > 0)
+    if ok.sum() >= 2:
+        out[ok] = np.gradient(np.log(msd[ok]), np.log(lags[ok]))
+    return out

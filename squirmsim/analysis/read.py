@@ -1,0 +1,184 @@
+"""Minimal H5MD trajectory reader for the analysis layer (h5py only).
+
+Follows the layout of docs/architecture.md: per species, wrapped positions in
+[0, L), integer images, unwrapped = position + image * box edges. Kept separate
+from `squirmsim.io` on purpose, so analysis reads any file of that layout and
+depends on nothing but h5py and numpy.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import h5py
+import numpy as np
+
+
+class AnalysisError(ValueError):
+    """A problem with the inputs, reported to the user as one line."""
+
+
+@dataclass(frozen=True)
+class SpeciesInfo:
+    name: str
+    count: int
+    radius: float
+    swim_speed: float
+    beta: float
+    box: np.ndarray  # (3,) box edges
+    has_orientation: bool
+
+    @property
+    def swimming(self) -> bool:
+        return self.swim_speed != 0.0
+
+    @property
+    def volume(self) -> float:
+        return float(np.prod(self.box))
+
+
+class Trajectory:
+    """One H5MD file, opened read-only; use as a context manager."""
+
+    def __init__(self, path):
+        self.path = os.fspath(path)
+        if not os.path.isfile(self.path):
+            raise AnalysisError(f"{self.path}: no such file")
+        try:
+            self._f = h5py.File(self.path, "r")
+        except OSError as exc:
+            raise AnalysisError(f"{self.path}: not an HDF5 file ({exc})") from None
+        if "particles" not in self._f:
+            self._f.close()
+            raise AnalysisError(f"{self.path}: no /particles group (not an H5MD trajectory)")
+        self._times: dict[str, np.ndarray] = {}
+        self._info: dict[str, SpeciesInfo] = {}
+
+    # -- context manager -------------------------------------------------------
+    def close(self):
+        self._f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- metadata --------------------------------------------------------------
+    @property
+    def species(self) -> list[str]:
+        return list(self._f["particles"].keys())
+
+    def _group(self, species: str) -> h5py.Group:
+        if species not in self._f["particles"]:
+            raise AnalysisError(
+                f"{self.path}: unknown species {species!r} (has: {', '.join(self.species)})"
+            )
+        return self._f["particles"][species]
+
+    def info(self, species: str) -> SpeciesInfo:
+        if species not in self._info:
+            try:
+                self._info[species] = self._read_info(species)
+            except KeyError as exc:
+                raise AnalysisError(f"{self.path}: species {species!r}: missing data ({exc})") from None
+        return self._info[species]
+
+    def _read_info(self, species: str) -> SpeciesInfo:
+        g = self._group(species)
+        attrs = g["species"].attrs if "species" in g else {}
+        return SpeciesInfo(
+            name=species,
+            count=int(g["position/value"].shape[1]),
+            radius=float(attrs.get("radius", math.nan)),
+            swim_speed=float(attrs.get("swim_speed", 0.0)),
+            beta=float(attrs.get("beta", 0.0)),
+            box=np.asarray(g["box/edges"][()], dtype=np.float64).reshape(3),
+            has_orientation="orientation" in g,
+        )
+
+    def scene_text(self) -> str:
+        try:
+            raw = self._f["parameters/scene"][()]
+        except KeyError:
+            return ""
+        return raw.decode() if isinstance(raw, bytes) else str(raw)
+
+    def times(self, species: str) -> np.ndarray:
+        if species not in self._times:
+            self._times[species] = np.asarray(self._group(species)["position/time"][()], float)
+        return self._times[species]
+
+    def n_frames(self, species: str) -> int:
+        return int(self._group(species)["position/value"].shape[0])
+
+    def frame_interval(self, species: str) -> float:
+        """Time between stored frames; frames must be evenly spaced."""
+        t = self.times(species)
+        if len(t) < 2:
+            raise AnalysisError(f"{self.path}: species {species!r} has fewer than 2 frames")
+        d = np.diff(t)
+        dt = float(np.median(d))
+        if dt <= 0 or np.max(np.abs(d - dt)) > 1e-6 * dt:
+            raise AnalysisError(f"{self.path}: frames of {species!r} are not evenly spaced in time")
+        return dt
+
+    # -- data ------------------------------------------------------------------
+    def wrapped(self, species: str, frames=slice(None), particles=slice(None)) -> np.ndarray:
+        return np.asarray(self._group(species)["position/value"][frames, particles], np.float64)
+
+    def unwrapped(self, species: str, frames=slice(None), particles=slice(None)) -> np.ndarray:
+        """position + image * L, float64, shape (frames, particles, 3)."""
+        g = self._group(species)
+        pos = np.asarray(g["position/value"][frames, particles], np.float64)
+        if "image" in g:
+            img = g["image/value"][frames, particles]
+            pos += img.astype(np.float64) * self.info(species).box
+        return pos
+
+    def orientation(self, species: str, frames=slice(None), particles=slice(None)) -> np.ndarray:
+        g = self._group(species)
+        if "orientation" not in g:
+            raise AnalysisError(f"{self.path}: species {species!r} has no orientations (not a swimmer)")
+        return np.asarray(g["orientation/value"][frames, particles], np.float64)
+
+
+def swimmer_volume_fraction(traj: Trajectory) -> float:
+    """phi_v of all swimming species: sum of N (4/3) pi a^3 over the box volume."""
+    total = 0.0
+    volume = None
+    for name in traj.species:
+        info = traj.info(name)
+        volume = info.volume
+        if info.swimming:
+            total += info.count * 4.0 / 3.0 * math.pi * info.radius**3
+    return total / volume if volume else 0.0
+
+
+def default_swimmer_species(traj: Trajectory) -> str:
+    """The one swimming species of a file (error if none or several)."""
+    names = [s for s in traj.species if traj.info(s).swimming]
+    if len(names) != 1:
+        what = "no swimming species" if not names else f"several swimming species ({', '.join(names)})"
+        raise AnalysisError(f"{traj.path}: {what}; name one with --swimmers")
+    return names[0]
+
+
+def lags_to_frames(lags, frame_dt: float, n_frames: int, rtol: float = 1e-6) -> np.ndarray:
+    """Time lags -> integer frame lags; error unless each is a multiple of the frame interval."""
+    out = []
+    for lag in lags:
+        k = lag / frame_dt
+        kr = int(round(k))
+        if kr < 1 or abs(k - kr) > rtol * max(kr, 1):
+            raise AnalysisError(
+                f"lag {lag:g} is not a positive multiple of the frame interval {frame_dt:g}"
+            )
+        if kr >= n_frames:
+            raise AnalysisError(
+                f"lag {lag:g} ({kr} frames) is not shorter than the trajectory ({n_frames} frames)"
+            )
+        out.append(kr)
+    return np.asarray(out, dtype=np.int64)

@@ -1,0 +1,203 @@
+"""Each analysis as one call: compute, write its CSV tables and figures, merge its summary.
+
+The click layer (cli.py) only parses options and calls these, so they can be
+used from Python as well.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from . import figures, reference
+from .diffusion import fit_msd, langevin_msd
+from .kurtosis import default_frame_lags, kurtosis_vs_lag
+from .msd import local_slope, scene_msd
+from .pair import pair_distribution
+from .pdf import displacement_pdfs, gaussian_density
+from .polar import pooled_polar_order
+from .report import merge_summary, write_csv
+from .scene import Scene
+from .sweep import sweep
+from .tails import fit_mixture, fit_power_law_tail
+
+
+def _tag(lag: float) -> str:
+    return f"{lag:.6g}".replace(".", "p")
+
+
+def inputs_section(scene: Scene) -> dict:
+    return {
+        "files": scene.paths, "species": scene.species, "count": scene.counts,
+        "n_frames": scene.n_frames, "frame_interval": scene.frame_dt,
+        "box": scene.info.box.tolist(), "phi_v": scene.phi_v(), "n_blocks": scene.n_blocks,
+    }
+
+
+# ---------------------------------------------------------------- MSD
+def run_msd(scene: Scene, out: Path, max_lag=None, fit_max_lag=None, figures_on=True):
+    full = scene_msd(scene)
+    fit = fit_msd(full, fit_max_lag)  # fitted range independent of the table's
+    msd = full if max_lag is None else full.truncated(int(round(max_lag / scene.frame_dt)))
+    slope = local_slope(msd.lags, msd.pooled)
+    n_blocks = len(msd.block_counts)
+    block_mean = msd.block_sums.mean(axis=2) / msd.block_counts[:, None]
+    se = block_mean.std(axis=0, ddof=1) / math.sqrt(n_blocks) if n_blocks > 1 else np.full(len(msd.lags), np.nan)
+    pd = msd.per_direction
+    write_csv(out / "msd.csv", {
+        "lag": msd.lags, "msd_x": pd[:, 0], "msd_y": pd[:, 1], "msd_z": pd[:, 2], "msd": msd.pooled,
+        "msd_se": se, "local_slope": slope, "fit": langevin_msd(msd.lags, fit.d_eff, fit.tau),
+    }, "msd = <dx^2> per direction averaged over x, y, z; msd_se from tracer blocks")
+    files = ["msd.csv"]
+    if figures_on:
+        files += figures.plot_msd(msd, fit, out, scene.phi_v())
+    section = {**fit.to_dict(), "slope_first_lag": slope[1] if len(slope) > 1 else None,
+               "slope_last_lag": slope[-1], "max_lag": msd.lags[-1], "files": files}
+    merge_summary(out, "msd", section)
+    return msd, fit
+
+
+# ---------------------------------------------------------------- PDFs and tails
+def default_pdf_frame_lags(n_frames: int) -> np.ndarray:
+    top = max(1, (n_frames - 1) // 4)
+    return np.unique(np.round(np.geomspace(1, top, 3)).astype(np.int64))
+
+
+def compute_pdfs(scene: Scene, frame_lags, bins_per_std=8.0):
+    return displacement_pdfs(scene, frame_lags, bins_per_std=bins_per_std)
+
+
+def run_pdf(scene: Scene, out: Path, pdfs, d_eff=None, mixtures=None, figures_on=True):
+    files = []
+    per_lag = []
+    for p in pdfs:
+        name = f"pdf_lag_{_tag(p.lag)}.csv"
+        cols = {"x_lo": p.bins.edges[:-1], "x_hi": p.bins.edges[1:], "x": p.bins.centers,
+                "count": p.pooled_counts, "density": p.density, "density_err": p.density_err,
+                "gaussian_same_variance": gaussian_density(p.bins.centers, p.std**2)}
+        if d_eff is not None and d_eff > 0:
+            u, y, e = p.rescaled(d_eff)
+            cols.update({"x_rescaled": u, "density_rescaled": y, "density_rescaled_err": e})
+        write_csv(out / name, cols, f"lag {p.lag:g} ({p.frame_lag} frames), {p.n} displacements, x/y/z pooled")
+        files.append(name)
+        per_lag.append({"lag": p.lag, "frame_lag": p.frame_lag, "n": p.n, "mean": p.mean, "std": p.std,
+                        "variance_over_2dt": p.std**2 / (2 * p.lag), "csv": name})
+    if figures_on:
+        files += figures.plot_pdfs(pdfs, out, d_eff, mixtures)
+    merge_summary(out, "pdf", {"lags": per_lag, "d_eff_rescaling": d_eff, "files": files})
+
+
+def run_tails(scene: Scene, out: Path, pdfs, from_std=3.0, min_count=10, figures_on=True):
+    fits, mixtures, per_lag, files = [], [], [], []
+    ref = reference.load()
+    for p in pdfs:
+        fit = fit_power_law_tail(p, from_std, min_count)
+        mix = fit_mixture(p)
+        fits.append(fit)
+        mixtures.append(mix)
+        name = f"tails_lag_{_tag(p.lag)}.csv"
+        counts = p.tail_counts.sum(axis=0)
+        write_csv(out / name, {"absx_lo": p.tail_bins.edges[:-1], "absx_hi": p.tail_bins.edges[1:],
+                               "absx": p.tail_bins.centers, "count": counts,
+                               "density": p.tail_density(), "density_err": p.tail_density(np.sqrt(counts))},
+                  f"lag {p.lag:g}: P(dx) at |dx|, both signs pooled")
+        files.append(name)
+        per_lag.append({"lag": p.lag, "power_law": fit.to_dict() if fit else None,
+                        "mixture": mix.to_dict(), "csv": name})
+    if figures_on:
+        files += figures.plot_tails(pdfs, fits, out)
+    merge_summary(out, "tails", {
+        "from_std": from_std, "min_count": min_count, "lags": per_lag, "files": files,
+        "reference_exponent": ref["delmotte_tails"]["exponent"],
+        "reference_source": reference.cite(ref["delmotte_tails"]),
+    })
+    return fits, mixtures
+
+
+# ---------------------------------------------------------------- kurtosis
+def run_kurtosis(scene: Scene, out: Path, frame_lags=None, threshold=0.1, figures_on=True):
+    ks = default_frame_lags(scene.min_frames) if frame_lags is None else frame_lags
+    res = kurtosis_vs_lag(scene, ks)
+    write_csv(out / "kurtosis.csv", {"lag": res.lags, "frame_lag": res.frame_lags, "kurtosis": res.kurtosis,
+                                     "kurtosis_se": res.kurtosis_se, "msd": res.msd, "n": res.n_samples},
+              "excess kurtosis of dx (each direction centred, x/y/z pooled); se: block jackknife")
+    files = ["kurtosis.csv"]
+    if figures_on:
+        files += figures.plot_kurtosis(res, threshold, out, scene.phi_v())
+    ref_t = reference.gaussian_time_for(scene.phi_v())
+    merge_summary(out, "kurtosis", {
+        "threshold": threshold, "gaussian_time": res.gaussian_time(threshold),
+        "reference_gaussian_time": ref_t,
+        "reference_source": reference.cite(reference.load()["thiffeault2014_gaussian_time"]) if ref_t else None,
+        "files": files,
+    })
+    return res
+
+
+# ---------------------------------------------------------------- swimmers
+def run_pair(paths, out: Path, swimmers: str, tracers: str, figures_on=True, **kw):
+    Scene(paths, tracers).close()  # refuses files of different scenes, as the other analyses do
+    pair = pair_distribution(paths, swimmers, tracers, **kw)
+    r = np.repeat(0.5 * (pair.r_edges[:-1] + pair.r_edges[1:]), len(pair.theta_edges) - 1)
+    th = np.tile(0.5 * (pair.theta_edges[:-1] + pair.theta_edges[1:]), len(pair.r_edges) - 1)
+    write_csv(out / "pair_distribution.csv", {
+        "r": r, "theta": th, "count": pair.counts.ravel(), "g": pair.g.ravel(), "g_err": pair.g_err.ravel()},
+        "theta in radians from the swimmer's orientation; g normalised by the uniform tracer density")
+    files = ["pair_distribution.csv"]
+    if figures_on:
+        files += figures.plot_pair(pair, out)
+    outside = pair.r_edges[:-1] >= pair.exclusion_radius
+    merge_summary(out, "gr", {
+        "swimmers": swimmers, "tracers": tracers, "n_frames": pair.n_frames, "r_max": pair.r_edges[-1],
+        "exclusion_radius": pair.exclusion_radius, "swimmer_radius": pair.swimmer_radius,
+        "g_mean_outside_exclusion": float(pair.counts[outside].sum() / pair.expected[outside].sum())
+        if outside.any() else None,
+        "files": files,
+    })
+    return pair
+
+
+def run_swimmers(paths, out: Path, swimmers: str, blocks_per_file=8, figures_on=True):
+    with Scene(paths, swimmers, blocks_per_file) as scene:
+        msd = scene_msd(scene)
+        n_swimmers = scene.info.count
+    slope = local_slope(msd.lags, msd.pooled)
+    write_csv(out / "swimmer_msd.csv", {"lag": msd.lags, "msd": msd.pooled, "local_slope": slope})
+    times, order, se, _ = pooled_polar_order(paths, swimmers)
+    write_csv(out / "polar_order.csv", {"time": times, "polar_order": order, "polar_order_se": se})
+    files = ["swimmer_msd.csv", "polar_order.csv"]
+    if figures_on:
+        files += figures.plot_swimmer_msd(msd, slope, out)
+        files += figures.plot_polar_order(times, order, se, out, n_swimmers)
+    half = slope[len(slope) // 2:]
+    merge_summary(out, "swimmers", {
+        "species": swimmers, "count": n_swimmers,
+        "msd_slope_median_second_half": float(np.nanmedian(half)) if np.any(np.isfinite(half)) else None,
+        "polar_order_initial": order[0], "polar_order_final": order[-1], "polar_order_mean": order.mean(),
+        "random_orientation_level": 1 / math.sqrt(n_swimmers),
+        "reference": reference.load()["delmotte_swimmers"]["note"],
+        "files": files,
+    })
+
+
+# ---------------------------------------------------------------- sweep
+def run_sweep(paths, out: Path, species="tracer", phi_max=0.022, d0=None, fit_max_lag=None,
+              blocks_per_file=8, figures_on=True):
+    points, law = sweep(paths, species, fit_max_lag, blocks_per_file, phi_max, d0)
+    write_csv(out / "sweep.csv", {
+        "phi_v": [p.phi_v for p in points], "n_files": [len(p.files) for p in points],
+        "d_eff": [p.fit.d_eff for p in points], "d_eff_se": [p.fit.d_eff_se for p in points],
+        "tau": [p.fit.tau for p in points], "tau_se": [p.fit.tau_se for p in points]})
+    files = ["sweep.csv"]
+    if figures_on:
+        files += figures.plot_sweep(points, law, out)
+    lep = reference.load()["leptos2009_dilute_law"]
+    merge_summary(out, "sweep", {
+        "species": species, "scenes": [p.to_dict() for p in points],
+        "dilute_fit": law.to_dict() if law else None,
+        "reference_alpha": lep["alpha"], "reference_D0": lep["D0"], "reference_source": reference.cite(lep),
+        "files": files,
+    })
+    return points, law

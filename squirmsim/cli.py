@@ -1,0 +1,196 @@
+"""Command line: a thin click layer over scene, model, run, io and analysis.
+
+Exit status: 0 done; 2 bad input (one line naming the key or file); 3 a run that had to
+stop (overlap, non-finite values: frames so far are kept); 75 interrupted by SIGTERM or
+SIGINT after writing a checkpoint (continue with --resume).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import click
+
+from . import __version__
+
+
+def _fail(msg: str, status: int = 2):
+    click.echo(f"squirmsim: error: {msg}", err=True)
+    sys.exit(status)
+
+
+class _Progress:
+    """A live bar on a terminal, a one-line status every `period` seconds otherwise."""
+
+    def __init__(self, total_from: int, steps: int, period: float = 10.0):
+        self.t0 = time.perf_counter()
+        self.first = total_from
+        self.steps = steps
+        self.tty = sys.stderr.isatty()
+        self.period = period
+        self.last = self.t0
+
+    def __call__(self, n, steps, info):
+        now = time.perf_counter()
+        if not self.tty and now - self.last < self.period and n < steps:
+            return
+        if self.tty and now - self.last < 0.2 and n < steps:
+            return
+        self.last = now
+        done = n - self.first
+        rate = done / max(now - self.t0, 1e-9)
+        eta = (steps - n) / rate if rate > 0 else math.inf
+        cg = info.get("cg", 0)
+        if self.tty:
+            w = 30
+            fill = int(w * n / max(steps, 1))
+            click.echo(f"\r[{'#' * fill}{'.' * (w - fill)}] {n}/{steps}  {rate:.2f} steps/s  "
+                       f"ETA {_hms(eta)}  CG {cg}   ", err=True, nl=False)
+            if n >= steps:
+                click.echo("", err=True)
+        else:
+            click.echo(f"step {n}/{steps} ({100 * n / max(steps, 1):.0f}%)  {rate:.2f} steps/s  "
+                       f"ETA {_hms(eta)}  CG iterations {cg}", err=True)
+
+
+def _hms(s):
+    if not math.isfinite(s):
+        return "--:--"
+    s = int(s)
+    return f"{s // 3600:d}:{s % 3600 // 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60:02d}:{s % 60:02d}"
+
+
+def _load(scene_path, sets, output=None):
+    from .scene import load_scene
+    from .scene_types import SceneError
+
+    sets = list(sets)
+    if output:
+        sets.append(f"output.path={_toml_str(output)}")
+    try:
+        return load_scene(scene_path, sets)
+    except SceneError as e:
+        _fail(str(e))
+
+
+def _toml_str(s):
+    return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="squirmsim")
+def main():
+    """Brownian tracers in squirmer suspensions by the force-coupling method."""
+
+
+def _execute(scene, path=None, overwrite=False, resume=False):
+    from .run import EXIT_INTERRUPTED, RunError, run
+    from .scene_types import SceneError
+
+    first = {"n": None}
+
+    def progress(n, steps, info):
+        if first["n"] is None:
+            first["n"] = _Progress(n - 1, steps)
+        first["n"](n, steps, info)
+
+    try:
+        res = run(scene, path=path, overwrite=overwrite, resume=resume, progress=progress)
+    except SceneError as e:
+        _fail(str(e))
+    except RunError as e:
+        _fail(str(e), 3)
+    except OSError as e:
+        _fail(f"{e.filename or ''}: {e.strerror or e}".lstrip(": "))
+    st = res.stats
+    if res.interrupted:
+        click.echo(f"interrupted at step {res.steps_done}: checkpoint {res.checkpoint}; "
+                   f"continue with `squirmsim resume {res.path}`", err=True)
+        sys.exit(EXIT_INTERRUPTED)
+    avg = st["cg_iterations_sum"] / max(st["evaluations"], 1)
+    click.echo(f"wrote {res.path}: {res.frames} frames, {res.steps_done} steps in {res.wall_s:.1f} s "
+               f"({res.steps_done / max(res.wall_s, 1e-9):.2f} steps/s, {st['integrator']}, "
+               f"CG iterations mean {avg:.1f} max {st['cg_iterations_max']})")
+
+
+@main.command("run")
+@click.argument("scene", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", help="Trajectory file (overrides output.path).")
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="Override a scene key, e.g. time.steps=100.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+@click.option("--resume", is_flag=True, help="Continue an interrupted run from its checkpoint.")
+def run_cmd(scene, output, sets, overwrite, resume):
+    """Run SCENE (a TOML scene file) and write an H5MD trajectory."""
+    sc = _load(scene, sets, output)
+    _execute(sc, overwrite=overwrite, resume=resume)
+
+
+@main.command("resume")
+@click.argument("traj", type=click.Path(dir_okay=False))
+def resume_cmd(traj):
+    """Continue the interrupted run that writes TRAJ, from its stored scene and checkpoint."""
+    from pathlib import Path
+
+    from .io.h5md import open_trajectory
+    from .scene import parse_scene
+    from .scene_types import SceneError
+
+    if not Path(traj).exists():
+        _fail(f"{traj}: no such trajectory")
+    try:
+        with open_trajectory(traj) as t:
+            text = t.scene_toml
+    except OSError as e:
+        _fail(f"{traj}: cannot read trajectory ({e})")
+    try:
+        sc = parse_scene(text, source=traj, base_dir=Path(traj).parent)
+    except SceneError as e:
+        _fail(f"{traj}: stored scene: {e}")
+    _execute(sc, path=traj, resume=True)
+
+
+@main.command("validate")
+@click.argument("scene", type=click.Path(dir_okay=False))
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE")
+@click.option("--timing/--no-timing", default=True, help="Measure one step to estimate the cost.")
+def validate_cmd(scene, sets, timing):
+    """Check SCENE and report what it resolves to and what a step costs."""
+    from .report import describe
+    from .scene_types import SceneError
+
+    sc = _load(scene, sets)
+    try:
+        click.echo(describe(sc, timing=timing))
+    except SceneError as e:
+        _fail(str(e))
+
+
+@main.command("info")
+@click.argument("traj", type=click.Path(dir_okay=False))
+def info_cmd(traj):
+    """What a trajectory file holds, whether its run is complete, and how to resume it."""
+    from .report import trajectory_info
+
+    try:
+        click.echo(trajectory_info(traj))
+    except OSError as e:
+        _fail(f"{traj}: {e}")
+
+
+def _mount_analysis():
+    try:
+        from .analysis.cli import analyze
+    except ImportError as e:  # pragma: no cover - only if the analysis layer is broken
+        @main.command("analyze")
+        def analyze():
+            _fail(f"analysis unavailable: {e}")
+        return
+    main.add_command(analyze, "analyze")
+
+
+_mount_analysis()
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,114 @@
+"""Accuracy knobs of FCM chosen from a target relative error.
+
+Two discretisation errors bound the velocity error of a Gaussian of width sigma on a
+grid of spacing h (model.md §2):
+
+* spectral truncation at |k_i| < pi/h misses a fraction erfc(pi sigma / h) of the
+  mobility sum (the cube of retained modes contains the ball of radius pi/h, so this
+  is an upper bound);
+* truncating the Gaussian's support at radius R loses the mass outside it: per axis
+  erfc(R / (sqrt(2) sigma)), six faces for spreading plus interpolation.
+
+Both are inverted here so that the user states a tolerance and never a grid or support.
+"""
+
+from __future__ import annotations
+
+import math
+
+SQRT_PI = math.sqrt(math.pi)
+SIGMA_DELTA_OVER_A = 1.0 / SQRT_PI
+SIGMA_THETA_OVER_A = 1.0 / (6.0 * SQRT_PI) ** (1.0 / 3.0)
+
+
+def sigma_delta(a):
+    """Width of the force envelope Delta: sigma = a / sqrt(pi) (gives the Stokes drag)."""
+    return a * SIGMA_DELTA_OVER_A
+
+
+def sigma_theta(a):
+    """Width of the dipole envelope Theta: gives the rigid-sphere self-strain -3S/(20 pi eta a^3)."""
+    return a * SIGMA_THETA_OVER_A
+
+
+def erfcinv(y: float) -> float:
+    """Inverse of erfc on (0, 1], by bisection (no scipy dependency; called a few times per run)."""
+    if not 0.0 < y <= 1.0:
+        raise ValueError("erfcinv needs 0 < y <= 1")
+    lo, hi = 0.0, 30.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if math.erfc(mid) > y:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def spectral_error(sigma: float, h: float) -> float:
+    """Relative velocity error of a Gaussian of width sigma on spacing h: exp(-(pi sigma/h)^2).
+
+    At the band edge k = pi/h the sampled Gaussian's first alias is as large as the
+    retained mode, so the error is set by Δ̂(pi/h)^2 = exp(-pi^2 sigma^2/h^2), and it
+    depends on the sub-grid position. Against the closed-form periodic mobility the
+    largest errors over random positions were 1.4e-4 at sigma/h = 0.94 and 3.3e-5 at
+    1.016, this formula within 15 % (benchmarks/accuracy_vs_cost.py). The truncation
+    of the spectrum itself, erfc(pi sigma/h), is smaller by a factor ~ pi^1.5 sigma/h.
+    """
+    return math.exp(-((math.pi * sigma / h) ** 2))
+
+
+def min_sigma_over_h(tolerance: float) -> float:
+    """Smallest sigma/h whose spectral error is below `tolerance`."""
+    return math.sqrt(math.log(1.0 / tolerance)) / math.pi
+
+
+# Spreading and interpolation both truncate, each Gaussian moment up to second order in
+# the polynomial prefactor matters (d^2 Theta in the squirming mode H); a tenth of the
+# tolerance per truncation keeps the total below it (checked by tests/test_fcm.py).
+SUPPORT_SAFETY = 0.1
+
+
+def support_radius(sigma: float, tolerance: float) -> float:
+    """Radius beyond which a Gaussian's contribution is below the tolerance budget."""
+    return math.sqrt(2.0) * sigma * erfcinv(SUPPORT_SAFETY * tolerance)
+
+
+def support_halfwidth(sigma: float, h: float, tolerance: float) -> int:
+    """Grid points on each side of the nearest node: every node within the radius is kept."""
+    r = support_radius(sigma, tolerance)
+    return max(1, math.ceil(r / h - 0.5))
+
+
+def _is_fast_size(n: int) -> bool:
+    for p in (2, 3, 5, 7):
+        while n % p == 0:
+            n //= p
+    return n == 1
+
+
+def next_fast_size(n: int) -> int:
+    """Smallest even n' >= n with only factors 2, 3, 5, 7 (FFTW is fastest there)."""
+    n = max(n, 8)
+    while n % 2 or not _is_fast_size(n):
+        n += 1
+    return n
+
+
+def auto_grid(box, sigma_min: float, tolerance: float) -> tuple[int, int, int]:
+    """Coarsest FFT-friendly grid whose spacing resolves sigma_min at the tolerance."""
+    h_max = sigma_min / min_sigma_over_h(tolerance)
+    return tuple(next_fast_size(math.ceil(L / h_max)) for L in box)
+
+
+def grid_problem(box, grid, sigma_min: float, tolerance: float) -> str | None:
+    """A one-line reason why `grid` is too coarse, or None when it meets the tolerance."""
+    need = min_sigma_over_h(tolerance)
+    for L, n in zip(box, grid):
+        h = L / n
+        if sigma_min / h < need * (1 - 1e-12):
+            nmin = math.ceil(L * need / sigma_min)
+            return (f"spacing {h:.4g} gives sigma/h = {sigma_min / h:.3f} for the smallest Gaussian "
+                    f"(sigma = {sigma_min:.4g}); tolerance {tolerance:g} needs sigma/h >= {need:.3f}, "
+                    f"i.e. at least {nmin} points (or grid = \"auto\")")
+    return None

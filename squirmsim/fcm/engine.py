@@ -1,0 +1,206 @@
+"""The FCM mobility engine: particles as arrays in, velocities out.
+
+Plan / set positions / execute, like FINUFFT or libMobility: the grid, FFT plans and
+support widths are fixed at construction; `set_positions` builds the Gaussian tables
+of one configuration; `solve` returns the velocities of the flow driven by the given
+forces, squirming modes and rigidity stresslets (plus an optional background flow,
+e.g. the random flow of fluctuating hydrodynamics).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import accuracy, kernels
+from .stokes import SpectralStokes
+
+# Orthonormal basis (Frobenius) of symmetric traceless 3x3 matrices: in these five
+# coordinates the map S -> E of the rigidity problem is a symmetric matrix, so CG applies.
+_r2, _r6 = math.sqrt(2.0), math.sqrt(6.0)
+STRESSLET_BASIS = np.array([
+    [[1 / _r2, 0, 0], [0, -1 / _r2, 0], [0, 0, 0]],
+    [[1 / _r6, 0, 0], [0, 1 / _r6, 0], [0, 0, -2 / _r6]],
+    [[0, 1 / _r2, 0], [1 / _r2, 0, 0], [0, 0, 0]],
+    [[0, 0, 1 / _r2], [0, 0, 0], [1 / _r2, 0, 0]],
+    [[0, 0, 0], [0, 0, 1 / _r2], [0, 1 / _r2, 0]],
+])
+
+
+def to_five(T: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) -> (n, 5): coordinates of the symmetric traceless part."""
+    return np.einsum("nij,kij->nk", T, STRESSLET_BASIS)
+
+
+def from_five(s: np.ndarray) -> np.ndarray:
+    """(n, 5) -> (n, 3, 3) symmetric traceless."""
+    return np.einsum("nk,kij->nij", s, STRESSLET_BASIS)
+
+
+def rotation_from_gradient(M: np.ndarray) -> np.ndarray:
+    """Ω_i = ½ ε_ijk ∂_j u_k from M_ij = ∫ ∂_j u_i Θ."""
+    return 0.5 * np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], axis=1)
+
+
+@dataclass
+class Solution:
+    V: np.ndarray  # (N, 3) ∫ u Δ
+    Omega: np.ndarray  # (N, 3) ½ ∫ (∇×u) Θ, zero where not requested
+    E: np.ndarray  # (N, 3, 3) ∫ E(u) Θ, zero where not requested
+    S: np.ndarray  # (N, 3, 3) rigidity stresslets (zero for non-rigid particles)
+    iterations: int = 0
+    residual: float = 0.0
+
+
+class FCM:
+    """Force-coupling method for spheres of any radii in a periodic box.
+
+    rigid[n]: particle n's rigidity stresslet is solved (E_n = K_n).
+    rotation[n]: Ω_n is wanted (swimmers' orientations); implies Θ-averaging.
+    """
+
+    def __init__(self, box, grid, viscosity, radii, *, rigid=None, rotation=None,
+                 tolerance=1e-4, threads=1, planning="estimate", cg_max_iterations=200):
+        self.stokes = SpectralStokes(box, grid, viscosity, threads=threads, planning=planning)
+        self.box = self.stokes.box
+        self.h = self.stokes.h
+        self.eta = float(viscosity)
+        self.tolerance = float(tolerance)
+        self.cg_tolerance = float(tolerance)
+        self.cg_max_iterations = int(cg_max_iterations)
+        self.radii = np.asarray(radii, float)
+        N = self.N = self.radii.size
+        self.rigid = np.zeros(N, bool) if rigid is None else np.asarray(rigid, bool)
+        rot = np.zeros(N, bool) if rotation is None else np.asarray(rotation, bool)
+        self.needM = self.rigid | rot
+        self.needV = np.ones(N, bool)
+        self.sigD = accuracy.sigma_delta(self.radii)
+        self.sigT = accuracy.sigma_theta(self.radii)
+        # Δ is the wider envelope, so its support covers Θ's terms too.
+        self.m = np.array([[accuracy.support_halfwidth(s, h, tolerance) for h in self.h]
+                           for s in self.sigD], dtype=np.int64).reshape(N, 3)
+        w = 2 * int(self.m.max(initial=1)) + 1
+        self._tabD = np.zeros((N, 3, w))
+        self._tabT = np.zeros((N, 3, w))
+        self._dist = np.zeros((N, 3, w))
+        self._start = np.zeros((N, 3), np.int64)
+        self._zero3 = np.zeros((N, 3))
+        self._zero33 = np.zeros((N, 3, 3))
+        self._u = None  # total flow buffer, allocated when a rigidity solve needs it
+        # Self-term of the rigidity map: E = -3 S / (20 pi eta a^3) (σ_Θ is chosen for it).
+        self.self_strain = 3.0 / (20.0 * math.pi * self.eta * self.radii ** 3)
+        self.positions = None
+
+    # --- configuration -------------------------------------------------------------
+    def set_positions(self, Y):
+        Y = np.mod(np.asarray(Y, float), self.box)
+        kernels.gaussian_tables(Y, self.sigD, self.sigT, self.m, self.h,
+                                np.asarray(self.stokes.grid, np.int64),
+                                self._tabD, self._tabT, self._dist, self._start)
+        self._planes = kernels.plane_lists(self._start, self.m, self.stokes.grid[0])
+        self.positions = Y
+
+    # --- the three stages of a solve ---------------------------------------------
+    def spread(self, F=None, G=None, S=None, H=None, out=None):
+        """Force density of the given terms into `out` (default: the FFT input buffer)."""
+        F = self._zero3 if F is None else np.ascontiguousarray(F, float)
+        G = self._zero33 if G is None else np.ascontiguousarray(G, float)
+        S = self._zero33 if S is None else np.ascontiguousarray(S, float)
+        H = self._zero3 if H is None else np.ascontiguousarray(H, float)
+        useD = np.any(F != 0, axis=1)
+        useG = np.any(G.reshape(-1, 9) != 0, axis=1)
+        useT = np.any(S.reshape(-1, 9) != 0, axis=1) | np.any(H != 0, axis=1)
+        out = self.stokes.real if out is None else out
+        kernels.zero(out)
+        ptr, part, offs = self._planes
+        kernels.spread(out, ptr, part, offs, self._start, self.m, self._tabD, self._tabT, self._dist,
+                       self.sigD, self.sigT, F, G, S, H, useD, useG, useT)
+        return out
+
+    def flow(self, F=None, G=None, S=None, H=None):
+        """Velocity field (3, nx, ny, nz) of the given forcing; a view of an internal buffer."""
+        self.spread(F, G, S, H)
+        return self.stokes.solve_in_place()
+
+    def average(self, u, needV=None, needM=None):
+        """(V, M): V = ∫ u Δ and M_ij = ∫ ∂_j u_i Θ at each particle."""
+        needV = self.needV if needV is None else needV
+        needM = self.needM if needM is None else needM
+        V = np.zeros((self.N, 3))
+        M = np.zeros((self.N, 3, 3))
+        kernels.gather(u, self._start, self.m, self._tabD, self._tabT, self._dist, self.sigT,
+                       needV, needM, self.stokes.cell_volume, V, M)
+        return V, M
+
+    # --- mobility problem -------------------------------------------------------------
+    def solve(self, F=None, G=None, H=None, K=None, S0=None, background=None) -> Solution:
+        """Velocities of rigid and free particles.
+
+        F (N,3) forces; G (N,3,3) and H (N,3) squirming modes; K (N,3,3) the strain each
+        rigid particle must have (the squirmers' self-strain, zero for passive spheres);
+        S0 the warm start; background a flow field added to the particles' flow.
+        For rigid particles, S solves ∫E(u)Θ_n = K_n by preconditioned conjugate gradients
+        on the five independent components; the flow of each CG direction is accumulated so
+        that the final velocities need no extra solve.
+        """
+        rigid = self.rigid
+        nr = int(rigid.sum())
+        S = np.zeros((self.N, 3, 3)) if S0 is None or nr == 0 else np.array(S0, float)
+        S[~rigid] = 0.0
+        u = self.flow(F, G, S if nr else None, H)
+        if background is not None:
+            kernels.axpy(u, 1.0, background)
+        if nr == 0:
+            V, M = self.average(u)
+            return Solution(V, rotation_from_gradient(M), _sym(M), S)
+
+        if self._u is None:
+            self._u = np.empty_like(u)
+        utot = self._u
+        np.copyto(utot, u)
+        Kr = np.zeros((nr, 5)) if K is None else to_five(np.asarray(K, float)[rigid])
+        onlyM = np.zeros(self.N, bool)
+        _, M = self.average(utot, needV=onlyM, needM=rigid)
+        # B = -(map S -> E) is SPD; solve B x = E_now - K for the correction x.
+        r = to_five(M[rigid]) - Kr
+        d = self.self_strain[rigid][:, None]
+        s = to_five(S[rigid])
+        scale = float(np.linalg.norm(r + d * s))
+        it = 0
+        res = float(np.linalg.norm(r)) / scale if scale > 0 else 0.0
+        if res > self.cg_tolerance:
+            z = r / d
+            p = z.copy()
+            rz = float(np.vdot(r, z))
+            Sp = np.zeros((self.N, 3, 3))
+            while it < self.cg_max_iterations:
+                Sp[rigid] = from_five(p)
+                up = self.flow(S=Sp)
+                _, Mp = self.average(up, needV=onlyM, needM=rigid)
+                q = -to_five(Mp[rigid])
+                alpha = rz / float(np.vdot(p, q))
+                s += alpha * p
+                r -= alpha * q
+                kernels.axpy(utot, alpha, up)
+                it += 1
+                res = float(np.linalg.norm(r)) / scale
+                if res <= self.cg_tolerance:
+                    break
+                z = r / d
+                rz_new = float(np.vdot(r, z))
+                p = z + (rz_new / rz) * p
+                rz = rz_new
+        S[rigid] = from_five(s)
+        V, M = self.average(utot)
+        return Solution(V, rotation_from_gradient(M), _sym(M), S, it, res)
+
+    @property
+    def last_flow(self):
+        """The total flow field of the last solve (rigidity included)."""
+        return self._u if self._u is not None and self.rigid.any() else self.stokes.real
+
+
+def _sym(M):
+    return 0.5 * (M + np.swapaxes(M, 1, 2))

@@ -1,0 +1,255 @@
+"""Numba kernels: Gaussian spreading onto the grid and volume averaging from it.
+
+Every forcing term of a particle is a Gaussian times a low-order polynomial of
+d = x - Y (model.md §8), so one pass over a particle's support deposits all of them:
+
+    f_i += Delta (F_i - G_ij d_j / sD^2) + Theta (-S_ij d_j / sT^2 + H_i (d^2/sT^4 - 3/sT^2))
+
+and one pass gathers V_i = ∫ u_i Delta and M_ij = ∫ ∂_j u_i Theta = ∫ u_i d_j Theta / sT^2
+(integration by parts, so no velocity gradient is ever formed on the grid).
+
+The Gaussians are separable: their values on the support are outer products of 1-D
+tables computed once per particle and position.
+
+Spreading is parallel over x-planes of the grid, each plane visiting its particles in
+index order, so every grid value is summed in the same order whatever the thread count:
+results are bit-identical for any number of threads. Gathering is parallel over particles.
+A support wider than the box wraps onto itself, which sums the periodic images exactly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True, parallel=True)
+def gaussian_tables(Y, sigD, sigT, m, h, n, tabD, tabT, dist, start):
+    """1-D tables per particle and axis: normalised Gaussians and signed distances.
+
+    tabD[p, a, j] = (2 pi sD^2)^(-1/2) exp(-d^2 / 2 sD^2) at node start[p, a] + j,
+    d = dist[p, a, j] = (start + j) h_a - Y_a (unwrapped, so images are exact).
+    """
+    N = Y.shape[0]
+    for p in prange(N):
+        cD = 1.0 / math.sqrt(2.0 * math.pi * sigD[p] ** 2)
+        cT = 1.0 / math.sqrt(2.0 * math.pi * sigT[p] ** 2)
+        for a in range(3):
+            ma = m[p, a]
+            ic = int(math.floor(Y[p, a] / h[a] + 0.5))
+            s = ic - ma
+            start[p, a] = s
+            for j in range(2 * ma + 1):
+                d = (s + j) * h[a] - Y[p, a]
+                dist[p, a, j] = d
+                tabD[p, a, j] = cD * math.exp(-0.5 * d * d / sigD[p] ** 2)
+                tabT[p, a, j] = cT * math.exp(-0.5 * d * d / sigT[p] ** 2)
+
+
+@njit(cache=True)
+def plane_lists(start, m, nx):
+    """For each x-plane, the (particle, x-offset) pairs whose support covers it, in particle order."""
+    N = start.shape[0]
+    counts = np.zeros(nx + 1, np.int64)
+    for p in range(N):
+        for j in range(2 * m[p, 0] + 1):
+            counts[(start[p, 0] + j) % nx + 1] += 1
+    for i in range(nx):
+        counts[i + 1] += counts[i]
+    fill = counts[:-1].copy()
+    part = np.empty(counts[nx], np.int64)
+    offs = np.empty(counts[nx], np.int64)
+    for p in range(N):
+        for j in range(2 * m[p, 0] + 1):
+            ix = (start[p, 0] + j) % nx
+            part[fill[ix]] = p
+            offs[fill[ix]] = j
+            fill[ix] += 1
+    return counts, part, offs
+
+
+@njit(cache=True, parallel=True)
+def spread(out, ptr, part, offs, start, m, tabD, tabT, dist, sigD, sigT,
+           F, G, S, H, useD, useG, useT):
+    """Add every particle's force density to out (3, nx, ny, nz).
+
+    useD[p]: F on Delta; useG[p]: G on grad Delta; useT[p]: S on grad Theta and H on lap Theta.
+    """
+    nx, ny, nz = out.shape[1], out.shape[2], out.shape[3]
+    for ix in prange(nx):
+        for e in range(ptr[ix], ptr[ix + 1]):
+            p = part[e]
+            jx = offs[e]
+            dx = dist[p, 0, jx]
+            gDx = tabD[p, 0, jx]
+            gTx = tabT[p, 0, jx]
+            iD2 = 1.0 / sigD[p] ** 2
+            iT2 = 1.0 / sigT[p] ** 2
+            F0, F1, F2 = F[p, 0], F[p, 1], F[p, 2]
+            # grad-Delta coefficient: -G d / sD^2, linear in d: constant part (x) + y, z parts
+            g00 = G[p, 0, 0] * iD2
+            g01 = G[p, 0, 1] * iD2
+            g02 = G[p, 0, 2] * iD2
+            g11 = G[p, 1, 1] * iD2
+            g12 = G[p, 1, 2] * iD2
+            g22 = G[p, 2, 2] * iD2
+            s00 = S[p, 0, 0] * iT2
+            s01 = S[p, 0, 1] * iT2
+            s02 = S[p, 0, 2] * iT2
+            s11 = S[p, 1, 1] * iT2
+            s12 = S[p, 1, 2] * iT2
+            s22 = S[p, 2, 2] * iT2
+            H0, H1, H2 = H[p, 0], H[p, 1], H[p, 2]
+            iT4 = iT2 * iT2
+            my = m[p, 1]
+            mz = m[p, 2]
+            sy = start[p, 1]
+            sz = start[p, 2]
+            uD = useD[p]
+            uG = useG[p]
+            uT = useT[p]
+            for jy in range(2 * my + 1):
+                iy = (sy + jy) % ny
+                dy = dist[p, 1, jy]
+                gDxy = gDx * tabD[p, 1, jy]
+                gTxy = gTx * tabT[p, 1, jy]
+                for jz in range(2 * mz + 1):
+                    iz = (sz + jz) % nz
+                    dz = dist[p, 2, jz]
+                    f0 = 0.0
+                    f1 = 0.0
+                    f2 = 0.0
+                    if uD or uG:
+                        gD = gDxy * tabD[p, 2, jz]
+                        if uD:
+                            f0 += gD * F0
+                            f1 += gD * F1
+                            f2 += gD * F2
+                        if uG:
+                            f0 -= gD * (g00 * dx + g01 * dy + g02 * dz)
+                            f1 -= gD * (g01 * dx + g11 * dy + g12 * dz)
+                            f2 -= gD * (g02 * dx + g12 * dy + g22 * dz)
+                    if uT:
+                        gT = gTxy * tabT[p, 2, jz]
+                        lap = (dx * dx + dy * dy + dz * dz) * iT4 - 3.0 * iT2
+                        f0 += gT * (H0 * lap - (s00 * dx + s01 * dy + s02 * dz))
+                        f1 += gT * (H1 * lap - (s01 * dx + s11 * dy + s12 * dz))
+                        f2 += gT * (H2 * lap - (s02 * dx + s12 * dy + s22 * dz))
+                    out[0, ix, iy, iz] += f0
+                    out[1, ix, iy, iz] += f1
+                    out[2, ix, iy, iz] += f2
+
+
+@njit(cache=True, parallel=True)
+def gather(u, start, m, tabD, tabT, dist, sigT, needV, needM, dV, V, M):
+    """V_p = ∫ u Delta_p and M_p,ij = ∫ ∂_j u_i Theta_p for the particles that need them."""
+    nx, ny, nz = u.shape[1], u.shape[2], u.shape[3]
+    N = start.shape[0]
+    for p in prange(N):
+        if not (needV[p] or needM[p]):
+            continue
+        v0 = 0.0
+        v1 = 0.0
+        v2 = 0.0
+        m00 = 0.0
+        m01 = 0.0
+        m02 = 0.0
+        m10 = 0.0
+        m11 = 0.0
+        m12 = 0.0
+        m20 = 0.0
+        m21 = 0.0
+        m22 = 0.0
+        iT2 = 1.0 / sigT[p] ** 2
+        nV = needV[p]
+        nM = needM[p]
+        for jx in range(2 * m[p, 0] + 1):
+            ix = (start[p, 0] + jx) % nx
+            dx = dist[p, 0, jx]
+            for jy in range(2 * m[p, 1] + 1):
+                iy = (start[p, 1] + jy) % ny
+                dy = dist[p, 1, jy]
+                gDxy = tabD[p, 0, jx] * tabD[p, 1, jy]
+                gTxy = tabT[p, 0, jx] * tabT[p, 1, jy]
+                for jz in range(2 * m[p, 2] + 1):
+                    iz = (start[p, 2] + jz) % nz
+                    u0 = u[0, ix, iy, iz]
+                    u1 = u[1, ix, iy, iz]
+                    u2 = u[2, ix, iy, iz]
+                    if nV:
+                        gD = gDxy * tabD[p, 2, jz]
+                        v0 += gD * u0
+                        v1 += gD * u1
+                        v2 += gD * u2
+                    if nM:
+                        dz = dist[p, 2, jz]
+                        w = gTxy * tabT[p, 2, jz] * iT2
+                        wx = w * dx
+                        wy = w * dy
+                        wz = w * dz
+                        m00 += u0 * wx
+                        m01 += u0 * wy
+                        m02 += u0 * wz
+                        m10 += u1 * wx
+                        m11 += u1 * wy
+                        m12 += u1 * wz
+                        m20 += u2 * wx
+                        m21 += u2 * wy
+                        m22 += u2 * wz
+        V[p, 0] = v0 * dV
+        V[p, 1] = v1 * dV
+        V[p, 2] = v2 * dV
+        M[p, 0, 0] = m00 * dV
+        M[p, 0, 1] = m01 * dV
+        M[p, 0, 2] = m02 * dV
+        M[p, 1, 0] = m10 * dV
+        M[p, 1, 1] = m11 * dV
+        M[p, 1, 2] = m12 * dV
+        M[p, 2, 0] = m20 * dV
+        M[p, 2, 1] = m21 * dV
+        M[p, 2, 2] = m22 * dV
+
+
+@njit(cache=True, parallel=True)
+def project_stokes(fh, kx, ky, kz, green):
+    """In place: f̂ -> û = (I - k̂k̂) f̂ / (eta k^2); green = 1/(eta k^2), zero at k=0 and Nyquist."""
+    nx, ny, nzh = fh.shape[1], fh.shape[2], fh.shape[3]
+    for i in prange(nx):
+        for j in range(ny):
+            for l in range(nzh):
+                g = green[i, j, l]
+                if g == 0.0:
+                    fh[0, i, j, l] = 0.0
+                    fh[1, i, j, l] = 0.0
+                    fh[2, i, j, l] = 0.0
+                    continue
+                k0 = kx[i]
+                k1 = ky[j]
+                k2 = kz[l]
+                k2inv = 1.0 / (k0 * k0 + k1 * k1 + k2 * k2)
+                a = fh[0, i, j, l]
+                b = fh[1, i, j, l]
+                c = fh[2, i, j, l]
+                kf = (k0 * a + k1 * b + k2 * c) * k2inv
+                fh[0, i, j, l] = (a - k0 * kf) * g
+                fh[1, i, j, l] = (b - k1 * kf) * g
+                fh[2, i, j, l] = (c - k2 * kf) * g
+
+
+@njit(cache=True, parallel=True)
+def axpy(y, alpha, x):
+    """y += alpha x over a whole grid field, in parallel (memory-bound)."""
+    yf = y.reshape(-1)
+    xf = x.reshape(-1)
+    for i in prange(yf.size):
+        yf[i] += alpha * xf[i]
+
+
+@njit(cache=True, parallel=True)
+def zero(y):
+    yf = y.reshape(-1)
+    for i in prange(yf.size):
+        yf[i] = 0.0
+

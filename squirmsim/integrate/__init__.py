@@ -1,0 +1,1 @@
+from .steppers import INTEGRATORS, choose_integrator  # noqa: F401

@@ -1,0 +1,68 @@
+"""Time steppers, independent of how velocities are computed.
+
+A stepper sees a `model` with
+    velocities(Y, p, t, background=None) -> (V, Omega)   full deterministic (+ background) solve
+    random_flow(step) -> field                           the step's random flow (kT > 0)
+    noise_velocity(Y, field) -> V                        Δ-average of a flow alone (no stresslets)
+    swim_velocity(p, t) -> U(t) p
+and advances unwrapped positions Y and orientations p by one step. Each returns the
+velocity that moved the particles, (Y_new - Y)/dt, for the trajectory file.
+"""
+
+from __future__ import annotations
+
+from ..physics.squirmers import rotate
+
+
+def euler(model, Y, p, step, dt):
+    t = step * dt
+    V, W = model.velocities(Y, p, t)
+    return Y + dt * V, rotate(p, dt * W), V
+
+
+def midpoint(model, Y, p, step, dt):
+    """Explicit midpoint (RK2): second order, two solves a step."""
+    t = step * dt
+    V1, W1 = model.velocities(Y, p, t)
+    Ym = Y + 0.5 * dt * V1
+    pm = rotate(p, 0.5 * dt * W1)
+    V, W = model.velocities(Ym, pm, t + 0.5 * dt)
+    return Y + dt * V, rotate(p, dt * W), V
+
+
+def euler_maruyama(model, Y, p, step, dt):
+    """Euler with the random flow: misses the thermal drift kT ∇·M (kept for comparison)."""
+    t = step * dt
+    field = model.random_flow(step)
+    V, W = model.velocities(Y, p, t, background=field)
+    return Y + dt * V, rotate(p, dt * W), V
+
+
+def drifter_corrector(model, Y, p, step, dt):
+    """Midpoint drifter-corrector (Delmotte & Keaveny 2015; model.md §5).
+
+    Drifter: the random flow alone, Δ-averaged without stresslets, plus swimming, moves
+    the particles to the midpoint; the corrector solves everything there with the same
+    random flow. The correlation of the two random velocities supplies kT ∇·M.
+    """
+    t = step * dt
+    field = model.random_flow(step)
+    V0 = model.noise_velocity(Y, field) + model.swim_velocity(p, t)
+    Ym = Y + 0.5 * dt * V0
+    V, W = model.velocities(Ym, p, t + 0.5 * dt, background=field)
+    return Y + dt * V, rotate(p, dt * W), V
+
+
+INTEGRATORS = {
+    "euler": euler,
+    "midpoint": midpoint,
+    "euler-maruyama": euler_maruyama,
+    "drifter-corrector": drifter_corrector,
+}
+
+
+def choose_integrator(name: str, brownian: bool) -> str:
+    """'auto': drifter-corrector with Brownian motion, else explicit midpoint."""
+    if name == "auto":
+        return "drifter-corrector" if brownian else "midpoint"
+    return name

@@ -1,0 +1,36 @@
+"""Checkpoints: everything the next step needs, written atomically.
+
+The state is small (positions, orientations, the rigidity warm start, the step): the
+random numbers are counter-based and the FFT plans deterministic, so nothing else is
+needed for a resumed run to be bit-identical to an uninterrupted one. The file is
+written beside its final name and renamed over it (POSIX rename is atomic), so a kill
+at any moment leaves either the old checkpoint or the new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import os
+
+import h5py
+import numpy as np
+
+
+def write(path, *, step: int, Y, p, S, scene: str, version: str) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with h5py.File(tmp, "w") as f:
+        f.attrs["step"] = int(step)
+        f.attrs["squirmsim_version"] = version
+        f["scene"] = scene
+        f["Y"] = np.asarray(Y, float)
+        f["p"] = np.asarray(p, float)
+        f["S"] = np.asarray(S, float)
+    with open(tmp, "rb") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def read(path) -> dict:
+    with h5py.File(path, "r") as f:
+        return {"step": int(f.attrs["step"]), "scene": f["scene"][()].decode() if isinstance(
+            f["scene"][()], bytes) else str(f["scene"][()]), "Y": f["Y"][()], "p": f["p"][()], "S": f["S"][()],
+            "version": str(f.attrs["squirmsim_version"])}

@@ -1,0 +1,703 @@
+"""H5MD 1.1 trajectories (layout: docs/architecture.md, "H5MD trajectory layout").
+
+Crash safety. The file is written with ``libver="latest"`` in SWMR mode, and every frame
+(field snapshot, batch of observables) is written in two flushed phases: ``value`` and
+``time``, then ``step``, the commit mark. Under SWMR a resize reaches the file at once and
+the data at the next flush, so a writer killed at any moment leaves, per time series, a
+``step`` of length n or n + 1 whose last entry may be the fill value -1, and ``value`` and
+``time`` of length n or n + 1; the complete entries are the first n. Readers take the
+minimum length and drop a trailing step of -1 (``Trajectory`` does, and so does
+``TrajectoryWriter.open_append``, which cuts the file back to complete frames).
+
+HDF5 marks a file open in SWMR mode as "open for writing" in its superblock, and after a
+crash that mark stays: plain ``h5py.File(path, "r")`` (and so MDAnalysis) refuses the file,
+SWMR read (``swmr=True``, which ``open_trajectory`` falls back to) works, and
+``clear_open_flags`` removes the mark as ``h5clear -s`` does.
+
+Details of the layout that the architecture document leaves open or that MDAnalysis forces:
+
+* ``/particles/<s>/box/edges`` is a time-dependent element ``{step, time, value (T, 3)}``
+  (allowed by H5MD 1.1), not a fixed (3,) dataset: MDAnalysis's H5MDReader reads
+  ``box/edges/value[frame]`` and fails on a fixed one. Within a species, ``step`` and
+  ``time`` are one pair of datasets hard-linked into position, image, velocity,
+  orientation and box/edges (elements sampled together).
+* ``/particles/<s>/species`` is H5MD's species element, an (N_s,) int32 dataset of the
+  species index, and carries the attributes (radius, swim_speed, ...) of the layout.
+* ``/particles`` tracks creation order, so the first group (the one MDAnalysis reads) is
+  the scene's first species.
+
+Additions: ``/particles/<s>/radius`` (N_s,) float64 (a per-particle array that the XDMF
+file uses for glyph scaling) and ``/parameters`` attrs ``box``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import struct
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any, Iterator, NamedTuple, Optional, Sequence
+
+import h5py
+import numpy as np
+
+from squirmsim import __version__
+
+try:  # Python >= 3.11
+    import tomllib
+except ImportError:  # pragma: no cover
+    import tomli as tomllib
+
+ELEMENTS = ("position", "image", "velocity", "orientation")
+_DTYPES = {"position": "f8", "image": "i4", "velocity": "f8", "orientation": "f8"}
+_NAME = re.compile(r"[A-Za-z0-9_.-]+\Z")
+_CHUNK_BYTES = 1 << 18
+
+
+@dataclass
+class SpeciesInfo:
+    name: str
+    count: int
+    radius: float
+    swimming: bool
+    attrs: dict[str, Any] = field(default_factory=dict)  # swim_speed, beta, rigid, flow, ...
+
+    @classmethod
+    def from_scene(cls, sp) -> "SpeciesInfo":
+        """From a ``squirmsim.scene_types.Species``."""
+        attrs = dict(swim_speed=sp.swim_speed, beta=sp.beta, rigid=sp.rigid, flow=sp.flow)
+        return cls(sp.name, sp.count, sp.radius, sp.swims, attrs)
+
+
+class Series(NamedTuple):
+    steps: np.ndarray
+    times: np.ndarray
+    values: np.ndarray
+
+
+class Chunk(NamedTuple):
+    start: int  # index of the chunk's first frame
+    steps: np.ndarray
+    times: np.ndarray
+    data: np.ndarray
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _box3(box) -> np.ndarray:
+    b = np.broadcast_to(np.asarray(box, dtype=np.float64), (3,)).copy()
+    if not np.all(b > 0):
+        raise ValueError(f"box edges must be positive, got {b}")
+    return b
+
+
+def _chunk_frames(row_shape, dtype) -> int:
+    row = int(np.prod(row_shape, dtype=np.int64)) * np.dtype(dtype).itemsize
+    return int(min(1024, max(1, _CHUNK_BYTES // max(row, 1))))
+
+
+def _new_series(g: h5py.Group, row_shape, dtype, step=None, time=None,
+                frames_per_chunk=None) -> h5py.Group:
+    """A time-dependent H5MD element; ``step``/``time`` given are hard-linked, not copied."""
+    if step is None:
+        # fill values mark entries whose data never reached the disk
+        kw = dict(shape=(0,), maxshape=(None,), chunks=(1024,))
+        step = g.create_dataset("step", dtype="i8", fillvalue=-1, **kw)
+        time = g.create_dataset("time", dtype="f8", fillvalue=np.nan, **kw)
+    else:
+        g["step"], g["time"] = step, time
+    row_shape = tuple(row_shape)
+    g.create_dataset("value", (0, *row_shape), dtype, maxshape=(None, *row_shape),
+                     chunks=(frames_per_chunk or _chunk_frames(row_shape, dtype), *row_shape))
+    return g
+
+
+def _append(ds: h5py.Dataset, index: int, row) -> None:
+    ds.resize(index + 1, axis=0)
+    ds[index] = row
+
+
+def _series_len(g: h5py.Group) -> int:
+    """Number of complete entries of a time series (see the module docstring)."""
+    n = min(g["step"].shape[0], g["time"].shape[0], g["value"].shape[0])
+    while n and g["step"][n - 1] < 0:
+        n -= 1
+    return n
+
+
+def _walk_series(g: h5py.Group) -> Iterator[h5py.Group]:
+    for key in g:
+        obj = g[key]
+        if isinstance(obj, h5py.Group):
+            if "value" in obj and "step" in obj:
+                yield obj
+            else:
+                yield from _walk_series(obj)
+
+
+def _all_series(f: h5py.File) -> list[h5py.Group]:
+    tops = [f[top] for top in ("particles", "fields", "observables") if top in f]
+    return [s for top in tops for s in _walk_series(top)]
+
+
+def _particle_series(f: h5py.File) -> list[h5py.Group]:
+    return list(_walk_series(f["particles"]))
+
+
+def _dataset_paths(g: h5py.Group, prefix: str = "") -> Iterator[str]:
+    """Every dataset path, hard links included (h5py's visititems lists each object once)."""
+    for key, obj in g.items():
+        if isinstance(obj, h5py.Group):
+            yield from _dataset_paths(obj, f"{prefix}{key}/")
+        else:
+            yield prefix + key
+
+
+def _attr(v):
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return v
+
+
+def _read_species(f: h5py.File) -> list[SpeciesInfo]:
+    out = []
+    for name, g in f["particles"].items():
+        a = {k: _attr(v) for k, v in g["species"].attrs.items()}
+        index = a.pop("index", len(out))
+        radius, swimming = float(a.pop("radius")), bool(a.pop("swimming", "orientation" in g))
+        out.append((index, SpeciesInfo(name, g["position/value"].shape[1], radius, swimming, a)))
+    return [s for _, s in sorted(out, key=lambda t: t[0])]
+
+
+def _lookup3(data: bytes) -> int:
+    """Bob Jenkins' lookup3 hashlittle (initval 0): HDF5's metadata checksum."""
+    M = 0xFFFFFFFF
+
+    def rot(x, k):
+        return ((x << k) | (x >> (32 - k))) & M
+
+    n = len(data)
+    v = [(0xDEADBEEF + n) & M] * 3  # a, b, c
+    if n == 0:
+        return v[2]
+    data += b"\0" * (-n % 12)
+    nblocks = len(data) // 12
+    for block in range(nblocks):
+        v = [(x + w) & M for x, w in zip(v, struct.unpack_from("<3I", data, 12 * block))]
+        if block == nblocks - 1:
+            break
+        for i, r in enumerate((4, 6, 8, 16, 19, 4)):  # mix(a, b, c)
+            x, y, z = i % 3, (i + 1) % 3, (i + 2) % 3
+            v[x] = ((v[x] - v[z]) & M) ^ rot(v[z], r)
+            v[z] = (v[z] + v[y]) & M
+    for i, r in enumerate((14, 11, 25, 16, 4, 14, 24)):  # final(a, b, c)
+        x, z = (2 + i) % 3, (1 + i) % 3
+        v[x] = ((v[x] ^ v[z]) - rot(v[z], r)) & M
+    return v[2]
+
+
+def _superblock(path) -> tuple[bytes, int]:
+    """(bytes up to the checksum, checksum) of a version-2/3 superblock at offset 0."""
+    with open(path, "rb") as fh:
+        head = fh.read(12)
+        if head[:8] != b"\x89HDF\r\n\x1a\n":
+            raise OSError(f"{path}: not an HDF5 file with its superblock at offset 0")
+        if head[8] < 2:
+            return head, -1  # version 0/1 superblocks carry no open-for-write flags
+        size = 12 + 4 * head[9]
+        fh.seek(0)
+        raw = fh.read(size + 4)
+    return raw[:size], struct.unpack_from("<I", raw, size)[0]
+
+
+def is_open_for_write(path) -> bool:
+    """True while a writer holds the file, or after one died without closing it."""
+    sb, _ = _superblock(path)
+    return len(sb) > 12 and sb[11] != 0
+
+
+def clear_open_flags(path) -> bool:
+    """Remove the "open for writing" mark a killed writer leaves (``h5clear -s -i 0``).
+
+    Also raises the superblock's end-of-allocation address to the file size: a killed
+    writer may have written chunks past the last address it recorded, which a later
+    (non-SWMR) open would otherwise reject as "addr overflow". Only for a file whose
+    writer is known to be dead: a live SWMR writer does not lock the file, so this cannot
+    check. Returns whether anything was changed.
+    """
+    sb, checksum = _superblock(path)
+    if len(sb) <= 12 or sb[11] == 0:
+        return False
+    if _lookup3(sb) != checksum:
+        raise OSError(f"{path}: superblock checksum mismatch, not touching the file")
+    o = sb[9]  # size of file addresses
+    fmt = {4: "<I", 8: "<Q"}[o]
+    at = 12 + 2 * o  # after the base and superblock-extension addresses
+    eoa = max(struct.unpack_from(fmt, sb, at)[0], os.path.getsize(path))
+    sb = sb[:11] + b"\0" + sb[12:at] + struct.pack(fmt, eoa) + sb[at + o:]
+    with open(path, "r+b") as fh:
+        fh.write(sb + struct.pack("<I", _lookup3(sb)))
+    return True
+
+
+# ----------------------------------------------------------------------------- writer
+
+
+class TrajectoryWriter:
+    """Writes one H5MD file; see the module docstring for crash safety.
+
+    ``mode="x"`` (default) refuses an existing file, ``mode="w"`` replaces it.
+    ``observables``: names (scalar float64) or {name: dtype} created now; others are
+    created on their first write, which briefly leaves SWMR mode (a kill during that
+    reopen is not covered by the crash guarantee), so declare the known ones here.
+    ``field_shape`` is the full simulation grid (nx, ny, nz); ``grid_spacing`` defaults to
+    box / field_shape; grid point (i, j, k) lies at ``grid_origin + (i, j, k) * spacing``.
+    """
+
+    def __init__(self, path, *, box, species: Sequence[SpeciesInfo], scene_toml: str,
+                 author: str = "squirmsim user", field_shape=None, field_stride: int = 1,
+                 grid_spacing=None, grid_origin=(0.0, 0.0, 0.0), observables=(),
+                 mode: str = "x", swmr: bool = True):
+        if mode not in ("w", "x"):
+            raise ValueError(f"mode must be 'w' or 'x', got {mode!r}")
+        species = list(species)
+        names = [s.name for s in species]
+        if not species or len(set(names)) != len(names) or not all(_NAME.match(n) for n in names):
+            raise ValueError(f"species names must be unique and match [A-Za-z0-9_.-]+: {names}")
+        box = _box3(box)
+        f = h5py.File(path, mode, libver="latest")
+        try:
+            _create_layout(f, box, species, scene_toml, author, field_shape, field_stride,
+                           grid_spacing, grid_origin, observables)
+            f.flush()
+        except BaseException:
+            f.close()
+            os.unlink(path)
+            raise
+        self._swmr = swmr
+        self._attach(f)
+
+    @classmethod
+    def open_append(cls, path, *, recover: bool = False, swmr: bool = True) -> "TrajectoryWriter":
+        """Reopen for appending; frames left incomplete by a crash are dropped.
+
+        A file whose writer was killed is still marked open: ``recover=True`` (the caller
+        asserts that writer is dead) clears the mark, otherwise this raises OSError.
+        """
+        if is_open_for_write(path):
+            if not recover:
+                raise OSError(f"{path} is marked open for writing (writer running, or killed: "
+                              "pass recover=True if it is dead)")
+            clear_open_flags(path)
+        self = cls.__new__(cls)
+        self._swmr = swmr
+        f = h5py.File(path, "a", libver="latest")
+        _repair(f)
+        self._attach(f)
+        return self
+
+    # -- state bound to the open file (rebuilt after every reopen)
+
+    def _attach(self, f: h5py.File) -> None:
+        self._f = f
+        self.path = f.filename
+        self.species = _read_species(f)
+        self.box = np.asarray(f["parameters"].attrs["box"], dtype=np.float64)
+        self._n_total = sum(s.count for s in self.species)
+        self._slices, start = {}, 0
+        for s in self.species:
+            self._slices[s.name] = slice(start, start + s.count)
+            start += s.count
+        self._frames = min((_series_len(g) for g in _particle_series(f)), default=0)
+        g0 = f["particles"][self.species[0].name]["position"]
+        self._last_step = int(g0["step"][self._frames - 1]) if self._frames else None
+        self._field = f["fields/velocity"] if "fields/velocity" in f else None
+        self._obs = {g.name[len("/observables/"):]: g for g in _walk_series(f["observables"])}
+        self._obs_len = {k: _series_len(g) for k, g in self._obs.items()}
+        self._obs_last = {k: int(g["step"][n - 1]) for k, g in self._obs.items()
+                          if (n := self._obs_len[k])}
+        self._pending = []  # observables waiting for the next commit
+        if self._swmr and not f.swmr_mode:
+            f.swmr_mode = True  # from here on no object may be created or shrunk
+
+    @contextmanager
+    def _structural(self):
+        """SWMR forbids creating and shrinking objects: leave SWMR mode around the change."""
+        self.flush()
+        if self._f.swmr_mode:
+            path = self._f.filename
+            self._f.close()
+            self._f = h5py.File(path, "a", libver="latest")
+        try:
+            yield self._f
+        finally:
+            self._f.flush()
+            self._attach(self._f)
+
+    def _commit(self, entries) -> None:
+        """Append entries (series group, index, step, time, [(value dataset, row), ...]).
+
+        ``step`` is the commit mark: it is written only once values and times are on disk.
+        (Under SWMR a resize reaches the file at once, the data at the next flush.)
+        """
+        entries = entries + [(self._obs[k], i, st, t, [(self._obs[k]["value"], v)])
+                             for k, i, st, t, v in self._pending]
+        self._pending = []
+        for g, i, _, time, rows in entries:
+            for ds, row in rows:
+                _append(ds, i, row)
+            _append(g["time"], i, float(time))
+        self._f.flush()
+        for g, i, step, _, _ in entries:
+            _append(g["step"], i, int(step))
+        self._f.flush()
+
+    # -- writing
+
+    def write_frame(self, step: int, time: float, positions, images, velocities,
+                    orientations=None) -> None:
+        """Global (N, 3) arrays in species order; orientation rows of passive species unused."""
+        arrays = {"position": positions, "image": images, "velocity": velocities,
+                  "orientation": orientations}
+        if orientations is None:
+            if any(s.swimming for s in self.species):
+                raise ValueError("orientations are required: the trajectory has swimming species")
+            del arrays["orientation"]
+        for k, a in arrays.items():
+            arrays[k] = a = np.asarray(a, dtype=_DTYPES[k])
+            if a.shape != (self._n_total, 3):
+                raise ValueError(f"{k}: expected shape {(self._n_total, 3)}, got {a.shape}")
+        step = int(step)
+        if self._last_step is not None and step <= self._last_step:
+            raise ValueError(f"step {step} is not after the last stored step {self._last_step}")
+        n, entries = self._frames, []
+        for s in self.species:
+            g, sl = self._f["particles"][s.name], self._slices[s.name]
+            rows = [(g["box/edges/value"], self.box)]
+            rows += [(g[el]["value"], arrays[el][sl]) for el in ELEMENTS if el in g]
+            entries.append((g["position"], n, step, time, rows))  # step/time shared by hard links
+        self._commit(entries)
+        self._frames, self._last_step = n + 1, step
+
+    def write_field(self, step: int, time: float, u) -> None:
+        """Velocity field (3, nx, ny, nz) on the full grid; stored subsampled, float32."""
+        if self._field is None:
+            raise ValueError("this trajectory was created without field_shape")
+        g = self._field
+        full = (3, *g.attrs["grid_shape"])
+        u = np.asarray(u)
+        if u.shape != full:
+            raise ValueError(f"field: expected shape {full}, got {u.shape}")
+        s = int(g.attrs["stride"])
+        n = _series_len(g)
+        if n and step <= g["step"][n - 1]:
+            raise ValueError(f"field step {step} is not after the last stored field step")
+        self._commit([(g, n, step, time, [(g["value"], u[:, ::s, ::s, ::s].astype(np.float32))])])
+
+    def write_observable(self, name: str, step: int, time: float, value) -> None:
+        """Append to /observables/<name>; committed with the next frame, field or flush()."""
+        value = np.asarray(value)
+        if name not in self._obs:
+            if not _NAME.match(name):
+                raise ValueError(f"observable name must match [A-Za-z0-9_.-]+: {name!r}")
+            dtype = np.int64 if value.dtype.kind in "iub" else np.float64
+            with self._structural() as f:
+                _new_series(f["observables"].create_group(name), value.shape, dtype)
+        if step < self._obs_last.get(name, step):
+            raise ValueError(f"observable {name}: step {step} is before the last stored step")
+        self._pending.append((name, self._obs_len[name], step, time, value))
+        self._obs_len[name] += 1
+        self._obs_last[name] = step
+
+    def truncate_after(self, step: int) -> None:
+        """Drop every entry (frames, fields, observables) with step > ``step``."""
+        with self._structural() as f:
+            for g in _all_series(f):
+                keep = int(np.searchsorted(g["step"][: _series_len(g)], step, side="right"))
+                for k in ("value", "step", "time"):
+                    if g[k].shape[0] > keep:
+                        g[k].resize(keep, axis=0)
+
+    @property
+    def n_frames(self) -> int:
+        return self._frames
+
+    @property
+    def last_step(self) -> Optional[int]:
+        return self._last_step
+
+    def flush(self) -> None:
+        if self._pending:
+            self._commit([])
+        else:
+            self._f.flush()
+
+    def close(self) -> None:
+        if self._f.id.valid:
+            self.flush()
+            self._f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _create_layout(f, box, species, scene_toml, author, field_shape, field_stride,
+                   grid_spacing, grid_origin, observables) -> None:
+    h = f.create_group("h5md")
+    h.attrs["version"] = np.array([1, 1], dtype=np.int32)
+    h.create_group("author").attrs["name"] = author
+    c = h.create_group("creator")
+    c.attrs["name"], c.attrs["version"] = "squirmsim", __version__
+    p = f.create_group("parameters")
+    p.attrs["squirmsim_version"], p.attrs["box"] = __version__, box
+    p.create_dataset("scene", data=scene_toml, dtype=h5py.string_dtype("utf-8"))
+    # MDAnalysis reads the first group of /particles: keep the scene's species order
+    parts = f.create_group("particles", track_order=True)
+    for i, s in enumerate(species):
+        g = parts.create_group(s.name)
+        pos = _new_series(g.create_group("position"), (s.count, 3), "f8")
+        step, time = pos["step"], pos["time"]
+        b = g.create_group("box")
+        b.attrs["dimension"] = np.int32(3)
+        b.attrs["boundary"] = np.array([b"periodic"] * 3, dtype="S8")
+        _new_series(b.create_group("edges"), (3,), "f8", step, time)
+        for el in ("image", "velocity") + (("orientation",) if s.swimming else ()):
+            _new_series(g.create_group(el), (s.count, 3), _DTYPES[el], step, time)
+        sp = g.create_dataset("species", data=np.full(s.count, i, dtype=np.int32))
+        for k, v in {**s.attrs, "radius": float(s.radius), "swimming": bool(s.swimming),
+                     "index": i}.items():
+            sp.attrs[k] = v
+        g.create_dataset("radius", data=np.full(s.count, float(s.radius)))
+    obs = f.create_group("observables")
+    if not isinstance(observables, dict):
+        observables = dict.fromkeys(observables, np.float64)
+    for name, dtype in observables.items():
+        if not _NAME.match(name):
+            raise ValueError(f"observable name must match [A-Za-z0-9_.-]+: {name!r}")
+        _new_series(obs.create_group(name), (), dtype)
+    if field_shape is not None:
+        shape = tuple(int(n) for n in np.broadcast_to(field_shape, (3,)))
+        stride = int(field_stride)
+        if stride < 1:
+            raise ValueError("field_stride must be >= 1")
+        stored = tuple(math.ceil(n / stride) for n in shape)
+        h_grid = box / shape if grid_spacing is None else np.broadcast_to(
+            np.asarray(grid_spacing, dtype=np.float64), (3,))
+        v = f.create_group("fields").create_group("velocity")
+        _new_series(v, (3, *stored), "f4", frames_per_chunk=1)
+        v.attrs["stride"] = np.int32(stride)
+        v.attrs["grid_spacing"] = np.asarray(h_grid, dtype=np.float64)
+        v.attrs["grid_shape"] = np.asarray(shape, dtype=np.int64)
+        v.attrs["origin"] = np.asarray(grid_origin, dtype=np.float64)
+
+
+def _repair(f: h5py.File) -> None:
+    """Cut every series to its complete entries and all species to a common frame count."""
+    parts = {g.name for g in _particle_series(f)}
+    frames = min((_series_len(f[g]) for g in parts), default=0)
+    for g in _all_series(f):
+        n = frames if g.name in parts else _series_len(g)
+        for k in ("value", "step", "time"):
+            if g[k].shape[0] > n:
+                g[k].resize(n, axis=0)
+    f.flush()
+
+
+# ----------------------------------------------------------------------------- reader
+
+
+def _open_read(path) -> h5py.File:
+    try:
+        return h5py.File(path, "r")
+    except OSError:
+        # marked open for writing (live or killed SWMR writer): SWMR read still works
+        return h5py.File(path, "r", swmr=True)
+
+
+def _read_rows(ds: h5py.Dataset, frames, n: int) -> np.ndarray:
+    """``ds[frames]`` restricted to the first n rows; frames: int, slice or index sequence."""
+    if isinstance(frames, slice) and (frames.step or 1) > 0:
+        return ds[slice(*frames.indices(n))]
+    idx = np.arange(n)[frames]
+    if idx.ndim == 0:
+        return ds[int(idx)]
+    if idx.size == 0:
+        return np.empty((0, *ds.shape[1:]), ds.dtype)
+    uniq, inverse = np.unique(idx, return_inverse=True)  # h5py needs increasing indices
+    return ds[uniq][inverse]
+
+
+class FieldSeries:
+    """Stored snapshots of one field: ``fs[i]`` -> (3, nx', ny', nz') float32."""
+
+    def __init__(self, g: h5py.Group):
+        self._g = g
+        self.n_frames = _series_len(g)
+        self.steps = g["step"][: self.n_frames]
+        self.times = g["time"][: self.n_frames]
+        self.stride = int(g.attrs["stride"])
+        self.grid_spacing = np.asarray(g.attrs["grid_spacing"])  # of the simulation grid
+        self.grid_shape = tuple(int(n) for n in g.attrs["grid_shape"])
+        self.spacing = self.grid_spacing * self.stride  # of the stored points
+        self.origin = np.asarray(g.attrs["origin"])
+        self.shape = tuple(g["value"].shape[1:])
+
+    def __len__(self):
+        return self.n_frames
+
+    def __getitem__(self, frames):
+        return _read_rows(self._g["value"], frames, self.n_frames)
+
+
+class Trajectory:
+    """Read access to a squirmsim H5MD file (also one being written, or left by a crash)."""
+
+    def __init__(self, path):
+        self.path = os.fspath(path)
+        self._f = _open_read(self.path)
+        f = self._f
+        self.species = _read_species(f)
+        self._by_name = {s.name: s for s in self.species}
+        self.box = np.asarray(f["parameters"].attrs["box"], dtype=np.float64)
+        scene = f["parameters/scene"][()]
+        self.scene_toml = scene.decode() if isinstance(scene, bytes) else str(scene)
+        self._frames = min((_series_len(g) for g in _particle_series(f)), default=0)
+
+    # -- frames
+
+    def _group(self, name) -> h5py.Group:
+        if name not in self._by_name:
+            raise KeyError(f"no species {name!r}; have {list(self._by_name)}")
+        return self._f["particles"][name]
+
+    def n_frames(self, name: Optional[str] = None) -> int:
+        """Complete frames (the same for every species; name only checks it exists)."""
+        if name is not None:
+            self._group(name)
+        return self._frames
+
+    def steps(self, name: Optional[str] = None) -> np.ndarray:
+        return self._group(name or self.species[0].name)["position/step"][: self._frames]
+
+    def times(self, name: Optional[str] = None) -> np.ndarray:
+        return self._group(name or self.species[0].name)["position/time"][: self._frames]
+
+    def _read(self, name, what, frames) -> np.ndarray:
+        if what == "unwrapped":
+            images = self._read(name, "image", frames)
+            return self._read(name, "position", frames) + images * self.box
+        if what not in ELEMENTS:
+            raise ValueError(f"what must be one of {ELEMENTS + ('unwrapped',)}, got {what!r}")
+        if name is None:  # all species in the engine's global order
+            parts = []
+            for s in self.species:
+                if what in self._group(s.name):
+                    parts.append(self._read(s.name, what, frames))
+                else:  # orientation of a passive species
+                    lead = np.arange(self._frames)[frames].shape
+                    parts.append(np.full((*lead, s.count, 3), np.nan))
+            return np.concatenate(parts, axis=-2)
+        g = self._group(name)
+        if what not in g:
+            raise KeyError(f"species {name!r} has no {what} (not swimming)")
+        return _read_rows(g[what]["value"], frames, self._frames)
+
+    def positions(self, name=None, frames=slice(None)) -> np.ndarray:
+        """Wrapped positions in [0, L); name=None: all species concatenated."""
+        return self._read(name, "position", frames)
+
+    def images(self, name=None, frames=slice(None)) -> np.ndarray:
+        return self._read(name, "image", frames)
+
+    def unwrapped(self, name=None, frames=slice(None)) -> np.ndarray:
+        return self._read(name, "unwrapped", frames)
+
+    def velocities(self, name=None, frames=slice(None)) -> np.ndarray:
+        return self._read(name, "velocity", frames)
+
+    def orientations(self, name=None, frames=slice(None)) -> np.ndarray:
+        """name=None: NaN rows for passive species."""
+        return self._read(name, "orientation", frames)
+
+    def iter_chunks(self, name=None, what: str = "position",
+                    chunk_frames: int = 64) -> Iterator[Chunk]:
+        """Stream ``what`` in blocks of at most ``chunk_frames`` frames (bounded memory)."""
+        if chunk_frames < 1:
+            raise ValueError("chunk_frames must be >= 1")
+        steps, times = self.steps(name), self.times(name)
+        for start in range(0, self._frames, chunk_frames):
+            sl = slice(start, min(start + chunk_frames, self._frames))
+            yield Chunk(start, steps[sl], times[sl], self._read(name, what, sl))
+
+    # -- fields and observables
+
+    def fields(self) -> dict[str, FieldSeries]:
+        if "fields" not in self._f:
+            return {}
+        return {k: FieldSeries(g) for k, g in self._f["fields"].items()}
+
+    @property
+    def observables(self) -> dict[str, Series]:
+        out = {}
+        if "observables" in self._f:
+            for g in _walk_series(self._f["observables"]):
+                n = _series_len(g)
+                name = g.name[len("/observables/"):]
+                out[name] = Series(g["step"][:n], g["time"][:n], g["value"][:n])
+        return out
+
+    # -- summary
+
+    def summary(self) -> dict:
+        steps, times = self.steps(), self.times()
+        out = {
+            "path": self.path,
+            "file_size": os.path.getsize(self.path),
+            "open_for_write": is_open_for_write(self.path),  # running, or killed
+            "squirmsim_version": _attr(self._f["parameters"].attrs.get("squirmsim_version")),
+            "box": self.box.tolist(),
+            "species": [dict(name=s.name, count=s.count, radius=s.radius, swimming=s.swimming,
+                             **s.attrs) for s in self.species],
+            "n_particles": sum(s.count for s in self.species),
+            "frames": self._frames,
+            "step_range": [int(steps[0]), int(steps[-1])] if self._frames else None,
+            "time_range": [float(times[0]), float(times[-1])] if self._frames else None,
+            "fields": {k: dict(frames=len(fs), shape=list(fs.shape), stride=fs.stride)
+                       for k, fs in self.fields().items()},
+            "observables": {k: len(v.steps) for k, v in self.observables.items()},
+            "datasets": sorted(_dataset_paths(self._f)),
+            "scene": None,
+        }
+        try:
+            t = tomllib.loads(self.scene_toml).get("time", {})
+            steps_total = t.get("steps")
+            if steps_total is None and "duration" in t and "dt" in t:
+                steps_total = round(t["duration"] / t["dt"])
+            out["scene"] = {"seed": t.get("seed"), "steps": steps_total, "dt": t.get("dt")}
+        except (tomllib.TOMLDecodeError, AttributeError):  # not a TOML table: no scene info
+            pass
+        return out
+
+    def close(self) -> None:
+        if self._f.id.valid:
+            self._f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def open_trajectory(path) -> Trajectory:
+    return Trajectory(path)

@@ -1,0 +1,120 @@
+"""Squirming modes, their self-induced corrections and the beat of a squirmer (model.md §3).
+
+Steady squirmer: B1 = 3U/2, B2 = beta B1; the FCM forcing is
+
+    H = -(4/3) pi eta a^3 B1 p   (on lap Theta),   G = (4/3) pi eta a^2 B2 (3pp - I)   (on grad Delta)
+
+and the particle's own modes contaminate its own averages by, in closed form,
+
+    W = -(2/(3 eta)) C H,   K = -(C/(5 eta)) G,   C = [2 pi (sD^2 + sT^2)]^(-3/2),
+
+so V = U p - W + ∫uΔ and the rigidity target is ∫E(u)Θ = K.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..fcm.accuracy import sigma_delta, sigma_theta
+
+
+def overlap_constant(a):
+    """C = [2 pi (sD^2 + sT^2)]^(-3/2): the overlap integral of a particle's Δ and Θ."""
+    return (2.0 * math.pi * (sigma_delta(a) ** 2 + sigma_theta(a) ** 2)) ** -1.5
+
+
+def squirming_modes(a, B1, B2, p, viscosity):
+    """H (n,3), G (n,3,3), W (n,3), K (n,3,3) for radii a, mode amplitudes B1, B2 (n,), p (n,3)."""
+    a = np.asarray(a, float)
+    B1 = np.asarray(B1, float)
+    B2 = np.asarray(B2, float)
+    p = np.asarray(p, float)
+    eta = viscosity
+    H = (-(4.0 / 3.0) * math.pi * eta * a ** 3 * B1)[:, None] * p
+    G = ((4.0 / 3.0) * math.pi * eta * a ** 2 * B2)[:, None, None] * (
+        3.0 * p[:, :, None] * p[:, None, :] - np.eye(3)[None])
+    C = overlap_constant(a)
+    W = (-(2.0 / (3.0 * eta)) * C)[:, None] * H
+    K = (-(C / (5.0 * eta)))[:, None, None] * G
+    return H, G, W, K
+
+
+def rotate(p, theta):
+    """Rotate unit vectors p (n,3) by the rotation vectors theta = Ω dt (n,3), exactly (Rodrigues).
+
+    An exact rotation keeps |p| = 1 to round-off however many steps are taken; the
+    renormalisation only removes the round-off itself.
+    """
+    ang = np.linalg.norm(theta, axis=1)
+    safe = np.where(ang > 0, ang, 1.0)
+    k = theta / safe[:, None]
+    c = np.cos(ang)[:, None]
+    s = np.sin(ang)[:, None]
+    kp = np.cross(k, p)
+    kdp = np.sum(k * p, axis=1)[:, None]
+    q = p * c + kp * s + k * kdp * (1.0 - c)
+    q = np.where(ang[:, None] > 0, q, p)
+    return q / np.linalg.norm(q, axis=1)[:, None]
+
+
+class Beat:
+    """B1(t), B2(t) of every squirmer: Fourier shapes rescaled to the species' U and beta.
+
+    Rescaling rule (model.md §3): the beat mean of U(t) equals swim_speed, and
+    mean(B2)/mean(B1) equals beta, with B1 = 3U/2.
+    """
+
+    def __init__(self, swim_speed, beta, period, U_shape, B2_shape, phase):
+        """Per-particle arrays swim_speed, beta, period (0 = steady), phase (radians);
+        U_shape, B2_shape: lists of (mean, sin tuple, cos tuple) per particle (None = steady)."""
+        self.U = np.asarray(swim_speed, float)
+        self.beta = np.asarray(beta, float)
+        self.period = np.asarray(period, float)
+        self.phase = np.asarray(phase, float)
+        n = self.U.size
+        self.steady = self.period <= 0
+        H = max([len(s[1]) for s in U_shape + B2_shape if s is not None] + [0])
+        self.u_c = np.zeros((n, 1 + 2 * H))
+        self.b_c = np.zeros((n, 1 + 2 * H))
+        for i in range(n):
+            if self.steady[i]:
+                self.u_c[i, 0] = self.U[i]
+                self.b_c[i, 0] = self.beta[i] * 1.5 * self.U[i]
+                continue
+            um, us, uc = U_shape[i]
+            bm, bs, bc = B2_shape[i]
+            su = self.U[i] / um
+            sb = self.beta[i] * 1.5 * self.U[i] / bm
+            self.u_c[i, 0] = um * su
+            self.b_c[i, 0] = bm * sb
+            for k in range(len(us)):
+                self.u_c[i, 1 + 2 * k] = us[k] * su
+                self.u_c[i, 2 + 2 * k] = uc[k] * su
+            for k in range(len(bs)):
+                self.b_c[i, 1 + 2 * k] = bs[k] * sb
+                self.b_c[i, 2 + 2 * k] = bc[k] * sb
+        self.harmonics = H
+
+    @property
+    def time_dependent(self):
+        return bool(np.any(~self.steady))
+
+    def _eval(self, c, t):
+        out = c[:, 0].copy()
+        if self.harmonics == 0:
+            return out
+        w = np.where(self.steady, 0.0, 2.0 * math.pi / np.where(self.steady, 1.0, self.period))
+        for k in range(self.harmonics):
+            arg = (k + 1) * (w * t + self.phase)
+            out += c[:, 1 + 2 * k] * np.sin(arg) + c[:, 2 + 2 * k] * np.cos(arg)
+        return out
+
+    def speed(self, t):
+        return self._eval(self.u_c, t)
+
+    def modes(self, t):
+        """(U, B1, B2) at time t."""
+        U = self.speed(t)
+        return U, 1.5 * U, self._eval(self.b_c, t)

@@ -1,0 +1,138 @@
+"""Human-readable reports: `squirmsim validate` (what a scene resolves to and costs) and `info`."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+
+from .fcm import accuracy
+from .scene_types import Scene
+
+
+def _fmt_bytes(n):
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{n} B"
+        n /= 1024
+
+
+def describe(scene: Scene, timing: bool = True) -> str:
+    from .model import Model
+    from .run import integrator_name
+
+    integ = integrator_name(scene)
+    model = Model(scene)
+    box = model.box
+    grid = model.grid
+    h = box / np.asarray(grid)
+    tol = scene.solver.tolerance
+    V = float(np.prod(box))
+    L = []
+    L.append(f"scene      {scene.source or '(text)'}")
+    L.append(f"box        {' x '.join(f'{x:g}' for x in box)}   grid {' x '.join(map(str, grid))}"
+             f"{' (auto)' if scene.domain.grid is None else ''}   h = {' , '.join(f'{x:.4g}' for x in h)}")
+    L.append(f"tolerance  {tol:g} (needs sigma/h >= {accuracy.min_sigma_over_h(tol):.3f})   threads {model.threads}")
+    L.append("species")
+    for s in scene.species:
+        phi = s.count * 4 / 3 * math.pi * s.radius ** 3 / V
+        sD, sT = accuracy.sigma_delta(s.radius), accuracy.sigma_theta(s.radius)
+        m = [accuracy.support_halfwidth(sD, hh, tol) for hh in h]
+        line = (f"  {s.name:<12} N = {s.count:<6d} a = {s.radius:<6g} phi = {100 * phi:.3f} %  "
+                f"sigma_D/h = {sD / h.min():.2f}")
+        if s.rigid or s.swims:
+            line += f"  sigma_T/h = {sT / h.min():.2f}"
+        line += f"  support {'x'.join(str(2 * k + 1) for k in m)}"
+        L.append(line)
+    ph = model.physics
+    L.append("physics")
+    L.append(f"  rigidity      {'on: ' + str(ph.rigid) + ' rigid spheres, CG to ' + format(model.engine.cg_tolerance, 'g') if ph.rigid else 'off (no rigid particles)'}")
+    if ph.swimmers:
+        sq = [s for s in scene.species if s.swims]
+        desc = ", ".join(f"{s.name}: U = {s.swim_speed:g}, beta = {s.beta:g}, gait {s.gait.kind}"
+                         f"{'' if s.flow else ', no flow'}" for s in sq)
+        L.append(f"  swimming      on: {ph.swimmers} swimmers ({ph.squirmers} with squirming modes); {desc}")
+    else:
+        L.append("  swimming      off (no species swims)")
+    if ph.brownian:
+        Ds = ", ".join(f"{s.name}: D = {model.diffusivity(s.radius):.4g}" for s in scene.species)
+        src = (f" (matched D0 = {scene.thermal.match_D0:g} for {scene.thermal.match_species})"
+               if scene.thermal.match_species else "")
+        L.append(f"  brownian      on: kT = {scene.thermal.kT:.6g}{src}; periodic-box diffusivities {Ds}")
+    else:
+        L.append("  brownian      off (kT = 0)")
+    if ph.steric:
+        b = model.barrier
+        L.append(f"  steric        on: F_ref = {b.strength:.4g}, range {b.range:g} (a_i+a_j), "
+                 f"stop below {b.overlap_stop:g} (a_i+a_j)")
+    else:
+        L.append("  steric        off")
+    L.append(f"  forces        {'on' if ph.forces else 'off'}")
+    steps = scene.time.steps
+    L.append(f"time       dt = {scene.time.dt:g}, {steps} steps (t = {steps * scene.time.dt:g}), "
+             f"integrator {integ}, seed {scene.time.seed}")
+    frames = steps // scene.output.every + 1
+    per_frame = sum(s.count * 3 * (8 + 4 + 8 + (8 if s.swims else 0)) for s in scene.species)
+    L.append(f"output     {scene.output.path}: {frames} frames (~{_fmt_bytes(frames * per_frame)})"
+             f"{', fields every ' + str(scene.output.fields_every) if scene.output.fields_every else ', no fields'}"
+             f", checkpoint every {scene.output.checkpoint_every}")
+    L.append(f"memory     ~{_fmt_bytes(model.memory_bytes())} (grid buffers and Gaussian tables)")
+    if timing:
+        L.append(_timing(scene, model, integ))
+    return "\n".join(L)
+
+
+def _timing(scene, model, integ) -> str:
+    """Measured, not modelled: one step of the real scene (after a warm-up evaluation)."""
+    from .integrate import INTEGRATORS
+    from .run import initial_state
+
+    Y, p = initial_state(scene, model)
+    step = INTEGRATORS[integ]
+    step(model, Y, p, 0, scene.time.dt)  # JIT and FFTW warm-up
+    t0 = time.perf_counter()
+    step(model, Y, p, 0, scene.time.dt)
+    dt = time.perf_counter() - t0
+    total = dt * scene.time.steps
+    return (f"cost       {dt:.3g} s per step measured (CG iterations {model.cg_iterations}); "
+            f"whole run ~{total / 60:.1f} min on {model.threads} thread(s)")
+
+
+def trajectory_info(path) -> str:
+    import tomli
+
+    from .io.h5md import open_trajectory
+    from .run import checkpoint_path
+
+    with open_trajectory(path) as t:
+        s = t.summary()
+        text = t.scene_toml
+    L = [f"file       {path} ({_fmt_bytes(os.path.getsize(path))})"]
+    steps_total = None
+    try:
+        d = tomli.loads(text)
+        steps_total = int(d["time"]["steps"])
+        L.append(f"scene      seed {d['time'].get('seed')}, dt {d['time']['dt']}, {steps_total} steps, "
+                 f"integrator {d['time'].get('integrator')}")
+    except Exception:  # a foreign or damaged parameter block: report what is there
+        L.append("scene      (stored scene unreadable)")
+    for sp in s["species"]:
+        L.append(f"species    {sp['name']}: {sp['count']} particles, radius {sp.get('radius')}, "
+                 f"{sp['frames']} frames, steps {sp['first_step']}..{sp['last_step']}")
+    last = max((sp["last_step"] for sp in s["species"] if sp["last_step"] is not None), default=None)
+    ck = checkpoint_path(path)
+    if steps_total is not None and last is not None and last >= steps_total:
+        L.append("status     complete")
+    elif os.path.exists(ck):
+        from .io import checkpoint
+        st = checkpoint.read(ck)
+        L.append(f"status     incomplete: frames up to step {last}, checkpoint at step {st['step']} of "
+                 f"{steps_total}; continue with `squirmsim resume {path}`")
+    else:
+        L.append(f"status     incomplete: frames up to step {last} of {steps_total}, no checkpoint "
+                 f"(stopped by an error?)")
+    if s.get("fields"):
+        L.append(f"fields     {s['fields']}")
+    return "\n".join(L)

@@ -1,0 +1,204 @@
+"""Drive a scene: build its model, step it, write frames, fields and checkpoints.
+
+Frame n holds the configuration at step n and the velocity of step n -> n+1 (the
+velocity that moved the particles from that step); the last frame's velocity is
+computed without applying it, so a run of S steps is a prefix of a run of 2S steps.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from . import __version__
+from .integrate import INTEGRATORS, choose_integrator
+from .io import checkpoint as ckpt
+from .io.h5md import SpeciesInfo, TrajectoryWriter
+from .model import Model
+from .physics.steric import Overlap
+from .scene import scene_to_toml
+from .scene_types import Scene, SceneError
+
+
+class RunError(RuntimeError):
+    """A run that cannot go on (overlap, non-finite velocities): one line for the user."""
+
+
+EXIT_INTERRUPTED = 75  # EX_TEMPFAIL: stopped by a signal after writing a checkpoint; resume it
+
+
+@dataclass
+class RunResult:
+    path: str
+    steps_done: int
+    frames: int
+    wall_s: float
+    interrupted: bool = False
+    checkpoint: Optional[str] = None
+    stats: dict = field(default_factory=dict)
+
+
+def checkpoint_path(out_path) -> str:
+    return str(out_path) + ".ckpt"
+
+
+def initial_state(scene: Scene, model: Model):
+    Y = np.concatenate([s.positions for s in scene.species]).astype(float)
+    p = np.tile([0.0, 0.0, 1.0], (model.N, 1))
+    for s in scene.species:
+        if s.swims and s.orientations is not None:
+            p[model.slices[s.name]] = s.orientations
+    return Y, p
+
+
+def integrator_name(scene: Scene) -> str:
+    name = choose_integrator(scene.time.integrator, scene.thermal.kT > 0)
+    if scene.thermal.kT > 0 and name in ("euler", "midpoint"):
+        raise SceneError("time.integrator", f"'{name}' has no Brownian motion but thermal.kT > 0; "
+                         "use \"drifter-corrector\" (or \"euler-maruyama\", which misses the drift)")
+    return name
+
+
+def _scene_key(text: str) -> dict:
+    """The parts of a resolved scene that fix the results (threads and paths do not)."""
+    import tomli
+
+    d = tomli.loads(text)
+    d.get("solver", {}).pop("threads", None)
+    d.get("output", {}).pop("path", None)
+    return d
+
+
+class _Signals:
+    """SIGTERM/SIGINT set a flag; the loop checkpoints at the next step boundary and stops."""
+
+    def __init__(self):
+        self.caught = None
+        self._old = {}
+
+    def __enter__(self):
+        for s in (signal.SIGTERM, signal.SIGINT):
+            try:
+                self._old[s] = signal.signal(s, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _handle(self, signum, frame):
+        self.caught = signum
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def run(scene: Scene, *, path=None, overwrite=False, resume=False,
+        progress: Optional[Callable[[int, int, dict], None]] = None, threads=None) -> RunResult:
+    out = Path(path or scene.output.path)
+    name = integrator_name(scene)
+    stepper = INTEGRATORS[name]
+    resolved = scene_to_toml(scene)
+    cpath = checkpoint_path(out)
+
+    if resume:
+        if not out.exists():
+            raise SceneError("--resume", f"{out} does not exist: nothing to resume")
+        if not os.path.exists(cpath):
+            raise SceneError("--resume", f"{cpath} is missing: {out} has no checkpoint to resume from")
+        state = ckpt.read(cpath)
+        if _scene_key(state["scene"]) != _scene_key(resolved):
+            raise SceneError("--resume", f"{out} was made from a different scene (its stored resolved "
+                             "scene differs); run without --resume and a new output path")
+    elif out.exists() and not overwrite:
+        raise SceneError("output.path", f"{out} exists; pass --overwrite to replace it or --resume to continue it")
+
+    model = Model(scene, threads=threads)
+    dt = scene.time.dt
+    steps = scene.time.steps
+    every = scene.output.every
+    fevery = scene.output.fields_every
+    cevery = scene.output.checkpoint_every
+    box = model.box
+    species = [SpeciesInfo.from_scene(s) for s in scene.species]
+
+    if resume:
+        start = int(state["step"])
+        Y, p = state["Y"], state["p"]
+        model.S = state["S"]
+        writer = TrajectoryWriter.open_append(out, recover=True)
+        writer.truncate_after(start - 1)
+    else:
+        start = 0
+        Y, p = initial_state(scene, model)
+        if out.exists():
+            out.unlink()
+        if os.path.exists(cpath):
+            os.unlink(cpath)
+        writer = TrajectoryWriter(out, box=box, species=species, scene_toml=resolved,
+                                  field_shape=model.grid if fevery else None,
+                                  field_stride=scene.output.fields_stride, mode="x")
+
+    def save_checkpoint(step, Y, p):
+        ckpt.write(cpath, step=step, Y=Y, p=p, S=model.S, scene=resolved, version=__version__)
+
+    t0 = _time.perf_counter()
+    frames = 0
+    stats = {"integrator": name, "cg_iterations_max": 0, "cg_iterations_sum": 0, "evaluations": 0}
+    n = start
+    interrupted = False
+    with _Signals() as sig, writer:
+        try:
+            while n <= steps:
+                frame = (n % every == 0) or n == steps
+                fields = fevery > 0 and (n % fevery == 0 or n == steps)
+                if n == steps and not frame:
+                    break
+                Yn, pn, V = stepper(model, Y, p, n, dt)
+                stats["evaluations"] += 1
+                stats["cg_iterations_max"] = max(stats["cg_iterations_max"], model.cg_iterations)
+                stats["cg_iterations_sum"] += model.cg_iterations
+                if not np.all(np.isfinite(Yn)):
+                    raise RunError(f"non-finite positions at step {n}: reduce time.dt")
+                if frame:
+                    wrapped = np.mod(Y, box)
+                    images = np.floor_divide(Y, box).astype(np.int32)
+                    writer.write_frame(n, n * dt, wrapped, images, V, p if model.swims.any() else None)
+                    frames += 1
+                if fields:
+                    writer.write_field(n, n * dt, model.engine.last_flow)
+                if n == steps:
+                    break
+                Y, p = Yn, pn
+                n += 1
+                if cevery and n % cevery == 0:
+                    save_checkpoint(n, Y, p)
+                if progress is not None:
+                    progress(n, steps, {"cg": model.cg_iterations})
+                if sig.caught is not None:
+                    save_checkpoint(n, Y, p)
+                    interrupted = True
+                    break
+        except Overlap as e:
+            i, j = e.i, e.j
+            raise RunError(f"step {n}: {_describe(scene, model, i)} and {_describe(scene, model, j)} "
+                           f"overlap (r = {e.ratio:.3f} (a_i+a_j) < steric.overlap_stop): "
+                           f"reduce time.dt or raise steric.strength; frames up to step {n - 1} are kept")
+    if not interrupted and os.path.exists(cpath):
+        os.unlink(cpath)
+    wall = _time.perf_counter() - t0
+    stats["wall_s"] = wall
+    return RunResult(str(out), n - start, frames, wall, interrupted, cpath if interrupted else None, stats)
+
+
+def _describe(scene, model, i):
+    for s in scene.species:
+        sl = model.slices[s.name]
+        if sl.start <= i < sl.stop:
+            return f"{s.name}[{i - sl.start}]"
+    return f"particle {i}"
