@@ -37,24 +37,28 @@ def set_threads(requested: int) -> int:
     return n
 
 
-def envelope_sigmas(scene: Scene):
-    """(name, envelope, sigma) of every Gaussian the scene uses: Δ always, Θ for rigid or swimming species."""
+def envelopes(scene: Scene):
+    """(species name, envelope, sigma, derivative) of every Gaussian the scene uses.
+
+    Δ always; Θ for rigid or swimming species; `derivative` marks the envelopes whose
+    spectra carry extra powers of k (squirming modes, Θ-averaged rotation of swimmers).
+    """
     out = []
     for sp in scene.species:
         if sp.count == 0:
             continue
-        out.append((sp.name, "Delta", accuracy.sigma_delta(sp.radius)))
+        out.append((sp.name, "Delta", accuracy.sigma_delta(sp.radius), sp.squirms))
         if sp.rigid or sp.swims:
-            out.append((sp.name, "Theta", accuracy.sigma_theta(sp.radius)))
+            out.append((sp.name, "Theta", accuracy.sigma_theta(sp.radius), sp.swims))
     return out
 
 
 def resolve_grid(scene: Scene) -> tuple[int, int, int]:
-    sig = min(s for _, _, s in envelope_sigmas(scene))
     tol = scene.solver.tolerance
+    h_max = accuracy.max_spacing([(s, d) for _, _, s, d in envelopes(scene)], tol)
     if scene.domain.grid is None:
-        return accuracy.auto_grid(scene.domain.box, sig, tol)
-    problem = accuracy.grid_problem(scene.domain.box, scene.domain.grid, sig, tol)
+        return accuracy.auto_grid(scene.domain.box, h_max)
+    problem = accuracy.grid_problem(scene.domain.box, scene.domain.grid, h_max, tol)
     if problem:
         raise SceneError("domain.grid", problem)
     return tuple(scene.domain.grid)

@@ -34,7 +34,10 @@ def describe(scene: Scene, timing: bool = True) -> str:
     L.append(f"scene      {scene.source or '(text)'}")
     L.append(f"box        {' x '.join(f'{x:g}' for x in box)}   grid {' x '.join(map(str, grid))}"
              f"{' (auto)' if scene.domain.grid is None else ''}   h = {' , '.join(f'{x:.4g}' for x in h)}")
-    L.append(f"tolerance  {tol:g} (needs sigma/h >= {accuracy.min_sigma_over_h(tol):.3f})   threads {model.threads}")
+    from .model import envelopes
+
+    h_max = accuracy.max_spacing([(s, d) for _, _, s, d in envelopes(scene)], tol)
+    L.append(f"tolerance  {tol:g} (needs h <= {h_max:.4g})   threads {model.threads}")
     L.append("species")
     for s in scene.species:
         phi = s.count * 4 / 3 * math.pi * s.radius ** 3 / V

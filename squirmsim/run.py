@@ -36,12 +36,15 @@ EXIT_INTERRUPTED = 75  # EX_TEMPFAIL: stopped by a signal after writing a checkp
 @dataclass
 class RunResult:
     path: str
-    steps_done: int
-    frames: int
+    steps_done: int  # steps advanced by this call (a resumed run counts from its checkpoint)
+    frames: int  # frames written by this call
     wall_s: float
     interrupted: bool = False
     checkpoint: Optional[str] = None
     stats: dict = field(default_factory=dict)
+    start_step: int = 0  # the step this call started from (0, or the checkpoint's)
+    step: int = 0  # the step reached: the one a checkpoint written on interruption holds
+    resumed_without_checkpoint: bool = False  # --resume found no checkpoint: rerun from step 0
 
 
 def checkpoint_path(out_path) -> str:
@@ -98,6 +101,82 @@ class _Signals:
             signal.signal(s, h)
 
 
+def _resume_state(out: Path, cpath: str, resolved: str, scene: Scene) -> Optional[dict]:
+    """Check that ``out`` can be continued with ``scene``; its checkpoint, or None to rerun
+    from step 0 (a run killed before its first checkpoint: the initial state is the
+    scene's, so the result is the same). Reads only: nothing is changed on refusal."""
+    from .io.h5md import open_trajectory
+
+    if not out.exists():
+        raise SceneError("--resume", f"{out} does not exist: nothing to resume")
+    try:
+        with open_trajectory(out) as t:
+            stored = t.scene_toml
+            stored_steps = np.asarray(t.steps(), dtype=np.int64)
+    except (OSError, KeyError, ValueError) as e:
+        raise SceneError("--resume", f"{out} is not a readable squirmsim trajectory ({e}); "
+                         "start again with --overwrite") from None
+    if not _same_scene(stored, resolved):
+        raise SceneError("--resume", f"{out} was made from a different scene (its stored resolved "
+                         "scene differs); run without --resume and a new output path")
+    steps = scene.time.steps
+    state = None
+    if os.path.exists(cpath):
+        try:
+            state = ckpt.read(cpath)
+        except (OSError, KeyError, ValueError) as e:
+            raise SceneError("--resume", f"{cpath} is unreadable ({e}); start again with --overwrite") from None
+        if not _same_scene(state["scene"], resolved):
+            raise SceneError("--resume", f"{cpath} belongs to a different scene than {out}; "
+                             "start again with --overwrite")
+        start = state["step"]
+        N = sum(s.count for s in scene.species)
+        if not 0 <= start <= steps or state["Y"].shape != (N, 3) or state["p"].shape != (N, 3) \
+                or state["S"].shape != (N, 3, 3):
+            raise SceneError("--resume", f"{cpath} does not fit the scene (step {start}, "
+                             f"{state['Y'].shape[0]} particles); start again with --overwrite")
+    else:
+        if len(stored_steps) and stored_steps[-1] >= steps:
+            raise SceneError("--resume", f"{out} is complete (all {steps} steps): nothing to resume")
+        start = 0
+    # the frames before the checkpoint must all be there (truncation keeps exactly those)
+    expected = np.arange(0, start, scene.output.every, dtype=np.int64)
+    have = stored_steps[stored_steps < start]
+    if not np.array_equal(have, expected):
+        raise SceneError("--resume", f"{out} holds {len(have)} frames before step {start} but the run "
+                         f"wrote {len(expected)}: it does not match its checkpoint; start again with --overwrite")
+    return state
+
+
+def _same_scene(a: str, b: str) -> bool:
+    try:
+        return _scene_key(a) == _scene_key(b)
+    except Exception:  # an unreadable stored scene matches nothing
+        return False
+
+
+def _create_trajectory(out: Path, cpath: str, **kw) -> TrajectoryWriter:
+    """A new trajectory at ``out``, created atomically: the layout is written beside it and
+    renamed over it, so a kill leaves the old file (or none), never a half-made one."""
+    part = out.with_name(out.name + ".part")
+    if os.path.exists(cpath):  # the checkpoint of the run being replaced
+        os.unlink(cpath)
+    TrajectoryWriter(part, mode="w", **kw).close()
+    os.replace(part, out)
+    return TrajectoryWriter.open_append(out)
+
+
+def _remove_stale(cpath: str) -> None:
+    """The checkpoint of a finished run, and temporaries of killed checkpoint writes."""
+    import glob
+
+    for f in [cpath, *glob.glob(glob.escape(cpath) + ".tmp*")]:
+        try:
+            os.unlink(f)
+        except FileNotFoundError:
+            pass
+
+
 def run(scene: Scene, *, path=None, overwrite=False, resume=False,
         progress: Optional[Callable[[int, int, dict], None]] = None, threads=None) -> RunResult:
     out = Path(path or scene.output.path)
@@ -106,94 +185,94 @@ def run(scene: Scene, *, path=None, overwrite=False, resume=False,
     resolved = scene_to_toml(scene)
     cpath = checkpoint_path(out)
 
+    state = None
     if resume:
-        if not out.exists():
-            raise SceneError("--resume", f"{out} does not exist: nothing to resume")
-        if not os.path.exists(cpath):
-            raise SceneError("--resume", f"{cpath} is missing: {out} has no checkpoint to resume from")
-        state = ckpt.read(cpath)
-        if _scene_key(state["scene"]) != _scene_key(resolved):
-            raise SceneError("--resume", f"{out} was made from a different scene (its stored resolved "
-                             "scene differs); run without --resume and a new output path")
+        state = _resume_state(out, cpath, resolved, scene)
     elif out.exists() and not overwrite:
         raise SceneError("output.path", f"{out} exists; pass --overwrite to replace it or --resume to continue it")
 
-    model = Model(scene, threads=threads)
-    dt = scene.time.dt
-    steps = scene.time.steps
-    every = scene.output.every
-    fevery = scene.output.fields_every
-    cevery = scene.output.checkpoint_every
-    box = model.box
-    species = [SpeciesInfo.from_scene(s) for s in scene.species]
+    # From here a SIGTERM/SIGINT only sets a flag: setup (which may rewrite the file on
+    # resume) is never cut short; the loop writes a checkpoint and stops.
+    with _Signals() as sig:
+        model = Model(scene, threads=threads)
+        dt = scene.time.dt
+        steps = scene.time.steps
+        every = scene.output.every
+        fevery = scene.output.fields_every
+        cevery = scene.output.checkpoint_every
+        box = model.box
+        species = [SpeciesInfo.from_scene(s) for s in scene.species]
 
-    if resume:
-        start = int(state["step"])
-        Y, p = state["Y"], state["p"]
-        model.S = state["S"]
-        writer = TrajectoryWriter.open_append(out, recover=True)
-        writer.truncate_after(start - 1)
-    else:
-        start = 0
-        Y, p = initial_state(scene, model)
-        if out.exists():
-            out.unlink()
-        if os.path.exists(cpath):
-            os.unlink(cpath)
-        writer = TrajectoryWriter(out, box=box, species=species, scene_toml=resolved,
-                                  field_shape=model.grid if fevery else None,
-                                  field_stride=scene.output.fields_stride, mode="x")
+        if resume:
+            if state is not None:
+                start = int(state["step"])
+                Y, p = state["Y"], state["p"]
+                model.S = state["S"]
+            else:
+                start = 0
+                Y, p = initial_state(scene, model)
+            writer = TrajectoryWriter.open_append(out, recover=True)
+            writer.truncate_after(start - 1)
+        else:
+            start = 0
+            Y, p = initial_state(scene, model)
+            writer = _create_trajectory(out, cpath, box=box, species=species, scene_toml=resolved,
+                                        field_shape=model.grid if fevery else None,
+                                        field_stride=scene.output.fields_stride)
 
-    def save_checkpoint(step, Y, p):
-        ckpt.write(cpath, step=step, Y=Y, p=p, S=model.S, scene=resolved, version=__version__)
+        saved = {"step": None}
 
-    t0 = _time.perf_counter()
-    frames = 0
-    stats = {"integrator": name, "cg_iterations_max": 0, "cg_iterations_sum": 0, "evaluations": 0}
-    n = start
-    interrupted = False
-    with _Signals() as sig, writer:
-        try:
-            while n <= steps:
-                frame = (n % every == 0) or n == steps
-                fields = fevery > 0 and (n % fevery == 0 or n == steps)
-                if n == steps and not frame:
-                    break
-                Yn, pn, V = stepper(model, Y, p, n, dt)
-                stats["evaluations"] += 1
-                stats["cg_iterations_max"] = max(stats["cg_iterations_max"], model.cg_iterations)
-                stats["cg_iterations_sum"] += model.cg_iterations
-                if not np.all(np.isfinite(Yn)):
-                    raise RunError(f"non-finite positions at step {n}: reduce time.dt")
-                if frame:
-                    wrapped = np.mod(Y, box)
-                    images = np.floor_divide(Y, box).astype(np.int32)
-                    writer.write_frame(n, n * dt, wrapped, images, V, p if model.swims.any() else None)
-                    frames += 1
-                if fields:
-                    writer.write_field(n, n * dt, model.engine.last_flow)
-                if n == steps:
-                    break
-                Y, p = Yn, pn
-                n += 1
-                if cevery and n % cevery == 0:
-                    save_checkpoint(n, Y, p)
-                if progress is not None:
-                    progress(n, steps, {"cg": model.cg_iterations})
-                if sig.caught is not None:
-                    save_checkpoint(n, Y, p)
-                    interrupted = True
-                    break
-        except Overlap as e:
-            i, j = e.i, e.j
-            raise RunError(f"step {n}: {_describe(scene, model, i)} and {_describe(scene, model, j)} "
-                           f"overlap (r = {e.ratio:.3f} (a_i+a_j) < steric.overlap_stop): "
-                           f"reduce time.dt or raise steric.strength; frames up to step {n - 1} are kept")
-    if not interrupted and os.path.exists(cpath):
-        os.unlink(cpath)
+        def save_checkpoint(step, Y, p):
+            if saved["step"] != step:
+                ckpt.write(cpath, step=step, Y=Y, p=p, S=model.S, scene=resolved, version=__version__)
+                saved["step"] = step
+
+        t0 = _time.perf_counter()
+        frames = 0
+        stats = {"integrator": name, "cg_iterations_max": 0, "cg_iterations_sum": 0, "evaluations": 0}
+        n = start
+        interrupted = False
+        with writer:
+            try:
+                while True:
+                    if sig.caught is not None:
+                        save_checkpoint(n, Y, p)
+                        interrupted = True
+                        break
+                    frame = (n % every == 0) or n == steps
+                    fields = fevery > 0 and (n % fevery == 0 or n == steps)
+                    Yn, pn, V = stepper(model, Y, p, n, dt)
+                    stats["evaluations"] += 1
+                    stats["cg_iterations_max"] = max(stats["cg_iterations_max"], model.cg_iterations)
+                    stats["cg_iterations_sum"] += model.cg_iterations
+                    if not np.all(np.isfinite(Yn)):
+                        raise RunError(f"non-finite positions at step {n}: reduce time.dt")
+                    if frame:
+                        wrapped = np.mod(Y, box)
+                        images = np.floor_divide(Y, box).astype(np.int32)
+                        writer.write_frame(n, n * dt, wrapped, images, V, p if model.swims.any() else None)
+                        frames += 1
+                    if fields:
+                        writer.write_field(n, n * dt, model.engine.last_flow)
+                    if n == steps:
+                        break
+                    Y, p = Yn, pn
+                    n += 1
+                    if cevery and n % cevery == 0:
+                        save_checkpoint(n, Y, p)
+                    if progress is not None:
+                        progress(n, steps, {"cg": model.cg_iterations})
+            except Overlap as e:
+                i, j = e.i, e.j
+                raise RunError(f"step {n}: {_describe(scene, model, i)} and {_describe(scene, model, j)} "
+                               f"overlap (r = {e.ratio:.3f} (a_i+a_j) < steric.overlap_stop): "
+                               f"reduce time.dt or raise steric.strength; frames up to step {n - 1} are kept")
+    if not interrupted:
+        _remove_stale(cpath)
     wall = _time.perf_counter() - t0
     stats["wall_s"] = wall
-    return RunResult(str(out), n - start, frames, wall, interrupted, cpath if interrupted else None, stats)
+    return RunResult(str(out), n - start, frames, wall, interrupted, cpath if interrupted else None, stats,
+                     start_step=start, step=n, resumed_without_checkpoint=resume and state is None)
 
 
 def _describe(scene, model, i):

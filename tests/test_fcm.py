@@ -23,9 +23,11 @@ def make(box, radii, rigid=False, tol=TOL, rotation=None, threads=1, grid=None):
     radii = np.atleast_1d(np.asarray(radii, float))
     rigid = np.broadcast_to(rigid, radii.shape)
     need_theta = np.any(rigid) or (rotation is not None and np.any(rotation))
-    sig = min(accuracy.sigma_delta(radii.min()), accuracy.sigma_theta(radii.min()) if need_theta else 1e9)
+    env = [(accuracy.sigma_delta(radii.min()), False)]
+    if need_theta:
+        env.append((accuracy.sigma_theta(radii.min()), False))
     box3 = (box,) * 3 if np.isscalar(box) else tuple(box)
-    g = grid or accuracy.auto_grid(box3, sig, tol)
+    g = grid or accuracy.auto_grid(box3, accuracy.max_spacing(env, tol))
     return FCM(box3, g, ETA, radii, rigid=rigid, rotation=rotation, tolerance=tol, threads=threads)
 
 

@@ -122,7 +122,7 @@ def test_mobility_symmetric_positive_definite():
 
 
 def test_grand_mobility_reciprocity():
-    """S:E_n(F_m) = -F_m.V_m(S_n) and the S -> E block is symmetric negative definite.
+    """S:E_n(F_m) = -F_m.V_m(S_n); the S -> E block is symmetric negative definite.
 
     Both follow from k -> -k in the lattice sum (with the sign convention f = S.grad
     Theta); they check the wiring of the stresslet source and the strain gather.
@@ -150,6 +150,9 @@ def test_grand_mobility_reciprocity():
     assert np.allclose(Mf, -Ms.T, rtol=0, atol=1e-12 * scale)
     assert np.allclose(Mes, Mes.T, rtol=0, atol=1e-12 * np.abs(Mes).max())
     assert np.linalg.eigvalsh(Mes).max() < 0
+    # rigid_lattice assembles the same map directly (_es_block), not by basis runs
+    A = rigid_lattice(L, Y, radii, [True, True])["M_ES"]
+    assert np.allclose(A, Mes, rtol=0, atol=1e-12 * np.abs(Mes).max())
 
 
 def test_self_strain_of_stresslet():

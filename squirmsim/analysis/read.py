@@ -95,7 +95,7 @@ class Trajectory:
             radius=float(attrs.get("radius", math.nan)),
             swim_speed=float(attrs.get("swim_speed", 0.0)),
             beta=float(attrs.get("beta", 0.0)),
-            box=np.asarray(g["box/edges"][()], dtype=np.float64).reshape(3),
+            box=_box_edges(g["box/edges"]),
             has_orientation="orientation" in g,
         )
 
@@ -182,3 +182,11 @@ def lags_to_frames(lags, frame_dt: float, n_frames: int, rtol: float = 1e-6) -> 
             )
         out.append(kr)
     return np.asarray(out, dtype=np.int64)
+
+
+def _box_edges(e) -> np.ndarray:
+    """H5MD allows fixed edges (a dataset) or time-dependent ones (a step/time/value group);
+    squirmsim writes the latter (MDAnalysis needs it), the box never changes."""
+    if isinstance(e, h5py.Group):
+        return np.asarray(e["value"][0], dtype=np.float64).reshape(3)
+    return np.asarray(e[()], dtype=np.float64).reshape(3)

@@ -1,13 +1,12 @@
 """Accuracy knobs of FCM chosen from a target relative error.
 
-Two discretisation errors bound the velocity error of a Gaussian of width sigma on a
+Two discretisation errors set the velocity error of a Gaussian of width sigma on a
 grid of spacing h (model.md §2):
 
-* spectral truncation at |k_i| < pi/h misses a fraction erfc(pi sigma / h) of the
-  mobility sum (the cube of retained modes contains the ball of radius pi/h, so this
-  is an upper bound);
+* the band edge: truncating the spectrum at |k_i| < pi/h and the alias of the sampled
+  Gaussian there cost about exp(-(pi sigma/h)^2) (see spectral_error);
 * truncating the Gaussian's support at radius R loses the mass outside it: per axis
-  erfc(R / (sqrt(2) sigma)), six faces for spreading plus interpolation.
+  erfc(R / (sqrt(2) sigma)), for spreading and for interpolation.
 
 Both are inverted here so that the user states a tolerance and never a grid or support.
 """
@@ -95,20 +94,30 @@ def next_fast_size(n: int) -> int:
     return n
 
 
-def auto_grid(box, sigma_min: float, tolerance: float) -> tuple[int, int, int]:
-    """Coarsest FFT-friendly grid whose spacing resolves sigma_min at the tolerance."""
-    h_max = sigma_min / min_sigma_over_h(tolerance)
-    return tuple(next_fast_size(math.ceil(L / h_max)) for L in box)
+# Squirming modes (G on grad Delta, H on lap Theta) and Theta-averaged rotation carry one
+# to three powers of k in their spectra, which multiply the band-edge error: measured on
+# an isolated squirmer, the angular-velocity error is 10-20 exp(-(pi sigma_T/h)^2)
+# (benchmarks/accuracy_vs_cost.py). Their envelopes get a tolerance 15 times tighter.
+DERIVATIVE_ERROR_FACTOR = 15.0
 
 
-def grid_problem(box, grid, sigma_min: float, tolerance: float) -> str | None:
+def max_spacing(envelopes, tolerance: float) -> float:
+    """Largest h meeting the tolerance for every (sigma, derivative) envelope in use."""
+    return min(sig / min_sigma_over_h(tolerance / (DERIVATIVE_ERROR_FACTOR if der else 1.0))
+               for sig, der in envelopes)
+
+
+def auto_grid(box, h_max: float) -> tuple[int, int, int]:
+    """Coarsest FFT-friendly grid with spacing at most h_max."""
+    return tuple(next_fast_size(math.ceil(L / h_max - 1e-9)) for L in box)
+
+
+def grid_problem(box, grid, h_max: float, tolerance: float) -> str | None:
     """A one-line reason why `grid` is too coarse, or None when it meets the tolerance."""
-    need = min_sigma_over_h(tolerance)
     for L, n in zip(box, grid):
         h = L / n
-        if sigma_min / h < need * (1 - 1e-12):
-            nmin = math.ceil(L * need / sigma_min)
-            return (f"spacing {h:.4g} gives sigma/h = {sigma_min / h:.3f} for the smallest Gaussian "
-                    f"(sigma = {sigma_min:.4g}); tolerance {tolerance:g} needs sigma/h >= {need:.3f}, "
-                    f"i.e. at least {nmin} points (or grid = \"auto\")")
+        if h > h_max * (1 + 1e-12):
+            nmin = math.ceil(L / h_max - 1e-9)
+            return (f"spacing {h:.4g} is too coarse for the smallest Gaussian at tolerance {tolerance:g} "
+                    f"(needs h <= {h_max:.4g}: at least {nmin} points per edge of {L:g}, or grid = \"auto\")")
     return None

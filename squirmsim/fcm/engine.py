@@ -96,6 +96,8 @@ class FCM:
     # --- configuration -------------------------------------------------------------
     def set_positions(self, Y):
         Y = np.mod(np.asarray(Y, float), self.box)
+        if Y.shape != (self.N, 3):  # the kernels index without bounds checks
+            raise ValueError(f"positions must have shape ({self.N}, 3), not {Y.shape}")
         kernels.gaussian_tables(Y, self.sigD, self.sigT, self.m, self.h,
                                 np.asarray(self.stokes.grid, np.int64),
                                 self._tabD, self._tabT, self._dist, self._start)

@@ -17,16 +17,35 @@ import numpy as np
 
 def write(path, *, step: int, Y, p, S, scene: str, version: str) -> None:
     tmp = f"{path}.tmp{os.getpid()}"
-    with h5py.File(tmp, "w") as f:
-        f.attrs["step"] = int(step)
-        f.attrs["squirmsim_version"] = version
-        f["scene"] = scene
-        f["Y"] = np.asarray(Y, float)
-        f["p"] = np.asarray(p, float)
-        f["S"] = np.asarray(S, float)
-    with open(tmp, "rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["step"] = int(step)
+            f.attrs["squirmsim_version"] = version
+            f["scene"] = scene
+            f["Y"] = np.asarray(Y, float)
+            f["p"] = np.asarray(p, float)
+            f["S"] = np.asarray(S, float)
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # disk full, a signal's exception: leave no temporary behind
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(os.path.dirname(os.path.abspath(path)))  # make the rename itself durable
+
+
+def _fsync_dir(folder) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # pragma: no cover - a platform without directory fds
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover - some file systems refuse fsync on directories
+        pass
+    finally:
+        os.close(fd)
 
 
 def read(path) -> dict:

@@ -176,6 +176,13 @@ def _read_species(f: h5py.File) -> list[SpeciesInfo]:
     return [s for _, s in sorted(out, key=lambda t: t[0])]
 
 
+def _read_box(f: h5py.File) -> np.ndarray:
+    if "box" in f["parameters"].attrs:
+        return np.asarray(f["parameters"].attrs["box"], dtype=np.float64)
+    edges = next(iter(f["particles"].values()))["box/edges"]  # H5MD files of other writers
+    return np.asarray(edges[()] if isinstance(edges, h5py.Dataset) else edges["value"][0], float)
+
+
 def _lookup3(data: bytes) -> int:
     """Bob Jenkins' lookup3 hashlittle (initval 0): HDF5's metadata checksum."""
     M = 0xFFFFFFFF
@@ -309,7 +316,7 @@ class TrajectoryWriter:
         self._f = f
         self.path = f.filename
         self.species = _read_species(f)
-        self.box = np.asarray(f["parameters"].attrs["box"], dtype=np.float64)
+        self.box = _read_box(f)
         self._n_total = sum(s.count for s in self.species)
         self._slices, start = {}, 0
         for s in self.species:
@@ -568,8 +575,8 @@ class Trajectory:
         f = self._f
         self.species = _read_species(f)
         self._by_name = {s.name: s for s in self.species}
-        self.box = np.asarray(f["parameters"].attrs["box"], dtype=np.float64)
-        scene = f["parameters/scene"][()]
+        self.box = _read_box(f)
+        scene = f["parameters/scene"][()] if "parameters/scene" in f else ""
         self.scene_toml = scene.decode() if isinstance(scene, bytes) else str(scene)
         self._frames = min((_series_len(g) for g in _particle_series(f)), default=0)
 
@@ -667,7 +674,10 @@ class Trajectory:
             "squirmsim_version": _attr(self._f["parameters"].attrs.get("squirmsim_version")),
             "box": self.box.tolist(),
             "species": [dict(name=s.name, count=s.count, radius=s.radius, swimming=s.swimming,
-                             **s.attrs) for s in self.species],
+                             **s.attrs, frames=self._frames,
+                             first_step=int(steps[0]) if self._frames else None,
+                             last_step=int(steps[-1]) if self._frames else None)
+                        for s in self.species],
             "n_particles": sum(s.count for s in self.species),
             "frames": self._frames,
             "step_range": [int(steps[0]), int(steps[-1])] if self._frames else None,

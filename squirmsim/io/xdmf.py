@@ -10,6 +10,10 @@ Axes: XDMF takes the fastest-varying array index as X, and the field is stored
 described in ParaView axes (X, Y, Z) = squirmsim (z, y, x): particle coordinates and vector
 components are permuted the same way, so particles and flow stay consistent (the picture
 is the mirror image x <-> z of the simulation; read the axis labels accordingly).
+
+Checked with VTK's XDMF (v2) reader, the one behind ParaView's "Xdmf Reader": field,
+particle coordinates, radius and orientation come out as described. The Dimensions written
+are the datasets' current shapes: write the XDMF file after the run (again after a resume).
 """
 
 from __future__ import annotations

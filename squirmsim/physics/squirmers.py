@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from ..fcm.accuracy import sigma_delta, sigma_theta
 
@@ -41,22 +42,34 @@ def squirming_modes(a, B1, B2, p, viscosity):
     return H, G, W, K
 
 
+@njit(cache=True)
 def rotate(p, theta):
     """Rotate unit vectors p (n,3) by the rotation vectors theta = Ω dt (n,3), exactly (Rodrigues).
 
     An exact rotation keeps |p| = 1 to round-off however many steps are taken; the
     renormalisation only removes the round-off itself.
     """
-    ang = np.linalg.norm(theta, axis=1)
-    safe = np.where(ang > 0, ang, 1.0)
-    k = theta / safe[:, None]
-    c = np.cos(ang)[:, None]
-    s = np.sin(ang)[:, None]
-    kp = np.cross(k, p)
-    kdp = np.sum(k * p, axis=1)[:, None]
-    q = p * c + kp * s + k * kdp * (1.0 - c)
-    q = np.where(ang[:, None] > 0, q, p)
-    return q / np.linalg.norm(q, axis=1)[:, None]
+    n = p.shape[0]
+    q = np.empty((n, 3))
+    for i in range(n):
+        t0, t1, t2 = theta[i, 0], theta[i, 1], theta[i, 2]
+        ang = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
+        if ang > 0.0:
+            k0, k1, k2 = t0 / ang, t1 / ang, t2 / ang
+            c = math.cos(ang)
+            s = math.sin(ang)
+            kdp = (k0 * p0 + k1 * p1 + k2 * p2) * (1.0 - c)
+            r0 = p0 * c + (k1 * p2 - k2 * p1) * s + k0 * kdp
+            r1 = p1 * c + (k2 * p0 - k0 * p2) * s + k1 * kdp
+            r2 = p2 * c + (k0 * p1 - k1 * p0) * s + k2 * kdp
+        else:
+            r0, r1, r2 = p0, p1, p2
+        norm = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        q[i, 0] = r0 / norm
+        q[i, 1] = r1 / norm
+        q[i, 2] = r2 / norm
+    return q
 
 
 class Beat:

@@ -142,13 +142,17 @@ class _HalfSpace:
                 yield kz, idx[start:start + max_rows]
 
 
-def _lattice_core(L, Y, radii, F, S, G, H, eta, kmax_factor, points):
+def _lattice_core(L, Y, radii, F, S, G, H, eta, kmax_factor, points, kmax=None,
+                  es_index=None):
     """Batched lattice sum.
 
     F, H: (B, N, 3); S, G: (B, N, 3, 3) (any may be None).  The batch axis B lets
-    the rigidity solve push all its basis stresslets through one pass over k-space,
-    sharing the cost of phases and Gaussians.
-    Returns V (B,N,3), Omega (B,N,3), E (B,N,3,3), u (B,M,3) or None.
+    one pass over k-space serve several right-hand sides (e.g. the 3N unit forces
+    of a mobility matrix), sharing the cost of phases and Gaussians.
+    kmax overrides kmax_factor / sigma_min.  es_index (particle indices) also
+    assembles the stresslet -> strain map among those particles (see _es_block).
+    Returns V (B,N,3), Omega (B,N,3), E (B,N,3,3), u (B,M,3) or None, and the
+    (5 n_es, 5 n_es) map when es_index is given.
     """
     N = Y.shape[0]
     present = [x for x in (F, S, G, H) if x is not None]
@@ -167,12 +171,20 @@ def _lattice_core(L, Y, radii, F, S, G, H, eta, kmax_factor, points):
         widths.append(np.sqrt(sD2.min()))
     if has["S"] or has["H"]:
         widths.append(np.sqrt(sT2.min()))
+    es = None if es_index is None else np.asarray(es_index, dtype=int)
+    nes = 0 if es is None else len(es)
+    if nes:
+        widths.append(np.sqrt(sT2[es].min()))
     M = 0 if points is None else len(points)
     if not widths:
         u0 = None if points is None else np.zeros((B, M, 3))
-        return np.zeros((B, N, 3)), np.zeros((B, N, 3)), np.zeros((B, N, 3, 3)), u0
-    kmax = kmax_factor / min(widths)
+        out = (np.zeros((B, N, 3)), np.zeros((B, N, 3)), np.zeros((B, N, 3, 3)), u0)
+        return out if es is None else out + (np.zeros((5 * nes, 5 * nes)),)
+    if kmax is None:
+        kmax = kmax_factor / min(widths)
     hs = _HalfSpace(L, kmax)
+    basis = stresslet_basis()
+    acc_es = np.zeros((nes * nes, 25)) if nes else None
 
     # Coefficient blocks of the spreading, (N, 3B) each, columns (b, i); the factor
     # i of the gradient terms is folded in here, where it is cheap.
@@ -231,6 +243,8 @@ def _lattice_core(L, Y, radii, F, S, G, H, eta, kmax_factor, points):
             acc_M[j] += cc @ (uhat * K[:, j:j + 1])
         if points is not None:
             acc_u += hs.factor(tabP, kz, idx).T @ uhat
+        if nes:
+            acc_es += _es_block(c[:, es], K, k2, basis)
 
     vol = float(np.prod(L))
     # Half-space sums: the full sum over k != 0 is 2 Re of them.
@@ -250,7 +264,33 @@ def _lattice_core(L, Y, radii, F, S, G, H, eta, kmax_factor, points):
     u_out = None
     if points is not None:
         u_out = (2.0 / vol) * acc_u.real.reshape(M, B, 3).transpose(1, 0, 2)
-    return V_out, Om_out, E_out, u_out
+    if es is None:
+        return V_out, Om_out, E_out, u_out
+    # A[(m, beta), (n, alpha)] = coordinate beta of E_m per unit basis stresslet
+    # alpha on particle n; accumulated as [(m, n), (beta, alpha)].
+    A = (-2.0 / (vol * eta)) * acc_es.reshape(nes, nes, 5, 5).transpose(0, 2, 1, 3)
+    return V_out, Om_out, E_out, u_out, A.reshape(5 * nes, 5 * nes)
+
+
+def _es_block(c, K, k2, basis):
+    """One chunk of the stresslet -> strain map, assembled directly.
+
+    With f^ = i (e_alpha k) c_n (unit basis stresslet alpha on particle n) and the
+    strain gather  e_beta : E_m = sum_k i (e_beta k) . u^ conj(c_m) / V,  the map is
+        A = -(1/(V eta)) sum_{k != 0} Re(conj(c_m) c_n) Q_beta,alpha(k),
+        Q = [(e_beta k).(e_alpha k) - (k.e_beta k)(k.e_alpha k)/k^2] / k^2,
+    symmetric under (m, beta) <-> (n, alpha).  Per k this costs O(n^2 + 25)
+    instead of pushing 5n right-hand sides through the full solve.
+    Returns the chunk's sum_k Re(conj(c_m) c_n) Q as [(m, n), (beta, alpha)]
+    (half-space; the caller applies -2/(V eta)).
+    """
+    w = np.einsum("aij,kj->kai", basis, K)              # e_alpha k, (nk, 5, 3)
+    kw = np.einsum("kai,ki->ka", w, K)                  # k.e_alpha.k
+    Q = (np.einsum("kai,kbi->kab", w, w) - kw[:, :, None] * kw[:, None, :] / k2[:, None, None])
+    Q = (Q / k2[:, None, None]).reshape(len(k2), 25)
+    n = c.shape[1]
+    R = (c.conj()[:, :, None] * c[:, None, :]).real.reshape(len(k2), n * n)
+    return R.T @ Q
 
 
 def _prep(box, positions, radii):
@@ -310,13 +350,15 @@ def rigid_lattice(box, positions, radii, rigid, *, forces=None, G=None, H=None, 
     """Solve the rigidity constraint E_n = K_n (E_n = int sym(grad u) Theta_n) exactly.
 
     Unknowns: the symmetric traceless stresslet S_n (5 components) of every particle
-    with rigid[n] True.  The linear map S -> E is assembled densely: one batched
-    lattice pass carries the given forcing plus the 5 N_rigid basis stresslets, and
-    superposition gives every output for the solved S without a second pass.
+    with rigid[n] True.  Pass 1 computes the strains of the given forcing (F, G, H)
+    and assembles the dense map S -> E among the rigid particles directly in
+    k-space (_es_block); a dense solve gives S; pass 2 evaluates everything for the
+    forcing plus S.  Both passes use the same k set.
     K: (N,3,3) target strains (default 0); only its traceless symmetric part can be
     met (the flow is incompressible, so tr E = 0), and that part is what we impose.
-    Returns the fcm_lattice dict plus "S" (N,3,3) and "residual" (max |E_n - K_n|
-    over rigid particles, in the basis coordinates).
+    Returns the fcm_lattice dict plus "S" (N,3,3), "M_ES" (the assembled map in the
+    coordinates of stresslet_basis(), rigid particles in order) and "residual"
+    (max |A s - b| of the solve, in those coordinates).
     """
     L, Y, r, N = _prep(box, positions, radii)
     rigid = np.broadcast_to(np.asarray(rigid, dtype=bool), (N,))
@@ -324,47 +366,34 @@ def rigid_lattice(box, positions, radii, rigid, *, forces=None, G=None, H=None, 
     nr = len(idx)
     basis = stresslet_basis()
     pts = None if points is None else np.atleast_2d(np.asarray(points, dtype=float))
+    Fb, Gb, Hb = _batch(forces, N, (3,)), _batch(G, N, (3, 3)), _batch(H, N, (3,))
 
-    Fb = _batch(forces, N, (3,))
-    Gb = _batch(G, N, (3, 3))
-    Hb = _batch(H, N, (3,))
-    B = 1 + 5 * nr
-    Fall = np.zeros((B, N, 3))
-    Gall = np.zeros((B, N, 3, 3))
-    Hall = np.zeros((B, N, 3))
-    Sall = np.zeros((B, N, 3, 3))
-    if Fb is not None:
-        Fall[0] = Fb[0]
-    if Gb is not None:
-        Gall[0] = Gb[0]
-    if Hb is not None:
-        Hall[0] = Hb[0]
-    for q, n in enumerate(idx):
-        for alpha in range(5):
-            Sall[1 + 5 * q + alpha, n] = basis[alpha]
-    # The rhs batch (index 0) may be all zero; _lattice_core picks kmax from the
-    # envelopes present, and the basis stresslets always bring in Theta.
-    V, Om, E, u = _lattice_core(L, Y, r, Fall, Sall, Gall, Hall, eta, kmax_factor, pts)
+    # One k set for both passes: the widths of every envelope that may carry a
+    # source (the rigid particles' Theta, through S).
+    widths = []
+    if (Fb is not None and np.any(Fb)) or (Gb is not None and np.any(Gb)):
+        widths.append(sigma_delta(r).min())
+    if (Hb is not None and np.any(Hb)) or nr:
+        widths.append(sigma_theta(r).min())
+    kmax = kmax_factor / min(widths) if widths else None
 
     S = np.zeros((N, 3, 3))
+    A = np.zeros((0, 0))
     residual = 0.0
     if nr:
+        _, _, E0, _, A = _lattice_core(L, Y, r, Fb, None, Gb, Hb, eta, kmax_factor, None,
+                                       kmax=kmax, es_index=idx)
         target = np.zeros((N, 3, 3)) if K is None else np.asarray(K, float).reshape(N, 3, 3)
-        # coordinates of E (and of the target) in the orthonormal traceless basis
-        proj = lambda T: np.einsum("...ij,aij->...a", T, basis)  # noqa: E731
-        E0 = proj(E[0, idx]).reshape(5 * nr)
-        A = proj(E[1:, idx]).reshape(5 * nr, 5 * nr).T   # A[(m,beta),(n,alpha)]
-        rhs = proj(target[idx]).reshape(5 * nr) - E0
-        # A is symmetric negative definite (up to round-off); a dense LU solve is exact
-        # enough and does not care about the sign.
-        s = np.linalg.solve(A, rhs)
-        residual = float(np.max(np.abs(A @ s - rhs)))
-        w = np.concatenate([[1.0], s])
-        V, Om, E = (np.tensordot(w, X, axes=1)[None] for X in (V, Om, E))
-        if u is not None:
-            u = np.tensordot(w, u, axes=1)[None]
+        # coordinates in the orthonormal traceless basis
+        b = (np.einsum("nij,aij->na", target[idx], basis)
+             - np.einsum("nij,aij->na", E0[0, idx], basis)).reshape(5 * nr)
+        # A is symmetric negative definite; a dense LU solve is exact enough.
+        s = np.linalg.solve(A, b)
+        residual = float(np.max(np.abs(A @ s - b)))
         S[idx] = np.einsum("qa,aij->qij", s.reshape(nr, 5), basis)
-    out = {"V": V[0], "Omega": Om[0], "E": E[0], "S": S, "residual": residual}
+    V, Om, E, u = _lattice_core(L, Y, r, Fb, S[None], Gb, Hb, eta, kmax_factor, pts,
+                                kmax=kmax)
+    out = {"V": V[0], "Omega": Om[0], "E": E[0], "S": S, "M_ES": A, "residual": residual}
     if pts is not None:
         out["u"] = u[0]
     return out

@@ -1,0 +1,306 @@
+"""Squirmers (model.md §3) against closed forms and the lattice-sum oracle."""
+
+import math
+
+import numpy as np
+import pytest
+
+from squirmsim.integrate import steppers
+from squirmsim.model import Model
+from squirmsim.physics import squirmers
+from squirmsim.scene import parse_scene
+from tests.reference import lattice
+
+TOL = 1e-4
+
+
+def _rows(a):
+    return "[" + ", ".join("[" + ", ".join(f"{float(x)!r}" for x in r) + "]" for r in np.atleast_2d(a)) + "]"
+
+
+def scene(L, species, *, steric=False, dt=1e-3, steps=1, tol=TOL, integrator="auto", extra=""):
+    """A scene in code: species = list of dicts of TOML keys (positions/orientations arrays)."""
+    parts = [f"[domain]\nbox = {L!r}\ngrid = \"auto\"\n[fluid]\nviscosity = 1.0\n"]
+    for sp in species:
+        lines = ["[[species]]"]
+        for k, v in sp.items():
+            if isinstance(v, np.ndarray):
+                lines.append(f"{k} = {_rows(v)}")
+            elif isinstance(v, str):
+                lines.append(f'{k} = "{v}"')
+            elif isinstance(v, bool):
+                lines.append(f"{k} = {'true' if v else 'false'}")
+            else:
+                lines.append(f"{k} = {v!r}")
+        parts.append("\n".join(lines) + "\n")
+    parts.append(f"[steric]\nenabled = {'true' if steric else 'false'}\n")
+    parts.append(f"[time]\ndt = {dt!r}\nsteps = {steps}\nintegrator = \"{integrator}\"\n")
+    parts.append(f"[solver]\ntolerance = {tol!r}\nthreads = 0\n[output]\npath = \"unused.h5\"\n{extra}")
+    return parse_scene("\n".join(parts))
+
+
+def unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+@pytest.mark.parametrize("beta", [-3.0, 0.0, 0.5, 3.0])
+def test_isolated_squirmer_swims_at_periodic_speed(beta):
+    a, L, U = 1.0, 10.0, 2.0
+    rng = np.random.default_rng(int(10 * beta) + 40)
+    p = unit(rng.standard_normal(3))
+    Y = rng.uniform(0, L, 3)
+    m = Model(scene(L, [dict(name="sq", radius=a, positions=Y[None], orientations=p[None],
+                             swim_speed=U, beta=beta)]))
+    V, W = m.velocities(Y[None], p[None], 0.0)
+    ref = U * (1 - 4 * math.pi / 3 * (a / L) ** 3) * p
+    assert np.abs(V[0] - ref).max() <= TOL * U
+    assert np.abs(W[0]).max() <= TOL * U / a
+    if beta != 0.0:
+        # the image strain gives a small but non-zero rigidity stresslet (model.md §3)
+        assert np.abs(m.S[0]).max() > 0
+
+
+def _grid_nodes(m, centre, rmin, count, rng):
+    h = m.engine.h
+    n = np.asarray(m.grid)
+    idx = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), -1).reshape(-1, 3)
+    x = idx * h
+    d = x - centre
+    d -= m.box * np.round(d / m.box)
+    r = np.linalg.norm(d, axis=1)
+    keep = np.flatnonzero(r >= rmin)
+    pick = rng.choice(keep, size=min(count, keep.size), replace=False)
+    return idx[pick], x[pick], d[pick]
+
+
+def test_flow_field_against_lattice_and_blake():
+    """The stored flow field at nodes r >= 3a.
+
+    A nodal field carries the band-limit error of one Gaussian factor (an averaged
+    velocity carries two): measured 2.0e-4 U at solver tolerance 1e-4 and 1.8e-5 U at
+    1e-5 (support widening changes nothing), so the 1e-4 U requirement is tested at 1e-5.
+    """
+    a, L, U, beta = 1.0, 16.0, 1.0, 0.5
+    p = unit([0.3, -0.4, 0.87])
+    Y = np.array([7.9, 8.3, 8.1])
+    m = Model(scene(L, [dict(name="sq", radius=a, positions=Y[None], orientations=p[None],
+                             swim_speed=U, beta=beta)], tol=1e-5))
+    m.velocities(Y[None], p[None], 0.0)
+    u = m.engine.last_flow
+    rng = np.random.default_rng(3)
+    idx, x, d = _grid_nodes(m, Y, 3 * a, 150, rng)
+    ug = u[:, idx[:, 0], idx[:, 1], idx[:, 2]].T
+    ref = lattice.squirmer_lattice(L, Y[None], [a], U, beta, p[None], [True], points=x)["u"]
+    assert np.abs(ug - ref).max() <= 1e-4 * U
+    # Blake's unbounded flow differs by (i) the periodic back-flow -(4 pi/3)(a/L)^3 U p,
+    # (ii) the image stresslets' linear flow, |G|/(eta L^3) r with |G| = (8 pi/3) eta a^2 |B2|,
+    # and (iii) the Gaussian regularisation, which outside the envelope multiplies Blake's
+    # (a/r)^4 terms of the G mode by 3/pi instead of 1 (derived in tests/reference/lattice.py):
+    # |3/pi - 1| |B2| (a/r)^4 times at most 2 for the two angular factors.
+    blake = lattice.blake_flow(d, p, a, U, beta)
+    r = np.linalg.norm(d, axis=1)
+    B2 = beta * 1.5 * U
+    bound = (4 * math.pi / 3) * (a / L) ** 3 * U + (8 * math.pi / 3) * a ** 2 * abs(B2) * r / L ** 3 \
+        + 2 * abs(3 / math.pi - 1) * abs(B2) * (a / r) ** 4
+    err = np.linalg.norm(ug - blake, axis=1)
+    assert np.all(err <= bound), (err / bound).max()
+    # and Blake is a real reference near the squirmer, where its flow dwarfs the bound
+    near = r < 4 * a
+    assert near.sum() >= 5 and np.median(np.linalg.norm(blake[near], axis=1) / bound[near]) > 2
+
+
+@pytest.mark.parametrize("case", ["pushers", "pullers", "mixed_with_tracers"])
+def test_squirmer_groups_against_lattice(case):
+    L = 10.0
+    Y = np.array([[2.0, 3.0, 4.0], [4.6, 3.4, 4.2], [3.1, 5.7, 3.0]])
+    p = unit([[1.0, 0.2, 0.0], [-0.7, 0.1, 0.7], [0.1, -1.0, 0.3]])
+    if case == "pushers":
+        species = [dict(name="sq", radius=1.0, positions=Y[:2], orientations=p[:2], swim_speed=1.0, beta=-2.0)]
+        radii, U, beta, rigid, n = [1.0, 1.0], [1.0, 1.0], [-2.0, -2.0], [True, True], 2
+        Y, p = Y[:2], p[:2]
+    elif case == "pullers":
+        species = [dict(name="sq", radius=1.0, positions=Y, orientations=p, swim_speed=1.0, beta=1.5)]
+        radii, U, beta, rigid, n = [1.0] * 3, [1.0] * 3, [1.5] * 3, [True] * 3, 3
+    else:
+        T = np.array([[3.3, 3.0, 6.0], [5.5, 5.0, 4.8]])
+        species = [dict(name="sq", radius=1.2, positions=Y[:2], orientations=p[:2], swim_speed=1.0, beta=0.5),
+                   dict(name="tracer", radius=0.5, positions=T, rigid=False)]
+        Y = np.vstack([Y[:2], T])
+        p = np.vstack([p[:2], [[0, 0, 1], [0, 0, 1]]])
+        radii, U, beta, rigid, n = [1.2, 1.2, 0.5, 0.5], [1.0, 1.0, 0, 0], [0.5, 0.5, 0, 0], [True, True, False, False], 4
+    m = Model(scene(L, species))
+    V, W = m.velocities(Y, p, 0.0)
+    ref = lattice.squirmer_lattice(L, Y, radii, U, beta, p, rigid)
+    assert np.abs(V - ref["V"]).max() <= TOL
+    sw = np.asarray(U) > 0
+    assert np.abs(W[sw] - ref["Omega"][sw]).max() <= TOL / min(radii)
+    assert m.cg_residual <= m.engine.cg_tolerance
+    # the test can tell: pair interactions move each squirmer by far more than TOL
+    iso = 1.0 * (1 - 4 * math.pi / 3 * (radii[0] / L) ** 3)
+    assert np.abs(V[0] - iso * p[0]).max() > 30 * TOL
+    assert n == len(Y)
+
+
+def test_passive_switch_is_bit_identical_to_passive_spheres():
+    L = 10.0
+    Y = np.array([[2.0, 3.0, 4.0], [4.6, 3.4, 4.2]])
+    p = unit([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    base = dict(name="big", radius=1.0, positions=Y, force=[0.0, 0.1, -1.0])
+    a = Model(scene(L, [dict(base, swim_speed=0.0, flow=False, orientations=p, beta=0.5)]))
+    b = Model(scene(L, [base]))
+    Va, _ = a.velocities(Y, p, 0.0)
+    Vb, _ = b.velocities(Y, p, 0.0)
+    assert np.array_equal(Va, Vb)
+
+
+def test_no_flow_swimmers_go_straight_until_they_collide():
+    L = 20.0
+    Y = np.array([[3.0, 3.0, 3.0], [3.0, 12.0, 10.0], [10.0, 10.0, 15.0], [14.5, 10.0, 15.0]])
+    p = unit([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    U, dt = 1.0, 0.02
+    m = Model(scene(L, [dict(name="sq", radius=1.0, positions=Y, orientations=p, swim_speed=U, flow=False)],
+                    steric=True, dt=dt))
+    Yt, pt = Y.copy(), p.copy()
+    # the last pair closes its gap of 2.5 a at 2U and enters the barrier range (2.2 a) after 57 steps
+    for n in range(50):
+        Yt, pt, V = steppers.midpoint(m, Yt, pt, n, dt)
+    np.testing.assert_allclose(Yt, Y + U * 50 * dt * p, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(pt, p)
+    for n in range(50, 150):
+        Yt, pt, V = steppers.midpoint(m, Yt, pt, n, dt)
+    # the colliding pair is stopped by the barrier, inside its range (barrier forces make
+    # flow, so the free swimmers now drift slightly: no exactness asserted after contact)
+    r = np.linalg.norm(Yt[3] - Yt[2])
+    assert 2.0 * 0.9 < r < 2.0 * 1.1
+
+
+def test_gait_means_and_rescaling():
+    from squirmsim.scene import CHLAMYDOMONAS as g
+
+    U, beta = 100.0, 0.12
+    beat = squirmers.Beat([U], [beta], [g.period], [(g.U.mean, g.U.sin, g.U.cos)],
+                          [(g.B2.mean, g.B2.sin, g.B2.cos)], [0.7])
+    t = np.arange(64) * g.period / 64  # exact for trigonometric polynomials of degree < 32
+    U_t, B1, B2 = np.array([beat.modes(ti) for ti in t])[:, :, 0].T
+    assert abs(U_t.mean() / U - 1) < 1e-13
+    assert abs(B2.mean() / B1.mean() - beta) < 1e-13
+    # the shape is the paper's (model.md §3), rescaled: U(t)/mean(U) = shape/49.54
+    w = 2 * math.pi / g.period
+    tt = 0.0031
+    shape = 49.54 + 122.24 * math.sin(w * tt + 0.7) - 34.724 * math.cos(w * tt + 0.7) \
+        - 8.44 * math.sin(2 * (w * tt + 0.7)) - 12.76 * math.cos(2 * (w * tt + 0.7))
+    assert abs(beat.speed(tt)[0] - U * shape / 49.54) < 1e-10 * U
+
+
+def test_time_dependent_squirmer_advances_one_mean_speed_per_beat():
+    a, L, U = 1.0, 10.0, 1.0
+    T = 1.0
+    p = unit([0.2, 0.5, -0.84])
+    Y = np.array([[5.0, 5.0, 5.0]])
+    gait = "{ period = 1.0, U = { mean = 1.0, sin = [2.0, 0.3], cos = [-0.5, 0.1] }, " \
+           "B2 = { mean = 0.4, sin = [1.0], cos = [0.5] } }"
+    txt_scene = scene(L, [dict(name="sq", radius=a, positions=Y, orientations=p[None], swim_speed=U, beta=0.5)])
+    sp = txt_scene.species[0]
+    from squirmsim.scene_types import FourierSeries, Gait
+    sp.gait = Gait("fourier", T, FourierSeries(1.0, (2.0, 0.3), (-0.5, 0.1)), FourierSeries(0.4, (1.0,), (0.5,)))
+    sp.phases = np.zeros(1)
+    m = Model(txt_scene)
+    assert m.physics.time_dependent and gait
+    steps = 40
+    dt = T / steps
+    Yt, pt = Y.copy(), p[None].copy()
+    for n in range(steps):
+        Yt, pt, V = steppers.midpoint(m, Yt, pt, n, dt)
+    disp = Yt[0] - Y[0]
+    ref = U * T * (1 - 4 * math.pi / 3 * (a / L) ** 3) * p
+    # the midpoint rule integrates a degree-2 trigonometric polynomial over its period exactly
+    assert np.abs(disp - ref).max() <= TOL * U * T
+
+
+def test_orientation_stays_unit_over_a_million_steps():
+    rng = np.random.default_rng(0)
+    p = unit(rng.standard_normal((1, 3)))
+    theta = 1e-2 * rng.standard_normal((1_000_000, 3))
+    for k in range(1_000_000):
+        p = squirmers.rotate(p, theta[k:k + 1])
+    assert abs(np.linalg.norm(p) - 1) < 1e-14
+
+
+def test_crossing_the_boundary_keeps_velocity():
+    a, L, U = 1.0, 10.0, 1.0
+    p = unit([1.0, 0.3, 0.0])
+    m = Model(scene(L, [dict(name="sq", radius=a, positions=[[5.0, 5.0, 5.0]], orientations=p[None],
+                             swim_speed=U, beta=-1.0)]))
+    ref = U * (1 - 4 * math.pi / 3 * (a / L) ** 3) * p
+    for x in (9.6, 9.99, 10.0, 10.2, 0.1):
+        V, _ = m.velocities(np.array([[x, 5.0, 5.0]]), p[None], 0.0)
+        assert np.abs(V[0] - ref).max() <= TOL * U
+
+
+def test_head_on_collision_and_pinned_tracer():
+    L = 16.0
+    Y = np.array([[5.0, 8.0, 8.0], [11.0, 8.0, 8.0], [8.0, 8.0, 8.0]])
+    p = unit([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    sc = scene(L, [dict(name="sq", radius=2.0, positions=Y[:2], orientations=p[:2], swim_speed=1.0, beta=0.5),
+                   dict(name="tracer", radius=0.5, positions=Y[2:], rigid=False)], steric=True, dt=0.005, tol=1e-3)
+    m = Model(sc)
+    Yt, pt = Y.copy(), p.copy()
+    rmin = np.inf
+    # the squirmers touch the tracer after ~0.25 time units (50 steps), then squeeze it;
+    # dt keeps the tracer's relaxation in the barrier (rate ~ 70 / time unit) resolved
+    for n in range(250):
+        Yt, pt, V = steppers.midpoint(m, Yt, pt, n, 0.005)
+        assert np.all(np.isfinite(Yt))
+        for i, j in ((0, 1), (0, 2), (1, 2)):
+            s = m.radii[i] + m.radii[j]
+            d = Yt[i] - Yt[j]
+            d -= L * np.round(d / L)
+            rmin = min(rmin, np.linalg.norm(d) / s)
+    assert rmin > 0.7  # the barrier held (the overlap stop would have raised)
+    assert rmin < 1.1  # and it was needed
+
+
+def test_strong_squirmers_dense_suspension_stays_stable():
+    """beta = +-5 at phi = 15 %: no blow-up, CG converges every step (iterations printed)."""
+    L, a = 8.0, 1.0
+    n = int(round(0.15 * L ** 3 / (4 / 3 * math.pi)))
+    half = n // 2
+    txt = f"""
+[domain]
+box = {L}
+[fluid]
+viscosity = 1.0
+[[species]]
+name = "pushers"
+radius = {a}
+count = {half}
+swim_speed = 1.0
+beta = -5.0
+[[species]]
+name = "pullers"
+radius = {a}
+count = {n - half}
+swim_speed = 1.0
+beta = 5.0
+[time]
+dt = 0.01
+steps = 2000
+integrator = "euler"
+seed = 4
+[solver]
+tolerance = 1e-3
+[output]
+path = "unused.h5"
+"""
+    m = Model(parse_scene(txt))
+    from squirmsim.run import initial_state
+    Y, p = initial_state(m.scene, m)
+    its = []
+    for k in range(2000):
+        Y, p, V = steppers.euler(m, Y, p, k, 0.01)
+        its.append(m.cg_iterations)
+        assert m.cg_residual <= m.engine.cg_tolerance
+    assert np.all(np.isfinite(Y)) and np.all(np.isfinite(p))
+    print(f"beta=+-5, phi=15%: {n} squirmers, CG iterations mean {np.mean(its):.1f} max {max(its)}")
+    assert np.abs(np.linalg.norm(p, axis=1) - 1).max() < 1e-12
