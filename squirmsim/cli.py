@@ -104,13 +104,21 @@ def _execute(scene, path=None, overwrite=False, resume=False):
         _fail(str(e), 3)
     except OSError as e:
         _fail(f"{e.filename or ''}: {e.strerror or e}".lstrip(": "))
+    except KeyboardInterrupt:  # before the run's own SIGINT handling was in place
+        _fail("interrupted before the run started; nothing was written", 130)
     st = res.stats
     if res.interrupted:
-        click.echo(f"interrupted at step {res.steps_done}: checkpoint {res.checkpoint}; "
+        if first["n"] is not None and first["n"].tty:
+            click.echo("", err=True)  # end the progress bar's line
+        click.echo(f"interrupted at step {res.step} of {scene.time.steps}: checkpoint {res.checkpoint}; "
                    f"continue with `squirmsim resume {res.path}`", err=True)
         sys.exit(EXIT_INTERRUPTED)
     avg = st["cg_iterations_sum"] / max(st["evaluations"], 1)
-    click.echo(f"wrote {res.path}: {res.frames} frames, {res.steps_done} steps in {res.wall_s:.1f} s "
+    how = ""
+    if resume:
+        how = (" (no checkpoint: rerun from step 0)" if res.resumed_without_checkpoint
+               else f" (resumed at step {res.start_step})")
+    click.echo(f"wrote {res.path}{how}: {res.frames} frames, {res.steps_done} steps in {res.wall_s:.1f} s "
                f"({res.steps_done / max(res.wall_s, 1e-9):.2f} steps/s, {st['integrator']}, "
                f"CG iterations mean {avg:.1f} max {st['cg_iterations_max']})")
 
@@ -142,7 +150,7 @@ def resume_cmd(traj):
     try:
         with open_trajectory(traj) as t:
             text = t.scene_toml
-    except OSError as e:
+    except (OSError, KeyError, ValueError) as e:  # not HDF5, or not a squirmsim trajectory
         _fail(f"{traj}: cannot read trajectory ({e})")
     try:
         sc = parse_scene(text, source=traj, base_dir=Path(traj).parent)
@@ -173,10 +181,14 @@ def info_cmd(traj):
     """What a trajectory file holds, whether its run is complete, and how to resume it."""
     from .report import trajectory_info
 
+    from pathlib import Path
+
+    if not Path(traj).is_file():
+        _fail(f"{traj}: no such trajectory")
     try:
         click.echo(trajectory_info(traj))
-    except OSError as e:
-        _fail(f"{traj}: {e}")
+    except (OSError, KeyError, ValueError) as e:  # not HDF5, or not a squirmsim trajectory
+        _fail(f"{traj}: not a readable squirmsim trajectory ({e})")
 
 
 def _mount_analysis():

@@ -94,9 +94,9 @@ def _timing(scene, model, integ) -> str:
 
     Y, p = initial_state(scene, model)
     step = INTEGRATORS[integ]
-    step(model, Y, p, 0, scene.time.dt)  # JIT and FFTW warm-up
+    Y, p, _ = step(model, Y, p, 0, scene.time.dt)  # JIT, FFTW and CG warm start, as in a run
     t0 = time.perf_counter()
-    step(model, Y, p, 0, scene.time.dt)
+    step(model, Y, p, 1, scene.time.dt)
     dt = time.perf_counter() - t0
     total = dt * scene.time.steps
     return (f"cost       {dt:.3g} s per step measured (CG iterations {model.cg_iterations}); "
@@ -126,16 +126,23 @@ def trajectory_info(path) -> str:
                  f"{sp['frames']} frames, steps {sp['first_step']}..{sp['last_step']}")
     last = max((sp["last_step"] for sp in s["species"] if sp["last_step"] is not None), default=None)
     ck = checkpoint_path(path)
+    got = "no frames yet" if last is None else f"frames up to step {last}"
+    if steps_total:
+        got += f" of {steps_total}" + (f" ({100 * last / steps_total:.0f} %)" if last is not None else "")
     if steps_total is not None and last is not None and last >= steps_total:
-        L.append("status     complete")
+        L.append(f"status     complete: {got}")
     elif os.path.exists(ck):
         from .io import checkpoint
-        st = checkpoint.read(ck)
-        L.append(f"status     incomplete: frames up to step {last}, checkpoint at step {st['step']} of "
-                 f"{steps_total}; continue with `squirmsim resume {path}`")
+        try:
+            at = f"checkpoint at step {checkpoint.read(ck)['step']}"
+        except (OSError, KeyError, ValueError):
+            at = f"checkpoint {ck} unreadable"
+        L.append(f"status     incomplete: {got}, {at}; continue with `squirmsim resume {path}`")
     else:
-        L.append(f"status     incomplete: frames up to step {last} of {steps_total}, no checkpoint "
-                 f"(stopped by an error?)")
+        L.append(f"status     incomplete: {got}, no checkpoint (killed before the first one, or "
+                 f"stopped by an error); `squirmsim resume {path}` reruns it from step 0")
+    if s.get("open_for_write"):
+        L.append("writer     the file is still marked open for writing: a run is writing it now, or was killed")
     if s.get("fields"):
         L.append(f"fields     {s['fields']}")
     return "\n".join(L)

@@ -10,6 +10,8 @@ e.g. the random flow of fluctuating hydrodynamics).
 from __future__ import annotations
 
 import math
+import time
+from collections import defaultdict
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +29,9 @@ STRESSLET_BASIS = np.array([
     [[0, 0, 1 / _r2], [0, 0, 0], [1 / _r2, 0, 0]],
     [[0, 0, 0], [0, 0, 1 / _r2], [0, 1 / _r2, 0]],
 ])
+
+
+CG_TOLERANCE_FACTOR = 10.0
 
 
 def to_five(T: np.ndarray) -> np.ndarray:
@@ -68,7 +73,10 @@ class FCM:
         self.h = self.stokes.h
         self.eta = float(viscosity)
         self.tolerance = float(tolerance)
-        self.cg_tolerance = float(tolerance)
+        # A strain residual r moves velocities by ~ r times the rigidity's share of them:
+        # CG to 10x the velocity tolerance kept the velocity error at or below the tolerance
+        # for rigid spheres and squirmer pairs (benchmarks/accuracy_vs_cost.py, knob cg_tol).
+        self.cg_tolerance = CG_TOLERANCE_FACTOR * float(tolerance)
         self.cg_max_iterations = int(cg_max_iterations)
         self.radii = np.asarray(radii, float)
         N = self.N = self.radii.size
@@ -92,9 +100,13 @@ class FCM:
         # Self-term of the rigidity map: E = -3 S / (20 pi eta a^3) (σ_Θ is chosen for it).
         self.self_strain = 3.0 / (20.0 * math.pi * self.eta * self.radii ** 3)
         self.positions = None
+        # wall time per stage (s), for `validate` and the benchmarks; a few perf_counter calls a solve
+        self.timers = defaultdict(float)
+        self.counts = defaultdict(int)
 
     # --- configuration -------------------------------------------------------------
     def set_positions(self, Y):
+        t0 = time.perf_counter()
         Y = np.mod(np.asarray(Y, float), self.box)
         if Y.shape != (self.N, 3):  # the kernels index without bounds checks
             raise ValueError(f"positions must have shape ({self.N}, 3), not {Y.shape}")
@@ -103,6 +115,7 @@ class FCM:
                                 self._tabD, self._tabT, self._dist, self._start)
         self._planes = kernels.plane_lists(self._start, self.m, self.stokes.grid[0])
         self.positions = Y
+        self.timers["tables"] += time.perf_counter() - t0
 
     # --- the three stages of a solve ---------------------------------------------
     def spread(self, F=None, G=None, S=None, H=None, out=None):
@@ -115,25 +128,35 @@ class FCM:
         useG = np.any(G.reshape(-1, 9) != 0, axis=1)
         useT = np.any(S.reshape(-1, 9) != 0, axis=1) | np.any(H != 0, axis=1)
         out = self.stokes.real if out is None else out
+        t0 = time.perf_counter()
         kernels.zero(out)
         ptr, part, offs = self._planes
         kernels.spread(out, ptr, part, offs, self._start, self.m, self._tabD, self._tabT, self._dist,
                        self.sigD, self.sigT, F, G, S, H, useD, useG, useT)
+        self.timers["spread"] += time.perf_counter() - t0
+        self.counts["spread"] += 1
         return out
 
     def flow(self, F=None, G=None, S=None, H=None):
         """Velocity field (3, nx, ny, nz) of the given forcing; a view of an internal buffer."""
         self.spread(F, G, S, H)
-        return self.stokes.solve_in_place()
+        t0 = time.perf_counter()
+        u = self.stokes.solve_in_place()
+        self.timers["fft"] += time.perf_counter() - t0
+        self.counts["fft"] += 1
+        return u
 
     def average(self, u, needV=None, needM=None):
         """(V, M): V = ∫ u Δ and M_ij = ∫ ∂_j u_i Θ at each particle."""
         needV = self.needV if needV is None else needV
         needM = self.needM if needM is None else needM
+        t0 = time.perf_counter()
         V = np.zeros((self.N, 3))
         M = np.zeros((self.N, 3, 3))
         kernels.gather(u, self._start, self.m, self._tabD, self._tabT, self._dist, self.sigT,
                        needV, needM, self.stokes.cell_volume, V, M)
+        self.timers["gather"] += time.perf_counter() - t0
+        self.counts["gather"] += 1
         return V, M
 
     # --- mobility problem -------------------------------------------------------------
