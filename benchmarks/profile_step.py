@@ -24,12 +24,12 @@ def profile(scene, steps=5):
     times, its = [], []
     noise = 0.0
     for n in range(1, steps + 1):
-        t0 = time.perf_counter()
         if model.noise is not None:
-            # time the random flow separately: the stepper draws it again (same counter, same values)
+            # the random flow's own cost, outside the timed step (which draws it again: same values)
             tn = time.perf_counter()
             model.noise.draw(n)
             noise += time.perf_counter() - tn
+        t0 = time.perf_counter()
         Y, p, _ = step(model, Y, p, n, scene.time.dt)
         times.append(time.perf_counter() - t0)
         its.append(model.cg_iterations)
@@ -38,7 +38,7 @@ def profile(scene, steps=5):
     tm = statistics.median(times)
     shares = {k: v / total for k, v in T.items()}
     if model.noise is not None:
-        shares["random flow"] = noise / total  # counted once in the step, once extra here
+        shares["random flow"] = noise / total
     return dict(integrator=name, grid=model.grid, N=model.N, median_s=tm, min_s=min(times), max_s=max(times),
                 cg=its, shares=shares, counts=dict(model.engine.counts), threads=model.threads)
 

@@ -141,15 +141,14 @@ def resume_cmd(traj):
     """Continue the interrupted run that writes TRAJ, from its stored scene and checkpoint."""
     from pathlib import Path
 
-    from .io.h5md import open_trajectory
+    from .run import read_for_resume
     from .scene import parse_scene
     from .scene_types import SceneError
 
-    if not Path(traj).exists():
+    if not Path(traj).is_file():
         _fail(f"{traj}: no such trajectory")
     try:
-        with open_trajectory(traj) as t:
-            text = t.scene_toml
+        text, _ = read_for_resume(traj)
     except (OSError, KeyError, ValueError) as e:  # not HDF5, or not a squirmsim trajectory
         _fail(f"{traj}: cannot read trajectory ({e})")
     try:
@@ -188,6 +187,16 @@ def info_cmd(traj):
     try:
         click.echo(trajectory_info(traj))
     except (OSError, KeyError, ValueError) as e:  # not HDF5, or not a squirmsim trajectory
+        from .io.h5md import is_open_for_write
+
+        try:
+            marked = is_open_for_write(traj)
+        except OSError:
+            marked = False
+        if marked:
+            _fail(f"{traj}: marked open for writing by a run that is writing it now or was killed "
+                  f"while opening it, and unreadable until that mark is cleared; if no run is writing "
+                  f"it, `squirmsim resume {traj}` clears it and continues (or: h5clear -s {traj})")
         _fail(f"{traj}: not a readable squirmsim trajectory ({e})")
 
 

@@ -105,14 +105,10 @@ def _resume_state(out: Path, cpath: str, resolved: str, scene: Scene) -> Optiona
     """Check that ``out`` can be continued with ``scene``; its checkpoint, or None to rerun
     from step 0 (a run killed before its first checkpoint: the initial state is the
     scene's, so the result is the same). Reads only: nothing is changed on refusal."""
-    from .io.h5md import open_trajectory
-
     if not out.exists():
         raise SceneError("--resume", f"{out} does not exist: nothing to resume")
     try:
-        with open_trajectory(out) as t:
-            stored = t.scene_toml
-            stored_steps = np.asarray(t.steps(), dtype=np.int64)
+        stored, stored_steps = read_for_resume(out)
     except (OSError, KeyError, ValueError) as e:
         raise SceneError("--resume", f"{out} is not a readable squirmsim trajectory ({e}); "
                          "start again with --overwrite") from None
@@ -146,6 +142,27 @@ def _resume_state(out: Path, cpath: str, resolved: str, scene: Scene) -> Optiona
         raise SceneError("--resume", f"{out} holds {len(have)} frames before step {start} but the run "
                          f"wrote {len(expected)}: it does not match its checkpoint; start again with --overwrite")
     return state
+
+
+def read_for_resume(path) -> tuple[str, np.ndarray]:
+    """(stored resolved scene, frame steps) of a trajectory that is to be resumed.
+
+    A writer killed while it held the file outside SWMR mode (opening it, cutting it back
+    on resume) leaves it marked "open for writing" in a way that no reader accepts, SWMR
+    or not. Resuming asserts that the writer is dead (as ``open_append(recover=True)``
+    does), so such a mark is cleared (``h5clear -s``) and the file read again.
+    """
+    from .io.h5md import clear_open_flags, is_open_for_write, open_trajectory
+
+    for attempt in (0, 1):
+        try:
+            with open_trajectory(path) as t:
+                return t.scene_toml, np.asarray(t.steps(), dtype=np.int64)
+        except OSError:
+            if attempt or not is_open_for_write(path):
+                raise
+            clear_open_flags(path)
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def _same_scene(a: str, b: str) -> bool:

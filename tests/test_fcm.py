@@ -155,14 +155,15 @@ def test_hard_case_near_contact_gap_001():
 
 
 def test_hard_case_size_ratio_10():
-    L = 30.0
+    L = 24.0
     radii = [5.0, 0.5]
     Y = np.array([[10.0, 10.0, 10.0], [16.0, 10.5, 10.0]])
     F = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
     e = make(L, radii, rigid=True)
     e.set_positions(Y)
     sol = e.solve(F=F)
-    ref = lattice.rigid_lattice(L, Y, radii, [True, True], forces=F, eta=ETA)["V"]
+    # |k| sigma_min < 6: the dropped Gaussian products are below exp(-36); keeps the oracle fast
+    ref = lattice.rigid_lattice(L, Y, radii, [True, True], forces=F, eta=ETA, kmax_factor=6.0)["V"]
     assert rel(sol.V, ref) <= TOL
 
 

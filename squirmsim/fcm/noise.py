@@ -7,7 +7,9 @@ real-space stress, and gives the same statistics (tests/test_brownian.py compare
 
 Discrete FDT: with w a real white field of unit variance, ŵ = fft(w) has <ŵ ŵ*> = N, so
 
-    û = sqrt(N 2 kT / (V dt)) sqrt(green) (I - k̂k̂) ŵ,    green = 1/(eta k^2)
+    û = sqrt(N 2 kT / (V dt)) sqrt(green) (I - k̂k̂) ŵ,    green = 1/(eta k^2),
+
+i.e. û = N sqrt(2 kT / (V dt)) sqrt(green) (I - k̂k̂) z with z = ŵ/sqrt(N) of unit variance
 
 makes <ũ ũᵀ> = (2kT/(ΔV dt)) L for the grid's own Stokes operator L, hence
 <Ṽ Ṽᵀ> = (2 kT/dt) M for the grid's own FCM mobility M = ΔV Jᵀ L J exactly.
@@ -39,7 +41,7 @@ def _colour(spec, z, kx, ky, kz, green, amp):
                     for c in range(3):
                         spec[c, i, j, l] = 0.0
                     continue
-                # unit-variance complex draws: E|w|^2 = 1 (the sqrt(N) sits in amp)
+                # unit-variance complex draws z: E|z|^2 = 1 after the r2 below (N sits in amp)
                 if l == 0:
                     w0 = (complex(z[0, i, j, l, 0], z[0, i, j, l, 1])
                           + complex(z[0, ip, jp, l, 0], -z[0, ip, jp, l, 1])) * r2
@@ -75,7 +77,8 @@ class RandomFlow:
         self.field = np.zeros((3, nx, ny, nz))
         N = nx * ny * nz
         V = float(np.prod(stokes.box))
-        self.amp = math.sqrt(N * 2.0 * self.kT / (V * self.dt))
+        # unit-variance complex draws stand for fft(w) / sqrt(N) of a unit white field w
+        self.amp = N * math.sqrt(2.0 * self.kT / (V * self.dt))
 
     def draw(self, step: int) -> np.ndarray:
         rng.fill_normal(self._z, self.seed, int(step), rng.STREAM_RANDOM_FLOW)

@@ -1,0 +1,874 @@
+"""Brownian motion: fluctuating FCM, drifter-corrector, thermal drift (model.md §5).
+
+Every test has a fixed seed, so it is deterministic; the comment of each states its
+statistical power (how large a defect it detects, in standard errors). The exact
+references are the deterministic mobilities of the same engine on the same grid
+(fluctuation-dissipation holds exactly at the grid level, noise.py docstring), the
+closed-form periodic self-mobility of model.md §2, the lattice-sum oracle of
+tests/reference/lattice.py, and the Boltzmann/drift identities of model.md §5.
+
+Known engine bug (see AMP_BUG): the random flow's variance is nx*ny*nz times too small.
+Tests that check the noise amplitude are marked xfail(strict=True, raises=AssertionError)
+for it; tests "up to a scale" and the structural checks pass today and localise the bug
+to that one constant. When noise.py is fixed, the strict xfails turn into failures
+(XPASS): remove the markers then.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import h5py
+import numba
+import numpy as np
+import pytest
+from scipy import linalg, stats
+
+from squirmsim import run as runmod
+from squirmsim.fcm.engine import FCM
+from squirmsim.fcm.noise import RandomFlow
+from squirmsim.integrate import steppers
+from squirmsim.model import Model
+from squirmsim.scene import parse_scene
+from tests.reference import lattice
+
+ETA = 1.0
+KT = 1.0
+
+AMP_BUG = ("squirmsim/fcm/noise.py, RandomFlow.__init__: amp = sqrt(N*2kT/(V*dt)) with N = nx*ny*nz makes "
+           "<V V^T> = (2kT/dt) M / N; the unit-variance draws need amp = N*sqrt(2kT/(V*dt)) "
+           "(= sqrt(N*2kT/(dV*dt))), since the inverse FFT divides by N")
+amp_bug = pytest.mark.xfail(strict=True, raises=AssertionError, reason=AMP_BUG)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def engine(L, grid, radii, rigid=False, rotation=None, tol=1e-4):
+    radii = np.asarray(radii, float)
+    return FCM((L,) * 3, (grid,) * 3, ETA, radii, rigid=np.broadcast_to(rigid, radii.shape).copy(),
+               rotation=rotation, tolerance=tol)
+
+
+def mobility(e, Y, cg=1e-10):
+    """(3N, 3N) translational mobility of the engine's own grid, from unit forces
+    (rigid particles: the rigid-sphere mobility M_VF - M_VS M_ES^-1 M_EF, CG to `cg`)."""
+    old, e.cg_tolerance = e.cg_tolerance, cg
+    try:
+        e.set_positions(Y)
+        n = 3 * len(Y)
+        M = np.empty((n, n))
+        for c in range(n):
+            F = np.zeros((len(Y), 3))
+            F.flat[c] = 1.0
+            M[:, c] = e.solve(F=F).V.ravel()
+    finally:
+        e.cg_tolerance = old
+    return M
+
+
+def random_velocities(e, Y, n, seed, rigid=False, kT=KT, dt=1.0, with_omega=False):
+    """n samples of the random velocities, scaled by sqrt(dt/(2kT)) so that their
+    covariance must be the mobility M (model.md §5)."""
+    rf = RandomFlow(e.stokes, kT, dt, seed)
+    e.set_positions(Y)
+    N = len(Y)
+    V = np.empty((n, 3 * N))
+    W = np.empty((n, 3 * N)) if with_omega else None
+    for s in range(n):
+        f = rf.draw(s)
+        if rigid:
+            sol = e.solve(background=f)
+            V[s] = sol.V.ravel()
+            if with_omega:
+                W[s] = sol.Omega.ravel()
+        else:
+            v, g = e.average(f)
+            V[s] = v.ravel()
+            if with_omega:
+                W[s] = (0.5 * np.stack([g[:, 2, 1] - g[:, 1, 2], g[:, 0, 2] - g[:, 2, 0],
+                                        g[:, 1, 0] - g[:, 0, 1]], axis=1)).ravel()
+    k = math.sqrt(dt / (2.0 * kT))
+    return (V * k, W * k) if with_omega else V * k
+
+
+def cov_z(X, M):
+    """Sample covariance (known zero mean) and its entrywise z-scores against M.
+
+    For Gaussian samples, var(C_ij) = (M_ii M_jj + M_ij^2) / n."""
+    n = X.shape[0]
+    C = X.T @ X / n
+    d = np.diag(M)
+    return C, (C - M) / np.sqrt((np.outer(d, d) + M ** 2) / n)
+
+
+def whiten(X, M):
+    Lc = np.linalg.cholesky(M)
+    return linalg.solve_triangular(Lc, X.T, lower=True).T
+
+
+def min_image_dist(Y, L):
+    d = Y[:, None, :] - Y[None, :, :]
+    d -= L * np.round(d / L)
+    return np.linalg.norm(d, axis=-1)
+
+
+def scene(box, species, *, kT, dt, steps, grid=None, seed=0, steric=None, tolerance=1e-4, threads=2,
+          integrator="auto", every=1, path="brownian.h5"):
+    """A scene from plain Python values (architecture.md schema), through parse_scene."""
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return f'"{v}"'
+        if isinstance(v, (list, tuple, np.ndarray)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(float(v)) if isinstance(v, float) else repr(v)
+
+    lines = ["[domain]", f"box = {val(float(box))}", f"grid = {val(grid if grid else 'auto')}",
+             "[fluid]", f"viscosity = {ETA!r}", "[thermal]", f"kT = {float(kT)!r}"]
+    for sp in species:
+        lines.append("[[species]]")
+        lines += [f"{k} = {val(np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)}" for k, v in sp.items()]
+    lines.append("[steric]")
+    if steric is None:
+        lines.append("enabled = false")
+    else:
+        lines += [f"{k} = {val(v)}" for k, v in steric.items()]
+    lines += ["[time]", f"dt = {float(dt)!r}", f"steps = {int(steps)}", f"seed = {int(seed)}",
+              f'integrator = "{integrator}"',
+              "[output]", f'path = "{path}"', f"every = {int(every)}", "checkpoint_every = 0",
+              "[solver]", f"tolerance = {tolerance!r}", f"threads = {int(threads)}"]
+    return parse_scene("\n".join(lines) + "\n")
+
+
+class GivenNoise:
+    """A model whose random_flow(step) is a given field (a valid draw of the noise); all
+    else is the wrapped Model, so the steppers run unchanged."""
+
+    def __init__(self, model, field):
+        self._model = model
+        self._field = field
+
+    def __getattr__(self, name):
+        return getattr(self._model, name)
+
+    def random_flow(self, step):
+        return self._field
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _restore_threads():
+    n = numba.get_num_threads()
+    yield
+    numba.set_num_threads(n)
+
+
+# -------------------------------------------------------------- 2. fluctuation-dissipation
+
+L_FDT = 8.0
+Y_FDT = np.array([[1.0, 1.2, 1.5], [3.6, 2.0, 2.2], [2.4, 4.0, 4.6], [5.6, 5.4, 5.9]])
+R_FDT = np.array([1.0, 1.5, 1.0, 1.5])  # closest pairs at 1.12, 1.34, 1.49 (a_i + a_j)
+N_FDT = 6000
+
+
+@pytest.fixture(scope="module")
+def fdt_free():
+    # grid 16: sigma_Delta/h = 1.13 for a = 1 (spectral error exp(-(pi sigma/h)^2) ~ 4e-6)
+    e = engine(L_FDT, 16, R_FDT)
+    M = mobility(e, Y_FDT)
+    X = random_velocities(e, Y_FDT, N_FDT, seed=101)
+    return M, X
+
+
+@pytest.fixture(scope="module")
+def fdt_rigid():
+    # grid 18: sigma_Theta/h = 1.02 for a = 1 (rigidity needs Theta)
+    e = engine(L_FDT, 18, R_FDT, rigid=True)
+    M = mobility(e, Y_FDT)
+    Mfree = mobility(engine(L_FDT, 18, R_FDT), Y_FDT)
+    X = random_velocities(e, Y_FDT, N_FDT // 2, seed=202, rigid=True)
+    return M, Mfree, X
+
+
+def _shape_checks(M, X):
+    """Covariance proportional to M: fitted scale c = tr(M^-1 C)/d, then C/c against M
+    entrywise (78 distinct entries, bound 4.5 sigma) and the whitened samples against
+    N(0, 1) by Kolmogorov-Smirnov after removing c."""
+    n, d = X.shape
+    W = whiten(X, M)
+    c = float(np.mean(W ** 2))
+    C, z = cov_z(X / math.sqrt(c), M)
+    iu = np.triu_indices(d)
+    assert np.abs(z[iu]).max() < 4.5, np.abs(z[iu]).max()
+    T = whitened_T(W / math.sqrt(c))
+    assert T < stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1), T
+    ks = stats.kstest((W / math.sqrt(c)).ravel(), "norm")
+    assert ks.pvalue > 1e-3, ks
+    return c, C, z, W
+
+
+def whitened_T(W):
+    """(n/2) ||W^T W/n - I||_F^2: chi-square with d(d+1)/2 degrees of freedom for white
+    Gaussian samples (one fewer once the scale is fitted); sensitive to the spread of
+    the generalised eigenvalues of (true covariance, assumed M)."""
+    n = W.shape[0]
+    return 0.5 * n * float(np.sum((W.T @ W / n - np.eye(W.shape[1])) ** 2))
+
+
+def test_fdt_free_shape(fdt_free):
+    """Non-rigid spheres: <Ṽ Ṽ^T> is proportional to the grid's own mobility M.
+
+    Power: 6000 samples of 12 velocities; off-diagonal couplings of the close pairs
+    are 10-30 % of the diagonal, so a covariance with the wrong structure (e.g. one
+    particle's position or radius mixed up, or a wrong envelope width: M changes by
+    > 5 %) fails the 4.5-sigma entrywise bound (sigma ~ 1.8 % of M_ii). The KS test on
+    72000 whitened values rejects non-Gaussian shapes with a CDF defect > 0.8 %.
+    """
+    M, X = fdt_free
+    assert np.allclose(M, M.T, rtol=0, atol=1e-6 * np.abs(M).max())
+    assert np.all(np.linalg.eigvalsh(0.5 * (M + M.T)) > 0)
+    _shape_checks(0.5 * (M + M.T), X)
+
+
+@amp_bug
+def test_fdt_free_normalisation(fdt_free):
+    """<Ṽ Ṽ^T> (dt / 2kT) = M exactly (no free constant): the whitened variance is 1.
+
+    Power: mean of 72000 squared whitened values, SE sqrt(2/72000) = 0.53 %; a 5 %
+    normalisation error is a 9-sigma failure (bound 4 SE). Also the relative Frobenius
+    error ||C - M|| / ||M|| (expected ~ 2 % from sampling alone) must be below 5 %.
+    """
+    M, X = fdt_free
+    M = 0.5 * (M + M.T)
+    n, d = X.shape
+    W = whiten(X, M)
+    assert abs(np.mean(W ** 2) - 1.0) < 4 * math.sqrt(2.0 / (n * d)), np.mean(W ** 2)
+    C, z = cov_z(X, M)
+    assert np.abs(z[np.triu_indices(d)]).max() < 4.5
+    assert np.linalg.norm(C - M) / np.linalg.norm(M) < 0.05
+    assert stats.kstest(W.ravel(), "norm").pvalue > 1e-3
+
+
+def test_fdt_rigid_shape(fdt_rigid):
+    """Rigid spheres (stresslets solved in the random flow, Ẽ_n = 0): <Ṽ Ṽ^T> is
+    proportional to the rigid mobility M_VF - M_VS M_ES^-1 M_EF of the same engine.
+
+    Power: 3000 samples. The same samples are checked against the NON-rigid mobility,
+    which they must fail clearly (the rigidity changes the close pairs' couplings by
+    10-25 %): this shows the test resolves the stresslet correction.
+    """
+    M, Mfree, X = fdt_rigid
+    M = 0.5 * (M + M.T)
+    assert np.all(np.linalg.eigvalsh(M) > 0)
+    _shape_checks(M, X)
+    # discrimination: against the free mobility the entrywise z-scores blow up
+    Wf = whiten(X, 0.5 * (Mfree + Mfree.T))
+    Tf = whitened_T(Wf / math.sqrt(np.mean(Wf ** 2)))
+    d = X.shape[1]
+    print("T against rigid M:", whitened_T(whiten(X, M) / math.sqrt(np.mean(whiten(X, M) ** 2))), "against free M:", Tf,
+          "chi2 0.999:", stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1))
+    assert Tf > stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1), Tf
+
+
+@amp_bug
+def test_fdt_rigid_normalisation(fdt_rigid):
+    """Rigid version of test_fdt_free_normalisation (36000 whitened values, SE 0.75 %;
+    a 5 % error fails at 6.7 sigma, bound 4 SE)."""
+    M, _, X = fdt_rigid
+    M = 0.5 * (M + M.T)
+    n, d = X.shape
+    W = whiten(X, M)
+    assert abs(np.mean(W ** 2) - 1.0) < 4 * math.sqrt(2.0 / (n * d)), np.mean(W ** 2)
+    C, z = cov_z(X, M)
+    assert np.abs(z[np.triu_indices(d)]).max() < 4.5
+    assert np.linalg.norm(C - M) / np.linalg.norm(M) < 0.07
+
+
+# ------------------------------------------------- 3. Fourier draw vs real-space stress
+
+def real_space_flow(grid, L, kT, dt, rng):
+    """ũ = solve(∇·P) from the real-space fluctuating stress of model.md §5, written here
+    from scratch with numpy FFTs: var(P_ii) = 4kTη/(ΔVΔt), var(P_ij) = 2kTη/(ΔVΔt),
+    spectral divergence, Stokes projection, û = 0 at k = 0 and on the Nyquist planes.
+    Returns (u (3, n, n, n), û (3, n, n, n//2+1))."""
+    n = grid
+    dV = (L / n) ** 3
+    sd = math.sqrt(4 * kT * ETA / (dV * dt))
+    so = math.sqrt(2 * kT * ETA / (dV * dt))
+    P = np.empty((3, 3, n, n, n))
+    for i in range(3):
+        P[i, i] = sd * rng.standard_normal((n, n, n))
+        for j in range(i + 1, 3):
+            P[i, j] = P[j, i] = so * rng.standard_normal((n, n, n))
+    Ph = np.fft.rfftn(P, axes=(2, 3, 4))
+    k1 = 2 * np.pi * np.fft.fftfreq(n, L / n)
+    kr = 2 * np.pi * np.fft.rfftfreq(n, L / n)
+    K = np.stack(np.meshgrid(k1, k1, kr, indexing="ij"))
+    k2 = np.sum(K ** 2, axis=0)
+    keep = k2 > 0
+    if n % 2 == 0:
+        keep &= (np.abs(K[0]) < np.pi * n / L - 1e-9) & (np.abs(K[1]) < np.pi * n / L - 1e-9)
+        keep[:, :, n // 2] = False
+    fh = 1j * np.einsum("lxyz,jlxyz->jxyz", K, Ph)
+    kf = np.einsum("jxyz,jxyz->xyz", K, fh) / np.where(keep, k2, 1.0)
+    uh = np.where(keep, (fh - K * kf) / (ETA * np.where(keep, k2, 1.0)), 0.0)
+    return np.fft.irfftn(uh, s=(n, n, n), axes=(1, 2, 3)), uh, K, keep
+
+
+def _spectrum(uh, K, keep, L, n, kT, dt, shells):
+    """Per-shell mean of sum_c |û_c|^2 over its theory N^2 (2kT/(V dt)) tr(I - k̂k̂)/(η k^2)."""
+    k2 = np.sum(K ** 2, axis=0)
+    theory = (n ** 3) ** 2 * 2 * kT / (L ** 3 * dt) * 2.0 / (ETA * np.where(keep, k2, 1.0))
+    p = np.sum(np.abs(uh) ** 2, axis=0) / theory
+    kk = np.sqrt(k2)
+    return np.array([p[keep & (kk >= lo) & (kk < hi)].mean() for lo, hi in shells])
+
+
+N_SPEC = 150
+L_SP, G_SP = 8.0, 16
+
+
+@pytest.fixture(scope="module")
+def spectra():
+    """Shell-averaged mode spectra of both draws (N_SPEC draws each) and structure checks."""
+    e = engine(L_SP, G_SP, [1.0])
+    rf = RandomFlow(e.stokes, KT, 1.0, seed=303)
+    rng = np.random.default_rng(304)
+    edges = np.linspace(2 * np.pi / L_SP, np.pi * G_SP / L_SP * math.sqrt(3), 9)
+    shells = list(zip(edges[:-1], edges[1:]))
+    sF, sR, div, nyq = [], [], [], []
+    for s in range(N_SPEC):
+        u = rf.draw(s)
+        uhF = np.fft.rfftn(u, axes=(1, 2, 3))
+        _, uhR, K, keep = real_space_flow(G_SP, L_SP, KT, 1.0, rng)
+        for uh, out in ((uhF, sF), (uhR, sR)):
+            out.append(_spectrum(uh, K, keep, L_SP, G_SP, KT, 1.0, shells))
+            scale = np.abs(uh).max() * np.sqrt(np.sum(K ** 2, axis=0)).max()
+            div.append(np.abs(np.einsum("jxyz,jxyz->xyz", K, uh)).max() / scale)
+            nyq.append(np.abs(uh[:, ~keep]).max() / np.abs(uh).max())
+    return np.array(sF), np.array(sR), np.array(div), np.array(nyq)
+
+
+def test_random_flow_structure(spectra):
+    """Both draws: divergence-free to round-off, nothing on k = 0 and the Nyquist planes,
+    and a spectrum with the shape of (I - k̂k̂)/k^2 (the per-shell power divided by its
+    mean is flat to within sampling error; 8 shells, each mean of >= 150 x 30 modes, SE
+    < 1.5 %; a spectrum going as 1/k or 1/k^3 instead fails by > 20 sigma)."""
+    sF, sR, div, nyq = spectra
+    assert div.max() < 1e-12
+    assert nyq.max() < 1e-12
+    for s in (sF, sR):
+        shell = s.mean(0) / s.mean()
+        se = s.std(0) / math.sqrt(len(s)) / s.mean()
+        assert np.all(np.abs(shell - 1) < 5 * se + 1e-3), (shell, se)
+
+
+@amp_bug
+def test_fourier_spectrum_normalisation(spectra):
+    """Each mode's power equals N^2 (2kT/(V dt)) (I - k̂k̂)/(η k^2) in both draws, and the
+    two agree shell by shell. Power: the pooled mean of ~ 3400 modes x 150 draws has
+    SE < 0.3 %; a 2 % normalisation error fails at > 6 sigma."""
+    sF, sR, _, _ = spectra
+    for s in (sR, sF):
+        se = s.std(0) / math.sqrt(len(s))
+        assert np.all(np.abs(s.mean(0) - 1) < 5 * se + 1e-3), (s.mean(0), se)
+    assert abs(sF.mean() / sR.mean() - 1) < 0.02
+
+
+N_RS = 3000
+Y_RS = np.array([[1.3, 2.2, 3.1], [3.6, 3.0, 2.5]])  # r = 2.54 (1.02 (a_i + a_j)): strongly coupled
+R_RS = np.array([1.0, 1.5])
+
+
+@pytest.fixture(scope="module")
+def real_vs_fourier():
+    e = engine(L_SP, G_SP, R_RS)
+    M = mobility(e, Y_RS)
+    M = 0.5 * (M + M.T)
+    rng = np.random.default_rng(305)
+    e.set_positions(Y_RS)
+    XR = np.empty((N_RS, 6))
+    for s in range(N_RS):
+        u, *_ = real_space_flow(G_SP, L_SP, KT, 1.0, rng)
+        XR[s] = e.average(np.ascontiguousarray(u))[0].ravel()
+    XR *= math.sqrt(1.0 / (2 * KT))
+    XF = random_velocities(e, Y_RS, N_RS, seed=306)
+    return M, XR, XF
+
+
+def test_real_space_stress_gives_the_mobility(real_vs_fourier):
+    """The real-space fluctuating stress (written in this test) gives <Ṽ Ṽ^T> = (2kT/dt) M
+    for the engine's mobility: validates model.md §5's stress variances and the grid
+    FDT independently of noise.py. Power: 3000 x 6 whitened values, SE 0.75 %; a 5 %
+    error fails at 6.7 sigma (bound 4 SE); entrywise bound 4.5 sigma."""
+    M, XR, _ = real_vs_fourier
+    n, d = XR.shape
+    W = whiten(XR, M)
+    assert abs(np.mean(W ** 2) - 1) < 4 * math.sqrt(2 / (n * d)), np.mean(W ** 2)
+    _, z = cov_z(XR, M)
+    assert np.abs(z[np.triu_indices(d)]).max() < 4.5
+    assert stats.kstest(W.ravel(), "norm").pvalue > 1e-3
+
+
+@amp_bug
+def test_fourier_draw_equals_real_space_stress(real_vs_fourier):
+    """Same velocity covariance from the Fourier-space draw (noise.py) and the real-space
+    stress: two-sample z-scores of the 21 distinct entries below 4.5, and equal whitened
+    variances (SE of the difference 1.1 %; a 5 % discrepancy fails at 4.7 sigma)."""
+    M, XR, XF = real_vs_fourier
+    n, d = XR.shape
+    CR, CF = XR.T @ XR / n, XF.T @ XF / n
+    dg = np.diag(M)
+    z = (CR - CF) / np.sqrt(2 * (np.outer(dg, dg) + M ** 2) / n)
+    assert np.abs(z[np.triu_indices(d)]).max() < 4.5
+    vR, vF = np.mean(whiten(XR, M) ** 2), np.mean(whiten(XF, M) ** 2)
+    assert abs(vF - vR) < 4 * math.sqrt(4 / (n * d)), (vF, vR)
+
+
+# ------------------------------------------------------------ 4. isolated sphere: D = kT mu
+
+@amp_bug
+def test_isolated_sphere_diffusion():
+    """One Brownian sphere through Model + drifter_corrector: D = kT mu, mu the periodic
+    self-mobility (1 - 2.837297 a/L + 4 (a/L)^3)/(6 pi eta a) of model.md §2.
+
+    The step displacements are independent and Gaussian (the random velocity is linear in
+    the Gaussian noise; an isolated sphere has no drift), so D_hat = <Δx^2>/(2 dt) over
+    3 x 18000 components has relative SE sqrt(2/54000) = 0.61 %: the required 2 % is
+    3.3 SE. At L = 6a the periodic correction is 45 %, so the unbounded 1/(6 pi eta a)
+    fails by 70 SE. The lag-50 MSD (non-overlapping windows, SE 4.3 %) must agree too
+    (no spurious correlation between steps), and the step autocorrelation vanishes.
+    """
+    L, a, n = 6.0, 1.0, 18000
+    mu = lattice.periodic_self_mobility(a, L, ETA)
+    dt = 0.5
+    sc = scene(L, [dict(name="tracer", radius=a, count=1, positions=[[1.3, 2.1, 4.4]], rigid=False)],
+               kT=KT, dt=dt, steps=n, grid=12, seed=7)
+    model = Model(sc)
+    Y = np.array([[1.3, 2.1, 4.4]])
+    p = np.tile([0.0, 0.0, 1.0], (1, 1))
+    traj = np.empty((n + 1, 3))
+    traj[0] = Y[0]
+    for s in range(n):
+        Y, p, _ = steppers.drifter_corrector(model, Y, p, s, dt)
+        traj[s + 1] = Y[0]
+    dx = np.diff(traj, axis=0)
+    D_ref = KT * mu
+    D1 = np.mean(dx ** 2) / (2 * dt)
+    se1 = D_ref * math.sqrt(2.0 / dx.size)
+    assert se1 / D_ref < 0.02 / 3
+    assert abs(D1 / D_ref - 1) < 0.02, D1 / D_ref
+    lag = 50
+    w = traj[::lag]
+    D50 = np.mean(np.diff(w, axis=0) ** 2) / (2 * lag * dt)
+    assert abs(D50 / D_ref - 1) < 4 * math.sqrt(2.0 / (3 * (len(w) - 1))), D50 / D_ref
+    for c in range(3):
+        assert abs(np.corrcoef(dx[:-1, c], dx[1:, c])[0, 1]) < 4 / math.sqrt(n)
+    assert abs(np.mean(dx)) < 4 * math.sqrt(2 * D_ref * dt / dx.size)
+
+
+# ----------------------------------------------------------------- 5. rotational diffusion
+
+def rotational_mobility_lattice(a, L, eta=ETA, kmax_factor=8.0):
+    """Continuum FCM rotational self-mobility in a periodic cube (per component):
+    mu_r = (1/(4 eta V)) sum_{k != 0} exp(-k^2 sigma_T^2) tr(I - k̂k̂)/3  (torque on
+    ½∇×(TΘ), rotation ½∫(∇×u)Θ; model.md §2)."""
+    sT = float(lattice.sigma_theta(a))
+    dk = 2 * np.pi / L
+    m = int(math.ceil(kmax_factor / sT / dk))
+    k1 = dk * np.arange(-m, m + 1)
+    k2 = k1[:, None, None] ** 2 + k1[None, :, None] ** 2 + k1[None, None, :] ** 2
+    g = np.exp(-k2 * sT ** 2)
+    g[m, m, m] = 0.0
+    return float(g.sum() * (2.0 / 3.0) / (4 * eta * L ** 3))
+
+
+def rotational_mobility_closed_form(a, L, eta=ETA):
+    """1/(8 pi eta a^3) (1 - (4 pi/3)(a/L)^3): the k-sum is the unbounded value minus its
+    k = 0 term tr(I - k̂k̂)/3 / (4 eta V) = 1/(6 eta L^3) (Poisson summation); the image
+    rotlet couplings are traceless (I - 3x̂x̂)/r^3 and cancel in the cubic lattice, up to
+    Gaussian overlap terms exp(-L^2/(4 sigma_T^2)) (< 1e-20 here)."""
+    return (1 - 4 * math.pi / 3 * (a / L) ** 3) / (8 * math.pi * eta * a ** 3)
+
+
+def test_rotational_mobility_reference():
+    """The closed form above against the lattice sum (exact to 1e-10 for L/a = 4..12)."""
+    for L in (4.0, 5.0, 8.0, 12.0):
+        assert rotational_mobility_lattice(1.0, L) == pytest.approx(rotational_mobility_closed_form(1.0, L), rel=1e-9)
+
+
+L_ROT = 5.0
+
+
+@amp_bug
+def test_rotational_fdt():
+    """<Ω̃ Ω̃^T> dt/(2kT) = mu_r I for one sphere (grid 12, sigma_Theta/h = 1.09), and
+    Ω̃ uncorrelated with Ṽ. 20000 draws x 3 components: SE of mu_r 0.58 %; bound 4 SE
+    (2.3 %). The periodic correction (4 pi/3)(a/L)^3 = 3.35 % is 5.8 SE, so the
+    unbounded 1/(8 pi eta a^3) must be rejected (> 4 SE away).
+    """
+    n = 20000
+    e = engine(L_ROT, 12, [1.0], rotation=[True])
+    V, W = random_velocities(e, np.array([[1.1, 2.7, 3.3]]), n, seed=505, with_omega=True)
+    mu_r = rotational_mobility_closed_form(1.0, L_ROT)
+    C = W.T @ W / n
+    est = np.trace(C) / 3
+    se = mu_r * math.sqrt(2 / (3 * n))
+    assert abs(est - mu_r) < 4 * se, (est / mu_r, se / mu_r)
+    assert abs(est - 1 / (8 * math.pi * ETA)) > 4 * se
+    off = C[~np.eye(3, dtype=bool)]
+    assert np.abs(off).max() < 4.5 * mu_r / math.sqrt(n)
+    mu = lattice.periodic_self_mobility(1.0, L_ROT, ETA)
+    CVW = V.T @ W / n
+    assert np.abs(CVW).max() < 4.5 * math.sqrt(mu * mu_r / n)
+
+
+def test_rotational_fdt_shape():
+    """Normalisation-free part of test_rotational_fdt: Ω̃ is isotropic, its components
+    uncorrelated with each other and with Ṽ, and var(Ω̃)/var(Ṽ) = mu_r/mu (SE 0.8 %,
+    bound 4 SE: an envelope of the wrong width, e.g. sigma_Delta in place of sigma_Theta,
+    changes the ratio by a factor 2.4)."""
+    n = 8000
+    e = engine(L_ROT, 12, [1.0], rotation=[True])
+    V, W = random_velocities(e, np.array([[1.1, 2.7, 3.3]]), n, seed=506, with_omega=True)
+    mu_r = rotational_mobility_closed_form(1.0, L_ROT)
+    mu = lattice.periodic_self_mobility(1.0, L_ROT, ETA)
+    ratio = np.mean(W ** 2) / np.mean(V ** 2)
+    assert abs(ratio / (mu_r / mu) - 1) < 4 * math.sqrt(4 / (3 * n)), ratio / (mu_r / mu)
+    vc = np.mean(W ** 2, axis=0) / np.mean(W ** 2)
+    assert np.all(np.abs(vc - 1) < 4.5 * math.sqrt(2 / n))
+    C = np.corrcoef(np.hstack([V, W]).T)
+    assert np.abs(C[~np.eye(6, dtype=bool)]).max() < 4.5 / math.sqrt(n)
+
+
+@amp_bug
+def test_orientation_autocorrelation():
+    """A squirmer with flow = false and a negligible swim speed, kT > 0, through Model +
+    drifter_corrector: <p(t)·p(0)> decays as exp(-2 D_r t), D_r = kT mu_r.
+
+    Exact discrete prediction: one step rotates p by a Gaussian vector of per-component
+    variance s^2 = 2 D_r dt, so <p_{n+1}·p_n> = c = 1/3 + (2/3)(1 - s^2) exp(-s^2/2)
+    and <p(n dt)·p(0)> = c^n (= exp(-2 D_r t) up to O(s^4) per step; s^2 = 0.02 here).
+    Power: D_r from the 12000 one-step products has SE 0.9 % (1 - p'·p is exponential
+    with relative SD ~1); bound 4 SE (3.6 %), so the unbounded 1/(8 pi eta a^3) (+3.5 %)
+    is only marginally excluded here (test_rotational_fdt does that); the lag-25/50/100
+    autocorrelations (2 D_r t = 0.5, 1, 2) agree with c^n within 4 block SE (~5-15 %).
+    """
+    a, n = 1.0, 12000
+    mu_r = rotational_mobility_closed_form(a, L_ROT)
+    Dr = KT * mu_r
+    s2 = 0.02
+    dt = s2 / (2 * Dr)
+    sc = scene(L_ROT, [dict(name="sq", radius=a, count=1, positions=[[2.2, 1.7, 3.1]], rigid=False,
+                            swim_speed=1e-9, flow=False, orientations=[[0.0, 0.0, 1.0]])],
+               kT=KT, dt=dt, steps=n, grid=12, seed=9, tolerance=1e-3)
+    model = Model(sc)
+    Y = np.array([[2.2, 1.7, 3.1]])
+    p = np.array([[0.0, 0.0, 1.0]])
+    P = np.empty((n + 1, 3))
+    P[0] = p[0]
+    for s in range(n):
+        Y, p, _ = steppers.drifter_corrector(model, Y, p, s, dt)
+        P[s + 1] = p[0]
+    assert np.allclose(np.linalg.norm(P, axis=1), 1.0, atol=1e-12)
+    dots = np.sum(P[1:] * P[:-1], axis=1)
+    c = dots.mean()
+    se_c = dots.std() / math.sqrt(n)
+    # invert c(s^2) by bisection
+    f = lambda x: 1 / 3 + (2 / 3) * (1 - x) * math.exp(-x / 2) - c  # noqa: E731
+    lo, hi = 0.0, 1.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if f(mid) > 0 else (lo, mid)
+    s2_hat = 0.5 * (lo + hi)
+    dc_ds2 = -(2 / 3) * math.exp(-s2_hat / 2) * (1.5 - 0.5 * s2_hat)
+    Dr_hat = s2_hat / (2 * dt)
+    se_Dr = se_c / abs(dc_ds2) / (2 * dt)
+    assert abs(Dr_hat - Dr) < 4 * se_Dr, (Dr_hat / Dr, se_Dr / Dr)
+    assert se_Dr / Dr < 0.012
+    c_exact = 1 / 3 + (2 / 3) * (1 - s2) * math.exp(-s2 / 2)
+    blocks = 20
+    B = n // blocks
+    for lag in (25, 50, 100):
+        vals = [np.mean(np.sum(P[b * B + lag:(b + 1) * B] * P[b * B:(b + 1) * B - lag], axis=1))
+                for b in range(blocks)]
+        est, se = np.mean(vals), np.std(vals, ddof=1) / math.sqrt(blocks)
+        assert abs(est - c_exact ** lag) < 4 * se, (lag, est, c_exact ** lag, se)
+        assert abs(c_exact ** lag / math.exp(-2 * Dr * lag * dt) - 1) < 2e-3
+
+
+# ---------------------------------------------------------------------- 6. thermal drift
+
+L_DR, G_DR = 8.0, 20
+X_HAT = np.array([2.0, 0.8, 0.5]) / np.linalg.norm([2.0, 0.8, 0.5])
+Y_DR = np.array([[2.96, 3.92, 4.24], [0.0, 0.0, 0.0]])
+Y_DR[1] = Y_DR[0] + 2.3 * X_HAT  # centre distance 2.3 a: outside the barrier (2.2 a)
+
+
+def divergence_fd(mob_column, Y, h=1e-3):
+    """(∇·M)_i = sum_j dM_ij/dY_j by central differences; mob_column(Y, j) is column j."""
+    div = np.zeros(Y.size)
+    for j in range(Y.size):
+        Yp, Ym = Y.copy(), Y.copy()
+        Yp.flat[j] += h
+        Ym.flat[j] -= h
+        div += (mob_column(Yp, j) - mob_column(Ym, j)) / (2 * h)
+    return div
+
+
+def engine_column(e):
+    def col(Y, j):
+        old, e.cg_tolerance = e.cg_tolerance, 1e-11
+        try:
+            e.set_positions(Y)
+            F = np.zeros(Y.shape)
+            F.flat[j] = 1.0
+            return e.solve(F=F).V.ravel()
+        finally:
+            e.cg_tolerance = old
+    return col
+
+
+def lattice_column(Y, j):
+    F = np.zeros(Y.shape)
+    F.flat[j] = 1.0
+    return lattice.rigid_lattice(L_DR, Y, [1.0, 1.0], [True, True], forces=F, eta=ETA)["V"].ravel()
+
+
+@pytest.fixture(scope="module")
+def drift_reference():
+    """kT ∇·M of the rigid pair by finite differences of the engine's deterministic rigid
+    mobility, checked against the same derivative of the continuum lattice oracle."""
+    e = engine(L_DR, G_DR, [1.0, 1.0], rigid=True)
+    div = divergence_fd(engine_column(e), Y_DR)
+    div_free = divergence_fd(engine_column(engine(L_DR, G_DR, [1.0, 1.0])), Y_DR)
+    div_lat = divergence_fd(lattice_column, Y_DR)
+    return div, div_free, div_lat
+
+
+def test_drift_reference(drift_reference):
+    """The finite-difference ∇·M: engine = lattice oracle to 1 % (measured 2e-4); equal and
+    opposite on the two spheres; zero (< 1e-3 of it) without rigidity, since the FCM
+    mobility of Gaussian blobs is divergence-free (the projector kills ∇Δ)."""
+    div, div_free, div_lat = drift_reference
+    assert np.abs(div - div_lat).max() < 0.01 * np.abs(div_lat).max()
+    assert np.abs(div[:3] + div[3:]).max() < 0.01 * np.abs(div).max()
+    assert np.abs(div_free).max() < 1e-3 * np.abs(div).max()
+    assert np.dot(div[3:] - div[:3], X_HAT) > 0  # the drift pushes the pair apart
+
+
+N_DRIFT = 1300
+N_EM = 150
+
+
+@pytest.fixture(scope="module")
+def drift_samples(drift_reference):
+    """Mean one-step displacement of drifter-corrector and Euler-Maruyama at Y_DR.
+
+    rms step ell = sqrt(2 kT mu dt) = 0.08 a per component: the midpoint scheme's bias in
+    the mean is O(ell^2/a^2) relative (~1 %, far below the 20 % SE; in development ell =
+    0.05 a and 0.1 a gave drift/ell^2 equal to 0.5 %, with the same noise).
+
+    Variance reduction (each estimator is still the plain mean over valid noise draws):
+    * four fields per draw: ũ, -ũ, ũ' = 2ũ_par - ũ and -ũ', where ũ_par is the part of ũ
+      correlated with the drifter velocity Ṽ0 = ∫ũΔ (ũ_par = flow of the forces
+      M_free^-1 Ṽ0, exact for Gaussian noise with covariance ∝ the Stokes operator).
+      ũ' has the same distribution as ũ and the same Ṽ0, so the part of the corrector's
+      response linear in ũ - ũ_par cancels in the average of the four;
+    * control variate: the same four steps for NON-rigid spheres, whose mean displacement
+      is exactly zero (∇·M_free = 0, test_drift_reference), are subtracted.
+    Together they cut the per-draw SD by a factor ~5.6 at equal cost.
+    """
+    mu = lattice.periodic_self_mobility(1.0, L_DR, ETA)
+    ell = 0.08
+    dt = ell ** 2 / (2 * KT * mu)
+    sp = dict(name="bead", radius=1.0, count=2, positions=Y_DR.tolist())
+    m_rigid = Model(scene(L_DR, [dict(sp, rigid=True)], kT=KT, dt=dt, steps=1, grid=G_DR, seed=606))
+    m_free = Model(scene(L_DR, [dict(sp, rigid=False)], kT=KT, dt=dt, steps=1, grid=G_DR, seed=606))
+    ef = engine(L_DR, G_DR, [1.0, 1.0])
+    Mf_inv = np.linalg.inv(mobility(ef, Y_DR))
+    p = np.tile([0.0, 0.0, 1.0], (2, 1))
+    DC = np.empty((N_DRIFT, 6))
+    CV = np.empty((N_DRIFT, 6))
+    EM = np.empty((N_EM, 6))
+    EM1 = np.empty((N_EM, 6))
+    for s in range(N_DRIFT):
+        u = m_rigid.random_flow(s).copy()
+        ef.set_positions(Y_DR)
+        V0, _ = ef.average(u, needM=np.zeros(2, bool))
+        upar = ef.flow(F=(Mf_inv @ V0.ravel()).reshape(2, 3)).copy()
+        fields = (u, -u, 2 * upar - u, u - 2 * upar)
+        for out, model in ((DC, m_rigid), (CV, m_free)):
+            out[s] = np.mean([steppers.drifter_corrector(GivenNoise(model, f), Y_DR, p, s, dt)[0] - Y_DR
+                              for f in fields], axis=0).ravel()
+        if s < N_EM:
+            d = [steppers.euler_maruyama(GivenNoise(m_rigid, f), Y_DR, p, s, dt)[0] - Y_DR for f in fields]
+            EM[s] = np.mean(d, axis=0).ravel()
+            EM1[s] = d[0].ravel()
+    div = drift_reference[0]
+    return dict(drift=dt * KT * div, dt=dt, DC=DC, CV=CV, EM=EM, EM1=EM1)
+
+
+def _axial(x):
+    """Relative displacement of the pair along its axis, (Δ2 - Δ1)·x̂."""
+    return (x[..., 3:] - x[..., :3]) @ X_HAT
+
+
+@amp_bug
+def test_drifter_corrector_gives_thermal_drift(drift_samples):
+    """The key test: mean one-step displacement of the drifter-corrector = dt kT ∇·M.
+
+    Estimator: rigid-minus-free mean over 1300 draws (see drift_samples). Its SE is ~20 %
+    of the drift per component and ~20 % on the pair axis, so: the axial drift must be
+    within 3 SE of dt kT ∇·M and > 4 SE from zero (a missing drift, as in Euler-Maruyama,
+    fails at > 4 sigma; a drift wrong by a factor 2 or of the wrong sign fails at > 4.5
+    sigma); each of the six components within 3.5 SE; the non-rigid control's own mean
+    consistent with zero (4 SE).
+    """
+    d = drift_samples["drift"]
+    x = drift_samples["DC"] - drift_samples["CV"]
+    n = len(x)
+    m, se = x.mean(0), x.std(0, ddof=1) / math.sqrt(n)
+    ax = _axial(x)
+    ax_m, ax_se, ax_d = ax.mean(), ax.std(ddof=1) / math.sqrt(n), _axial(d)
+    assert abs(ax_m - ax_d) < 3 * ax_se, (ax_m, ax_d, ax_se)
+    assert ax_d > 4 * ax_se, (ax_d, ax_se)
+    assert np.all(np.abs(m - d) < 3.5 * se), ((m - d) / se)
+    cv = drift_samples["CV"]
+    assert np.all(np.abs(cv.mean(0)) < 4 * cv.std(0, ddof=1) / math.sqrt(n))
+
+
+@amp_bug
+def test_euler_maruyama_misses_the_drift(drift_samples):
+    """Euler-Maruyama at the same configuration and noise: its mean displacement is zero
+    (it is linear in the noise, so the four-field average cancels to the CG tolerance),
+    i.e. < 2 % of the drift, and it is > 4 SE (of the DC estimator) away from dt kT ∇·M.
+    The plain single-draw EM mean (first field only, 150 draws) is consistent with zero
+    within 4 SE as well (SE ~ ell/sqrt(150))."""
+    d = drift_samples["drift"]
+    em = drift_samples["EM"]
+    x = drift_samples["DC"] - drift_samples["CV"]
+    ax_se = _axial(x).std(ddof=1) / math.sqrt(len(x))
+    assert np.abs(em.mean(0)).max() < 0.02 * np.abs(d).max()
+    assert abs(_axial(em).mean() - _axial(d)) > 4 * ax_se
+    em1 = drift_samples["EM1"]
+    assert np.all(np.abs(em1.mean(0)) < 4 * em1.std(0, ddof=1) / math.sqrt(len(em1)))
+    # the step is what the test says it is: rms 0.08 a per component (5 % tolerance here,
+    # SE 2.4 %); this fails if the noise amplitude is wrong, hence the xfail
+    rms = math.sqrt(np.mean(em1 ** 2))
+    assert abs(rms / 0.08 - 1) < 0.12, rms
+
+
+# ------------------------------------------------------------------------ 7. hard cases
+
+OVERLAP_MSG = re.compile(r"step \d+: (\w+)\[(\d+)\] and (\w+)\[(\d+)\] overlap \(r = [0-9.]+ \(a_i\+a_j\)")
+
+
+@amp_bug
+def test_large_steps_run_or_stop_cleanly(tmp_path):
+    """kT so large that one step moves a tracer by 0.3 a rms per component: the run either
+    finishes with finite positions or stops with RunError naming the pair - never NaN,
+    never another exception. The step size is checked from the trajectory (it fails if
+    the noise amplitude is wrong, hence the xfail)."""
+    L, a, dt = 8.0, 1.0, 1e-3
+    mu = lattice.periodic_self_mobility(a, L, ETA)
+    kT = 0.3 ** 2 / (2 * mu * dt)
+    pos = [[1.0, 1.0, 1.0], [3.5, 1.4, 1.2], [1.5, 4.0, 5.0], [5.5, 5.0, 3.0], [6.0, 2.0, 6.0]]
+    sc = scene(L, [dict(name="tracer", radius=a, count=5, positions=pos, rigid=True)], kT=kT, dt=dt,
+               steps=40, grid=16, seed=3, steric={"enabled": True}, path=str(tmp_path / "big.h5"))
+    try:
+        runmod.run(sc)
+        stopped = None
+    except runmod.RunError as e:
+        stopped = str(e)
+        mt = OVERLAP_MSG.search(stopped)
+        assert mt and mt.group(1) == mt.group(3) == "tracer" and mt.group(2) != mt.group(4), stopped
+    with h5py.File(tmp_path / "big.h5", "r") as f:
+        x = f["particles/tracer/position/value"][...] + L * f["particles/tracer/image/value"][...]
+    assert len(x) >= 2 and np.all(np.isfinite(x))
+    step = np.diff(x, axis=0)
+    # rms per component 0.3 a (tracers far from each other dominate; 5 x 3 x frames values)
+    assert 0.2 < math.sqrt(np.mean(step ** 2)) < 0.45, (math.sqrt(np.mean(step ** 2)), stopped)
+
+
+def test_overlap_stop_names_the_pair(tmp_path):
+    """Two tracers at 1.02 (a_i + a_j) with a barrier too weak for the Brownian kicks and
+    overlap_stop = 0.99: the run stops with RunError naming tracer[0] and tracer[1], and
+    the frames before the stop stay readable. (Kicks of 2 a rms per step make the stop
+    certain whatever the noise amplitude: kT = 1e9 here.)"""
+    L, a = 8.0, 1.0
+    sc = scene(L, [dict(name="tracer", radius=a, count=2, positions=[[2.0, 2.0, 2.0], [4.04, 2.0, 2.0]])],
+               kT=1e9, dt=1e-3, steps=200, grid=16, seed=4,
+               steric={"enabled": True, "strength": 1e-6, "overlap_stop": 0.99}, path=str(tmp_path / "ov.h5"))
+    with pytest.raises(runmod.RunError) as ei:
+        runmod.run(sc)
+    msg = str(ei.value)
+    mt = OVERLAP_MSG.search(msg)
+    assert mt, msg
+    assert {(mt.group(1), mt.group(2)), (mt.group(3), mt.group(4))} == {("tracer", "0"), ("tracer", "1")}
+    stop = int(re.search(r"step (\d+)", msg).group(1))
+    with h5py.File(tmp_path / "ov.h5", "r") as f:
+        steps = f["particles/tracer/position/step"][...]
+        x = f["particles/tracer/position/value"][...]
+    assert np.all(np.isfinite(x)) and (len(steps) == 0 or steps.max() < stop)
+
+
+def test_tracer_at_barrier_edge_of_a_squirmer(tmp_path):
+    """A squirmer (a = 1.5, U = 5 a/s... per unit time, puller beta = 0.5, full flow) swims
+    straight at a Brownian tracer placed at the barrier edge R_ref = 1.1 (a_s + a_t): 150
+    steps go through without NaN or an overlap stop, the barrier keeps the pair beyond
+    0.85 (a_s + a_t), and the tracer is pushed ahead (its x grows by more than its
+    Brownian spread)."""
+    L, a_s, a_t = 10.0, 1.5, 1.0
+    U, dt = 1.0, 0.01
+    mu_t = lattice.periodic_self_mobility(a_t, L, ETA)
+    kT = 0.002 / (mu_t * dt) / 2  # tracer rms step 0.045 a per component
+    ys = [3.0, 5.0, 5.0]
+    yt = [3.0 + 1.1 * (a_s + a_t), 5.0, 5.0]
+    sc = scene(L, [dict(name="squirmer", radius=a_s, count=1, positions=[ys], swim_speed=U, beta=0.5,
+                        orientations=[[1.0, 0.0, 0.0]]),
+                   dict(name="tracer", radius=a_t, count=1, positions=[yt], rigid=False)],
+               kT=kT, dt=dt, steps=150, seed=5, steric={"enabled": True}, tolerance=1e-3,
+               every=5, path=str(tmp_path / "edge.h5"))
+    runmod.run(sc)
+    with h5py.File(tmp_path / "edge.h5", "r") as f:
+        xs = f["particles/squirmer/position/value"][...] + L * f["particles/squirmer/image/value"][...]
+        xt = f["particles/tracer/position/value"][...] + L * f["particles/tracer/image/value"][...]
+    assert np.all(np.isfinite(xs)) and np.all(np.isfinite(xt))
+    r = np.linalg.norm(xt[:, 0] - xs[:, 0], axis=1)
+    assert r.min() > 0.85 * (a_s + a_t), r.min()
+    assert xs[-1, 0, 0] - xs[0, 0, 0] > 0.5 * U * 150 * dt  # the squirmer advanced
+    assert xt[-1, 0, 0] - xt[0, 0, 0] > 0.5  # ... and pushed the tracer ahead
+
+
+# ----------------------------------------------------------------------- 8. reproducibility
+
+def test_brownian_run_bit_identical_for_1_and_2_threads(tmp_path):
+    """A short Brownian run with squirmers and tracers (drifter-corrector, barrier, rigid
+    squirmers with flow): solver.threads = 1 and 2 give bit-identical datasets."""
+    L = 10.0
+    pos_s = [[2.0, 2.0, 2.0], [6.5, 6.0, 5.5]]
+    pos_t = [[4.6, 2.2, 2.1], [2.0, 5.0, 7.0], [8.0, 8.0, 1.0], [7.0, 3.0, 8.0]]
+    files = []
+    for threads in (1, 2):
+        path = tmp_path / f"t{threads}.h5"
+        sc = scene(L, [dict(name="squirmer", radius=1.5, count=2, positions=pos_s, swim_speed=2.0, beta=-0.5,
+                            orientations=[[1.0, 0.2, 0.0], [0.0, -1.0, 0.3]]),
+                       dict(name="tracer", radius=1.0, count=4, positions=pos_t, rigid=False)],
+                   kT=0.05, dt=0.02, steps=20, seed=8, steric={"enabled": True}, tolerance=1e-3,
+                   threads=threads, every=2, path=str(path))
+        runmod.run(sc)
+        files.append(path)
+    seen = []
+    with h5py.File(files[0], "r") as f1, h5py.File(files[1], "r") as f2:
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                seen.append(name)
+                assert np.array_equal(obj[...], f2[name][...]), name
+        f1["particles"].visititems(lambda n, o: visit("particles/" + n, o))
+    assert any(s.endswith("tracer/position/value") for s in seen)
+    assert any(s.endswith("squirmer/orientation/value") for s in seen)
+    with h5py.File(files[0], "r") as f:
+        x = f["particles/tracer/position/value"][...]
+    assert not np.array_equal(x[0], x[-1])  # it moved

@@ -1,0 +1,484 @@
+"""Checkpoint, interrupt and resume of runs (issues 2 and 6).
+
+The promise: a run interrupted at any moment (SIGTERM/SIGINT, which write a checkpoint,
+or kill -9, which leaves the last periodic one) and continued with ``--resume`` or
+``squirmsim resume`` ends with a file whose every dataset is bit-identical to the file
+of an uninterrupted run of the same scene; while interrupted, the file is readable up to
+its last complete frame (h5py, squirmsim's reader, MDAnalysis).
+
+Scenes are tiny (24^3 grid, 10 particles) so that the whole file runs in well under two
+minutes on two cores; the numba cache makes every process after the first start fast.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from squirmsim import run as R
+from squirmsim.io import checkpoint as ckpt
+from squirmsim.io.h5md import clear_open_flags, is_open_for_write, open_trajectory
+from squirmsim.scene import load_scene, scene_to_toml
+
+REPO = Path(__file__).resolve().parents[1]
+
+# Time-dependent gait with random beat phases: a resumed `squirmsim resume` re-parses the
+# stored scene, so the phases must regenerate from the seed exactly.
+GAIT = ('{ period = 1.0, U = { mean = 1.0, sin = [0.5], cos = [0.0] }, '
+        'B2 = { mean = 1.0, sin = [0.0], cos = [0.5] } }')
+
+
+def scene_text(*, kT=0.0, steps=40, every=5, checkpoint_every=7, fields_every=10,
+               integrator="auto", gait='"steady"'):
+    return f"""\
+[domain]
+box = 12.0
+grid = 24
+
+[fluid]
+viscosity = 1.0
+
+[thermal]
+kT = {kT!r}
+
+[[species]]
+name = "squirmer"
+radius = 1.0
+count = 4
+swim_speed = 1.0
+beta = 1.0
+rigid = true
+gait = {gait}
+phase = "random"
+
+[[species]]
+name = "tracer"
+radius = 0.8
+count = 6
+rigid = false
+
+[time]
+dt = 0.05
+steps = {steps}
+seed = 3
+integrator = "{integrator}"
+
+[output]
+path = "run.h5"
+every = {every}
+checkpoint_every = {checkpoint_every}
+fields_every = {fields_every}
+fields_stride = 2
+
+[solver]
+tolerance = 1e-2
+"""
+
+
+def write_scene(folder: Path, text: str) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    p = folder / "scene.toml"
+    p.write_text(text)
+    return p
+
+
+# ----------------------------------------------------------------------------- comparison
+
+
+def contents(path) -> dict:
+    """Every dataset (hard links included, by each of their paths) and every attribute."""
+    out = {}
+    with h5py.File(path, "r") as f:
+        def walk(g, prefix):
+            for k, v in sorted(g.attrs.items()):
+                out[f"{prefix}@{k}"] = np.asarray(v)
+            for key, obj in g.items():
+                name = f"{prefix}/{key}"
+                if isinstance(obj, h5py.Group):
+                    walk(obj, name)
+                else:
+                    out[name] = np.asarray(obj[()])
+                    for k, v in sorted(obj.attrs.items()):
+                        out[f"{name}@{k}"] = np.asarray(v)
+        walk(f, "")
+    return out
+
+
+def assert_same_file(got, want):
+    a, b = contents(got), contents(want)
+    assert sorted(a) == sorted(b), set(a) ^ set(b)
+    assert any(k.startswith("/particles/") for k in a) and any(k.startswith("/parameters") for k in a)
+    bad = [k for k in a if a[k].dtype != b[k].dtype or a[k].shape != b[k].shape
+           or a[k].tobytes() != b[k].tobytes()]
+    assert not bad, f"differ: {bad[:8]}"
+
+
+def assert_clean_finish(path):
+    """Closed cleanly (plain h5py opens it) and nothing of the run is left beside it."""
+    path = Path(path)
+    assert not is_open_for_write(path)
+    h5py.File(path, "r").close()
+    left = sorted(p.name for p in path.parent.iterdir() if p.name.startswith(path.name) and p != path)
+    assert left == [], left
+
+
+def frames_prefix_equal(path, ref_path):
+    """The complete frames of a (possibly crashed) file equal the reference's first ones."""
+    with open_trajectory(path) as t, open_trajectory(ref_path) as r:
+        n = t.n_frames()
+        assert n <= r.n_frames()
+        np.testing.assert_array_equal(t.steps(), r.steps()[:n])
+        np.testing.assert_array_equal(t.times(), r.times()[:n])
+        for s in r.species:
+            for what in ("positions", "images", "velocities") + (("orientations",) if s.swimming else ()):
+                a = getattr(t, what)(s.name)
+                assert a.tobytes() == getattr(r, what)(s.name, slice(0, n)).tobytes(), (s.name, what)
+        for name, fs in t.fields().items():
+            ref_fs = r.fields()[name]
+            np.testing.assert_array_equal(fs.steps, ref_fs.steps[: len(fs)])
+            assert fs[:].tobytes() == ref_fs[: len(fs)].tobytes()
+        return n
+
+
+# ----------------------------------------------------------------------------- in-process
+
+
+class Interrupt:
+    """A progress callback that interrupts the run once it has advanced to step ``at``."""
+
+    def __init__(self, at, how="SIGTERM"):
+        self.at, self.how = at, how
+
+    def __call__(self, n, steps, info):
+        if n == self.at:
+            if self.how == "KeyboardInterrupt":
+                raise KeyboardInterrupt  # no handler ran: only periodic checkpoints exist
+            os.kill(os.getpid(), getattr(signal, self.how))
+
+
+SCENES = {
+    "squirmers": dict(kT=0.0),                                   # midpoint
+    "squirmers-euler": dict(kT=0.0, integrator="euler"),
+    "brownian": dict(kT=0.01, gait=GAIT),                        # drifter-corrector
+    "brownian-em": dict(kT=0.01, integrator="euler-maruyama"),
+}
+
+
+@pytest.fixture(scope="module")
+def references(tmp_path_factory):
+    """Uninterrupted runs of every scene of SCENES (computed once)."""
+    root = tmp_path_factory.mktemp("ref")
+    out = {}
+    for name, kw in SCENES.items():
+        sc = write_scene(root / name, scene_text(**kw))
+        res = R.run(load_scene(sc), path=root / name / "run.h5")
+        assert not res.interrupted and res.steps_done == 40 and res.frames == 9
+        out[name] = (sc, root / name / "run.h5")
+    return out
+
+
+# interrupt points: inside the first stored interval (every = 5), on a frame step, right at a
+# checkpoint (checkpoint_every = 7), right after one, mid-run, one before the end, at the end
+STEPS = [1, 3, 5, 7, 8, 14, 39, 40]
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_signal_interrupt_then_resume_is_bit_identical(tmp_path, references, name):
+    sc, ref = references[name]
+    out = tmp_path / "run.h5"
+    for at in STEPS:
+        how = "SIGINT" if at in (5, 39) else "SIGTERM"
+        res = R.run(load_scene(sc), path=out, overwrite=True, progress=Interrupt(at, how))
+        assert res.interrupted and res.step == at and res.steps_done == at
+        assert res.checkpoint == R.checkpoint_path(out)
+        state = ckpt.read(res.checkpoint)
+        assert state["step"] == at
+        n = frames_prefix_equal(out, ref)  # what the interrupted file holds is already right
+        assert n == len(range(0, at, 5))
+        res2 = R.run(load_scene(sc), path=out, resume=True)
+        assert not res2.interrupted and res2.start_step == at and res2.steps_done == 40 - at
+        assert_same_file(out, ref)
+        assert_clean_finish(out)
+
+
+def test_interrupted_twice_and_resume_with_other_thread_count(tmp_path, references):
+    """Interrupt, resume, interrupt the resumed run, resume on one thread: still identical
+    (spreading is bit-identical for any number of threads, and threads do not count as a
+    scene change)."""
+    sc, ref = references["brownian"]
+    out = tmp_path / "run.h5"
+    assert R.run(load_scene(sc), path=out, progress=Interrupt(6)).interrupted
+    res = R.run(load_scene(sc), path=out, resume=True, progress=Interrupt(23))
+    assert res.interrupted and res.start_step == 6 and res.step == 23
+    res = R.run(load_scene(sc), path=out, resume=True, threads=1)
+    assert res.start_step == 23 and not res.interrupted
+    assert_same_file(out, ref)
+    assert_clean_finish(out)
+
+
+@pytest.mark.parametrize("at,resumes_from", [(3, 0), (12, 7), (14, 14)])
+def test_keyboard_interrupt_without_handler_resumes_from_last_periodic_checkpoint(
+        tmp_path, references, at, resumes_from):
+    """An exception out of the loop leaves only the periodic checkpoints (every 7 steps);
+    before the first one, resume reruns from step 0 (the initial state is the scene's)."""
+    sc, ref = references["squirmers"]
+    out = tmp_path / "run.h5"
+    with pytest.raises(KeyboardInterrupt):
+        R.run(load_scene(sc), path=out, progress=Interrupt(at, "KeyboardInterrupt"))
+    assert os.path.exists(R.checkpoint_path(out)) == (resumes_from > 0)
+    frames_prefix_equal(out, ref)
+    res = R.run(load_scene(sc), path=out, resume=True)
+    assert res.start_step == resumes_from and res.resumed_without_checkpoint == (resumes_from == 0)
+    assert_same_file(out, ref)
+    assert_clean_finish(out)
+
+
+def test_resume_refuses_mismatched_or_finished_files(tmp_path, references):
+    sc, ref = references["squirmers"]
+    out = tmp_path / "run.h5"
+    R.run(load_scene(sc), path=out, progress=Interrupt(12))
+    before = out.read_bytes(), Path(R.checkpoint_path(out)).read_bytes()
+
+    def untouched():
+        assert (out.read_bytes(), Path(R.checkpoint_path(out)).read_bytes()) == before
+
+    for change in ("time.seed=4", "time.dt=0.04", "species.tracer.count=5", "output.every=4",
+                   "thermal.kT=0.01"):
+        with pytest.raises(R.SceneError, match="different scene") as e:
+            R.run(load_scene(sc, [change]), path=out, resume=True)
+        assert e.value.key == "--resume"
+        untouched()
+    # what does not change results is not a different scene
+    for same in ("solver.threads=1", 'output.path="elsewhere.h5"'):
+        assert R._same_scene(scene_to_toml(load_scene(sc, [same])), scene_to_toml(load_scene(sc)))
+    # a checkpoint that the trajectory's frames do not reach: refuse, change nothing
+    with open_trajectory(out) as t:
+        assert t.steps()[-1] == 10
+    state = ckpt.read(R.checkpoint_path(out))
+    ckpt.write(R.checkpoint_path(out), step=30, Y=state["Y"], p=state["p"], S=state["S"],
+               scene=state["scene"], version=state["version"])
+    mid = out.read_bytes()
+    with pytest.raises(R.SceneError, match="does not match its checkpoint"):
+        R.run(load_scene(sc), path=out, resume=True)
+    assert out.read_bytes() == mid
+    with pytest.raises(R.SceneError, match="does not exist"):
+        R.run(load_scene(sc), path=tmp_path / "none.h5", resume=True)
+    # a finished run has nothing to resume
+    with pytest.raises(R.SceneError, match="complete"):
+        R.run(load_scene(sc), path=ref, resume=True)
+    # and an existing output is not replaced without overwrite
+    with pytest.raises(R.SceneError, match="exists") as e:
+        R.run(load_scene(sc), path=out)
+    assert e.value.key == "output.path" and out.read_bytes() == mid
+
+
+# ----------------------------------------------------------------------------- processes
+
+
+def cli(*args):
+    return [sys.executable, "-m", "squirmsim.cli", *map(str, args)]
+
+
+def env():
+    return dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+
+
+def launch(args, cwd):
+    return subprocess.Popen(cli(*args), cwd=cwd, env=env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def run_cli(args, cwd, timeout=120):
+    return subprocess.run(cli(*args), cwd=cwd, env=env(), capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def wait_for(cond, proc, timeout=60.0):
+    """Poll cond() (no HDF5 access: that could take the file lock the writer needs)."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        if proc.poll() is not None:
+            return False
+        time.sleep(0.005)
+    raise AssertionError("timed out waiting for the run")
+
+
+def mdanalysis_frames(path, n_particles):
+    """MDAnalysis reads a killed file once its open-for-write mark is cleared (h5clear -s)."""
+    mda = pytest.importorskip("MDAnalysis")
+    u = mda.Universe.empty(n_particles, trajectory=False)
+    u.load_new(str(path), format="H5MD", convert_units=False)
+    return u
+
+
+def check_readable(path, ref_path, tmp_path):
+    """After a kill: h5py (SWMR read, as for a live file), squirmsim's reader and MDAnalysis
+    read the file; its complete frames are the reference's first ones."""
+    with h5py.File(path, "r", swmr=is_open_for_write(path)) as f:
+        assert "particles/squirmer/position/value" in f and "parameters/scene" in f
+    n = frames_prefix_equal(path, ref_path)
+    copy = tmp_path / "mda_copy.h5"
+    shutil.copyfile(path, copy)
+    clear_open_flags(copy)
+    h5py.File(copy, "r").close()  # plain open too, once the mark is cleared
+    u = mdanalysis_frames(copy, 4)
+    assert len(u.trajectory) >= n
+    with open_trajectory(ref_path) as r:
+        for i in range(n):
+            ts = u.trajectory[i]
+            np.testing.assert_array_equal(ts.positions, r.positions("squirmer", i).astype(np.float32))
+            assert ts.data["step"] == r.steps()[i]
+    u.trajectory.close()
+    return n
+
+
+@pytest.fixture(scope="module")
+def crash_reference(tmp_path_factory):
+    """The uninterrupted run of the crash scene: every step a frame (kills mostly land in a
+    frame write), fields, checkpoints every 20 steps, Brownian squirmers with random beat
+    phases."""
+    root = tmp_path_factory.mktemp("crashref")
+    text = scene_text(kT=0.01, steps=500, every=1, checkpoint_every=20, fields_every=50, gait=GAIT)
+    sc = write_scene(root, text)
+    R.run(load_scene(sc), path=root / "run.h5")
+    return text, root / "run.h5"
+
+
+def test_sigkill_at_random_moments_then_resume(tmp_path, crash_reference):
+    text, ref = crash_reference
+    work = tmp_path / "run"
+    write_scene(work, text)
+    out, cpath = work / "run.h5", Path(R.checkpoint_path(work / "run.h5"))
+    rnd = random.Random(6)
+    # "startup": a moment from launch (imports, scene, opening or cutting back the file);
+    # "running": a moment after the process wrote its next checkpoint (mid-step, mid-frame,
+    # mid-checkpoint write)
+    kinds = ["startup", "running", "running", "startup", "running", "running", "startup",
+             "running", "running", "running"]
+    moments = [(k, rnd.uniform(0.0, 1.8) if k == "startup" else rnd.uniform(0.0, 0.25)) for k in kinds]
+    killed, finished, frames_seen = 0, False, []
+    for kind, delay in moments:
+        args = ["resume", "run.h5"] if out.exists() else ["run", "scene.toml"]
+        ino = cpath.stat().st_ino if cpath.exists() else None
+        t0 = time.monotonic()
+        proc = launch(args, work)
+        try:
+            if kind == "startup":
+                wait_for(lambda: time.monotonic() - t0 >= delay, proc)
+            elif wait_for(lambda: cpath.exists() and cpath.stat().st_ino != ino, proc):
+                t1 = time.monotonic()
+                wait_for(lambda: time.monotonic() - t1 >= delay, proc)
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGKILL)
+            _, err = proc.communicate()
+        if proc.returncode == 0:
+            finished = True
+            break
+        assert proc.returncode == -signal.SIGKILL, err
+        killed += 1
+        if out.exists():
+            frames_seen.append(check_readable(out, ref, tmp_path))
+    print("kills", killed, "frames after each", frames_seen)
+    assert killed >= 8 and any(n > 0 for n in frames_seen), (killed, frames_seen)
+    if not finished:
+        r = run_cli(["resume", "run.h5"], work)
+        assert r.returncode == 0, r.stderr
+        assert "resumed at step" in r.stdout or "no checkpoint" in r.stdout
+    assert_same_file(out, ref)
+    assert_clean_finish(out)
+    u = mdanalysis_frames(out, 4)  # the finished file, directly
+    assert len(u.trajectory) == 501
+
+
+@pytest.fixture(scope="module")
+def signal_reference(tmp_path_factory):
+    """No periodic checkpoints: any checkpoint is the one the signal wrote."""
+    root = tmp_path_factory.mktemp("sigref")
+    text = scene_text(kT=0.01, steps=300, every=2, checkpoint_every=0, fields_every=30)
+    sc = write_scene(root, text)
+    R.run(load_scene(sc), path=root / "run.h5")
+    return text, root / "run.h5"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_writes_checkpoint_and_exits_75(tmp_path, signal_reference, sig):
+    text, ref = signal_reference
+    write_scene(tmp_path, text)
+    out = tmp_path / "run.h5"
+    proc = launch(["run", "scene.toml"], tmp_path)
+    try:
+        # the file appears (atomically) once the run's signal handling is in place
+        assert wait_for(out.exists, proc), proc.communicate()[1]
+        time.sleep(0.3)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == R.EXIT_INTERRUPTED == 75, err
+    lines = err.strip().splitlines()
+    assert "Traceback" not in err
+    step = ckpt.read(R.checkpoint_path(out))["step"]
+    assert 0 < step < 300
+    assert lines[-1].startswith(f"interrupted at step {step} of 300: checkpoint {out.name}.ckpt")
+    assert f"squirmsim resume {out.name}" in lines[-1]
+    with open_trajectory(out) as t:
+        np.testing.assert_array_equal(t.steps(), np.arange(0, step, 2))
+    assert not is_open_for_write(out)  # stopped by a signal: closed cleanly
+    frames_prefix_equal(out, ref)
+    info = run_cli(["info", "run.h5"], tmp_path)
+    assert info.returncode == 0, info.stderr
+    assert f"checkpoint at step {step}" in info.stdout and "squirmsim resume run.h5" in info.stdout
+    assert "incomplete" in info.stdout
+    r = run_cli(["run", "scene.toml", "--resume"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert f"resumed at step {step}" in r.stdout
+    assert_same_file(out, ref)
+    assert_clean_finish(out)
+
+
+def test_cli_refusals(tmp_path, signal_reference):
+    """Existing output without --overwrite; --resume with a different scene; resume of a
+    finished run: one line, exit 2, files untouched."""
+    text, ref = signal_reference
+    write_scene(tmp_path, text)
+    out = tmp_path / "run.h5"
+    R.run(load_scene(tmp_path / "scene.toml"), path=out, progress=Interrupt(40))
+    cpath = Path(R.checkpoint_path(out))
+    before = out.read_bytes(), cpath.read_bytes()
+    cases = [
+        (["run", "scene.toml"], "output.path", "exists"),
+        (["run", "scene.toml", "--resume", "--set", "time.seed=1"], "--resume", "different scene"),
+        (["run", "scene.toml", "--resume", "--set", "species.squirmer.beta=-1"], "--resume", "different scene"),
+        (["run", "scene.toml", "--resume", "-o", "other.h5"], "--resume", "does not exist"),
+    ]
+    for args, key, what in cases:
+        r = run_cli(args, tmp_path)
+        assert r.returncode == 2, (args, r.stderr)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and key in lines[0] and what in lines[0], (args, r.stderr)
+        assert (out.read_bytes(), cpath.read_bytes()) == before
+        assert not (tmp_path / "other.h5").exists()
+    done = tmp_path / "done.h5"
+    shutil.copyfile(ref, done)
+    r = run_cli(["resume", "done.h5"], tmp_path)
+    assert r.returncode == 2 and "complete" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert done.read_bytes() == ref.read_bytes()
+    # --overwrite replaces the interrupted run (and drops its checkpoint)
+    r = run_cli(["run", "scene.toml", "--overwrite"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert_same_file(out, ref)
+    assert_clean_finish(out)
