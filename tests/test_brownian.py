@@ -7,11 +7,11 @@ references are the deterministic mobilities of the same engine on the same grid
 closed-form periodic self-mobility of model.md §2, the lattice-sum oracle of
 tests/reference/lattice.py, and the Boltzmann/drift identities of model.md §5.
 
-Known engine bug (see AMP_BUG): the random flow's variance is nx*ny*nz times too small.
-Tests that check the noise amplitude are marked xfail(strict=True, raises=AssertionError)
-for it; tests "up to a scale" and the structural checks pass today and localise the bug
-to that one constant. When noise.py is fixed, the strict xfails turn into failures
-(XPASS): remove the markers then.
+Tests come in pairs where it helps to localise a failure: "shape" tests check the
+noise up to one scalar factor (structure, correlations, Gaussianity), "normalisation"
+tests check that factor. (They caught the random-flow amplitude of noise.py being
+sqrt(nx ny nz) too small, fixed in e9d67c5: every normalisation test failed by a factor
+~1/N in variance while the shape tests passed.)
 """
 
 from __future__ import annotations
@@ -35,11 +35,6 @@ from tests.reference import lattice
 
 ETA = 1.0
 KT = 1.0
-
-AMP_BUG = ("squirmsim/fcm/noise.py, RandomFlow.__init__: amp = sqrt(N*2kT/(V*dt)) with N = nx*ny*nz makes "
-           "<V V^T> = (2kT/dt) M / N; the unit-variance draws need amp = N*sqrt(2kT/(V*dt)) "
-           "(= sqrt(N*2kT/(dV*dt))), since the inverse FFT divides by N")
-amp_bug = pytest.mark.xfail(strict=True, raises=AssertionError, reason=AMP_BUG)
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -181,13 +176,21 @@ def fdt_free():
     return M, X
 
 
+# three spheres, two radii, two pairs nearly touching (1.045 and 1.033 (a_i + a_j)):
+# there the stresslets change the mobility most (generalised eigenvalues of
+# (M_free, M_rigid) spread from 0.93 to 1.25)
+Y_RIG = np.array([[1.0, 1.2, 1.5], [3.55, 1.6, 1.9], [4.2, 4.0, 2.6]])
+R_RIG = np.array([1.0, 1.5, 1.0])
+N_RIG = 3000
+
+
 @pytest.fixture(scope="module")
 def fdt_rigid():
     # grid 18: sigma_Theta/h = 1.02 for a = 1 (rigidity needs Theta)
-    e = engine(L_FDT, 18, R_FDT, rigid=True)
-    M = mobility(e, Y_FDT)
-    Mfree = mobility(engine(L_FDT, 18, R_FDT), Y_FDT)
-    X = random_velocities(e, Y_FDT, N_FDT // 2, seed=202, rigid=True)
+    e = engine(L_FDT, 18, R_RIG, rigid=True)
+    M = mobility(e, Y_RIG)
+    Mfree = mobility(engine(L_FDT, 18, R_RIG), Y_RIG)
+    X = random_velocities(e, Y_RIG, N_RIG, seed=202, rigid=True)
     return M, Mfree, X
 
 
@@ -231,7 +234,6 @@ def test_fdt_free_shape(fdt_free):
     _shape_checks(0.5 * (M + M.T), X)
 
 
-@amp_bug
 def test_fdt_free_normalisation(fdt_free):
     """<Ṽ Ṽ^T> (dt / 2kT) = M exactly (no free constant): the whitened variance is 1.
 
@@ -254,9 +256,10 @@ def test_fdt_rigid_shape(fdt_rigid):
     """Rigid spheres (stresslets solved in the random flow, Ẽ_n = 0): <Ṽ Ṽ^T> is
     proportional to the rigid mobility M_VF - M_VS M_ES^-1 M_EF of the same engine.
 
-    Power: 3000 samples. The same samples are checked against the NON-rigid mobility,
-    which they must fail clearly (the rigidity changes the close pairs' couplings by
-    10-25 %): this shows the test resolves the stresslet correction.
+    Power: 3000 samples of 9 velocities. The same samples are checked against the
+    NON-rigid mobility, which they must fail clearly: the whitened statistic T (chi-square,
+    44 dof, mean 44, SD 9.4) is expected near 44 + 3000 x 0.054 = 205 there, against the
+    0.999 quantile 78: this shows that the test resolves the stresslet correction.
     """
     M, Mfree, X = fdt_rigid
     M = 0.5 * (M + M.T)
@@ -271,10 +274,9 @@ def test_fdt_rigid_shape(fdt_rigid):
     assert Tf > stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1), Tf
 
 
-@amp_bug
 def test_fdt_rigid_normalisation(fdt_rigid):
-    """Rigid version of test_fdt_free_normalisation (36000 whitened values, SE 0.75 %;
-    a 5 % error fails at 6.7 sigma, bound 4 SE)."""
+    """Rigid version of test_fdt_free_normalisation (27000 whitened values, SE 0.86 %;
+    a 5 % error fails at 5.8 sigma, bound 4 SE)."""
     M, _, X = fdt_rigid
     M = 0.5 * (M + M.T)
     n, d = X.shape
@@ -335,7 +337,11 @@ def spectra():
     e = engine(L_SP, G_SP, [1.0])
     rf = RandomFlow(e.stokes, KT, 1.0, seed=303)
     rng = np.random.default_rng(304)
-    edges = np.linspace(2 * np.pi / L_SP, np.pi * G_SP / L_SP * math.sqrt(3), 9)
+    # 8 shells of |k| with equal numbers of active modes (k != 0, off the Nyquist planes)
+    _, _, K, keep = real_space_flow(G_SP, L_SP, KT, 1.0, np.random.default_rng(0))
+    kk = np.sqrt(np.sum(K ** 2, axis=0))[keep]
+    edges = np.quantile(kk, np.linspace(0, 1, 9))
+    edges[-1] *= 1.0001
     shells = list(zip(edges[:-1], edges[1:]))
     sF, sR, div, nyq = [], [], [], []
     for s in range(N_SPEC):
@@ -364,7 +370,6 @@ def test_random_flow_structure(spectra):
         assert np.all(np.abs(shell - 1) < 5 * se + 1e-3), (shell, se)
 
 
-@amp_bug
 def test_fourier_spectrum_normalisation(spectra):
     """Each mode's power equals N^2 (2kT/(V dt)) (I - k̂k̂)/(η k^2) in both draws, and the
     two agree shell by shell. Power: the pooled mean of ~ 3400 modes x 150 draws has
@@ -411,7 +416,6 @@ def test_real_space_stress_gives_the_mobility(real_vs_fourier):
     assert stats.kstest(W.ravel(), "norm").pvalue > 1e-3
 
 
-@amp_bug
 def test_fourier_draw_equals_real_space_stress(real_vs_fourier):
     """Same velocity covariance from the Fourier-space draw (noise.py) and the real-space
     stress: two-sample z-scores of the 21 distinct entries below 4.5, and equal whitened
@@ -428,7 +432,6 @@ def test_fourier_draw_equals_real_space_stress(real_vs_fourier):
 
 # ------------------------------------------------------------ 4. isolated sphere: D = kT mu
 
-@amp_bug
 def test_isolated_sphere_diffusion():
     """One Brownian sphere through Model + drifter_corrector: D = kT mu, mu the periodic
     self-mobility (1 - 2.837297 a/L + 4 (a/L)^3)/(6 pi eta a) of model.md §2.
@@ -493,15 +496,18 @@ def rotational_mobility_closed_form(a, L, eta=ETA):
 
 
 def test_rotational_mobility_reference():
-    """The closed form above against the lattice sum (exact to 1e-10 for L/a = 4..12)."""
+    """The closed form above against the lattice sum: they differ by the Gaussian overlap
+    of neighbouring images only (measured 6 exp(-L^2/(4 sigma_T^2)): 2.6e-8 at L = 4a,
+    5e-13 at 5a, round-off beyond), not by any power of a/L."""
+    sT2 = float(lattice.sigma_theta(1.0)) ** 2
     for L in (4.0, 5.0, 8.0, 12.0):
-        assert rotational_mobility_lattice(1.0, L) == pytest.approx(rotational_mobility_closed_form(1.0, L), rel=1e-9)
+        rel = rotational_mobility_lattice(1.0, L) / rotational_mobility_closed_form(1.0, L) - 1
+        assert abs(rel) < 10 * math.exp(-L ** 2 / (4 * sT2)) + 1e-13, (L, rel)
 
 
 L_ROT = 5.0
 
 
-@amp_bug
 def test_rotational_fdt():
     """<Ω̃ Ω̃^T> dt/(2kT) = mu_r I for one sphere (grid 12, sigma_Theta/h = 1.09), and
     Ω̃ uncorrelated with Ṽ. 20000 draws x 3 components: SE of mu_r 0.58 %; bound 4 SE
@@ -542,14 +548,14 @@ def test_rotational_fdt_shape():
     assert np.abs(C[~np.eye(6, dtype=bool)]).max() < 4.5 / math.sqrt(n)
 
 
-@amp_bug
 def test_orientation_autocorrelation():
     """A squirmer with flow = false and a negligible swim speed, kT > 0, through Model +
     drifter_corrector: <p(t)·p(0)> decays as exp(-2 D_r t), D_r = kT mu_r.
 
     Exact discrete prediction: one step rotates p by a Gaussian vector of per-component
     variance s^2 = 2 D_r dt, so <p_{n+1}·p_n> = c = 1/3 + (2/3)(1 - s^2) exp(-s^2/2)
-    and <p(n dt)·p(0)> = c^n (= exp(-2 D_r t) up to O(s^4) per step; s^2 = 0.02 here).
+    and <p(n dt)·p(0)> = c^n = exp(-2 D_r t)(1 - n s^4/12 + ...) (s^2 = 0.02 here: 0.3 %
+    at n = 100, far below the errors).
     Power: D_r from the 12000 one-step products has SE 0.9 % (1 - p'·p is exponential
     with relative SD ~1); bound 4 SE (3.6 %), so the unbounded 1/(8 pi eta a^3) (+3.5 %)
     is only marginally excluded here (test_rotational_fdt does that); the lag-25/50/100
@@ -595,7 +601,7 @@ def test_orientation_autocorrelation():
                 for b in range(blocks)]
         est, se = np.mean(vals), np.std(vals, ddof=1) / math.sqrt(blocks)
         assert abs(est - c_exact ** lag) < 4 * se, (lag, est, c_exact ** lag, se)
-        assert abs(c_exact ** lag / math.exp(-2 * Dr * lag * dt) - 1) < 2e-3
+        assert abs(c_exact ** lag / math.exp(-2 * Dr * lag * dt) - 1) < lag * s2 ** 2 / 12 * 1.1
 
 
 # ---------------------------------------------------------------------- 6. thermal drift
@@ -715,7 +721,6 @@ def _axial(x):
     return (x[..., 3:] - x[..., :3]) @ X_HAT
 
 
-@amp_bug
 def test_drifter_corrector_gives_thermal_drift(drift_samples):
     """The key test: mean one-step displacement of the drifter-corrector = dt kT ∇·M.
 
@@ -739,7 +744,6 @@ def test_drifter_corrector_gives_thermal_drift(drift_samples):
     assert np.all(np.abs(cv.mean(0)) < 4 * cv.std(0, ddof=1) / math.sqrt(n))
 
 
-@amp_bug
 def test_euler_maruyama_misses_the_drift(drift_samples):
     """Euler-Maruyama at the same configuration and noise: its mean displacement is zero
     (it is linear in the noise, so the four-field average cancels to the CG tolerance),
@@ -754,8 +758,9 @@ def test_euler_maruyama_misses_the_drift(drift_samples):
     assert abs(_axial(em).mean() - _axial(d)) > 4 * ax_se
     em1 = drift_samples["EM1"]
     assert np.all(np.abs(em1.mean(0)) < 4 * em1.std(0, ddof=1) / math.sqrt(len(em1)))
-    # the step is what the test says it is: rms 0.08 a per component (5 % tolerance here,
-    # SE 2.4 %); this fails if the noise amplitude is wrong, hence the xfail
+    # the step is what the test says it is: rms 0.08 a per component for the free
+    # self-mobility that set dt (the rigid pair's is ~4 % lower); bound 12 % (SE 2.4 %),
+    # so a wrong noise amplitude fails here as well
     rms = math.sqrt(np.mean(em1 ** 2))
     assert abs(rms / 0.08 - 1) < 0.12, rms
 
@@ -765,18 +770,18 @@ def test_euler_maruyama_misses_the_drift(drift_samples):
 OVERLAP_MSG = re.compile(r"step \d+: (\w+)\[(\d+)\] and (\w+)\[(\d+)\] overlap \(r = [0-9.]+ \(a_i\+a_j\)")
 
 
-@amp_bug
 def test_large_steps_run_or_stop_cleanly(tmp_path):
     """kT so large that one step moves a tracer by 0.3 a rms per component: the run either
     finishes with finite positions or stops with RunError naming the pair - never NaN,
     never another exception. The step size is checked from the trajectory (it fails if
-    the noise amplitude is wrong, hence the xfail)."""
+    the noise amplitude is wrong). With seed 3 the run goes through,
+    although some barrier kicks reach several a in one step."""
     L, a, dt = 8.0, 1.0, 1e-3
     mu = lattice.periodic_self_mobility(a, L, ETA)
     kT = 0.3 ** 2 / (2 * mu * dt)
     pos = [[1.0, 1.0, 1.0], [3.5, 1.4, 1.2], [1.5, 4.0, 5.0], [5.5, 5.0, 3.0], [6.0, 2.0, 6.0]]
     sc = scene(L, [dict(name="tracer", radius=a, count=5, positions=pos, rigid=True)], kT=kT, dt=dt,
-               steps=40, grid=16, seed=3, steric={"enabled": True}, path=str(tmp_path / "big.h5"))
+               steps=40, grid=18, seed=3, steric={"enabled": True}, path=str(tmp_path / "big.h5"))
     try:
         runmod.run(sc)
         stopped = None
@@ -788,8 +793,11 @@ def test_large_steps_run_or_stop_cleanly(tmp_path):
         x = f["particles/tracer/position/value"][...] + L * f["particles/tracer/image/value"][...]
     assert len(x) >= 2 and np.all(np.isfinite(x))
     step = np.diff(x, axis=0)
-    # rms per component 0.3 a (tracers far from each other dominate; 5 x 3 x frames values)
-    assert 0.2 < math.sqrt(np.mean(step ** 2)) < 0.45, (math.sqrt(np.mean(step ** 2)), stopped)
+    # Brownian step 0.3 a per component, from the median |Δx| (= 0.6745 sigma for a
+    # Gaussian; 600 values, SE ~ 5 %): robust to the few barrier kicks of several a that
+    # pairs entering the (kT-scaled, explicitly integrated) barrier receive at this dt
+    ell = np.median(np.abs(step)) / 0.6745
+    assert 0.24 < ell < 0.38, (ell, stopped)
 
 
 def test_overlap_stop_names_the_pair(tmp_path):
@@ -799,7 +807,7 @@ def test_overlap_stop_names_the_pair(tmp_path):
     certain whatever the noise amplitude: kT = 1e9 here.)"""
     L, a = 8.0, 1.0
     sc = scene(L, [dict(name="tracer", radius=a, count=2, positions=[[2.0, 2.0, 2.0], [4.04, 2.0, 2.0]])],
-               kT=1e9, dt=1e-3, steps=200, grid=16, seed=4,
+               kT=1e9, dt=1e-3, steps=200, grid=18, seed=4,
                steric={"enabled": True, "strength": 1e-6, "overlap_stop": 0.99}, path=str(tmp_path / "ov.h5"))
     with pytest.raises(runmod.RunError) as ei:
         runmod.run(sc)

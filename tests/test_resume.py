@@ -323,25 +323,41 @@ def mdanalysis_frames(path, n_particles):
     return u
 
 
+def killed_outside_swmr(path) -> bool:
+    """Marked open for writing but not for SWMR writing: the writer was killed while it held
+    the file in plain write mode (opening it, or cutting it back on resume). No HDF5 reader
+    opens such a file, SWMR or not, until the mark is cleared (h5clear -s)."""
+    try:
+        h5py.File(path, "r", swmr=True).close()
+        return False
+    except OSError:
+        return is_open_for_write(path)
+
+
 def check_readable(path, ref_path, tmp_path):
     """After a kill: h5py (SWMR read, as for a live file), squirmsim's reader and MDAnalysis
-    read the file; its complete frames are the reference's first ones."""
-    with h5py.File(path, "r", swmr=is_open_for_write(path)) as f:
-        assert "particles/squirmer/position/value" in f and "parameters/scene" in f
-    n = frames_prefix_equal(path, ref_path)
-    copy = tmp_path / "mda_copy.h5"
+    read the file; its complete frames are the reference's first ones. Returns (frames,
+    whether it was readable without clearing the open-for-write mark)."""
+    copy = tmp_path / "copy.h5"
     shutil.copyfile(path, copy)
-    clear_open_flags(copy)
-    h5py.File(copy, "r").close()  # plain open too, once the mark is cleared
+    direct = not killed_outside_swmr(path)
+    if direct:
+        with h5py.File(path, "r", swmr=is_open_for_write(path)) as f:
+            assert "particles/squirmer/position/value" in f and "parameters/scene" in f
+        n = frames_prefix_equal(path, ref_path)
+    clear_open_flags(copy)  # what `squirmsim resume` does first (h5clear -s)
+    h5py.File(copy, "r").close()  # a plain open works once the mark is cleared
+    m = frames_prefix_equal(copy, ref_path)
+    assert not direct or m == n
     u = mdanalysis_frames(copy, 4)
-    assert len(u.trajectory) >= n
+    assert len(u.trajectory) >= m
     with open_trajectory(ref_path) as r:
-        for i in range(n):
+        for i in range(m):
             ts = u.trajectory[i]
             np.testing.assert_array_equal(ts.positions, r.positions("squirmer", i).astype(np.float32))
             assert ts.data["step"] == r.steps()[i]
     u.trajectory.close()
-    return n
+    return m, direct
 
 
 @pytest.fixture(scope="module")
@@ -391,8 +407,8 @@ def test_sigkill_at_random_moments_then_resume(tmp_path, crash_reference):
         killed += 1
         if out.exists():
             frames_seen.append(check_readable(out, ref, tmp_path))
-    print("kills", killed, "frames after each", frames_seen)
-    assert killed >= 8 and any(n > 0 for n in frames_seen), (killed, frames_seen)
+    print("kills", killed, "(frames, readable without h5clear) after each:", frames_seen)
+    assert killed >= 8 and any(n > 0 for n, _ in frames_seen), (killed, frames_seen)
     if not finished:
         r = run_cli(["resume", "run.h5"], work)
         assert r.returncode == 0, r.stderr
@@ -450,35 +466,103 @@ def test_signal_writes_checkpoint_and_exits_75(tmp_path, signal_reference, sig):
     assert_clean_finish(out)
 
 
-def test_cli_refusals(tmp_path, signal_reference):
+def invoke(*args):
+    """The CLI in-process (click's runner): exit code, stdout, stderr."""
+    from click.testing import CliRunner
+
+    from squirmsim.cli import main
+
+    r = CliRunner().invoke(main, [str(a) for a in args])
+    assert r.exception is None or isinstance(r.exception, SystemExit), r.exc_info
+    return r
+
+
+def one_line(text):
+    lines = text.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in text, text
+    return lines[0]
+
+
+def test_cli_refusals(tmp_path, signal_reference, monkeypatch):
     """Existing output without --overwrite; --resume with a different scene; resume of a
     finished run: one line, exit 2, files untouched."""
     text, ref = signal_reference
     write_scene(tmp_path, text)
+    monkeypatch.chdir(tmp_path)
     out = tmp_path / "run.h5"
     R.run(load_scene(tmp_path / "scene.toml"), path=out, progress=Interrupt(40))
     cpath = Path(R.checkpoint_path(out))
     before = out.read_bytes(), cpath.read_bytes()
+
+    def untouched():
+        assert (out.read_bytes(), cpath.read_bytes()) == before
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["run.h5", "run.h5.ckpt", "scene.toml"]
+
+    # once as a real process: stderr is that one line, nothing else (no warnings)
+    r = run_cli(["run", "scene.toml"], tmp_path)
+    assert r.returncode == 2 and r.stdout == ""
+    line = one_line(r.stderr)
+    assert line.startswith("squirmsim: error: output.path: run.h5 exists") and "--overwrite" in line
+    untouched()
     cases = [
         (["run", "scene.toml"], "output.path", "exists"),
         (["run", "scene.toml", "--resume", "--set", "time.seed=1"], "--resume", "different scene"),
         (["run", "scene.toml", "--resume", "--set", "species.squirmer.beta=-1"], "--resume", "different scene"),
+        (["run", "scene.toml", "--resume", "--set", "output.fields_every=10"], "--resume", "different scene"),
         (["run", "scene.toml", "--resume", "-o", "other.h5"], "--resume", "does not exist"),
+        (["resume", "other.h5"], "other.h5", "no such trajectory"),
     ]
     for args, key, what in cases:
-        r = run_cli(args, tmp_path)
-        assert r.returncode == 2, (args, r.stderr)
-        lines = r.stderr.strip().splitlines()
-        assert len(lines) == 1 and key in lines[0] and what in lines[0], (args, r.stderr)
-        assert (out.read_bytes(), cpath.read_bytes()) == before
-        assert not (tmp_path / "other.h5").exists()
-    done = tmp_path / "done.h5"
-    shutil.copyfile(ref, done)
-    r = run_cli(["resume", "done.h5"], tmp_path)
-    assert r.returncode == 2 and "complete" in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    assert done.read_bytes() == ref.read_bytes()
+        r = invoke(*args)
+        assert r.exit_code == 2, (args, r.output)
+        line = one_line(r.stderr)
+        assert line.startswith(f"squirmsim: error: {key}") and what in line, (args, line)
+        untouched()
+    shutil.copyfile(ref, tmp_path / "done.h5")
+    r = invoke("resume", "done.h5")
+    assert r.exit_code == 2 and "complete" in one_line(r.stderr)
+    assert (tmp_path / "done.h5").read_bytes() == ref.read_bytes()
+    (tmp_path / "done.h5").unlink()
     # --overwrite replaces the interrupted run (and drops its checkpoint)
-    r = run_cli(["run", "scene.toml", "--overwrite"], tmp_path)
-    assert r.returncode == 0, r.stderr
+    r = invoke("run", "scene.toml", "--overwrite")
+    assert r.exit_code == 0, r.output
+    assert_same_file(out, ref)
+    assert_clean_finish(out)
+
+
+HOLD_OPEN = """
+import sys, time, h5py
+f = h5py.File(sys.argv[1], "a", libver="latest")  # plain write mode, as while opening or cutting back
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def test_killed_while_file_open_outside_swmr(tmp_path, signal_reference, monkeypatch):
+    """A writer killed while it held the file outside SWMR mode leaves a mark that no reader
+    accepts: `info` says so in one line, `resume` clears it (the writer is dead) and ends
+    identical."""
+    text, ref = signal_reference
+    write_scene(tmp_path, text)
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "run.h5"
+    R.run(load_scene(tmp_path / "scene.toml"), path=out, progress=Interrupt(57))
+    proc = subprocess.Popen([sys.executable, "-c", HOLD_OPEN, str(out)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+    finally:
+        proc.kill()
+        proc.wait()
+    assert is_open_for_write(out)
+    r = invoke("info", "run.h5")
+    if killed_outside_swmr(out):  # (if a later reader copes with the mark, info just works)
+        assert r.exit_code == 2
+        line = one_line(r.stderr)
+        assert "marked open for writing" in line and "squirmsim resume run.h5" in line
+    else:
+        assert r.exit_code == 0 and "checkpoint at step 57" in r.stdout
+    r = invoke("resume", "run.h5")
+    assert r.exit_code == 0, r.output
+    assert "resumed at step 57" in r.stdout
     assert_same_file(out, ref)
     assert_clean_finish(out)

@@ -2,7 +2,11 @@
 
     F_ij = F_ref s_ij [ (R² - r²) / (R² - (a_i+a_j)²) ]⁴ x_ij / (a_i + a_j),   r < R = range (a_i + a_j)
 
-with s_ij = a_min/a_max for unequal pairs (Delmotte's scaling). A pair closer than
+with s_ij = min(a_i, a_j) / a_ref, a_ref the largest radius in the scene: Delmotte's
+a_min/a_max for every pair that includes a largest particle (squirmer-squirmer and
+squirmer-tracer in the paper), and, for two small particles, a barrier that scales
+with their size as their drag does; the paper's 37.7 pN between two 1 um tracers would
+relax a contact at 7e4/s, far beyond any explicit step. A pair closer than
 overlap_stop (a_i + a_j) means the step or the barrier is wrong: `Overlap` is raised
 naming the pair, and the caller keeps what it has written.
 """
@@ -38,7 +42,7 @@ def default_strength(radii, swim_speeds, forces, viscosity, kT):
 
 
 @njit(cache=True)
-def _barrier(Y, radii, box, I, J, fref, rng_factor, F):
+def _barrier(Y, radii, box, I, J, fref, a_ref, rng_factor, F):
     worst = np.inf
     wi = -1
     wj = -1
@@ -59,7 +63,7 @@ def _barrier(Y, radii, box, I, J, fref, rng_factor, F):
         R = rng_factor * s
         if r2 >= R * R:
             continue
-        scale = min(radii[i], radii[j]) / max(radii[i], radii[j])
+        scale = min(radii[i], radii[j]) / a_ref
         q = (R * R - r2) / (R * R - s * s)
         mag = fref * scale * q * q * q * q / s
         for a in range(3):
@@ -75,13 +79,30 @@ class Barrier:
         self.strength = float(strength)
         self.range = float(range_factor)
         self.overlap_stop = float(overlap_stop)
-        self.cutoff = self.range * 2.0 * float(self.radii.max())
+        self.a_ref = float(self.radii.max())
+        self.cutoff = self.range * 2.0 * self.a_ref
 
     def forces(self, Y, out=None):
         """Barrier forces (N, 3); raises Overlap below the stop distance."""
         F = np.zeros((len(self.radii), 3)) if out is None else out
         I, J = pairs_within(np.ascontiguousarray(Y, float), self.box, self.cutoff)
-        worst, i, j = _barrier(Y, self.radii, self.box, I, J, self.strength, self.range, F)
+        worst, i, j = _barrier(Y, self.radii, self.box, I, J, self.strength, self.a_ref, self.range, F)
         if worst < self.overlap_stop:
             raise Overlap(i, j, worst)
         return F
+
+
+def contact_relaxation_rate(a_i, a_j, a_ref, strength, range_factor, viscosity):
+    """Rate (1/time) at which the barrier restores a pair at contact, r = a_i + a_j.
+
+    dF/dr there is F_ref s_ij (8 s/(R^2 - s^2) - 1/s) (differentiating the law above at q = 1),
+    and the separation relaxes with the sum of the two Stokes mobilities. Explicit midpoint
+    schemes (midpoint, drifter-corrector) are stable for dt * rate < 2, Euler likewise. It is
+    the worst case: a pair rarely reaches contact (the barrier there is tens of kT), and
+    the stiffness falls as q^3 towards the edge of the range.
+    """
+    s = a_i + a_j
+    R = range_factor * s
+    k = strength * (min(a_i, a_j) / a_ref) * (8.0 * s / (R * R - s * s) - 1.0 / s)
+    mobility = (1.0 / a_i + 1.0 / a_j) / (6.0 * math.pi * viscosity)
+    return k * mobility
