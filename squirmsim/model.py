@@ -137,7 +137,7 @@ class Model:
 
         self.engine = FCM(self.box, self.grid, self.eta, self.radii, rigid=self.rigid, rotation=self.swims,
                           tolerance=scene.solver.tolerance, threads=self.threads,
-                          planning=scene.solver.fft_planning,
+                          planning=scene.solver.fft_planning, two_grid=scene.solver.two_grid,
                           cg_max_iterations=scene.solver.cg_max_iterations)
         self.noise = RandomFlow(self.engine.stokes, self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
         self.S = np.zeros((N, 3, 3))  # rigidity stresslets: the CG warm start

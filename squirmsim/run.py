@@ -165,6 +165,90 @@ def read_for_resume(path) -> tuple[str, np.ndarray]:
     raise AssertionError("unreachable")  # pragma: no cover
 
 
+class WriterLock:
+    """An open-file-description lock (Linux ``F_OFD_SETLK``) that a run holds on its
+    trajectory while it writes it, on one byte far past its end.
+
+    It keeps a second process from resuming or overwriting a file that a live run is
+    writing (the HDF5 open-for-write mark cannot tell a live writer from a killed one).
+    HDF5's own locks are flock(2) locks, which these do not touch, so readers of the live
+    file (SWMR) are unaffected; the kernel drops the lock when the writer dies. Where such
+    locks are unavailable (not Linux, a file system without them) this locks nothing.
+    """
+
+    _BYTE = 1 << 62
+
+    def __init__(self, path):
+        self.path, self.fd = str(path), None
+
+    @staticmethod
+    def _supported() -> bool:
+        import fcntl
+        import struct
+        import sys
+
+        return sys.platform.startswith("linux") and hasattr(fcntl, "F_OFD_SETLK") \
+            and struct.calcsize("P") == 8
+
+    def _flock(self, kind):
+        import fcntl
+        import struct
+
+        return struct.pack("hhqqi4x", kind, os.SEEK_SET, self._BYTE, 1, 0)
+
+    def acquire(self) -> bool:
+        """Take the lock; False if another live process holds it."""
+        import errno
+        import fcntl
+
+        if not self._supported():
+            return True
+        fd = os.open(self.path, os.O_RDWR)
+        try:
+            fcntl.fcntl(fd, fcntl.F_OFD_SETLK, self._flock(fcntl.F_WRLCK))
+        except OSError as e:
+            os.close(fd)
+            if e.errno in (errno.EAGAIN, errno.EACCES):
+                return False
+            return True  # no such locks here (ENOLCK, EINVAL): go on unlocked
+        self.fd = fd
+        return True
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing the locking descriptor drops the lock
+            self.fd = None
+
+    @classmethod
+    def held(cls, path) -> Optional[bool]:
+        """Whether a live run holds the lock on ``path``; None where that cannot be known."""
+        import fcntl
+        import struct
+
+        if not cls._supported():
+            return None
+        self = cls(path)
+        try:
+            fd = os.open(self.path, os.O_RDONLY)
+        except OSError:
+            return None
+        try:
+            got = fcntl.fcntl(fd, fcntl.F_OFD_GETLK, self._flock(fcntl.F_WRLCK))
+            return struct.unpack("hhqqi4x", got)[0] != fcntl.F_UNLCK
+        except OSError:
+            return None
+        finally:
+            os.close(fd)
+
+
+def _lock_or_refuse(path, key: str, what: str) -> WriterLock:
+    lock = WriterLock(path)
+    if not lock.acquire():
+        raise SceneError(key, f"{path} is being written by a squirmsim run that is still going; "
+                         f"{what} (stop it with SIGTERM, it checkpoints, then resume)")
+    return lock
+
+
 def _same_scene(a: str, b: str) -> bool:
     try:
         return _scene_key(a) == _scene_key(b)
@@ -203,11 +287,30 @@ def run(scene: Scene, *, path=None, overwrite=False, resume=False,
     cpath = checkpoint_path(out)
 
     state = None
+    lock = None
     if resume:
-        state = _resume_state(out, cpath, resolved, scene)
-    elif out.exists() and not overwrite:
-        raise SceneError("output.path", f"{out} exists; pass --overwrite to replace it or --resume to continue it")
+        if out.exists():
+            lock = _lock_or_refuse(out, "--resume", "it cannot be resumed now")
+        try:
+            state = _resume_state(out, cpath, resolved, scene)
+        except BaseException:
+            if lock is not None:
+                lock.release()
+            raise
+    elif out.exists():
+        if not overwrite:
+            raise SceneError("output.path", f"{out} exists; pass --overwrite to replace it or --resume to continue it")
+        if out.is_file():
+            _lock_or_refuse(out, "output.path", "it cannot be overwritten now").release()
+    locks = [] if lock is None else [lock]  # held until the run has finished with the file
+    try:
+        return _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progress, threads)
+    finally:
+        for held in locks:
+            held.release()
 
+
+def _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progress, threads) -> RunResult:
     # From here a SIGTERM/SIGINT only sets a flag: setup (which may rewrite the file on
     # resume) is never cut short; the loop writes a checkpoint and stops.
     with _Signals() as sig:
@@ -236,6 +339,8 @@ def run(scene: Scene, *, path=None, overwrite=False, resume=False,
             writer = _create_trajectory(out, cpath, box=box, species=species, scene_toml=resolved,
                                         field_shape=model.grid if fevery else None,
                                         field_stride=scene.output.fields_stride)
+            locks.append(WriterLock(out))  # the new file: nobody else can hold it yet
+            locks[-1].acquire()
 
         saved = {"step": None}
 

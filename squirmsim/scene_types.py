@@ -136,6 +136,7 @@ class Solver:
     threads: int = 0  # 0 = all cores
     cg_max_iterations: int = 200
     fft_planning: str = "estimate"  # "estimate" is bit-reproducible across thread counts
+    two_grid: str = "auto"  # rigidity CG on a coarse grid when the rigid particles are large
 
 
 @dataclass

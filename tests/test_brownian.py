@@ -664,56 +664,84 @@ def test_drift_reference(drift_reference):
     assert np.dot(div[3:] - div[:3], X_HAT) > 0  # the drift pushes the pair apart
 
 
-N_DRIFT = 1300
-N_EM = 150
+N_DRIFT = 300
+N_EM = 40
+ELL = 0.08  # rms step per component, in units of a
+
+
+def drift_design_fields(ef, Mf, u, rng):
+    """Twelve fields E[ũ | Ṽ0 = V_k] for the drift estimator (see drift_samples).
+
+    ef: the NON-rigid engine at Y_DR, Mf its mobility (the covariance of Ṽ0 = ∫ũΔ is
+    (2kT/dt) Mf). E[ũ | Ṽ0] is the flow of the forces Mf^-1 Ṽ0 (Gaussian noise whose
+    covariance is the grid's Stokes operator; the scale cancels). V_k = ±rho C q_k with
+    C C^T = Mf, rho = |C^-1 Ṽ0| of the draw u and q_k a Haar-random orthonormal basis:
+    each V_k is distributed exactly as Ṽ0."""
+    ef.set_positions(Y_DR)
+    V0 = ef.average(u, needM=np.zeros(2, bool))[0].ravel()
+    C = np.linalg.cholesky(Mf)
+    rho = np.linalg.norm(linalg.solve_triangular(C, V0, lower=True))
+    Q, R = np.linalg.qr(rng.standard_normal((6, 6)))
+    Q *= np.sign(np.diag(R))
+    fields = []
+    for k in range(6):
+        for sign in (1.0, -1.0):
+            Vk = sign * rho * (C @ Q[:, k])
+            fields.append(ef.flow(F=np.linalg.solve(Mf, Vk).reshape(2, 3)).copy())
+    return fields
 
 
 @pytest.fixture(scope="module")
 def drift_samples(drift_reference):
     """Mean one-step displacement of drifter-corrector and Euler-Maruyama at Y_DR.
 
-    rms step ell = sqrt(2 kT mu dt) = 0.08 a per component: the midpoint scheme's bias in
-    the mean is O(ell^2/a^2) relative (~1 %, far below the 20 % SE; in development ell =
-    0.05 a and 0.1 a gave drift/ell^2 equal to 0.5 %, with the same noise).
+    Step: rms ell = sqrt(2 kT mu dt) = 0.08 a per component. The midpoint scheme is in its
+    asymptotic regime there: its bias in the mean is O(ell^2/a^2) relative, and in
+    development ell = 0.04 a and 0.08 a gave drift/ell^2 equal to 0.25 % with the same
+    noise (the SE here is 3 %). The model's own CG tolerance is used (1e-3 with
+    solver.tolerance = 1e-4); CG to 1e-7 changed the mean by 0.05 %.
 
-    Variance reduction (each estimator is still the plain mean over valid noise draws):
-    * four fields per draw: ũ, -ũ, ũ' = 2ũ_par - ũ and -ũ', where ũ_par is the part of ũ
-      correlated with the drifter velocity Ṽ0 = ∫ũΔ (ũ_par = flow of the forces
-      M_free^-1 Ṽ0, exact for Gaussian noise with covariance ∝ the Stokes operator).
-      ũ' has the same distribution as ũ and the same Ṽ0, so the part of the corrector's
-      response linear in ũ - ũ_par cancels in the average of the four;
-    * control variate: the same four steps for NON-rigid spheres, whose mean displacement
-      is exactly zero (∇·M_free = 0, test_drift_reference), are subtracted.
-    Together they cut the per-draw SD by a factor ~5.6 at equal cost.
+    Variance reduction. Plain antithetic pairs (ũ, -ũ) have a per-pair SD ~ 22 x the
+    drift here (the drift is a small mean of the large correlation between the drifter
+    move and the corrector's random velocity gradient), so a 5-sigma test would need
+    ~ 10^4 pairs. Instead, per noise draw:
+    * Rao-Blackwellisation: split ũ = E[ũ | Ṽ0] + ũ_perp. ũ_perp is independent of the
+      drifter velocity Ṽ0 and enters the step only through the corrector, linearly at a
+      fixed midpoint; so E[Δ | Ṽ0] = Δ(E[ũ | Ṽ0]) exactly: step with that field;
+    * spherical stratification of the 6-dimensional Ṽ0: twelve drifter velocities ±rho C q_k
+      (drift_design_fields), each distributed as Ṽ0, averaged.
+    The estimator is the plain mean over draws of an unbiased per-draw value; its
+    per-draw SD is 0.5 x the drift (mostly from rho^2 ~ chi^2_6): 300 draws give SE 3 %.
     """
     mu = lattice.periodic_self_mobility(1.0, L_DR, ETA)
-    ell = 0.08
-    dt = ell ** 2 / (2 * KT * mu)
-    sp = dict(name="bead", radius=1.0, count=2, positions=Y_DR.tolist())
-    m_rigid = Model(scene(L_DR, [dict(sp, rigid=True)], kT=KT, dt=dt, steps=1, grid=G_DR, seed=606))
-    m_free = Model(scene(L_DR, [dict(sp, rigid=False)], kT=KT, dt=dt, steps=1, grid=G_DR, seed=606))
+    dt = ELL ** 2 / (2 * KT * mu)
+    sp = dict(name="bead", radius=1.0, count=2, positions=Y_DR.tolist(), rigid=True)
+    model = Model(scene(L_DR, [sp], kT=KT, dt=dt, steps=1, grid=G_DR, seed=606))
     ef = engine(L_DR, G_DR, [1.0, 1.0])
-    Mf_inv = np.linalg.inv(mobility(ef, Y_DR))
+    Mf = mobility(ef, Y_DR)
+    Mf = 0.5 * (Mf + Mf.T)
+    rng = np.random.default_rng(607)
     p = np.tile([0.0, 0.0, 1.0], (2, 1))
     DC = np.empty((N_DRIFT, 6))
-    CV = np.empty((N_DRIFT, 6))
     EM = np.empty((N_EM, 6))
-    EM1 = np.empty((N_EM, 6))
+    EM1 = np.empty((N_DRIFT, 6))
     for s in range(N_DRIFT):
-        u = m_rigid.random_flow(s).copy()
-        ef.set_positions(Y_DR)
-        V0, _ = ef.average(u, needM=np.zeros(2, bool))
-        upar = ef.flow(F=(Mf_inv @ V0.ravel()).reshape(2, 3)).copy()
-        fields = (u, -u, 2 * upar - u, u - 2 * upar)
-        for out, model in ((DC, m_rigid), (CV, m_free)):
-            out[s] = np.mean([steppers.drifter_corrector(GivenNoise(model, f), Y_DR, p, s, dt)[0] - Y_DR
-                              for f in fields], axis=0).ravel()
+        u = model.random_flow(s).copy()
+        EM1[s] = (steppers.euler_maruyama(model, Y_DR, p, s, dt)[0] - Y_DR).ravel()
+        fields = drift_design_fields(ef, Mf, u, rng)
+        DC[s] = np.mean([steppers.drifter_corrector(GivenNoise(model, f), Y_DR, p, s, dt)[0] - Y_DR
+                         for f in fields], axis=0).ravel()
         if s < N_EM:
-            d = [steppers.euler_maruyama(GivenNoise(m_rigid, f), Y_DR, p, s, dt)[0] - Y_DR for f in fields]
-            EM[s] = np.mean(d, axis=0).ravel()
-            EM1[s] = d[0].ravel()
-    div = drift_reference[0]
-    return dict(drift=dt * KT * div, dt=dt, DC=DC, CV=CV, EM=EM, EM1=EM1)
+            EM[s] = np.mean([steppers.euler_maruyama(GivenNoise(model, f), Y_DR, p, s, dt)[0] - Y_DR
+                             for f in fields], axis=0).ravel()
+    # the steppers take the step's random flow from model.random_flow(step), at both stages
+    for s in (0, 1):
+        model.S[:] = 0.0
+        direct = steppers.drifter_corrector(model, Y_DR, p, s, dt)[0]
+        model.S[:] = 0.0
+        given = steppers.drifter_corrector(GivenNoise(model, model.random_flow(s).copy()), Y_DR, p, s, dt)[0]
+        assert np.array_equal(direct, given)
+    return dict(drift=dt * KT * drift_reference[0], dt=dt, DC=DC, EM=EM, EM1=EM1)
 
 
 def _axial(x):
@@ -724,45 +752,41 @@ def _axial(x):
 def test_drifter_corrector_gives_thermal_drift(drift_samples):
     """The key test: mean one-step displacement of the drifter-corrector = dt kT ∇·M.
 
-    Estimator: rigid-minus-free mean over 1300 draws (see drift_samples). Its SE is ~20 %
-    of the drift per component and ~20 % on the pair axis, so: the axial drift must be
-    within 3 SE of dt kT ∇·M and > 4 SE from zero (a missing drift, as in Euler-Maruyama,
-    fails at > 4 sigma; a drift wrong by a factor 2 or of the wrong sign fails at > 4.5
-    sigma); each of the six components within 3.5 SE; the non-rigid control's own mean
-    consistent with zero (4 SE).
+    300 draws (drift_samples): SE 3 % of the drift, on the pair axis and per component.
+    Bounds 3 SE. A missing drift (Euler-Maruyama) fails at ~30 sigma; a drift wrong by
+    a factor 2 (e.g. a full-step drifter) at ~15 sigma, by 10 % at 3 sigma.
     """
     d = drift_samples["drift"]
-    x = drift_samples["DC"] - drift_samples["CV"]
+    x = drift_samples["DC"]
     n = len(x)
     m, se = x.mean(0), x.std(0, ddof=1) / math.sqrt(n)
     ax = _axial(x)
     ax_m, ax_se, ax_d = ax.mean(), ax.std(ddof=1) / math.sqrt(n), _axial(d)
+    print(f"\ndrift along the pair axis: DC {ax_m:.4e} +- {ax_se:.1e}, dt kT div M {ax_d:.4e} "
+          f"(ratio {ax_m / ax_d:.3f} +- {ax_se / ax_d:.3f})")
     assert abs(ax_m - ax_d) < 3 * ax_se, (ax_m, ax_d, ax_se)
-    assert ax_d > 4 * ax_se, (ax_d, ax_se)
-    assert np.all(np.abs(m - d) < 3.5 * se), ((m - d) / se)
-    cv = drift_samples["CV"]
-    assert np.all(np.abs(cv.mean(0)) < 4 * cv.std(0, ddof=1) / math.sqrt(n))
+    assert ax_se < 0.05 * ax_d
+    assert np.all(np.abs(m - d) < 3 * se), ((m - d) / se)
 
 
 def test_euler_maruyama_misses_the_drift(drift_samples):
-    """Euler-Maruyama at the same configuration and noise: its mean displacement is zero
-    (it is linear in the noise, so the four-field average cancels to the CG tolerance),
-    i.e. < 2 % of the drift, and it is > 4 SE (of the DC estimator) away from dt kT ∇·M.
-    The plain single-draw EM mean (first field only, 150 draws) is consistent with zero
-    within 4 SE as well (SE ~ ell/sqrt(150))."""
+    """Euler-Maruyama at the same configuration and fields: its mean displacement is zero
+    (linear in the noise: the twelve-field average cancels to the CG tolerance, < 1 % of
+    the drift), > 20 SE of the DC estimator away from dt kT ∇·M. With the plain draws
+    (300, SE ~ ell/17) its mean is consistent with zero (4 SE), and the rms step is the
+    ell that set dt (bound 12 %, SE 1.7 %; the rigid pair's mobility is ~4 % below the
+    free one used for dt), so a wrong noise amplitude fails here as well."""
     d = drift_samples["drift"]
     em = drift_samples["EM"]
-    x = drift_samples["DC"] - drift_samples["CV"]
+    x = drift_samples["DC"]
     ax_se = _axial(x).std(ddof=1) / math.sqrt(len(x))
-    assert np.abs(em.mean(0)).max() < 0.02 * np.abs(d).max()
-    assert abs(_axial(em).mean() - _axial(d)) > 4 * ax_se
+    print(f"\nEM (12-field mean) along the pair axis: {_axial(em).mean():.2e}, drift {_axial(d):.4e}")
+    assert np.abs(em.mean(0)).max() < 0.01 * np.abs(d).max()
+    assert abs(_axial(em).mean() - _axial(d)) > 20 * ax_se
     em1 = drift_samples["EM1"]
     assert np.all(np.abs(em1.mean(0)) < 4 * em1.std(0, ddof=1) / math.sqrt(len(em1)))
-    # the step is what the test says it is: rms 0.08 a per component for the free
-    # self-mobility that set dt (the rigid pair's is ~4 % lower); bound 12 % (SE 2.4 %),
-    # so a wrong noise amplitude fails here as well
     rms = math.sqrt(np.mean(em1 ** 2))
-    assert abs(rms / 0.08 - 1) < 0.12, rms
+    assert abs(rms / ELL - 1) < 0.12, rms
 
 
 # ------------------------------------------------------------------------ 7. hard cases

@@ -304,3 +304,37 @@ path = "unused.h5"
     assert np.all(np.isfinite(Y)) and np.all(np.isfinite(p))
     print(f"beta=+-5, phi=15%: {n} squirmers, CG iterations mean {np.mean(its):.1f} max {max(its)}")
     assert np.abs(np.linalg.norm(p, axis=1) - 1).max() < 1e-12
+
+
+def test_two_grid_rigidity_matches_lattice_and_single_grid():
+    """Large rigid squirmers among small tracers: the rigidity CG runs on a coarse grid.
+
+    The fine-grid residual still decides convergence, so both solvers must meet the same
+    tolerance against the lattice sum; the two-grid one with fewer fine solves."""
+    from squirmsim.fcm import accuracy
+    from squirmsim.fcm.engine import FCM
+
+    L = 20.0
+    Y = np.array([[5.0, 5.0, 5.0], [12.5, 6.0, 5.5], [8.6, 9.7, 5.2], [14.0, 13.0, 12.0]])
+    radii = np.array([3.0, 3.0, 0.6, 0.6])
+    rigid = np.array([True, True, False, False])
+    p = unit([[1, 0, 0], [-0.6, 0.8, 0], [0, 0, 1], [0, 0, 1.0]])
+    U, beta = np.array([1.0, 1.0, 0, 0]), np.array([0.5, -1.0, 0, 0])
+    H, G, W, K = squirmers.squirming_modes(radii[:2], 1.5 * U[:2], 1.5 * U[:2] * beta[:2], p[:2], 1.0)
+    GG, HH, KK = np.zeros((4, 3, 3)), np.zeros((4, 3)), np.zeros((4, 3, 3))
+    GG[:2], HH[:2], KK[:2] = G, H, K
+    grid = accuracy.auto_grid((L,) * 3, accuracy.max_spacing([(accuracy.sigma_delta(0.6), False)], TOL))
+    ref = lattice.squirmer_lattice(L, Y, radii, U, beta, p, rigid, kmax_factor=6.0)
+    out = {}
+    for mode in ("auto", "off"):
+        e = FCM((L,) * 3, grid, 1.0, radii, rigid=rigid, rotation=rigid, tolerance=TOL, two_grid=mode)
+        assert (e.coarse is not None) == (mode == "auto")
+        e.set_positions(Y)
+        s = e.solve(G=GG, H=HH, K=KK)
+        V = s.V.copy()
+        V[:2] += U[:2, None] * p[:2] - W
+        assert s.residual <= e.cg_tolerance
+        assert np.abs(V - ref["V"]).max() <= TOL
+        out[mode] = s
+    assert out["auto"].iterations < out["off"].iterations
+    assert out["auto"].coarse_iterations > 0

@@ -55,8 +55,9 @@ class Solution:
     Omega: np.ndarray  # (N, 3) ½ ∫ (∇×u) Θ, zero where not requested
     E: np.ndarray  # (N, 3, 3) ∫ E(u) Θ, zero where not requested
     S: np.ndarray  # (N, 3, 3) rigidity stresslets (zero for non-rigid particles)
-    iterations: int = 0
-    residual: float = 0.0
+    iterations: int = 0  # fine-grid CG iterations (or two-grid corrections)
+    residual: float = 0.0  # relative strain residual reached on the fine grid
+    coarse_iterations: int = 0  # CG iterations on the coarse grid (two-grid solves only)
 
 
 class FCM:
@@ -67,7 +68,7 @@ class FCM:
     """
 
     def __init__(self, box, grid, viscosity, radii, *, rigid=None, rotation=None,
-                 tolerance=1e-4, threads=1, planning="estimate", cg_max_iterations=200):
+                 tolerance=1e-4, threads=1, planning="estimate", cg_max_iterations=200, two_grid="auto"):
         self.stokes = SpectralStokes(box, grid, viscosity, threads=threads, planning=planning)
         self.box = self.stokes.box
         self.h = self.stokes.h
@@ -100,9 +101,31 @@ class FCM:
         # Self-term of the rigidity map: E = -3 S / (20 pi eta a^3) (σ_Θ is chosen for it).
         self.self_strain = 3.0 / (20.0 * math.pi * self.eta * self.radii ** 3)
         self.positions = None
+        self.coarse = self._make_coarse(planning, threads, two_grid)
         # wall time per stage (s), for `validate` and the benchmarks; a few perf_counter calls a solve
         self.timers = defaultdict(float)
         self.counts = defaultdict(int)
+
+    def _make_coarse(self, planning, threads, two_grid):
+        """A grid for the rigidity iterations alone, when the rigid particles are large.
+
+        The CG only moves stresslets of rigid particles, whose Θ is resolved by a grid set
+        by their own widths: for squirmers five times the tracers' radius it has ~40x fewer
+        points than the grid the tracers need. Its operator approximates the fine one to
+        a tenth of the CG tolerance, so one fine correction usually converges.
+        """
+        if two_grid is False or two_grid == "off" or not self.rigid.any():
+            return None
+        r = self.radii[self.rigid]
+        env = [(accuracy.sigma_theta(r.min()), True)]
+        h = accuracy.max_spacing(env, 0.1 * self.cg_tolerance)
+        grid = accuracy.auto_grid(self.box, h)
+        if two_grid == "auto" and any(2 * gc > gf for gc, gf in zip(grid, self.stokes.grid)):
+            return None
+        if any(gc >= gf for gc, gf in zip(grid, self.stokes.grid)):
+            return None
+        return FCM(self.box, grid, self.eta, r, rigid=np.ones(r.size, bool), tolerance=self.tolerance,
+                   threads=threads, planning=planning, two_grid=False)
 
     # --- configuration -------------------------------------------------------------
     def set_positions(self, Y):
@@ -193,38 +216,73 @@ class FCM:
         d = self.self_strain[rigid][:, None]
         s = to_five(S[rigid])
         scale = float(np.linalg.norm(r + d * s))
-        it = 0
-        res = float(np.linalg.norm(r)) / scale if scale > 0 else 0.0
-        if res > self.cg_tolerance:
-            z = r / d
-            p = z.copy()
-            rz = float(np.vdot(r, z))
-            Sp = np.zeros((self.N, 3, 3))
-            while it < self.cg_max_iterations:
-                Sp[rigid] = from_five(p)
-                up = self.flow(S=Sp)
-                _, Mp = self.average(up, needV=onlyM, needM=rigid)
-                q = -to_five(Mp[rigid])
-                alpha = rz / float(np.vdot(p, q))
-                s += alpha * p
-                r -= alpha * q
-                kernels.axpy(utot, alpha, up)
+        target = self.cg_tolerance * scale
+        Sp = np.zeros((self.N, 3, 3))
+
+        def fine_flow(p):
+            Sp[rigid] = from_five(p)
+            up = self.flow(S=Sp)
+            _, Mp = self.average(up, needV=onlyM, needM=rigid)
+            return -to_five(Mp[rigid]), up
+
+        it = coarse_it = 0
+        if self.coarse is None:
+            x, r, it = _pcg(fine_flow, r, d, target, self.cg_max_iterations,
+                            lambda alpha, up: kernels.axpy(utot, alpha, up))
+            s += x
+        else:
+            # Two grids: CG on the coarse grid that resolves the rigid particles, one fine
+            # solve per correction; the fine residual decides convergence, as without it.
+            self.coarse.set_positions(self.positions[rigid])
+            while float(np.linalg.norm(r)) > target and it < self.cg_max_iterations:
+                x, _, k = _pcg(self._coarse_apply, r, d, 0.1 * target, self.cg_max_iterations)
+                coarse_it += k
+                q, ux = fine_flow(x)
+                kernels.axpy(utot, 1.0, ux)
+                s += x
+                r = r - q
                 it += 1
-                res = float(np.linalg.norm(r)) / scale
-                if res <= self.cg_tolerance:
-                    break
-                z = r / d
-                rz_new = float(np.vdot(r, z))
-                p = z + (rz_new / rz) * p
-                rz = rz_new
+        res = float(np.linalg.norm(r)) / scale if scale > 0 else 0.0
         S[rigid] = from_five(s)
         V, M = self.average(utot)
-        return Solution(V, rotation_from_gradient(M), _sym(M), S, it, res)
+        return Solution(V, rotation_from_gradient(M), _sym(M), S, it, res, coarse_it)
+
+    def _coarse_apply(self, p):
+        c = self.coarse
+        M = c.average(c.flow(S=from_five(p)), needV=np.zeros(c.N, bool))[1]
+        return -to_five(M), None
 
     @property
     def last_flow(self):
         """The total flow field of the last solve (rigidity included)."""
         return self._u if self._u is not None and self.rigid.any() else self.stokes.real
+
+
+def _pcg(apply, r, d, target, maxit, on_step=None):
+    """Jacobi-preconditioned CG for B x = r until |r - B x| <= target; apply(p) -> (B p, aux)."""
+    r = r.copy()
+    x = np.zeros_like(r)
+    it = 0
+    if float(np.linalg.norm(r)) <= target:
+        return x, r, it
+    z = r / d
+    p = z.copy()
+    rz = float(np.vdot(r, z))
+    while it < maxit:
+        q, aux = apply(p)
+        alpha = rz / float(np.vdot(p, q))
+        x += alpha * p
+        r -= alpha * q
+        if on_step is not None:
+            on_step(alpha, aux)
+        it += 1
+        if float(np.linalg.norm(r)) <= target:
+            break
+        z = r / d
+        rz_new = float(np.vdot(r, z))
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+    return x, r, it
 
 
 def _sym(M):
