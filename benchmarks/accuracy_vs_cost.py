@@ -89,6 +89,7 @@ def measure(name, L, radii, flags, src, ref, W, Om_ref, Y, tol, grid=None, suppo
 
 def main():
     rows = []
+    print("# PYTHONPATH=. python benchmarks/accuracy_vs_cost.py   (threads: NUMBA_NUM_THREADS, FFTW 1)", flush=True)
     print("# accuracy_vs_cost: error (max-norm, relative) and median time per solve", flush=True)
     print(f"{'problem':>9} {'knob':>8} {'value':>9} {'grid':>5} {'m':>3} {'cg_it':>5} {'time_s':>9} {'error':>9}")
     for prob in problems():

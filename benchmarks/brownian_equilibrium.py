@@ -16,11 +16,15 @@ S = a_i + a_j, R = range S) from r to R gives U(r) = F_ref (R^2 - S^2) q^5 / (10
 U is also obtained here by integrating the engine's own barrier forces (Barrier.forces),
 and the two must agree.
 
-The pair runs twice, in parallel (one core each): drifter-corrector (must match the
-Boltzmann distribution) and Euler-Maruyama (misses the drift; the 1-D estimate of its
-stationary bias, ln p_EM - ln p = -∫ (∇·M)_r / M_rr dr from the engine's rigid mobility,
-is printed next to it). Standard errors per bin come from block averages over 40 blocks
-(each much longer than the pair's decorrelation time of ~700 steps).
+Two independent drifter-corrector runs (seeds s and s+1) go in parallel, one core each,
+and are pooled; --with-em replaces the second by Euler-Maruyama, which misses the drift.
+Its stationary bias is small for FCM spheres (soft near field, no lubrication): the 1-D
+estimate ln p_EM - ln p = -∫ (∇·M)_r / M_rr dr from the engine's rigid pair mobility,
+printed in the last column, is a few per cent near contact, so telling EM from DC needs
+per-bin errors of ~1 %, i.e. ~10x the default run; the default run checks the
+drifter-corrector against Boltzmann at the few-per-cent level. Standard errors per bin
+come from block averages (40 blocks per run, each much longer than the pair's
+decorrelation time of ~700 steps).
 
 Choices: a small box (L = 4.5 a, just above twice the barrier range 2.2 a) so that the
 pair meets often; a barrier of F_ref = 10 kT/a (U(contact) = 0.42 kT, 2.8 kT at 1.9 a,
@@ -45,7 +49,8 @@ from scipy import integrate, stats
 A = 1.0
 ETA = 1.0
 KT = 1.0
-EDGES = np.array([1.75, 1.85, 1.9, 1.95, 2.0, 2.05, 2.1, 2.15, 2.2, 2.3, 2.4, 2.5, 2.7, 2.9, 3.1, 3.3, 3.9])
+# the first bin holds every r < 1.9 a; r never exceeds L sqrt(3)/2 = 3.897 a in the default box
+EDGES = np.array([0.0, 1.9, 1.95, 2.0, 2.05, 2.1, 2.15, 2.2, 2.3, 2.4, 2.5, 2.7, 2.9, 3.1, 3.3, 3.9])
 
 
 def scene_text(L, grid, dt, steps, seed, strength, integrator, Y):
@@ -138,11 +143,12 @@ def sphere_in_cube_fraction(rs, L, n=400_000):
 
 
 def reference_bins(L, strength, edges):
-    rs = np.linspace(edges[0], edges[-1], 20001)
+    # below 1.5 a, U > 100 kT: the density is zero there to double precision
+    rs = np.linspace(max(edges[0], 1.5), edges[-1], 20001)
     U_num, U_cf = barrier_potential(L, strength, rs)
     w = 4 * math.pi * rs ** 2 * sphere_in_cube_fraction(rs, L) * np.exp(-U_num)
     cum = integrate.cumulative_trapezoid(w, rs, initial=0.0)
-    P = np.diff(np.interp(edges, rs, cum))
+    P = np.diff(np.interp(edges, rs, cum, left=0.0))
     return P / P.sum(), float(np.max(np.abs(U_num - U_cf))), rs, w
 
 
@@ -163,7 +169,7 @@ def em_bias_1d(L, grid, edges, ref_rs, ref_w):
         F.flat[j] = 1.0
         return e.solve(F=F).V.ravel()
 
-    rr = np.linspace(1.75, 3.3, 16)
+    rr = np.linspace(1.75, 3.3, 16)  # (below 1.75 a the density is negligible)
     ratio = []
     h = 1e-3
     for r in rr:
@@ -181,7 +187,7 @@ def em_bias_1d(L, grid, edges, ref_rs, ref_w):
     lnb = -integrate.cumulative_trapezoid(ratio, ref_rs, initial=0.0)
     w = ref_w * np.exp(lnb)
     cum = integrate.cumulative_trapezoid(w, ref_rs, initial=0.0)
-    P = np.diff(np.interp(edges, ref_rs, cum))
+    P = np.diff(np.interp(edges, ref_rs, cum, left=0.0))
     return P / P.sum()
 
 
@@ -198,7 +204,7 @@ def block_histogram(r, edges, blocks):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=450_000)
+    ap.add_argument("--steps", type=int, default=300_000, help="steps per run")
     ap.add_argument("--ell", type=float, default=0.015, help="rms step per component, units of a")
     ap.add_argument("--box", type=float, default=4.5)
     ap.add_argument("--grid", type=int, default=10)
@@ -206,6 +212,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--blocks", type=int, default=40)
     ap.add_argument("--quick", action="store_true", help="20000 steps (smoke test)")
+    ap.add_argument("--with-em", action="store_true", help="second run with Euler-Maruyama instead of a second DC seed")
     ap.add_argument("--out", default=None, help="also write the report here")
     a = ap.parse_args(argv)
     steps = 20_000 if a.quick else a.steps
@@ -219,19 +226,27 @@ def main(argv=None):
     out(f"# two rigid spheres a = {A}, box {a.box} a, grid {a.grid}^3, barrier F_ref = {a.strength} kT/a "
         f"(range 1.1), rms step {a.ell} a per component, {steps} steps per integrator, seed {a.seed}")
     t0 = time.perf_counter()
-    jobs = [(name, a.box, a.grid, a.ell, steps, a.seed, a.strength * KT / A)
-            for name in ("drifter-corrector", "euler-maruyama")]
+    second = ("euler-maruyama", a.seed) if a.with_em else ("drifter-corrector", a.seed + 1)
+    jobs = [(name, a.box, a.grid, a.ell, steps, seed, a.strength * KT / A)
+            for name, seed in (("drifter-corrector", a.seed), second)]
     # one core each (the scenes set solver.threads = 1)
     with ProcessPoolExecutor(max_workers=2, mp_context=get_context("spawn")) as ex:
-        results = {name: (r, wall, dt, grid) for name, r, wall, dt, grid in ex.map(simulate, jobs)}
+        runs = list(ex.map(simulate, jobs))
     t_sim = time.perf_counter() - t0
+    results = {}
+    for name, r, wall, dt, grid in runs:
+        if name in results:  # pool the two DC seeds (each block lies within one run)
+            r0, w0, _, _ = results[name]
+            results[name] = (np.concatenate([r0, r]), w0 + wall, dt, grid)
+        else:
+            results[name] = (r, wall, dt, grid)
 
     P_ref, dU, ref_rs, ref_w = reference_bins(a.box, a.strength * KT / A, EDGES)
     P_em1d = em_bias_1d(a.box, a.grid, EDGES, ref_rs, ref_w)
     dt = results["drifter-corrector"][2]
-    out(f"# dt = {dt:.6g}; simulation wall time {t_sim:.0f} s "
-        + ", ".join(f"{k}: {v[1]:.0f} s ({1e3 * v[1] / steps:.2f} ms/step)" for k, v in results.items())
-        + f"; grid {results['drifter-corrector'][3]}")
+    out(f"# dt = {dt:.6g}; simulation wall time {t_sim:.0f} s; "
+        + ", ".join(f"{k}: {len(v[0])} steps, {v[1]:.0f} s of process time ({1e3 * v[1] / len(v[0]):.2f} ms/step)"
+                    for k, v in results.items()) + f"; grid {results['drifter-corrector'][3]}")
     U_show = barrier_potential(a.box, a.strength * KT / A, np.array([1.8, 1.9, 2.0, 2.1]))[0]
     out(f"# barrier potential: engine forces integrated vs closed form F_ref (R^2-S^2) q^5/(10 S): "
         f"max |dU| = {dU:.2e} kT; U(1.8, 1.9, 2.0, 2.1 a) = {np.round(U_show, 3).tolist()} kT")
@@ -244,7 +259,7 @@ def main(argv=None):
     out(header)
     rows = []
     for name, (r, wall, _, _) in results.items():
-        P, se, frac_in = block_histogram(r, EDGES, a.blocks)
+        P, se, frac_in = block_histogram(r, EDGES, a.blocks * len(r) // steps)
         z = (P - P_ref) / se
         chi2 = float(np.sum(z ** 2))
         dof = len(P) - 1
@@ -256,7 +271,7 @@ def main(argv=None):
         cells = " | ".join(f"{P[i]:8.5f} {se[i]:7.5f} {z[i]:7.2f} {P[i] / P_ref[i] - 1:7.3f}" for P, se, z in rows)
         out(f"{EDGES[i]:5.2f} {EDGES[i + 1]:5.2f} {P_ref[i]:8.5f} | {cells} | {P_em1d[i]:8.5f}")
     out()
-    near = EDGES[:-1] < 2.1
+    near = EDGES[:-1] < 2.09
     for name, s in summary.items():
         cr = s["P"][near].sum() / P_ref[near].sum()
         cr_se = math.sqrt(np.sum(s["se"][near] ** 2)) / P_ref[near].sum()

@@ -4,9 +4,12 @@
         > benchmarks/results/paper_steps.txt
 
 For each scene of configs/paper/ (192^3, 1255 tracers, 12 ... 451 squirmers): the median
-step without Brownian motion (thermal.kT = 0, explicit midpoint: two solves) and with it
-(the scene as shipped: drifter-corrector), the ratio, the CG iterations, and the FFT share
-of the same steps (`fft` = forward + projection + inverse, measured inside the steps).
+step without Brownian motion (thermal.kT = 0) by the explicit midpoint scheme (two
+solves, what "auto" picks) and by the drifter-corrector (one solve: its drifter is the
+swimming predictor alone), then with Brownian motion (the scene as shipped:
+drifter-corrector); the Brownian/deterministic ratio is against the same integrator.
+Also the CG corrections per step and the FFT share of the same steps (`fft` = forward +
+projection + inverse, measured inside the steps).
 """
 
 import argparse
@@ -35,12 +38,13 @@ def main():
     for name in a.scenes.split(","):
         path = ROOT / "configs" / "paper" / f"{name}.toml"
         base = [f"solver.threads={a.threads}"] + a.sets
-        det = profile(load_scene(path, base + ["thermal.kT=0"]), a.steps)
+        mid = profile(load_scene(path, base + ["thermal.kT=0"]), a.steps)
+        det = profile(load_scene(path, base + ["thermal.kT=0", 'time.integrator="drifter-corrector"']), a.steps)
         bro = profile(load_scene(path, base), a.steps)
         nsq = load_scene(path, base).species[0].count
-        for kind, r in (("deterministic", det), ("brownian", bro)):
+        for kind, r in (("det-midpoint", mid), ("det-DC", det), ("brownian-DC", bro)):
             s = r["shares"]
-            ratio = f"{bro['median_s'] / det['median_s']:12.2f}" if kind == "brownian" else ""
+            ratio = f"{bro['median_s'] / det['median_s']:12.2f}" if kind == "brownian-DC" else ""
             print(f"{name:>12} {nsq:>5} {kind:>14} {r['median_s']:8.3f} {str(r['cg']):>10} "
                   f"{100 * s.get('fft', 0):5.0f} {100 * s.get('spread', 0):8.0f} {100 * s.get('gather', 0):8.0f} "
                   f"{100 * s.get('random flow', 0):7.0f} {ratio}", flush=True)

@@ -73,6 +73,8 @@ def _load(scene_path, sets, output=None):
         return load_scene(scene_path, sets)
     except SceneError as e:
         _fail(str(e))
+    except KeyboardInterrupt:  # placing many particles can take a while
+        _fail("interrupted while reading the scene; nothing was written", 130)
 
 
 def _toml_str(s):
@@ -131,6 +133,8 @@ def _execute(scene, path=None, overwrite=False, resume=False):
 @click.option("--resume", is_flag=True, help="Continue an interrupted run from its checkpoint.")
 def run_cmd(scene, output, sets, overwrite, resume):
     """Run SCENE (a TOML scene file) and write an H5MD trajectory."""
+    if resume and overwrite:
+        _fail("--resume: --resume continues the output and --overwrite replaces it: give one of them")
     sc = _load(scene, sets, output)
     _execute(sc, overwrite=overwrite, resume=resume)
 
@@ -149,6 +153,8 @@ def resume_cmd(traj):
         _fail(f"{traj}: no such trajectory")
     try:
         text, _ = read_for_resume(traj)
+    except SceneError as e:  # a live run holds it
+        _fail(str(e))
     except (OSError, KeyError, ValueError) as e:  # not HDF5, or not a squirmsim trajectory
         _fail(f"{traj}: cannot read trajectory ({e})")
     try:
@@ -194,9 +200,14 @@ def info_cmd(traj):
         except OSError:
             marked = False
         if marked:
-            _fail(f"{traj}: marked open for writing by a run that is writing it now or was killed "
-                  f"while opening it, and unreadable until that mark is cleared; if no run is writing "
-                  f"it, `squirmsim resume {traj}` clears it and continues (or: h5clear -s {traj})")
+            from .run import WriterLock
+
+            if WriterLock.held(traj):
+                _fail(f"{traj}: a run is writing it and has it open outside SWMR mode for a moment "
+                      f"(opening it, cutting it back); try again")
+            _fail(f"{traj}: marked open for writing by a run that was killed while opening it or "
+                  f"cutting it back, and unreadable until that mark is cleared: `squirmsim resume "
+                  f"{traj}` clears it and continues (or: h5clear -s {traj})")
         _fail(f"{traj}: not a readable squirmsim trajectory ({e})")
 
 

@@ -38,15 +38,17 @@ def describe(scene: Scene, timing: bool = True) -> str:
 
     h_max = accuracy.max_spacing([(s, d) for _, _, s, d in envelopes(scene)], tol)
     L.append(f"tolerance  {tol:g} (needs h <= {h_max:.4g})   threads {model.threads}")
-    L.append("species")
+    phi_all = sum(s.count * 4 / 3 * math.pi * s.radius ** 3 for s in scene.species) / V
+    L.append(f"species    {sum(s.count for s in scene.species)} particles, phi = {100 * phi_all:.3f} % in all"
+             f"   (sigma/h: of the coarsest spacing, {h.max():.4g})")
     for s in scene.species:
         phi = s.count * 4 / 3 * math.pi * s.radius ** 3 / V
         sD, sT = accuracy.sigma_delta(s.radius), accuracy.sigma_theta(s.radius)
         m = [accuracy.support_halfwidth(sD, hh, tol) for hh in h]
         line = (f"  {s.name:<12} N = {s.count:<6d} a = {s.radius:<6g} phi = {100 * phi:.3f} %  "
-                f"sigma_D/h = {sD / h.min():.2f}")
+                f"sigma_D/h = {sD / h.max():.2f}")
         if s.rigid or s.swims:
-            line += f"  sigma_T/h = {sT / h.min():.2f}"
+            line += f"  sigma_T/h = {sT / h.max():.2f}"
         line += f"  support {'x'.join(str(2 * k + 1) for k in m)}"
         L.append(line)
     ph = model.physics
@@ -166,7 +168,13 @@ def trajectory_info(path) -> str:
         L.append(f"status     incomplete: {got}, no checkpoint (killed before the first one, or "
                  f"stopped by an error); `squirmsim resume {path}` reruns it from step 0")
     if s.get("open_for_write"):
-        L.append("writer     the file is still marked open for writing: a run is writing it now, or was killed")
+        from .run import WriterLock
+
+        alive = WriterLock.held(path)
+        L.append("writer     " + ("a run is writing this file now" if alive else
+                                  "the run writing this file was killed (the file is still marked open)"
+                                  if alive is False else
+                                  "the file is marked open for writing: a run is writing it now, or was killed"))
     if s.get("fields"):
         L.append(f"fields     {s['fields']}")
     return "\n".join(L)

@@ -101,14 +101,14 @@ class _Signals:
             signal.signal(s, h)
 
 
-def _resume_state(out: Path, cpath: str, resolved: str, scene: Scene) -> Optional[dict]:
+def _resume_state(out: Path, cpath: str, resolved: str, scene: Scene, locked: bool) -> Optional[dict]:
     """Check that ``out`` can be continued with ``scene``; its checkpoint, or None to rerun
     from step 0 (a run killed before its first checkpoint: the initial state is the
     scene's, so the result is the same). Reads only: nothing is changed on refusal."""
     if not out.exists():
         raise SceneError("--resume", f"{out} does not exist: nothing to resume")
     try:
-        stored, stored_steps = read_for_resume(out)
+        stored, stored_steps = read_for_resume(out, locked)
     except (OSError, KeyError, ValueError) as e:
         raise SceneError("--resume", f"{out} is not a readable squirmsim trajectory ({e}); "
                          "start again with --overwrite") from None
@@ -144,13 +144,14 @@ def _resume_state(out: Path, cpath: str, resolved: str, scene: Scene) -> Optiona
     return state
 
 
-def read_for_resume(path) -> tuple[str, np.ndarray]:
+def read_for_resume(path, locked: bool = False) -> tuple[str, np.ndarray]:
     """(stored resolved scene, frame steps) of a trajectory that is to be resumed.
 
     A writer killed while it held the file outside SWMR mode (opening it, cutting it back
     on resume) leaves it marked "open for writing" in a way that no reader accepts, SWMR
     or not. Resuming asserts that the writer is dead (as ``open_append(recover=True)``
-    does), so such a mark is cleared (``h5clear -s``) and the file read again.
+    does), so such a mark is cleared (``h5clear -s``) and the file read again, unless a
+    live run holds the file's `WriterLock` (``locked``: the caller holds it itself).
     """
     from .io.h5md import clear_open_flags, is_open_for_write, open_trajectory
 
@@ -161,6 +162,9 @@ def read_for_resume(path) -> tuple[str, np.ndarray]:
         except OSError:
             if attempt or not is_open_for_write(path):
                 raise
+            if not locked and WriterLock.held(path):
+                raise SceneError("--resume", f"{path} is being written by a squirmsim run that is still "
+                                 "going; it cannot be resumed now") from None
             clear_open_flags(path)
     raise AssertionError("unreachable")  # pragma: no cover
 
@@ -191,7 +195,6 @@ class WriterLock:
             and struct.calcsize("P") == 8
 
     def _flock(self, kind):
-        import fcntl
         import struct
 
         return struct.pack("hhqqi4x", kind, os.SEEK_SET, self._BYTE, 1, 0)
@@ -286,13 +289,17 @@ def run(scene: Scene, *, path=None, overwrite=False, resume=False,
     resolved = scene_to_toml(scene)
     cpath = checkpoint_path(out)
 
+    if out.is_dir():
+        raise SceneError("output.path", f"{out} is a folder, not a trajectory file")
+    if not out.parent.is_dir():
+        raise SceneError("output.path", f"folder {out.parent} does not exist")
     state = None
     lock = None
     if resume:
         if out.exists():
             lock = _lock_or_refuse(out, "--resume", "it cannot be resumed now")
         try:
-            state = _resume_state(out, cpath, resolved, scene)
+            state = _resume_state(out, cpath, resolved, scene, locked=lock is not None and lock.fd is not None)
         except BaseException:
             if lock is not None:
                 lock.release()
@@ -391,6 +398,11 @@ def _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progr
                                f"reduce time.dt or raise steric.strength; frames up to step {n - 1} are kept")
     if not interrupted:
         _remove_stale(cpath)
+    if fevery:
+        # ParaView's view of fields and particles; rewritten after each (resumed) run,
+        # since it records the dataset sizes
+        from .io.xdmf import write_xdmf
+        write_xdmf(out, out.with_suffix(".xdmf"))
     wall = _time.perf_counter() - t0
     stats["wall_s"] = wall
     return RunResult(str(out), n - start, frames, wall, interrupted, cpath if interrupted else None, stats,

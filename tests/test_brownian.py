@@ -196,8 +196,9 @@ def fdt_rigid():
 
 def _shape_checks(M, X):
     """Covariance proportional to M: fitted scale c = tr(M^-1 C)/d, then C/c against M
-    entrywise (78 distinct entries, bound 4.5 sigma) and the whitened samples against
-    N(0, 1) by Kolmogorov-Smirnov after removing c."""
+    entrywise (d(d+1)/2 distinct entries, bound 4.5 sigma), the whitened statistic T
+    below its 0.999 quantile, and the whitened samples against N(0, 1) by
+    Kolmogorov-Smirnov after removing c."""
     n, d = X.shape
     W = whiten(X, M)
     c = float(np.mean(W ** 2))
@@ -207,6 +208,8 @@ def _shape_checks(M, X):
     T = whitened_T(W / math.sqrt(c))
     assert T < stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1), T
     ks = stats.kstest((W / math.sqrt(c)).ravel(), "norm")
+    print(f"\n  scale c = {c:.4f}, max |z| = {np.abs(z[iu]).max():.2f}, T = {T:.1f} "
+          f"({d * (d + 1) // 2 - 1} dof), KS p = {ks.pvalue:.3f}")
     assert ks.pvalue > 1e-3, ks
     return c, C, z, W
 
@@ -245,8 +248,10 @@ def test_fdt_free_normalisation(fdt_free):
     M = 0.5 * (M + M.T)
     n, d = X.shape
     W = whiten(X, M)
-    assert abs(np.mean(W ** 2) - 1.0) < 4 * math.sqrt(2.0 / (n * d)), np.mean(W ** 2)
     C, z = cov_z(X, M)
+    print(f"\n  whitened variance {np.mean(W ** 2):.4f} +- {math.sqrt(2.0 / (n * d)):.4f}, "
+          f"||C - M||/||M|| = {np.linalg.norm(C - M) / np.linalg.norm(M):.4f}, max |z| = {np.abs(z).max():.2f}")
+    assert abs(np.mean(W ** 2) - 1.0) < 4 * math.sqrt(2.0 / (n * d)), np.mean(W ** 2)
     assert np.abs(z[np.triu_indices(d)]).max() < 4.5
     assert np.linalg.norm(C - M) / np.linalg.norm(M) < 0.05
     assert stats.kstest(W.ravel(), "norm").pvalue > 1e-3
@@ -265,12 +270,11 @@ def test_fdt_rigid_shape(fdt_rigid):
     M = 0.5 * (M + M.T)
     assert np.all(np.linalg.eigvalsh(M) > 0)
     _shape_checks(M, X)
-    # discrimination: against the free mobility the entrywise z-scores blow up
+    # discrimination: the same samples against the free mobility
     Wf = whiten(X, 0.5 * (Mfree + Mfree.T))
     Tf = whitened_T(Wf / math.sqrt(np.mean(Wf ** 2)))
     d = X.shape[1]
-    print("T against rigid M:", whitened_T(whiten(X, M) / math.sqrt(np.mean(whiten(X, M) ** 2))), "against free M:", Tf,
-          "chi2 0.999:", stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1))
+    print(f"  T against the non-rigid mobility: {Tf:.1f} (0.999 quantile {stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1):.1f})")
     assert Tf > stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1), Tf
 
 
@@ -281,8 +285,10 @@ def test_fdt_rigid_normalisation(fdt_rigid):
     M = 0.5 * (M + M.T)
     n, d = X.shape
     W = whiten(X, M)
-    assert abs(np.mean(W ** 2) - 1.0) < 4 * math.sqrt(2.0 / (n * d)), np.mean(W ** 2)
     C, z = cov_z(X, M)
+    print(f"\n  whitened variance {np.mean(W ** 2):.4f} +- {math.sqrt(2.0 / (n * d)):.4f}, "
+          f"||C - M||/||M|| = {np.linalg.norm(C - M) / np.linalg.norm(M):.4f}, max |z| = {np.abs(z).max():.2f}")
+    assert abs(np.mean(W ** 2) - 1.0) < 4 * math.sqrt(2.0 / (n * d)), np.mean(W ** 2)
     assert np.abs(z[np.triu_indices(d)]).max() < 4.5
     assert np.linalg.norm(C - M) / np.linalg.norm(M) < 0.07
 
@@ -362,11 +368,13 @@ def test_random_flow_structure(spectra):
     mean is flat to within sampling error; 8 shells, each mean of >= 150 x 30 modes, SE
     < 1.5 %; a spectrum going as 1/k or 1/k^3 instead fails by > 20 sigma)."""
     sF, sR, div, nyq = spectra
+    print(f"\n  max |k.u|/(|k| |u|) = {div.max():.1e}, max |u| on k = 0 / Nyquist = {nyq.max():.1e}")
     assert div.max() < 1e-12
     assert nyq.max() < 1e-12
-    for s in (sF, sR):
+    for name, s in (("Fourier", sF), ("real-space", sR)):
         shell = s.mean(0) / s.mean()
         se = s.std(0) / math.sqrt(len(s)) / s.mean()
+        print(f"  {name}: shell power / mean = {np.round(shell, 4).tolist()} (SE {se.max():.4f})")
         assert np.all(np.abs(shell - 1) < 5 * se + 1e-3), (shell, se)
 
 
@@ -375,8 +383,9 @@ def test_fourier_spectrum_normalisation(spectra):
     two agree shell by shell. Power: the pooled mean of ~ 3400 modes x 150 draws has
     SE < 0.3 %; a 2 % normalisation error fails at > 6 sigma."""
     sF, sR, _, _ = spectra
-    for s in (sR, sF):
+    for name, s in (("real-space", sR), ("Fourier", sF)):
         se = s.std(0) / math.sqrt(len(s))
+        print(f"\n  {name}: power / theory = {s.mean():.4f} +- {s.mean(1).std() / math.sqrt(len(s)):.4f}")
         assert np.all(np.abs(s.mean(0) - 1) < 5 * se + 1e-3), (s.mean(0), se)
     assert abs(sF.mean() / sR.mean() - 1) < 0.02
 
@@ -405,11 +414,12 @@ def real_vs_fourier():
 def test_real_space_stress_gives_the_mobility(real_vs_fourier):
     """The real-space fluctuating stress (written in this test) gives <Ṽ Ṽ^T> = (2kT/dt) M
     for the engine's mobility: validates model.md §5's stress variances and the grid
-    FDT independently of noise.py. Power: 3000 x 6 whitened values, SE 0.75 %; a 5 %
-    error fails at 6.7 sigma (bound 4 SE); entrywise bound 4.5 sigma."""
+    FDT independently of noise.py. Power: 3000 x 6 whitened values, SE 1.05 %; a 5 %
+    error fails at 4.7 sigma (bound 4 SE); entrywise bound 4.5 sigma."""
     M, XR, _ = real_vs_fourier
     n, d = XR.shape
     W = whiten(XR, M)
+    print(f"\n  real-space stress: whitened variance {np.mean(W ** 2):.4f} +- {math.sqrt(2 / (n * d)):.4f}")
     assert abs(np.mean(W ** 2) - 1) < 4 * math.sqrt(2 / (n * d)), np.mean(W ** 2)
     _, z = cov_z(XR, M)
     assert np.abs(z[np.triu_indices(d)]).max() < 4.5
@@ -419,7 +429,8 @@ def test_real_space_stress_gives_the_mobility(real_vs_fourier):
 def test_fourier_draw_equals_real_space_stress(real_vs_fourier):
     """Same velocity covariance from the Fourier-space draw (noise.py) and the real-space
     stress: two-sample z-scores of the 21 distinct entries below 4.5, and equal whitened
-    variances (SE of the difference 1.1 %; a 5 % discrepancy fails at 4.7 sigma)."""
+    variances (SE of the difference 1.5 %, bound 4 SE: a 7 % discrepancy fails here at
+    4.7 sigma; test_fourier_spectrum_normalisation resolves 2 %)."""
     M, XR, XF = real_vs_fourier
     n, d = XR.shape
     CR, CF = XR.T @ XR / n, XF.T @ XF / n
@@ -427,6 +438,8 @@ def test_fourier_draw_equals_real_space_stress(real_vs_fourier):
     z = (CR - CF) / np.sqrt(2 * (np.outer(dg, dg) + M ** 2) / n)
     assert np.abs(z[np.triu_indices(d)]).max() < 4.5
     vR, vF = np.mean(whiten(XR, M) ** 2), np.mean(whiten(XF, M) ** 2)
+    print(f"\n  whitened variance: Fourier {vF:.4f}, real-space {vR:.4f} (SE of the difference "
+          f"{math.sqrt(4 / (n * d)):.4f}); max two-sample |z| = {np.abs(z).max():.2f}")
     assert abs(vF - vR) < 4 * math.sqrt(4 / (n * d)), (vF, vR)
 
 
@@ -461,10 +474,12 @@ def test_isolated_sphere_diffusion():
     D1 = np.mean(dx ** 2) / (2 * dt)
     se1 = D_ref * math.sqrt(2.0 / dx.size)
     assert se1 / D_ref < 0.02 / 3
-    assert abs(D1 / D_ref - 1) < 0.02, D1 / D_ref
     lag = 50
     w = traj[::lag]
     D50 = np.mean(np.diff(w, axis=0) ** 2) / (2 * lag * dt)
+    print(f"\n  D/(kT mu) = {D1 / D_ref:.4f} +- {se1 / D_ref:.4f} (lag 1), {D50 / D_ref:.4f} (lag 50); "
+          f"D/(kT/(6 pi eta a)) = {D1 * 6 * math.pi * ETA * a / KT:.4f}")
+    assert abs(D1 / D_ref - 1) < 0.02, D1 / D_ref
     assert abs(D50 / D_ref - 1) < 4 * math.sqrt(2.0 / (3 * (len(w) - 1))), D50 / D_ref
     for c in range(3):
         assert abs(np.corrcoef(dx[:-1, c], dx[1:, c])[0, 1]) < 4 / math.sqrt(n)
@@ -521,6 +536,8 @@ def test_rotational_fdt():
     C = W.T @ W / n
     est = np.trace(C) / 3
     se = mu_r * math.sqrt(2 / (3 * n))
+    print(f"\n  mu_r(grid)/mu_r(L) = {est / mu_r:.4f} +- {se / mu_r:.4f}; "
+          f"mu_r(grid) 8 pi eta a^3 = {est * 8 * math.pi * ETA:.4f} (periodic prediction {mu_r * 8 * math.pi * ETA:.4f})")
     assert abs(est - mu_r) < 4 * se, (est / mu_r, se / mu_r)
     assert abs(est - 1 / (8 * math.pi * ETA)) > 4 * se
     off = C[~np.eye(3, dtype=bool)]
@@ -532,15 +549,16 @@ def test_rotational_fdt():
 
 def test_rotational_fdt_shape():
     """Normalisation-free part of test_rotational_fdt: Ω̃ is isotropic, its components
-    uncorrelated with each other and with Ṽ, and var(Ω̃)/var(Ṽ) = mu_r/mu (SE 0.8 %,
-    bound 4 SE: an envelope of the wrong width, e.g. sigma_Delta in place of sigma_Theta,
-    changes the ratio by a factor 2.4)."""
+    uncorrelated with each other and with Ṽ, and var(Ω̃)/var(Ṽ) = mu_r/mu (SE 1.3 %,
+    bound 4 SE: an envelope of the wrong width, e.g. sigma_Delta in place of sigma_Theta
+    for the rotation, changes the ratio by a factor (0.564/0.455)^3 = 1.9)."""
     n = 8000
     e = engine(L_ROT, 12, [1.0], rotation=[True])
     V, W = random_velocities(e, np.array([[1.1, 2.7, 3.3]]), n, seed=506, with_omega=True)
     mu_r = rotational_mobility_closed_form(1.0, L_ROT)
     mu = lattice.periodic_self_mobility(1.0, L_ROT, ETA)
     ratio = np.mean(W ** 2) / np.mean(V ** 2)
+    print(f"\n  (var Omega / var V) / (mu_r / mu) = {ratio / (mu_r / mu):.4f} +- {math.sqrt(4 / (3 * n)):.4f}")
     assert abs(ratio / (mu_r / mu) - 1) < 4 * math.sqrt(4 / (3 * n)), ratio / (mu_r / mu)
     vc = np.mean(W ** 2, axis=0) / np.mean(W ** 2)
     assert np.all(np.abs(vc - 1) < 4.5 * math.sqrt(2 / n))
@@ -591,6 +609,7 @@ def test_orientation_autocorrelation():
     dc_ds2 = -(2 / 3) * math.exp(-s2_hat / 2) * (1.5 - 0.5 * s2_hat)
     Dr_hat = s2_hat / (2 * dt)
     se_Dr = se_c / abs(dc_ds2) / (2 * dt)
+    print(f"\n  D_r / (kT mu_r) = {Dr_hat / Dr:.4f} +- {se_Dr / Dr:.4f}")
     assert abs(Dr_hat - Dr) < 4 * se_Dr, (Dr_hat / Dr, se_Dr / Dr)
     assert se_Dr / Dr < 0.012
     c_exact = 1 / 3 + (2 / 3) * (1 - s2) * math.exp(-s2 / 2)
@@ -600,6 +619,8 @@ def test_orientation_autocorrelation():
         vals = [np.mean(np.sum(P[b * B + lag:(b + 1) * B] * P[b * B:(b + 1) * B - lag], axis=1))
                 for b in range(blocks)]
         est, se = np.mean(vals), np.std(vals, ddof=1) / math.sqrt(blocks)
+        print(f"  <p(t).p(0)> at 2 D_r t = {2 * Dr * lag * dt:.2f}: {est:.4f} +- {se:.4f} "
+              f"(c^n = {c_exact ** lag:.4f}, exp(-2 D_r t) = {math.exp(-2 * Dr * lag * dt):.4f})")
         assert abs(est - c_exact ** lag) < 4 * se, (lag, est, c_exact ** lag, se)
         assert abs(c_exact ** lag / math.exp(-2 * Dr * lag * dt) - 1) < lag * s2 ** 2 / 12 * 1.1
 
@@ -821,6 +842,8 @@ def test_large_steps_run_or_stop_cleanly(tmp_path):
     # Gaussian; 600 values, SE ~ 5 %): robust to the few barrier kicks of several a that
     # pairs entering the (kT-scaled, explicitly integrated) barrier receive at this dt
     ell = np.median(np.abs(step)) / 0.6745
+    print(f"\n  step from median |dx|: {ell:.3f} a; largest |dx| {np.abs(step).max():.2f} a; "
+          f"{'stopped: ' + stopped if stopped else 'ran through'}")
     assert 0.24 < ell < 0.38, (ell, stopped)
 
 
@@ -836,6 +859,7 @@ def test_overlap_stop_names_the_pair(tmp_path):
     with pytest.raises(runmod.RunError) as ei:
         runmod.run(sc)
     msg = str(ei.value)
+    print("\n  " + msg)
     mt = OVERLAP_MSG.search(msg)
     assert mt, msg
     assert {(mt.group(1), mt.group(2)), (mt.group(3), mt.group(4))} == {("tracer", "0"), ("tracer", "1")}
@@ -847,11 +871,12 @@ def test_overlap_stop_names_the_pair(tmp_path):
 
 
 def test_tracer_at_barrier_edge_of_a_squirmer(tmp_path):
-    """A squirmer (a = 1.5, U = 5 a/s... per unit time, puller beta = 0.5, full flow) swims
-    straight at a Brownian tracer placed at the barrier edge R_ref = 1.1 (a_s + a_t): 150
-    steps go through without NaN or an overlap stop, the barrier keeps the pair beyond
-    0.85 (a_s + a_t), and the tracer is pushed ahead (its x grows by more than its
-    Brownian spread)."""
+    """A squirmer (a_s = 1.5, U = 1, puller beta = 0.5, rigid, full squirming flow; default
+    barrier strength 4 x 6 pi eta a_s U) swims straight at a Brownian tracer (a_t = 1, rms
+    step 0.045 a_t per component and step) placed at the barrier edge R_ref = 1.1 (a_s + a_t),
+    all with Brownian motion: 150 steps (U t = 1.5) go through without NaN or an overlap
+    stop, the pair stays beyond 0.85 (a_s + a_t) (measured 0.99), and the tracer is pushed
+    ahead by > 0.5 (measured 1.25; its Brownian spread over the run is 0.55 per component)."""
     L, a_s, a_t = 10.0, 1.5, 1.0
     U, dt = 1.0, 0.01
     mu_t = lattice.periodic_self_mobility(a_t, L, ETA)
@@ -869,6 +894,8 @@ def test_tracer_at_barrier_edge_of_a_squirmer(tmp_path):
         xt = f["particles/tracer/position/value"][...] + L * f["particles/tracer/image/value"][...]
     assert np.all(np.isfinite(xs)) and np.all(np.isfinite(xt))
     r = np.linalg.norm(xt[:, 0] - xs[:, 0], axis=1)
+    print(f"\n  min r = {r.min() / (a_s + a_t):.3f} (a_s + a_t); squirmer dx = {xs[-1, 0, 0] - xs[0, 0, 0]:.2f}, "
+          f"tracer dx = {xt[-1, 0, 0] - xt[0, 0, 0]:.2f}")
     assert r.min() > 0.85 * (a_s + a_t), r.min()
     assert xs[-1, 0, 0] - xs[0, 0, 0] > 0.5 * U * 150 * dt  # the squirmer advanced
     assert xt[-1, 0, 0] - xt[0, 0, 0] > 0.5  # ... and pushed the tracer ahead

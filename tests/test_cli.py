@@ -373,6 +373,8 @@ def test_validate_reports_the_resolved_scene(tmp_path, monkeypatch):
             assert sT == pytest.approx(accuracy.sigma_theta(a) / h, abs=0.006)
         else:
             assert "sigma_T" not in line
+    total = float(re.search(r"10 particles, phi = ([\d.]+) % in all", out).group(1))
+    assert total == pytest.approx(100 * (4 + 6 * 0.8 ** 3) * 4 / 3 * math.pi / 12.0 ** 3, abs=1e-3)
     assert re.search(r"^physics", out, re.M)
     for phys, state in (("rigidity", "on"), ("swimming", "on"), ("brownian", "on"), ("steric", "on"),
                         ("forces", "off")):
@@ -486,3 +488,41 @@ def test_progress_bar_on_a_terminal_and_status_lines_otherwise(monkeypatch):
             assert 4 <= len(lines) <= 6  # every 10 s of 50 s, and the last one
             assert re.fullmatch(r"step 20/100 \(20%\)  2\.00 steps/s  ETA 00:40  CG iterations 3", lines[0])
             assert lines[-1].startswith("step 100/100 (100%)")
+
+
+def test_info_and_resume_of_a_file_with_no_frames_yet(tmp_path, monkeypatch):
+    """Killed right after the trajectory was created: nothing stored, no checkpoint."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sq.toml").write_text(SQUIRMERS)
+    from squirmsim.io.h5md import SpeciesInfo
+
+    sc = load_scene("sq.toml")
+    R._create_trajectory(Path("sq.h5"), R.checkpoint_path("sq.h5"), box=sc.domain.box,
+                         species=[SpeciesInfo.from_scene(s) for s in sc.species],
+                         scene_toml=R.scene_to_toml(sc)).close()
+    r = invoke("info", "sq.h5")
+    assert r.exit_code == 0, r.output
+    status = next(l for l in r.stdout.splitlines() if l.startswith("status"))
+    assert "incomplete: no frames yet of 40" in status and "from step 0" in status
+    r = invoke("resume", "sq.h5")
+    assert r.exit_code == 0 and "no checkpoint: rerun from step 0" in r.stdout, r.output
+    with open_trajectory("sq.h5") as t:
+        np.testing.assert_array_equal(t.steps(), np.arange(0, 41, 5))
+
+
+@pytest.mark.parametrize("args,key,what", [
+    (["-o", "nodir/x.h5"], "output.path", "folder nodir does not exist"),
+    (["-o", "folder"], "output.path", "is a folder"),
+    (["-o", "folder", "--overwrite"], "output.path", "is a folder"),
+    (["--resume", "--overwrite"], "--resume", "give one of them"),
+    (["--resume"], "--resume", "does not exist"),
+])
+def test_output_path_problems(tmp_path, monkeypatch, args, key, what):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sed.toml").write_text(SEDIMENTATION)
+    (tmp_path / "folder").mkdir()
+    r = invoke("run", "sed.toml", *args)
+    assert r.exit_code == 2, r.output
+    line = one_line(r.stderr)
+    assert line.startswith(f"squirmsim: error: {key}") and what in line, line
+    assert listing(tmp_path) == ["folder", "sed.toml"] and listing(tmp_path / "folder") == []

@@ -56,3 +56,51 @@ def test_run_then_analyze_gives_stokes_einstein(tmp_path):
     assert msd["d_eff_se"] < 0.1 * D_ref
     assert abs(msd["d_eff"] - D_ref) < 4 * msd["d_eff_se"], (msd["d_eff"], msd["d_eff_se"], D_ref)
     assert math.isfinite(msd["tau"])
+
+
+def test_squirmer_run_writes_orientations_fields_and_xdmf(tmp_path):
+    import h5py
+    import numpy as np
+
+    from squirmsim.io.xdmf import check_xdmf
+
+    txt = """
+[domain]
+box = 12.0
+[fluid]
+viscosity = 1.0
+[[species]]
+name = "sq"
+radius = 1.5
+count = 3
+swim_speed = 1.0
+beta = -1.0
+[[species]]
+name = "tracer"
+radius = 0.75
+count = 5
+rigid = false
+[time]
+dt = 0.01
+steps = 4
+[output]
+path = "x.h5"
+every = 1
+fields_every = 2
+fields_stride = 2
+[solver]
+tolerance = 1e-3
+"""
+    sc = parse_scene(txt)
+    traj = tmp_path / "sq.h5"
+    run(sc, path=traj)
+    assert check_xdmf(tmp_path / "sq.xdmf") == []
+    with h5py.File(traj, "r") as f:
+        p = f["particles/sq/orientation/value"][()]
+        assert p.shape == (5, 3, 3)
+        assert np.allclose(np.linalg.norm(p, axis=2), 1.0, atol=1e-12)
+        assert "orientation" not in f["particles/tracer"]
+        u = f["fields/velocity/value"]
+        assert u.shape[0] == 3 and u.shape[1] == 3
+        assert u.shape[2] == (int(f["fields/velocity"].attrs["grid_shape"][0]) + 1) // 2
+        assert np.all(np.isfinite(u[()])) and np.abs(u[()]).max() > 0.1  # squirmers stir at ~U

@@ -368,32 +368,42 @@ def crash_reference(tmp_path_factory):
     root = tmp_path_factory.mktemp("crashref")
     text = scene_text(kT=0.01, steps=500, every=1, checkpoint_every=20, fields_every=50, gait=GAIT)
     sc = write_scene(root, text)
-    R.run(load_scene(sc), path=root / "run.h5")
-    return text, root / "run.h5"
+    res = R.run(load_scene(sc), path=root / "run.h5")
+    return text, root / "run.h5", res.steps_done / res.wall_s
 
 
 def test_sigkill_at_random_moments_then_resume(tmp_path, crash_reference):
-    text, ref = crash_reference
+    text, ref, rate = crash_reference
     work = tmp_path / "run"
     write_scene(work, text)
     out, cpath = work / "run.h5", Path(R.checkpoint_path(work / "run.h5"))
     rnd = random.Random(6)
-    # "startup": a moment from launch (imports, scene, opening or cutting back the file);
-    # "running": a moment after the process wrote its next checkpoint (mid-step, mid-frame,
-    # mid-checkpoint write)
+    # "startup": a moment from launch (imports, scene, opening or cutting back the file), at
+    # the latest when the process writes its first checkpoint; "running": a moment within
+    # two checkpoint intervals after the process wrote its next checkpoint (mid-step,
+    # mid-frame, mid-checkpoint write). Each kill so advances the run by at most ~3
+    # intervals (60 steps) whatever the machine's speed: 10 kills cannot finish 500 steps.
+    interval = 20 / rate
     kinds = ["startup", "running", "running", "startup", "running", "running", "startup",
              "running", "running", "running"]
-    moments = [(k, rnd.uniform(0.0, 1.8) if k == "startup" else rnd.uniform(0.0, 0.25)) for k in kinds]
+    moments = [(k, rnd.uniform(0.0, 1.8) if k == "startup" else rnd.uniform(0.0, 2 * interval)) for k in kinds]
     killed, finished, frames_seen = 0, False, []
     for kind, delay in moments:
         args = ["resume", "run.h5"] if out.exists() else ["run", "scene.toml"]
         ino = cpath.stat().st_ino if cpath.exists() else None
+
+        def new_checkpoint():
+            try:
+                return cpath.stat().st_ino != ino
+            except FileNotFoundError:
+                return False
+
         t0 = time.monotonic()
         proc = launch(args, work)
         try:
             if kind == "startup":
-                wait_for(lambda: time.monotonic() - t0 >= delay, proc)
-            elif wait_for(lambda: cpath.exists() and cpath.stat().st_ino != ino, proc):
+                wait_for(lambda: time.monotonic() - t0 >= delay or new_checkpoint(), proc)
+            elif wait_for(new_checkpoint, proc):
                 t1 = time.monotonic()
                 wait_for(lambda: time.monotonic() - t1 >= delay, proc)
         finally:
@@ -429,6 +439,24 @@ def signal_reference(tmp_path_factory):
     return text, root / "run.h5"
 
 
+def live_file_is_guarded(folder):
+    """While a run writes run.h5: readers follow it, nobody resumes or overwrites it."""
+    cwd = os.getcwd()
+    os.chdir(folder)
+    try:
+        with open_trajectory("run.h5") as t:  # SWMR read of the live file
+            assert t.n_frames() >= 1
+        r = invoke("info", "run.h5")
+        assert r.exit_code == 0 and "a run is writing this file now" in r.stdout, r.output
+        for args in (["resume", "run.h5"], ["run", "scene.toml", "--resume"],
+                     ["run", "scene.toml", "--overwrite"]):
+            r = invoke(*args)
+            assert r.exit_code == 2, (args, r.output)
+            assert "is being written by a squirmsim run that is still going" in one_line(r.stderr)
+    finally:
+        os.chdir(cwd)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signal_writes_checkpoint_and_exits_75(tmp_path, signal_reference, sig):
     text, ref = signal_reference
@@ -438,7 +466,9 @@ def test_signal_writes_checkpoint_and_exits_75(tmp_path, signal_reference, sig):
     try:
         # the file appears (atomically) once the run's signal handling is in place
         assert wait_for(out.exists, proc), proc.communicate()[1]
-        time.sleep(0.3)
+        time.sleep(0.2)
+        live_file_is_guarded(tmp_path)
+        assert proc.poll() is None, "the run ended before the signal: make it longer"
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:
@@ -561,8 +591,16 @@ def test_killed_while_file_open_outside_swmr(tmp_path, signal_reference, monkeyp
         assert "marked open for writing" in line and "squirmsim resume run.h5" in line
     else:
         assert r.exit_code == 0 and "checkpoint at step 57" in r.stdout
-    r = invoke("resume", "run.h5")
-    assert r.exit_code == 0, r.output
-    assert "resumed at step 57" in r.stdout
-    assert_same_file(out, ref)
-    assert_clean_finish(out)
+    # both ways of resuming clear the mark (run --resume holds the file's lock meanwhile)
+    keep = tmp_path / "killed.h5"
+    shutil.copyfile(out, keep)
+    shutil.copyfile(R.checkpoint_path(out), str(keep) + ".ckpt")
+    for args in (["resume", "run.h5"], ["run", "scene.toml", "--resume"]):
+        r = invoke(*args)
+        assert r.exit_code == 0, r.output
+        assert "resumed at step 57" in r.stdout
+        assert_same_file(out, ref)
+        assert_clean_finish(out)
+        shutil.copyfile(keep, out)
+        shutil.copyfile(str(keep) + ".ckpt", R.checkpoint_path(out))
+        assert killed_outside_swmr(out) == killed_outside_swmr(keep)

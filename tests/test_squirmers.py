@@ -193,6 +193,14 @@ def test_gait_means_and_rescaling():
     assert abs(beat.speed(tt)[0] - U * shape / 49.54) < 1e-10 * U
 
 
+def test_gait_series_of_unequal_lengths():
+    """A cos-only or longer-sin series is a real beat, not a silent steady one."""
+    beat = squirmers.Beat([1.0], [0.5], [1.0], [(1.0, (), (0.5,))], [(1.0, (0.2, 0.1), ())], [0.0])
+    assert beat.time_dependent
+    assert abs(beat.speed(0.0)[0] - 1.5) < 1e-14  # mean 1 + 0.5 cos(0)
+    assert abs(beat.modes(0.25)[2][0] - 0.75 * (1.0 + 0.2)) < 1e-14  # B2 = 0.75 (1 + 0.2 sin(pi/2) + 0.1 sin(pi))
+
+
 def test_time_dependent_squirmer_advances_one_mean_speed_per_beat():
     a, L, U = 1.0, 10.0, 1.0
     T = 1.0

@@ -88,7 +88,7 @@ class Beat:
         self.phase = np.asarray(phase, float)
         n = self.U.size
         self.steady = self.period <= 0
-        H = max([len(s[1]) for s in U_shape + B2_shape if s is not None] + [0])
+        H = max([max(len(s[1]), len(s[2])) for s in U_shape + B2_shape if s is not None] + [0])
         self.u_c = np.zeros((n, 1 + 2 * H))
         self.b_c = np.zeros((n, 1 + 2 * H))
         for i in range(n):
@@ -102,12 +102,15 @@ class Beat:
             sb = self.beta[i] * 1.5 * self.U[i] / bm
             self.u_c[i, 0] = um * su
             self.b_c[i, 0] = bm * sb
-            for k in range(len(us)):
-                self.u_c[i, 1 + 2 * k] = us[k] * su
-                self.u_c[i, 2 + 2 * k] = uc[k] * su
-            for k in range(len(bs)):
-                self.b_c[i, 1 + 2 * k] = bs[k] * sb
-                self.b_c[i, 2 + 2 * k] = bc[k] * sb
+            # sin and cos lists may differ in length: a missing coefficient is zero
+            for k, v in enumerate(us):
+                self.u_c[i, 1 + 2 * k] = v * su
+            for k, v in enumerate(uc):
+                self.u_c[i, 2 + 2 * k] = v * su
+            for k, v in enumerate(bs):
+                self.b_c[i, 1 + 2 * k] = v * sb
+            for k, v in enumerate(bc):
+                self.b_c[i, 2 + 2 * k] = v * sb
         self.harmonics = H
 
     @property
