@@ -49,11 +49,9 @@ from scipy import integrate, stats
 A = 1.0
 ETA = 1.0
 KT = 1.0
-# the first bin holds every r < 1.9 a; r never exceeds L sqrt(3)/2 = 3.897 a in the default box
-EDGES = np.array([0.0, 1.9, 1.95, 2.0, 2.05, 2.1, 2.15, 2.2, 2.3, 2.4, 2.5, 2.7, 2.9, 3.1, 3.3, 3.9])
 
 
-def scene_text(L, grid, dt, steps, seed, strength, integrator, Y):
+def scene_text(L, grid, dt, steps, seed, strength, integrator, Y, rigid=True):
     pos = ", ".join(f"[{x:.17g}, {y:.17g}, {z:.17g}]" for x, y, z in Y)
     return f"""
 [domain]
@@ -67,7 +65,7 @@ kT = {KT!r}
 name = "bead"
 radius = {A!r}
 count = 2
-rigid = true
+rigid = {"true" if rigid else "false"}
 positions = [{pos}]
 [steric]
 enabled = true
@@ -92,14 +90,14 @@ def self_mobility(L):
 
 def simulate(args):
     """One trajectory; returns the pair distance after every step (float32) and timing."""
-    integrator, L, grid, ell, steps, seed, strength = args
+    integrator, L, grid, ell, steps, seed, strength, rigid = args
     from squirmsim.integrate import INTEGRATORS
     from squirmsim.model import Model
     from squirmsim.scene import parse_scene
 
     dt = ell ** 2 / (2 * KT * self_mobility(L))
     Y = np.array([[1.0, 1.0, 1.0], [3.2, 1.1, 1.3]])
-    model = Model(parse_scene(scene_text(L, grid, dt, steps, seed, strength, integrator, Y)))
+    model = Model(parse_scene(scene_text(L, grid, dt, steps, seed, strength, integrator, Y, rigid)))
     step = INTEGRATORS[integrator]
     p = np.tile([0.0, 0.0, 1.0], (2, 1))
     r = np.empty(steps, np.float32)
@@ -191,29 +189,88 @@ def em_bias_1d(L, grid, edges, ref_rs, ref_w):
     return P / P.sum()
 
 
-def block_histogram(r, edges, blocks):
-    inside = (r >= edges[0]) & (r < edges[-1])
-    B = len(r) // blocks
-    H = np.array([np.histogram(r[b * B:(b + 1) * B][inside[b * B:(b + 1) * B]], edges)[0] for b in range(blocks)],
-                 float)
+def block_histogram(runs, edges, blocks_per_run):
+    """Pooled bin probabilities of the runs and their standard errors from block averages
+    (`blocks_per_run` equal blocks in each run)."""
+    H = []
+    for r in runs:
+        B = len(r) // blocks_per_run
+        H += [np.histogram(x[np.isfinite(x)], edges)[0] for x in (r[b * B:(b + 1) * B] for b in range(blocks_per_run))]
+    H = np.array(H, float)
     frac = H / H.sum(axis=1, keepdims=True)
     P = H.sum(0) / H.sum()
-    se = frac.std(0, ddof=1) / math.sqrt(blocks)
-    return P, se, inside.mean()
+    se = frac.std(0, ddof=1) / math.sqrt(len(H))
+    inside = np.mean([np.mean((r >= edges[0]) & (r < edges[-1])) for r in runs])  # NaN compares False
+    return P, se, inside
+
+
+def blocked_se(runs, edges, blocks):
+    """Bin probabilities with a conservative SE: the largest over blockings of 10, 20 and 40
+    blocks per run (the visits to the cube's corners, r > L/sqrt(2), decorrelate over
+    ~10^4 steps, far slower than r itself, so short blocks underestimate their error)."""
+    out = [block_histogram(runs, edges, b) for b in sorted({10, 20, blocks})]
+    P, _, inside = out[0]
+    se = np.max([o[1] for o in out], axis=0)
+    return P, se, inside, {b: o[1] for b, o in zip(sorted({10, 20, blocks}), out)}
+
+
+def bin_edges(L):
+    """Fine bins near contact up to L/2 (inside the inscribed ball p ∝ r^2 exp(-U/kT)),
+    then six equal bins to the cube's corner L sqrt(3)/2; the first bin holds all r < 1.9 a."""
+    near = [e for e in (1.9, 1.95, 2.0, 2.05, 2.1, 2.15, 2.2, 2.3, 2.4) if e < L / 2 - 0.05]
+    return np.r_[0.0, near, np.linspace(L / 2, L * math.sqrt(3) / 2 * (1 + 1e-9), 7)]
+
+
+def table(out, results, edges, P_ref, P_em1d, sel, blocks):
+    """Per-bin comparison on the bins `sel` (probabilities renormalised over them), chi-square."""
+    idx = np.flatnonzero(sel)
+    ref = P_ref[idx] / P_ref[idx].sum()
+    em1 = P_em1d[idx] / P_em1d[idx].sum()
+    sub = np.r_[edges[idx], edges[idx[-1] + 1]]
+    out(f"{'r_lo':>5} {'r_hi':>5} {'P_ref':>8} | " + " | ".join(
+        f"{'P_' + k[:2]:>8} {'SE':>7} {'dev/SE':>7} {'rel':>7}" for k in results) + f" | {'P_EM,1D':>8}")
+    rows, summary = [], {}
+    for name, (r, _, _, _) in results.items():
+        rr = [x[(x >= sub[0]) & (x < sub[-1])] for x in r]
+        # blocks by time: keep the time order, mask out-of-range samples with NaN
+        masked = [np.where((x >= sub[0]) & (x < sub[-1]), x, np.nan) for x in r]
+        P, se, _, bl = blocked_se(masked, sub, blocks)
+        z = (P - ref) / se
+        chi2 = float(np.sum(z ** 2))
+        summary[name] = (chi2, len(P) - 1, float(np.max(np.abs(P / ref - 1))), float(np.max(np.abs(z))),
+                         sum(len(x) for x in rr) / sum(len(x) for x in r), bl)
+        rows.append((P, se, z))
+    for i in range(len(ref)):
+        cells = " | ".join(f"{P[i]:8.5f} {se[i]:7.5f} {z[i]:7.2f} {P[i] / ref[i] - 1:7.3f}" for P, se, z in rows)
+        out(f"{sub[i]:5.2f} {sub[i + 1]:5.2f} {ref[i]:8.5f} | {cells} | {em1[i]:8.5f}")
+    near = sub[:-1] < 2.09
+    for name, (chi2, dof, maxdev, maxz, frac, bl) in summary.items():
+        P, se, _ = rows[list(results).index(name)]
+        cr = P[near].sum() / ref[near].sum()
+        cr_se = math.sqrt(np.sum(se[near] ** 2)) / ref[near].sum()
+        out(f"{name}: chi2 = {chi2:.1f} for {dof} dof (p = {stats.chi2.sf(chi2, dof):.3g}), "
+            f"max |P/P_ref - 1| = {maxdev:.3f}, max |dev|/SE = {maxz:.2f}, "
+            f"P(r < 2.1 a)/ref = {cr:.3f} +- {cr_se:.3f}; fraction of the time in these bins {frac:.2f}")
+        out(f"  SE(10 blocks/run) / SE({blocks} blocks/run) per bin: {np.round(bl[10] / bl[blocks], 2).tolist()}")
+    out(f"1-D Euler-Maruyama estimate: P(r < 2.1 a)/ref = {em1[near].sum() / ref[near].sum():.3f}")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300_000, help="steps per run")
     ap.add_argument("--ell", type=float, default=0.015, help="rms step per component, units of a")
-    ap.add_argument("--box", type=float, default=4.5)
-    ap.add_argument("--grid", type=int, default=10)
+    ap.add_argument("--box", type=float, default=5.0)
+    ap.add_argument("--grid", type=int, default=12)
     ap.add_argument("--strength", type=float, default=10.0, help="F_ref in kT/a")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--blocks", type=int, default=40)
     ap.add_argument("--quick", action="store_true", help="20000 steps (smoke test)")
     ap.add_argument("--with-em", action="store_true", help="second run with Euler-Maruyama instead of a second DC seed")
+    ap.add_argument("--no-rigid", action="store_true",
+                    help="control: non-rigid spheres (their FCM mobility is divergence-free, so no drift is needed)")
     ap.add_argument("--out", default=None, help="also write the report here")
+    ap.add_argument("--save", default=None, help="save the pair-distance series (npz) here")
+    ap.add_argument("--load", default=None, help="analyse a saved npz instead of simulating")
     a = ap.parse_args(argv)
     steps = 20_000 if a.quick else a.steps
     lines = []
@@ -223,64 +280,47 @@ def main(argv=None):
         lines.append(s)
 
     out("# " + " ".join(["python"] + [shlex.quote(x) for x in [sys.argv[0]] + (argv if argv is not None else sys.argv[1:])]))
-    out(f"# two rigid spheres a = {A}, box {a.box} a, grid {a.grid}^3, barrier F_ref = {a.strength} kT/a "
+    out(f"# two {'non-rigid' if a.no_rigid else 'rigid'} spheres a = {A}, box {a.box} a, grid {a.grid}^3, barrier F_ref = {a.strength} kT/a "
         f"(range 1.1), rms step {a.ell} a per component, {steps} steps per integrator, seed {a.seed}")
     t0 = time.perf_counter()
     second = ("euler-maruyama", a.seed) if a.with_em else ("drifter-corrector", a.seed + 1)
-    jobs = [(name, a.box, a.grid, a.ell, steps, seed, a.strength * KT / A)
+    jobs = [(name, a.box, a.grid, a.ell, steps, seed, a.strength * KT / A, not a.no_rigid)
             for name, seed in (("drifter-corrector", a.seed), second)]
-    # one core each (the scenes set solver.threads = 1)
-    with ProcessPoolExecutor(max_workers=2, mp_context=get_context("spawn")) as ex:
-        runs = list(ex.map(simulate, jobs))
+    if a.load:
+        z = np.load(a.load, allow_pickle=True)
+        runs = [tuple(x) for x in z["runs"]]
+    else:
+        # one core each (the scenes set solver.threads = 1)
+        with ProcessPoolExecutor(max_workers=2, mp_context=get_context("spawn")) as ex:
+            runs = list(ex.map(simulate, jobs))
+        if a.save:
+            np.savez(a.save, runs=np.array(runs, dtype=object))
     t_sim = time.perf_counter() - t0
     results = {}
-    for name, r, wall, dt, grid in runs:
-        if name in results:  # pool the two DC seeds (each block lies within one run)
-            r0, w0, _, _ = results[name]
-            results[name] = (np.concatenate([r0, r]), w0 + wall, dt, grid)
-        else:
-            results[name] = (r, wall, dt, grid)
+    for name, r, wall, dt, grid in runs:  # the two DC seeds are pooled (blocks stay within a run)
+        rr, w0, _, _ = results.get(name, ([], 0.0, None, None))
+        results[name] = (rr + [r], w0 + wall, dt, grid)
 
-    P_ref, dU, ref_rs, ref_w = reference_bins(a.box, a.strength * KT / A, EDGES)
-    P_em1d = em_bias_1d(a.box, a.grid, EDGES, ref_rs, ref_w)
+    edges = bin_edges(a.box)
+    P_ref, dU, ref_rs, ref_w = reference_bins(a.box, a.strength * KT / A, edges)
+    P_em1d = em_bias_1d(a.box, a.grid, edges, ref_rs, ref_w)
     dt = results["drifter-corrector"][2]
     out(f"# dt = {dt:.6g}; simulation wall time {t_sim:.0f} s; "
-        + ", ".join(f"{k}: {len(v[0])} steps, {v[1]:.0f} s of process time ({1e3 * v[1] / len(v[0]):.2f} ms/step)"
+        + ", ".join(f"{k}: {len(v[0])} x {len(v[0][0])} steps, {v[1]:.0f} s of process time "
+                    f"({1e3 * v[1] / (len(v[0]) * len(v[0][0])):.2f} ms/step)"
                     for k, v in results.items()) + f"; grid {results['drifter-corrector'][3]}")
     U_show = barrier_potential(a.box, a.strength * KT / A, np.array([1.8, 1.9, 2.0, 2.1]))[0]
     out(f"# barrier potential: engine forces integrated vs closed form F_ref (R^2-S^2) q^5/(10 S): "
         f"max |dU| = {dU:.2e} kT; U(1.8, 1.9, 2.0, 2.1 a) = {np.round(U_show, 3).tolist()} kT")
-    out(f"# reference p(r) ∝ A(r) exp(-U/kT) over [{EDGES[0]}, {EDGES[-1]}] a (conditional on that range); "
-        f"SE from {a.blocks} blocks")
-    out()
-    summary = {}
-    header = f"{'r_lo':>5} {'r_hi':>5} {'P_ref':>8} | " + " | ".join(
-        f"{'P_' + k[:2]:>8} {'SE':>7} {'dev/SE':>7} {'rel':>7}" for k in results) + f" | {'P_EM,1D':>8}"
-    out(header)
-    rows = []
-    for name, (r, wall, _, _) in results.items():
-        P, se, frac_in = block_histogram(r, EDGES, a.blocks * len(r) // steps)
-        z = (P - P_ref) / se
-        chi2 = float(np.sum(z ** 2))
-        dof = len(P) - 1
-        summary[name] = dict(P=P, se=se, z=z, chi2=chi2, dof=dof, p=float(stats.chi2.sf(chi2, dof)),
-                             maxdev=float(np.max(np.abs(P / P_ref - 1))), maxz=float(np.max(np.abs(z))),
-                             frac=frac_in, rmin=float(r.min()))
-        rows.append((P, se, z))
-    for i in range(len(P_ref)):
-        cells = " | ".join(f"{P[i]:8.5f} {se[i]:7.5f} {z[i]:7.2f} {P[i] / P_ref[i] - 1:7.3f}" for P, se, z in rows)
-        out(f"{EDGES[i]:5.2f} {EDGES[i + 1]:5.2f} {P_ref[i]:8.5f} | {cells} | {P_em1d[i]:8.5f}")
-    out()
-    near = EDGES[:-1] < 2.09
-    for name, s in summary.items():
-        cr = s["P"][near].sum() / P_ref[near].sum()
-        cr_se = math.sqrt(np.sum(s["se"][near] ** 2)) / P_ref[near].sum()
-        out(f"{name:>18}: chi2 = {s['chi2']:.1f} for {s['dof']} dof (p = {s['p']:.3g}), "
-            f"max |P/P_ref - 1| = {s['maxdev']:.3f}, max |dev|/SE = {s['maxz']:.2f}, "
-            f"P(r < 2.1 a)/ref = {cr:.3f} +- {cr_se:.3f}; min r = {s['rmin']:.3f} a, "
-            f"time in range {s['frac']:.2f}")
-    em1 = P_em1d[near].sum() / P_ref[near].sum()
-    out(f"{'1-D EM estimate':>18}: P(r < 2.1 a)/ref = {em1:.3f}")
+    out(f"# reference p(r) ∝ A(r) exp(-U/kT); SE per bin: the largest of the block estimates with "
+        f"10, 20, {a.blocks} blocks per run")
+    ball = edges[1:] <= a.box / 2 + 1e-12
+    for title, sel in ((f"inscribed ball r < L/2 = {a.box / 2:g} a: p ∝ r^2 exp(-U/kT), conditional on r < L/2",
+                        ball),
+                       ("whole cube (r up to L sqrt(3)/2), conditional on nothing", np.ones_like(ball))):
+        out()
+        out("## " + title)
+        table(out, results, edges, P_ref, P_em1d, sel, a.blocks)
     if a.out:
         os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
         with open(a.out, "w") as f:

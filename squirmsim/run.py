@@ -398,9 +398,9 @@ def _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progr
                                f"reduce time.dt or raise steric.strength; frames up to step {n - 1} are kept")
     if not interrupted:
         _remove_stale(cpath)
-    if fevery:
-        # ParaView's view of fields and particles; rewritten after each (resumed) run,
-        # since it records the dataset sizes
+    if fevery and not interrupted:
+        # ParaView's view of fields and particles, written when the run completes (it
+        # records the dataset sizes, so a resumed run writes it at its end)
         from .io.xdmf import write_xdmf
         write_xdmf(out, out.with_suffix(".xdmf"))
     wall = _time.perf_counter() - t0

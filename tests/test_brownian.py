@@ -679,6 +679,8 @@ def test_drift_reference(drift_reference):
     opposite on the two spheres; zero (< 1e-3 of it) without rigidity, since the FCM
     mobility of Gaussian blobs is divergence-free (the projector kills ∇Δ)."""
     div, div_free, div_lat = drift_reference
+    print(f"\n  div M (engine) = {np.round(div, 7).tolist()}\n  rel. diff to the lattice oracle "
+          f"{np.abs(div - div_lat).max() / np.abs(div_lat).max():.1e}; non-rigid |div M| max {np.abs(div_free).max():.1e}")
     assert np.abs(div - div_lat).max() < 0.01 * np.abs(div_lat).max()
     assert np.abs(div[:3] + div[3:]).max() < 0.01 * np.abs(div).max()
     assert np.abs(div_free).max() < 1e-3 * np.abs(div).max()
