@@ -90,7 +90,7 @@ def self_mobility(L):
 
 def simulate(args):
     """One trajectory; returns the pair distance after every step (float32) and timing."""
-    integrator, L, grid, ell, steps, seed, strength, rigid = args
+    integrator, L, grid, ell, steps, seed, strength, rigid, cg = args
     from squirmsim.integrate import INTEGRATORS
     from squirmsim.model import Model
     from squirmsim.scene import parse_scene
@@ -98,6 +98,8 @@ def simulate(args):
     dt = ell ** 2 / (2 * KT * self_mobility(L))
     Y = np.array([[1.0, 1.0, 1.0], [3.2, 1.1, 1.3]])
     model = Model(parse_scene(scene_text(L, grid, dt, steps, seed, strength, integrator, Y, rigid)))
+    if cg is not None:
+        model.engine.cg_tolerance = cg
     step = INTEGRATORS[integrator]
     p = np.tile([0.0, 0.0, 1.0], (2, 1))
     r = np.empty(steps, np.float32)
@@ -266,6 +268,8 @@ def main(argv=None):
     ap.add_argument("--blocks", type=int, default=40)
     ap.add_argument("--quick", action="store_true", help="20000 steps (smoke test)")
     ap.add_argument("--with-em", action="store_true", help="second run with Euler-Maruyama instead of a second DC seed")
+    ap.add_argument("--cg-tolerance", type=float, default=None,
+                    help="relative residual of the rigidity CG (default: the engine's, from solver.tolerance)")
     ap.add_argument("--no-rigid", action="store_true",
                     help="control: non-rigid spheres (their FCM mobility is divergence-free, so no drift is needed)")
     ap.add_argument("--out", default=None, help="also write the report here")
@@ -284,7 +288,7 @@ def main(argv=None):
         f"(range 1.1), rms step {a.ell} a per component, {steps} steps per integrator, seed {a.seed}")
     t0 = time.perf_counter()
     second = ("euler-maruyama", a.seed) if a.with_em else ("drifter-corrector", a.seed + 1)
-    jobs = [(name, a.box, a.grid, a.ell, steps, seed, a.strength * KT / A, not a.no_rigid)
+    jobs = [(name, a.box, a.grid, a.ell, steps, seed, a.strength * KT / A, not a.no_rigid, a.cg_tolerance)
             for name, seed in (("drifter-corrector", a.seed), second)]
     if a.load:
         z = np.load(a.load, allow_pickle=True)

@@ -32,7 +32,7 @@ def main():
         t12, t30 = lag_entry(tails, 0.12), lag_entry(tails, 0.3)
 
         def exp(t):
-            if not t or "power_law" not in t:
+            if not t or not t.get("power_law"):
                 return "–"
             p = t["power_law"]
             return f"{p['exponent']:.2f} ± {p['se_jackknife']:.2f}"
