@@ -26,8 +26,10 @@ drifter-corrector against Boltzmann at the few-per-cent level. Standard errors p
 come from block averages (40 blocks per run, each much longer than the pair's
 decorrelation time of ~700 steps).
 
-Choices: a small box (L = 4.5 a, just above twice the barrier range 2.2 a) so that the
-pair meets often; a barrier of F_ref = 10 kT/a (U(contact) = 0.42 kT, 2.8 kT at 1.9 a,
+Choices: a small box (L = 5 a) so that the pair meets often (in a box of 4.5 a, just
+above twice the barrier range, the face-centre "necks" at r = L/2 = 2.25 a nearly close
+off the corners of the minimum-image cube and the corner occupancy mixes over >~ 10^5
+steps); a barrier of F_ref = 10 kT/a (U(contact) = 0.42 kT, 2.8 kT at 1.9 a,
 10.5 kT at 1.8 a); an rms step of 0.015 a per component, so that the barrier drift per
 step (<= 0.01 a where U < 5 kT) stays well below the potential's length scale kT/F.
 """
@@ -266,6 +268,7 @@ def main(argv=None):
     ap.add_argument("--strength", type=float, default=10.0, help="F_ref in kT/a")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--blocks", type=int, default=40)
+    ap.add_argument("--burn", type=int, default=10_000, help="initial steps of each run left out")
     ap.add_argument("--quick", action="store_true", help="20000 steps (smoke test)")
     ap.add_argument("--with-em", action="store_true", help="second run with Euler-Maruyama instead of a second DC seed")
     ap.add_argument("--cg-tolerance", type=float, default=None,
@@ -283,9 +286,12 @@ def main(argv=None):
         print(s, flush=True)
         lines.append(s)
 
-    out("# " + " ".join(["python"] + [shlex.quote(x) for x in [sys.argv[0]] + (argv if argv is not None else sys.argv[1:])]))
-    out(f"# two {'non-rigid' if a.no_rigid else 'rigid'} spheres a = {A}, box {a.box} a, grid {a.grid}^3, barrier F_ref = {a.strength} kT/a "
-        f"(range 1.1), rms step {a.ell} a per component, {steps} steps per integrator, seed {a.seed}")
+    args = argv if argv is not None else sys.argv[1:]
+    out("# " + " ".join(["python"] + [shlex.quote(x) for x in [sys.argv[0]] + list(args)]))
+    out(f"# two {'non-rigid' if a.no_rigid else 'rigid'} spheres a = {A}, box {a.box} a, grid {a.grid}^3, "
+        f"barrier F_ref = {a.strength} kT/a "
+        f"(range 1.1), rms step {a.ell} a per component, {steps} steps per run, runs: drifter-corrector "
+        f"seed {a.seed} and " + (f"euler-maruyama seed {a.seed}" if a.with_em else f"drifter-corrector seed {a.seed + 1}"))
     t0 = time.perf_counter()
     second = ("euler-maruyama", a.seed) if a.with_em else ("drifter-corrector", a.seed + 1)
     jobs = [(name, a.box, a.grid, a.ell, steps, seed, a.strength * KT / A, not a.no_rigid, a.cg_tolerance)
@@ -303,7 +309,7 @@ def main(argv=None):
     results = {}
     for name, r, wall, dt, grid in runs:  # the two DC seeds are pooled (blocks stay within a run)
         rr, w0, _, _ = results.get(name, ([], 0.0, None, None))
-        results[name] = (rr + [r], w0 + wall, dt, grid)
+        results[name] = (rr + [r[a.burn:]], w0 + wall, dt, grid)
 
     edges = bin_edges(a.box)
     P_ref, dU, ref_rs, ref_w = reference_bins(a.box, a.strength * KT / A, edges)
@@ -316,8 +322,8 @@ def main(argv=None):
     U_show = barrier_potential(a.box, a.strength * KT / A, np.array([1.8, 1.9, 2.0, 2.1]))[0]
     out(f"# barrier potential: engine forces integrated vs closed form F_ref (R^2-S^2) q^5/(10 S): "
         f"max |dU| = {dU:.2e} kT; U(1.8, 1.9, 2.0, 2.1 a) = {np.round(U_show, 3).tolist()} kT")
-    out(f"# reference p(r) ∝ A(r) exp(-U/kT); SE per bin: the largest of the block estimates with "
-        f"10, 20, {a.blocks} blocks per run")
+    out(f"# reference p(r) ∝ A(r) exp(-U/kT); first {a.burn} steps of each run left out; SE per bin: "
+        f"the largest of the block estimates with 10, 20, {a.blocks} blocks per run")
     ball = edges[1:] <= a.box / 2 + 1e-12
     for title, sel in ((f"inscribed ball r < L/2 = {a.box / 2:g} a: p ∝ r^2 exp(-U/kT), conditional on r < L/2",
                         ball),

@@ -102,12 +102,6 @@ def whiten(X, M):
     return linalg.solve_triangular(Lc, X.T, lower=True).T
 
 
-def min_image_dist(Y, L):
-    d = Y[:, None, :] - Y[None, :, :]
-    d -= L * np.round(d / L)
-    return np.linalg.norm(d, axis=-1)
-
-
 def scene(box, species, *, kT, dt, steps, grid=None, seed=0, steric=None, tolerance=1e-4, threads=2,
           integrator="auto", every=1, path="brownian.h5"):
     """A scene from plain Python values (architecture.md schema), through parse_scene."""
@@ -274,8 +268,9 @@ def test_fdt_rigid_shape(fdt_rigid):
     Wf = whiten(X, 0.5 * (Mfree + Mfree.T))
     Tf = whitened_T(Wf / math.sqrt(np.mean(Wf ** 2)))
     d = X.shape[1]
-    print(f"  T against the non-rigid mobility: {Tf:.1f} (0.999 quantile {stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1):.1f})")
-    assert Tf > stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1), Tf
+    q = stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1)
+    print(f"  T against the non-rigid mobility: {Tf:.1f} (0.999 quantile {q:.1f})")
+    assert Tf > q, Tf
 
 
 def test_fdt_rigid_normalisation(fdt_rigid):
@@ -537,7 +532,8 @@ def test_rotational_fdt():
     est = np.trace(C) / 3
     se = mu_r * math.sqrt(2 / (3 * n))
     print(f"\n  mu_r(grid)/mu_r(L) = {est / mu_r:.4f} +- {se / mu_r:.4f}; "
-          f"mu_r(grid) 8 pi eta a^3 = {est * 8 * math.pi * ETA:.4f} (periodic prediction {mu_r * 8 * math.pi * ETA:.4f})")
+          f"mu_r(grid) 8 pi eta a^3 = {est * 8 * math.pi * ETA:.4f} "
+          f"(periodic prediction {mu_r * 8 * math.pi * ETA:.4f})")
     assert abs(est - mu_r) < 4 * se, (est / mu_r, se / mu_r)
     assert abs(est - 1 / (8 * math.pi * ETA)) > 4 * se
     off = C[~np.eye(3, dtype=bool)]
@@ -680,7 +676,8 @@ def test_drift_reference(drift_reference):
     mobility of Gaussian blobs is divergence-free (the projector kills ∇Δ)."""
     div, div_free, div_lat = drift_reference
     print(f"\n  div M (engine) = {np.round(div, 7).tolist()}\n  rel. diff to the lattice oracle "
-          f"{np.abs(div - div_lat).max() / np.abs(div_lat).max():.1e}; non-rigid |div M| max {np.abs(div_free).max():.1e}")
+          f"{np.abs(div - div_lat).max() / np.abs(div_lat).max():.1e}; "
+          f"non-rigid |div M| max {np.abs(div_free).max():.1e}")
     assert np.abs(div - div_lat).max() < 0.01 * np.abs(div_lat).max()
     assert np.abs(div[:3] + div[3:]).max() < 0.01 * np.abs(div).max()
     assert np.abs(div_free).max() < 1e-3 * np.abs(div).max()
