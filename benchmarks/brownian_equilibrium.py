@@ -1,7 +1,9 @@
 """Equilibrium of two rigid Brownian spheres with only the steric barrier (model.md §4-5).
 
-    python benchmarks/brownian_equilibrium.py [--steps 450000] [--quick] \
+    python benchmarks/brownian_equilibrium.py [--steps 300000] [--quick] [--with-em] \
         [--out benchmarks/results/brownian_equilibrium.txt]
+
+About 9 minutes on 2 idle cores (1.7-1.9 ms per drifter-corrector step and core).
 
 With hydrodynamic interactions the stationary distribution is still Boltzmann if, and
 only if, the integrator supplies the thermal drift kT ∇·M. For two spheres in a periodic
@@ -16,22 +18,31 @@ S = a_i + a_j, R = range S) from r to R gives U(r) = F_ref (R^2 - S^2) q^5 / (10
 U is also obtained here by integrating the engine's own barrier forces (Barrier.forces),
 and the two must agree.
 
-Two independent drifter-corrector runs (seeds s and s+1) go in parallel, one core each,
-and are pooled; --with-em replaces the second by Euler-Maruyama, which misses the drift.
-Its stationary bias is small for FCM spheres (soft near field, no lubrication): the 1-D
+Two drifter-corrector runs (seeds s and s+1, one started near contact, one near the
+cube's corner) go in parallel, one core each, and are pooled. Two comparisons are
+printed: (1) inside the inscribed ball r < L/2, conditional on it, against r^2
+exp(-U/kT): the barrier region, well sampled; (2) over the whole cube. The corners of
+the cube (r > L/sqrt(2)) are visited in rare bursts and mix over ~10^5 steps, so their
+bins have large, poorly estimated errors at this run length; the per-run corner
+occupancy is printed to show it.
+
+--with-em replaces the second run by Euler-Maruyama, which misses the drift. Its
+stationary bias is small for FCM spheres (soft near field, no lubrication): the 1-D
 estimate ln p_EM - ln p = -∫ (∇·M)_r / M_rr dr from the engine's rigid pair mobility,
-printed in the last column, is a few per cent near contact, so telling EM from DC needs
-per-bin errors of ~1 %, i.e. ~10x the default run; the default run checks the
-drifter-corrector against Boltzmann at the few-per-cent level. Standard errors per bin
-come from block averages (40 blocks per run, each much longer than the pair's
-decorrelation time of ~700 steps).
+printed in the last column, is a few per cent near contact, so telling EM from DC this
+way needs per-bin errors of ~1 %, i.e. ~10x the default run (tests/test_brownian.py
+tells them apart directly, from the one-step drift). The default run checks the
+drifter-corrector against Boltzmann at the few-per-cent level.
+
+Standard errors per bin come from block averages over each run (ratio estimator), the
+largest of 10, 20 and 40 blocks per run.
 
 Choices: a small box (L = 5 a) so that the pair meets often (in a box of 4.5 a, just
 above twice the barrier range, the face-centre "necks" at r = L/2 = 2.25 a nearly close
-off the corners of the minimum-image cube and the corner occupancy mixes over >~ 10^5
-steps); a barrier of F_ref = 10 kT/a (U(contact) = 0.42 kT, 2.8 kT at 1.9 a,
-10.5 kT at 1.8 a); an rms step of 0.015 a per component, so that the barrier drift per
-step (<= 0.01 a where U < 5 kT) stays well below the potential's length scale kT/F.
+off the corners of the minimum-image cube); a barrier of F_ref = 10 kT/a (U(contact) =
+0.42 kT, 2.8 kT at 1.9 a, 10.5 kT at 1.8 a); an rms step of 0.015 a per component, so
+that the barrier drift per step (<= 0.01 a where U < 5 kT) stays well below the
+potential's length scale kT/F.
 """
 
 from __future__ import annotations
@@ -92,13 +103,15 @@ def self_mobility(L):
 
 def simulate(args):
     """One trajectory; returns the pair distance after every step (float32) and timing."""
-    integrator, L, grid, ell, steps, seed, strength, rigid, cg = args
+    integrator, L, grid, ell, steps, seed, strength, rigid, cg, start = args
     from squirmsim.integrate import INTEGRATORS
     from squirmsim.model import Model
     from squirmsim.scene import parse_scene
 
     dt = ell ** 2 / (2 * KT * self_mobility(L))
-    Y = np.array([[1.0, 1.0, 1.0], [3.2, 1.1, 1.3]])
+    # start near contact (r = 2.22 a) or near the cube's corner, the farthest configuration
+    rel = np.array([2.2, 0.1, 0.3]) if start == "contact" else 0.45 * L * np.array([1.0, 0.98, 1.02])
+    Y = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 1.0] + rel])
     model = Model(parse_scene(scene_text(L, grid, dt, steps, seed, strength, integrator, Y, rigid)))
     if cg is not None:
         model.engine.cg_tolerance = cg
@@ -201,17 +214,19 @@ def block_histogram(runs, edges, blocks_per_run):
         B = len(r) // blocks_per_run
         H += [np.histogram(x[np.isfinite(x)], edges)[0] for x in (r[b * B:(b + 1) * B] for b in range(blocks_per_run))]
     H = np.array(H, float)
-    frac = H / H.sum(axis=1, keepdims=True)
-    P = H.sum(0) / H.sum()
-    se = frac.std(0, ddof=1) / math.sqrt(len(H))
+    N = H.sum(axis=1, keepdims=True)  # samples in range per block (may be 0 for sub-ranges)
+    P = H.sum(0) / N.sum()
+    # ratio estimator over blocks: SE^2 = B/(B-1) sum_b (H_b - P N_b)^2 / (sum_b N_b)^2
+    se = np.sqrt(len(H) / (len(H) - 1) * np.sum((H - P * N) ** 2, axis=0)) / N.sum()
     inside = np.mean([np.mean((r >= edges[0]) & (r < edges[-1])) for r in runs])  # NaN compares False
     return P, se, inside
 
 
 def blocked_se(runs, edges, blocks):
     """Bin probabilities with a conservative SE: the largest over blockings of 10, 20 and 40
-    blocks per run (the visits to the cube's corners, r > L/sqrt(2), decorrelate over
-    ~10^4 steps, far slower than r itself, so short blocks underestimate their error)."""
+    blocks per run (the visits to the cube's corners, r > L/sqrt(2), come in bursts and
+    decorrelate over ~10^5 steps, far slower than r itself, so short blocks underestimate
+    their error)."""
     out = [block_histogram(runs, edges, b) for b in sorted({10, 20, blocks})]
     P, _, inside = out[0]
     se = np.max([o[1] for o in out], axis=0)
@@ -294,8 +309,9 @@ def main(argv=None):
         f"seed {a.seed} and " + (f"euler-maruyama seed {a.seed}" if a.with_em else f"drifter-corrector seed {a.seed + 1}"))
     t0 = time.perf_counter()
     second = ("euler-maruyama", a.seed) if a.with_em else ("drifter-corrector", a.seed + 1)
-    jobs = [(name, a.box, a.grid, a.ell, steps, seed, a.strength * KT / A, not a.no_rigid, a.cg_tolerance)
-            for name, seed in (("drifter-corrector", a.seed), second)]
+    jobs = [(name, a.box, a.grid, a.ell, steps, seed, a.strength * KT / A, not a.no_rigid, a.cg_tolerance, start)
+            for (name, seed), start in zip((("drifter-corrector", a.seed), second),
+                                           ("contact", "contact" if a.with_em else "corner"))]
     if a.load:
         z = np.load(a.load, allow_pickle=True)
         runs = [tuple(x) for x in z["runs"]]
@@ -324,6 +340,15 @@ def main(argv=None):
         f"max |dU| = {dU:.2e} kT; U(1.8, 1.9, 2.0, 2.1 a) = {np.round(U_show, 3).tolist()} kT")
     out(f"# reference p(r) ∝ A(r) exp(-U/kT); first {a.burn} steps of each run left out; SE per bin: "
         f"the largest of the block estimates with 10, 20, {a.blocks} blocks per run")
+    far = a.box / math.sqrt(2)  # beyond it the sphere of radius r meets the cube's edges
+    P_far = float(np.sum(P_ref[edges[:-1] >= far - 1e-9]))
+    for (name, r, *_), job in zip(runs, jobs):
+        x = r[a.burn:]
+        B = len(x) // 10
+        out(f"# run {name} seed {job[5]} (start near the {job[-1]}): fraction of time with r > "
+            f"{edges[edges >= far - 1e-9][0]:.2f} a = {np.mean(x > edges[edges >= far - 1e-9][0]):.4f} "
+            f"(reference {P_far:.4f}); per tenth of the run "
+            f"{np.round([np.mean(x[i * B:(i + 1) * B] > edges[edges >= far - 1e-9][0]) for i in range(10)], 3).tolist()}")
     ball = edges[1:] <= a.box / 2 + 1e-12
     for title, sel in ((f"inscribed ball r < L/2 = {a.box / 2:g} a: p ∝ r^2 exp(-U/kT), conditional on r < L/2",
                         ball),
