@@ -30,12 +30,14 @@ class Overlap(RuntimeError):
 def default_strength(radii, swim_speeds, forces, viscosity, kT):
     """F_ref when the scene leaves it 'auto'.
 
-    Delmotte's 4 · 6πηaU for swimmers; for passive scenes four times the largest external
-    force or 40 kT/a_min (a barrier of 4 kT over its 10 % range), whichever is largest.
+    Delmotte's 4 · 6πηaU for swimmers; for passive scenes twice the largest external
+    force (a pressed pair holds at q^4 = 1/2, well inside the stable range of the step
+    that resolves the settling) or 40 kT/a_min (a barrier of 4 kT over its 10 % range),
+    whichever is largest.
     """
     radii = np.asarray(radii, float)
     cands = [4.0 * 6.0 * math.pi * viscosity * float(np.max(radii * swim_speeds, initial=0.0)),
-             4.0 * float(np.max(np.linalg.norm(forces, axis=1), initial=0.0)) if len(forces) else 0.0,
+             2.0 * float(np.max(np.linalg.norm(forces, axis=1), initial=0.0)) if len(forces) else 0.0,
              40.0 * kT / float(radii.min()) if kT > 0 else 0.0]
     f = max(cands)
     return f if f > 0 else 6.0 * math.pi * viscosity * float(radii.max())
