@@ -97,6 +97,12 @@ def cov_z(X, M):
     return C, (C - M) / np.sqrt((np.outer(d, d) + M ** 2) / n)
 
 
+def frobenius_expected(M, n):
+    """Expected ||C - M||_F / ||M||_F of the sample covariance of n Gaussian samples."""
+    d = np.diag(M)
+    return math.sqrt(np.sum(np.outer(d, d) + M ** 2) / n) / np.linalg.norm(M)
+
+
 def whiten(X, M):
     Lc = np.linalg.cholesky(M)
     return linalg.solve_triangular(Lc, X.T, lower=True).T
@@ -236,7 +242,8 @@ def test_fdt_free_normalisation(fdt_free):
 
     Power: mean of 72000 squared whitened values, SE sqrt(2/72000) = 0.53 %; a 5 %
     normalisation error is a 9-sigma failure (bound 4 SE). Also the relative Frobenius
-    error ||C - M|| / ||M|| (expected ~ 2 % from sampling alone) must be below 5 %.
+    error ||C - M|| / ||M|| must be below 1.3 x its sampling expectation (4.5 % here; its
+    SD is ~ 8 % of it, so the bound is ~ 4 SD).
     """
     M, X = fdt_free
     M = 0.5 * (M + M.T)
@@ -244,10 +251,11 @@ def test_fdt_free_normalisation(fdt_free):
     W = whiten(X, M)
     C, z = cov_z(X, M)
     print(f"\n  whitened variance {np.mean(W ** 2):.4f} +- {math.sqrt(2.0 / (n * d)):.4f}, "
-          f"||C - M||/||M|| = {np.linalg.norm(C - M) / np.linalg.norm(M):.4f}, max |z| = {np.abs(z).max():.2f}")
+          f"||C - M||/||M|| = {np.linalg.norm(C - M) / np.linalg.norm(M):.4f} "
+          f"(sampling expectation {frobenius_expected(M, n):.4f}), max |z| = {np.abs(z).max():.2f}")
     assert abs(np.mean(W ** 2) - 1.0) < 4 * math.sqrt(2.0 / (n * d)), np.mean(W ** 2)
     assert np.abs(z[np.triu_indices(d)]).max() < 4.5
-    assert np.linalg.norm(C - M) / np.linalg.norm(M) < 0.05
+    assert np.linalg.norm(C - M) / np.linalg.norm(M) < 1.3 * frobenius_expected(M, n)
     assert stats.kstest(W.ravel(), "norm").pvalue > 1e-3
 
 
@@ -257,8 +265,9 @@ def test_fdt_rigid_shape(fdt_rigid):
 
     Power: 3000 samples of 9 velocities. The same samples are checked against the
     NON-rigid mobility, which they must fail clearly: the whitened statistic T (chi-square,
-    44 dof, mean 44, SD 9.4) is expected near 44 + 3000 x 0.054 = 205 there, against the
-    0.999 quantile 78: this shows that the test resolves the stresslet correction.
+    44 dof, mean 44, SD 9.4; measured 52 against the rigid M) is expected near
+    44 + 3000 x 0.054 = 205 there (measured 146), against the 0.999 quantile 79: this
+    shows that the test resolves the stresslet correction.
     """
     M, Mfree, X = fdt_rigid
     M = 0.5 * (M + M.T)
@@ -282,10 +291,11 @@ def test_fdt_rigid_normalisation(fdt_rigid):
     W = whiten(X, M)
     C, z = cov_z(X, M)
     print(f"\n  whitened variance {np.mean(W ** 2):.4f} +- {math.sqrt(2.0 / (n * d)):.4f}, "
-          f"||C - M||/||M|| = {np.linalg.norm(C - M) / np.linalg.norm(M):.4f}, max |z| = {np.abs(z).max():.2f}")
+          f"||C - M||/||M|| = {np.linalg.norm(C - M) / np.linalg.norm(M):.4f} "
+          f"(sampling expectation {frobenius_expected(M, n):.4f}), max |z| = {np.abs(z).max():.2f}")
     assert abs(np.mean(W ** 2) - 1.0) < 4 * math.sqrt(2.0 / (n * d)), np.mean(W ** 2)
     assert np.abs(z[np.triu_indices(d)]).max() < 4.5
-    assert np.linalg.norm(C - M) / np.linalg.norm(M) < 0.07
+    assert np.linalg.norm(C - M) / np.linalg.norm(M) < 1.3 * frobenius_expected(M, n)
 
 
 # ------------------------------------------------- 3. Fourier draw vs real-space stress
@@ -360,8 +370,8 @@ def spectra():
 def test_random_flow_structure(spectra):
     """Both draws: divergence-free to round-off, nothing on k = 0 and the Nyquist planes,
     and a spectrum with the shape of (I - k̂k̂)/k^2 (the per-shell power divided by its
-    mean is flat to within sampling error; 8 shells, each mean of >= 150 x 30 modes, SE
-    < 1.5 %; a spectrum going as 1/k or 1/k^3 instead fails by > 20 sigma)."""
+    mean is flat to within sampling error; 8 shells of ~ 225 modes, 150 draws: SE 0.5 %
+    per shell; a spectrum going as 1/k or 1/k^3 instead fails by > 20 sigma)."""
     sF, sR, div, nyq = spectra
     print(f"\n  max |k.u|/(|k| |u|) = {div.max():.1e}, max |u| on k = 0 / Nyquist = {nyq.max():.1e}")
     assert div.max() < 1e-12
@@ -375,8 +385,8 @@ def test_random_flow_structure(spectra):
 
 def test_fourier_spectrum_normalisation(spectra):
     """Each mode's power equals N^2 (2kT/(V dt)) (I - k̂k̂)/(η k^2) in both draws, and the
-    two agree shell by shell. Power: the pooled mean of ~ 3400 modes x 150 draws has
-    SE < 0.3 %; a 2 % normalisation error fails at > 6 sigma."""
+    two agree shell by shell. Power: the pooled mean of ~ 1800 modes x 150 draws has
+    SE 0.15 %; a 2 % normalisation error fails at > 10 sigma (shell bounds 5 SE + 0.1 %)."""
     sF, sR, _, _ = spectra
     for name, s in (("real-space", sR), ("Fourier", sF)):
         se = s.std(0) / math.sqrt(len(s))

@@ -32,7 +32,7 @@ def default_strength(radii, swim_speeds, forces, viscosity, kT):
 
     Delmotte's 4 · 6πηaU for swimmers; for passive scenes twice the largest external
     force (a pressed pair holds at q^4 = 1/2, well inside the stable range of the step
-    that resolves the settling) or 40 kT/a_min (a barrier of 4 kT over its 10 % range),
+    that resolves the settling) or 40 kT/a_min (a barrier of 1.7 kT at contact: the integrated law is 0.042 F_ref a),
     whichever is largest.
     """
     radii = np.asarray(radii, float)
