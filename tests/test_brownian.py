@@ -237,15 +237,9 @@ def test_fdt_free_shape(fdt_free):
     _shape_checks(0.5 * (M + M.T), X)
 
 
-def test_fdt_free_normalisation(fdt_free):
-    """<Ṽ Ṽ^T> (dt / 2kT) = M exactly (no free constant): the whitened variance is 1.
-
-    Power: mean of 72000 squared whitened values, SE sqrt(2/72000) = 0.53 %; a 5 %
-    normalisation error is a 9-sigma failure (bound 4 SE). Also the relative Frobenius
-    error ||C - M|| / ||M|| must be below 1.3 x its sampling expectation (4.5 % here; its
-    SD is ~ 8 % of it, so the bound is ~ 4 SD).
-    """
-    M, X = fdt_free
+def _normalisation_checks(M, X):
+    """Whitened variance 1 within 4 SE, every covariance entry within 4.5 SE, and the
+    relative Frobenius error within 1.3x its sampling expectation; returns the whitened samples."""
     M = 0.5 * (M + M.T)
     n, d = X.shape
     W = whiten(X, M)
@@ -256,6 +250,19 @@ def test_fdt_free_normalisation(fdt_free):
     assert abs(np.mean(W ** 2) - 1.0) < 4 * math.sqrt(2.0 / (n * d)), np.mean(W ** 2)
     assert np.abs(z[np.triu_indices(d)]).max() < 4.5
     assert np.linalg.norm(C - M) / np.linalg.norm(M) < 1.3 * frobenius_expected(M, n)
+    return W
+
+
+def test_fdt_free_normalisation(fdt_free):
+    """<Ṽ Ṽ^T> (dt / 2kT) = M exactly (no free constant): the whitened variance is 1.
+
+    Power: mean of 72000 squared whitened values, SE sqrt(2/72000) = 0.53 %; a 5 %
+    normalisation error is a 9-sigma failure (bound 4 SE). Also the relative Frobenius
+    error ||C - M|| / ||M|| must be below 1.3 x its sampling expectation (4.5 % here; its
+    SD is ~ 8 % of it, so the bound is ~ 4 SD).
+    """
+    M, X = fdt_free
+    W = _normalisation_checks(M, X)
     assert stats.kstest(W.ravel(), "norm").pvalue > 1e-3
 
 
@@ -286,16 +293,7 @@ def test_fdt_rigid_normalisation(fdt_rigid):
     """Rigid version of test_fdt_free_normalisation (27000 whitened values, SE 0.86 %;
     a 5 % error fails at 5.8 sigma, bound 4 SE)."""
     M, _, X = fdt_rigid
-    M = 0.5 * (M + M.T)
-    n, d = X.shape
-    W = whiten(X, M)
-    C, z = cov_z(X, M)
-    print(f"\n  whitened variance {np.mean(W ** 2):.4f} +- {math.sqrt(2.0 / (n * d)):.4f}, "
-          f"||C - M||/||M|| = {np.linalg.norm(C - M) / np.linalg.norm(M):.4f} "
-          f"(sampling expectation {frobenius_expected(M, n):.4f}), max |z| = {np.abs(z).max():.2f}")
-    assert abs(np.mean(W ** 2) - 1.0) < 4 * math.sqrt(2.0 / (n * d)), np.mean(W ** 2)
-    assert np.abs(z[np.triu_indices(d)]).max() < 4.5
-    assert np.linalg.norm(C - M) / np.linalg.norm(M) < 1.3 * frobenius_expected(M, n)
+    _normalisation_checks(M, X)
 
 
 # ------------------------------------------------- 3. Fourier draw vs real-space stress
