@@ -144,6 +144,7 @@ class Model:
         self.cg_iterations = 0
         self.cg_residual = 0.0
         self.solves = 0
+        self.fluid_at_rest = True  # the last evaluation skipped the solve: the flow is zero
 
     @property
     def physics(self) -> Physics:
@@ -191,7 +192,9 @@ class Model:
             W = np.zeros((N, 3))
             self.S[:] = 0.0
             self.cg_iterations = 0
+            self.fluid_at_rest = True
         else:
+            self.fluid_at_rest = False
             self.engine.set_positions(Y)
             sol = self.engine.solve(F=F, G=G, H=H, K=K, S0=self.S, background=background)
             self.S = sol.S
@@ -205,6 +208,11 @@ class Model:
                 V[self.sq] -= Vself
         W[~self.swims] = 0.0
         return V, W
+
+    def flow_field(self):
+        """The flow of the last evaluation (the engine's buffers are stale after a skipped solve)."""
+        u = self.engine.last_flow
+        return np.zeros_like(u) if self.fluid_at_rest else u
 
     # --- facts for validate --------------------------------------------------------
     def memory_bytes(self) -> int:

@@ -382,7 +382,7 @@ def _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progr
                         writer.write_frame(n, n * dt, wrapped, images, V, p if model.swims.any() else None)
                         frames += 1
                     if fields:
-                        writer.write_field(n, n * dt, model.engine.last_flow)
+                        writer.write_field(n, n * dt, model.flow_field())
                     if n == steps:
                         break
                     Y, p = Yn, pn
