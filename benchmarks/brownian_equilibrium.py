@@ -104,27 +104,29 @@ def self_mobility(L):
 def simulate(args):
     """One trajectory; returns the pair distance after every step (float32) and timing."""
     integrator, L, grid, ell, steps, seed, strength, rigid, cg, start = args
-    from squirmsim.integrate import INTEGRATORS
-    from squirmsim.model import Model
+    from squirmsim import Simulation
     from squirmsim.scene import parse_scene
 
     dt = ell ** 2 / (2 * KT * self_mobility(L))
     # start near contact (r = 2.22 a) or near the cube's corner, the farthest configuration
     rel = np.array([2.2, 0.1, 0.3]) if start == "contact" else 0.45 * L * np.array([1.0, 0.98, 1.02])
     Y = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 1.0] + rel])
-    model = Model(parse_scene(scene_text(L, grid, dt, steps, seed, strength, integrator, Y, rigid)))
+    sim = Simulation(parse_scene(scene_text(L, grid, dt, steps, seed, strength, integrator, Y, rigid)))
+    assert sim.integrator == integrator
     if cg is not None:
-        model.engine.cg_tolerance = cg
-    step = INTEGRATORS[integrator]
-    p = np.tile([0.0, 0.0, 1.0], (2, 1))
+        sim.model.engine.cg_tolerance = cg
     r = np.empty(steps, np.float32)
-    t0 = time.perf_counter()
-    for s in range(steps):
-        Y, p, _ = step(model, Y, p, s, dt)
+
+    def record(sim):
+        Y = sim.positions()
         d = Y[1] - Y[0]
         d -= L * np.round(d / L)
-        r[s] = math.sqrt(float(d @ d))
-    return integrator, r, time.perf_counter() - t0, dt, tuple(model.grid)
+        r[sim.step_index - 1] = math.sqrt(float(d @ d))
+
+    sim.observe(record)
+    t0 = time.perf_counter()
+    sim.step(steps)
+    return integrator, r, time.perf_counter() - t0, dt, tuple(sim.model.grid)
 
 
 def barrier_potential(L, strength, rs):

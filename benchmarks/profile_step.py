@@ -7,18 +7,14 @@ import argparse
 import statistics
 import time
 
-from squirmsim.integrate import INTEGRATORS
-from squirmsim.model import Model
-from squirmsim.run import initial_state, integrator_name
+from squirmsim import Simulation
 from squirmsim.scene import load_scene
 
 
 def profile(scene, steps=5):
-    model = Model(scene)
-    name = integrator_name(scene)
-    step = INTEGRATORS[name]
-    Y, p = initial_state(scene, model)
-    Y, p, _ = step(model, Y, p, 0, scene.time.dt)  # compile, plan, warm start
+    sim = Simulation(scene)
+    model, name = sim.model, sim.integrator
+    sim.step()  # compile, plan, warm start
     model.engine.timers.clear()
     model.engine.counts.clear()
     times, its = [], []
@@ -30,7 +26,7 @@ def profile(scene, steps=5):
             model.noise.draw(n)
             noise += time.perf_counter() - tn
         t0 = time.perf_counter()
-        Y, p, _ = step(model, Y, p, n, scene.time.dt)
+        sim.step()
         times.append(time.perf_counter() - t0)
         its.append(model.cg_iterations)
     T = model.engine.timers

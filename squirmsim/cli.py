@@ -21,6 +21,17 @@ def _fail(msg: str, status: int = 2):
     sys.exit(status)
 
 
+# The library names its arguments (resume=True); the user of the CLI typed flags.
+_FLAG_KEYS = {"resume": "--resume", "overwrite": "--overwrite", "overrides": "--set"}
+
+
+def _says(e) -> str:
+    """A SceneError in the CLI's words."""
+    key = _FLAG_KEYS.get(e.key, e.key)
+    problem = e.problem.replace("overwrite=True", "--overwrite").replace("resume=True", "--resume")
+    return f"{key}: {problem}" if key else problem
+
+
 class _Progress:
     """A live bar on a terminal, a one-line status every `period` seconds otherwise."""
 
@@ -72,7 +83,7 @@ def _load(scene_path, sets, output=None):
     try:
         return load_scene(scene_path, sets)
     except SceneError as e:
-        _fail(str(e))
+        _fail(_says(e))
     except KeyboardInterrupt:  # placing many particles can take a while
         _fail("interrupted while reading the scene; nothing was written", 130)
 
@@ -101,7 +112,7 @@ def _execute(scene, path=None, overwrite=False, resume=False):
     try:
         res = run(scene, path=path, overwrite=overwrite, resume=resume, progress=progress)
     except SceneError as e:
-        _fail(str(e))
+        _fail(_says(e))
     except RunError as e:
         _fail(str(e), 3)
     except OSError as e:
@@ -154,13 +165,13 @@ def resume_cmd(traj):
     try:
         text, _ = read_for_resume(traj)
     except SceneError as e:  # a live run holds it
-        _fail(str(e))
+        _fail(_says(e))
     except (OSError, KeyError, ValueError) as e:  # not HDF5, or not a squirmsim trajectory
         _fail(f"{traj}: cannot read trajectory ({e})")
     try:
         sc = parse_scene(text, source=traj, base_dir=Path(traj).parent)
     except SceneError as e:
-        _fail(f"{traj}: stored scene: {e}")
+        _fail(f"{traj}: stored scene: {_says(e)}")
     _execute(sc, path=traj, resume=True)
 
 
@@ -177,7 +188,7 @@ def validate_cmd(scene, sets, timing):
     try:
         click.echo(describe(sc, timing=timing))
     except SceneError as e:
-        _fail(str(e))
+        _fail(_says(e))
 
 
 @main.command("info")
@@ -215,9 +226,11 @@ def _mount_analysis():
     try:
         from .analysis.cli import analyze
     except ImportError as e:  # pragma: no cover - only if the analysis layer is broken
+        why = str(e)  # `e` is unbound once the except clause ends
+
         @main.command("analyze")
         def analyze():
-            _fail(f"analysis unavailable: {e}")
+            _fail(f"analysis unavailable: {why}")
         return
     main.add_command(analyze, "analyze")
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,14 +29,34 @@ def core_count() -> int:
         return os.cpu_count() or 1
 
 
-def set_threads(requested: int) -> int:
+def resolve_threads(requested: int) -> int:
     """Numba and FFTW threads follow the cores unless the scene says otherwise."""
     import numba
 
     n = requested if requested > 0 else core_count()
-    n = max(1, min(n, numba.config.NUMBA_NUM_THREADS))
+    return max(1, min(n, numba.config.NUMBA_NUM_THREADS))
+
+
+def set_threads(requested: int) -> int:
+    """Set Numba's thread count for the whole process (scripts that ask for it)."""
+    import numba
+
+    n = resolve_threads(requested)
     numba.set_num_threads(n)
     return n
+
+
+@contextmanager
+def threads_scope(n: int) -> Iterator[int]:
+    """Numba's parallel kernels run on ``n`` threads inside, as before outside."""
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(n)
+    try:
+        yield n
+    finally:
+        numba.set_num_threads(before)
 
 
 def envelopes(scene: Scene):
@@ -87,7 +109,8 @@ class Physics:
 class Model:
     def __init__(self, scene: Scene, threads: int | None = None):
         self.scene = scene
-        self.threads = set_threads(scene.solver.threads if threads is None else threads)
+        # resolved, not set: Simulation runs its steps in threads_scope(self.threads)
+        self.threads = resolve_threads(scene.solver.threads if threads is None else threads)
         sp_list = [s for s in scene.species]
         self.radii = np.concatenate([np.full(s.count, s.radius) for s in sp_list]) if sp_list else np.zeros(0)
         N = self.N = self.radii.size

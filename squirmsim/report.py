@@ -20,11 +20,10 @@ def _fmt_bytes(n):
 
 
 def describe(scene: Scene, timing: bool = True) -> str:
-    from .model import Model
-    from .run import integrator_name
+    from .simulation import Simulation
 
-    integ = integrator_name(scene)
-    model = Model(scene)
+    sim = Simulation(scene)
+    integ, model = sim.integrator, sim.model
     box = model.box
     grid = model.grid
     h = box / np.asarray(grid)
@@ -86,7 +85,7 @@ def describe(scene: Scene, timing: bool = True) -> str:
              f", checkpoint every {scene.output.checkpoint_every}")
     L.append(f"memory     ~{_fmt_bytes(model.memory_bytes())} (grid buffers and Gaussian tables)")
     if timing:
-        L.append(_timing(scene, model, integ))
+        L.append(_timing(sim))
     return "\n".join(L)
 
 
@@ -113,17 +112,14 @@ def _stiffness(scene, barrier) -> str:
             f"({verdict}; explicit schemes need < 2)")
 
 
-def _timing(scene, model, integ) -> str:
+def _timing(sim) -> str:
     """Measured, not modelled: one step of the real scene (after a warm-up evaluation)."""
-    from .integrate import INTEGRATORS
-    from .run import initial_state
-
-    Y, p = initial_state(scene, model)
-    step = INTEGRATORS[integ]
-    Y, p, _ = step(model, Y, p, 0, scene.time.dt)  # JIT, FFTW and CG warm start, as in a run
-    t0 = time.perf_counter()
-    step(model, Y, p, 1, scene.time.dt)
-    dt = time.perf_counter() - t0
+    scene, model = sim.scene, sim.model
+    with sim.threads():
+        sim.step()  # JIT, FFTW and CG warm start, as in a run
+        t0 = time.perf_counter()
+        sim.step()
+        dt = time.perf_counter() - t0
     total = dt * scene.time.steps
     return (f"cost       {dt:.3g} s per step measured (CG iterations {model.cg_iterations}); "
             f"whole run ~{total / 60:.1f} min on {model.threads} thread(s)")

@@ -1,4 +1,7 @@
-"""Drive a scene: build its model, step it, write frames, fields and checkpoints.
+"""Write a run to disk: the H5MD trajectory, fields, checkpoints, resume, writer locks.
+
+The stepping itself is `Simulation`'s (squirmsim.simulation); this module decides what
+is written when, and refuses (before building anything) output it must not touch.
 
 Frame n holds the configuration at step n and the velocity of step n -> n+1 (the
 velocity that moved the particles from that step); the last frame's velocity is
@@ -10,25 +13,23 @@ from __future__ import annotations
 import os
 import signal
 import time as _time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional
 
 import numpy as np
 
 from . import __version__
-from .integrate import INTEGRATORS, choose_integrator
 from .io import checkpoint as ckpt
 from .io.h5md import SpeciesInfo, TrajectoryWriter
-from .model import Model
-from .physics.steric import Overlap
 from .scene import scene_to_toml
 from .scene_types import Scene, SceneError
+from .simulation import RunError, Simulation, initial_state, integrator_name
 
+__all__ = ["EXIT_INTERRUPTED", "RunError", "RunResult", "WriterLock", "checkpoint_path", "initial_state",
+           "integrator_name", "read_for_resume", "run", "run_simulation"]
 
-class RunError(RuntimeError):
-    """A run that cannot go on (overlap, non-finite velocities): one line for the user."""
-
+Progress = Callable[[int, int, dict], None]
 
 EXIT_INTERRUPTED = 75  # EX_TEMPFAIL: stopped by a signal after writing a checkpoint; resume it
 
@@ -40,32 +41,15 @@ class RunResult:
     frames: int  # frames written by this call
     wall_s: float
     interrupted: bool = False
-    checkpoint: Optional[str] = None
+    checkpoint: str | None = None
     stats: dict = field(default_factory=dict)
     start_step: int = 0  # the step this call started from (0, or the checkpoint's)
     step: int = 0  # the step reached: the one a checkpoint written on interruption holds
-    resumed_without_checkpoint: bool = False  # --resume found no checkpoint: rerun from step 0
+    resumed_without_checkpoint: bool = False  # resume found no checkpoint: rerun from step 0
 
 
 def checkpoint_path(out_path) -> str:
     return str(out_path) + ".ckpt"
-
-
-def initial_state(scene: Scene, model: Model):
-    Y = np.concatenate([s.positions for s in scene.species]).astype(float)
-    p = np.tile([0.0, 0.0, 1.0], (model.N, 1))
-    for s in scene.species:
-        if s.swims and s.orientations is not None:
-            p[model.slices[s.name]] = s.orientations
-    return Y, p
-
-
-def integrator_name(scene: Scene) -> str:
-    name = choose_integrator(scene.time.integrator, scene.thermal.kT > 0)
-    if scene.thermal.kT > 0 and name in ("euler", "midpoint"):
-        raise SceneError("time.integrator", f"'{name}' has no Brownian motion but thermal.kT > 0; "
-                         "use \"drifter-corrector\" (or \"euler-maruyama\", which misses the drift)")
-    return name
 
 
 def _scene_key(text: str) -> dict:
@@ -101,46 +85,46 @@ class _Signals:
             signal.signal(s, h)
 
 
-def _resume_state(out: Path, cpath: str, resolved: str, scene: Scene, locked: bool) -> Optional[dict]:
+def _resume_state(out: Path, cpath: str, resolved: str, scene: Scene, locked: bool) -> dict | None:
     """Check that ``out`` can be continued with ``scene``; its checkpoint, or None to rerun
     from step 0 (a run killed before its first checkpoint: the initial state is the
     scene's, so the result is the same). Reads only: nothing is changed on refusal."""
     if not out.exists():
-        raise SceneError("--resume", f"{out} does not exist: nothing to resume")
+        raise SceneError("resume", f"{out} does not exist: nothing to resume")
     try:
         stored, stored_steps = read_for_resume(out, locked)
     except (OSError, KeyError, ValueError) as e:
-        raise SceneError("--resume", f"{out} is not a readable squirmsim trajectory ({e}); "
-                         "start again with --overwrite") from None
+        raise SceneError("resume", f"{out} is not a readable squirmsim trajectory ({e}); "
+                         "start again with overwrite=True") from None
     if not _same_scene(stored, resolved):
-        raise SceneError("--resume", f"{out} was made from a different scene (its stored resolved "
-                         "scene differs); run without --resume and a new output path")
+        raise SceneError("resume", f"{out} was made from a different scene (its stored resolved "
+                         "scene differs); run without resume=True and a new output path")
     steps = scene.time.steps
     state = None
     if os.path.exists(cpath):
         try:
             state = ckpt.read(cpath)
         except (OSError, KeyError, ValueError) as e:
-            raise SceneError("--resume", f"{cpath} is unreadable ({e}); start again with --overwrite") from None
+            raise SceneError("resume", f"{cpath} is unreadable ({e}); start again with overwrite=True") from None
         if not _same_scene(state["scene"], resolved):
-            raise SceneError("--resume", f"{cpath} belongs to a different scene than {out}; "
-                             "start again with --overwrite")
+            raise SceneError("resume", f"{cpath} belongs to a different scene than {out}; "
+                             "start again with overwrite=True")
         start = state["step"]
         N = sum(s.count for s in scene.species)
         if not 0 <= start <= steps or state["Y"].shape != (N, 3) or state["p"].shape != (N, 3) \
                 or state["S"].shape != (N, 3, 3):
-            raise SceneError("--resume", f"{cpath} does not fit the scene (step {start}, "
-                             f"{state['Y'].shape[0]} particles); start again with --overwrite")
+            raise SceneError("resume", f"{cpath} does not fit the scene (step {start}, "
+                             f"{state['Y'].shape[0]} particles); start again with overwrite=True")
     else:
         if len(stored_steps) and stored_steps[-1] >= steps:
-            raise SceneError("--resume", f"{out} is complete (all {steps} steps): nothing to resume")
+            raise SceneError("resume", f"{out} is complete (all {steps} steps): nothing to resume")
         start = 0
     # the frames before the checkpoint must all be there (truncation keeps exactly those)
     expected = np.arange(0, start, scene.output.every, dtype=np.int64)
     have = stored_steps[stored_steps < start]
     if not np.array_equal(have, expected):
-        raise SceneError("--resume", f"{out} holds {len(have)} frames before step {start} but the run "
-                         f"wrote {len(expected)}: it does not match its checkpoint; start again with --overwrite")
+        raise SceneError("resume", f"{out} holds {len(have)} frames before step {start} but the run "
+                         f"wrote {len(expected)}: it does not match its checkpoint; start again with overwrite=True")
     return state
 
 
@@ -163,7 +147,7 @@ def read_for_resume(path, locked: bool = False) -> tuple[str, np.ndarray]:
             if attempt or not is_open_for_write(path):
                 raise
             if not locked and WriterLock.held(path):
-                raise SceneError("--resume", f"{path} is being written by a squirmsim run that is still "
+                raise SceneError("resume", f"{path} is being written by a squirmsim run that is still "
                                  "going; it cannot be resumed now") from None
             clear_open_flags(path)
     raise AssertionError("unreachable")  # pragma: no cover
@@ -223,7 +207,7 @@ class WriterLock:
             self.fd = None
 
     @classmethod
-    def held(cls, path) -> Optional[bool]:
+    def held(cls, path) -> bool | None:
         """Whether a live run holds the lock on ``path``; None where that cannot be known."""
         import fcntl
         import struct
@@ -281,14 +265,27 @@ def _remove_stale(cpath: str) -> None:
             pass
 
 
-def run(scene: Scene, *, path=None, overwrite=False, resume=False,
-        progress: Optional[Callable[[int, int, dict], None]] = None, threads=None) -> RunResult:
+@dataclass
+class _Target:
+    """Where a run writes, checked (and locked) before anything is built or written."""
+
+    out: Path
+    cpath: str
+    resolved: str  # the resolved scene as TOML: stored in the file and the checkpoints
+    resume: bool
+    state: dict | None  # the checkpoint to continue from (None: step 0)
+    locks: list  # held until the run has finished with the file
+
+    def release(self) -> None:
+        for held in self.locks:
+            held.release()
+
+
+def _check_target(scene: Scene, path, overwrite: bool, resume: bool) -> _Target:
+    """Refuse output that must not be touched; for a resume, the checkpoint to continue."""
     out = Path(path or scene.output.path)
-    name = integrator_name(scene)
-    stepper = INTEGRATORS[name]
     resolved = scene_to_toml(scene)
     cpath = checkpoint_path(out)
-
     if out.is_dir():
         raise SceneError("output.path", f"{out} is a folder, not a trajectory file")
     if not out.parent.is_dir():
@@ -297,7 +294,7 @@ def run(scene: Scene, *, path=None, overwrite=False, resume=False,
     lock = None
     if resume:
         if out.exists():
-            lock = _lock_or_refuse(out, "--resume", "it cannot be resumed now")
+            lock = _lock_or_refuse(out, "resume", "it cannot be resumed now")
         try:
             state = _resume_state(out, cpath, resolved, scene, locked=lock is not None and lock.fd is not None)
         except BaseException:
@@ -306,112 +303,128 @@ def run(scene: Scene, *, path=None, overwrite=False, resume=False,
             raise
     elif out.exists():
         if not overwrite:
-            raise SceneError("output.path", f"{out} exists; pass --overwrite to replace it or --resume to continue it")
+            raise SceneError("output.path", f"{out} exists; pass overwrite=True to replace it or resume=True "
+                             "to continue it")
         if out.is_file():
             _lock_or_refuse(out, "output.path", "it cannot be overwritten now").release()
-    locks = [] if lock is None else [lock]  # held until the run has finished with the file
+    return _Target(out, cpath, resolved, resume, state, [] if lock is None else [lock])
+
+
+def run(scene: Scene, *, path=None, overwrite: bool = False, resume: bool = False,
+        progress: Progress | None = None, threads: int | None = None) -> RunResult:
+    """``squirmsim run``: `Simulation(scene).run(...)`, with the output checked before the
+    model is built (a refused run costs nothing and writes nothing)."""
+    integrator_name(scene)  # a bad time.integrator is the first problem reported
+    target = _check_target(scene, path, overwrite, resume)
     try:
-        return _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progress, threads)
+        return _execute(lambda: Simulation(scene, threads=threads), target, progress)
     finally:
-        for held in locks:
-            held.release()
+        target.release()
 
 
-def _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progress, threads) -> RunResult:
+def run_simulation(sim: Simulation, *, path=None, overwrite: bool = False, resume: bool = False,
+                   progress: Progress | None = None) -> RunResult:
+    """`Simulation.run`: the same run for a simulation already built (at step 0)."""
+    target = _check_target(sim.scene, path, overwrite, resume)
+    try:
+        return _execute(lambda: sim, target, progress)
+    finally:
+        target.release()
+
+
+def _execute(make: Callable[[], Simulation], target: _Target, progress: Progress | None) -> RunResult:
     # From here a SIGTERM/SIGINT only sets a flag: setup (which may rewrite the file on
     # resume) is never cut short; the loop writes a checkpoint and stops.
     with _Signals() as sig:
-        model = Model(scene, threads=threads)
-        dt = scene.time.dt
-        steps = scene.time.steps
-        every = scene.output.every
-        fevery = scene.output.fields_every
-        cevery = scene.output.checkpoint_every
-        box = model.box
-        species = [SpeciesInfo.from_scene(s) for s in scene.species]
-
-        if resume:
-            if state is not None:
-                start = int(state["step"])
-                Y, p = state["Y"], state["p"]
-                model.S = state["S"]
-            else:
-                start = 0
-                Y, p = initial_state(scene, model)
-            writer = TrajectoryWriter.open_append(out, recover=True)
-            writer.truncate_after(start - 1)
-        else:
-            start = 0
-            Y, p = initial_state(scene, model)
-            writer = _create_trajectory(out, cpath, box=box, species=species, scene_toml=resolved,
-                                        field_shape=model.grid if fevery else None,
-                                        field_stride=scene.output.fields_stride)
-            locks.append(WriterLock(out))  # the new file: nobody else can hold it yet
-            locks[-1].acquire()
-
-        saved = {"step": None}
-
-        def save_checkpoint(step, Y, p):
-            if saved["step"] != step:
-                ckpt.write(cpath, step=step, Y=Y, p=p, S=model.S, scene=resolved, version=__version__)
-                saved["step"] = step
-
-        t0 = _time.perf_counter()
-        frames = 0
-        stats = {"integrator": name, "cg_iterations_max": 0, "cg_iterations_sum": 0, "evaluations": 0}
-        n = start
-        interrupted = False
-        with writer:
-            try:
-                while True:
-                    if sig.caught is not None:
-                        save_checkpoint(n, Y, p)
-                        interrupted = True
-                        break
-                    frame = (n % every == 0) or n == steps
-                    fields = fevery > 0 and (n % fevery == 0 or n == steps)
-                    Yn, pn, V = stepper(model, Y, p, n, dt)
-                    stats["evaluations"] += 1
-                    stats["cg_iterations_max"] = max(stats["cg_iterations_max"], model.cg_iterations)
-                    stats["cg_iterations_sum"] += model.cg_iterations
-                    if not np.all(np.isfinite(Yn)):
-                        raise RunError(f"non-finite positions at step {n}: reduce time.dt")
-                    if frame:
-                        wrapped = np.mod(Y, box)
-                        images = np.floor_divide(Y, box).astype(np.int32)
-                        writer.write_frame(n, n * dt, wrapped, images, V, p if model.swims.any() else None)
-                        frames += 1
-                    if fields:
-                        writer.write_field(n, n * dt, model.flow_field())
-                    if n == steps:
-                        break
-                    Y, p = Yn, pn
-                    n += 1
-                    if cevery and n % cevery == 0:
-                        save_checkpoint(n, Y, p)
-                    if progress is not None:
-                        progress(n, steps, {"cg": model.cg_iterations})
-            except Overlap as e:
-                i, j = e.i, e.j
-                raise RunError(f"step {n}: {_describe(scene, model, i)} and {_describe(scene, model, j)} "
-                               f"overlap (r = {e.ratio:.3f} (a_i+a_j) < steric.overlap_stop): "
-                               f"reduce time.dt or raise steric.strength; frames up to step {n - 1} are kept")
+        sim = make()
+        with sim.threads():
+            writer = _open_writer(sim, target)
+            t0 = _time.perf_counter()
+            start = sim.step_index
+            with writer:
+                frames, interrupted = _loop(sim, writer, target, sig, progress)
     if not interrupted:
-        _remove_stale(cpath)
-    if fevery and not interrupted:
+        _remove_stale(target.cpath)
+    if sim.scene.output.fields_every and not interrupted:
         # ParaView's view of fields and particles, written when the run completes (it
         # records the dataset sizes, so a resumed run writes it at its end)
         from .io.xdmf import write_xdmf
-        write_xdmf(out, out.with_suffix(".xdmf"))
+        write_xdmf(target.out, target.out.with_suffix(".xdmf"))
     wall = _time.perf_counter() - t0
+    stats = sim.stats.as_dict()
     stats["wall_s"] = wall
-    return RunResult(str(out), n - start, frames, wall, interrupted, cpath if interrupted else None, stats,
-                     start_step=start, step=n, resumed_without_checkpoint=resume and state is None)
+    n = sim.step_index
+    return RunResult(str(target.out), n - start, frames, wall, interrupted,
+                     target.cpath if interrupted else None, stats, start_step=start, step=n,
+                     resumed_without_checkpoint=target.resume and target.state is None)
 
 
-def _describe(scene, model, i):
-    for s in scene.species:
-        sl = model.slices[s.name]
-        if sl.start <= i < sl.stop:
-            return f"{s.name}[{i - sl.start}]"
-    return f"particle {i}"
+def _open_writer(sim: Simulation, target: _Target) -> TrajectoryWriter:
+    """The trajectory to append to, with ``sim`` at the step the run continues from: a
+    resumed file cut back to its checkpoint, or a new file."""
+    scene, out = sim.scene, target.out
+    if target.resume:
+        if target.state is not None:
+            st = target.state
+            sim.set_state(int(st["step"]), st["Y"], st["p"], st["S"])
+        writer = TrajectoryWriter.open_append(out, recover=True)
+        writer.truncate_after(sim.step_index - 1)
+        return writer
+    fevery = scene.output.fields_every
+    writer = _create_trajectory(out, target.cpath, box=sim.model.box,
+                                species=[SpeciesInfo.from_scene(s) for s in scene.species],
+                                scene_toml=target.resolved, field_shape=sim.model.grid if fevery else None,
+                                field_stride=scene.output.fields_stride)
+    target.locks.append(WriterLock(out))  # the new file: nobody else can hold it yet
+    target.locks[-1].acquire()
+    return writer
+
+
+class _Checkpoints:
+    """Writes the state of a step once (an interruption right after a periodic one adds none)."""
+
+    def __init__(self, sim: Simulation, target: _Target):
+        self.sim, self.path, self.resolved = sim, target.cpath, target.resolved
+        self.saved: int | None = None
+
+    def save(self) -> None:
+        step = self.sim.step_index
+        if self.saved != step:
+            ckpt.write(self.path, step=step, Y=self.sim.positions(), p=self.sim.orientations(),
+                       S=self.sim.model.S, scene=self.resolved, version=__version__)
+            self.saved = step
+
+
+def _loop(sim: Simulation, writer: TrajectoryWriter, target: _Target, sig: _Signals,
+          progress: Progress | None) -> tuple[int, bool]:
+    """Step to `time.steps`, writing frames and fields as they fall due: (frames, interrupted)."""
+    out, model = sim.scene.output, sim.model
+    steps, dt = sim.scene.time.steps, sim.dt
+    box = model.box
+    orient = bool(model.swims.any())
+    checkpoints = _Checkpoints(sim, target)
+    frames = 0
+    while True:
+        n = sim.step_index
+        if sig.caught is not None:
+            checkpoints.save()
+            return frames, True
+        try:
+            pending = sim.advance()  # the velocity of this frame: the step that leaves it
+        except RunError as e:
+            raise RunError(f"{e}; frames up to step {n - 1} are kept", e.step) from None
+        if n % out.every == 0 or n == steps:
+            Y = sim.positions()
+            writer.write_frame(n, n * dt, np.mod(Y, box), np.floor_divide(Y, box).astype(np.int32),
+                               pending.V, sim.orientations() if orient else None)
+            frames += 1
+        if out.fields_every > 0 and (n % out.fields_every == 0 or n == steps):
+            writer.write_field(n, n * dt, model.flow_field())
+        if n == steps:  # the last frame's velocity is computed, not applied
+            return frames, False
+        sim.commit(pending, notify=False)
+        if out.checkpoint_every and sim.step_index % out.checkpoint_every == 0:
+            checkpoints.save()
+        sim.notify()
+        if progress is not None:
+            progress(sim.step_index, steps, {"cg": model.cg_iterations})

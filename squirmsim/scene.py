@@ -42,6 +42,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 from . import placement
+from .integrate import integrator_names
 from .scene_types import (
     Domain,
     FourierSeries,
@@ -75,7 +76,7 @@ _KEYS = {
     "output": ("path", "every", "fields_every", "fields_stride", "checkpoint_every"),
     "solver": ("tolerance", "threads", "cg_max_iterations", "fft_planning", "two_grid"),
 }
-INTEGRATORS = ("auto", "euler", "midpoint", "euler-maruyama", "drifter-corrector")
+INTEGRATORS = integrator_names()  # "auto" and the steppers registered in squirmsim.integrate
 FFT_PLANNING = ("estimate", "measure")
 TWO_GRID = ("auto", "off")
 GAITS = ("steady", "chlamydomonas")
@@ -155,7 +156,7 @@ def _apply_overrides(raw: dict, overrides: Iterable[str]) -> None:
         key = key.strip()
         parts = key.split(".")
         if not sep or not all(parts):
-            raise SceneError("--set", f"expected key.path=value, got {item!r}")
+            raise SceneError("overrides", f"expected key.path=value, got {item!r}")
         value = _toml_value(text)
         node = raw
         for depth, part in enumerate(parts[:-1]):

@@ -256,7 +256,7 @@ def test_resume_refuses_mismatched_or_finished_files(tmp_path, references):
                    "thermal.kT=0.01"):
         with pytest.raises(R.SceneError, match="different scene") as e:
             R.run(load_scene(sc, [change]), path=out, resume=True)
-        assert e.value.key == "--resume"
+        assert e.value.key == "resume"  # the library names its argument; the CLI says --resume
         untouched()
     # what does not change results is not a different scene
     for same in ("solver.threads=1", 'output.path="elsewhere.h5"'):

@@ -1,17 +1,15 @@
 """Time steppers, independent of how velocities are computed.
 
-A stepper sees a `model` with
-    velocities(Y, p, t, background=None) -> (V, Omega)   full deterministic (+ background) solve
-    random_flow(step) -> field                           the step's random flow (kT > 0)
-    noise_velocity(Y, field) -> V                        Δ-average of a flow alone (no stresslets)
-    swim_velocity(p, t) -> U(t) p
-and advances unwrapped positions Y and orientations p by one step. Each returns the
+A stepper asks its model only what `protocol.SteppableModel` lists (the full solve,
+the step's random flow, the Δ-average of a flow alone, the swimming velocity) and
+advances unwrapped positions Y and orientations p by one step. Each returns the
 velocity that moved the particles, (Y_new - Y)/dt, for the trajectory file.
 """
 
 from __future__ import annotations
 
 from ..physics.squirmers import rotate
+from .protocol import Stepper
 
 
 def euler(model, Y, p, step, dt):
@@ -53,7 +51,7 @@ def drifter_corrector(model, Y, p, step, dt):
     return Y + dt * V, rotate(p, dt * W), V
 
 
-INTEGRATORS = {
+INTEGRATORS: dict[str, Stepper] = {  # the registry: time.integrator names -> steppers
     "euler": euler,
     "midpoint": midpoint,
     "euler-maruyama": euler_maruyama,
