@@ -37,6 +37,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .physics.neighbours import CellGrid, _min_image
+from .physics.periodic import min_image
 from .scene_types import SceneError
 
 POSITIONS, ORIENTATIONS, PHASES = 1, 2, 3
@@ -64,59 +66,6 @@ def _box3(box) -> np.ndarray:
     if not np.all(b > 0):
         raise ValueError(f"box edges must be positive, got {b}")
     return b
-
-
-class _CellGrid:
-    """Particle indices binned in periodic cells of edge >= reach, so that any pair
-    closer than reach lies in the same or adjacent cells."""
-
-    def __init__(self, box: np.ndarray, reach: float, n_particles: int, capacity: int = 4):
-        self.box = box
-        self.n = np.maximum(1, np.floor(box / reach).astype(np.int64))
-        # Tiny particles in a huge box: fewer, larger cells (still >= reach) so the
-        # table stays O(N) in memory.
-        max_cells = max(27, 8 * n_particles)
-        if np.prod(self.n) > max_cells:
-            self.n = np.maximum(1, np.floor(self.n * (max_cells / np.prod(self.n)) ** (1 / 3)).astype(np.int64))
-        self.table = np.full((int(np.prod(self.n)), capacity), -1, dtype=np.int64)
-        self.fill = np.zeros(len(self.table), dtype=np.int64)
-        # -1, 0, +1 per axis; with fewer than 3 cells on an axis, every cell once
-        # (so no pair is seen twice).
-        axes = [np.arange(-1, 2) if m >= 3 else np.arange(m) for m in self.n]
-        self.offsets = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-
-    def _cell(self, x: np.ndarray) -> np.ndarray:
-        c = np.floor(x / self.box * self.n).astype(np.int64)
-        return np.clip(c, 0, self.n - 1)  # x rounding up to L lands in the last cell
-
-    def _flat(self, c: np.ndarray) -> np.ndarray:
-        c = c % self.n
-        return (c[..., 0] * self.n[1] + c[..., 1]) * self.n[2] + c[..., 2]
-
-    def add(self, indices: np.ndarray, x: np.ndarray) -> None:
-        cells = self._flat(self._cell(x))
-        order = np.argsort(cells, kind="stable")
-        cells, indices = cells[order], np.asarray(indices)[order]
-        # rank of each particle within its cell (cells is sorted)
-        first = np.searchsorted(cells, cells, side="left")
-        slot = self.fill[cells] + np.arange(len(cells)) - first
-        need = int(slot.max(initial=-1)) + 1
-        if need > self.table.shape[1]:
-            grown = np.full((len(self.table), max(need, 2 * self.table.shape[1])), -1, np.int64)
-            grown[:, : self.table.shape[1]] = self.table
-            self.table = grown
-        self.table[cells, slot] = indices
-        np.add.at(self.fill, cells, 1)
-
-    def neighbours(self, x: np.ndarray) -> np.ndarray:
-        """(K, M) indices of particles near each of the K points; -1 pads."""
-        cells = self._flat(self._cell(x)[:, None, :] + self.offsets)
-        width = max(1, int(self.fill.max()))
-        return self.table[cells, :width].reshape(len(x), -1)
-
-
-def _min_image(d: np.ndarray, box: np.ndarray) -> np.ndarray:
-    return d - box * np.round(d / box)
 
 
 def random_positions(
@@ -148,7 +97,8 @@ def random_positions(
 
     phi = (4.0 / 3.0) * np.pi * (np.sum(radii**3) + np.sum(fixed_r**3)) / np.prod(box)
     if phi > MAX_VOLUME_FRACTION:
-        raise PackingError(None, f"total volume fraction {phi:.3g} is above {MAX_VOLUME_FRACTION}: cannot be packed by random placement")
+        raise PackingError(None, f"total volume fraction {phi:.3g} is above {MAX_VOLUME_FRACTION}: "
+                                 "cannot be packed by random placement")
     if n == 0:
         return np.empty((0, 3))
 
@@ -157,7 +107,7 @@ def random_positions(
     rad = np.zeros(nf + n)
     pos[:nf], rad[:nf] = np.mod(fixed, box), fixed_r
     a_max = max(radii.max(), fixed_r.max(initial=0.0))
-    grid = _CellGrid(box, gap * 2.0 * a_max, nf + n)
+    grid = CellGrid(box, gap * 2.0 * a_max, nf + n)
     if nf:
         grid.add(np.arange(nf), pos[:nf])
 
@@ -215,8 +165,7 @@ def _first_free(cand, a, factor, table, fill, ncell, offsets, pos, rad, box):
                 j = table[cell, s]
                 r2 = 0.0
                 for d in range(3):
-                    x = cand[k, d] - pos[j, d]
-                    x -= box[d] * np.floor(x / box[d] + 0.5)  # minimum image
+                    x = _min_image(cand[k, d] - pos[j, d], box[d])
                     r2 += x * x
                 contact = factor * (a + rad[j])
                 if r2 < contact * contact:
@@ -239,13 +188,13 @@ def find_overlap(positions, radii, box, factor: float = 1.0):
     if n < 2:
         return None
     x = np.mod(x, box)
-    grid = _CellGrid(box, factor * 2.0 * r.max(), n)
+    grid = CellGrid(box, factor * 2.0 * r.max(), n)
     grid.add(np.arange(n), x)
     xs, rs = np.vstack([x, np.zeros((1, 3))]), np.append(r, 0.0)  # row -1 = padding
     for start in range(0, n, 2048):
         idx = np.arange(start, min(n, start + 2048))
         nb = grid.neighbours(x[idx])
-        d = _min_image(x[idx, None, :] - xs[nb], box)
+        d = min_image(x[idx, None, :] - xs[nb], box)
         dist = np.sqrt(np.einsum("kmi,kmi->km", d, d))
         hit = (nb > idx[:, None]) & (dist < factor * (r[idx, None] + rs[nb]))
         if hit.any():

@@ -23,8 +23,8 @@ from squirmsim.analysis.pair import pair_distribution
 from squirmsim.analysis.pdf import displacement_pdfs
 from squirmsim.analysis.polar import pooled_polar_order
 from squirmsim.analysis.progress import Progress
-from squirmsim.analysis.read import AnalysisError, Trajectory, lags_to_frames, swimmer_volume_fraction
-from squirmsim.analysis.scene import Scene
+from squirmsim.analysis.read import AnalysisError, TrajectoryFile, lags_to_frames, swimmer_volume_fraction
+from squirmsim.analysis.scene import SeedPool
 from squirmsim.analysis.sweep import fit_dilute_law, group_by_phi, sweep
 from squirmsim.analysis.tails import fit_mixture, fit_power_law_tail
 
@@ -48,7 +48,7 @@ def test_unwrapping_is_exact_across_the_boundary(brownian_file):
     # Deterministic: position + image * L must give back the generating series to
     # round-off (a wrong sign or a missing image is off by a whole box, 3.0).
     path, u, _ = brownian_file
-    with Trajectory(path) as t:
+    with TrajectoryFile(path) as t:
         wrapped = t.wrapped("tracer")
         assert wrapped.min() >= 0 and wrapped.max() < 3.0
         with h5py.File(path) as f:
@@ -71,7 +71,7 @@ def test_streaming_tiles_do_not_change_results(brownian_file):
     # Deterministic: a tiny memory budget forces batches of 20 tracers and windows of
     # 10 frames; every displacement must still be counted exactly once.
     path, _, _ = brownian_file
-    with Scene([path], "tracer") as scene:
+    with SeedPool([path], "tracer") as scene:
         big = displacement_pdfs(scene, [1, 5])
         small = displacement_pdfs(scene, [1, 5], budget=600)
         k_big, k_small = kurtosis_vs_lag(scene, [2, 9]), kurtosis_vs_lag(scene, [2, 9], budget=600)
@@ -105,7 +105,7 @@ def test_brownian_pdf_is_gaussian(brownian_file):
     # chi-square test is exact. It detects a 1 % error in the width (a shift of
     # ~4 sigma in chi-square over ~70 bins) and any lost or double-counted sample.
     path, _, d = brownian_file
-    with Scene([path], "tracer") as scene:
+    with SeedPool([path], "tracer") as scene:
         pdf1, pdf5 = displacement_pdfs(scene, [1, 5])
     assert pdf1.n == 300 * 399 * 3 and pdf5.n == 300 * 395 * 3
     sigma = math.sqrt(2 * d * FRAME_DT)
@@ -135,7 +135,7 @@ def test_brownian_msd_and_fitted_d(brownian_file):
     # 3 se is ~2.5 %: a factor 2 (per-axis vs 3-D MSD) or a wrong frame time fails by
     # > 100 se. Per-lag checks at 4 lags allow 3.5 se (two-sided, ~0.2 % false alarm).
     path, _, d = brownian_file
-    with Scene([path], "tracer", blocks_per_file=16) as scene:
+    with SeedPool([path], "tracer", blocks_per_file=16) as scene:
         msd = scene_msd(scene)
     assert np.allclose(msd.lags[:3], [0, 0.01, 0.02])
     block = msd.block_sums.mean(axis=2) / msd.block_counts[:, None]
@@ -154,7 +154,7 @@ def test_brownian_kurtosis_is_zero(brownian_file):
     # 5 lags within 3.5 jackknife se; the jackknife se at one frame must match the
     # analytic value within 40 % (16 blocks: its own relative error is ~18 %).
     path, _, _ = brownian_file
-    with Scene([path], "tracer", blocks_per_file=16) as scene:
+    with SeedPool([path], "tracer", blocks_per_file=16) as scene:
         res = kurtosis_vs_lag(scene, [1, 3, 10, 30, 100])
     assert np.all(np.abs(res.kurtosis) < 3.5 * res.kurtosis_se)
     assert res.kurtosis_se[0] == pytest.approx(math.sqrt(24 / res.n_samples[0]), rel=0.4)
@@ -168,7 +168,7 @@ def test_ballistic_msd_slope_two(tmp_path):
     rng = np.random.default_rng(3)
     x, _ = swimmers(rng, 20, 300, 7.0, FRAME_DT, 10.0)  # crosses the box ~2 times
     write_trajectory(tmp_path / "s.h5", {"sw": dict(unwrapped=x, radius=1.0)}, 10.0, FRAME_DT)
-    with Scene([tmp_path / "s.h5"], "sw") as scene:
+    with SeedPool([tmp_path / "s.h5"], "sw") as scene:
         msd = scene_msd(scene)
     np.testing.assert_allclose(msd.pooled[1:], 49.0 / 3 * msd.lags[1:] ** 2, rtol=1e-9)
     np.testing.assert_allclose(local_slope(msd.lags, msd.pooled)[1:], 2.0, atol=1e-6)
@@ -200,7 +200,7 @@ def test_mixture_fit_recovers_parameters(tmp_path):
     f, sigma, lam = 0.2, 1.0, 3.0
     inc = np.where(rng.random(shape) < f, rng.laplace(0, lam, shape), rng.normal(0, sigma, shape))
     _increment_file(tmp_path / "m.h5", inc)
-    with Scene([tmp_path / "m.h5"], "tracer", blocks_per_file=16) as scene:
+    with SeedPool([tmp_path / "m.h5"], "tracer", blocks_per_file=16) as scene:
         pdf, = displacement_pdfs(scene, [1])
     fit = fit_mixture(pdf)
     for got, true, se in zip((fit.f, fit.sigma, fit.lam), (f, sigma, lam), fit.se_fit):
@@ -217,7 +217,7 @@ def test_power_law_tail_exponent(tmp_path):
     shape = (100, 500, 3)
     inc = rng.choice([-1.0, 1.0], shape) * rng.random(shape) ** (-1.0 / 3.0)
     _increment_file(tmp_path / "p.h5", inc)
-    with Scene([tmp_path / "p.h5"], "tracer", blocks_per_file=16) as scene:
+    with SeedPool([tmp_path / "p.h5"], "tracer", blocks_per_file=16) as scene:
         pdf, = displacement_pdfs(scene, [1])
     fit = fit_power_law_tail(pdf, from_std=2.0)
     assert fit is not None and fit.n_bins >= 5
@@ -292,16 +292,16 @@ def test_pooling_seeds(tmp_path):
     _scene_file(tmp_path / "c.h5", rng, 20, 0.5)
     single = []
     for name in ("a", "b"):
-        with Scene([tmp_path / f"{name}.h5"], "tracer", 4) as s:
+        with SeedPool([tmp_path / f"{name}.h5"], "tracer", 4) as s:
             single.append(scene_msd(s).per_direction)
-    with Scene([tmp_path / "a.h5", tmp_path / "b.h5"], "tracer", 4) as s:
+    with SeedPool([tmp_path / "a.h5", tmp_path / "b.h5"], "tracer", 4) as s:
         pooled = scene_msd(s)
         assert s.n_blocks == 8
         k = kurtosis_vs_lag(s, [1, 7])
     np.testing.assert_allclose(pooled.per_direction, (60 * single[0] + 90 * single[1]) / 150, rtol=1e-12)
     assert list(k.n_samples) == [150 * 199 * 3, 150 * 193 * 3]
     with pytest.raises(AnalysisError, match="volume fraction"):
-        Scene([tmp_path / "a.h5", tmp_path / "c.h5"], "tracer")
+        SeedPool([tmp_path / "a.h5", tmp_path / "c.h5"], "tracer")
 
 
 def test_sweep_recovers_linear_law(tmp_path):
@@ -319,7 +319,7 @@ def test_sweep_recovers_linear_law(tmp_path):
         _scene_file(files[-1], rng, n, d)
     groups = group_by_phi(files)
     assert [len(g) for _, g in groups] == [1, 2, 1, 1, 1]  # the two 10-swimmer files are seeds
-    with Trajectory(files[4]) as t:
+    with TrajectoryFile(files[4]) as t:
         assert swimmer_volume_fraction(t) == pytest.approx(40 * one)
     points, law = sweep(files, "tracer", phi_max=0.022)
     assert law.n_scenes == 4

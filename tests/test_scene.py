@@ -168,7 +168,7 @@ def test_error_scene_file_missing(tmp_path):
 
 
 @pytest.mark.parametrize("override, key, words", [
-    ("time.steps", "--set", "key.path=value"),
+    ("time.steps", "overrides", "key.path=value"),  # the argument; the CLI says --set
     ("species.tracr.count=3", "species.tracr", "did you mean 'tracer'"),
     ("species.7.count=3", "species.7", "there are 2"),
     ("domain.box.x=3", "domain.box", "not a table"),

@@ -2,8 +2,8 @@
 
 Modules, one idea each:
 
-- read: the H5MD layout (unwrapped = position + image * box), lags -> frames
-- scene: several files (seeds) of one scene, tracer blocks for errors
+- read: `TrajectoryFile`, the H5MD layout (unwrapped = position + image * box), lags -> frames
+- scene: `SeedPool`, several files (seeds) of one scene, tracer blocks for errors
 - displacements: streaming over x(t+k) - x(t) in frame windows; moments, histograms
 - blocks: delete-one-block jackknife
 - pdf: displacement PDFs (pooled x, y, z and origins), rescaled PDFs

@@ -17,9 +17,9 @@ import click
 from . import tasks
 from .diffusion import fit_msd
 from .msd import scene_msd
-from .read import AnalysisError, Trajectory, default_swimmer_species
+from .read import AnalysisError, TrajectoryFile, default_swimmer_species
 from .report import merge_summary
-from .scene import Scene
+from .scene import SeedPool
 
 
 class AnalyzeError(click.ClickException):
@@ -62,7 +62,7 @@ def _out_dir(path: str) -> Path:
 def _swimmers(paths, name):
     if name:
         return name
-    with Trajectory(paths[0]) as t:
+    with TrajectoryFile(paths[0]) as t:
         return default_swimmer_species(t)
 
 
@@ -85,7 +85,7 @@ def lag_option(f):
 
 
 def _scene_and_lags(traj, species, blocks, lags):
-    scene = Scene(traj, species, blocks)
+    scene = SeedPool(traj, species, blocks)
     try:
         values = _parse_floats(lags, "--lags")
         ks = tasks.default_pdf_frame_lags(scene.min_frames) if values is None else scene.frame_lags(values)
@@ -148,7 +148,7 @@ def tails_cmd(traj, out, species, blocks, no_figures, lags, from_std, min_count)
 def msd_cmd(traj, out, species, blocks, no_figures, max_lag, fit_max_lag):
     """MSD per direction and pooled (FFT), fit 2 D_eff Δt [1 - exp(-Δt/τ)], local slope."""
     out = _out_dir(out)
-    with Scene(traj, species, blocks) as scene:
+    with SeedPool(traj, species, blocks) as scene:
         merge_summary(out, "inputs", tasks.inputs_section(scene))
         _, fit = tasks.run_msd(scene, out, max_lag, fit_max_lag, figures_on=not no_figures)
     click.echo(f"msd: D_eff = {fit.d_eff:.6g} ± {fit.d_eff_se:.2g}, tau = {fit.tau:.4g}")
@@ -163,7 +163,7 @@ def msd_cmd(traj, out, species, blocks, no_figures, max_lag, fit_max_lag):
 def kurtosis_cmd(traj, out, species, blocks, no_figures, lags, threshold):
     """Excess kurtosis of Δx against Δt; first lag with |kurtosis| below a threshold."""
     out = _out_dir(out)
-    with Scene(traj, species, blocks) as scene:
+    with SeedPool(traj, species, blocks) as scene:
         values = _parse_floats(lags, "--lags")
         ks = None if values is None else scene.frame_lags(values)
         merge_summary(out, "inputs", tasks.inputs_section(scene))
@@ -241,7 +241,7 @@ def all_cmd(traj, out, species, blocks, no_figures, lags, threshold, from_std, s
         tasks.run_pdf(scene, out, pdfs, fit.d_eff, mixtures, figures_on=fig)
         tasks.run_kurtosis(scene, out, None, threshold, figures_on=fig)
     if swimmers is None:
-        with Trajectory(traj[0]) as t:
+        with TrajectoryFile(traj[0]) as t:
             found = [s for s in t.species if t.info(s).swimming and t.info(s).has_orientation]
         swimmers = found[0] if len(found) == 1 else None
     if swimmers:

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from .progress import Progress
-from .scene import Scene
+from .scene import SeedPool
 
 DEFAULT_BUDGET = 2**22  # float64 values per window (32 MiB; peak use is ~3x: differences, powers)
 
@@ -29,7 +29,7 @@ def _tiles(n_frames: int, n_particles: int, kmin: int, kmax: int, budget: int):
     return batch, chunk
 
 
-def iter_displacements(scene: Scene, frame_lags, budget: int = DEFAULT_BUDGET, label: str = "displacements"):
+def iter_displacements(scene: SeedPool, frame_lags, budget: int = DEFAULT_BUDGET, label: str = "displacements"):
     """Yield (lag index, block ids (b,), dx (origins, b, 3)) covering all data once."""
     ks = [int(k) for k in frame_lags]
     kmin, kmax = min(ks), max(ks)

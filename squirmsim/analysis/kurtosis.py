@@ -13,7 +13,7 @@ import numpy as np
 
 from .blocks import jackknife
 from .displacements import DEFAULT_BUDGET, Moments, central_moments, iter_displacements
-from .scene import Scene
+from .scene import SeedPool
 
 
 def default_frame_lags(n_frames: int, n_lags: int = 30, max_fraction: float = 0.5) -> np.ndarray:
@@ -43,7 +43,7 @@ class KurtosisResult:
         return float(self.lags[below[0]]) if below.size else None
 
 
-def kurtosis_vs_lag(scene: Scene, frame_lags, budget: int = DEFAULT_BUDGET) -> KurtosisResult:
+def kurtosis_vs_lag(scene: SeedPool, frame_lags, budget: int = DEFAULT_BUDGET) -> KurtosisResult:
     ks = np.asarray(frame_lags, dtype=np.int64)
     moments = Moments(len(ks), scene.n_blocks)
     for j, blocks, dx in iter_displacements(scene, ks, budget, label="kurtosis"):

@@ -18,7 +18,7 @@ import numpy as np
 
 from .displacements import DEFAULT_BUDGET
 from .progress import Progress
-from .scene import Scene
+from .scene import SeedPool
 
 
 def msd_fft(x: np.ndarray) -> np.ndarray:
@@ -65,7 +65,7 @@ class MSDResult:
         return np.column_stack([self.block_sums.mean(axis=2), self.block_counts])
 
 
-def scene_msd(scene: Scene, max_frame_lag: int | None = None, budget: int = DEFAULT_BUDGET) -> MSDResult:
+def scene_msd(scene: SeedPool, max_frame_lag: int | None = None, budget: int = DEFAULT_BUDGET) -> MSDResult:
     """MSD of every particle of every file, summed per block; lags up to max_frame_lag."""
     kmax = scene.min_frames - 1 if max_frame_lag is None else min(int(max_frame_lag), scene.min_frames - 1)
     sums = np.zeros((scene.n_blocks, kmax + 1, 3))

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .progress import Progress
-from .read import AnalysisError, Trajectory
+from ..physics.periodic import min_image
+from .read import AnalysisError, TrajectoryFile
 
 
 @dataclass
@@ -66,7 +67,7 @@ def pair_distribution(paths, swimmers: str, tracers: str, r_max: float | None = 
     trajs = []
     try:
         for p in paths:
-            trajs.append(Trajectory(p))
+            trajs.append(TrajectoryFile(p))
         sw, tr = trajs[0].info(swimmers), trajs[0].info(tracers)
         if not sw.has_orientation:
             raise AnalysisError(f"{trajs[0].path}: species {swimmers!r} has no orientations")
@@ -109,7 +110,7 @@ def pair_distribution(paths, swimmers: str, tracers: str, r_max: float | None = 
 
 def _accumulate(counts, x, p, y, box, r_edges, theta_edges):
     d = y[None, :, :] - x[:, None, :]          # (N_p, N_t, 3) separations
-    d -= box * np.round(d / box)               # minimum image
+    d = min_image(d, box)
     r = np.sqrt(np.einsum("ijk,ijk->ij", d, d))
     pn = p / np.linalg.norm(p, axis=1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):

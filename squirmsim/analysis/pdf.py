@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .displacements import DEFAULT_BUDGET, Bins, Histograms, Moments, central_moments, iter_displacements
-from .scene import Scene
+from .scene import SeedPool
 
 
 @dataclass
@@ -57,7 +57,7 @@ class LagPDF:
 
 
 def displacement_pdfs(
-    scene: Scene,
+    scene: SeedPool,
     frame_lags,
     bins_per_std: float = 8.0,
     max_bins: int = 4001,

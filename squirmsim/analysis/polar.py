@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .read import Trajectory
+from .read import TrajectoryFile
 
 
-def polar_order(traj: Trajectory, swimmers: str, chunk_frames: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+def polar_order(traj: TrajectoryFile, swimmers: str, chunk_frames: int = 1024) -> tuple[np.ndarray, np.ndarray]:
     """(times, order) of one file. Random orientations give about N_p^(-1/2)."""
     t = traj.times(swimmers)  # orientation frames are the position frames (same writer)
     T = traj.n_frames(swimmers)
@@ -23,7 +23,7 @@ def pooled_polar_order(paths, swimmers: str):
     """(times, mean order over files, standard error over files or nan, per-file orders)."""
     series = []
     for p in paths:
-        with Trajectory(p) as traj:
+        with TrajectoryFile(p) as traj:
             series.append(polar_order(traj, swimmers))
     n = min(len(o) for _, o in series)
     orders = np.array([o[:n] for _, o in series])

@@ -39,7 +39,7 @@ class SpeciesInfo:
         return float(np.prod(self.box))
 
 
-class Trajectory:
+class TrajectoryFile:
     """One H5MD file, opened read-only; use as a context manager."""
 
     def __init__(self, path):
@@ -145,7 +145,7 @@ class Trajectory:
         return np.asarray(g["orientation/value"][frames, particles], np.float64)
 
 
-def swimmer_volume_fraction(traj: Trajectory) -> float:
+def swimmer_volume_fraction(traj: TrajectoryFile) -> float:
     """phi_v of all swimming species: sum of N (4/3) pi a^3 over the box volume."""
     total = 0.0
     volume = None
@@ -157,7 +157,7 @@ def swimmer_volume_fraction(traj: Trajectory) -> float:
     return total / volume if volume else 0.0
 
 
-def default_swimmer_species(traj: Trajectory) -> str:
+def default_swimmer_species(traj: TrajectoryFile) -> str:
     """The one swimming species of a file (error if none or several)."""
     names = [s for s in traj.species if traj.info(s).swimming]
     if len(names) != 1:

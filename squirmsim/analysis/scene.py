@@ -11,19 +11,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from .read import AnalysisError, Trajectory, lags_to_frames, swimmer_volume_fraction
+from .read import AnalysisError, TrajectoryFile, lags_to_frames, swimmer_volume_fraction
 
 
-class Scene:
+class SeedPool:
     def __init__(self, paths, species: str, blocks_per_file: int = 8):
         if not paths:
             raise AnalysisError("no trajectory files given")
         self.paths = [str(p) for p in paths]
         self.species = species
-        self.trajs: list[Trajectory] = []
+        self.trajs: list[TrajectoryFile] = []
         try:
             for p in self.paths:
-                self.trajs.append(Trajectory(p))
+                self.trajs.append(TrajectoryFile(p))
             self.infos = [t.info(species) for t in self.trajs]
             self.frame_dt = self.trajs[0].frame_interval(species)
             for t in self.trajs[1:]:

@@ -15,15 +15,15 @@ import numpy as np
 
 from .diffusion import DiffusionFit, fit_msd
 from .msd import scene_msd
-from .read import AnalysisError, Trajectory, swimmer_volume_fraction
-from .scene import Scene
+from .read import AnalysisError, TrajectoryFile, swimmer_volume_fraction
+from .scene import SeedPool
 
 
 def group_by_phi(paths, decimals: int = 9) -> list[tuple[float, list[str]]]:
     """[(phi_v, [paths])] sorted by phi_v."""
     groups: dict[float, list[str]] = {}
     for p in paths:
-        with Trajectory(p) as t:
+        with TrajectoryFile(p) as t:
             phi = round(swimmer_volume_fraction(t), decimals)
         groups.setdefault(phi, []).append(str(p))
     return sorted(groups.items())
@@ -94,7 +94,7 @@ def sweep(paths, species: str = "tracer", max_lag: float | None = None, blocks_p
     """([ScenePoint], DiluteFit or None when too few dilute scenes)."""
     points = []
     for phi, files in group_by_phi(paths):
-        with Scene(files, species, blocks_per_file) as scene:
+        with SeedPool(files, species, blocks_per_file) as scene:
             points.append(ScenePoint(phi_v=phi, files=files, fit=fit_msd(scene_msd(scene), max_lag)))
     try:
         law = fit_dilute_law([p.phi_v for p in points], [p.fit.d_eff for p in points],

@@ -19,7 +19,7 @@ from .pair import pair_distribution
 from .pdf import displacement_pdfs, gaussian_density
 from .polar import pooled_polar_order
 from .report import merge_summary, write_csv
-from .scene import Scene
+from .scene import SeedPool
 from .sweep import sweep
 from .tails import fit_mixture, fit_power_law_tail
 
@@ -28,7 +28,7 @@ def _tag(lag: float) -> str:
     return f"{lag:.6g}".replace(".", "p")
 
 
-def inputs_section(scene: Scene) -> dict:
+def inputs_section(scene: SeedPool) -> dict:
     return {
         "files": scene.paths, "species": scene.species, "count": scene.counts,
         "n_frames": scene.n_frames, "frame_interval": scene.frame_dt,
@@ -37,7 +37,7 @@ def inputs_section(scene: Scene) -> dict:
 
 
 # ---------------------------------------------------------------- MSD
-def run_msd(scene: Scene, out: Path, max_lag=None, fit_max_lag=None, figures_on=True):
+def run_msd(scene: SeedPool, out: Path, max_lag=None, fit_max_lag=None, figures_on=True):
     full = scene_msd(scene)
     fit = fit_msd(full, fit_max_lag)  # fitted range independent of the table's
     msd = full if max_lag is None else full.truncated(int(round(max_lag / scene.frame_dt)))
@@ -65,11 +65,11 @@ def default_pdf_frame_lags(n_frames: int) -> np.ndarray:
     return np.unique(np.round(np.geomspace(1, top, 3)).astype(np.int64))
 
 
-def compute_pdfs(scene: Scene, frame_lags, bins_per_std=8.0):
+def compute_pdfs(scene: SeedPool, frame_lags, bins_per_std=8.0):
     return displacement_pdfs(scene, frame_lags, bins_per_std=bins_per_std)
 
 
-def run_pdf(scene: Scene, out: Path, pdfs, d_eff=None, mixtures=None, figures_on=True):
+def run_pdf(scene: SeedPool, out: Path, pdfs, d_eff=None, mixtures=None, figures_on=True):
     files = []
     per_lag = []
     for p in pdfs:
@@ -89,7 +89,7 @@ def run_pdf(scene: Scene, out: Path, pdfs, d_eff=None, mixtures=None, figures_on
     merge_summary(out, "pdf", {"lags": per_lag, "d_eff_rescaling": d_eff, "files": files})
 
 
-def run_tails(scene: Scene, out: Path, pdfs, from_std=3.0, min_count=10, figures_on=True):
+def run_tails(scene: SeedPool, out: Path, pdfs, from_std=3.0, min_count=10, figures_on=True):
     fits, mixtures, per_lag, files = [], [], [], []
     ref = reference.load()
     for p in pdfs:
@@ -117,7 +117,7 @@ def run_tails(scene: Scene, out: Path, pdfs, from_std=3.0, min_count=10, figures
 
 
 # ---------------------------------------------------------------- kurtosis
-def run_kurtosis(scene: Scene, out: Path, frame_lags=None, threshold=0.1, figures_on=True):
+def run_kurtosis(scene: SeedPool, out: Path, frame_lags=None, threshold=0.1, figures_on=True):
     ks = default_frame_lags(scene.min_frames) if frame_lags is None else frame_lags
     res = kurtosis_vs_lag(scene, ks)
     write_csv(out / "kurtosis.csv", {"lag": res.lags, "frame_lag": res.frame_lags, "kurtosis": res.kurtosis,
@@ -138,7 +138,7 @@ def run_kurtosis(scene: Scene, out: Path, frame_lags=None, threshold=0.1, figure
 
 # ---------------------------------------------------------------- swimmers
 def run_pair(paths, out: Path, swimmers: str, tracers: str, figures_on=True, **kw):
-    Scene(paths, tracers).close()  # refuses files of different scenes, as the other analyses do
+    SeedPool(paths, tracers).close()  # refuses files of different scenes, as the other analyses do
     pair = pair_distribution(paths, swimmers, tracers, **kw)
     r = np.repeat(0.5 * (pair.r_edges[:-1] + pair.r_edges[1:]), len(pair.theta_edges) - 1)
     th = np.tile(0.5 * (pair.theta_edges[:-1] + pair.theta_edges[1:]), len(pair.r_edges) - 1)
@@ -160,7 +160,7 @@ def run_pair(paths, out: Path, swimmers: str, tracers: str, figures_on=True, **k
 
 
 def run_swimmers(paths, out: Path, swimmers: str, blocks_per_file=8, figures_on=True):
-    with Scene(paths, swimmers, blocks_per_file) as scene:
+    with SeedPool(paths, swimmers, blocks_per_file) as scene:
         msd = scene_msd(scene)
         n_swimmers = scene.info.count
     slope = local_slope(msd.lags, msd.pooled)

@@ -1,56 +1,118 @@
-"""Cell lists: all pairs closer than a cutoff in a periodic box, in O(N)."""
+"""The cell list: particles binned in periodic cells, for pairs closer than a cutoff in O(N).
+
+`CellGrid` bins particles (added all at once or one by one, as random placement does) in
+cells of edge >= reach, so any pair closer than reach lies in the same or adjacent
+cells; `pairs_within` lists those pairs from it for the steric barrier. Separations
+use the one minimum-image convention of `squirmsim.physics.periodic`.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
+from .periodic import min_image
 
-@njit(cache=True)
-def _min_image(d, L):
-    return d - L * np.floor(d / L + 0.5)
+# the minimum image compiled for the kernels (the same function, so the same numbers)
+_min_image = njit(cache=True, inline="always")(min_image)
 
 
-@njit(cache=True)
+def cell_counts(box: np.ndarray, reach: float, n_particles: int) -> np.ndarray:
+    """Cells per axis, each edge >= reach. Tiny particles in a huge box get fewer, larger
+    cells (still >= reach), so that the table stays O(N) in memory."""
+    n = np.maximum(1, np.floor(box / reach).astype(np.int64))
+    max_cells = max(27, 8 * n_particles)
+    if np.prod(n) > max_cells:
+        n = np.maximum(1, np.floor(n * (max_cells / np.prod(n)) ** (1 / 3)).astype(np.int64))
+    return n
+
+
+class CellGrid:
+    """Particle indices binned in periodic cells of edge >= reach (``table[cell, slot]``,
+    ``fill[cell]`` of them, in increasing index order within a cell)."""
+
+    def __init__(self, box: np.ndarray, reach: float, n_particles: int, capacity: int = 4):
+        self.box = np.asarray(box, float)
+        self.n = cell_counts(self.box, reach, n_particles)
+        self.table = np.full((int(np.prod(self.n)), capacity), -1, dtype=np.int64)
+        self.fill = np.zeros(len(self.table), dtype=np.int64)
+        # -1, 0, +1 per axis; with fewer than 3 cells on an axis, every cell once
+        # (so no pair is seen twice).
+        axes = [np.arange(-1, 2) if m >= 3 else np.arange(m) for m in self.n]
+        self.offsets = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+
+    def _cell(self, x: np.ndarray) -> np.ndarray:
+        c = np.floor(x / self.box * self.n).astype(np.int64)
+        return np.clip(c, 0, self.n - 1)  # x rounding up to L lands in the last cell
+
+    def _flat(self, c: np.ndarray) -> np.ndarray:
+        c = c % self.n
+        return (c[..., 0] * self.n[1] + c[..., 1]) * self.n[2] + c[..., 2]
+
+    def add(self, indices: np.ndarray, x: np.ndarray) -> None:
+        """Bin particles ``indices`` at positions ``x`` (wrapped into the box)."""
+        cells = self._flat(self._cell(x))
+        order = np.argsort(cells, kind="stable")
+        cells, indices = cells[order], np.asarray(indices)[order]
+        # rank of each particle within its cell (cells is sorted)
+        first = np.searchsorted(cells, cells, side="left")
+        slot = self.fill[cells] + np.arange(len(cells)) - first
+        need = int(slot.max(initial=-1)) + 1
+        if need > self.table.shape[1]:
+            grown = np.full((len(self.table), max(need, 2 * self.table.shape[1])), -1, np.int64)
+            grown[:, : self.table.shape[1]] = self.table
+            self.table = grown
+        self.table[cells, slot] = indices
+        np.add.at(self.fill, cells, 1)
+
+    def neighbours(self, x: np.ndarray) -> np.ndarray:
+        """(K, M) indices of particles near each of the K points; -1 pads."""
+        cells = self._flat(self._cell(x)[:, None, :] + self.offsets)
+        width = max(1, int(self.fill.max()))
+        return self.table[cells, :width].reshape(len(x), -1)
+
+
 def pairs_within(Y, box, cutoff):
-    """(i, j) with i < j and minimum-image distance < cutoff, in a deterministic order.
-
-    Cells of edge >= cutoff, so only the 27 neighbouring cells are searched; with fewer
-    than three cells along an axis every pair is checked (small boxes only).
-    """
+    """(i, j) with i < j and minimum-image distance < cutoff, in a deterministic order
+    (i ascending; for each i, the 27 neighbouring cells in turn, j ascending within a
+    cell). With fewer than three cells along an axis every pair is checked (small boxes only)."""
+    Y = np.ascontiguousarray(Y, float)
+    box = np.asarray(box, float)
     N = Y.shape[0]
-    nc = np.empty(3, np.int64)
-    for a in range(3):
-        nc[a] = max(1, int(np.floor(box[a] / cutoff)))
+    n = cell_counts(box, cutoff, N)
+    if np.any(n < 3):
+        return _all_pairs_within(Y, box, cutoff)
+    grid = CellGrid(box, cutoff, N)
+    x = Y - box * np.floor(Y / box)
+    grid.add(np.arange(N), x)
+    home = grid._flat(grid._cell(x))
+    return _grid_pairs_within(Y, box, cutoff, home, grid.table, grid.fill, grid.n)
+
+
+@njit(cache=True)
+def _all_pairs_within(Y, box, cutoff):
+    N = Y.shape[0]
     out_i = []
     out_j = []
-    if nc[0] < 3 or nc[1] < 3 or nc[2] < 3:
-        for i in range(N):
-            for j in range(i + 1, N):
-                r2 = 0.0
-                for a in range(3):
-                    d = _min_image(Y[i, a] - Y[j, a], box[a])
-                    r2 += d * d
-                if r2 < cutoff * cutoff:
-                    out_i.append(i)
-                    out_j.append(j)
-        return np.array(out_i, np.int64), np.array(out_j, np.int64)
-    cell = np.empty(N, np.int64)
     for i in range(N):
-        c = 0
-        for a in range(3):
-            x = Y[i, a] - box[a] * np.floor(Y[i, a] / box[a])
-            ca = min(int(x / box[a] * nc[a]), nc[a] - 1)
-            c = c * nc[a] + ca
-        cell[i] = c
-    ncell = nc[0] * nc[1] * nc[2]
-    head = np.full(ncell, -1, np.int64)
-    nxt = np.full(N, -1, np.int64)
-    for i in range(N - 1, -1, -1):
-        nxt[i] = head[cell[i]]
-        head[cell[i]] = i
+        for j in range(i + 1, N):
+            r2 = 0.0
+            for a in range(3):
+                d = _min_image(Y[i, a] - Y[j, a], box[a])
+                r2 += d * d
+            if r2 < cutoff * cutoff:
+                out_i.append(i)
+                out_j.append(j)
+    return np.array(out_i, np.int64), np.array(out_j, np.int64)
+
+
+@njit(cache=True)
+def _grid_pairs_within(Y, box, cutoff, home, table, fill, nc):
+    N = Y.shape[0]
+    out_i = []
+    out_j = []
     for i in range(N):
-        c = cell[i]
+        c = home[i]
         cz = c % nc[2]
         cy = (c // nc[2]) % nc[1]
         cx = c // (nc[1] * nc[2])
@@ -58,8 +120,8 @@ def pairs_within(Y, box, cutoff):
             for oy in range(-1, 2):
                 for oz in range(-1, 2):
                     cc = (((cx + ox) % nc[0]) * nc[1] + (cy + oy) % nc[1]) * nc[2] + (cz + oz) % nc[2]
-                    j = head[cc]
-                    while j >= 0:
+                    for s in range(fill[cc]):
+                        j = table[cc, s]
                         if j > i:
                             r2 = 0.0
                             for a in range(3):
@@ -68,5 +130,4 @@ def pairs_within(Y, box, cutoff):
                             if r2 < cutoff * cutoff:
                                 out_i.append(i)
                                 out_j.append(j)
-                        j = nxt[j]
     return np.array(out_i, np.int64), np.array(out_j, np.int64)

@@ -1,0 +1,13 @@
+"""The periodic minimum image, the one definition every layer uses (NumPy only, so the
+analysis layer can import it without Numba; squirmsim.physics.neighbours compiles it)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def min_image(d, L):
+    """The periodic image of the separation ``d`` nearest to zero, for box edges ``L``:
+    ``d - L * floor(d / L + 1/2)``, each component in [-L/2, L/2). Scalars or arrays
+    that broadcast (e.g. (..., 3) separations with (3,) edges)."""
+    return d - L * np.floor(d / L + 0.5)

@@ -1,0 +1,64 @@
+"""The one cell list and the one minimum image (squirmsim.physics.neighbours, .periodic),
+against brute force over all pairs and all 27 images."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from squirmsim import placement
+from squirmsim.physics.neighbours import CellGrid, cell_counts, pairs_within
+from squirmsim.physics.periodic import min_image
+
+
+def brute_pairs(Y, box, cutoff):
+    """All (i, j), i < j, with some periodic image closer than cutoff (27 images)."""
+    out = set()
+    shifts = np.array(list(itertools.product((-1, 0, 1), repeat=3))) * box
+    Yw = np.mod(Y, box)
+    for i in range(len(Y)):
+        for j in range(i + 1, len(Y)):
+            d = np.linalg.norm(Yw[i] - Yw[j] + shifts, axis=1).min()
+            if d < cutoff:
+                out.add((i, j))
+    return out
+
+
+def test_min_image_is_the_nearest_image():
+    rng = np.random.default_rng(5)
+    box = np.array([3.0, 5.0, 7.5])
+    d = rng.uniform(-40, 40, (2000, 3))
+    m = min_image(d, box)
+    assert np.all(m >= -box / 2) and np.all(m < box / 2)
+    k = (d - m) / box
+    assert np.allclose(k, np.round(k), atol=1e-9)  # an image of d
+    assert min_image(1.25, 1.0) == pytest.approx(0.25) and min_image(-0.75, 1.0) == pytest.approx(0.25)
+
+
+@pytest.mark.parametrize("N,L,cutoff", [(200, 20.0, 2.0), (60, 10.0, 3.3), (40, 9.0, 4.0), (5, 50.0, 2.0),
+                                        (300, [12.0, 30.0, 18.0], 2.5)])
+def test_pairs_within_matches_brute_force(N, L, cutoff):
+    """Every cell layout: 3+ cells per axis, fewer than 3 (all pairs), and a dilute box
+    whose cell count is capped at O(N); positions unwrapped far outside the box."""
+    rng = np.random.default_rng(N)
+    box = np.broadcast_to(np.asarray(L, float), (3,)).copy()
+    Y = rng.uniform(-3, 4, (N, 3)) * box
+    I, J = pairs_within(Y, box, cutoff)
+    got = list(zip(I.tolist(), J.tolist()))
+    assert len(got) == len(set(got)) and all(i < j for i, j in got)
+    assert set(got) == brute_pairs(Y, box, cutoff)
+    I2, J2 = pairs_within(Y, box, cutoff)  # deterministic order
+    assert np.array_equal(I, I2) and np.array_equal(J, J2)
+
+
+def test_cell_counts_stay_order_n():
+    box = np.full(3, 1000.0)
+    n = cell_counts(box, 0.01, 10)
+    assert np.prod(n) <= max(27, 80) and np.all(box / n >= 0.01)
+    g = CellGrid(box, 0.01, 10)
+    g.add(np.arange(3), np.array([[1.0, 1.0, 1.0], [999.9, 999.9, 999.9], [500.0, 0.0, 1000.0 - 1e-13]]))
+    assert g.fill.sum() == 3
+
+
+def test_placement_uses_the_same_cell_list():
+    assert placement.CellGrid is CellGrid
