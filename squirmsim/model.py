@@ -1,7 +1,8 @@
 """The physics of one scene as arrays: what moves the particles, and nothing it does not need.
 
 Builds the FCM engine, the barrier, the squirming modes and the random flow from a
-resolved Scene, and answers the stepper's questions (see integrate.steppers).
+resolved Scene, and answers the stepper's questions (integrate.protocol.SteppableModel).
+Numba's thread count is not set here: `Simulation` sets it while it steps (threads_scope).
 """
 
 from __future__ import annotations
@@ -176,24 +177,25 @@ class Model:
                        steric=self.barrier is not None, forces=bool(np.any(self.F_ext != 0)),
                        time_dependent=bool(self.beat is not None and self.beat.time_dependent))
 
-    # --- the stepper's interface -------------------------------------------------
-    def swim_velocity(self, p, t):
+    # --- the stepper's interface (integrate.protocol.SteppableModel) -----------------
+    def swim_velocity(self, p: np.ndarray, t: float) -> np.ndarray:
         V = np.zeros((self.N, 3))
         if self.beat is not None:
             V[self.sw] = self.beat.speed(t)[:, None] * p[self.sw]
         return V
 
-    def random_flow(self, step):
+    def random_flow(self, step: int) -> np.ndarray | None:
         return None if self.noise is None else self.noise.draw(step)
 
-    def noise_velocity(self, Y, field):
+    def noise_velocity(self, Y: np.ndarray, field: np.ndarray | None) -> np.ndarray:
         if field is None:
             return np.zeros((self.N, 3))
         self.engine.set_positions(Y)
         V, _ = self.engine.average(field, needM=np.zeros(self.N, bool))
         return V
 
-    def velocities(self, Y, p, t, background=None):
+    def velocities(self, Y: np.ndarray, p: np.ndarray, t: float,
+                   background: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         N = self.N
         F = self.F_ext.copy()
         if self.barrier is not None:
@@ -232,7 +234,7 @@ class Model:
         W[~self.swims] = 0.0
         return V, W
 
-    def flow_field(self):
+    def flow_field(self) -> np.ndarray:
         """The flow of the last evaluation (the engine's buffers are stale after a skipped solve)."""
         u = self.engine.last_flow
         return np.zeros_like(u) if self.fluid_at_rest else u
