@@ -207,3 +207,14 @@ def test_docs_api_example_runs(tmp_path, monkeypatch):
     exec(compile(example, "docs/api.md", "exec"), ns)
     assert sorted(ns["speed"]) == [0.5, 1.0, 2.0] and ns["speed"][1.0] > 0
     assert all((tmp_path / f"settle_{f}.h5").is_file() for f in (0.5, 1.0, 2.0))
+
+
+def test_one_version_source_and_typed_marker():
+    import tomli
+
+    py = tomli.loads((ROOT / "pyproject.toml").read_text())
+    assert "version" not in py["project"] and "version" in py["project"]["dynamic"]
+    assert py["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "squirmsim.__version__"}
+    assert (ROOT / "squirmsim" / "py.typed").is_file()
+    assert "py.typed" in py["tool"]["setuptools"]["package-data"]["squirmsim"]
+    assert re.search(rf"^## .*{re.escape(squirmsim.__version__)}", (ROOT / "CHANGELOG.md").read_text(), re.M)
