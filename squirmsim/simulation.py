@@ -157,7 +157,8 @@ class Simulation:
     # --- state ---------------------------------------------------------------------
     @property
     def step_index(self) -> int:
-        """Steps taken from the scene's initial state (a resumed run counts from 0 too)."""
+        """The current step, counted from the scene's initial state (a resumed run starts
+        at its checkpoint's step, not at 0)."""
         return self._step
 
     @property

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .progress import Progress
 from ..physics.periodic import min_image
+from .progress import Progress
 from .read import AnalysisError, TrajectoryFile
 
 
