@@ -8,17 +8,21 @@ velocity that moved the particles, (Y_new - Y)/dt, for the trajectory file.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..physics.squirmers import rotate
-from .protocol import Stepper
+from .protocol import SteppableModel, Stepper
+
+StepResult = tuple[np.ndarray, np.ndarray, np.ndarray]  # (Y_new, p_new, (Y_new - Y) / dt)
 
 
-def euler(model, Y, p, step, dt):
+def euler(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
     t = step * dt
     V, W = model.velocities(Y, p, t)
     return Y + dt * V, rotate(p, dt * W), V
 
 
-def midpoint(model, Y, p, step, dt):
+def midpoint(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
     """Explicit midpoint (RK2): second order, two solves a step."""
     t = step * dt
     V1, W1 = model.velocities(Y, p, t)
@@ -28,7 +32,7 @@ def midpoint(model, Y, p, step, dt):
     return Y + dt * V, rotate(p, dt * W), V
 
 
-def euler_maruyama(model, Y, p, step, dt):
+def euler_maruyama(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
     """Euler with the random flow: misses the thermal drift kT ∇·M (kept for comparison)."""
     t = step * dt
     field = model.random_flow(step)
@@ -36,7 +40,7 @@ def euler_maruyama(model, Y, p, step, dt):
     return Y + dt * V, rotate(p, dt * W), V
 
 
-def drifter_corrector(model, Y, p, step, dt):
+def drifter_corrector(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
     """Midpoint drifter-corrector (Delmotte & Keaveny 2015; model.md §5).
 
     Drifter: the random flow alone, Δ-averaged without stresslets, plus swimming, moves
