@@ -218,3 +218,23 @@ def test_one_version_source_and_typed_marker():
     assert (ROOT / "squirmsim" / "py.typed").is_file()
     assert "py.typed" in py["tool"]["setuptools"]["package-data"]["squirmsim"]
     assert re.search(rf"^## .*{re.escape(squirmsim.__version__)}", (ROOT / "CHANGELOG.md").read_text(), re.M)
+
+
+def test_step_stops_cleanly_on_an_overlap():
+    """RunError names the pair and the step; the state stays at the last good step
+    (two tracers kicked 2 a rms per step against a negligible barrier, as in test_brownian)."""
+    from squirmsim import RunError
+
+    sim = Simulation({"domain": {"box": 8.0, "grid": 18}, "fluid": {"viscosity": 1.0}, "thermal": {"kT": 1e9},
+                      "species": [{"name": "tracer", "radius": 1.0, "count": 2,
+                                   "positions": [[2.0, 2.0, 2.0], [4.04, 2.0, 2.0]]}],
+                      "steric": {"strength": 1e-6, "overlap_stop": 0.99},
+                      "time": {"dt": 1e-3, "steps": 200, "seed": 4}, "output": {"path": "ov.h5"}})
+    seen = []
+    sim.observe(lambda s: seen.append((s.step_index, s.positions())))
+    with pytest.raises(RunError) as e:
+        sim.step(200)
+    assert "tracer[0]" in str(e.value) and "tracer[1]" in str(e.value) and "are kept" not in str(e.value)
+    assert e.value.step == sim.step_index == len(seen)
+    if seen:
+        assert np.array_equal(seen[-1][1], sim.positions())
