@@ -1,13 +1,16 @@
 """The physics of one scene as arrays: what moves the particles, and nothing it does not need.
 
 Builds the FCM engine, the barrier, the squirming modes and the random flow from a
-resolved Scene, and answers the stepper's questions (see integrate.steppers).
+resolved Scene, and answers the stepper's questions (integrate.protocol.SteppableModel).
+Numba's thread count is not set here: `Simulation` sets it while it steps (threads_scope).
 """
 
 from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,14 +30,34 @@ def core_count() -> int:
         return os.cpu_count() or 1
 
 
-def set_threads(requested: int) -> int:
+def resolve_threads(requested: int) -> int:
     """Numba and FFTW threads follow the cores unless the scene says otherwise."""
     import numba
 
     n = requested if requested > 0 else core_count()
-    n = max(1, min(n, numba.config.NUMBA_NUM_THREADS))
+    return max(1, min(n, numba.config.NUMBA_NUM_THREADS))
+
+
+def set_threads(requested: int) -> int:
+    """Set Numba's thread count for the whole process (scripts that ask for it)."""
+    import numba
+
+    n = resolve_threads(requested)
     numba.set_num_threads(n)
     return n
+
+
+@contextmanager
+def threads_scope(n: int) -> Iterator[int]:
+    """Numba's parallel kernels run on ``n`` threads inside, as before outside."""
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(n)
+    try:
+        yield n
+    finally:
+        numba.set_num_threads(before)
 
 
 def envelopes(scene: Scene):
@@ -87,7 +110,8 @@ class Physics:
 class Model:
     def __init__(self, scene: Scene, threads: int | None = None):
         self.scene = scene
-        self.threads = set_threads(scene.solver.threads if threads is None else threads)
+        # resolved, not set: Simulation runs its steps in threads_scope(self.threads)
+        self.threads = resolve_threads(scene.solver.threads if threads is None else threads)
         sp_list = [s for s in scene.species]
         self.radii = np.concatenate([np.full(s.count, s.radius) for s in sp_list]) if sp_list else np.zeros(0)
         N = self.N = self.radii.size
@@ -153,24 +177,25 @@ class Model:
                        steric=self.barrier is not None, forces=bool(np.any(self.F_ext != 0)),
                        time_dependent=bool(self.beat is not None and self.beat.time_dependent))
 
-    # --- the stepper's interface -------------------------------------------------
-    def swim_velocity(self, p, t):
+    # --- the stepper's interface (integrate.protocol.SteppableModel) -----------------
+    def swim_velocity(self, p: np.ndarray, t: float) -> np.ndarray:
         V = np.zeros((self.N, 3))
         if self.beat is not None:
             V[self.sw] = self.beat.speed(t)[:, None] * p[self.sw]
         return V
 
-    def random_flow(self, step):
+    def random_flow(self, step: int) -> np.ndarray | None:
         return None if self.noise is None else self.noise.draw(step)
 
-    def noise_velocity(self, Y, field):
+    def noise_velocity(self, Y: np.ndarray, field: np.ndarray | None) -> np.ndarray:
         if field is None:
             return np.zeros((self.N, 3))
         self.engine.set_positions(Y)
         V, _ = self.engine.average(field, needM=np.zeros(self.N, bool))
         return V
 
-    def velocities(self, Y, p, t, background=None):
+    def velocities(self, Y: np.ndarray, p: np.ndarray, t: float,
+                   background: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         N = self.N
         F = self.F_ext.copy()
         if self.barrier is not None:
@@ -209,7 +234,7 @@ class Model:
         W[~self.swims] = 0.0
         return V, W
 
-    def flow_field(self):
+    def flow_field(self) -> np.ndarray:
         """The flow of the last evaluation (the engine's buffers are stale after a skipped solve)."""
         u = self.engine.last_flow
         return np.zeros_like(u) if self.fluid_at_rest else u

@@ -1,26 +1,28 @@
 """Time steppers, independent of how velocities are computed.
 
-A stepper sees a `model` with
-    velocities(Y, p, t, background=None) -> (V, Omega)   full deterministic (+ background) solve
-    random_flow(step) -> field                           the step's random flow (kT > 0)
-    noise_velocity(Y, field) -> V                        Δ-average of a flow alone (no stresslets)
-    swim_velocity(p, t) -> U(t) p
-and advances unwrapped positions Y and orientations p by one step. Each returns the
+A stepper asks its model only what `protocol.SteppableModel` lists (the full solve,
+the step's random flow, the Δ-average of a flow alone, the swimming velocity) and
+advances unwrapped positions Y and orientations p by one step. Each returns the
 velocity that moved the particles, (Y_new - Y)/dt, for the trajectory file.
 """
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..physics.squirmers import rotate
+from .protocol import SteppableModel, Stepper
+
+StepResult = tuple[np.ndarray, np.ndarray, np.ndarray]  # (Y_new, p_new, (Y_new - Y) / dt)
 
 
-def euler(model, Y, p, step, dt):
+def euler(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
     t = step * dt
     V, W = model.velocities(Y, p, t)
     return Y + dt * V, rotate(p, dt * W), V
 
 
-def midpoint(model, Y, p, step, dt):
+def midpoint(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
     """Explicit midpoint (RK2): second order, two solves a step."""
     t = step * dt
     V1, W1 = model.velocities(Y, p, t)
@@ -30,7 +32,7 @@ def midpoint(model, Y, p, step, dt):
     return Y + dt * V, rotate(p, dt * W), V
 
 
-def euler_maruyama(model, Y, p, step, dt):
+def euler_maruyama(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
     """Euler with the random flow: misses the thermal drift kT ∇·M (kept for comparison)."""
     t = step * dt
     field = model.random_flow(step)
@@ -38,7 +40,7 @@ def euler_maruyama(model, Y, p, step, dt):
     return Y + dt * V, rotate(p, dt * W), V
 
 
-def drifter_corrector(model, Y, p, step, dt):
+def drifter_corrector(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
     """Midpoint drifter-corrector (Delmotte & Keaveny 2015; model.md §5).
 
     Drifter: the random flow alone, Δ-averaged without stresslets, plus swimming, moves
@@ -53,7 +55,7 @@ def drifter_corrector(model, Y, p, step, dt):
     return Y + dt * V, rotate(p, dt * W), V
 
 
-INTEGRATORS = {
+INTEGRATORS: dict[str, Stepper] = {  # the registry: time.integrator names -> steppers
     "euler": euler,
     "midpoint": midpoint,
     "euler-maruyama": euler_maruyama,
