@@ -109,7 +109,7 @@ class Model:
         self.sw = sw
         self.sq = np.flatnonzero(self.squirms)
         if sw.size:
-            U, beta, period, Ush, Bsh, ph = [], [], [], [], [], []
+            U, beta, period, Ush, Bsh, ph, kinds = [], [], [], [], [], [], []
             for s in sp_list:
                 if not s.swims:
                     continue
@@ -122,8 +122,9 @@ class Model:
                 shape_b = None if g.kind == "steady" else (g.B2.mean, tuple(g.B2.sin), tuple(g.B2.cos))
                 Ush += [shape_u] * n
                 Bsh += [shape_b] * n
+                kinds += [g.kind] * n
                 ph.append(phases_of(s))
-            self.beat = squirmers.Beat(U, beta, period, Ush, Bsh, np.concatenate(ph))
+            self.beat = squirmers.Beat(U, beta, period, Ush, Bsh, np.concatenate(ph), kinds)
         else:
             self.beat = None
 

@@ -175,22 +175,69 @@ def test_no_flow_swimmers_go_straight_until_they_collide():
     assert 2.0 * 0.9 < r < 2.0 * 1.1
 
 
-def test_gait_means_and_rescaling():
+def _chlamy_shapes(t, phase):
+    """model.md §3 verbatim (phased terms as written there): U(t)/a, B2(t)/a."""
+    w = 2 * math.pi / 0.0189
+    x = w * t + phase
+    u = 49.54 + 122.24 * np.sin(x) - 34.724 * np.cos(x) - 8.44 * np.sin(2 * x) - 12.76 * np.cos(2 * x)
+    b = (4.5347 + 91.4529 * np.sin(x + 0.1666) + 64.0530 * np.cos(x + 1.7373)
+         - 92.6420 * np.sin(2 * x + 2.0054) - 84.7192 * np.cos(2 * x + 3.5761)
+         - 5.9849 * np.sin(3 * x - 1.7125) - 10.4545 * np.cos(3 * x - 0.9154))
+    return u, b
+
+
+@pytest.mark.parametrize("beta", [0.12, 0.5, -1.0, 0.0])
+def test_chlamydomonas_gait_rule(beta):
+    """model.md §3: one common factor scales U(t) and B2(t) so that mean U = swim_speed,
+    then B2 x beta/0.12 (the fitted shapes are the paper's tuned beta-bar = 0.12)."""
     from squirmsim.scene import CHLAMYDOMONAS as g
 
-    U, beta = 100.0, 0.12
+    U, phase = 100.0, 0.7
     beat = squirmers.Beat([U], [beta], [g.period], [(g.U.mean, g.U.sin, g.U.cos)],
-                          [(g.B2.mean, g.B2.sin, g.B2.cos)], [0.7])
-    t = np.arange(64) * g.period / 64  # exact for trigonometric polynomials of degree < 32
+                          [(g.B2.mean, g.B2.sin, g.B2.cos)], [phase], ["chlamydomonas"])
+    t = np.arange(64) * g.period / 64  # exact means for trigonometric polynomials of degree < 32
+    U_t, B1, B2 = np.array([beat.modes(ti) for ti in t])[:, :, 0].T
+    assert abs(U_t.mean() / U - 1) < 1e-13
+    np.testing.assert_allclose(B1, 1.5 * U_t, rtol=1e-15)
+    u_shape, b_shape = _chlamy_shapes(t, phase)
+    s = U / 49.54  # the common factor
+    np.testing.assert_allclose(U_t, s * u_shape, rtol=0, atol=1e-11 * U)
+    np.testing.assert_allclose(B2, s * b_shape * beta / 0.12, rtol=0, atol=1e-11 * U)
+    if beta == 0.12:  # the fitted gait unchanged: its B2/U ratio at every t, mean(B2)/mean(B1) 0.061
+        np.testing.assert_allclose(B2 * u_shape, U_t * b_shape, rtol=0, atol=1e-9 * U * 100)
+        assert abs(B2.mean() / B1.mean() - 4.5347 / (1.5 * 49.54)) < 1e-12
+
+
+def test_model_uses_the_chlamydomonas_rule():
+    """The engine's beat of a scene with gait = "chlamydomonas" follows the tuned rule."""
+    import dataclasses
+
+    from squirmsim.scene import CHLAMYDOMONAS
+
+    a, L, U, beta = 1.0, 10.0, 3.0, 0.5
+    sc = scene(L, [dict(name="sq", radius=a, positions=np.array([[5.0, 5.0, 5.0]]),
+                        orientations=np.array([[0.0, 0.0, 1.0]]), swim_speed=U, beta=beta)])
+    sc.species[0] = dataclasses.replace(sc.species[0], gait=CHLAMYDOMONAS, phases=np.zeros(1))
+    m = Model(sc)
+    t = np.arange(64) * CHLAMYDOMONAS.period / 64
+    Ut, _, B2 = np.array([m.beat.modes(ti) for ti in t])[:, :, 0].T
+    u_shape, b_shape = _chlamy_shapes(t, 0.0)
+    np.testing.assert_allclose(Ut, U / 49.54 * u_shape, rtol=0, atol=1e-11 * U)
+    np.testing.assert_allclose(B2, U / 49.54 * b_shape * beta / 0.12, rtol=0, atol=1e-11 * U)
+
+
+def test_custom_gait_mean_ratio_is_beta():
+    """A custom table has no tuned beta: its shapes are scaled so mean(B2)/mean(B1) = beta."""
+    U, beta, T = 2.0, 0.7, 1.0
+    beat = squirmers.Beat([U], [beta], [T], [(3.0, (1.0,), (0.5,))], [(0.8, (0.3, 0.2), ())], [0.4],
+                          ["fourier"])
+    t = np.arange(16) * T / 16
     U_t, B1, B2 = np.array([beat.modes(ti) for ti in t])[:, :, 0].T
     assert abs(U_t.mean() / U - 1) < 1e-13
     assert abs(B2.mean() / B1.mean() - beta) < 1e-13
-    # the shape is the paper's (model.md §3), rescaled: U(t)/mean(U) = shape/49.54
-    w = 2 * math.pi / g.period
-    tt = 0.0031
-    shape = 49.54 + 122.24 * math.sin(w * tt + 0.7) - 34.724 * math.cos(w * tt + 0.7) \
-        - 8.44 * math.sin(2 * (w * tt + 0.7)) - 12.76 * math.cos(2 * (w * tt + 0.7))
-    assert abs(beat.speed(tt)[0] - U * shape / 49.54) < 1e-10 * U
+    # one common factor for U: the shape U(t)/mean is kept
+    x = 2 * math.pi * t / T + 0.4
+    np.testing.assert_allclose(U_t, U / 3.0 * (3.0 + np.sin(x) + 0.5 * np.cos(x)), rtol=1e-13)
 
 
 def test_gait_series_of_unequal_lengths():

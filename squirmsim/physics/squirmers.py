@@ -72,21 +72,41 @@ def rotate(p, theta):
     return q
 
 
+# The beat-averaged squirming parameter that fitted gait shapes already have. The
+# C. reinhardtii shapes of model.md §3 are the paper's tuned gait, whose beta-bar the
+# paper states as 0.12; it is not recomputed from them (mean(B2)/mean(B1) of the shapes
+# is 0.061, <B1 B2>/<B1^2> is 0.115: the paper's averaging is not stated).
+TUNED_BETA = {"chlamydomonas": 0.12}
+
+
+def shape_beta(kind, U_shape, B2_shape) -> float:
+    """beta of a gait's shapes as they stand: the tuned value of a fitted gait, else
+    mean(B2)/mean(B1) of the shapes (custom tables), with B1 = 3U/2."""
+    if kind in TUNED_BETA:
+        return TUNED_BETA[kind]
+    return B2_shape[0] / (1.5 * U_shape[0])
+
+
 class Beat:
     """B1(t), B2(t) of every squirmer: Fourier shapes rescaled to the species' U and beta.
 
-    Rescaling rule (model.md §3): the beat mean of U(t) equals swim_speed, and
-    mean(B2)/mean(B1) equals beta, with B1 = 3U/2.
+    Rescaling rule (model.md §3): one common factor scales the U(t) and B2(t) shapes so
+    that the beat mean of U(t) equals swim_speed; then B2(t) is multiplied by
+    beta / beta_shape, beta_shape the shapes' own beta (`shape_beta`: 0.12 for the
+    C. reinhardtii gait, so beta = 0.12 gives the fitted gait unchanged; mean(B2)/mean(B1)
+    of the shapes for a custom table, so that ratio becomes beta). B1 = 3U/2.
     """
 
-    def __init__(self, swim_speed, beta, period, U_shape, B2_shape, phase):
+    def __init__(self, swim_speed, beta, period, U_shape, B2_shape, phase, kinds=None):
         """Per-particle arrays swim_speed, beta, period (0 = steady), phase (radians);
-        U_shape, B2_shape: lists of (mean, sin tuple, cos tuple) per particle (None = steady)."""
+        U_shape, B2_shape: lists of (mean, sin tuple, cos tuple) per particle (None = steady);
+        kinds: gait kind per particle ("chlamydomonas", "fourier", ...; None = all custom)."""
         self.U = np.asarray(swim_speed, float)
         self.beta = np.asarray(beta, float)
         self.period = np.asarray(period, float)
         self.phase = np.asarray(phase, float)
         n = self.U.size
+        kinds = [None] * n if kinds is None else list(kinds)
         self.steady = self.period <= 0
         H = max([max(len(s[1]), len(s[2])) for s in U_shape + B2_shape if s is not None] + [0])
         self.u_c = np.zeros((n, 1 + 2 * H))
@@ -98,8 +118,8 @@ class Beat:
                 continue
             um, us, uc = U_shape[i]
             bm, bs, bc = B2_shape[i]
-            su = self.U[i] / um
-            sb = self.beta[i] * 1.5 * self.U[i] / bm
+            su = self.U[i] / um  # the common factor: mean U(t) = swim_speed
+            sb = 0.0 if self.beta[i] == 0 else su * self.beta[i] / shape_beta(kinds[i], U_shape[i], B2_shape[i])
             self.u_c[i, 0] = um * su
             self.b_c[i, 0] = bm * sb
             # sin and cos lists may differ in length: a missing coefficient is zero
