@@ -224,5 +224,14 @@ def _mount_analysis():
 
 _mount_analysis()
 
+
+def _mount_sweep():
+    from .sweep_cli import sweep_cmd
+
+    main.add_command(sweep_cmd, "sweep")
+
+
+_mount_sweep()
+
 if __name__ == "__main__":  # pragma: no cover
     main()

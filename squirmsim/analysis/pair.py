@@ -62,11 +62,11 @@ def frame_selection(n_frames: int, max_frames: int) -> slice:
 
 def pair_distribution(paths, swimmers: str, tracers: str, r_max: float | None = None,
                       n_r: int = 40, n_theta: int = 36, max_frames: int = 200,
-                      chunk_frames: int = 16) -> PairDistribution:
+                      chunk_frames: int = 16, skip: float = 0.0) -> PairDistribution:
     trajs = []
     try:
         for p in paths:
-            trajs.append(Trajectory(p))
+            trajs.append(Trajectory(p, skip))
         sw, tr = trajs[0].info(swimmers), trajs[0].info(tracers)
         if not sw.has_orientation:
             raise AnalysisError(f"{trajs[0].path}: species {swimmers!r} has no orientations")

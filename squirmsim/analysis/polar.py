@@ -19,11 +19,12 @@ def polar_order(traj: Trajectory, swimmers: str, chunk_frames: int = 1024) -> tu
     return np.asarray(t[:T]), out
 
 
-def pooled_polar_order(paths, swimmers: str):
-    """(times, mean order over files, standard error over files or nan, per-file orders)."""
+def pooled_polar_order(paths, swimmers: str, skip: float = 0.0):
+    """(times, mean order over files, standard error over files or nan, per-file orders);
+    frames before ``skip`` dropped."""
     series = []
     for p in paths:
-        with Trajectory(p) as traj:
+        with Trajectory(p, skip) as traj:
             series.append(polar_order(traj, swimmers))
     n = min(len(o) for _, o in series)
     orders = np.array([o[:n] for _, o in series])

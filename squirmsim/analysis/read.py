@@ -40,10 +40,18 @@ class SpeciesInfo:
 
 
 class Trajectory:
-    """One H5MD file, opened read-only; use as a context manager."""
+    """One H5MD file, opened read-only; use as a context manager.
 
-    def __init__(self, path):
+    ``skip`` (time units) discards a burn-in: frames at times before ``skip`` are not
+    seen by any accessor below (times, n_frames and frame indices start after it).
+    """
+
+    def __init__(self, path, skip: float = 0.0):
         self.path = os.fspath(path)
+        if not (math.isfinite(skip) and skip >= 0):
+            raise AnalysisError(f"--skip: expected a time >= 0, got {skip!r}")
+        self.skip = float(skip)
+        self._first: dict[str, int] = {}
         if not os.path.isfile(self.path):
             raise AnalysisError(f"{self.path}: no such file")
         try:
@@ -106,13 +114,47 @@ class Trajectory:
             return ""
         return raw.decode() if isinstance(raw, bytes) else str(raw)
 
+    def first_frame(self, species: str) -> int:
+        """Index in the file of the first frame kept (the first at time >= skip)."""
+        if species not in self._first:
+            first = 0
+            if self.skip > 0:
+                t = np.asarray(self._group(species)["position/time"][()], float)
+                n = min(len(t), int(self._group(species)["position/value"].shape[0]))
+                t = t[:n]
+                tol = 1e-9 * max(self.skip, float(np.median(np.diff(t))) if n > 1 else 1.0)
+                first = int(np.searchsorted(t, self.skip - tol, side="left"))
+                if first >= n:
+                    raise AnalysisError(f"{self.path}: --skip {self.skip:g} leaves no frames of {species!r} "
+                                        f"(its last frame is at time {t[-1]:g})" if n else
+                                        f"{self.path}: species {species!r} has no frames")
+            self._first[species] = first
+        return self._first[species]
+
     def times(self, species: str) -> np.ndarray:
         if species not in self._times:
-            self._times[species] = np.asarray(self._group(species)["position/time"][()], float)
+            t = np.asarray(self._group(species)["position/time"][()], float)
+            self._times[species] = t[self.first_frame(species):]
         return self._times[species]
 
     def n_frames(self, species: str) -> int:
-        return int(self._group(species)["position/value"].shape[0])
+        return int(self._group(species)["position/value"].shape[0]) - self.first_frame(species)
+
+    def _frames(self, species: str, frames):
+        """Frame selection after the burn-in -> the same selection in file indices."""
+        off = self.first_frame(species)
+        if off == 0:
+            return frames
+        n = self.n_frames(species)
+        if isinstance(frames, slice):
+            start, stop, step = frames.indices(n)
+            if step < 0:
+                return np.arange(start, stop, step) + off
+            return slice(start + off, stop + off, step)
+        if isinstance(frames, (int, np.integer)):
+            return int(frames) + (n if frames < 0 else 0) + off
+        idx = np.asarray(frames, dtype=np.int64)
+        return np.where(idx < 0, idx + n, idx) + off
 
     def frame_interval(self, species: str) -> float:
         """Time between stored frames; frames must be evenly spaced."""
@@ -127,10 +169,12 @@ class Trajectory:
 
     # -- data ------------------------------------------------------------------
     def wrapped(self, species: str, frames=slice(None), particles=slice(None)) -> np.ndarray:
+        frames = self._frames(species, frames)
         return np.asarray(self._group(species)["position/value"][frames, particles], np.float64)
 
     def unwrapped(self, species: str, frames=slice(None), particles=slice(None)) -> np.ndarray:
         """position + image * L, float64, shape (frames, particles, 3)."""
+        frames = self._frames(species, frames)
         g = self._group(species)
         pos = np.asarray(g["position/value"][frames, particles], np.float64)
         if "image" in g:
@@ -142,6 +186,7 @@ class Trajectory:
         g = self._group(species)
         if "orientation" not in g:
             raise AnalysisError(f"{self.path}: species {species!r} has no orientations (not a swimmer)")
+        frames = self._frames(species, frames)
         return np.asarray(g["orientation/value"][frames, particles], np.float64)
 
 

@@ -4,7 +4,9 @@ Statistics are accumulated per *block* of tracers: each file's particles are
 split into `blocks_per_file` contiguous groups. Particles are independent across
 blocks (different tracers or different seeds), so block-to-block spread gives
 honest standard errors even though displacements from overlapping time origins
-are correlated.
+are correlated. ``seed_errors`` makes each file one block: the errors are then the
+spread across seeds (independent runs), which also carries what tracers of one run
+share (the same swimmers); ``skip`` drops each file's frames before that time (burn-in).
 """
 
 from __future__ import annotations
@@ -15,15 +17,22 @@ from .read import AnalysisError, Trajectory, lags_to_frames, swimmer_volume_frac
 
 
 class Scene:
-    def __init__(self, paths, species: str, blocks_per_file: int = 8):
+    def __init__(self, paths, species: str, blocks_per_file: int = 8, skip: float = 0.0,
+                 seed_errors: bool = False):
         if not paths:
             raise AnalysisError("no trajectory files given")
         self.paths = [str(p) for p in paths]
+        if seed_errors and len(self.paths) < 2:
+            raise AnalysisError("--errors seeds: standard errors across seeds need at least 2 files "
+                                f"of the scene (got {len(self.paths)})")
         self.species = species
+        self.skip = float(skip)
+        self.seed_errors = bool(seed_errors)
+        blocks_per_file = 1 if seed_errors else blocks_per_file
         self.trajs: list[Trajectory] = []
         try:
             for p in self.paths:
-                self.trajs.append(Trajectory(p))
+                self.trajs.append(Trajectory(p, skip))
             self.infos = [t.info(species) for t in self.trajs]
             self.frame_dt = self.trajs[0].frame_interval(species)
             for t in self.trajs[1:]:

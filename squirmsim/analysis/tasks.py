@@ -20,7 +20,7 @@ from .pdf import displacement_pdfs, gaussian_density
 from .polar import pooled_polar_order
 from .report import merge_summary, write_csv
 from .scene import Scene
-from .sweep import sweep
+from .sweep import sweep, sweep_dir
 from .tails import fit_mixture, fit_power_law_tail
 
 
@@ -33,6 +33,7 @@ def inputs_section(scene: Scene) -> dict:
         "files": scene.paths, "species": scene.species, "count": scene.counts,
         "n_frames": scene.n_frames, "frame_interval": scene.frame_dt,
         "box": scene.info.box.tolist(), "phi_v": scene.phi_v(), "n_blocks": scene.n_blocks,
+        "skip": scene.skip, "errors": "seeds" if scene.seed_errors else "tracer blocks",
     }
 
 
@@ -137,9 +138,9 @@ def run_kurtosis(scene: Scene, out: Path, frame_lags=None, threshold=0.1, figure
 
 
 # ---------------------------------------------------------------- swimmers
-def run_pair(paths, out: Path, swimmers: str, tracers: str, figures_on=True, **kw):
-    Scene(paths, tracers).close()  # refuses files of different scenes, as the other analyses do
-    pair = pair_distribution(paths, swimmers, tracers, **kw)
+def run_pair(paths, out: Path, swimmers: str, tracers: str, figures_on=True, skip=0.0, **kw):
+    Scene(paths, tracers, skip=skip).close()  # refuses files of different scenes, as the other analyses do
+    pair = pair_distribution(paths, swimmers, tracers, skip=skip, **kw)
     r = np.repeat(0.5 * (pair.r_edges[:-1] + pair.r_edges[1:]), len(pair.theta_edges) - 1)
     th = np.tile(0.5 * (pair.theta_edges[:-1] + pair.theta_edges[1:]), len(pair.r_edges) - 1)
     write_csv(out / "pair_distribution.csv", {
@@ -159,13 +160,14 @@ def run_pair(paths, out: Path, swimmers: str, tracers: str, figures_on=True, **k
     return pair
 
 
-def run_swimmers(paths, out: Path, swimmers: str, blocks_per_file=8, figures_on=True):
-    with Scene(paths, swimmers, blocks_per_file) as scene:
+def run_swimmers(paths, out: Path, swimmers: str, blocks_per_file=8, figures_on=True, skip=0.0,
+                 seed_errors=False):
+    with Scene(paths, swimmers, blocks_per_file, skip, seed_errors) as scene:
         msd = scene_msd(scene)
         n_swimmers = scene.info.count
     slope = local_slope(msd.lags, msd.pooled)
     write_csv(out / "swimmer_msd.csv", {"lag": msd.lags, "msd": msd.pooled, "local_slope": slope})
-    times, order, se, _ = pooled_polar_order(paths, swimmers)
+    times, order, se, _ = pooled_polar_order(paths, swimmers, skip)
     write_csv(out / "polar_order.csv", {"time": times, "polar_order": order, "polar_order_se": se})
     files = ["swimmer_msd.csv", "polar_order.csv"]
     if figures_on:
@@ -173,7 +175,7 @@ def run_swimmers(paths, out: Path, swimmers: str, blocks_per_file=8, figures_on=
         files += figures.plot_polar_order(times, order, se, out, n_swimmers)
     half = slope[len(slope) // 2:]
     merge_summary(out, "swimmers", {
-        "species": swimmers, "count": n_swimmers,
+        "species": swimmers, "count": n_swimmers, "skip": skip,
         "msd_slope_median_second_half": float(np.nanmedian(half)) if np.any(np.isfinite(half)) else None,
         "polar_order_initial": order[0], "polar_order_final": order[-1], "polar_order_mean": order.mean(),
         "random_orientation_level": 1 / math.sqrt(n_swimmers),
@@ -184,8 +186,8 @@ def run_swimmers(paths, out: Path, swimmers: str, blocks_per_file=8, figures_on=
 
 # ---------------------------------------------------------------- sweep
 def run_sweep(paths, out: Path, species="tracer", phi_max=0.022, d0=None, fit_max_lag=None,
-              blocks_per_file=8, figures_on=True):
-    points, law = sweep(paths, species, fit_max_lag, blocks_per_file, phi_max, d0)
+              blocks_per_file=8, figures_on=True, skip=0.0, seed_errors=False):
+    points, law = sweep(paths, species, fit_max_lag, blocks_per_file, phi_max, d0, skip, seed_errors)
     write_csv(out / "sweep.csv", {
         "phi_v": [p.phi_v for p in points], "n_files": [len(p.files) for p in points],
         "d_eff": [p.fit.d_eff for p in points], "d_eff_se": [p.fit.d_eff_se for p in points],
@@ -195,9 +197,41 @@ def run_sweep(paths, out: Path, species="tracer", phi_max=0.022, d0=None, fit_ma
         files += figures.plot_sweep(points, law, out)
     lep = reference.load()["leptos2009_dilute_law"]
     merge_summary(out, "sweep", {
-        "species": species, "scenes": [p.to_dict() for p in points],
+        "species": species, "scenes": [p.to_dict() for p in points], "skip": skip,
+        "errors": "seeds" if seed_errors else "tracer blocks",
         "dilute_fit": law.to_dict() if law else None,
         "reference_alpha": lep["alpha"], "reference_D0": lep["D0"], "reference_source": reference.cite(lep),
         "files": files,
     })
     return points, law
+
+
+def run_sweep_dir(folder, out: Path, species="tracer", phi_max=0.022, d0=None, fit_max_lag=None,
+                  blocks_per_file=8, figures_on=True, skip=0.0, seed_errors=False):
+    """D_eff of every scene of a `squirmsim sweep` folder (seeds pooled), the dilute law
+    within each family of scenes that differ only in the keys that change phi_v."""
+    points, fits, record, missing = sweep_dir(folder, species, fit_max_lag, blocks_per_file, phi_max, d0,
+                                              skip, seed_errors)
+    keys = list(record.get("vary", {})) or sorted({k for p in points for k in p.values})
+    cols = {k: [str(p.values.get(k)) for p in points] for k in keys}
+    cols.update({"phi_v": [p.phi_v for p in points], "n_seeds": [len(p.files) for p in points],
+                 "d_eff": [p.fit.d_eff for p in points], "d_eff_se": [p.fit.d_eff_se for p in points],
+                 "tau": [p.fit.tau for p in points], "tau_se": [p.fit.tau_se for p in points]})
+    write_csv(out / "sweep.csv", cols, f"runs of {folder}: seeds pooled; errors from "
+              + ("seeds" if seed_errors else "tracer blocks") + (f"; frames before {skip:g} skipped" if skip else ""))
+    files = ["sweep.csv"]
+    if figures_on and len(fits) == 1:
+        files += figures.plot_sweep(fits[0][1], fits[0][2], out)
+    lep = reference.load()["leptos2009_dilute_law"]
+    merge_summary(out, "sweep", {
+        "species": species, "folder": str(folder), "vary": record.get("vary", {}), "skip": skip,
+        "errors": "seeds" if seed_errors else "tracer blocks",
+        "scenes": [p.to_dict() for p in points],
+        "dilute_fits": [{"shared_values": fixed, "phi_v": [p.phi_v for p in fam],
+                         "fit": law.to_dict() if law else None} for fixed, fam, law in fits],
+        "dilute_fit": fits[0][2].to_dict() if len(fits) == 1 and fits[0][2] else None,
+        "runs_not_complete": [r.get("name", r["path"]) for r in missing],
+        "reference_alpha": lep["alpha"], "reference_D0": lep["D0"], "reference_source": reference.cite(lep),
+        "files": files,
+    })
+    return points, fits, missing
