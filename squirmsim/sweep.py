@@ -242,6 +242,20 @@ def _wait_for_writer(path, timeout_s: float, poll_s: float = 1.0) -> bool:
     return True
 
 
+def _checkpoint_step(path) -> int | None:
+    """The step a resume of ``path`` starts from: its checkpoint's, or 0 without one."""
+    from .io import checkpoint as ckpt
+    from .run import checkpoint_path
+
+    cpath = checkpoint_path(path)
+    if not os.path.exists(cpath):
+        return 0
+    try:
+        return int(ckpt.read(cpath)["step"])
+    except (OSError, KeyError, ValueError):
+        return None  # unreadable: resume reports it
+
+
 def execute_run(scene, path: str, threads: int | None = None, host_slots: dict | None = None,
                 lock_wait_s: float = 600.0) -> dict:
     """Run, resume or skip one run; never raises for the run's own failure (it is reported).
@@ -273,6 +287,7 @@ def execute_run(scene, path: str, threads: int | None = None, host_slots: dict |
         elif state == "complete":
             out.update(status="done", skipped=True, step=scene.time.steps, start_step=scene.time.steps)
         else:
+            out["start_step"] = _checkpoint_step(path) if state == "incomplete" else 0
             try:
                 res = run(scene, path=path, resume=state == "incomplete", threads=threads)
             except RuntimeError as e:
@@ -326,8 +341,14 @@ def slurm_cluster(jobs: int, **overrides):
         from dask_jobqueue import SLURMCluster
     except ImportError:
         raise SweepError("--slurm needs dask-jobqueue: pip install 'squirmsim[slurm]'") from None
+    import dask
+
     quiet_workers()
-    cluster = SLURMCluster(**overrides)
+    prologue = overrides.pop("job_script_prologue", None)
+    if prologue is None:
+        prologue = dask.config.get("jobqueue.slurm.job-script-prologue", None) or []
+    prologue = [*prologue, "export DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False"]
+    cluster = SLURMCluster(job_script_prologue=prologue, **overrides)
     if jobs:
         cluster.scale(jobs=jobs)
     return cluster

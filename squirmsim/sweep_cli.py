@@ -30,7 +30,15 @@ def sweep_cmd(scene, varies, seeds, out_dir, sets, workers, threads, scheduler, 
     from their checkpoints and retry failed ones. Exit status 0 when every run is done, 3
     when some failed (each is listed with its error), 2 on bad input.
     """
-    from .sweep import SweepError, check_cluster_options, echo_err, main_client, parse_vary, prepare, run_sweep
+    from .sweep import (
+        SweepError,
+        check_cluster_options,
+        echo_err,
+        main_client,
+        parse_vary,
+        prepare,
+        run_sweep,
+    )
 
     def fail(msg, status=2):
         click.echo(f"squirmsim: error: {msg}", err=True)

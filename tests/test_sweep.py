@@ -1,0 +1,442 @@
+"""`squirmsim sweep` on Dask, and the analysis options long runs need (issue 11).
+
+Sweeps: the plan (product, names), a local cluster (runs, a failing run reported while
+the others finish, threads per run, idempotent rerun), SIGKILL of the whole sweep and a
+restart that resumes every started run from its checkpoint and ends bit-identical to
+uninterrupted runs, a scheduler and a worker started here on 127.0.0.1, the Slurm job
+script. Scenes are tiny (24^3 grid, 8-10 particles); every process is bounded in time
+and stopped at the end. Analysis: --skip equals reading only the frames after the
+burn-in; --errors seeds gives the spread across seeds; `analyze sweep DIR`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from squirmsim import run as R
+from squirmsim import sweep as S
+from squirmsim.analysis.cli import analyze
+from squirmsim.analysis.diffusion import fit_msd
+from squirmsim.analysis.msd import scene_msd
+from squirmsim.analysis.read import AnalysisError, Trajectory
+from squirmsim.analysis.scene import Scene
+from squirmsim.cli import main
+from squirmsim.io import checkpoint as ckpt
+
+from .test_analysis_synth import brownian, swimmers, write_trajectory
+from .test_resume import assert_same_file, env, scene_text
+
+REPO = Path(__file__).resolve().parents[1]
+
+# Two squirmers swimming head-on (contact near step 40) and six random tracers: with the
+# default barrier they stop each other; with steric.strength = 1e-9 they overlap at step 45
+# (r < 0.7 (a_i + a_j)) and the run stops with RunError: a failure every rerun reproduces.
+HEADON = """\
+[domain]
+box = 12.0
+grid = 24
+
+[fluid]
+viscosity = 1.0
+
+[[species]]
+name = "squirmer"
+radius = 1.0
+count = 2
+positions = [[3.0, 6.0, 6.0], [9.0, 6.0, 6.0]]
+orientations = [[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]
+swim_speed = 1.0
+beta = 1.0
+rigid = true
+
+[[species]]
+name = "tracer"
+radius = 0.8
+count = 6
+rigid = false
+
+[time]
+dt = 0.05
+steps = 60
+seed = 3
+
+[output]
+path = "run.h5"
+every = 5
+checkpoint_every = 7
+
+[solver]
+tolerance = 1e-2
+"""
+
+
+def cli(*args):
+    return [sys.executable, "-m", "squirmsim.cli", *map(str, args)]
+
+
+def record(folder) -> dict:
+    return json.loads((Path(folder) / "sweep.json").read_text())
+
+
+def runs_by_name(folder) -> dict:
+    return {r["name"]: r for r in record(folder)["runs"]}
+
+
+def reference(scene_path, sets, spec, threads, out):
+    """The run of ``spec`` done directly (no sweep, no interruption), into ``out``."""
+    import dataclasses
+
+    sc = S.load_run_scene(scene_path, sets, spec)
+    sc = dataclasses.replace(sc, solver=dataclasses.replace(sc.solver, threads=threads))
+    res = R.run(sc, path=out)
+    assert not res.interrupted
+    return out
+
+
+# ----------------------------------------------------------------------------- the plan
+
+
+def test_values_split_at_top_level_commas():
+    assert S.split_values('0.1, 2,"a,b",[1, 2],{ x = 1, y = 2 }') == \
+        ["0.1", "2", '"a,b"', "[1, 2]", "{ x = 1, y = 2 }"]
+    assert S.parse_vary("species.squirmer.beta=0.5,-1") == ("species.squirmer.beta", ["0.5", "-1"])
+    for bad, msg in [("beta", "expected KEY=V1"), ("a.b=1,,2", "empty value"), ("a.b=1,1", "repeated"),
+                     ("time.seed=1,2", "use --seeds"), ("output.path=a,b", "names the files")]:
+        with pytest.raises(S.SweepError, match=msg):
+            S.parse_vary(bad)
+
+
+def test_plan_is_the_product_times_seeds_with_unique_names(tmp_path):
+    varies = [("species.squirmer.radius", ["1.0", "2"]), ("species.tracer.radius", ["0.5"]),
+              ("thermal.kT", ["0", "1e-3"])]
+    specs = S.plan(varies, [7, 8, 9], tmp_path)
+    assert len(specs) == 2 * 1 * 2 * 3
+    names = [s.name for s in specs]
+    assert len(set(names)) == len(names)
+    assert names[0] == "squirmer.radius-1.0_tracer.radius-0.5_kT-0_seed-7"
+    assert specs[-1].values == {"species.squirmer.radius": 2, "species.tracer.radius": 0.5, "thermal.kT": 1e-3}
+    assert [s.seed for s in specs[:3]] == [7, 8, 9] and all(Path(s.path).parent == tmp_path for s in specs)
+    # values that clean to the same text still get distinct files
+    specs = S.plan([("output.every", ['"a b"', '"a_b"'])], [0], tmp_path)
+    assert len({s.path for s in specs}) == 2
+
+
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path):
+    scene = tmp_path / "s.toml"
+    scene.write_text(HEADON)
+    out = tmp_path / "sweep"
+    for args, msg in [(["--vary", "species.squirmer.beta=0.5,x"], "run beta-x_seed-3: species.squirmer.beta"),
+                      (["--vary", "time.seed=1,2"], "use --seeds"),
+                      (["--seeds", "0"], "--seeds"),
+                      (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "--workers"),
+                      (["--vary", "species.nope.radius=1"], "species.nope")]:
+        r = CliRunner().invoke(main, ["sweep", str(scene), *args, "-o", str(out)])
+        assert r.exit_code == 2, (args, r.output)
+        assert msg in r.stderr and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+        assert not out.exists()
+
+
+# ----------------------------------------------------------------------------- local cluster
+
+
+def test_local_cluster_sweep_failures_threads_and_rerun(tmp_path):
+    scene = tmp_path / "headon.toml"
+    scene.write_text(HEADON)
+    out = tmp_path / "sw"
+    args = cli("sweep", scene, "--vary", 'steric.strength=1e-9,"auto"', "--seeds", 2, "--workers", 2, "-o", out)
+    r = subprocess.run(args, check=False, env=env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 3, r.stderr  # some runs failed; each is listed with its error
+    runs = runs_by_name(out)
+    assert sorted(runs) == ["strength-1e-9_seed-3", "strength-1e-9_seed-4",
+                            "strength-auto_seed-3", "strength-auto_seed-4"]
+    for name, e in runs.items():
+        assert set(e) >= {"values", "seed", "path", "status", "wall_s", "error", "attempts"}
+        assert (out / e["path"]).is_file() and e["path"] == f"{name}.h5"
+        assert e["seed"] == int(name[-1]) and len(e["attempts"]) == 1
+        if "1e-9" in name:
+            assert e["status"] == "failed" and "overlap" in e["error"] and "squirmer[0]" in e["error"]
+            assert f"FAILED {name}: step 45: squirmer[0] and squirmer[1] overlap" in r.stderr
+        else:
+            assert e["status"] == "done" and e["error"] is None and e["wall_s"] > 0
+            assert e["values"] == {"steric.strength": "auto"}
+    assert "2/4 runs done, 2 failed, 0 running" in r.stderr and "ETA" in r.stderr
+    # each run had cores // workers threads (recorded in the file's resolved scene), and
+    # the file is the one a direct run of the same scene writes
+    threads = max(1, S.host_cores() // 2)
+    with Trajectory(out / "strength-auto_seed-4.h5") as t:
+        assert f"threads = {threads}\n" in t.scene_text()
+    spec = next(s for s in S.plan([("steric.strength", ["1e-9", '"auto"'])], [3, 4], out)
+                if s.name == "strength-auto_seed-4")
+    assert_same_file(out / spec.file, reference(scene, [], spec, threads, tmp_path / "ref.h5"))
+
+    # rerun: complete runs are skipped (not even a cluster is needed for them), the failed
+    # ones are tried again (resumed from their checkpoints) and fail the same way
+    mtimes = {n: (out / e["path"]).stat().st_mtime_ns for n, e in runs.items() if e["status"] == "done"}
+    r2 = subprocess.run(args, check=False, env=env(), capture_output=True, text=True, timeout=300)
+    assert r2.returncode == 3, r2.stderr
+    assert "2 complete, 2 to run" in r2.stderr
+    again = runs_by_name(out)
+    for n, e in again.items():
+        if n in mtimes:
+            assert len(e["attempts"]) == 1 and (out / e["path"]).stat().st_mtime_ns == mtimes[n]
+        else:
+            assert len(e["attempts"]) == 2 and e["attempts"][1]["start_step"] == 42  # checkpoint_every = 7
+            assert "overlap" in e["error"]
+
+    # `analyze sweep DIR`: the complete runs of equal values are one scene, seeds pooled
+    res = CliRunner().invoke(analyze, ["sweep", str(out), "-o", str(tmp_path / "an"), "--no-figures",
+                                       "--blocks", "2"], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    summary = json.loads((tmp_path / "an" / "summary.json").read_text())["sweep"]
+    assert [s["values"] for s in summary["scenes"]] == [{"steric.strength": "auto"}]
+    assert summary["scenes"][0]["seeds"] == [3, 4] and summary["dilute_fits"] == []
+    assert sorted(summary["runs_not_complete"]) == ["strength-1e-9_seed-3", "strength-1e-9_seed-4"]
+
+
+# ----------------------------------------------------------------------------- SIGKILL and restart
+
+
+def _wait_for(cond, timeout, what, proc=None):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        if proc is not None and proc.poll() is not None:
+            pytest.fail(f"the sweep ended before {what}: {proc.stderr.read() if proc.stderr else ''}")
+        time.sleep(0.05)
+    pytest.fail(f"timed out waiting for {what}")
+
+
+def test_sigkill_then_restart_resumes_every_run_bit_identically(tmp_path):
+    """Two short runs finish, two long ones are mid-run with checkpoints: the whole sweep
+    (driver, scheduler, workers) is killed with SIGKILL; the same command started again
+    skips the short runs, resumes each long one from its checkpoint (none from step 0)
+    and every file ends bit-identical to a direct, uninterrupted run."""
+    scene = tmp_path / "scene.toml"
+    scene.write_text(scene_text(steps=40, every=5, checkpoint_every=5, fields_every=0))
+    out = tmp_path / "sw"
+    vary = ["--vary", "time.steps=20,200"]
+    args = cli("sweep", scene, *vary, "--seeds", 2, "--workers", 2, "-o", out)
+    proc = subprocess.Popen(args, env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)  # its own process group: workers included
+    long_runs = ["steps-200_seed-3", "steps-200_seed-4"]
+    try:
+        def ready():
+            try:
+                runs = runs_by_name(out)
+            except (OSError, ValueError):
+                return False
+            short_done = all(runs[n]["status"] == "done" for n in ("steps-20_seed-3", "steps-20_seed-4"))
+            return short_done and all((out / f"{n}.h5.ckpt").exists() for n in long_runs)
+
+        _wait_for(ready, 240, "two complete runs and two checkpoints", proc)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    at_kill = {n: ckpt.read(str(out / f"{n}.h5.ckpt"))["step"] for n in long_runs}
+    assert all(0 < s < 200 for s in at_kill.values()), at_kill  # mid-run, nothing to redo from 0
+
+    r = subprocess.run(args, check=False, env=env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "2 complete, 2 to run" in r.stderr and "4/4 runs done" in r.stderr
+    runs = runs_by_name(out)
+    for n in long_runs:
+        assert runs[n]["status"] == "done"
+        assert [a["start_step"] for a in runs[n]["attempts"]] == [at_kill[n]]  # resumed, not restarted
+        assert f"{n} done in" in r.stderr and f"(resumed at step {at_kill[n]})" in r.stderr
+    threads = max(1, S.host_cores() // 2)
+    for spec in S.plan([("time.steps", ["20", "200"])], [3, 4], out):
+        assert_same_file(out / spec.file, reference(scene, [], spec, threads, tmp_path / f"ref_{spec.file}"))
+    left = sorted(p.name for p in out.iterdir())
+    assert left == sorted([f"{s}.h5" for s in runs] + ["sweep.json"]), left
+
+
+# ----------------------------------------------------------------------------- an existing scheduler
+
+
+def test_existing_scheduler_and_worker_on_loopback(tmp_path):
+    """A scheduler and one worker started here, 127.0.0.1 only, stopped at the end."""
+    scene = tmp_path / "scene.toml"
+    scene.write_text(scene_text(steps=10, every=5, checkpoint_every=5, fields_every=0))
+    sched_file = tmp_path / "scheduler.json"
+    wenv = dict(env(), DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED="False")
+    procs = []
+    try:
+        procs.append(subprocess.Popen(["dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                       "--no-dashboard", "--scheduler-file", str(sched_file),
+                                       "--idle-timeout", "300"],
+                                      env=wenv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        _wait_for(sched_file.exists, 60, "the scheduler file", procs[0])
+        time.sleep(0.2)  # written: wait for the address in it
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        procs.append(subprocess.Popen(["dask", "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
+                                       "--no-nanny", "--no-dashboard", "--death-timeout", "60",
+                                       "--lifetime", "300s"],
+                                      env=wenv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        out = tmp_path / "sw"
+        r = subprocess.run(cli("sweep", scene, "--vary", "species.squirmer.beta=0.5,2", "--scheduler", address,
+                               "-o", out), check=False, env=env(), capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        runs = runs_by_name(out)
+        assert sorted(runs) == ["beta-0.5_seed-3", "beta-2_seed-3"]
+        assert all(e["status"] == "done" and e["attempts"][0]["host"] == "127.0.0.1" for e in runs.values())
+        # one worker thread on this host: the run had all its cores
+        assert all(e["attempts"][0]["threads"] == S.host_cores() for e in runs.values())
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=30)
+
+
+def test_slurm_job_script_from_dask_config():
+    """dask-jobqueue's SLURMCluster from the documented config (no job is submitted)."""
+    pytest.importorskip("dask_jobqueue")
+    import dask
+
+    conf = {"jobqueue.slurm.cores": 8, "jobqueue.slurm.processes": 2, "jobqueue.slurm.memory": "16GB",
+            "jobqueue.slurm.walltime": "02:00:00", "jobqueue.slurm.queue": "compute",
+            "jobqueue.slurm.job-script-prologue": ["module load python"],
+            "jobqueue.slurm.scheduler-options": {"host": "127.0.0.1", "dashboard_address": "127.0.0.1:0"}}
+    with dask.config.set(conf):
+        cluster = S.slurm_cluster(0)
+        try:
+            script = cluster.job_script()
+        finally:
+            cluster.close()
+    for line in ("#SBATCH --cpus-per-task=8", "#SBATCH -p compute", "#SBATCH -t 02:00:00", "module load python",
+                 "export DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False", "--nthreads 4", "--nworkers 2",
+                 "tcp://127.0.0.1:"):
+        assert line in script, (line, script)
+
+
+# ----------------------------------------------------------------------------- analysis: --skip, seeds
+
+DT = 0.01
+
+
+def _tracers_file(path, rng, d, frames, n=60, L=20.0, burn_in=0, d_burn=None, n_swimmers=0):
+    x = brownian(rng, n, frames, d, DT, L)
+    if burn_in:  # a different diffusivity in the first frames (the transient)
+        inc = rng.normal(0.0, math.sqrt(2 * d_burn * DT), (frames - 1, n, 3))
+        inc[burn_in:] = np.diff(x, axis=0)[burn_in:]
+        x = np.concatenate([x[:1], x[:1] + np.cumsum(inc, axis=0)])
+    species = {}
+    if n_swimmers:
+        xs, p = swimmers(rng, n_swimmers, frames, 1.0, DT, L)
+        species["squirmer"] = {"unwrapped": xs, "radius": 1.0, "swim_speed": 1.0, "beta": 0.5, "orientation": p}
+    species["tracer"] = {"unwrapped": x, "radius": 0.2}
+    write_trajectory(path, species, L, DT)
+    return x
+
+
+def test_skip_is_reading_only_the_frames_after_the_burn_in(tmp_path):
+    # Deterministic: --skip 0.5 on a file is the file that holds only frames 50 onwards.
+    rng = np.random.default_rng(11)
+    x = _tracers_file(tmp_path / "full.h5", rng, 0.5, 200, burn_in=50, d_burn=5.0)
+    write_trajectory(tmp_path / "tail.h5", {"tracer": {"unwrapped": x[50:], "radius": 0.2}}, 20.0, DT)
+    with Scene([tmp_path / "full.h5"], "tracer", 4, skip=0.5) as a, Scene([tmp_path / "tail.h5"], "tracer", 4) as b:
+        assert a.n_frames == [150] and a.frame_dt == pytest.approx(DT)
+        ma, mb = scene_msd(a), scene_msd(b)
+        np.testing.assert_allclose(ma.block_sums, mb.block_sums, rtol=1e-12, atol=1e-12)
+        with Trajectory(tmp_path / "full.h5", skip=0.5) as t:
+            assert t.times("tracer")[0] == pytest.approx(0.5)
+            np.testing.assert_array_equal(t.unwrapped("tracer", [0, -1]), t.unwrapped("tracer")[[0, 149]])
+    # and it matters: the transient (D = 5, 10x the steady 0.5) biases the unskipped fit
+    with Scene([tmp_path / "full.h5"], "tracer", 4) as c:
+        assert fit_msd(scene_msd(c)).d_eff > 1.5 * fit_msd(ma).d_eff
+    with pytest.raises(AnalysisError, match="leaves no frames"):
+        Scene([tmp_path / "full.h5"], "tracer", skip=5.0)
+
+
+def test_seed_errors_are_the_spread_across_seeds(tmp_path):
+    # Six seeds whose diffusivities differ by 20 % (what different swimmer configurations
+    # do): tracer blocks within files see only sampling noise (~1.5 % per file), seeds see
+    # the 20 % / sqrt(6) spread of the mean. Jackknife over seeds vs the plain standard
+    # error of per-seed fits: equal within 5 % (a linear estimator makes them identical;
+    # the fit is nearly linear: 0.2 % apart for rng seeds 5-8); the block error is < 1/2
+    # of it (0.35 here): errors from tracer blocks alone would claim 3x the precision.
+    rng = np.random.default_rng(5)
+    ds = 0.5 * (1 + 0.2 * np.array([-1.3, -0.6, -0.1, 0.2, 0.7, 1.1]))
+    files = []
+    for i, d in enumerate(ds):
+        files.append(str(tmp_path / f"seed{i}.h5"))
+        _tracers_file(files[-1], rng, d, 150)
+    per_seed = []
+    for f in files:
+        with Scene([f], "tracer", 4) as s:
+            per_seed.append(fit_msd(scene_msd(s)).d_eff)
+    se_direct = np.std(per_seed, ddof=1) / math.sqrt(len(files))
+    with Scene(files, "tracer", 8, seed_errors=True) as s:
+        assert s.n_blocks == len(files)
+        seeds = fit_msd(scene_msd(s))
+    with Scene(files, "tracer", 8) as s:
+        blocks = fit_msd(scene_msd(s))
+    assert seeds.d_eff == pytest.approx(blocks.d_eff, rel=1e-12)  # same data, same estimate
+    assert seeds.d_eff_se == pytest.approx(se_direct, rel=0.05)
+    assert blocks.d_eff_se < 0.5 * seeds.d_eff_se
+    # the CLI: --errors seeds and --skip reach every command and the summary
+    out = tmp_path / "an"
+    r = CliRunner().invoke(analyze, ["msd", *files, "--errors", "seeds", "--skip", "0.2", "-o", str(out),
+                                     "--no-figures"], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    inputs = json.loads((out / "summary.json").read_text())["inputs"]
+    assert inputs["errors"] == "seeds" and inputs["skip"] == 0.2 and inputs["n_frames"] == [130] * 6
+    r = CliRunner().invoke(analyze, ["msd", files[0], "--errors", "seeds", "-o", str(out)])
+    assert r.exit_code == 2 and "at least 2 files" in r.output
+
+
+def test_analyze_sweep_dir_pools_seeds_and_fits_each_family(tmp_path):
+    # A sweep folder over swimmer count (phi_v) x beta, 2 seeds each; tracers diffuse with
+    # D0 + alpha phi_v (alpha = 81.3) whatever beta is. The dilute law is fitted once per
+    # beta (the key that does not change phi_v), each alpha within 3 se of the truth.
+    rng = np.random.default_rng(8)
+    d0, alpha, L = 0.34, 81.3, 20.0
+    one = 4 / 3 * math.pi / L**3
+    runs = []
+    for n in (0, 10, 20, 40):
+        for beta in ("0.5", "-1"):
+            for seed in (0, 1):
+                name = f"count-{n}_beta-{beta}_seed-{seed}"
+                _tracers_file(tmp_path / f"{name}.h5", rng, d0 + alpha * n * one, 200, n=100, n_swimmers=n)
+                runs.append({"name": name, "values": {"species.squirmer.count": n,
+                                                      "species.squirmer.beta": float(beta)},
+                             "seed": seed, "path": f"{name}.h5", "status": "done", "wall_s": 1.0})
+    runs[0]["status"] = "failed"  # a failed run is left out and reported
+    (tmp_path / "sweep.json").write_text(json.dumps({
+        "vary": {"species.squirmer.count": ["0", "10", "20", "40"], "species.squirmer.beta": ["0.5", "-1"]},
+        "runs": runs}))
+    out = tmp_path / "an"
+    r = CliRunner().invoke(analyze, ["sweep", str(tmp_path), "-o", str(out), "--phi-max", "0.03",
+                                     "--no-figures"], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    summary = json.loads((out / "summary.json").read_text())["sweep"]
+    assert len(summary["scenes"]) == 8 and summary["runs_not_complete"] == ["count-0_beta-0.5_seed-0"]
+    assert [len(s["seeds"]) for s in summary["scenes"]] == [1] + [2] * 7
+    fits = summary["dilute_fits"]
+    assert sorted(f["shared_values"]["species.squirmer.beta"] for f in fits) == [-1.0, 0.5]
+    for f in fits:
+        assert f["fit"]["n_scenes"] == 4 and abs(f["fit"]["alpha"] - alpha) < 3 * f["fit"]["alpha_se"]
+    header = (out / "sweep.csv").read_text().splitlines()
+    assert "species.squirmer.count" in header[1] and "n_seeds" in header[1]
+    r = CliRunner().invoke(analyze, ["sweep", str(tmp_path / "an"), "-o", str(out)])
+    assert r.exit_code == 2 and "sweep.json" in r.output
