@@ -348,10 +348,25 @@ def slurm_cluster(jobs: int, **overrides):
     if prologue is None:
         prologue = dask.config.get("jobqueue.slurm.job-script-prologue", None) or []
     prologue = [*prologue, "export DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False"]
-    cluster = SLURMCluster(job_script_prologue=prologue, **overrides)
+    extra = overrides.pop("worker_extra_args", None)
+    if extra is None:
+        extra = dask.config.get("jobqueue.slurm.worker-extra-args", None) or []
+    # one run at a time per worker process (the last --nthreads wins); the run itself
+    # takes the process's share of the job's cores (threads_per_run)
+    extra = [*extra, "--nthreads", "1"]
+    cluster = SLURMCluster(job_script_prologue=prologue, worker_extra_args=extra, **overrides)
     if jobs:
         cluster.scale(jobs=jobs)
     return cluster
+
+
+def slurm_threads_per_run(cluster) -> int | None:
+    """A job's cores over its worker processes: the threads of each run on Slurm."""
+    job = getattr(cluster, "_dummy_job", None)
+    try:
+        return max(1, int(job.worker_cores) // int(job.worker_processes))
+    except (AttributeError, TypeError, ValueError):
+        return None  # then each worker counts the runs sharing its host
 
 
 def slots_by_host(client) -> dict:
@@ -591,7 +606,7 @@ def main_client(workers: int | None, scheduler: str | None, slurm: int | None,
         return client, None, None
     if slurm is not None:
         cluster = slurm_cluster(slurm)
-        return Client(cluster), cluster, None
+        return Client(cluster), cluster, slurm_threads_per_run(cluster)
     n = 1 if workers is None else workers
     cluster = local_cluster(n)
     return Client(cluster), cluster, max(1, host_cores() // n)

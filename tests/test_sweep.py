@@ -321,12 +321,15 @@ def test_slurm_job_script_from_dask_config():
         cluster = S.slurm_cluster(0)
         try:
             script = cluster.job_script()
+            threads = S.slurm_threads_per_run(cluster)
         finally:
             cluster.close()
     for line in ("#SBATCH --cpus-per-task=8", "#SBATCH -p compute", "#SBATCH -t 02:00:00", "module load python",
-                 "export DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False", "--nthreads 4", "--nworkers 2",
-                 "tcp://127.0.0.1:"):
+                 "export DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False", "--nworkers 2", "tcp://127.0.0.1:"):
         assert line in script, (line, script)
+    # two worker processes per job, one run each at a time (the last --nthreads is the one
+    # dask worker takes), each run with half of the job's 8 cores
+    assert script.rstrip().endswith("--nthreads 1") and threads == 4
 
 
 # ----------------------------------------------------------------------------- analysis: --skip, seeds
