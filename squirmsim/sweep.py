@@ -425,7 +425,7 @@ class Progress:
 
     def line(self, running: int) -> str:
         fail = f", {self.failed} failed" if self.failed else ""
-        return (f"{self.done}/{self.total} runs done{fail}, {running} running, "
+        return (f"{self.done}/{self.total} runs done{fail}, {running} in progress, "
                 f"{_hms(time.monotonic() - self.t0)} elapsed, ETA {_hms(self.eta())}")
 
     def run_finished(self, name: str, result: dict, running: int):
@@ -544,8 +544,9 @@ def run_sweep(prep: Prepared, client, *, threads: int | None = None,
         write_record(out_dir, record)
         pending = set(futures)
         while pending:
-            done, pending = wait(pending, timeout=heartbeat_s, return_when="FIRST_COMPLETED")
-            if not done:
+            try:
+                done, pending = wait(pending, timeout=heartbeat_s, return_when="FIRST_COMPLETED")
+            except TimeoutError:  # nothing finished for a while: say where the sweep is
                 echo(f"sweep: {prog.line(len(pending))}")
                 continue
             for fut in done:

@@ -170,7 +170,7 @@ def test_local_cluster_sweep_failures_threads_and_rerun(tmp_path):
         else:
             assert e["status"] == "done" and e["error"] is None and e["wall_s"] > 0
             assert e["values"] == {"steric.strength": "auto"}
-    assert "2/4 runs done, 2 failed, 0 running" in r.stderr and "ETA" in r.stderr
+    assert "2/4 runs done, 2 failed, 0 in progress" in r.stderr and "ETA" in r.stderr
     # each run had cores // workers threads (recorded in the file's resolved scene), and
     # the file is the one a direct run of the same scene writes
     threads = max(1, S.host_cores() // 2)
@@ -202,6 +202,39 @@ def test_local_cluster_sweep_failures_threads_and_rerun(tmp_path):
     assert [s["values"] for s in summary["scenes"]] == [{"steric.strength": "auto"}]
     assert summary["scenes"][0]["seeds"] == [3, 4] and summary["dilute_fits"] == []
     assert sorted(summary["runs_not_complete"]) == ["strength-1e-9_seed-3", "strength-1e-9_seed-4"]
+
+
+def test_progress_counts_and_eta(monkeypatch):
+    clock = [1000.0]
+    monkeypatch.setattr(S.time, "monotonic", lambda: clock[0])
+    lines = []
+    prog = S.Progress(total=10, done=2, failed=1, echo=lines.append)  # 3 settled before this invocation
+    assert "ETA --:--" in prog.line(4)  # no run finished yet: no rate
+    clock[0] += 50.0
+    prog.run_finished("a", {"status": "done", "wall_s": 50.0, "start_step": 0}, 3)
+    clock[0] += 50.0
+    prog.run_finished("b", {"status": "failed", "error": "boom"}, 2)
+    # 5 runs left, 2 finished in 100 s: 250 s to go
+    assert lines[-1] == "sweep: b FAILED: boom | 3/10 runs done, 2 failed, 2 in progress, 01:40 elapsed, ETA 04:10"
+    assert lines[0].startswith("sweep: a done in 50.0 s | 3/10")
+
+
+def test_python_api_in_process_cluster_with_heartbeat(tmp_path):
+    """run_sweep on a Client of threads in this process; nothing finishes for a while:
+    the heartbeat says where the sweep is."""
+    from distributed import Client, LocalCluster
+
+    scene = tmp_path / "scene.toml"
+    scene.write_text(scene_text(steps=30, every=5, checkpoint_every=10, fields_every=0))
+    prep = S.prepare(scene, [], 1, tmp_path / "sw")
+    lines = []
+    # threads in this process, in-process transport (no socket at all)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        res = S.run_sweep(prep, client, threads=1, echo=lines.append, heartbeat_s=0.05)
+    assert res.ok and [r["status"] for r in res.record["runs"]] == ["done"]
+    assert any(line.startswith("sweep: 0/1 runs done, 1 in progress") for line in lines), lines
+    assert runs_by_name(tmp_path / "sw")["seed-3"]["attempts"][0]["steps_done"] == 30
 
 
 # ----------------------------------------------------------------------------- SIGKILL and restart
