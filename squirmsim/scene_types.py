@@ -33,8 +33,9 @@ class FourierSeries:
 class Gait:
     """Beat of a squirmer. kind 'steady' has period 0 and empty series.
 
-    The series are *shapes*; the engine rescales them so that the beat mean of
-    U equals the species' swim_speed and mean(B2)/mean(B1) equals beta.
+    The series are *shapes*; the engine scales both by one factor so that the beat
+    mean of U equals the species' swim_speed, then B2 by beta over the shapes' own beta
+    (0.12 for "chlamydomonas", the paper's tuned gait; mean(B2)/mean(B1) for a table).
     """
 
     kind: str = "steady"  # "steady" | "chlamydomonas" | "fourier"
