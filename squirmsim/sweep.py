@@ -9,38 +9,43 @@ started again after anything (a crash, ``kill -9``, a lost node), finishes the s
 redoes no step that a checkpoint holds. ``DIR/sweep.json`` records every run's values,
 seed, path, status, wall time and attempts; it is rewritten (atomically) as runs finish.
 
-Runs are Dask tasks (`execute_run`): on a LocalCluster of worker processes by default,
-on any existing scheduler (many machines sharing the sweep folder), or on Slurm through
-dask-jobqueue. Each run uses ``cores // runs sharing the host`` threads, so a host is
-filled and not oversubscribed. A run that fails reports its error and the others go on.
+Runs are Dask tasks (`sweep_task.execute_run`): on a LocalCluster of worker processes by
+default, on any existing scheduler (many machines sharing the sweep folder), or on Slurm
+through dask-jobqueue (`sweep_clusters`). Each run uses ``cores // runs sharing the host``
+threads, so a host is filled and not oversubscribed. A run that fails reports its error
+and the others go on. This module: the plan, the record and the driver.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as _dt
-import gc
 import hashlib
 import itertools
 import json
 import math
 import os
 import re
-import socket
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .sweep_clusters import (  # noqa: F401 - the sweep's API in one module
+    SweepError,
+    check_cluster_options,
+    local_cluster,
+    main_client,
+    slots_by_host,
+    slurm_cluster,
+    slurm_threads_per_run,
+)
+from .sweep_task import execute_run, file_state, host_cores  # noqa: F401
+
 SWEEP_JSON = "sweep.json"
 # keys a sweep sets itself: varying them would break the naming or the thread rule
 RESERVED = {"time.seed": "use --seeds", "output.path": "the sweep names the files",
             "solver.threads": "use --threads (or let the sweep fill each host)"}
-
-
-class SweepError(ValueError):
-    """Bad sweep input: one line naming the option or run."""
 
 
 # ------------------------------------------------------------------------ the plan
@@ -153,229 +158,6 @@ def load_run_scene(scene_path, sets, spec: RunSpec):
 
     overrides = list(sets) + spec.overrides + [f"time.seed={spec.seed}", f"output.path={json.dumps(spec.path)}"]
     return load_scene(scene_path, overrides)
-
-
-# ------------------------------------------------------------------------ one run (a Dask task)
-
-def _scene_key(text: str) -> dict:
-    """What fixes a run's results (threads and the output path do not): as `run` compares."""
-    import tomli
-
-    d = tomli.loads(text)
-    d.get("solver", {}).pop("threads", None)
-    d.get("output", {}).pop("path", None)
-    return d
-
-
-def file_state(scene, path) -> tuple[str, str | None]:
-    """("new" | "complete" | "incomplete" | "foreign", reason) of a run's trajectory.
-
-    Complete: every step stored, no checkpoint left; foreign: a complete file of another
-    scene (never overwritten: the user decides). Anything else continues by resume, which
-    checks the scene itself."""
-    from .run import checkpoint_path, read_for_resume
-    from .scene import scene_to_toml
-
-    p = Path(path)
-    if not p.exists():
-        return "new", None
-    if os.path.exists(checkpoint_path(p)):
-        return "incomplete", None
-    try:
-        stored, steps = read_for_resume(p)
-    except Exception:  # noqa: BLE001 - unreadable, marked open by a killed writer, or being written: resume decides
-        return "incomplete", None
-    if not len(steps) or steps[-1] < scene.time.steps:
-        return "incomplete", None
-    try:
-        same = _scene_key(stored) == _scene_key(scene_to_toml(scene))
-    except Exception:  # noqa: BLE001 - an unreadable stored scene matches nothing
-        same = False
-    if not same:
-        return "foreign", (f"{p} is complete but was made from a different scene; remove it "
-                           "or sweep into another folder")
-    return "complete", None
-
-
-def host_cores() -> int:
-    """Cores this process may use (a Slurm or taskset allocation, not the whole node)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
-
-
-def _host_of(address: str) -> str:
-    return address.rsplit(":", 1)[0].split("://")[-1]
-
-
-def _this_worker_slots(fallback: dict | None) -> tuple[str | None, int]:
-    """(host, runs that can execute at once on it): the threads of all workers on this
-    worker's host, asked of the scheduler now (workers may have joined since submission)."""
-    try:
-        from distributed import get_worker
-    except ImportError:  # pragma: no cover
-        return None, 1
-    try:
-        w = get_worker()
-    except ValueError:  # called outside a worker (tests, serial use)
-        return None, 1
-    host = _host_of(w.address)
-    try:
-        from distributed import get_client
-
-        slots = slots_by_host(get_client()).get(host)
-    except Exception:  # noqa: BLE001 - no scheduler to ask: the counts of submission
-        slots = None
-    return host, slots or (fallback or {}).get(host) or w.state.nthreads
-
-
-def _wait_for_writer(path, timeout_s: float, poll_s: float = 1.0) -> bool:
-    """Wait while a live run (e.g. an orphan of a killed sweep) holds the file's writer lock."""
-    from .run import WriterLock
-
-    end = time.monotonic() + timeout_s
-    while WriterLock.held(path):
-        if time.monotonic() > end:
-            return False
-        time.sleep(poll_s)
-    return True
-
-
-def _checkpoint_step(path) -> int | None:
-    """The step a resume of ``path`` starts from: its checkpoint's, or 0 without one."""
-    from .io import checkpoint as ckpt
-    from .run import checkpoint_path
-
-    cpath = checkpoint_path(path)
-    if not os.path.exists(cpath):
-        return 0
-    try:
-        return int(ckpt.read(cpath)["step"])
-    except (OSError, KeyError, ValueError):
-        return None  # unreadable: resume reports it
-
-
-def execute_run(scene, path: str, threads: int | None = None, host_slots: dict | None = None,
-                lock_wait_s: float = 600.0) -> dict:
-    """Run, resume or skip one run; never raises for the run's own failure (it is reported).
-
-    threads: fixed threads per run; else ``cores // slots`` with slots the number of runs
-    that can execute at once on this worker's host (asked of the scheduler; ``host_slots``,
-    counted at submission, where it cannot be asked)."""
-    from .run import RunError, WriterLock, run
-    from .scene_types import SceneError
-
-    t0 = time.perf_counter()
-    if threads is None:
-        host, slots = _this_worker_slots(host_slots)
-        threads = max(1, host_cores() // max(1, slots))
-    else:
-        host = None
-    out = {"status": "failed", "error": None, "start_step": None, "step": None, "steps_done": 0,
-           "threads": threads, "host": host or socket.gethostname(), "wall_s": 0.0}
-    scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, threads=threads))
-    try:
-        state, why = file_state(scene, path)
-        if state == "incomplete" and WriterLock.held(path):
-            if not _wait_for_writer(path, lock_wait_s):
-                raise SceneError("--resume", f"{path} is still being written by another run after "
-                                             f"{lock_wait_s:.0f} s")
-            state, why = file_state(scene, path)
-        if state == "foreign":
-            out["error"] = why
-        elif state == "complete":
-            out.update(status="done", skipped=True, step=scene.time.steps, start_step=scene.time.steps)
-        else:
-            out["start_step"] = _checkpoint_step(path) if state == "incomplete" else 0
-            try:
-                res = run(scene, path=path, resume=state == "incomplete", threads=threads)
-            except RuntimeError as e:
-                # HDF5 refuses to start SWMR writing while any attribute of the file is still
-                # open; a thread of the worker that holds a frame of ours for a moment (the
-                # profiler) can keep one alive. Seen once in ~100 runs: free it, go on by resume.
-                if "swmr" not in str(e).lower() or isinstance(e, RunError):
-                    raise
-                gc.collect()
-                res = run(scene, path=path, resume=file_state(scene, path)[0] == "incomplete", threads=threads)
-            out.update(start_step=res.start_step, step=res.step, steps_done=res.steps_done,
-                       frames=res.frames, cg_iterations_max=res.stats.get("cg_iterations_max"))
-            if res.interrupted:
-                out.update(status="interrupted", error=f"interrupted at step {res.step}: checkpoint written")
-            else:
-                out["status"] = "done"
-    except (SceneError, RunError) as e:
-        out["error"] = str(e)
-    except Exception as e:  # noqa: BLE001 - a bug or the machine: report it, let the other runs go on
-        out["error"] = f"{type(e).__name__}: {e}"
-    out["wall_s"] = time.perf_counter() - t0
-    return out
-
-
-# ------------------------------------------------------------------------ clusters
-
-def quiet_workers() -> None:
-    """Dask settings for workers that run squirmsim: no statistical profiler (its thread
-    holds our frames, and with them HDF5 objects, at random moments; see execute_run)."""
-    import dask
-
-    dask.config.set({"distributed.worker.profile.enabled": False})
-    os.environ["DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED"] = "False"
-
-
-def local_cluster(workers: int):
-    """Worker processes on this machine, one run at a time each, on loopback only."""
-    import logging
-
-    from distributed import LocalCluster
-
-    quiet_workers()
-    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                        scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR)
-
-
-def slurm_cluster(jobs: int, **overrides):
-    """A dask-jobqueue SLURMCluster configured from dask's ``jobqueue.slurm`` settings
-    (e.g. ~/.config/dask/jobqueue.yaml; docs/sweep.md), scaled to ``jobs`` batch jobs."""
-    try:
-        from dask_jobqueue import SLURMCluster
-    except ImportError:
-        raise SweepError("--slurm needs dask-jobqueue: pip install 'squirmsim[slurm]'") from None
-    import dask
-
-    quiet_workers()
-    prologue = overrides.pop("job_script_prologue", None)
-    if prologue is None:
-        prologue = dask.config.get("jobqueue.slurm.job-script-prologue", None) or []
-    prologue = [*prologue, "export DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False"]
-    extra = overrides.pop("worker_extra_args", None)
-    if extra is None:
-        extra = dask.config.get("jobqueue.slurm.worker-extra-args", None) or []
-    # one run at a time per worker process (the last --nthreads wins); the run itself
-    # takes the process's share of the job's cores (threads_per_run)
-    extra = [*extra, "--nthreads", "1"]
-    cluster = SLURMCluster(job_script_prologue=prologue, worker_extra_args=extra, **overrides)
-    if jobs:
-        cluster.scale(jobs=jobs)
-    return cluster
-
-
-def slurm_threads_per_run(cluster) -> int | None:
-    """A job's cores over its worker processes: the threads of each run on Slurm."""
-    job = getattr(cluster, "_dummy_job", None)
-    try:
-        return max(1, int(job.worker_cores) // int(job.worker_processes))
-    except (AttributeError, TypeError, ValueError):
-        return None  # then each worker counts the runs sharing its host
-
-
-def slots_by_host(client) -> dict:
-    """Runs that can execute at once per host: the sum of its workers' threads."""
-    slots: dict = {}
-    for addr, w in client.scheduler_info(n_workers=-1)["workers"].items():
-        host = _host_of(addr)
-        slots[host] = slots.get(host, 0) + int(w.get("nthreads", 1))
-    return slots
 
 
 # ------------------------------------------------------------------------ the record
@@ -576,41 +358,6 @@ def _summarise(record: dict) -> None:
     runs = record["runs"]
     record["done"] = sum(1 for r in runs if r["status"] == "done")
     record["failed"] = sum(1 for r in runs if r["status"] == "failed")
-
-
-def check_cluster_options(workers: int | None, scheduler: str | None, slurm: int | None) -> None:
-    if scheduler is not None and slurm is not None:
-        raise SweepError("--scheduler and --slurm: give one of them")
-    if workers is not None and (scheduler is not None or slurm is not None):
-        raise SweepError("--workers: only for the local cluster (the workers of --scheduler or "
-                         "--slurm are set up there)")
-    if workers is not None and workers < 1:
-        raise SweepError(f"--workers: must be >= 1, got {workers}")
-
-
-def main_client(workers: int | None, scheduler: str | None, slurm: int | None,
-                connect_timeout: float = 60.0):
-    """(client, cluster or None, threads per run or None = per host at the workers)."""
-    from distributed import Client
-
-    check_cluster_options(workers, scheduler, slurm)
-    if scheduler:
-        try:
-            client = Client(scheduler, timeout=connect_timeout)
-        except (OSError, TimeoutError) as e:
-            raise SweepError(f"--scheduler {scheduler}: cannot connect ({e})") from None
-        try:
-            client.wait_for_workers(1, timeout=connect_timeout)
-        except TimeoutError:
-            client.close()
-            raise SweepError(f"--scheduler {scheduler}: no worker joined within {connect_timeout:.0f} s") from None
-        return client, None, None
-    if slurm is not None:
-        cluster = slurm_cluster(slurm)
-        return Client(cluster), cluster, slurm_threads_per_run(cluster)
-    n = 1 if workers is None else workers
-    cluster = local_cluster(n)
-    return Client(cluster), cluster, max(1, host_cores() // n)
 
 
 def echo_err(msg: str) -> None:
