@@ -297,6 +297,48 @@ def test_sigkill_then_restart_resumes_every_run_bit_identically(tmp_path):
     assert left == sorted([f"{s}.h5" for s in runs] + ["sweep.json"]), left
 
 
+def test_task_waits_for_a_live_writer_then_resumes_and_never_overwrites_another_scene(tmp_path):
+    """A killed sweep's orphan (or a second sweep) still writing a file: the task waits for
+    its lock to go, then resumes from the checkpoint. A complete file of another scene is
+    reported, never replaced."""
+    import dataclasses
+
+    from squirmsim.scene import load_scene
+
+    from .test_resume import Interrupt
+
+    scene = tmp_path / "scene.toml"
+    scene.write_text(scene_text(steps=30, every=5, checkpoint_every=5, fields_every=0))
+    sc = load_scene(scene)
+    sc = dataclasses.replace(sc, solver=dataclasses.replace(sc.solver, threads=1))
+    out = tmp_path / "run.h5"
+    with pytest.raises(KeyboardInterrupt):  # killed at step 12: the checkpoint of step 10 is left
+        R.run(sc, path=out, progress=Interrupt(12, "KeyboardInterrupt"))
+    hold = ("import sys, time; from squirmsim.run import WriterLock; lock = WriterLock(sys.argv[1]); "
+            "assert lock.acquire(); print('held', flush=True); time.sleep(2.0)")
+    holder = subprocess.Popen([sys.executable, "-c", hold, str(out)], env=env(), stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert R.WriterLock.held(out)
+        t0 = time.monotonic()
+        res = S.execute_run(sc, str(out), threads=1, lock_wait_s=60)
+        waited = time.monotonic() - t0
+    finally:
+        holder.wait(timeout=30)
+    assert res["status"] == "done" and res["start_step"] == 10 and res["steps_done"] == 20, res
+    assert waited > 1.0  # it waited for the writer instead of failing or racing it
+    assert_same_file(out, R.run(sc, path=tmp_path / "ref.h5").path)  # the uninterrupted run
+    # the same path, another scene: reported, the file untouched
+    before = out.read_bytes()
+    other = load_scene(scene, ["species.squirmer.beta=2.0"])
+    res = S.execute_run(other, str(out), threads=1)
+    assert res["status"] == "failed" and "different scene" in res["error"]
+    assert out.read_bytes() == before
+    # and the same scene again: done, nothing run
+    res = S.execute_run(sc, str(out), threads=1)
+    assert res["status"] == "done" and res.get("skipped") and out.read_bytes() == before
+
+
 # ----------------------------------------------------------------------------- an existing scheduler
 
 
