@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..physics.periodic import min_image
 from .progress import Progress
 from .read import AnalysisError, TrajectoryFile
 
@@ -63,11 +62,11 @@ def frame_selection(n_frames: int, max_frames: int) -> slice:
 
 def pair_distribution(paths, swimmers: str, tracers: str, r_max: float | None = None,
                       n_r: int = 40, n_theta: int = 36, max_frames: int = 200,
-                      chunk_frames: int = 16) -> PairDistribution:
+                      chunk_frames: int = 16, skip: float = 0.0) -> PairDistribution:
     trajs = []
     try:
         for p in paths:
-            trajs.append(TrajectoryFile(p))
+            trajs.append(TrajectoryFile(p, skip))
         sw, tr = trajs[0].info(swimmers), trajs[0].info(tracers)
         if not sw.has_orientation:
             raise AnalysisError(f"{trajs[0].path}: species {swimmers!r} has no orientations")
@@ -110,7 +109,7 @@ def pair_distribution(paths, swimmers: str, tracers: str, r_max: float | None = 
 
 def _accumulate(counts, x, p, y, box, r_edges, theta_edges):
     d = y[None, :, :] - x[:, None, :]          # (N_p, N_t, 3) separations
-    d = min_image(d, box)
+    d -= box * np.round(d / box)               # minimum image
     r = np.sqrt(np.einsum("ijk,ijk->ij", d, d))
     pn = p / np.linalg.norm(p, axis=1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
