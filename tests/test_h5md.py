@@ -25,7 +25,7 @@ from squirmsim.io.xdmf import check_xdmf, write_xdmf
 
 REPO = Path(__file__).resolve().parents[1]
 BOX = np.array([20.0, 24.0, 28.0])
-SCENE = '[time]\ndt = 0.01\nsteps = 50\nseed = 7\n\n[[species]]\nname = "tracer"\n'
+SCENE = '[time]\ndt = 0.01\nsteps = 50\nseed = 7\n\n[output]\nevery = 10\n\n[[species]]\nname = "tracer"\n'
 SPECIES = [
     SpeciesInfo("tracer", 5, 1.0, False, dict(swim_speed=0.0, beta=0.0, rigid=True, flow=True)),
     SpeciesInfo("squirmer", 3, 2.5, True, dict(swim_speed=10.0, beta=-1.0, rigid=True, flow=False)),
@@ -136,7 +136,15 @@ def test_layout(traj):
         assert list(f["h5md"].attrs["version"]) == [1, 1]
         assert f["h5md/creator"].attrs["name"] == "squirmsim"
         assert "version" in f["h5md/creator"].attrs and "name" in f["h5md/author"].attrs
-        assert list(f["particles"]) == ["tracer", "squirmer"]  # scene order, MDAnalysis reads the first
+        # the all-particles view first (MDAnalysis reads the first group), then scene order
+        assert list(f["particles"]) == ["all", "tracer", "squirmer"]
+        view = f["particles/all"]
+        assert [n.decode() for n in view.attrs["view_of"]] == ["tracer", "squirmer"]
+        for el in ("position", "image", "velocity"):
+            assert view[el]["value"].is_virtual and view[el]["value"].shape == (6, N, 3)
+            np.testing.assert_array_equal(view[el]["value"][:, 5:], f[f"particles/squirmer/{el}/value"][:])
+            np.testing.assert_array_equal(view[el]["value"][:, :5], f[f"particles/tracer/{el}/value"][:])
+        np.testing.assert_allclose(f["observables/dt/value"][:], 0.1)
         g = f["particles/squirmer"]
         assert g["box"].attrs["dimension"] == 3
         assert [b.decode() for b in g["box"].attrs["boundary"]] == ["periodic"] * 3
@@ -160,19 +168,49 @@ def test_no_silent_overwrite(traj):
         assert t.n_frames() == 0 and t.summary()["step_range"] is None
 
 
-def test_mdanalysis_reads_first_species(traj):
+def test_mdanalysis_reads_every_particle_and_dt(traj):
+    """The README's recipe: every particle of a two-species file, and the frame interval."""
     mda = pytest.importorskip("MDAnalysis")
+    import warnings
+
     path, frames, _ = traj
     # H5MDReader has no topology of its own (it looks for /particles/trajectory) and our
     # files carry no units (those of the scene, unknown to MDAnalysis): convert_units=False.
-    u = mda.Universe.empty(5, trajectory=False)
-    u.load_new(str(path), format="H5MD", convert_units=False)
-    assert len(u.trajectory) == 6
-    for ts, fr in zip(u.trajectory, frames):
-        np.testing.assert_allclose(ts.positions, fr["positions"][:5], rtol=1e-6)
-        np.testing.assert_allclose(ts.velocities, fr["velocities"][:5], rtol=1e-6)
-        np.testing.assert_allclose(ts.dimensions, [*BOX, 90, 90, 90])
-        assert ts.time == pytest.approx(fr["time"]) and ts.data["step"] == fr["step"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # e.g. "Reader has no dt information"
+        u = mda.Universe.empty(N, trajectory=True).load_new(str(path), format="H5MD", convert_units=False)
+        assert u.trajectory.dt == pytest.approx(0.1)
+        assert len(u.trajectory) == 6 and u.atoms.n_atoms == N
+        for ts, fr in zip(u.trajectory, frames):
+            np.testing.assert_allclose(ts.positions, fr["positions"], rtol=1e-6)
+            np.testing.assert_allclose(ts.velocities, fr["velocities"], rtol=1e-6)
+            np.testing.assert_allclose(ts.dimensions, [*BOX, 90, 90, 90])
+            assert ts.time == pytest.approx(fr["time"]) and ts.data["step"] == fr["step"]
+
+
+def test_single_species_file_has_no_view(tmp_path):
+    one = [SPECIES[0]]
+    with TrajectoryWriter(tmp_path / "one.h5", box=BOX, species=one, scene_toml=SCENE) as w:
+        for fr in make_frames(2):
+            w.write_frame(fr["step"], fr["time"], fr["positions"][:5], fr["images"][:5], fr["velocities"][:5])
+    with h5py.File(tmp_path / "one.h5", "r") as f:
+        assert list(f["particles"]) == ["tracer"]
+    with open_trajectory(tmp_path / "one.h5") as t:
+        assert [s.name for s in t.species] == ["tracer"] and t.n_frames() == 2
+
+
+def test_view_follows_truncation_and_append(traj, tmp_path):
+    path, frames, _ = traj
+    copy = tmp_path / "copy.h5"
+    copy.write_bytes(path.read_bytes())
+    w = TrajectoryWriter.open_append(copy)
+    w.truncate_after(15)
+    w.close()
+    with h5py.File(copy, "r") as f:
+        assert f["particles/all/position/value"].shape == (2, N, 3)
+        assert f["observables/dt/value"].shape == (2,)
+    with open_trajectory(copy) as t:
+        assert [s.name for s in t.species] == ["tracer", "squirmer"] and t.n_frames() == 2
 
 
 def test_truncate_and_append(traj):
@@ -291,8 +329,7 @@ def test_clear_open_flags_lets_mdanalysis_read_killed_file(tmp_path):
         h5py.File(killed, "r")
     assert clear_open_flags(killed) and not is_open_for_write(killed)
     assert not clear_open_flags(killed)
-    u = mda.Universe.empty(5, trajectory=False)
-    u.load_new(str(killed), format="H5MD", convert_units=False)
+    u = mda.Universe.empty(N, trajectory=True).load_new(str(killed), format="H5MD", convert_units=False)
     assert len(u.trajectory) == 3
 
 

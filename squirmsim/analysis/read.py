@@ -1,9 +1,13 @@
-"""Minimal H5MD trajectory reader for the analysis layer (h5py only).
+"""The analysis layer's view of a trajectory, over the package's one H5MD reader.
 
-Follows the layout of docs/architecture.md: per species, wrapped positions in
-[0, L), integer images, unwrapped = position + image * box edges. Kept separate
-from `squirmsim.io` on purpose, so analysis reads any file of that layout and
-depends on nothing but h5py and numpy.
+`squirmsim.io.h5md.Trajectory` opens finished files, files a run is still writing and
+files of killed runs (SWMR read, committed frames only); this adds what the analyses
+need on top: per-species facts (radius, swim speed, orientations), the scene's units,
+unwrapped positions by blocks of frames and particles, and evenly spaced frames.
+
+A run whose steps are not a multiple of ``output.every`` ends on an off-cadence frame
+(the last step is always written); the analyses use the evenly spaced frames before it
+and say so (`Trajectory.dropped`).
 """
 
 from __future__ import annotations
@@ -12,8 +16,10 @@ import math
 import os
 from dataclasses import dataclass
 
-import h5py
 import numpy as np
+
+from ..io import h5md
+from ..units import Units
 
 
 class AnalysisError(ValueError):
@@ -39,26 +45,53 @@ class SpeciesInfo:
         return float(np.prod(self.box))
 
 
+def _open(path: str) -> h5md.Trajectory:
+    if not os.path.isfile(path):
+        raise AnalysisError(f"{path}: no such file")
+    try:
+        return h5md.open_trajectory(path)
+    except (OSError, KeyError, ValueError) as exc:
+        try:
+            marked = h5md.is_open_for_write(path)
+        except OSError:
+            raise AnalysisError(f"{path}: not an HDF5 file ({exc})") from None
+        if marked:
+            raise AnalysisError(
+                f"{path}: marked open for writing by a run that was opening it or cutting it back "
+                f"(or was killed doing so); try again, or `squirmsim resume {path}` if it was killed"
+            ) from None
+        if isinstance(exc, OSError):
+            raise AnalysisError(f"{path}: not an HDF5 file ({exc})") from None
+        raise AnalysisError(f"{path}: not a squirmsim H5MD trajectory (missing {exc})") from None
+
+
 class Trajectory:
-    """One H5MD file, opened read-only; use as a context manager."""
+    """One H5MD file, opened read-only (also while its run is going); a context manager."""
 
     def __init__(self, path):
         self.path = os.fspath(path)
-        if not os.path.isfile(self.path):
-            raise AnalysisError(f"{self.path}: no such file")
-        try:
-            self._f = h5py.File(self.path, "r")
-        except OSError as exc:
-            raise AnalysisError(f"{self.path}: not an HDF5 file ({exc})") from None
-        if "particles" not in self._f:
-            self._f.close()
-            raise AnalysisError(f"{self.path}: no /particles group (not an H5MD trajectory)")
-        self._times: dict[str, np.ndarray] = {}
+        self._t = _open(self.path)
+        self._f = self._t._f
         self._info: dict[str, SpeciesInfo] = {}
+        self._times = None
+        self.units = Units.from_scene_text(self._t.scene_toml)
+        self.dropped = 0  # off-cadence last frames left out
+        self._frames = self._even_frames()
+
+    def _even_frames(self) -> int:
+        n = self._t.n_frames()
+        t = np.asarray(self._t.times(), dtype=np.float64)
+        if n >= 3:
+            d = np.diff(t)
+            dt = float(np.median(d[:-1]))
+            if dt > 0 and abs(d[-1] - dt) > 1e-6 * dt and np.all(np.abs(d[:-1] - dt) <= 1e-6 * dt):
+                self.dropped = 1
+                return n - 1
+        return n
 
     # -- context manager -------------------------------------------------------
     def close(self):
-        self._f.close()
+        self._t.close()
 
     def __enter__(self):
         return self
@@ -69,56 +102,43 @@ class Trajectory:
     # -- metadata --------------------------------------------------------------
     @property
     def species(self) -> list[str]:
-        return list(self._f["particles"].keys())
+        return [s.name for s in self._t.species]
 
-    def _group(self, species: str) -> h5py.Group:
-        if species not in self._f["particles"]:
-            raise AnalysisError(
-                f"{self.path}: unknown species {species!r} (has: {', '.join(self.species)})"
-            )
-        return self._f["particles"][species]
+    def _check(self, species: str) -> None:
+        if species not in self.species:
+            raise AnalysisError(f"{self.path}: unknown species {species!r} (has: {', '.join(self.species)})")
 
     def info(self, species: str) -> SpeciesInfo:
+        self._check(species)
         if species not in self._info:
-            try:
-                self._info[species] = self._read_info(species)
-            except KeyError as exc:
-                raise AnalysisError(f"{self.path}: species {species!r}: missing data ({exc})") from None
+            s = next(x for x in self._t.species if x.name == species)
+            self._info[species] = SpeciesInfo(
+                name=species, count=s.count, radius=float(s.radius if s.radius is not None else math.nan),
+                swim_speed=float(s.attrs.get("swim_speed", 0.0)), beta=float(s.attrs.get("beta", 0.0)),
+                box=np.asarray(self._t.box, dtype=np.float64).reshape(3),
+                has_orientation="orientation" in self._f["particles"][species],
+            )
         return self._info[species]
 
-    def _read_info(self, species: str) -> SpeciesInfo:
-        g = self._group(species)
-        attrs = g["species"].attrs if "species" in g else {}
-        return SpeciesInfo(
-            name=species,
-            count=int(g["position/value"].shape[1]),
-            radius=float(attrs.get("radius", math.nan)),
-            swim_speed=float(attrs.get("swim_speed", 0.0)),
-            beta=float(attrs.get("beta", 0.0)),
-            box=_box_edges(g["box/edges"]),
-            has_orientation="orientation" in g,
-        )
-
     def scene_text(self) -> str:
-        try:
-            raw = self._f["parameters/scene"][()]
-        except KeyError:
-            return ""
-        return raw.decode() if isinstance(raw, bytes) else str(raw)
+        return self._t.scene_toml
 
     def times(self, species: str) -> np.ndarray:
-        if species not in self._times:
-            self._times[species] = np.asarray(self._group(species)["position/time"][()], float)
-        return self._times[species]
+        self._check(species)
+        if self._times is None:
+            self._times = np.asarray(self._t.times(), dtype=np.float64)[: self._frames]
+        return self._times
 
     def n_frames(self, species: str) -> int:
-        return int(self._group(species)["position/value"].shape[0])
+        self._check(species)
+        return self._frames
 
     def frame_interval(self, species: str) -> float:
         """Time between stored frames; frames must be evenly spaced."""
         t = self.times(species)
         if len(t) < 2:
-            raise AnalysisError(f"{self.path}: species {species!r} has fewer than 2 frames")
+            raise AnalysisError(f"{self.path}: not enough data: species {species!r} has "
+                                f"{len(t)} frame{'s' if len(t) != 1 else ''} (at least 2 needed)")
         d = np.diff(t)
         dt = float(np.median(d))
         if dt <= 0 or np.max(np.abs(d - dt)) > 1e-6 * dt:
@@ -126,23 +146,29 @@ class Trajectory:
         return dt
 
     # -- data ------------------------------------------------------------------
+    def _frames_slice(self, frames) -> slice:
+        if isinstance(frames, slice):
+            return slice(*frames.indices(self._frames))
+        raise TypeError("frames must be a slice")
+
+    def _block(self, species, what, frames, particles):
+        self._check(species)
+        try:
+            return self._t.block(species, what, self._frames_slice(frames), particles)
+        except (KeyError, OSError) as exc:
+            raise AnalysisError(f"{self.path}: species {species!r}: cannot read {what} ({exc})") from None
+
     def wrapped(self, species: str, frames=slice(None), particles=slice(None)) -> np.ndarray:
-        return np.asarray(self._group(species)["position/value"][frames, particles], np.float64)
+        return np.asarray(self._block(species, "position", frames, particles), np.float64)
 
     def unwrapped(self, species: str, frames=slice(None), particles=slice(None)) -> np.ndarray:
         """position + image * L, float64, shape (frames, particles, 3)."""
-        g = self._group(species)
-        pos = np.asarray(g["position/value"][frames, particles], np.float64)
-        if "image" in g:
-            img = g["image/value"][frames, particles]
-            pos += img.astype(np.float64) * self.info(species).box
-        return pos
+        return self._block(species, "unwrapped", frames, particles)
 
     def orientation(self, species: str, frames=slice(None), particles=slice(None)) -> np.ndarray:
-        g = self._group(species)
-        if "orientation" not in g:
+        if not self.info(species).has_orientation:
             raise AnalysisError(f"{self.path}: species {species!r} has no orientations (not a swimmer)")
-        return np.asarray(g["orientation/value"][frames, particles], np.float64)
+        return np.asarray(self._block(species, "orientation", frames, particles), np.float64)
 
 
 def swimmer_volume_fraction(traj: Trajectory) -> float:
@@ -166,6 +192,19 @@ def default_swimmer_species(traj: Trajectory) -> str:
     return names[0]
 
 
+def default_tracer_species(traj: Trajectory) -> tuple[str, str]:
+    """(species, why) when --species is not given: the only species, or the only passive
+    one; otherwise an error listing the choices."""
+    names = traj.species
+    if len(names) == 1:
+        return names[0], "the only species"
+    passive = [s for s in names if not traj.info(s).swimming]
+    if len(passive) == 1:
+        return passive[0], "the only passive species"
+    raise AnalysisError(f"{traj.path}: several {'passive ' if passive else ''}species "
+                        f"({', '.join(passive or names)}); name one with --species")
+
+
 def lags_to_frames(lags, frame_dt: float, n_frames: int, rtol: float = 1e-6) -> np.ndarray:
     """Time lags -> integer frame lags; error unless each is a multiple of the frame interval."""
     out = []
@@ -184,9 +223,5 @@ def lags_to_frames(lags, frame_dt: float, n_frames: int, rtol: float = 1e-6) -> 
     return np.asarray(out, dtype=np.int64)
 
 
-def _box_edges(e) -> np.ndarray:
-    """H5MD allows fixed edges (a dataset) or time-dependent ones (a step/time/value group);
-    squirmsim writes the latter (MDAnalysis needs it), the box never changes."""
-    if isinstance(e, h5py.Group):
-        return np.asarray(e["value"][0], dtype=np.float64).reshape(3)
-    return np.asarray(e[()], dtype=np.float64).reshape(3)
+__all__ = ["AnalysisError", "SpeciesInfo", "Trajectory", "default_swimmer_species",
+           "default_tracer_species", "lags_to_frames", "swimmer_volume_fraction"]

@@ -23,8 +23,14 @@ Details of the layout that the architecture document leaves open or that MDAnaly
   orientation and box/edges (elements sampled together).
 * ``/particles/<s>/species`` is H5MD's species element, an (N_s,) int32 dataset of the
   species index, and carries the attributes (radius, swim_speed, ...) of the layout.
-* ``/particles`` tracks creation order, so the first group (the one MDAnalysis reads) is
-  the scene's first species.
+* ``/particles`` tracks creation order. With several species its first group (the one
+  MDAnalysis reads) is ``/particles/all``: every particle in the engine's order, its
+  ``position``, ``image`` and ``velocity`` values HDF5 virtual datasets over the species'
+  own (no data stored twice), ``step``/``time`` and ``box`` hard links to the first
+  species', and the attribute ``view_of`` (the species, in order) that tells readers it is
+  a view, not a species. With one species the first group is that species.
+* ``/observables/dt`` holds the frame interval (output.every x time.dt) at every frame,
+  its ``step``/``time`` linked to the frames': MDAnalysis takes its ``dt`` from there.
 
 Additions: ``/particles/<s>/radius`` (N_s,) float64 (a per-particle array that the XDMF
 file uses for glyph scaling) and ``/parameters`` attrs ``box``.
@@ -54,6 +60,8 @@ ELEMENTS = ("position", "image", "velocity", "orientation")
 _DTYPES = {"position": "f8", "image": "i4", "velocity": "f8", "orientation": "f8"}
 _NAME = re.compile(r"[A-Za-z0-9_.-]+\Z")
 _CHUNK_BYTES = 1 << 18
+ALL = "all"  # the all-particles view of a multi-species file (not a species name)
+_VIEW_ELEMENTS = ("position", "image", "velocity")
 
 
 @dataclass
@@ -138,13 +146,22 @@ def _walk_series(g: h5py.Group) -> Iterator[h5py.Group]:
                 yield from _walk_series(obj)
 
 
+def _is_view(g) -> bool:
+    return "view_of" in g.attrs
+
+
+def _species_groups(f: h5py.File) -> list[tuple[str, h5py.Group]]:
+    """The species groups of /particles (the all-particles view left out)."""
+    return [(k, g) for k, g in f["particles"].items() if not _is_view(g)]
+
+
 def _all_series(f: h5py.File) -> list[h5py.Group]:
-    tops = [f[top] for top in ("particles", "fields", "observables") if top in f]
-    return [s for top in tops for s in _walk_series(top)]
+    tops = [f[top] for top in ("fields", "observables") if top in f]
+    return _particle_series(f) + [s for top in tops for s in _walk_series(top)]
 
 
 def _particle_series(f: h5py.File) -> list[h5py.Group]:
-    return list(_walk_series(f["particles"]))
+    return [s for _, g in _species_groups(f) for s in _walk_series(g)]
 
 
 def _dataset_paths(g: h5py.Group, prefix: str = "") -> Iterator[str]:
@@ -168,7 +185,7 @@ def _attr(v):
 
 def _read_species(f: h5py.File) -> list[SpeciesInfo]:
     out = []
-    for name, g in f["particles"].items():
+    for name, g in _species_groups(f):
         a = {k: _attr(v) for k, v in g["species"].attrs.items()}
         index = a.pop("index", len(out))
         radius, swimming = float(a.pop("radius")), bool(a.pop("swimming", "orientation" in g))
@@ -179,7 +196,7 @@ def _read_species(f: h5py.File) -> list[SpeciesInfo]:
 def _read_box(f: h5py.File) -> np.ndarray:
     if "box" in f["parameters"].attrs:
         return np.asarray(f["parameters"].attrs["box"], dtype=np.float64)
-    edges = next(iter(f["particles"].values()))["box/edges"]  # H5MD files of other writers
+    edges = _species_groups(f)[0][1]["box/edges"]  # H5MD files of other writers
     return np.asarray(edges[()] if isinstance(edges, h5py.Dataset) else edges["value"][0], float)
 
 
@@ -390,6 +407,9 @@ class TrajectoryWriter:
             rows = [(g["box/edges/value"], self.box)]
             rows += [(g[el]["value"], arrays[el][sl]) for el in ELEMENTS if el in g]
             entries.append((g["position"], n, step, time, rows))  # step/time shared by hard links
+        dt = self._obs.get("dt")
+        if dt is not None and "frame_interval" in dt.attrs:  # its step/time are the frames'
+            entries.append((dt, n, step, time, [(dt["value"], float(dt.attrs["frame_interval"]))]))
         self._commit(entries)
         self._frames, self._last_step = n + 1, step
 
@@ -468,8 +488,9 @@ def _create_layout(f, box, species, scene_toml, author, field_shape, field_strid
     p = f.create_group("parameters")
     p.attrs["squirmsim_version"], p.attrs["box"] = __version__, box
     p.create_dataset("scene", data=scene_toml, dtype=h5py.string_dtype("utf-8"))
-    # MDAnalysis reads the first group of /particles: keep the scene's species order
+    # MDAnalysis reads the first group of /particles: the all-particles view, or the species
     parts = f.create_group("particles", track_order=True)
+    view = parts.create_group(ALL) if len(species) > 1 else None
     for i, s in enumerate(species):
         g = parts.create_group(s.name)
         pos = _new_series(g.create_group("position"), (s.count, 3), "f8")
@@ -485,7 +506,14 @@ def _create_layout(f, box, species, scene_toml, author, field_shape, field_strid
                      "index": i}.items():
             sp.attrs[k] = v
         g.create_dataset("radius", data=np.full(s.count, float(s.radius)))
+    if view is not None:
+        _create_view(f, view, species)
     obs = f.create_group("observables")
+    interval = _frame_interval(scene_toml)
+    if interval is not None:  # MDAnalysis's dt (it reads observables into ts.data)
+        first = parts[species[0].name]["position"]
+        g = _new_series(obs.create_group("dt"), (), "f8", first["step"], first["time"])
+        g.attrs["frame_interval"] = interval
     if not isinstance(observables, dict):
         observables = dict.fromkeys(observables, np.float64)
     for name, dtype in observables.items():
@@ -506,6 +534,40 @@ def _create_layout(f, box, species, scene_toml, author, field_shape, field_strid
         v.attrs["grid_spacing"] = np.asarray(h_grid, dtype=np.float64)
         v.attrs["grid_shape"] = np.asarray(shape, dtype=np.int64)
         v.attrs["origin"] = np.asarray(grid_origin, dtype=np.float64)
+
+
+def _frame_interval(scene_toml: str) -> Optional[float]:
+    """output.every x time.dt of a resolved scene, or None (not a squirmsim scene)."""
+    try:
+        d = tomllib.loads(scene_toml)
+        return float(d["time"]["dt"]) * int(d["output"]["every"])
+    except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError):
+        return None
+
+
+def _create_view(f: h5py.File, view: h5py.Group, species) -> None:
+    """/particles/all: virtual datasets over the species' values (unlimited in time, so
+    they grow with them), step/time and box hard-linked from the first species."""
+    U = h5py.h5s.UNLIMITED
+    first = f["particles"][species[0].name]
+    view.attrs["view_of"] = np.array([s.name.encode() for s in species])
+    view["box"] = first["box"]
+    N = sum(s.count for s in species)
+    for el in _VIEW_ELEMENTS:
+        g = view.create_group(el)
+        g["step"], g["time"] = first["position/step"], first["position/time"]
+        dtype = np.dtype(_DTYPES[el])
+        dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+        dcpl.set_fill_value(np.array(np.nan if dtype.kind == "f" else 0, dtype=dtype))
+        vspace = h5py.h5s.create_simple((0, N, 3), (U, N, 3))
+        start = 0
+        for s in species:
+            src = h5py.h5s.create_simple((0, s.count, 3), (U, s.count, 3))
+            src.select_hyperslab((0, 0, 0), (U, 1, 1), block=(1, s.count, 3))
+            vspace.select_hyperslab((0, start, 0), (U, 1, 1), block=(1, s.count, 3))
+            dcpl.set_virtual(vspace, b".", f"/particles/{s.name}/{el}/value".encode(), src)
+            start += s.count
+        h5py.h5d.create(g.id, b"value", h5py.h5t.py_create(dtype), vspace, dcpl=dcpl).close()
 
 
 def _repair(f: h5py.File) -> None:
@@ -618,6 +680,22 @@ class Trajectory:
         if what not in g:
             raise KeyError(f"species {name!r} has no {what} (not swimming)")
         return _read_rows(g[what]["value"], frames, self._frames)
+
+    def block(self, name: str, what: str, frames: slice, particles: slice = slice(None)) -> np.ndarray:
+        """One species' ``what`` (an element or "unwrapped") for a range of committed frames
+        and of particles, read as one hyperslab (the analysis layer streams with this)."""
+        start, stop, step = frames.indices(self._frames)
+        sel = (slice(start, stop, step), particles)
+        if what == "unwrapped":
+            g = self._group(name)
+            out = np.asarray(g["position/value"][sel], dtype=np.float64)
+            if "image" in g:
+                out += g["image/value"][sel].astype(np.float64) * self.box
+            return out
+        g = self._group(name)
+        if what not in g:
+            raise KeyError(f"species {name!r} has no {what} (not swimming)")
+        return np.asarray(g[what]["value"][sel])
 
     def positions(self, name=None, frames=slice(None)) -> np.ndarray:
         """Wrapped positions in [0, L); name=None: all species concatenated."""
