@@ -158,7 +158,8 @@ def test_brownian_kurtosis_is_zero(brownian_file):
         res = kurtosis_vs_lag(scene, [1, 3, 10, 30, 100])
     assert np.all(np.abs(res.kurtosis) < 3.5 * res.kurtosis_se)
     assert res.kurtosis_se[0] == pytest.approx(math.sqrt(24 / res.n_samples[0]), rel=0.4)
-    assert res.gaussian_time(0.1) == pytest.approx(0.01)
+    # Gaussian at every lag: kappa never rose above the threshold, so no Gaussianity time
+    assert res.gaussian_time_and_status(0.1) == (None, "never non-Gaussian")
     np.testing.assert_allclose(res.msd, 2 * 0.5 * res.lags, rtol=0.05)
 
 
@@ -337,3 +338,19 @@ def test_dilute_law_exact_points():
     assert law.alpha == pytest.approx(81.3) and law.d0 == pytest.approx(0.28) and law.n_scenes == 5
     with pytest.raises(AnalysisError, match="at least 2"):
         fit_dilute_law([0.05], [1.0], [0.1])
+
+
+def test_gaussian_time_needs_kappa_to_rise_and_fall():
+    """Kappa small at the first lags (short-time Gaussian), peaking at 2.4, falling back:
+    the Gaussianity time is the first lag after the peak below the threshold, never the
+    first lag (which a 'first |kappa| below threshold' rule would report)."""
+    from squirmsim.analysis.kurtosis import KurtosisResult
+
+    lags = np.array([0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0])
+    k = np.array([0.02, 0.5, 2.4, 1.0, 0.3, 0.05, 0.02])
+    res = KurtosisResult(lags, np.arange(1, 8), k, np.full(7, 0.01), lags, np.full(7, 100))
+    assert res.gaussian_time_and_status(0.1) == (0.5, "reached")
+    res.kurtosis = np.array([0.02, 0.5, 2.4, 1.0, 0.3, 0.2, 0.15])
+    assert res.gaussian_time_and_status(0.1) == (None, "not reached")
+    res.kurtosis = np.array([0.02, -0.05, 0.03, np.nan, 0.01, 0.0, 0.02])
+    assert res.gaussian_time_and_status(0.1) == (None, "never non-Gaussian")

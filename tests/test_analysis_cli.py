@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 
+import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -103,10 +104,115 @@ def test_errors_are_one_line_exit_2(files, tmp_path, args, message):
     assert r.exit_code == 2, r.output
     assert r.exception is None or isinstance(r.exception, SystemExit)
     lines = r.output.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("Error:") and message in lines[0], r.output
+    assert len(lines) == 1 and lines[0].startswith("squirmsim: error: ") and message in lines[0], r.output
+    assert not (tmp_path / "o").exists()  # nothing created when analyze fails
 
 
 def test_pooling_different_scenes_is_an_error(files, tmp_path):
     other = _scene(tmp_path / "other.h5", 5, n_swimmers=9)
     r = CliRunner().invoke(analyze, ["msd", files[0], other, "-o", str(tmp_path)])
     assert r.exit_code == 2 and "use `sweep`" in r.output
+
+
+# ----------------------------------------------------------------------------- issue 13, item 1
+
+
+def _one_species(path, n=40, frames=120, d=0.5, name="sphere", scene=""):
+    rng = np.random.default_rng(3)
+    write_trajectory(path, {name: dict(unwrapped=brownian(rng, n, frames, d, DT, 20.0), radius=1.0)},
+                     20.0, DT, scene=scene)
+    return str(path)
+
+
+def test_species_defaults_to_the_only_one_and_says_so(tmp_path):
+    f = _one_species(tmp_path / "q.h5")
+    r = CliRunner().invoke(analyze, ["all", f, "-o", str(tmp_path / "a"), "--no-figures"])
+    assert r.exit_code == 0, r.output + r.stderr
+    assert "species: sphere (the only species" in r.stderr
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["inputs"]["species"] == "sphere"
+
+
+def test_species_defaults_to_the_only_passive_one(files, tmp_path):
+    r = CliRunner().invoke(analyze, ["msd", files[0], "-o", str(tmp_path / "m"), "--no-figures"])
+    assert r.exit_code == 0, r.output + r.stderr
+    assert "species: tracer (the only passive species" in r.stderr
+
+
+def test_several_passive_species_is_an_error_naming_species(tmp_path):
+    rng = np.random.default_rng(0)
+    path = tmp_path / "two.h5"
+    write_trajectory(path, {n: dict(unwrapped=brownian(rng, 10, 50, 0.5, DT, 20.0), radius=1.0)
+                            for n in ("a", "b")}, 20.0, DT)
+    r = CliRunner().invoke(analyze, ["all", str(path), "-o", str(tmp_path / "o")])
+    assert r.exit_code == 2 and not (tmp_path / "o").exists()
+    line = r.stderr.strip()
+    assert line.startswith("squirmsim: error: ") and "(a, b)" in line and "--species" in line, line
+
+
+def test_analyze_file_means_analyze_all(tmp_path):
+    f = _one_species(tmp_path / "q.h5")
+    r = CliRunner().invoke(analyze, [f, "-o", str(tmp_path / "a"), "--no-figures"])
+    assert r.exit_code == 0, r.output + r.stderr
+    assert {"msd", "pdf", "tails", "kurtosis"} <= set(json.loads((tmp_path / "a" / "summary.json").read_text()))
+
+
+def test_usage_errors_share_the_format(tmp_path):
+    r = CliRunner().invoke(analyze, ["msd", "--blocks", "0", "x.h5"])
+    assert r.exit_code == 2 and r.stderr.startswith("squirmsim: error: ") and r.stderr.count("\n") == 1, r.stderr
+
+
+# ----------------------------------------------------------------------------- issue 13, item 3
+
+
+def test_two_frames_is_not_enough_data_not_nan(tmp_path):
+    f = _one_species(tmp_path / "two.h5", frames=2)
+    for cmd in ("all", "msd"):
+        r = CliRunner().invoke(analyze, [cmd, f, "-o", str(tmp_path / cmd)])
+        assert r.exit_code == 2, r.output + r.stderr
+        assert "not enough data" in r.stderr and "nan" not in r.output.lower()
+        assert not (tmp_path / cmd).exists()
+
+
+def test_ballistic_fit_is_flagged_on_screen_and_in_summary(tmp_path):
+    """Settling: x = v t for every particle, the MSD is v² Δt² at every lag (tau at its
+    upper bound, a drift); a correct diffusive fit would be rejected by this check."""
+    T, n = 60, 20
+    t = np.arange(T) * DT
+    x0 = np.random.default_rng(1).random((n, 3)) * 20
+    x = x0[None] + np.array([0.0, 0.0, -53.0])[None, None] * t[:, None, None]
+    x += 1e-3 * np.random.default_rng(2).normal(size=x.shape)
+    path = tmp_path / "settle.h5"
+    write_trajectory(path, {"sphere": dict(unwrapped=x, radius=1.0)}, 20.0, DT,
+                     scene='[units]\nlength = "µm"\ntime = "s"\n')
+    r = CliRunner().invoke(analyze, ["all", str(path), "-o", str(tmp_path / "a")])
+    assert r.exit_code == 0, r.output + r.stderr
+    assert "NOT TRUSTED" in r.output and "µm²/s" in r.output
+    assert "msd: warning:" in r.stderr and "ballistic" in r.stderr and "drift" in r.stderr
+    s = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert s["msd"]["trusted"] is False and s["msd"]["tau_bound"] == "upper"
+    assert s["inputs"]["units"] == {"length": "µm", "time": "s"}
+    # the PDFs are centred on the drift: the rescaled one is on scale
+    assert abs(s["pdf"]["lags"][0]["drift_removed"][2] + 53.0 * s["pdf"]["lags"][0]["lag"]) < 1e-3
+
+
+def test_brownian_fit_is_trusted_and_has_units(tmp_path):
+    f = _one_species(tmp_path / "b.h5", n=80, frames=200, scene='[units]\nlength = "µm"\ntime = "s"\n')
+    r = CliRunner().invoke(analyze, ["msd", f, "-o", str(tmp_path / "m"), "--no-figures"])
+    assert r.exit_code == 0 and "warning" not in r.stderr, r.stderr
+    assert "µm²/s" in r.output and "NOT TRUSTED" not in r.output
+
+
+def test_off_cadence_last_frame_is_left_out_with_a_note(tmp_path):
+    rng = np.random.default_rng(4)
+    x = brownian(rng, 30, 41, 0.5, DT, 20.0)
+    path = tmp_path / "odd.h5"
+    write_trajectory(path, {"tracer": dict(unwrapped=x, radius=1.0)}, 20.0, DT)
+    with h5py.File(path, "r+") as f:  # the last frame at step 395 instead of 400
+        for el in ("position", "image"):
+            f[f"particles/tracer/{el}/time"][-1] = 39.5 * DT
+            f[f"particles/tracer/{el}/step"][-1] = 395
+    r = CliRunner().invoke(analyze, ["msd", str(path), "-o", str(tmp_path / "m"), "--no-figures"])
+    assert r.exit_code == 0, r.stderr
+    assert "off the output cadence" in r.stderr and "40 evenly spaced frames" in r.stderr
+    s = json.loads((tmp_path / "m" / "summary.json").read_text())
+    assert s["inputs"]["n_frames"] == [40] and s["inputs"]["off_cadence_frames_left_out"] == [1]

@@ -3,21 +3,30 @@
 Mounted by the main CLI as `squirmsim analyze`; also runnable alone
 (`python -m squirmsim.analysis.cli`). Several TRAJ files of one scene (seeds) are
 pooled. Every subcommand writes CSV tables, figures and its section of
-DIR/summary.json. Input errors print one line and exit with status 2.
+DIR/summary.json. `squirmsim analyze FILE...` means `squirmsim analyze all FILE...`.
+
+Errors (bad input, not enough data) print one line, ``squirmsim: error: ...``, exit with
+status 2 and leave nothing behind: an output folder the failed command created is
+removed. Results that cannot be trusted (ballistic or bound-limited fits, no tail
+exponent, no Gaussianity time) are said so on screen ("warning: ...") and on the figure.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import shutil
+import warnings
 from pathlib import Path
 
 import click
+import numpy as np
 
+from ..clierrors import OneLineErrors
 from . import tasks
 from .diffusion import fit_msd
 from .msd import scene_msd
-from .read import AnalysisError, Trajectory, default_swimmer_species
+from .read import AnalysisError, Trajectory, default_swimmer_species, default_tracer_species
 from .report import merge_summary
 from .scene import Scene
 
@@ -27,15 +36,69 @@ class AnalyzeError(click.ClickException):
 
     exit_code = 2
 
+    def show(self, file=None):  # the format of every squirmsim error
+        click.echo(f"squirmsim: error: {self.format_message()}", err=True)
+
+
+class AnalyzeGroup(OneLineErrors):
+    """`analyze FILE ...` is `analyze all FILE ...`."""
+
+    def parse_args(self, ctx, args):
+        if args and args[0] not in self.commands and not args[0].startswith("-"):
+            args = ["all", *args]
+        return super().parse_args(ctx, args)
+
 
 def _errors_as_one_line(f):
     @functools.wraps(f)
     def wrapper(*args, **kwargs):
+        out = Path(kwargs.get("out") or "analysis")
+        existed = out.exists()
+        _NOTES.clear()
         try:
-            return f(*args, **kwargs)
+            with warnings.catch_warnings(), np.errstate(all="ignore"):
+                # NaN and empty slices are turned into messages, not printed as warnings
+                warnings.simplefilter("ignore", RuntimeWarning)
+                result = f(*args, **kwargs)
+            for note in _NOTES:  # after success only: a failure prints its one line alone
+                click.echo(note, err=True)
+            return result
         except AnalysisError as exc:
+            _remove_if_new(out, existed)
             raise AnalyzeError(str(exc)) from None
+        except BaseException:
+            _remove_if_new(out, existed)
+            raise
     return wrapper
+
+
+def _remove_if_new(out: Path, existed: bool):
+    if not existed and out.is_dir():
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def _warn(what: str, lines):
+    for line in lines:
+        click.echo(f"{what}: warning: {line}", err=True)
+
+
+def _species(traj, species):
+    """--species, or the obvious one (said on screen), or an error naming the choices."""
+    if species:
+        return species
+    with Trajectory(traj[0]) as t:
+        name, why = default_tracer_species(t)
+    _NOTES.append(f"species: {name} ({why}; choose another with --species)")
+    return name
+
+
+_NOTES: list[str] = []
+
+
+def _pm(x, se, units, kind):
+    u = units.of(kind)
+    err = f" ± {se:.2g}" if math.isfinite(se) else " (no error estimate)"
+    return f"{x:.6g}{err}" + (f" {u}" if u else " (scene units)")
 
 
 def _parse_floats(text: str | None, what: str):
@@ -71,7 +134,8 @@ def traj_args(f):
     f = click.argument("traj", nargs=-1, required=True, type=click.Path(dir_okay=False))(f)
     f = click.option("-o", "--out", "out", default="analysis", show_default=True,
                      help="Output directory (created; summary.json in it is merged).")(f)
-    f = click.option("--species", default="tracer", show_default=True, help="Tracer species.")(f)
+    f = click.option("--species", default=None,
+                     help="Tracer species (default: the only species, or the only passive one).")(f)
     f = click.option("--blocks", default=8, show_default=True, type=click.IntRange(1),
                      help="Tracer blocks per file for standard errors.")(f)
     f = click.option("--no-figures", is_flag=True, help="Write tables and summary only.")(f)
@@ -85,7 +149,7 @@ def lag_option(f):
 
 
 def _scene_and_lags(traj, species, blocks, lags):
-    scene = Scene(traj, species, blocks)
+    scene = Scene(traj, _species(traj, species), blocks)
     try:
         values = _parse_floats(lags, "--lags")
         ks = tasks.default_pdf_frame_lags(scene.min_frames) if values is None else scene.frame_lags(values)
@@ -95,7 +159,7 @@ def _scene_and_lags(traj, species, blocks, lags):
     return scene, ks
 
 
-@click.group("analyze")
+@click.group("analyze", cls=AnalyzeGroup)
 def analyze():
     """Statistics and figures from squirmsim trajectories (H5MD)."""
 
@@ -108,13 +172,20 @@ def analyze():
 @_errors_as_one_line
 def pdf_cmd(traj, out, species, blocks, no_figures, lags, deff, bins_per_std):
     """Displacement PDFs P(Δx, Δt), linear, log and rescaled."""
-    out = _out_dir(out)
     scene, ks = _scene_and_lags(traj, species, blocks, lags)
     with scene:
-        merge_summary(out, "inputs", tasks.inputs_section(scene))
-        if deff is None:
-            deff = fit_msd(scene_msd(scene)).d_eff
+        _warn("inputs", tasks.input_notes(scene))
+        if deff is None:  # rescale by the MSD fit's D_eff where it can be trusted
+            full = scene_msd(scene)
+            fit = fit_msd(full)
+            trusted = fit.finite and not tasks.msd_problems(scene, full, fit)
+            deff = fit.d_eff if trusted else None
+            if not trusted:
+                _warn("pdf", ["no trusted D_eff from the MSD: the rescaled PDF uses each lag's own "
+                              "standard deviation (give --deff to choose)"])
         pdfs = tasks.compute_pdfs(scene, ks, bins_per_std)
+        out = _out_dir(out)
+        merge_summary(out, "inputs", tasks.inputs_section(scene))
         tasks.run_pdf(scene, out, pdfs, deff, figures_on=not no_figures)
     click.echo(f"pdf: {len(pdfs)} lag(s) -> {out}")
 
@@ -129,15 +200,15 @@ def pdf_cmd(traj, out, species, blocks, no_figures, lags, deff, bins_per_std):
 @_errors_as_one_line
 def tails_cmd(traj, out, species, blocks, no_figures, lags, from_std, min_count):
     """Power-law tail exponent and the Gaussian + exponential (Leptos) fit."""
-    out = _out_dir(out)
     scene, ks = _scene_and_lags(traj, species, blocks, lags)
     with scene:
-        merge_summary(out, "inputs", tasks.inputs_section(scene))
+        _warn("inputs", tasks.input_notes(scene))
         pdfs = tasks.compute_pdfs(scene, ks)
-        fits, _ = tasks.run_tails(scene, out, pdfs, from_std, min_count, figures_on=not no_figures)
-    for p, f in zip(pdfs, fits):
-        click.echo(f"tails: Δt = {p.lag:g}: " + (f"exponent {f.exponent:.3f} ± {f.se_jackknife:.3f}"
-                                                 if f else "too few tail displacements"))
+        out = _out_dir(out)
+        merge_summary(out, "inputs", tasks.inputs_section(scene))
+        fits, _, problems = tasks.run_tails(scene, out, pdfs, from_std, min_count, figures_on=not no_figures)
+        units = scene.units
+    _echo_tails(pdfs, fits, problems, units)
 
 
 @analyze.command("msd")
@@ -147,11 +218,13 @@ def tails_cmd(traj, out, species, blocks, no_figures, lags, from_std, min_count)
 @_errors_as_one_line
 def msd_cmd(traj, out, species, blocks, no_figures, max_lag, fit_max_lag):
     """MSD per direction and pooled (FFT), fit 2 D_eff Δt [1 - exp(-Δt/τ)], local slope."""
-    out = _out_dir(out)
-    with Scene(traj, species, blocks) as scene:
+    with Scene(traj, _species(traj, species), blocks) as scene:
+        _warn("inputs", tasks.input_notes(scene))
+        out = _out_dir(out)
+        _, fit, problems = tasks.run_msd(scene, out, max_lag, fit_max_lag, figures_on=not no_figures)
         merge_summary(out, "inputs", tasks.inputs_section(scene))
-        _, fit = tasks.run_msd(scene, out, max_lag, fit_max_lag, figures_on=not no_figures)
-    click.echo(f"msd: D_eff = {fit.d_eff:.6g} ± {fit.d_eff_se:.2g}, tau = {fit.tau:.4g}")
+        units = scene.units
+    _echo_msd("msd", fit, problems, units)
 
 
 @analyze.command("kurtosis")
@@ -162,14 +235,15 @@ def msd_cmd(traj, out, species, blocks, no_figures, max_lag, fit_max_lag):
 @_errors_as_one_line
 def kurtosis_cmd(traj, out, species, blocks, no_figures, lags, threshold):
     """Excess kurtosis of Δx against Δt; first lag with |kurtosis| below a threshold."""
-    out = _out_dir(out)
-    with Scene(traj, species, blocks) as scene:
+    with Scene(traj, _species(traj, species), blocks) as scene:
+        _warn("inputs", tasks.input_notes(scene))
         values = _parse_floats(lags, "--lags")
         ks = None if values is None else scene.frame_lags(values)
+        out = _out_dir(out)
         merge_summary(out, "inputs", tasks.inputs_section(scene))
         res = tasks.run_kurtosis(scene, out, ks, threshold, figures_on=not no_figures)
-    t = res.gaussian_time(threshold)
-    click.echo(f"kurtosis: first |kappa| < {threshold:g} at " + (f"Δt = {t:g}" if t is not None else "no lag"))
+        units = scene.units
+    _echo_kurtosis(res, threshold, units)
 
 
 @analyze.command("gr")
@@ -183,8 +257,13 @@ def kurtosis_cmd(traj, out, species, blocks, no_figures, lags, threshold):
 @_errors_as_one_line
 def gr_cmd(traj, out, species, blocks, no_figures, swimmers, r_max, n_r, n_theta, max_frames):
     """Squirmer–tracer pair distribution g(r, θ) in the swimmer frame."""
+    species = _species(traj, species)
+    swimmers = _swimmers(traj, swimmers)
+    with Trajectory(traj[0]) as t:  # checked before anything is written
+        t.orientation(swimmers, slice(0, 1))
+        t.info(species)
     out = _out_dir(out)
-    pair = tasks.run_pair(list(traj), out, _swimmers(traj, swimmers), species, figures_on=not no_figures,
+    pair = tasks.run_pair(list(traj), out, swimmers, species, figures_on=not no_figures,
                           r_max=r_max, n_r=n_r, n_theta=n_theta, max_frames=max_frames)
     click.echo(f"gr: {pair.n_frames} frames -> {out}")
 
@@ -195,8 +274,10 @@ def gr_cmd(traj, out, species, blocks, no_figures, swimmers, r_max, n_r, n_theta
 @_errors_as_one_line
 def swimmers_cmd(traj, out, species, blocks, no_figures, swimmers):
     """Swimmer MSD and polar order |Σp|/N_p against time."""
-    out = _out_dir(out)
     name = _swimmers(traj, swimmers)
+    with Trajectory(traj[0]) as t:
+        t.orientation(name, slice(0, 1))
+    out = _out_dir(out)
     tasks.run_swimmers(list(traj), out, name, blocks, figures_on=not no_figures)
     click.echo(f"swimmers: {name} -> {out}")
 
@@ -210,6 +291,7 @@ def swimmers_cmd(traj, out, species, blocks, no_figures, swimmers):
 @_errors_as_one_line
 def sweep_cmd(traj, out, species, blocks, no_figures, phi_max, d0, fit_max_lag):
     """D_eff against phi_v over several scenes (files of equal phi_v are pooled)."""
+    species = _species(traj, species)
     out = _out_dir(out)
     points, law = tasks.run_sweep(list(traj), out, species, phi_max, d0, fit_max_lag, blocks,
                                   figures_on=not no_figures)
@@ -230,24 +312,65 @@ def sweep_cmd(traj, out, species, blocks, no_figures, phi_max, d0, fit_max_lag):
 @_errors_as_one_line
 def all_cmd(traj, out, species, blocks, no_figures, lags, threshold, from_std, swimmers):
     """Everything for one scene: MSD, PDFs, tails, kurtosis, and swimmers and g(r, θ) if any."""
-    out = _out_dir(out)
     fig = not no_figures
     scene, ks = _scene_and_lags(traj, species, blocks, lags)
-    with scene:
-        merge_summary(out, "inputs", tasks.inputs_section(scene))
-        _, fit = tasks.run_msd(scene, out, figures_on=fig)
-        pdfs = tasks.compute_pdfs(scene, ks)
-        _, mixtures = tasks.run_tails(scene, out, pdfs, from_std, figures_on=fig)
-        tasks.run_pdf(scene, out, pdfs, fit.d_eff, mixtures, figures_on=fig)
-        tasks.run_kurtosis(scene, out, None, threshold, figures_on=fig)
+    species = scene.species
     if swimmers is None:
         with Trajectory(traj[0]) as t:
             found = [s for s in t.species if t.info(s).swimming and t.info(s).has_orientation]
-        swimmers = found[0] if len(found) == 1 else None
+        swimmers = found[0] if len(found) == 1 and found[0] != species else None
+    with scene:
+        _warn("inputs", tasks.input_notes(scene))
+        full = scene_msd(scene)  # the checks that can refuse come before anything is written
+        if not fit_msd(full).finite:
+            tasks.run_msd(scene, Path(out), full=full)  # raises "not enough data"
+        out = _out_dir(out)
+        merge_summary(out, "inputs", tasks.inputs_section(scene))
+        _, fit, problems = tasks.run_msd(scene, out, figures_on=fig, full=full)
+        pdfs = tasks.compute_pdfs(scene, ks)
+        fits, mixtures, tail_problems = tasks.run_tails(scene, out, pdfs, from_std, figures_on=fig)
+        tasks.run_pdf(scene, out, pdfs, None if problems else fit.d_eff, mixtures, figures_on=fig)
+        res = tasks.run_kurtosis(scene, out, None, threshold, figures_on=fig)
+        units = scene.units
     if swimmers:
         tasks.run_swimmers(list(traj), out, swimmers, blocks, figures_on=fig)
         tasks.run_pair(list(traj), out, swimmers, species, figures_on=fig)
-    click.echo(f"all: D_eff = {fit.d_eff:.6g} ± {fit.d_eff_se:.2g} -> {out}")
+    _echo_msd("msd", fit, problems, units)
+    if problems:
+        _warn("pdf", ["the rescaled PDF uses each lag's own standard deviation (no trusted D_eff)"])
+    _echo_tails(pdfs, fits, tail_problems, units)
+    _echo_kurtosis(res, threshold, units)
+    click.echo(f"all: {species} -> {out}")
+
+
+def _echo_msd(what, fit, problems, units):
+    tau = f"{fit.tau:.4g}" + (f" {units.of('time')}" if units.of("time") else "")
+    click.echo(f"{what}: D_eff = {_pm(fit.d_eff, fit.d_eff_se, units, 'diffusivity')}, tau = {tau}"
+               + ("  (NOT TRUSTED, see the warnings)" if problems else ""))
+    _warn(what, problems)
+
+
+def _echo_tails(pdfs, fits, problems, units):
+    for p, f, why in zip(pdfs, fits, problems):
+        lag = f"{p.lag:g}" + (f" {units.of('time')}" if units.of("time") else "")
+        if f:
+            click.echo(f"tails: Δt = {lag}: exponent {f.exponent:.3f} ± {f.se_jackknife:.3f}")
+        else:
+            click.echo(f"tails: Δt = {lag}: no exponent")
+            _warn("tails", [why])
+
+
+def _echo_kurtosis(res, threshold, units):
+    t, status = res.gaussian_time_and_status(threshold)
+    tu = units.of("time")
+    if t is not None:
+        click.echo(f"kurtosis: Gaussian again (|kappa| < {threshold:g} after its peak) from Δt = {t:g}"
+                   + (f" {tu}" if tu else ""))
+        return
+    click.echo("kurtosis: no Gaussianity time")
+    _warn("kurtosis", [{"never non-Gaussian": f"|kappa| < {threshold:g} at every lag (never rose above it)",
+                        "not reached": f"kappa has not fallen back below {threshold:g} by the longest lag",
+                        "no data": "no finite kurtosis (too few displacements)"}[status]])
 
 
 main = analyze

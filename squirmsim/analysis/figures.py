@@ -14,6 +14,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
+from ..units import Units
 from . import reference
 from .diffusion import langevin_msd
 from .pdf import gaussian_density
@@ -37,25 +38,47 @@ def save(fig, out_dir: Path, stem: str) -> list[str]:
     return names
 
 
-def _lag_label(lag):
-    return f"Δt = {lag:.4g}"
+def _lag_label(lag, units=Units()):
+    u = units.of("time")
+    return f"Δt = {lag:.4g}" + (f" {u}" if u else "")
+
+
+def _warn(ax, lines, y=0.02):
+    """Untrustworthy results say so on the figure itself (bottom left, red)."""
+    if lines:
+        ax.text(0.02, y, "\n".join("⚠ " + w for w in lines), transform=ax.transAxes, fontsize=6.5,
+                color="tab:red", va="bottom", ha="left", wrap=True,
+                bbox=dict(facecolor="white", alpha=0.85, edgecolor="tab:red", pad=2))
+
+
+def _drift_note(pdfs, units):
+    p = max(pdfs, key=lambda q: q.lag)
+    if p.drift is None or not np.any(np.abs(p.drift) > 0.1 * p.std):
+        return None
+    u = units.of("velocity")
+    v = ", ".join(f"{x / p.lag:.3g}" for x in p.drift)
+    return f"mean drift ({v}){' ' + u if u else ''} removed per direction before pooling"
 
 
 # ---------------------------------------------------------------- PDFs and tails
-def plot_pdfs(pdfs, out_dir, d_eff=None, mixtures=None) -> list[str]:
+def plot_pdfs(pdfs, out_dir, d_eff=None, mixtures=None, units=Units(), notes=()) -> list[str]:
+    """d_eff None: the rescaled PDF uses each lag's own standard deviation instead."""
     files = []
+    drift = _drift_note(pdfs, units)
+    notes = list(notes) + ([drift] if drift else [])
     for log in (False, True):
         fig, ax = _figure()
         for i, p in enumerate(pdfs):
             ok = p.pooled_counts > 0
             x = p.bins.centers[ok]
-            line, = ax.plot(x, p.density[ok], "o", ms=2.5, label=_lag_label(p.lag))
+            line, = ax.plot(x, p.density[ok], "o", ms=2.5, label=_lag_label(p.lag, units))
             ax.plot(x, gaussian_density(x, p.std**2), "-", lw=0.8, color=line.get_color(), alpha=0.6)
             if mixtures and mixtures[i] is not None:
                 m = mixtures[i]
                 ax.plot(x, mixture_density(x, m.f, m.sigma, m.lam), "--", lw=0.8, color=line.get_color())
-        ax.set_xlabel("Δx")
-        ax.set_ylabel("P(Δx, Δt)")
+        ax.set_xlabel(units.label("Δx − ⟨Δx⟩", "length"))
+        u = units.of("length")
+        ax.set_ylabel(f"P(Δx, Δt) (1/{u})" if u else "P(Δx, Δt) (1/length)")
         if log:
             ax.set_yscale("log")
             # Model curves fall far below the data: show the data's range only.
@@ -63,32 +86,47 @@ def plot_pdfs(pdfs, out_dir, d_eff=None, mixtures=None) -> list[str]:
             ax.set_ylim(0.3 * floor, 3 * max(float(p.density.max()) for p in pdfs))
         ax.set_title("Displacement PDF (lines: Gaussian of equal variance; dashed: Leptos fit)", fontsize=8)
         ax.legend(fontsize=7)
+        _warn(ax, notes)
         files += save(fig, out_dir, "pdf_log" if log else "pdf_linear")
-    if d_eff is not None and d_eff > 0:
-        fig, ax = _figure()
-        u = np.linspace(-5, 5, 201)
-        for p in pdfs:
-            x, y, _ = p.rescaled(d_eff)
-            ok = y > 0
-            ax.plot(x[ok], y[ok], "o", ms=2.5, label=_lag_label(p.lag))
-        ax.plot(u, gaussian_density(u, 1.0), "k-", lw=1, label="unit Gaussian")
-        ax.set_yscale("log")
-        floor = min(float(p.rescaled(d_eff)[1][p.pooled_counts > 0].min()) for p in pdfs)
-        ax.set_ylim(0.3 * min(floor, 1e-3), 1.0)
-        ax.set_xlabel(r"Δx / (2 $D_{eff}$ Δt)$^{1/2}$")
+    fig, ax = _figure()
+    by_deff = d_eff is not None and d_eff > 0
+    scaled = [p.rescaled(d_eff) if by_deff else p.standardised() for p in pdfs]
+    u = np.linspace(-5, 5, 201)
+    for p, (x, y, _) in zip(pdfs, scaled):
+        ok = y > 0
+        ax.plot(x[ok], y[ok], "o", ms=2.5, label=_lag_label(p.lag, units))
+    ax.plot(u, gaussian_density(u, 1.0), "k-", lw=1, label="unit Gaussian")
+    ax.set_yscale("log")
+    floor = min(float(y[p.pooled_counts > 0].min()) for p, (_, y, _) in zip(pdfs, scaled))
+    top = max(1.0, 1.5 * max(float(y.max()) for _, y, _ in scaled))
+    ax.set_ylim(0.3 * min(floor, 1e-3), top)
+    reach = max(float(np.abs(x[y > 0]).max()) for x, y, _ in scaled)
+    ax.set_xlim(-min(max(reach, 5.0), 50.0), min(max(reach, 5.0), 50.0))
+    if by_deff:
+        ax.set_xlabel(r"(Δx − ⟨Δx⟩) / (2 $D_{eff}$ Δt)$^{1/2}$")
         ax.set_ylabel(r"P (2 $D_{eff}$ Δt)$^{1/2}$")
-        ax.set_title(f"Diffusive scaling, D_eff = {d_eff:.4g}", fontsize=9)
-        ax.legend(fontsize=7)
-        files += save(fig, out_dir, "pdf_rescaled")
+        ax.set_title(f"Diffusive scaling, D_eff = {units.value(d_eff, 'diffusivity')}", fontsize=9)
+    else:
+        ax.set_xlabel("(Δx − ⟨Δx⟩) / σ(Δt)")
+        ax.set_ylabel("P σ(Δt)")
+        ax.set_title("Scaled by each lag's own standard deviation (no trusted D_eff)", fontsize=9)
+    ax.legend(fontsize=7)
+    _warn(ax, notes)
+    files += save(fig, out_dir, "pdf_rescaled")
     return files
 
 
-def plot_tails(pdfs, fits, out_dir, guide_from_std=3.0) -> list[str]:
+def plot_tails(pdfs, fits, out_dir, guide_from_std=3.0, units=Units(), problems=()) -> list[str]:
+    """problems: per lag, why no exponent was fitted (None where one was)."""
     fig, ax = _figure()
-    for p, fit in zip(pdfs, fits):
+    problems = list(problems) or [None] * len(pdfs)
+    notes = []
+    for p, fit, why in zip(pdfs, fits, problems):
         dens = p.tail_density()
         ok = dens > 0
-        line, = ax.loglog(p.tail_bins.centers[ok], dens[ok], "o-", ms=3, lw=0.8, label=_lag_label(p.lag))
+        line, = ax.loglog(p.tail_bins.centers[ok], dens[ok], "o-", ms=3, lw=0.8, label=_lag_label(p.lag, units))
+        if fit is None and why:
+            notes.append(f"{_lag_label(p.lag, units)}: {why}")
         if fit is not None:
             x = np.geomspace(fit.x_from, fit.x_to, 20)
             ax.loglog(x, fit.prefactor * x ** -fit.exponent, "-", lw=2, alpha=0.5, color=line.get_color(),
@@ -103,15 +141,17 @@ def plot_tails(pdfs, fits, out_dir, guide_from_std=3.0) -> list[str]:
         ax.loglog(xg, y0 * (xg / x0) ** -4.0, "k--", lw=1, label=r"$x^{-4}$ (Delmotte et al. simulations)")
         ax.loglog(xg, y0 * (xg / x0) ** -3.0, "m--", lw=1, label=r"$x^{-3}$ (Leptos et al. data)")
     ax.xaxis.set_minor_formatter(NullFormatter())  # minor labels collide over < 2 decades
-    ax.set_xlabel("|Δx|")
-    ax.set_ylabel("P(Δx)")
+    ax.set_xlabel(units.label("|Δx − ⟨Δx⟩|", "length"))
+    u = units.of("length")
+    ax.set_ylabel(f"P(Δx) (1/{u})" if u else "P(Δx) (1/length)")
     ax.set_title("Tails of the displacement PDF", fontsize=9)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper right")
+    _warn(ax, notes)
     return save(fig, out_dir, "pdf_tails")
 
 
 # ---------------------------------------------------------------- MSD and kurtosis
-def plot_msd(msd, fit, out_dir, phi_v=None, stem="msd") -> list[str]:
+def plot_msd(msd, fit, out_dir, phi_v=None, stem="msd", units=Units(), problems=()) -> list[str]:
     t, y = msd.lags[1:], msd.pooled[1:]
     per_dir = msd.per_direction[1:]
     files = []
@@ -121,8 +161,10 @@ def plot_msd(msd, fit, out_dir, phi_v=None, stem="msd") -> list[str]:
             ax.plot(t, per_dir[:, d], lw=0.6, alpha=0.6, label=f"<Δ{name}²>")
         ax.plot(t, y, "k-", lw=1.5, label="pooled")
         if fit is not None and math.isfinite(fit.d_eff):
+            se = f" ± {fit.d_eff_se:.2g}" if math.isfinite(fit.d_eff_se) else ""
             ax.plot(t, langevin_msd(t, fit.d_eff, fit.tau), "r--", lw=1,
-                    label=f"fit D_eff = {fit.d_eff:.4g} ± {fit.d_eff_se:.2g}, τ = {fit.tau:.3g}")
+                    label=f"fit D_eff = {fit.d_eff:.4g}{se} {units.of('diffusivity')}, "
+                          f"τ = {fit.tau:.3g} {units.of('time')}" + (" (untrusted)" if problems else ""))
         if log and phi_v is not None and phi_v > 0:
             d_leptos = reference.leptos_line(phi_v)
             ax.plot(t, 2 * d_leptos * t, ":", color="tab:blue", lw=1,
@@ -130,65 +172,77 @@ def plot_msd(msd, fit, out_dir, phi_v=None, stem="msd") -> list[str]:
         if log:
             ax.set_xscale("log")
             ax.set_yscale("log")
-        ax.set_xlabel("Δt")
-        ax.set_ylabel("<Δx²>")
-        ax.legend(fontsize=7)
+        ax.set_xlabel(units.label("Δt", "time"))
+        ax.set_ylabel(units.label("⟨Δx²⟩", "area"))
+        ax.legend(fontsize=7, loc="upper left")
+        _warn(ax, list(problems), y=0.55 if not log else 0.02)
         files += save(fig, out_dir, f"{stem}_log" if log else f"{stem}_linear")
     return files
 
 
-def plot_kurtosis(res, threshold, out_dir, phi_v=None) -> list[str]:
+def plot_kurtosis(res, threshold, out_dir, phi_v=None, units=Units()) -> list[str]:
     fig, ax = _figure()
     ax.errorbar(res.lags, res.kurtosis, yerr=res.kurtosis_se, fmt="o-", ms=3, lw=1, capsize=2)
     ax.axhspan(-threshold, threshold, color="0.85", zorder=0, label=f"|κ| < {threshold:g}")
     ax.axhline(0, color="k", lw=0.6)
-    t_g = res.gaussian_time(threshold)
+    t_g, status = res.gaussian_time_and_status(threshold)
+    tu = units.of("time")
     if t_g is not None:
-        ax.axvline(t_g, color="tab:green", ls="--", lw=1, label=f"first |κ| < threshold: {t_g:.3g}")
+        ax.axvline(t_g, color="tab:green", ls="--", lw=1,
+                   label=f"Gaussian again (after the peak): {t_g:.3g}{' ' + tu if tu else ''}")
+    else:
+        _warn(ax, [{"never non-Gaussian": f"|κ| < {threshold:g} at every lag: no Gaussianity time",
+                    "not reached": "κ has not fallen back below the threshold by the longest lag",
+                    "no data": "no finite kurtosis (too few displacements)"}[status]])
     t_ref = reference.gaussian_time_for(phi_v) if phi_v else None
     if t_ref is not None:
         ax.axvline(t_ref, color="tab:red", ls=":", lw=1.2, label=f"Thiffeault 2014: {t_ref:g} s")
     ax.set_xscale("log")
-    ax.set_xlabel("Δt")
-    ax.set_ylabel("excess kurtosis of Δx")
-    ax.legend(fontsize=7)
+    ax.xaxis.set_minor_formatter(NullFormatter())  # minor labels collide over < 2 decades
+    ax.set_xlabel(units.label("Δt", "time"))
+    ax.set_ylabel("excess kurtosis of Δx (dimensionless)")
+    ax.legend(fontsize=7, loc="upper right")
     return save(fig, out_dir, "kurtosis")
 
 
 # ---------------------------------------------------------------- swimmers
-def plot_swimmer_msd(msd, slope, out_dir) -> list[str]:
+def plot_swimmer_msd(msd, slope, out_dir, units=Units()) -> list[str]:
     fig, (ax, ax2) = _figure(1, 2)
     t, y = msd.lags[1:], msd.pooled[1:]
     ax.loglog(t, y, "k-", lw=1.5, label="swimmers")
     ax.loglog(t, y[0] * (t / t[0]) ** 2, "r--", lw=1, label="∝ Δt² (ballistic)")
     ax.loglog(t, y[0] * (t / t[0]), "b:", lw=1, label="∝ Δt")
-    ax.set_xlabel("Δt")
-    ax.set_ylabel("<Δx²>")
+    ax.set_xlabel(units.label("Δt", "time"))
+    ax.set_ylabel(units.label("⟨Δx²⟩", "area"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.legend(fontsize=7)
     ax2.semilogx(t, slope[1:], "k-")
     ax2.axhline(2, color="r", ls="--", lw=1)
     ax2.axhline(1, color="b", ls=":", lw=1)
     ax2.set_ylim(0, 2.5)
-    ax2.set_xlabel("Δt")
+    ax2.xaxis.set_minor_formatter(NullFormatter())
+    ax2.set_xlabel(units.label("Δt", "time"))
     ax2.set_ylabel("d log MSD / d log Δt")
     return save(fig, out_dir, "swimmer_msd")
 
 
-def plot_polar_order(times, order, se, out_dir, n_swimmers=None) -> list[str]:
+def plot_polar_order(times, order, se, out_dir, n_swimmers=None, units=Units()) -> list[str]:
     fig, ax = _figure()
-    ax.plot(times, order, "k-", lw=1)
+    ax.plot(times, order, "k-", lw=1.5, label="simulation", zorder=3)
     if np.any(np.isfinite(se)):
         ax.fill_between(times, order - se, order + se, color="0.8")
     if n_swimmers:
         ax.axhline(1 / math.sqrt(n_swimmers), color="0.5", ls=":", label=r"random: $N_p^{-1/2}$")
-        ax.legend(fontsize=7)
-    ax.set_ylim(0, 1)
-    ax.set_xlabel("t")
+    ax.legend(fontsize=7, loc="lower right")
+    if n_swimmers == 1:
+        _warn(ax, ["one swimmer: its polar order is 1 at every time (no information)"], y=0.12)
+    ax.set_ylim(0, 1.08)  # order 1 (one swimmer, or aligned) stays off the frame
+    ax.set_xlabel(units.label("t", "time"))
     ax.set_ylabel(r"$|\sum p| / N_p$")
     return save(fig, out_dir, "polar_order")
 
 
-def plot_pair(pair, out_dir) -> list[str]:
+def plot_pair(pair, out_dir, units=Units()) -> list[str]:
     """Polar map: swimming direction up; theta mirrored to the left half (axial symmetry)."""
     fig = Figure(figsize=(5.5, 5), layout="constrained")
     FigureCanvasAgg(fig)
@@ -210,14 +264,20 @@ def plot_pair(pair, out_dir) -> list[str]:
     ax.set_rmax(pair.r_edges[-1])
     # theta is measured from p on both halves (the map is mirrored), so label 0..180 twice.
     ax.set_thetagrids([0, 45, 90, 135, 180, 225, 270, 315], ["0°", "45°", "90°", "135°", "180°", "135°", "90°", "45°"])
-    ax.set_rlabel_position(22.5)
+    # r labels on the ray of 112.5°, each on a white patch, so that they stay legible
+    ax.set_rlabel_position(112.5)
+    ax.tick_params(axis="y", labelsize=7)
+    for lab in ax.get_yticklabels():
+        lab.set_bbox(dict(facecolor="white", alpha=0.8, edgecolor="none", pad=1))
+    ax.text(math.radians(100), 1.08 * pair.r_edges[-1], units.label("r", "length"), fontsize=8,
+            ha="center", va="center")
     fig.colorbar(mesh, ax=ax, shrink=0.8, label="g(r, θ)")
     ax.set_title("squirmer–tracer g(r, θ); swimming direction up", fontsize=9)
     return save(fig, out_dir, "pair_distribution")
 
 
 # ---------------------------------------------------------------- sweep
-def plot_sweep(points, law, out_dir) -> list[str]:
+def plot_sweep(points, law, out_dir, units=Units()) -> list[str]:
     fig, ax = _figure()
     phi = np.array([p.phi_v for p in points])
     d = np.array([p.fit.d_eff for p in points])
@@ -225,7 +285,9 @@ def plot_sweep(points, law, out_dir) -> list[str]:
     ax.errorbar(100 * phi, d, yerr=np.nan_to_num(se), fmt="ko", capsize=3, label="simulations")
     top = max(phi.max() if len(phi) else 0.0, 0.022)
     if law is not None:
-        x = np.linspace(0, law.phi_max, 50)  # the law is fitted (and claimed) up to phi_max only
+        # the law is fitted (and claimed) up to phi_max only, and drawn no further than its data
+        used = phi[phi <= law.phi_max * (1 + 1e-9)]
+        x = np.linspace(0, float(used.max()) if used.size else law.phi_max, 50)
         ax.plot(100 * x, law.d0 + law.alpha * x, "k-", lw=1,
                 label=f"fit α = {law.alpha:.4g} ± {law.alpha_se:.2g} (φ_v ≤ {100 * law.phi_max:g}%)")
     lep = reference.load()["leptos2009_dilute_law"]
@@ -237,6 +299,6 @@ def plot_sweep(points, law, out_dir) -> list[str]:
         ax.fill_between([100 * p0, 100 * p1], [semi["D0"] * r0] * 2, [semi["D0"] * r1] * 2,
                         color="tab:orange", alpha=0.25, label="Delmotte et al.: D_eff/D0 = 11–22")
     ax.set_xlabel("φ_v (%)")
-    ax.set_ylabel("D_eff")
+    ax.set_ylabel(units.label("D_eff", "diffusivity"))
     ax.legend(fontsize=7)
     return save(fig, out_dir, "deff_vs_phi")

@@ -38,9 +38,29 @@ class KurtosisResult:
     n_samples: np.ndarray
 
     def gaussian_time(self, threshold: float):
-        """First lag where |kurtosis| < threshold, or None."""
-        below = np.nonzero(np.abs(self.kurtosis) < threshold)[0]
-        return float(self.lags[below[0]]) if below.size else None
+        """The first lag after the kurtosis peak at which |kurtosis| < threshold, or None.
+
+        It is defined only once kappa has risen above the threshold and fallen back: a
+        lag before the peak (where kappa is still small because the displacements are
+        still those of the short-time Gaussian) is not the approach to Gaussianity.
+        """
+        return self.gaussian_time_and_status(threshold)[0]
+
+    def gaussian_time_and_status(self, threshold: float):
+        """(time or None, status): "reached", "never non-Gaussian" (|kappa| below the
+        threshold at every lag), "not reached" (still above at the longest lag) or
+        "no data" (no finite kappa)."""
+        k = np.asarray(self.kurtosis, dtype=float)
+        ok = np.isfinite(k)
+        if not ok.any():
+            return None, "no data"
+        peak = int(np.nanargmax(np.where(ok, k, -np.inf)))
+        if k[peak] < threshold:
+            return None, "never non-Gaussian"
+        after = np.nonzero(ok[peak:] & (np.abs(k[peak:]) < threshold))[0]
+        if not after.size:
+            return None, "not reached"
+        return float(self.lags[peak + after[0]]), "reached"
 
 
 def kurtosis_vs_lag(scene: Scene, frame_lags, budget: int = DEFAULT_BUDGET) -> KurtosisResult:

@@ -1,5 +1,9 @@
 """Displacement PDFs P(Δx, Δt): x, y, z and all time origins pooled.
 
+Each direction is centred on its mean displacement before pooling (a drift along one
+axis, e.g. settling, would otherwise smear the pooled PDF into three peaks); the drift
+removed is kept (`LagPDF.drift`) and shown beside the figures.
+
 Two streaming passes: the first finds each lag's spread and range (power sums),
 the second fills histograms whose bins are fixed from it: linear bins over the
 full range (the PDF) and log-spaced bins of |Δx| (the tails). Counts are kept
@@ -29,6 +33,7 @@ class LagPDF:
     tail_bins: Bins            # log-spaced bins of |Δx|
     tail_counts: np.ndarray    # (blocks, bins)
     block_n: np.ndarray        # displacements per block
+    drift: np.ndarray = None   # (3,) mean displacement per direction, removed before binning
 
     @property
     def pooled_counts(self) -> np.ndarray:
@@ -55,6 +60,11 @@ class LagPDF:
         s = math.sqrt(2.0 * d_eff * self.lag)
         return self.bins.centers / s, self.density * s, self.density_err * s
 
+    def standardised(self):
+        """(Δx / σ, P σ) with this lag's own standard deviation σ."""
+        s = self.std if self.std > 0 else 1.0
+        return self.bins.centers / s, self.density * s, self.density_err * s
+
 
 def displacement_pdfs(
     scene: Scene,
@@ -75,8 +85,8 @@ def displacement_pdfs(
 
     lin, log = [], []
     for j in range(len(ks)):
-        # Symmetric range just past the largest |Δx|, so that no displacement is lost.
-        hi = max(moments.absmax[j], 1e-300) * (1 + 1e-9)
+        # Symmetric range just past the largest centred |Δx|, so that none is lost.
+        hi = max(moments.absmax[j] + float(np.max(np.abs(mean[j]))), 1e-300) * (1 + 1e-9)
         s = std[j] if std[j] > 0 else hi
         n = int(min(max_bins, max(11, math.ceil(2 * hi * bins_per_std / s))))
         n += 1 - n % 2  # odd: a bin centred on 0
@@ -86,6 +96,7 @@ def displacement_pdfs(
         log.append(Bins(lo, hi, max(1, math.ceil(decades * tail_bins_per_decade)), log=True))
     hist, tails = Histograms(lin, scene.n_blocks), Histograms(log, scene.n_blocks)
     for j, blocks, dx in iter_displacements(scene, ks, budget, label="pdf pass 2/2"):
+        dx = dx - mean[j]
         hist.add(j, blocks, dx)
         tails.add(j, blocks, dx)
 
@@ -96,7 +107,7 @@ def displacement_pdfs(
             lag=float(k * scene.frame_dt), frame_lag=int(k), n=int(round(block_n.sum())),
             mean=float(pooled[j, :, 1].sum() / pooled[j, :, 0].sum()), std=float(std[j]),
             bins=lin[j], counts=hist.counts[j], tail_bins=log[j], tail_counts=tails.counts[j],
-            block_n=block_n,
+            block_n=block_n, drift=np.asarray(mean[j], dtype=float),
         ))
     return out
 

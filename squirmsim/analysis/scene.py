@@ -48,6 +48,8 @@ class Scene:
             self.close()
             raise
         self.n_frames = [t.n_frames(species) for t in self.trajs]
+        self.units = self.trajs[0].units
+        self.dropped = [t.dropped for t in self.trajs]  # off-cadence last frames left out
         self.counts = [info.count for info in self.infos]
         # Global block id of each particle of each file.
         self.block_ids = []

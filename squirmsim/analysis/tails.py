@@ -54,6 +54,16 @@ def _power_law_coef(density, centers, counts):
     return coef, cov
 
 
+def tail_fit_problem(pdf: LagPDF, from_std: float = 3.0, min_count: int = 10) -> str:
+    """Why `fit_power_law_tail` found no exponent, in words."""
+    bins = pdf.tail_bins
+    pooled = pdf.tail_counts.sum(axis=0)
+    beyond = bins.edges[:-1] >= from_std * pdf.std * (1 - 1e-12)
+    n = int((beyond & (pooled >= min_count)).sum())
+    return (f"no power-law fit: {n} bin{'s' if n != 1 else ''} beyond {from_std:g} std hold "
+            f">= {min_count} displacements ({int(pooled[beyond].sum())} in all); 3 bins needed")
+
+
 def fit_power_law_tail(pdf: LagPDF, from_std: float = 3.0, min_count: int = 10) -> PowerLawFit | None:
     """None when fewer than 3 bins beyond `from_std` std hold `min_count` displacements."""
     bins = pdf.tail_bins

@@ -21,7 +21,8 @@ from .polar import pooled_polar_order
 from .report import merge_summary, write_csv
 from .scene import Scene
 from .sweep import sweep
-from .tails import fit_mixture, fit_power_law_tail
+from .read import AnalysisError, Trajectory
+from .tails import fit_mixture, fit_power_law_tail, tail_fit_problem
 
 
 def _tag(lag: float) -> str:
@@ -33,13 +34,60 @@ def inputs_section(scene: Scene) -> dict:
         "files": scene.paths, "species": scene.species, "count": scene.counts,
         "n_frames": scene.n_frames, "frame_interval": scene.frame_dt,
         "box": scene.info.box.tolist(), "phi_v": scene.phi_v(), "n_blocks": scene.n_blocks,
+        "units": {"length": scene.units.length, "time": scene.units.time},
+        "off_cadence_frames_left_out": scene.dropped,
     }
 
 
+def input_notes(scene: Scene) -> list[str]:
+    """What the user should know about the inputs (printed by the CLI)."""
+    out = []
+    for path, n in zip(scene.paths, scene.dropped):
+        if n:
+            out.append(f"{path}: the last frame is off the output cadence (the run's steps are not "
+                       f"a multiple of output.every); the {scene.n_frames[scene.paths.index(path)]} "
+                       f"evenly spaced frames before it are used")
+    return out
+
+
+def mean_drift(scene: Scene) -> np.ndarray:
+    """(3,) mean velocity of the species over the run (first to last frame), pooled over files."""
+    total, n = np.zeros(3), 0
+    for traj, frames in zip(scene.trajs, scene.n_frames):
+        if frames < 2:
+            continue
+        first = traj.unwrapped(scene.species, slice(0, 1))[0]
+        last = traj.unwrapped(scene.species, slice(frames - 1, frames))[0]
+        total += (last - first).sum(axis=0) / ((frames - 1) * scene.frame_dt)
+        n += len(first)
+    return total / max(n, 1)
+
+
 # ---------------------------------------------------------------- MSD
-def run_msd(scene: Scene, out: Path, max_lag=None, fit_max_lag=None, figures_on=True):
-    full = scene_msd(scene)
+def msd_problems(scene: Scene, full, fit) -> list[str]:
+    """Why the fit's D_eff should not be trusted, in words (empty when it can be)."""
+    slope = local_slope(full.lags, full.pooled)
+    k = int(round(fit.fit_max_lag / scene.frame_dt))
+    out = fit.problems(float(slope[k]) if 0 < k < len(slope) else None)
+    v = mean_drift(scene)
+    T = fit.fit_max_lag
+    if 0 < k < len(full.pooled) and float(v @ v) * T**2 / 3 > 0.5 * full.pooled[k]:
+        u = scene.units.of("velocity")
+        out.append(f"a mean drift ({', '.join(f'{x:.3g}' for x in v)}){' ' + u if u else ''} makes most "
+                   f"of the MSD: D_eff is not a diffusivity here")
+    return out
+
+
+def run_msd(scene: Scene, out: Path, max_lag=None, fit_max_lag=None, figures_on=True, full=None):
+    """(msd, fit, problems); not enough data for a fit is an AnalysisError (nothing written).
+    ``full``: the scene's MSD if already computed."""
+    full = scene_msd(scene) if full is None else full
     fit = fit_msd(full, fit_max_lag)  # fitted range independent of the table's
+    if not fit.finite:
+        raise AnalysisError(f"not enough data for the MSD fit of {scene.species!r}: "
+                            f"{scene.min_frames} frames (the fit needs lags up to a quarter of the run; "
+                            f"at least 9 frames)")
+    problems = msd_problems(scene, full, fit)
     msd = full if max_lag is None else full.truncated(int(round(max_lag / scene.frame_dt)))
     slope = local_slope(msd.lags, msd.pooled)
     n_blocks = len(msd.block_counts)
@@ -52,11 +100,12 @@ def run_msd(scene: Scene, out: Path, max_lag=None, fit_max_lag=None, figures_on=
     }, "msd = <dx^2> per direction averaged over x, y, z; msd_se from tracer blocks")
     files = ["msd.csv"]
     if figures_on:
-        files += figures.plot_msd(msd, fit, out, scene.phi_v())
+        files += figures.plot_msd(msd, fit, out, scene.phi_v(), units=scene.units, problems=problems)
     section = {**fit.to_dict(), "slope_first_lag": slope[1] if len(slope) > 1 else None,
-               "slope_last_lag": slope[-1], "max_lag": msd.lags[-1], "files": files}
+               "slope_last_lag": slope[-1], "max_lag": msd.lags[-1], "trusted": not problems,
+               "warnings": problems, "files": files}
     merge_summary(out, "msd", section)
-    return msd, fit
+    return msd, fit, problems
 
 
 # ---------------------------------------------------------------- PDFs and tails
@@ -83,19 +132,21 @@ def run_pdf(scene: Scene, out: Path, pdfs, d_eff=None, mixtures=None, figures_on
         write_csv(out / name, cols, f"lag {p.lag:g} ({p.frame_lag} frames), {p.n} displacements, x/y/z pooled")
         files.append(name)
         per_lag.append({"lag": p.lag, "frame_lag": p.frame_lag, "n": p.n, "mean": p.mean, "std": p.std,
+                        "drift_removed": p.drift.tolist(),
                         "variance_over_2dt": p.std**2 / (2 * p.lag), "csv": name})
     if figures_on:
-        files += figures.plot_pdfs(pdfs, out, d_eff, mixtures)
+        files += figures.plot_pdfs(pdfs, out, d_eff, mixtures, units=scene.units)
     merge_summary(out, "pdf", {"lags": per_lag, "d_eff_rescaling": d_eff, "files": files})
 
 
 def run_tails(scene: Scene, out: Path, pdfs, from_std=3.0, min_count=10, figures_on=True):
-    fits, mixtures, per_lag, files = [], [], [], []
+    fits, mixtures, per_lag, files, problems = [], [], [], [], []
     ref = reference.load()
     for p in pdfs:
         fit = fit_power_law_tail(p, from_std, min_count)
         mix = fit_mixture(p)
         fits.append(fit)
+        problems.append(None if fit else tail_fit_problem(p, from_std, min_count))
         mixtures.append(mix)
         name = f"tails_lag_{_tag(p.lag)}.csv"
         counts = p.tail_counts.sum(axis=0)
@@ -105,15 +156,15 @@ def run_tails(scene: Scene, out: Path, pdfs, from_std=3.0, min_count=10, figures
                   f"lag {p.lag:g}: P(dx) at |dx|, both signs pooled")
         files.append(name)
         per_lag.append({"lag": p.lag, "power_law": fit.to_dict() if fit else None,
-                        "mixture": mix.to_dict(), "csv": name})
+                        "power_law_problem": problems[-1], "mixture": mix.to_dict(), "csv": name})
     if figures_on:
-        files += figures.plot_tails(pdfs, fits, out)
+        files += figures.plot_tails(pdfs, fits, out, guide_from_std=from_std, units=scene.units, problems=problems)
     merge_summary(out, "tails", {
         "from_std": from_std, "min_count": min_count, "lags": per_lag, "files": files,
         "reference_exponent": ref["delmotte_tails"]["exponent"],
         "reference_source": reference.cite(ref["delmotte_tails"]),
     })
-    return fits, mixtures
+    return fits, mixtures, problems
 
 
 # ---------------------------------------------------------------- kurtosis
@@ -125,10 +176,12 @@ def run_kurtosis(scene: Scene, out: Path, frame_lags=None, threshold=0.1, figure
               "excess kurtosis of dx (each direction centred, x/y/z pooled); se: block jackknife")
     files = ["kurtosis.csv"]
     if figures_on:
-        files += figures.plot_kurtosis(res, threshold, out, scene.phi_v())
+        files += figures.plot_kurtosis(res, threshold, out, scene.phi_v(), units=scene.units)
     ref_t = reference.gaussian_time_for(scene.phi_v())
+    t_g, status = res.gaussian_time_and_status(threshold)
     merge_summary(out, "kurtosis", {
-        "threshold": threshold, "gaussian_time": res.gaussian_time(threshold),
+        "threshold": threshold, "gaussian_time": t_g, "gaussian_time_status": status,
+        "gaussian_time_definition": "first lag after the kurtosis peak with |kappa| < threshold",
         "reference_gaussian_time": ref_t,
         "reference_source": reference.cite(reference.load()["thiffeault2014_gaussian_time"]) if ref_t else None,
         "files": files,
@@ -147,7 +200,8 @@ def run_pair(paths, out: Path, swimmers: str, tracers: str, figures_on=True, **k
         "theta in radians from the swimmer's orientation; g normalised by the uniform tracer density")
     files = ["pair_distribution.csv"]
     if figures_on:
-        files += figures.plot_pair(pair, out)
+        with Trajectory(paths[0]) as t:
+            files += figures.plot_pair(pair, out, units=t.units)
     outside = pair.r_edges[:-1] >= pair.exclusion_radius
     merge_summary(out, "gr", {
         "swimmers": swimmers, "tracers": tracers, "n_frames": pair.n_frames, "r_max": pair.r_edges[-1],
@@ -163,14 +217,15 @@ def run_swimmers(paths, out: Path, swimmers: str, blocks_per_file=8, figures_on=
     with Scene(paths, swimmers, blocks_per_file) as scene:
         msd = scene_msd(scene)
         n_swimmers = scene.info.count
+        units = scene.units
     slope = local_slope(msd.lags, msd.pooled)
     write_csv(out / "swimmer_msd.csv", {"lag": msd.lags, "msd": msd.pooled, "local_slope": slope})
     times, order, se, _ = pooled_polar_order(paths, swimmers)
     write_csv(out / "polar_order.csv", {"time": times, "polar_order": order, "polar_order_se": se})
     files = ["swimmer_msd.csv", "polar_order.csv"]
     if figures_on:
-        files += figures.plot_swimmer_msd(msd, slope, out)
-        files += figures.plot_polar_order(times, order, se, out, n_swimmers)
+        files += figures.plot_swimmer_msd(msd, slope, out, units=units)
+        files += figures.plot_polar_order(times, order, se, out, n_swimmers, units=units)
     half = slope[len(slope) // 2:]
     merge_summary(out, "swimmers", {
         "species": swimmers, "count": n_swimmers,
@@ -192,7 +247,8 @@ def run_sweep(paths, out: Path, species="tracer", phi_max=0.022, d0=None, fit_ma
         "tau": [p.fit.tau for p in points], "tau_se": [p.fit.tau_se for p in points]})
     files = ["sweep.csv"]
     if figures_on:
-        files += figures.plot_sweep(points, law, out)
+        with Trajectory(paths[0]) as t:
+            files += figures.plot_sweep(points, law, out, units=t.units)
     lep = reference.load()["leptos2009_dilute_law"]
     merge_summary(out, "sweep", {
         "species": species, "scenes": [p.to_dict() for p in points],
