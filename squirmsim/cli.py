@@ -14,11 +14,7 @@ import time
 import click
 
 from . import __version__
-
-
-def _fail(msg: str, status: int = 2):
-    click.echo(f"squirmsim: error: {msg}", err=True)
-    sys.exit(status)
+from .clierrors import OneLineErrors, fail as _fail
 
 
 class _Progress:
@@ -70,24 +66,35 @@ def _load(scene_path, sets, output=None):
     if output:
         sets.append(f"output.path={_toml_str(output)}")
     try:
-        return load_scene(scene_path, sets)
+        sc = load_scene(scene_path, sets)
     except SceneError as e:
         _fail(str(e))
     except KeyboardInterrupt:  # placing many particles can take a while
         _fail("interrupted while reading the scene; nothing was written", 130)
+    for note in sc.notes:
+        click.echo(f"squirmsim: note: {note}", err=True)
+    return sc
 
 
 def _toml_str(s):
     return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=OneLineErrors, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="squirmsim")
 def main():
     """Brownian tracers in squirmer suspensions by the force-coupling method."""
 
 
-def _execute(scene, path=None, overwrite=False, resume=False):
+def _in_resume_terms(e, traj) -> str:
+    """`resume TRAJ` answers in its own terms, not in those of `run --resume`."""
+    msg = e.problem if e.key == "--resume" else str(e)
+    msg = msg.replace("start again with --overwrite",
+                      "start it again with `squirmsim run SCENE -o " + str(traj) + " --overwrite`")
+    return msg if msg.startswith(str(traj)) else f"{traj}: {msg}"
+
+
+def _execute(scene, path=None, overwrite=False, resume=False, resume_cmd=False):
     from .run import EXIT_INTERRUPTED, RunError, run
     from .scene_types import SceneError
 
@@ -101,7 +108,7 @@ def _execute(scene, path=None, overwrite=False, resume=False):
     try:
         res = run(scene, path=path, overwrite=overwrite, resume=resume, progress=progress)
     except SceneError as e:
-        _fail(str(e))
+        _fail(_in_resume_terms(e, path) if resume_cmd else str(e))
     except RunError as e:
         _fail(str(e), 3)
     except OSError as e:
@@ -118,11 +125,32 @@ def _execute(scene, path=None, overwrite=False, resume=False):
     avg = st["cg_iterations_sum"] / max(st["evaluations"], 1)
     how = ""
     if resume:
-        how = (" (no checkpoint: rerun from step 0)" if res.resumed_without_checkpoint
+        how = (f" ({_no_checkpoint_reason(res.path)}: rerun from step 0)" if res.resumed_without_checkpoint
                else f" (resumed at step {res.start_step})")
     click.echo(f"wrote {res.path}{how}: {res.frames} frames, {res.steps_done} steps in {res.wall_s:.1f} s "
                f"({res.steps_done / max(res.wall_s, 1e-9):.2f} steps/s, {st['integrator']}, "
                f"CG iterations mean {avg:.1f} max {st['cg_iterations_max']})")
+
+
+_BEFORE_RUN: dict = {}
+
+
+def _no_checkpoint_reason(path) -> str:
+    frames = _BEFORE_RUN.get(str(path))
+    if frames == 0:
+        return "killed before its first frame, no checkpoint"
+    return "no checkpoint"
+
+
+def _frames_before(path) -> None:
+    """Remember how many frames a file held before it was resumed (for the message)."""
+    from .io.h5md import open_trajectory
+
+    try:
+        with open_trajectory(path) as t:
+            _BEFORE_RUN[str(path)] = t.n_frames()
+    except (OSError, KeyError, ValueError):
+        pass
 
 
 @main.command("run")
@@ -136,6 +164,8 @@ def run_cmd(scene, output, sets, overwrite, resume):
     if resume and overwrite:
         _fail("--resume: --resume continues the output and --overwrite replaces it: give one of them")
     sc = _load(scene, sets, output)
+    if resume:
+        _frames_before(output or sc.output.path)
     _execute(sc, overwrite=overwrite, resume=resume)
 
 
@@ -152,16 +182,17 @@ def resume_cmd(traj):
     if not Path(traj).is_file():
         _fail(f"{traj}: no such trajectory")
     try:
-        text, _ = read_for_resume(traj)
+        text, steps = read_for_resume(traj)
     except SceneError as e:  # a live run holds it
-        _fail(str(e))
+        _fail(_in_resume_terms(e, traj))
     except (OSError, KeyError, ValueError) as e:  # not HDF5, or not a squirmsim trajectory
         _fail(f"{traj}: cannot read trajectory ({e})")
     try:
         sc = parse_scene(text, source=traj, base_dir=Path(traj).parent)
     except SceneError as e:
         _fail(f"{traj}: stored scene: {e}")
-    _execute(sc, path=traj, resume=True)
+    _BEFORE_RUN[str(traj)] = len(steps)
+    _execute(sc, path=traj, resume=True, resume_cmd=True)
 
 
 @main.command("validate")

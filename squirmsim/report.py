@@ -23,7 +23,10 @@ def describe(scene: Scene, timing: bool = True) -> str:
     from .model import Model
     from .run import integrator_name
 
+    from . import preflight
+
     integ = integrator_name(scene)
+    preflight.check(scene)  # before the model allocates anything
     model = Model(scene)
     box = model.box
     grid = model.grid
@@ -31,7 +34,9 @@ def describe(scene: Scene, timing: bool = True) -> str:
     tol = scene.solver.tolerance
     V = float(np.prod(box))
     L = []
-    L.append(f"scene      {scene.source or '(text)'}")
+    L.append(f"scene      {scene.source or '(text)'}"
+             + (f"   units: length {scene.units.length or '-'}, time {scene.units.time or '-'}"
+                if scene.units.stated else "   units: none stated (numbers in scene units)"))
     L.append(f"box        {' x '.join(f'{x:g}' for x in box)}   grid {' x '.join(map(str, grid))}"
              f"{' (auto)' if scene.domain.grid is None else ''}   h = {' , '.join(f'{x:.4g}' for x in h)}")
     from .model import envelopes
@@ -62,7 +67,9 @@ def describe(scene: Scene, timing: bool = True) -> str:
     else:
         L.append("  swimming      off (no species swims)")
     if ph.brownian:
-        Ds = ", ".join(f"{s.name}: D = {model.diffusivity(s.radius):.4g}" for s in scene.species)
+        du = scene.units.of("diffusivity")
+        Ds = ", ".join(f"{s.name}: D = {model.diffusivity(s.radius):.4g}{' ' + du if du else ''}"
+                       for s in scene.species)
         src = (f" (matched D0 = {scene.thermal.match_D0:g} for {scene.thermal.match_species})"
                if scene.thermal.match_species else "")
         L.append(f"  brownian      on: kT = {scene.thermal.kT:.6g}{src}; periodic-box diffusivities {Ds}")
@@ -77,17 +84,36 @@ def describe(scene: Scene, timing: bool = True) -> str:
         L.append("  steric        off")
     L.append(f"  forces        {'on' if ph.forces else 'off'}")
     steps = scene.time.steps
-    L.append(f"time       dt = {scene.time.dt:g}, {steps} steps (t = {steps * scene.time.dt:g}), "
+    tu = f" {scene.units.time}" if scene.units.time else ""
+    L.append(f"time       dt = {scene.time.dt:g}{tu}, {steps} steps (t = {steps * scene.time.dt:g}{tu}), "
              f"integrator {integ}, seed {scene.time.seed}")
-    frames = steps // scene.output.every + 1
-    per_frame = sum(s.count * 3 * (8 + 4 + 8 + (8 if s.swims else 0)) for s in scene.species)
-    L.append(f"output     {scene.output.path}: {frames} frames (~{_fmt_bytes(frames * per_frame)})"
+    frames, size = output_estimate(scene, model.grid)
+    L.append(f"output     {scene.output.path}: {frames} frames (~{_fmt_bytes(size)})"
              f"{', fields every ' + str(scene.output.fields_every) if scene.output.fields_every else ', no fields'}"
              f", checkpoint every {scene.output.checkpoint_every}")
     L.append(f"memory     ~{_fmt_bytes(model.memory_bytes())} (grid buffers and Gaussian tables)")
     if timing:
         L.append(_timing(scene, model, integ))
     return "\n".join(L)
+
+
+def _frames_written(steps: int, every: int) -> int:
+    """Frames at multiples of `every`, and the last step always (run.py's rule)."""
+    return steps // every + 1 + (1 if steps % every else 0)
+
+
+def output_estimate(scene: Scene, grid) -> tuple[int, int]:
+    """(frames, bytes) of the trajectory the scene will write (HDF5 chunks included)."""
+    from .io.h5md import SpeciesInfo, estimate_size
+    from .scene import scene_to_toml
+
+    out = scene.output
+    frames = _frames_written(scene.time.steps, out.every)
+    fframes = _frames_written(scene.time.steps, out.fields_every) if out.fields_every else 0
+    species = [SpeciesInfo.from_scene(s) for s in scene.species]
+    size = estimate_size(species, frames, scene_to_toml(scene), grid if out.fields_every else None,
+                         out.fields_stride, fframes)
+    return frames, size
 
 
 def _stiffness(scene, barrier) -> str:
@@ -109,7 +135,7 @@ def _stiffness(scene, barrier) -> str:
     rate, a, b = worst
     z = rate * scene.time.dt
     verdict = "ok" if z < 1.0 else ("marginal" if z < 2.0 else "a pair pushed to contact would go unstable")
-    return (f"  stability     {a}-{b} contact relaxes at {rate:.4g}/time: dt*rate = {z:.2f} "
+    return (f"  stability     {a}-{b} contact relaxes at {rate:.4g}{scene.units.per('time')}: dt*rate = {z:.2f} "
             f"({verdict}; explicit schemes need < 2)")
 
 

@@ -16,7 +16,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from . import __version__
+from . import __version__, preflight
 from .integrate import INTEGRATORS, choose_integrator
 from .io import checkpoint as ckpt
 from .io.h5md import SpeciesInfo, TrajectoryWriter
@@ -284,6 +284,7 @@ def _remove_stale(cpath: str) -> None:
 def run(scene: Scene, *, path=None, overwrite=False, resume=False,
         progress: Optional[Callable[[int, int, dict], None]] = None, threads=None) -> RunResult:
     out = Path(path or scene.output.path)
+    preflight.check(scene)  # memory and time step: refused before anything is allocated or written
     name = integrator_name(scene)
     stepper = INTEGRATORS[name]
     resolved = scene_to_toml(scene)

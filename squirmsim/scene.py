@@ -11,14 +11,17 @@ phases, random ones drawn from the scene seed (see `squirmsim.placement`).
 Details architecture.md leaves open, settled here:
 - count >= 1; volume_fraction in (0, 1) and must round to >= 1 particle; with given
   positions, count/volume_fraction may be omitted, and if given must match the rows.
-- Given positions are wrapped into [0, L); pairs closer than a_i + a_j (minimum image)
-  are errors. Random ones keep >= gap (a_i + a_j) with gap = steric.range (1.1 when the
+- Given positions outside [0, L) are wrapped into it, and the scene says so (`Scene.notes`,
+  printed by the CLI); pairs closer than a_i + a_j (minimum image) are errors. Random ones keep >= gap (a_i + a_j) with gap = steric.range (1.1 when the
   barrier is off), falling back to a_i + a_j when that jams.
 - Orientations of passive species (swim_speed = 0) are checked and then dropped.
 - A --set of one key of an exclusive pair (count/volume_fraction, steps/duration,
   kT/match_diffusivity) removes the other one from the file; setting both is an error.
   Species addressed by name first, then by index.
-- time.steps >= 1; time.seed >= 0; output.checkpoint_every = 0 means no checkpoints;
+- time.steps >= 1; 0 <= time.seed < 2^64 (the Philox key; larger seeds are refused, not
+  folded); output.checkpoint_every = 0 means no checkpoints;
+- [units] length/time are names only (labels and printouts), default none; "all" is not
+  a species name (the trajectory's all-particles group);
   steric.overlap_stop in (0, 1); a custom gait needs U and B2 tables, U.mean > 0 and
   B2.mean != 0 when beta != 0; phases are radians, particle k beats at w t + phase_k.
 - scene_to_toml writes match_diffusivity (not kT) when kT came from it, with kT as a
@@ -54,6 +57,7 @@ from .scene_types import (
     Steric,
     Thermal,
     Time,
+    Units,
 )
 
 __all__ = ["load_scene", "parse_scene", "scene_to_toml", "CHLAMYDOMONAS", "SceneError"]
@@ -61,7 +65,8 @@ __all__ = ["load_scene", "parse_scene", "scene_to_toml", "CHLAMYDOMONAS", "Scene
 # ---------------------------------------------------------------------------- schema
 
 _KEYS = {
-    "": ("domain", "fluid", "thermal", "species", "steric", "time", "output", "solver"),
+    "": ("domain", "fluid", "thermal", "species", "steric", "time", "output", "solver", "units"),
+    "units": ("length", "time"),
     "domain": ("box", "grid"),
     "fluid": ("viscosity",),
     "thermal": ("kT", "match_diffusivity"),
@@ -84,6 +89,7 @@ _NAME = re.compile(r"[A-Za-z0-9_-]+")
 _EXCLUSIVE = {"count": "volume_fraction", "volume_fraction": "count", "steps": "duration",
               "duration": "steps", "kT": "match_diffusivity", "match_diffusivity": "kT"}
 _REQUIRED = object()
+SEED_LIMIT = 2**64  # Philox4x32-10's key is 64 bits (squirmsim.rng)
 
 
 def _chlamydomonas() -> Gait:
@@ -349,6 +355,10 @@ def _read_points(path: Path, key: str) -> np.ndarray:
     return arr
 
 
+def _xyz(x) -> str:
+    return "(" + ", ".join(f"{v:g}" for v in x) + ")"
+
+
 def _wrap(x: np.ndarray, box) -> np.ndarray:
     """Into [0, L): a position outside the box is its periodic image inside."""
     b = np.asarray(box)
@@ -417,7 +427,8 @@ def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
 
     viscosity = _sub(top, "fluid", "fluid").number("viscosity", gt=0)
 
-    species, uses_fraction = _all_species(top.get("species", None), box, base_dir)
+    notes: list[str] = []
+    species, uses_fraction = _all_species(top.get("species", None), box, base_dir, notes)
     thermal = _thermal(_sub(top, "thermal", "thermal"), species, viscosity)
 
     st = _sub(top, "steric", "steric")
@@ -442,8 +453,11 @@ def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
         steps = round(tt.number("duration", gt=0) / dt)  # architecture.md: round(duration/dt)
         if steps < 1:
             raise SceneError(tt.key("duration"), f"is shorter than one time step (dt = {dt:g})")
-    time = Time(dt=dt, steps=steps, seed=tt.integer("seed", 0, ge=0),
-                integrator=tt.choice("integrator", "auto", INTEGRATORS))
+    seed = tt.integer("seed", 0, ge=0)
+    if seed >= SEED_LIMIT:
+        raise SceneError(tt.key("seed"), f"must be below 2^64 = {SEED_LIMIT} (the random generator's "
+                         f"key is 64 bits), got {seed}")
+    time = Time(dt=dt, steps=steps, seed=seed, integrator=tt.choice("integrator", "auto", INTEGRATORS))
 
     ot = _sub(top, "output", "output")
     default_path = f"{Path(source).stem}.h5" if source else "squirmsim.h5"
@@ -462,8 +476,16 @@ def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
                     fft_planning=so.choice("fft_planning", "estimate", FFT_PLANNING),
                     two_grid=so.choice("two_grid", "auto", TWO_GRID))
 
+    un = _sub(top, "units", "units")
+    names = []
+    for k in ("length", "time"):
+        v = un.get(k, "")
+        if not isinstance(v, str):
+            raise SceneError(un.key(k), f'must be a string such as "µm" or "s", not {_kind(v)}')
+        names.append(v.strip())
     scene = Scene(domain=domain, viscosity=viscosity, species=species, thermal=thermal,
-                  steric=steric, time=time, output=output, solver=solver, source=source)
+                  steric=steric, time=time, output=output, solver=solver, source=source,
+                  units=Units(*names), notes=notes)
     _fill_random(scene, uses_fraction)
     return scene
 
@@ -480,7 +502,7 @@ def _grid(v):
     raise SceneError("domain.grid", f'must be "auto", an integer or [nx, ny, nz], got {v!r}')
 
 
-def _all_species(entries, box, base_dir) -> tuple[list[Species], dict[str, bool]]:
+def _all_species(entries, box, base_dir, notes) -> tuple[list[Species], dict[str, bool]]:
     if entries is None or entries == []:
         raise SceneError("species", "at least one [[species]] table is required")
     if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
@@ -494,18 +516,26 @@ def _all_species(entries, box, base_dir) -> tuple[list[Species], dict[str, bool]
             raise SceneError(f"species[{i}].name", f"must be a string of letters, digits, _ and -, got {name!r}")
         if name in seen:
             raise SceneError(f"species[{i}].name", f"duplicate species name {name!r} (also species[{seen[name]}])")
+        if name == "all":
+            raise SceneError(f"species[{i}].name", "'all' is reserved (the output's all-particles group)")
         seen[name] = i
-        s, uses_fraction[name] = _species(_Table(data, f"species.{name}", "species"), box, base_dir)
+        s, uses_fraction[name] = _species(_Table(data, f"species.{name}", "species"), box, base_dir, notes)
         species.append(s)
     _check_given_overlaps(species, box)
     return species, uses_fraction
 
 
-def _species(t: _Table, box, base_dir) -> tuple[Species, bool]:
+def _species(t: _Table, box, base_dir, notes) -> tuple[Species, bool]:
     radius = t.number("radius", gt=0)
     positions, pos_src = _points(t.get("positions", "random"), t.key("positions"), base_dir)
     if positions is not None:
-        positions = _wrap(positions, box)
+        wrapped = _wrap(positions, box)
+        moved = np.flatnonzero(np.any(wrapped != positions, axis=1))
+        if moved.size:
+            i = int(moved[0])
+            notes.append(f"{t.key('positions')}: {_rows(moved.size)} outside the box [0, L) wrapped into "
+                         f"it (periodic images), e.g. row {i} {_xyz(positions[i])} -> {_xyz(wrapped[i])}")
+        positions = wrapped
 
     if "count" in t and "volume_fraction" in t:
         raise SceneError(t.key("count"), "give count or volume_fraction, not both")
@@ -634,6 +664,8 @@ def scene_to_toml(scene: Scene) -> str:
         "output": vars(scene.output).copy(),
         "solver": vars(scene.solver).copy(),
     }
+    if scene.units.stated:
+        doc["units"] = {"length": scene.units.length, "time": scene.units.time}
     arrays: list[str] = []
     text = tomli_w.dumps(_compact(doc, arrays))
     for k, formatted in enumerate(arrays):  # tomli_w puts every number on its own line

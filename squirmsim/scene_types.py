@@ -10,6 +10,8 @@ from typing import Optional
 
 import numpy as np
 
+from .units import Units
+
 
 class SceneError(ValueError):
     """A scene problem, reported to the user as one line: ``key: problem``."""
@@ -152,3 +154,5 @@ class Scene:
     # Provenance, not content: not compared, so parse(to_toml(scene)) == scene.
     source: str = field(default="", compare=False)  # path of the scene file ("" when built in code)
     text: str = field(default="", compare=False)  # the TOML text as read
+    units: Units = field(default_factory=Units)  # names for printouts and labels only
+    notes: list = field(default_factory=list, compare=False)  # what parsing changed (printed by the CLI)

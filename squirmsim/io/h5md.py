@@ -582,6 +582,41 @@ def _repair(f: h5py.File) -> None:
     f.flush()
 
 
+def estimate_size(species: Sequence[SpeciesInfo], frames: int, scene_toml: str = "",
+                  field_shape=None, field_stride: int = 1, field_frames: int = 0) -> int:
+    """Bytes of a trajectory of ``frames`` frames as this writer lays it out.
+
+    HDF5 allocates whole chunks: a dataset of n frames takes ceil(n / chunk) chunks of
+    ``chunk`` rows (see `_chunk_frames`), so a short run's file is mostly the first chunk
+    of each dataset. Metadata: a fixed part plus a few KiB per object (measured against
+    files written here, tests/test_h5md.py)."""
+    def series(row_shape, dtype, n, per_chunk=None):
+        rows = per_chunk or _chunk_frames(row_shape, dtype)
+        row = int(np.prod(row_shape, dtype=np.int64)) * np.dtype(dtype).itemsize
+        return math.ceil(n / rows) * rows * row if n else 0
+
+    total, objects = 0, 0
+    for s in species:
+        shared = series((), "i8", frames, 1024) + series((), "f8", frames, 1024)  # step, time
+        total += shared + series((3,), "f8", frames)  # box/edges
+        for el in ELEMENTS:
+            if el != "orientation" or s.swimming:
+                total += series((s.count, 3), _DTYPES[el], frames)
+                objects += 1
+        total += s.count * (4 + 8)  # species index and radius
+        objects += 8
+    if len(species) > 1:
+        objects += 6  # the all-particles view (virtual: metadata only)
+    if _frame_interval(scene_toml) is not None:
+        total += series((), "f8", frames, 1024)
+        objects += 1
+    if field_shape is not None and field_frames:
+        stored = [math.ceil(int(n) / int(field_stride)) for n in np.broadcast_to(field_shape, (3,))]
+        total += series((3, *stored), "f4", field_frames, 1) + 2 * series((), "f8", field_frames, 1024)
+        objects += 3
+    return int(total + 4 * 1024 + 1536 * objects + len(scene_toml.encode()))
+
+
 # ----------------------------------------------------------------------------- reader
 
 
