@@ -95,6 +95,7 @@ def _in_resume_terms(e, traj) -> str:
 
 
 def _execute(scene, path=None, overwrite=False, resume=False, resume_cmd=False):
+    from .io.h5md import WriteFailed
     from .run import EXIT_INTERRUPTED, RunError, run
     from .scene_types import SceneError
 
@@ -110,6 +111,8 @@ def _execute(scene, path=None, overwrite=False, resume=False, resume_cmd=False):
     except SceneError as e:
         _fail(_in_resume_terms(e, path) if resume_cmd else str(e))
     except RunError as e:
+        _fail(str(e), 3)
+    except WriteFailed as e:  # disk full during a frame: complete frames kept, resume later
         _fail(str(e), 3)
     except OSError as e:
         _fail(f"{e.filename or ''}: {e.strerror or e}".lstrip(": "))

@@ -161,7 +161,7 @@ def trajectory_info(path) -> str:
     from .io.h5md import open_trajectory
     from .run import checkpoint_path
 
-    with open_trajectory(path) as t:
+    with open_trajectory(path, recover=True) as t:
         s = t.summary()
         text = t.scene_toml
     L = [f"file       {path} ({_fmt_bytes(os.path.getsize(path))})"]

@@ -259,15 +259,19 @@ def _same_scene(a: str, b: str) -> bool:
         return False
 
 
-def _create_trajectory(out: Path, cpath: str, **kw) -> TrajectoryWriter:
-    """A new trajectory at ``out``, created atomically: the layout is written beside it and
-    renamed over it, so a kill leaves the old file (or none), never a half-made one."""
+def _create_trajectory(out: Path, cpath: str, locks: list, **kw) -> TrajectoryWriter:
+    """A new trajectory at ``out``, created atomically: the layout is written beside it,
+    put in SWMR mode and locked, then renamed over it (still open), so a kill leaves the
+    old file (or none), never a half-made one, and ``out`` is never held outside SWMR."""
     part = out.with_name(out.name + ".part")
     if os.path.exists(cpath):  # the checkpoint of the run being replaced
         os.unlink(cpath)
-    TrajectoryWriter(part, mode="w", **kw).close()
+    writer = TrajectoryWriter(part, mode="w", **kw)
+    locks.append(WriterLock(part))  # on the inode: it follows the rename
+    locks[-1].acquire()
     os.replace(part, out)
-    return TrajectoryWriter.open_append(out)
+    writer.moved(out)
+    return writer
 
 
 def _remove_stale(cpath: str) -> None:
@@ -344,11 +348,9 @@ def _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progr
         else:
             start = 0
             Y, p = initial_state(scene, model)
-            writer = _create_trajectory(out, cpath, box=box, species=species, scene_toml=resolved,
+            writer = _create_trajectory(out, cpath, locks, box=box, species=species, scene_toml=resolved,
                                         field_shape=model.grid if fevery else None,
                                         field_stride=scene.output.fields_stride)
-            locks.append(WriterLock(out))  # the new file: nobody else can hold it yet
-            locks[-1].acquire()
 
         saved = {"step": None}
 

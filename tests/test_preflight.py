@@ -179,3 +179,14 @@ def test_validate_output_size_within_20_percent_of_the_file(tmp_path, steps, eve
     assert abs(_size(line) / real - 1) < 0.2, (line, real)
     frames = steps // every + 1 + (steps % every > 0)
     assert f"{frames} frames" in line
+
+
+def test_every_command_shares_the_error_format(tmp_path):
+    """click's own errors (unknown command, bad option value) print like squirmsim's."""
+    for args in (["nonsense"], ["validate"], ["run", "x.toml", "--bogus"], ["analyze", "msd", "--blocks", "0", "x.h5"]):
+        r = _invoke(*args)
+        assert r.exit_code == 2, (args, r.output)
+        assert r.stderr.startswith("squirmsim: error: ") and r.stderr.count("\n") == 1, (args, r.stderr)
+        assert "Usage:" not in r.output
+    r = _invoke("--help")
+    assert r.exit_code == 0 and "Usage:" in r.stdout

@@ -315,12 +315,13 @@ def wait_for(cond, proc, timeout=60.0):
     raise AssertionError("timed out waiting for the run")
 
 
-def mdanalysis_frames(path, n_particles):
-    """MDAnalysis reads a killed file once its open-for-write mark is cleared (h5clear -s)."""
+def mdanalysis_frames(path, n_particles=10):
+    """MDAnalysis reads a killed file once its open-for-write mark is cleared (h5clear -s),
+    every particle (squirmers then tracers: the file's all-particles view), by the README's
+    recipe."""
     mda = pytest.importorskip("MDAnalysis")
-    u = mda.Universe.empty(n_particles, trajectory=False)
-    u.load_new(str(path), format="H5MD", convert_units=False)
-    return u
+    return mda.Universe.empty(n_particles, trajectory=True).load_new(str(path), format="H5MD",
+                                                                     convert_units=False)
 
 
 def killed_outside_swmr(path) -> bool:
@@ -349,12 +350,12 @@ def check_readable(path, ref_path, tmp_path):
     h5py.File(copy, "r").close()  # a plain open works once the mark is cleared
     m = frames_prefix_equal(copy, ref_path)
     assert not direct or m == n
-    u = mdanalysis_frames(copy, 4)
+    u = mdanalysis_frames(copy)
     assert len(u.trajectory) >= m
     with open_trajectory(ref_path) as r:
         for i in range(m):
             ts = u.trajectory[i]
-            np.testing.assert_array_equal(ts.positions, r.positions("squirmer", i).astype(np.float32))
+            np.testing.assert_array_equal(ts.positions, r.positions(None, i).astype(np.float32))
             assert ts.data["step"] == r.steps()[i]
     u.trajectory.close()
     return m, direct
@@ -425,7 +426,7 @@ def test_sigkill_at_random_moments_then_resume(tmp_path, crash_reference):
         assert "resumed at step" in r.stdout or "no checkpoint" in r.stdout
     assert_same_file(out, ref)
     assert_clean_finish(out)
-    u = mdanalysis_frames(out, 4)  # the finished file, directly
+    u = mdanalysis_frames(out)  # the finished file, directly
     assert len(u.trajectory) == 501
 
 
@@ -584,17 +585,18 @@ def test_killed_while_file_open_outside_swmr(tmp_path, signal_reference, monkeyp
         proc.kill()
         proc.wait()
     assert is_open_for_write(out)
-    r = invoke("info", "run.h5")
-    if killed_outside_swmr(out):  # (if a later reader copes with the mark, info just works)
-        assert r.exit_code == 2
-        line = one_line(r.stderr)
-        assert "marked open for writing" in line and "squirmsim resume run.h5" in line
-    else:
-        assert r.exit_code == 0 and "checkpoint at step 57" in r.stdout
-    # both ways of resuming clear the mark (run --resume holds the file's lock meanwhile)
     keep = tmp_path / "killed.h5"
     shutil.copyfile(out, keep)
     shutil.copyfile(R.checkpoint_path(out), str(keep) + ".ckpt")
+    # no live run holds the file's writer lock, so info and analyze clear the mark (as
+    # h5clear -s) and read the committed frames; resume handles it too (below)
+    r = invoke("info", "run.h5")
+    assert r.exit_code == 0 and "checkpoint at step 57" in r.stdout, r.output
+    shutil.copyfile(keep, out)
+    r = invoke("analyze", "msd", "run.h5", "--species", "squirmer", "-o", str(tmp_path / "an"), "--no-figures")
+    assert r.exit_code == 0, r.output
+    shutil.copyfile(keep, out)
+    # both ways of resuming clear the mark (run --resume holds the file's lock meanwhile)
     for args in (["resume", "run.h5"], ["run", "scene.toml", "--resume"]):
         r = invoke(*args)
         assert r.exit_code == 0, r.output

@@ -49,7 +49,7 @@ def _open(path: str) -> h5md.Trajectory:
     if not os.path.isfile(path):
         raise AnalysisError(f"{path}: no such file")
     try:
-        return h5md.open_trajectory(path)
+        return h5md.open_trajectory(path, recover=True)
     except (OSError, KeyError, ValueError) as exc:
         try:
             marked = h5md.is_open_for_write(path)

@@ -79,6 +79,11 @@ class SpeciesInfo:
         return cls(sp.name, sp.count, sp.radius, sp.swims, attrs)
 
 
+class WriteFailed(OSError):
+    """Writing a frame failed (disk full, file size limit, I/O error): the frames committed
+    before it stay readable; the message says which and how to go on."""
+
+
 class Series(NamedTuple):
     steps: np.ndarray
     times: np.ndarray
@@ -331,7 +336,8 @@ class TrajectoryWriter:
 
     def _attach(self, f: h5py.File) -> None:
         self._f = f
-        self.path = f.filename
+        self.path = getattr(self, "_moved", None) or f.filename
+        self._failed = getattr(self, "_failed", None)
         self.species = _read_species(f)
         self.box = _read_box(f)
         self._n_total = sum(s.count for s in self.species)
@@ -356,7 +362,7 @@ class TrajectoryWriter:
         """SWMR forbids creating and shrinking objects: leave SWMR mode around the change."""
         self.flush()
         if self._f.swmr_mode:
-            path = self._f.filename
+            path = self.path
             self._f.close()
             self._f = h5py.File(path, "a", libver="latest")
         try:
@@ -365,12 +371,31 @@ class TrajectoryWriter:
             self._f.flush()
             self._attach(self._f)
 
+    def moved(self, path) -> None:
+        """The open file was renamed to ``path`` (reopens go there)."""
+        self._moved = self.path = os.fspath(path)
+
     def _commit(self, entries) -> None:
         """Append entries (series group, index, step, time, [(value dataset, row), ...]).
 
         ``step`` is the commit mark: it is written only once values and times are on disk.
         (Under SWMR a resize reaches the file at once, the data at the next flush.)
+        A failed write (disk full, RLIMIT_FSIZE, I/O error) raises `WriteFailed`; the
+        entries committed before stay complete, the failed one has no step and is dropped
+        by readers and by `open_append`.
         """
+        if self._failed:
+            raise WriteFailed(self._failed)
+        try:
+            self._commit_entries(entries)
+        except OSError as e:
+            step = entries[0][2] if entries else "?"
+            self._failed = (f"{self.path}: writing the frame of step {step} failed ({_reason(e)}); "
+                            f"the {self._frames} frames before it are complete and readable. "
+                            f"Free space, then `squirmsim resume {self.path}`")
+            raise WriteFailed(self._failed) from None
+
+    def _commit_entries(self, entries) -> None:
         entries = entries + [(self._obs[k], i, st, t, [(self._obs[k]["value"], v)])
                              for k, i, st, t, v in self._pending]
         self._pending = []
@@ -468,6 +493,12 @@ class TrajectoryWriter:
 
     def close(self) -> None:
         if self._f.id.valid:
+            if self._failed:  # nothing more can reach the file: let it go, keep the frames
+                try:
+                    self._f.close()
+                except Exception:  # noqa: BLE001 - the disk refused the final flush too
+                    pass
+                return
             self.flush()
             self._f.close()
 
@@ -476,6 +507,17 @@ class TrajectoryWriter:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _reason(e: OSError) -> str:
+    import errno
+
+    text = str(e)
+    if e.errno in (errno.ENOSPC, errno.EDQUOT) or "No space" in text:
+        return "disk full"
+    if e.errno == errno.EFBIG or "File too large" in text:
+        return "file size limit reached"
+    return f"I/O error: {text.splitlines()[0] if text else type(e).__name__}"
 
 
 def _create_layout(f, box, species, scene_toml, author, field_shape, field_stride,
@@ -822,5 +864,19 @@ class Trajectory:
         self.close()
 
 
-def open_trajectory(path) -> Trajectory:
-    return Trajectory(path)
+def open_trajectory(path, recover: bool = False) -> Trajectory:
+    """Open for reading. ``recover``: a file a killed run left marked open outside SWMR
+    mode (killed while cutting it back on resume), which no HDF5 reader opens, has that
+    mark cleared first, but only when the run's writer lock shows that no live run holds
+    it (`squirmsim.io.lock`); the committed frames are then read as from any killed run."""
+    try:
+        return Trajectory(path)
+    except OSError:
+        if not recover or not is_open_for_write(path):
+            raise
+        from .lock import writer_alive
+
+        if writer_alive(path) is not False:
+            raise
+        clear_open_flags(path)
+        return Trajectory(path)
