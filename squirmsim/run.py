@@ -288,7 +288,6 @@ def _remove_stale(cpath: str) -> None:
 def run(scene: Scene, *, path=None, overwrite=False, resume=False,
         progress: Optional[Callable[[int, int, dict], None]] = None, threads=None) -> RunResult:
     out = Path(path or scene.output.path)
-    preflight.check(scene)  # memory and time step: refused before anything is allocated or written
     name = integrator_name(scene)
     stepper = INTEGRATORS[name]
     resolved = scene_to_toml(scene)
@@ -316,6 +315,7 @@ def run(scene: Scene, *, path=None, overwrite=False, resume=False,
             _lock_or_refuse(out, "output.path", "it cannot be overwritten now").release()
     locks = [] if lock is None else [lock]  # held until the run has finished with the file
     try:
+        preflight.check(scene)  # memory and time step: refused before anything is allocated or written
         return _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progress, threads)
     finally:
         for held in locks:

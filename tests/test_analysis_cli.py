@@ -216,3 +216,39 @@ def test_off_cadence_last_frame_is_left_out_with_a_note(tmp_path):
     assert "off the output cadence" in r.stderr and "40 evenly spaced frames" in r.stderr
     s = json.loads((tmp_path / "m" / "summary.json").read_text())
     assert s["inputs"]["n_frames"] == [40] and s["inputs"]["off_cadence_frames_left_out"] == [1]
+
+
+# ----------------------------------------------------------------------------- issue 13, item 2
+
+
+def test_analyze_reads_a_live_run_and_a_killed_one(tmp_path):
+    """The package's one reader: a run still writing (SWMR) and a copy of it taken mid-run
+    (what SIGKILL leaves: marked open for writing) are analysed without resuming them,
+    from their committed frames only."""
+    from squirmsim.io.h5md import SpeciesInfo, TrajectoryWriter, is_open_for_write
+
+    rng = np.random.default_rng(5)
+    n, frames = 40, 30
+    x = brownian(rng, n, frames, 0.5, DT, 20.0)
+    scene = '[time]\ndt = 0.001\n[output]\nevery = 10\n[units]\nlength = "µm"\ntime = "s"\n'
+    path = tmp_path / "live.h5"
+    w = TrajectoryWriter(path, box=20.0, species=[SpeciesInfo("tracer", n, 0.5, False)], scene_toml=scene)
+    try:
+        for k in range(frames):
+            w.write_frame(10 * k, DT * k, np.mod(x[k], 20.0), np.floor_divide(x[k], 20.0).astype(int), x[k])
+        g = w._f["particles/tracer/position"]  # a frame half written: values, no step yet
+        for ds in (g["value"], g["time"]):
+            ds.resize(frames + 1, axis=0)
+        w._f.flush()
+        killed = tmp_path / "killed.h5"
+        killed.write_bytes(path.read_bytes())
+        assert is_open_for_write(path) and is_open_for_write(killed)
+        for f in (path, killed):
+            out = tmp_path / f"a_{f.stem}"
+            r = CliRunner().invoke(analyze, ["msd", str(f), "-o", str(out), "--no-figures"])
+            assert r.exit_code == 0, r.output
+            s = json.loads((out / "summary.json").read_text())
+            assert s["inputs"]["n_frames"] == [frames]
+            assert s["msd"]["d_eff"] == pytest.approx(0.5, rel=0.25)
+    finally:
+        w.close()

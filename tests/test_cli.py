@@ -497,15 +497,18 @@ def test_info_and_resume_of_a_file_with_no_frames_yet(tmp_path, monkeypatch):
     from squirmsim.io.h5md import SpeciesInfo
 
     sc = load_scene("sq.toml")
-    R._create_trajectory(Path("sq.h5"), R.checkpoint_path("sq.h5"), box=sc.domain.box,
+    locks = []
+    R._create_trajectory(Path("sq.h5"), R.checkpoint_path("sq.h5"), locks, box=sc.domain.box,
                          species=[SpeciesInfo.from_scene(s) for s in sc.species],
                          scene_toml=R.scene_to_toml(sc)).close()
+    for lock in locks:
+        lock.release()
     r = invoke("info", "sq.h5")
     assert r.exit_code == 0, r.output
     status = next(l for l in r.stdout.splitlines() if l.startswith("status"))
     assert "incomplete: no frames yet of 40" in status and "from step 0" in status
     r = invoke("resume", "sq.h5")
-    assert r.exit_code == 0 and "no checkpoint: rerun from step 0" in r.stdout, r.output
+    assert r.exit_code == 0 and "killed before its first frame, no checkpoint: rerun from step 0" in r.stdout, r.output
     with open_trajectory("sq.h5") as t:
         np.testing.assert_array_equal(t.steps(), np.arange(0, 41, 5))
 

@@ -25,6 +25,7 @@ import numpy as np
 from ..clierrors import OneLineErrors
 from . import tasks
 from .diffusion import fit_msd
+from .kurtosis import peak_text
 from .msd import scene_msd
 from .read import AnalysisError, Trajectory, default_swimmer_species, default_tracer_species
 from .report import merge_summary
@@ -368,7 +369,7 @@ def _echo_kurtosis(res, threshold, units):
                    + (f" {tu}" if tu else ""))
         return
     click.echo("kurtosis: no Gaussianity time")
-    _warn("kurtosis", [{"never non-Gaussian": f"|kappa| < {threshold:g} at every lag (never rose above it)",
+    _warn("kurtosis", [{"never non-Gaussian": peak_text(res, threshold, tu),
                         "not reached": f"kappa has not fallen back below {threshold:g} by the longest lag",
                         "no data": "no finite kurtosis (too few displacements)"}[status]])
 

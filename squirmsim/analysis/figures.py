@@ -12,11 +12,12 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from matplotlib.ticker import NullFormatter
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from ..units import Units
 from . import reference
 from .diffusion import langevin_msd
+from .kurtosis import peak_text
 from .pdf import gaussian_density
 from .tails import mixture_density
 
@@ -43,12 +44,23 @@ def _lag_label(lag, units=Units()):
     return f"Δt = {lag:.4g}" + (f" {u}" if u else "")
 
 
-def _warn(ax, lines, y=0.02):
-    """Untrustworthy results say so on the figure itself (bottom left, red)."""
+def _warn(ax, lines, y=None):
+    """Untrustworthy results say so on the figure itself: red lines under the axes (a
+    figure-level x label, which the constrained layout makes room for: never over data)."""
     if lines:
-        ax.text(0.02, y, "\n".join("⚠ " + w for w in lines), transform=ax.transAxes, fontsize=6.5,
-                color="tab:red", va="bottom", ha="left", wrap=True,
-                bbox=dict(facecolor="white", alpha=0.85, edgecolor="tab:red", pad=2))
+        import textwrap
+
+        width = int(16 * ax.figure.get_figwidth())
+        text = "\n".join(textwrap.fill("⚠ " + w, width, subsequent_indent="   ") for w in lines)
+        ax.figure.supxlabel(text, fontsize=6.5, color="tab:red", ha="center")
+
+
+def _log_ticks(axis):
+    """Labels at 1, 2, 5 x 10^k in plain numbers: legible over less than two decades,
+    where 10^k alone leaves one label, and without minor labels colliding."""
+    axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
 
 
 def _drift_note(pdfs, units):
@@ -140,7 +152,7 @@ def plot_tails(pdfs, fits, out_dir, guide_from_std=3.0, units=Units(), problems=
         xg = np.geomspace(x0, x1, 20)
         ax.loglog(xg, y0 * (xg / x0) ** -4.0, "k--", lw=1, label=r"$x^{-4}$ (Delmotte et al. simulations)")
         ax.loglog(xg, y0 * (xg / x0) ** -3.0, "m--", lw=1, label=r"$x^{-3}$ (Leptos et al. data)")
-    ax.xaxis.set_minor_formatter(NullFormatter())  # minor labels collide over < 2 decades
+    _log_ticks(ax.xaxis)
     ax.set_xlabel(units.label("|Δx − ⟨Δx⟩|", "length"))
     u = units.of("length")
     ax.set_ylabel(f"P(Δx) (1/{u})" if u else "P(Δx) (1/length)")
@@ -172,6 +184,7 @@ def plot_msd(msd, fit, out_dir, phi_v=None, stem="msd", units=Units(), problems=
         if log:
             ax.set_xscale("log")
             ax.set_yscale("log")
+            _log_ticks(ax.xaxis)
         ax.set_xlabel(units.label("Δt", "time"))
         ax.set_ylabel(units.label("⟨Δx²⟩", "area"))
         ax.legend(fontsize=7, loc="upper left")
@@ -191,14 +204,14 @@ def plot_kurtosis(res, threshold, out_dir, phi_v=None, units=Units()) -> list[st
         ax.axvline(t_g, color="tab:green", ls="--", lw=1,
                    label=f"Gaussian again (after the peak): {t_g:.3g}{' ' + tu if tu else ''}")
     else:
-        _warn(ax, [{"never non-Gaussian": f"|κ| < {threshold:g} at every lag: no Gaussianity time",
+        _warn(ax, [{"never non-Gaussian": peak_text(res, threshold, tu).replace("kappa", "κ"),
                     "not reached": "κ has not fallen back below the threshold by the longest lag",
                     "no data": "no finite kurtosis (too few displacements)"}[status]])
     t_ref = reference.gaussian_time_for(phi_v) if phi_v else None
     if t_ref is not None:
         ax.axvline(t_ref, color="tab:red", ls=":", lw=1.2, label=f"Thiffeault 2014: {t_ref:g} s")
     ax.set_xscale("log")
-    ax.xaxis.set_minor_formatter(NullFormatter())  # minor labels collide over < 2 decades
+    _log_ticks(ax.xaxis)
     ax.set_xlabel(units.label("Δt", "time"))
     ax.set_ylabel("excess kurtosis of Δx (dimensionless)")
     ax.legend(fontsize=7, loc="upper right")
@@ -214,13 +227,13 @@ def plot_swimmer_msd(msd, slope, out_dir, units=Units()) -> list[str]:
     ax.loglog(t, y[0] * (t / t[0]), "b:", lw=1, label="∝ Δt")
     ax.set_xlabel(units.label("Δt", "time"))
     ax.set_ylabel(units.label("⟨Δx²⟩", "area"))
-    ax.xaxis.set_minor_formatter(NullFormatter())
+    _log_ticks(ax.xaxis)
     ax.legend(fontsize=7)
     ax2.semilogx(t, slope[1:], "k-")
     ax2.axhline(2, color="r", ls="--", lw=1)
     ax2.axhline(1, color="b", ls=":", lw=1)
     ax2.set_ylim(0, 2.5)
-    ax2.xaxis.set_minor_formatter(NullFormatter())
+    _log_ticks(ax2.xaxis)
     ax2.set_xlabel(units.label("Δt", "time"))
     ax2.set_ylabel("d log MSD / d log Δt")
     return save(fig, out_dir, "swimmer_msd")

@@ -40,8 +40,8 @@ class KurtosisResult:
     def gaussian_time(self, threshold: float):
         """The first lag after the kurtosis peak at which |kurtosis| < threshold, or None.
 
-        It is defined only once kappa has risen above the threshold and fallen back: a
-        lag before the peak (where kappa is still small because the displacements are
+        It is defined only once kappa has risen above the threshold (by two standard
+        errors at its peak, so that noise does not count) and fallen back: a lag before the peak (where kappa is still small because the displacements are
         still those of the short-time Gaussian) is not the approach to Gaussianity.
         """
         return self.gaussian_time_and_status(threshold)[0]
@@ -55,12 +55,23 @@ class KurtosisResult:
         if not ok.any():
             return None, "no data"
         peak = int(np.nanargmax(np.where(ok, k, -np.inf)))
-        if k[peak] < threshold:
+        se = float(self.kurtosis_se[peak]) if np.isfinite(self.kurtosis_se[peak]) else 0.0
+        if k[peak] - 2.0 * se < threshold:  # risen: above the threshold by 2 standard errors
             return None, "never non-Gaussian"
         after = np.nonzero(ok[peak:] & (np.abs(k[peak:]) < threshold))[0]
         if not after.size:
             return None, "not reached"
         return float(self.lags[peak + after[0]]), "reached"
+
+
+def peak_text(res: "KurtosisResult", threshold: float, time_unit: str = "") -> str:
+    """Why there is no Gaussianity time when kappa never rose significantly, in words."""
+    k = np.where(np.isfinite(res.kurtosis), res.kurtosis, -np.inf)
+    i = int(np.argmax(k))
+    se = res.kurtosis_se[i]
+    return (f"kappa's peak, {res.kurtosis[i]:.3g} ± {se:.2g} at Δt = {res.lags[i]:.3g}"
+            f"{' ' + time_unit if time_unit else ''}, is not 2 standard errors above {threshold:g}: "
+            f"no Gaussianity time")
 
 
 def kurtosis_vs_lag(scene: Scene, frame_lags, budget: int = DEFAULT_BUDGET) -> KurtosisResult:
