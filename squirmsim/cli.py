@@ -8,6 +8,7 @@ SIGINT after writing a checkpoint (continue with --resume).
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 
@@ -113,7 +114,11 @@ def _execute(scene, path=None, overwrite=False, resume=False, resume_cmd=False):
     except RunError as e:
         _fail(str(e), 3)
     except WriteFailed as e:  # disk full during a frame: complete frames kept, resume later
-        _fail(str(e), 3)
+        # exit at once: HDF5's own cleanup would retry the failed flush on the way out
+        click.echo(f"squirmsim: error: {e}", err=True)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(3)
     except OSError as e:
         _fail(f"{e.filename or ''}: {e.strerror or e}".lstrip(": "))
     except KeyboardInterrupt:  # before the run's own SIGINT handling was in place
@@ -249,9 +254,11 @@ def _mount_analysis():
     try:
         from .analysis.cli import analyze
     except ImportError as e:  # pragma: no cover - only if the analysis layer is broken
+        why = str(e)
+
         @main.command("analyze")
         def analyze():
-            _fail(f"analysis unavailable: {e}")
+            _fail(f"analysis unavailable: {why}")
         return
     main.add_command(analyze, "analyze")
 

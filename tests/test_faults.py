@@ -27,8 +27,8 @@ from .test_resume import REPO, assert_clean_finish, assert_same_file, invoke, ki
 
 SCENE = """\
 [domain]
-box = 30.0
-grid = 24
+box = 24.0
+grid = 30
 
 [fluid]
 viscosity = 1.0

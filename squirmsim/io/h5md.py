@@ -257,7 +257,8 @@ def clear_open_flags(path) -> bool:
 
     Also raises the superblock's end-of-allocation address to the file size: a killed
     writer may have written chunks past the last address it recorded, which a later
-    (non-SWMR) open would otherwise reject as "addr overflow". Only for a file whose
+    (non-SWMR) open would otherwise reject as "addr overflow"; and the other way round, a
+    file shorter than its recorded end (writes refused by a full disk) is padded to it. Only for a file whose
     writer is known to be dead: a live SWMR writer does not lock the file, so this cannot
     check. Returns whether anything was changed.
     """
@@ -269,9 +270,15 @@ def clear_open_flags(path) -> bool:
     o = sb[9]  # size of file addresses
     fmt = {4: "<I", 8: "<Q"}[o]
     at = 12 + 2 * o  # after the base and superblock-extension addresses
-    eoa = max(struct.unpack_from(fmt, sb, at)[0], os.path.getsize(path))
+    stored, size = struct.unpack_from(fmt, sb, at)[0], os.path.getsize(path)
+    eoa = max(stored, size)
     sb = sb[:11] + b"\0" + sb[12:at] + struct.pack(fmt, eoa) + sb[at + o:]
     with open(path, "r+b") as fh:
+        if stored > size:
+            # the writer died with space allocated that never reached the disk (the disk
+            # filled up mid-frame): HDF5 refuses such a "truncated" file, so the missing
+            # tail is restored as zeros; only the uncommitted frame ever pointed there
+            fh.truncate(stored)
         fh.write(sb + struct.pack("<I", _lookup3(sb)))
     return True
 
@@ -388,7 +395,7 @@ class TrajectoryWriter:
             raise WriteFailed(self._failed)
         try:
             self._commit_entries(entries)
-        except OSError as e:
+        except (OSError, RuntimeError) as e:  # h5py raises RuntimeError from a failed flush
             step = entries[0][2] if entries else "?"
             self._failed = (f"{self.path}: writing the frame of step {step} failed ({_reason(e)}); "
                             f"the {self._frames} frames before it are complete and readable. "
@@ -493,11 +500,10 @@ class TrajectoryWriter:
 
     def close(self) -> None:
         if self._f.id.valid:
-            if self._failed:  # nothing more can reach the file: let it go, keep the frames
-                try:
-                    self._f.close()
-                except Exception:  # noqa: BLE001 - the disk refused the final flush too
-                    pass
+            if self._failed:
+                # Nothing more can reach the file, and HDF5 cannot close a file whose
+                # flush failed (closing retries the flush and may crash): leave it as a
+                # killed writer would, its committed frames intact; the caller exits.
                 return
             self.flush()
             self._f.close()
@@ -512,10 +518,10 @@ class TrajectoryWriter:
 def _reason(e: OSError) -> str:
     import errno
 
-    text = str(e)
-    if e.errno in (errno.ENOSPC, errno.EDQUOT) or "No space" in text:
+    text, code = str(e), getattr(e, "errno", None)
+    if code in (errno.ENOSPC, errno.EDQUOT) or "No space" in text or "errno = 28" in text:
         return "disk full"
-    if e.errno == errno.EFBIG or "File too large" in text:
+    if code == errno.EFBIG or "File too large" in text:
         return "file size limit reached"
     return f"I/O error: {text.splitlines()[0] if text else type(e).__name__}"
 
