@@ -422,8 +422,13 @@ def test_sigkill_at_random_moments_then_resume(tmp_path, crash_reference):
     assert killed >= 8 and any(n > 0 for n, _ in frames_seen), (killed, frames_seen)
     if not finished:
         r = run_cli(["resume", "run.h5"], work)
-        assert r.returncode == 0, r.stderr
-        assert "resumed at step" in r.stdout or "no checkpoint" in r.stdout
+        if frames_seen and frames_seen[-1][0] == 501:
+            # the last kill landed after the run had written its last frame (a faster
+            # machine than the reference's rate allows for): resume rightly refuses
+            assert r.returncode == 2 and "is complete (all 500 steps)" in r.stderr, r.stderr
+        else:
+            assert r.returncode == 0, r.stderr
+            assert "resumed at step" in r.stdout or "no checkpoint" in r.stdout
     assert_same_file(out, ref)
     assert_clean_finish(out)
     u = mdanalysis_frames(out)  # the finished file, directly

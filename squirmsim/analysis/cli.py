@@ -300,7 +300,9 @@ def sweep_cmd(traj, out, species, blocks, no_figures, phi_max, d0, fit_max_lag):
         click.echo(f"sweep: {len(points)} scene(s); too few with phi_v <= {phi_max:g} for the dilute fit",
                    err=True)
     else:
-        click.echo(f"sweep: {len(points)} scene(s), alpha = {law.alpha:.5g} ± {law.alpha_se:.2g}")
+        with Trajectory(traj[0]) as t:
+            units = t.units
+        click.echo(f"sweep: {len(points)} scene(s), alpha = {_pm(law.alpha, law.alpha_se, units, 'diffusivity')}")
 
 
 @analyze.command("all")
@@ -355,7 +357,8 @@ def _echo_tails(pdfs, fits, problems, units):
     for p, f, why in zip(pdfs, fits, problems):
         lag = f"{p.lag:g}" + (f" {units.of('time')}" if units.of("time") else "")
         if f:
-            click.echo(f"tails: Δt = {lag}: exponent {f.exponent:.3f} ± {f.se_jackknife:.3f}")
+            se = f" ± {f.se_jackknife:.3f}" if math.isfinite(f.se_jackknife) else " (no error estimate)"
+            click.echo(f"tails: Δt = {lag}: exponent {f.exponent:.3f}{se}")
         else:
             click.echo(f"tails: Δt = {lag}: no exponent")
             _warn("tails", [why])

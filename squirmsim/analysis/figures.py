@@ -142,7 +142,8 @@ def plot_tails(pdfs, fits, out_dir, guide_from_std=3.0, units=Units(), problems=
         if fit is not None:
             x = np.geomspace(fit.x_from, fit.x_to, 20)
             ax.loglog(x, fit.prefactor * x ** -fit.exponent, "-", lw=2, alpha=0.5, color=line.get_color(),
-                      label=f"fit ν = {fit.exponent:.2f} ± {fit.se_jackknife:.2f}")
+                      label=f"fit ν = {fit.exponent:.2f}" + (f" ± {fit.se_jackknife:.2f}"
+                                                              if math.isfinite(fit.se_jackknife) else ""))
     # Guide lines from the first lag's density at guide_from_std std, as in the paper's tail figure.
     p = pdfs[0]
     dens, x = p.tail_density(), p.tail_bins.centers
