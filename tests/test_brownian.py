@@ -857,11 +857,13 @@ def test_large_steps_run_or_stop_cleanly(tmp_path):
 def test_overlap_stop_names_the_pair(tmp_path):
     """Two tracers at 1.02 (a_i + a_j) with a barrier too weak for the Brownian kicks and
     overlap_stop = 0.99: the run stops with RunError naming tracer[0] and tracer[1], and
-    the frames before the stop stay readable. (Kicks of 2 a rms per step make the stop
-    certain whatever the noise amplitude: kT = 1e9 here.)"""
-    L, a = 8.0, 1.0
+    the frames before the stop stay readable. (Kicks of 0.9 a rms per step, just under what
+    `run` accepts (squirmsim.preflight: a Brownian rms step sqrt(6 D dt) below the radius),
+    make the stop certain whatever the noise amplitude.)"""
+    L, a, dt = 8.0, 1.0, 1e-3
+    kT = 0.9**2 * a**2 / (6 * dt) * 6 * math.pi * ETA * a  # sqrt(6 D dt) = 0.9 a, D = kT / (6 pi eta a)
     sc = scene(L, [dict(name="tracer", radius=a, count=2, positions=[[2.0, 2.0, 2.0], [4.04, 2.0, 2.0]])],
-               kT=1e9, dt=1e-3, steps=200, grid=18, seed=4,
+               kT=kT, dt=dt, steps=200, grid=18, seed=4,
                steric={"enabled": True, "strength": 1e-6, "overlap_stop": 0.99}, path=str(tmp_path / "ov.h5"))
     with pytest.raises(runmod.RunError) as ei:
         runmod.run(sc)
