@@ -37,20 +37,21 @@ def describe(scene: Scene, timing: bool = True) -> str:
     L.append(f"scene      {scene.source or '(text)'}"
              + (f"   units: length {scene.units.length or '-'}, time {scene.units.time or '-'}"
                 if scene.units.stated else "   units: none stated (numbers in scene units)"))
-    L.append(f"box        {' x '.join(f'{x:g}' for x in box)}   grid {' x '.join(map(str, grid))}"
-             f"{' (auto)' if scene.domain.grid is None else ''}   h = {' , '.join(f'{x:.4g}' for x in h)}")
+    lu = f" {scene.units.length}" if scene.units.length else ""
+    L.append(f"box        {' x '.join(f'{x:g}' for x in box)}{lu}   grid {' x '.join(map(str, grid))}"
+             f"{' (auto)' if scene.domain.grid is None else ''}   h = {' , '.join(f'{x:.4g}' for x in h)}{lu}")
     from .model import envelopes
 
     h_max = accuracy.max_spacing([(s, d) for _, _, s, d in envelopes(scene)], tol)
-    L.append(f"tolerance  {tol:g} (needs h <= {h_max:.4g})   threads {model.threads}")
+    L.append(f"tolerance  {tol:g} (needs h <= {h_max:.4g}{lu})   threads {model.threads}")
     phi_all = sum(s.count * 4 / 3 * math.pi * s.radius ** 3 for s in scene.species) / V
     L.append(f"species    {sum(s.count for s in scene.species)} particles, phi = {100 * phi_all:.3f} % in all"
-             f"   (sigma/h: of the coarsest spacing, {h.max():.4g})")
+             f"   (sigma/h: of the coarsest spacing, {h.max():.4g}{lu})")
     for s in scene.species:
         phi = s.count * 4 / 3 * math.pi * s.radius ** 3 / V
         sD, sT = accuracy.sigma_delta(s.radius), accuracy.sigma_theta(s.radius)
         m = [accuracy.support_halfwidth(sD, hh, tol) for hh in h]
-        line = (f"  {s.name:<12} N = {s.count:<6d} a = {s.radius:<6g} phi = {100 * phi:.3f} %  "
+        line = (f"  {s.name:<12} N = {s.count:<6d} a = {f'{s.radius:g}{lu}':<8} phi = {100 * phi:.3f} %  "
                 f"sigma_D/h = {sD / h.max():.2f}")
         if s.rigid or s.swims:
             line += f"  sigma_T/h = {sT / h.max():.2f}"
@@ -161,20 +162,25 @@ def trajectory_info(path) -> str:
     from .io.h5md import open_trajectory
     from .run import checkpoint_path
 
+    from .units import Units
+
     with open_trajectory(path, recover=True) as t:
         s = t.summary()
         text = t.scene_toml
+    units = Units.from_scene_text(text)
+    tu = f" {units.time}" if units.time else ""
+    lu = f" {units.length}" if units.length else ""
     L = [f"file       {path} ({_fmt_bytes(os.path.getsize(path))})"]
     steps_total = None
     try:
         d = tomli.loads(text)
         steps_total = int(d["time"]["steps"])
-        L.append(f"scene      seed {d['time'].get('seed')}, dt {d['time']['dt']}, {steps_total} steps, "
+        L.append(f"scene      seed {d['time'].get('seed')}, dt {d['time']['dt']}{tu}, {steps_total} steps, "
                  f"integrator {d['time'].get('integrator')}")
     except Exception:  # a foreign or damaged parameter block: report what is there
         L.append("scene      (stored scene unreadable)")
     for sp in s["species"]:
-        L.append(f"species    {sp['name']}: {sp['count']} particles, radius {sp.get('radius')}, "
+        L.append(f"species    {sp['name']}: {sp['count']} particles, radius {sp.get('radius')}{lu}, "
                  f"{sp['frames']} frames, steps {sp['first_step']}..{sp['last_step']}")
     last = max((sp["last_step"] for sp in s["species"] if sp["last_step"] is not None), default=None)
     ck = checkpoint_path(path)
