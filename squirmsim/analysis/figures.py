@@ -283,7 +283,7 @@ def plot_pair(pair, out_dir, units=Units()) -> list[str]:
     ax.tick_params(axis="y", labelsize=7)
     for lab in ax.get_yticklabels():
         lab.set_bbox(dict(facecolor="white", alpha=0.8, edgecolor="none", pad=1))
-    ax.text(math.radians(100), 1.08 * pair.r_edges[-1], units.label("r", "length"), fontsize=8,
+    ax.text(math.radians(112.5), 1.13 * pair.r_edges[-1], units.label("r", "length"), fontsize=8,
             ha="center", va="center")
     fig.colorbar(mesh, ax=ax, shrink=0.8, label="g(r, θ)")
     ax.set_title("squirmer–tracer g(r, θ); swimming direction up", fontsize=9)
