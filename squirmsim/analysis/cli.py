@@ -348,6 +348,8 @@ def all_cmd(traj, out, species, blocks, no_figures, lags, threshold, from_std, s
 
 def _echo_msd(what, fit, problems, units):
     tau = f"{fit.tau:.4g}" + (f" {units.of('time')}" if units.of("time") else "")
+    if fit.tau_bound == "lower":
+        tau = "below the first lag (diffusive at every lag)"
     click.echo(f"{what}: D_eff = {_pm(fit.d_eff, fit.d_eff_se, units, 'diffusivity')}, tau = {tau}"
                + ("  (NOT TRUSTED, see the warnings)" if problems else ""))
     _warn(what, problems)

@@ -69,7 +69,8 @@ def peak_text(res: "KurtosisResult", threshold: float, time_unit: str = "") -> s
     k = np.where(np.isfinite(res.kurtosis), res.kurtosis, -np.inf)
     i = int(np.argmax(k))
     se = res.kurtosis_se[i]
-    return (f"kappa's peak, {res.kurtosis[i]:.3g} ± {se:.2g} at Δt = {res.lags[i]:.3g}"
+    pm = f" ± {se:.2g}" if np.isfinite(se) else " (no error estimate)"
+    return (f"kappa's peak, {res.kurtosis[i]:.3g}{pm} at Δt = {res.lags[i]:.3g}"
             f"{' ' + time_unit if time_unit else ''}, is not 2 standard errors above {threshold:g}: "
             f"no Gaussianity time")
 
