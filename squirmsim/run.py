@@ -343,8 +343,7 @@ def _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progr
             else:
                 start = 0
                 Y, p = initial_state(scene, model)
-            writer = TrajectoryWriter.open_append(out, recover=True)
-            writer.truncate_after(start - 1)
+            writer = TrajectoryWriter.open_append(out, recover=True, keep_through=start - 1)  # one non-SWMR stretch
         else:
             start = 0
             Y, p = initial_state(scene, model)

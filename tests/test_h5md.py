@@ -369,3 +369,23 @@ def test_check_xdmf_finds_bad_references(traj, tmp_path):
     bad.write_text(text.replace("</Xdmf>", ""))
     with pytest.raises(ET.ParseError):
         check_xdmf(bad)
+
+
+def test_open_append_can_cut_back_in_the_same_open(traj, tmp_path):
+    """keep_through does what truncate_after does, without a second stretch outside SWMR."""
+    path, _, _ = traj
+    a, b = tmp_path / "a.h5", tmp_path / "b.h5"
+    a.write_bytes(path.read_bytes())
+    b.write_bytes(path.read_bytes())
+    with TrajectoryWriter.open_append(a, keep_through=25) as w:
+        assert w.n_frames == 3 and w.last_step == 20 and w._f.swmr_mode
+    w = TrajectoryWriter.open_append(b)
+    w.truncate_after(25)
+    w.close()
+    with open_trajectory(a) as ta, open_trajectory(b) as tb:
+        np.testing.assert_array_equal(ta.steps(), tb.steps())
+        np.testing.assert_array_equal(ta.positions(), tb.positions())
+        assert ta.observables.keys() == tb.observables.keys()
+        for k in ta.observables:
+            np.testing.assert_array_equal(ta.observables[k].steps, tb.observables[k].steps)
+        np.testing.assert_array_equal(ta.fields()["velocity"].steps, tb.fields()["velocity"].steps)

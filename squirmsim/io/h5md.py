@@ -321,11 +321,14 @@ class TrajectoryWriter:
         self._attach(f)
 
     @classmethod
-    def open_append(cls, path, *, recover: bool = False, swmr: bool = True) -> "TrajectoryWriter":
+    def open_append(cls, path, *, recover: bool = False, swmr: bool = True,
+                    keep_through: Optional[int] = None) -> "TrajectoryWriter":
         """Reopen for appending; frames left incomplete by a crash are dropped.
 
         A file whose writer was killed is still marked open: ``recover=True`` (the caller
         asserts that writer is dead) clears the mark, otherwise this raises OSError.
+        ``keep_through``: also drop every entry with a later step (as `truncate_after`),
+        in the same short stretch outside SWMR mode that the repair needs anyway.
         """
         if is_open_for_write(path):
             if not recover:
@@ -336,6 +339,8 @@ class TrajectoryWriter:
         self._swmr = swmr
         f = h5py.File(path, "a", libver="latest")
         _repair(f)
+        if keep_through is not None:
+            _cut(f, keep_through)
         self._attach(f)
         return self
 
@@ -478,11 +483,7 @@ class TrajectoryWriter:
     def truncate_after(self, step: int) -> None:
         """Drop every entry (frames, fields, observables) with step > ``step``."""
         with self._structural() as f:
-            for g in _all_series(f):
-                keep = int(np.searchsorted(g["step"][: _series_len(g)], step, side="right"))
-                for k in ("value", "step", "time"):
-                    if g[k].shape[0] > keep:
-                        g[k].resize(keep, axis=0)
+            _cut(f, step)
 
     @property
     def n_frames(self) -> int:
@@ -616,6 +617,16 @@ def _create_view(f: h5py.File, view: h5py.Group, species) -> None:
             dcpl.set_virtual(vspace, b".", f"/particles/{s.name}/{el}/value".encode(), src)
             start += s.count
         h5py.h5d.create(g.id, b"value", h5py.h5t.py_create(dtype), vspace, dcpl=dcpl).close()
+
+
+def _cut(f: h5py.File, step: int) -> None:
+    """Drop every entry (frames, fields, observables) with a step after ``step``."""
+    for g in _all_series(f):
+        keep = int(np.searchsorted(g["step"][: _series_len(g)], step, side="right"))
+        for k in ("value", "step", "time"):
+            if g[k].shape[0] > keep:
+                g[k].resize(keep, axis=0)
+    f.flush()
 
 
 def _repair(f: h5py.File) -> None:
