@@ -109,11 +109,13 @@ def largest_dt(scene: Scene) -> tuple[float, str]:
     for name, v, D in speed_estimates(scene):
         a = radius[name]
         if v > 0 and a / v < best:
-            best, why = a / v, f"{name} (a = {a:g}) moving at up to {v:.4g}{_per(scene, 'velocity')} " \
-                               f"(its own speed plus the fastest other particle's)"
+            best = a / v
+            why = (f"{name} (a = {a:g}) moving at up to {v:.4g}{_per(scene, 'velocity')} "
+                   f"(its own speed plus the fastest other particle's)")
         if D > 0 and a * a / (6.0 * D) < best:
-            best, why = a * a / (6.0 * D), f"{name} (a = {a:g}) diffusing with D = {D:.4g}" \
-                                           f"{_per(scene, 'diffusivity')} (rms step sqrt(6 D dt))"
+            best = a * a / (6.0 * D)
+            why = (f"{name} (a = {a:g}) diffusing with D = {D:.4g}{_per(scene, 'diffusivity')} "
+                   f"(rms step sqrt(6 D dt))")
     return best, why
 
 

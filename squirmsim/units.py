@@ -21,7 +21,7 @@ class Units:
     time: str = ""
 
     @classmethod
-    def from_scene_text(cls, text: str) -> "Units":
+    def from_scene_text(cls, text: str) -> Units:
         try:
             u = tomllib.loads(text or "").get("units", {})
         except (tomllib.TOMLDecodeError, AttributeError):

@@ -23,7 +23,13 @@ from squirmsim.io.h5md import TrajectoryWriter, is_open_for_write, open_trajecto
 from squirmsim.io.lock import writer_alive
 from squirmsim.scene import load_scene
 
-from .test_resume import REPO, assert_clean_finish, assert_same_file, invoke, killed_outside_swmr
+from .test_resume import (
+    REPO,
+    assert_clean_finish,
+    assert_same_file,
+    invoke,
+    killed_outside_swmr,
+)
 
 SCENE = """\
 [domain]

@@ -210,7 +210,7 @@ def lags_to_frames(lags, frame_dt: float, n_frames: int, rtol: float = 1e-6) -> 
     out = []
     for lag in lags:
         k = lag / frame_dt
-        kr = int(round(k))
+        kr = round(k)
         if kr < 1 or abs(k - kr) > rtol * max(kr, 1):
             raise AnalysisError(
                 f"lag {lag:g} is not a positive multiple of the frame interval {frame_dt:g}"
