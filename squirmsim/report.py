@@ -20,8 +20,10 @@ def _fmt_bytes(n):
 
 
 def describe(scene: Scene, timing: bool = True) -> str:
+    from . import preflight
     from .simulation import Simulation
 
+    preflight.check(scene)  # before the model allocates anything
     sim = Simulation(scene)
     integ, model = sim.integrator, sim.model
     box = model.box
@@ -30,21 +32,24 @@ def describe(scene: Scene, timing: bool = True) -> str:
     tol = scene.solver.tolerance
     V = float(np.prod(box))
     L = []
-    L.append(f"scene      {scene.source or '(text)'}")
-    L.append(f"box        {' x '.join(f'{x:g}' for x in box)}   grid {' x '.join(map(str, grid))}"
-             f"{' (auto)' if scene.domain.grid is None else ''}   h = {' , '.join(f'{x:.4g}' for x in h)}")
+    L.append(f"scene      {scene.source or '(text)'}"
+             + (f"   units: length {scene.units.length or '-'}, time {scene.units.time or '-'}"
+                if scene.units.stated else "   units: none stated (numbers in scene units)"))
+    lu = f" {scene.units.length}" if scene.units.length else ""
+    L.append(f"box        {' x '.join(f'{x:g}' for x in box)}{lu}   grid {' x '.join(map(str, grid))}"
+             f"{' (auto)' if scene.domain.grid is None else ''}   h = {' , '.join(f'{x:.4g}' for x in h)}{lu}")
     from .model import envelopes
 
     h_max = accuracy.max_spacing([(s, d) for _, _, s, d in envelopes(scene)], tol)
-    L.append(f"tolerance  {tol:g} (needs h <= {h_max:.4g})   threads {model.threads}")
+    L.append(f"tolerance  {tol:g} (needs h <= {h_max:.4g}{lu})   threads {model.threads}")
     phi_all = sum(s.count * 4 / 3 * math.pi * s.radius ** 3 for s in scene.species) / V
     L.append(f"species    {sum(s.count for s in scene.species)} particles, phi = {100 * phi_all:.3f} % in all"
-             f"   (sigma/h: of the coarsest spacing, {h.max():.4g})")
+             f"   (sigma/h: of the coarsest spacing, {h.max():.4g}{lu})")
     for s in scene.species:
         phi = s.count * 4 / 3 * math.pi * s.radius ** 3 / V
         sD, sT = accuracy.sigma_delta(s.radius), accuracy.sigma_theta(s.radius)
         m = [accuracy.support_halfwidth(sD, hh, tol) for hh in h]
-        line = (f"  {s.name:<12} N = {s.count:<6d} a = {s.radius:<6g} phi = {100 * phi:.3f} %  "
+        line = (f"  {s.name:<12} N = {s.count:<6d} a = {f'{s.radius:g}{lu}':<8} phi = {100 * phi:.3f} %  "
                 f"sigma_D/h = {sD / h.max():.2f}")
         if s.rigid or s.swims:
             line += f"  sigma_T/h = {sT / h.max():.2f}"
@@ -61,7 +66,9 @@ def describe(scene: Scene, timing: bool = True) -> str:
     else:
         L.append("  swimming      off (no species swims)")
     if ph.brownian:
-        Ds = ", ".join(f"{s.name}: D = {model.diffusivity(s.radius):.4g}" for s in scene.species)
+        du = scene.units.of("diffusivity")
+        Ds = ", ".join(f"{s.name}: D = {model.diffusivity(s.radius):.4g}{' ' + du if du else ''}"
+                       for s in scene.species)
         src = (f" (matched D0 = {scene.thermal.match_D0:g} for {scene.thermal.match_species})"
                if scene.thermal.match_species else "")
         L.append(f"  brownian      on: kT = {scene.thermal.kT:.6g}{src}; periodic-box diffusivities {Ds}")
@@ -76,17 +83,36 @@ def describe(scene: Scene, timing: bool = True) -> str:
         L.append("  steric        off")
     L.append(f"  forces        {'on' if ph.forces else 'off'}")
     steps = scene.time.steps
-    L.append(f"time       dt = {scene.time.dt:g}, {steps} steps (t = {steps * scene.time.dt:g}), "
+    tu = f" {scene.units.time}" if scene.units.time else ""
+    L.append(f"time       dt = {scene.time.dt:g}{tu}, {steps} steps (t = {steps * scene.time.dt:g}{tu}), "
              f"integrator {integ}, seed {scene.time.seed}")
-    frames = steps // scene.output.every + 1
-    per_frame = sum(s.count * 3 * (8 + 4 + 8 + (8 if s.swims else 0)) for s in scene.species)
-    L.append(f"output     {scene.output.path}: {frames} frames (~{_fmt_bytes(frames * per_frame)})"
+    frames, size = output_estimate(scene, model.grid)
+    L.append(f"output     {scene.output.path}: {frames} frames (~{_fmt_bytes(size)})"
              f"{', fields every ' + str(scene.output.fields_every) if scene.output.fields_every else ', no fields'}"
              f", checkpoint every {scene.output.checkpoint_every}")
     L.append(f"memory     ~{_fmt_bytes(model.memory_bytes())} (grid buffers and Gaussian tables)")
     if timing:
         L.append(_timing(sim))
     return "\n".join(L)
+
+
+def _frames_written(steps: int, every: int) -> int:
+    """Frames at multiples of `every`, and the last step always (run.py's rule)."""
+    return steps // every + 1 + (1 if steps % every else 0)
+
+
+def output_estimate(scene: Scene, grid) -> tuple[int, int]:
+    """(frames, bytes) of the trajectory the scene will write (HDF5 chunks included)."""
+    from .io.h5md import SpeciesInfo, estimate_size
+    from .scene import scene_to_toml
+
+    out = scene.output
+    frames = _frames_written(scene.time.steps, out.every)
+    fframes = _frames_written(scene.time.steps, out.fields_every) if out.fields_every else 0
+    species = [SpeciesInfo.from_scene(s) for s in scene.species]
+    size = estimate_size(species, frames, scene_to_toml(scene), grid if out.fields_every else None,
+                         out.fields_stride, fframes)
+    return frames, size
 
 
 def _stiffness(scene, barrier) -> str:
@@ -108,7 +134,7 @@ def _stiffness(scene, barrier) -> str:
     rate, a, b = worst
     z = rate * scene.time.dt
     verdict = "ok" if z < 1.0 else ("marginal" if z < 2.0 else "a pair pushed to contact would go unstable")
-    return (f"  stability     {a}-{b} contact relaxes at {rate:.4g}/time: dt*rate = {z:.2f} "
+    return (f"  stability     {a}-{b} contact relaxes at {rate:.4g}{scene.units.per('time')}: dt*rate = {z:.2f} "
             f"({verdict}; explicit schemes need < 2)")
 
 
@@ -131,20 +157,25 @@ def trajectory_info(path) -> str:
     from .io.h5md import open_trajectory
     from .run import checkpoint_path
 
-    with open_trajectory(path) as t:
+    from .units import Units
+
+    with open_trajectory(path, recover=True) as t:
         s = t.summary()
         text = t.scene_toml
+    units = Units.from_scene_text(text)
+    tu = f" {units.time}" if units.time else ""
+    lu = f" {units.length}" if units.length else ""
     L = [f"file       {path} ({_fmt_bytes(os.path.getsize(path))})"]
     steps_total = None
     try:
         d = tomli.loads(text)
         steps_total = int(d["time"]["steps"])
-        L.append(f"scene      seed {d['time'].get('seed')}, dt {d['time']['dt']}, {steps_total} steps, "
+        L.append(f"scene      seed {d['time'].get('seed')}, dt {d['time']['dt']}{tu}, {steps_total} steps, "
                  f"integrator {d['time'].get('integrator')}")
     except Exception:  # a foreign or damaged parameter block: report what is there
         L.append("scene      (stored scene unreadable)")
     for sp in s["species"]:
-        L.append(f"species    {sp['name']}: {sp['count']} particles, radius {sp.get('radius')}, "
+        L.append(f"species    {sp['name']}: {sp['count']} particles, radius {sp.get('radius')}{lu}, "
                  f"{sp['frames']} frames, steps {sp['first_step']}..{sp['last_step']}")
     last = max((sp["last_step"] for sp in s["species"] if sp["last_step"] is not None), default=None)
     ck = checkpoint_path(path)

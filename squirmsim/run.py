@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import __version__, preflight
 from .io import checkpoint as ckpt
 from .io.h5md import SpeciesInfo, TrajectoryWriter
 from .scene import scene_to_toml
@@ -243,15 +243,19 @@ def _same_scene(a: str, b: str) -> bool:
         return False
 
 
-def _create_trajectory(out: Path, cpath: str, **kw) -> TrajectoryWriter:
-    """A new trajectory at ``out``, created atomically: the layout is written beside it and
-    renamed over it, so a kill leaves the old file (or none), never a half-made one."""
+def _create_trajectory(out: Path, cpath: str, locks: list, **kw) -> TrajectoryWriter:
+    """A new trajectory at ``out``, created atomically: the layout is written beside it,
+    put in SWMR mode and locked, then renamed over it (still open), so a kill leaves the
+    old file (or none), never a half-made one, and ``out`` is never held outside SWMR."""
     part = out.with_name(out.name + ".part")
     if os.path.exists(cpath):  # the checkpoint of the run being replaced
         os.unlink(cpath)
-    TrajectoryWriter(part, mode="w", **kw).close()
+    writer = TrajectoryWriter(part, mode="w", **kw)
+    locks.append(WriterLock(part))  # on the inode: it follows the rename
+    locks[-1].acquire()
     os.replace(part, out)
-    return TrajectoryWriter.open_append(out)
+    writer.moved(out)
+    return writer
 
 
 def _remove_stale(cpath: str) -> None:
@@ -317,6 +321,7 @@ def run(scene: Scene, *, path=None, overwrite: bool = False, resume: bool = Fals
     integrator_name(scene)  # a bad time.integrator is the first problem reported
     target = _check_target(scene, path, overwrite, resume)
     try:
+        preflight.check(scene)  # memory and time step: refused before anything is allocated or written
         return _execute(lambda: Simulation(scene, threads=threads), target, progress)
     finally:
         target.release()
@@ -367,17 +372,13 @@ def _open_writer(sim: Simulation, target: _Target) -> TrajectoryWriter:
         if target.state is not None:
             st = target.state
             sim.set_state(int(st["step"]), st["Y"], st["p"], st["S"])
-        writer = TrajectoryWriter.open_append(out, recover=True)
-        writer.truncate_after(sim.step_index - 1)
-        return writer
+        # repaired and cut back to the checkpoint in one non-SWMR stretch
+        return TrajectoryWriter.open_append(out, recover=True, keep_through=sim.step_index - 1)
     fevery = scene.output.fields_every
-    writer = _create_trajectory(out, target.cpath, box=sim.model.box,
-                                species=[SpeciesInfo.from_scene(s) for s in scene.species],
-                                scene_toml=target.resolved, field_shape=sim.model.grid if fevery else None,
-                                field_stride=scene.output.fields_stride)
-    target.locks.append(WriterLock(out))  # the new file: nobody else can hold it yet
-    target.locks[-1].acquire()
-    return writer
+    return _create_trajectory(out, target.cpath, target.locks, box=sim.model.box,
+                              species=[SpeciesInfo.from_scene(s) for s in scene.species],
+                              scene_toml=target.resolved, field_shape=sim.model.grid if fevery else None,
+                              field_stride=scene.output.fields_stride)
 
 
 class _Checkpoints:

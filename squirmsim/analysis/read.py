@@ -1,9 +1,13 @@
-"""Minimal H5MD trajectory reader for the analysis layer (h5py only).
+"""The analysis layer's view of a trajectory, over the package's one H5MD reader.
 
-Follows the layout of docs/architecture.md: per species, wrapped positions in
-[0, L), integer images, unwrapped = position + image * box edges. Kept separate
-from `squirmsim.io` on purpose, so analysis reads any file of that layout and
-depends on nothing but h5py and numpy.
+`squirmsim.io.h5md.Trajectory` opens finished files, files a run is still writing and
+files of killed runs (SWMR read, committed frames only); this adds what the analyses
+need on top: per-species facts (radius, swim speed, orientations), the scene's units,
+unwrapped positions by blocks of frames and particles, and evenly spaced frames.
+
+A run whose steps are not a multiple of ``output.every`` ends on an off-cadence frame
+(the last step is always written); the analyses use the evenly spaced frames before it
+and say so (`TrajectoryFile.dropped`).
 """
 
 from __future__ import annotations
@@ -12,8 +16,10 @@ import math
 import os
 from dataclasses import dataclass
 
-import h5py
 import numpy as np
+
+from ..io import h5md
+from ..units import Units
 
 
 class AnalysisError(ValueError):
@@ -39,8 +45,28 @@ class SpeciesInfo:
         return float(np.prod(self.box))
 
 
+def _open(path: str) -> h5md.Trajectory:
+    if not os.path.isfile(path):
+        raise AnalysisError(f"{path}: no such file")
+    try:
+        return h5md.open_trajectory(path, recover=True)
+    except (OSError, KeyError, ValueError) as exc:
+        try:
+            marked = h5md.is_open_for_write(path)
+        except OSError:
+            raise AnalysisError(f"{path}: not an HDF5 file ({exc})") from None
+        if marked:
+            raise AnalysisError(
+                f"{path}: marked open for writing by a run that was opening it or cutting it back "
+                f"(or was killed doing so); try again, or `squirmsim resume {path}` if it was killed"
+            ) from None
+        if isinstance(exc, OSError):
+            raise AnalysisError(f"{path}: not an HDF5 file ({exc})") from None
+        raise AnalysisError(f"{path}: not a squirmsim H5MD trajectory (missing {exc})") from None
+
+
 class TrajectoryFile:
-    """One H5MD file, opened read-only; use as a context manager.
+    """One H5MD file, opened read-only (also while its run is going); a context manager.
 
     ``skip`` (time units) discards a burn-in: frames at times before ``skip`` are not
     seen by any accessor below (times, n_frames and frame indices start after it).
@@ -51,22 +77,48 @@ class TrajectoryFile:
         if not (math.isfinite(skip) and skip >= 0):
             raise AnalysisError(f"--skip: expected a time >= 0, got {skip!r}")
         self.skip = float(skip)
-        self._first: dict[str, int] = {}
-        if not os.path.isfile(self.path):
-            raise AnalysisError(f"{self.path}: no such file")
-        try:
-            self._f = h5py.File(self.path, "r")
-        except OSError as exc:
-            raise AnalysisError(f"{self.path}: not an HDF5 file ({exc})") from None
-        if "particles" not in self._f:
-            self._f.close()
-            raise AnalysisError(f"{self.path}: no /particles group (not an H5MD trajectory)")
-        self._times: dict[str, np.ndarray] = {}
+        self._t = _open(self.path)
+        self._f = self._t._f
         self._info: dict[str, SpeciesInfo] = {}
+        self._times = None
+        self.units = Units.from_scene_text(self._t.scene_toml)
+        self.dropped = 0  # off-cadence last frames left out
+        self._frames = self._even_frames()
+        self._first = self._first_kept()
+
+    def _even_frames(self) -> int:
+        n = self._t.n_frames()
+        t = np.asarray(self._t.times(), dtype=np.float64)
+        if n >= 3:
+            d = np.diff(t)
+            dt = float(np.median(d[:-1]))
+            if dt > 0 and abs(d[-1] - dt) > 1e-6 * dt and np.all(np.abs(d[:-1] - dt) <= 1e-6 * dt):
+                self.dropped = 1
+                return n - 1
+        return n
+
+    def _first_kept(self) -> int:
+        """Index in the file of the first frame kept (the first at time >= skip)."""
+        if self.skip <= 0:
+            return 0
+        n = self._frames
+        t = np.asarray(self._t.times(), dtype=np.float64)[:n]
+        tol = 1e-9 * max(self.skip, float(np.median(np.diff(t))) if n > 1 else 1.0)
+        first = int(np.searchsorted(t, self.skip - tol, side="left"))
+        if first >= n:
+            self.close()
+            raise AnalysisError(f"{self.path}: --skip {self.skip:g} leaves no frames "
+                                f"(the last frame is at time {t[-1]:g})" if n else f"{self.path}: no frames")
+        return first
+
+    def first_frame(self, species: str) -> int:
+        """Index in the file of the first frame kept."""
+        self._check(species)
+        return self._first
 
     # -- context manager -------------------------------------------------------
     def close(self):
-        self._f.close()
+        self._t.close()
 
     def __enter__(self):
         return self
@@ -77,90 +129,43 @@ class TrajectoryFile:
     # -- metadata --------------------------------------------------------------
     @property
     def species(self) -> list[str]:
-        return list(self._f["particles"].keys())
+        return [s.name for s in self._t.species]
 
-    def _group(self, species: str) -> h5py.Group:
-        if species not in self._f["particles"]:
-            raise AnalysisError(
-                f"{self.path}: unknown species {species!r} (has: {', '.join(self.species)})"
-            )
-        return self._f["particles"][species]
+    def _check(self, species: str) -> None:
+        if species not in self.species:
+            raise AnalysisError(f"{self.path}: unknown species {species!r} (has: {', '.join(self.species)})")
 
     def info(self, species: str) -> SpeciesInfo:
+        self._check(species)
         if species not in self._info:
-            try:
-                self._info[species] = self._read_info(species)
-            except KeyError as exc:
-                raise AnalysisError(f"{self.path}: species {species!r}: missing data ({exc})") from None
+            s = next(x for x in self._t.species if x.name == species)
+            self._info[species] = SpeciesInfo(
+                name=species, count=s.count, radius=float(s.radius if s.radius is not None else math.nan),
+                swim_speed=float(s.attrs.get("swim_speed", 0.0)), beta=float(s.attrs.get("beta", 0.0)),
+                box=np.asarray(self._t.box, dtype=np.float64).reshape(3),
+                has_orientation="orientation" in self._f["particles"][species],
+            )
         return self._info[species]
 
-    def _read_info(self, species: str) -> SpeciesInfo:
-        g = self._group(species)
-        attrs = g["species"].attrs if "species" in g else {}
-        return SpeciesInfo(
-            name=species,
-            count=int(g["position/value"].shape[1]),
-            radius=float(attrs.get("radius", math.nan)),
-            swim_speed=float(attrs.get("swim_speed", 0.0)),
-            beta=float(attrs.get("beta", 0.0)),
-            box=_box_edges(g["box/edges"]),
-            has_orientation="orientation" in g,
-        )
-
     def scene_text(self) -> str:
-        try:
-            raw = self._f["parameters/scene"][()]
-        except KeyError:
-            return ""
-        return raw.decode() if isinstance(raw, bytes) else str(raw)
-
-    def first_frame(self, species: str) -> int:
-        """Index in the file of the first frame kept (the first at time >= skip)."""
-        if species not in self._first:
-            first = 0
-            if self.skip > 0:
-                t = np.asarray(self._group(species)["position/time"][()], float)
-                n = min(len(t), int(self._group(species)["position/value"].shape[0]))
-                t = t[:n]
-                tol = 1e-9 * max(self.skip, float(np.median(np.diff(t))) if n > 1 else 1.0)
-                first = int(np.searchsorted(t, self.skip - tol, side="left"))
-                if first >= n:
-                    raise AnalysisError(f"{self.path}: --skip {self.skip:g} leaves no frames of {species!r} "
-                                        f"(its last frame is at time {t[-1]:g})" if n else
-                                        f"{self.path}: species {species!r} has no frames")
-            self._first[species] = first
-        return self._first[species]
+        return self._t.scene_toml
 
     def times(self, species: str) -> np.ndarray:
-        if species not in self._times:
-            t = np.asarray(self._group(species)["position/time"][()], float)
-            self._times[species] = t[self.first_frame(species):]
-        return self._times[species]
+        self._check(species)
+        if self._times is None:
+            self._times = np.asarray(self._t.times(), dtype=np.float64)[self._first : self._frames]
+        return self._times
 
     def n_frames(self, species: str) -> int:
-        return int(self._group(species)["position/value"].shape[0]) - self.first_frame(species)
-
-    def _frames(self, species: str, frames):
-        """Frame selection after the burn-in -> the same selection in file indices."""
-        off = self.first_frame(species)
-        if off == 0:
-            return frames
-        n = self.n_frames(species)
-        if isinstance(frames, slice):
-            start, stop, step = frames.indices(n)
-            if step < 0:
-                return np.arange(start, stop, step) + off
-            return slice(start + off, stop + off, step)
-        if isinstance(frames, (int, np.integer)):
-            return int(frames) + (n if frames < 0 else 0) + off
-        idx = np.asarray(frames, dtype=np.int64)
-        return np.where(idx < 0, idx + n, idx) + off
+        self._check(species)
+        return self._frames - self._first
 
     def frame_interval(self, species: str) -> float:
         """Time between stored frames; frames must be evenly spaced."""
         t = self.times(species)
         if len(t) < 2:
-            raise AnalysisError(f"{self.path}: species {species!r} has fewer than 2 frames")
+            raise AnalysisError(f"{self.path}: not enough data: species {species!r} has "
+                                f"{len(t)} frame{'s' if len(t) != 1 else ''} (at least 2 needed)")
         d = np.diff(t)
         dt = float(np.median(d))
         if dt <= 0 or np.max(np.abs(d - dt)) > 1e-6 * dt:
@@ -168,26 +173,44 @@ class TrajectoryFile:
         return dt
 
     # -- data ------------------------------------------------------------------
+    def _frames_slice(self, frames) -> slice:
+        """A slice of the frames after the burn-in -> the same frames as file indices."""
+        if isinstance(frames, slice):
+            start, stop, step = frames.indices(self._frames - self._first)
+            if step < 0:
+                raise TypeError("frames must be a forward slice")
+            return slice(start + self._first, stop + self._first, step)
+        raise TypeError("frames must be a slice")
+
+    def _block(self, species, what, frames, particles):
+        self._check(species)
+        try:
+            if isinstance(frames, slice):
+                return self._t.block(species, what, self._frames_slice(frames), particles)
+            # frame indices (after the burn-in; negative from the end), one slice each
+            n = self._frames - self._first
+            idx = np.atleast_1d(np.asarray(frames, dtype=np.int64))
+            idx = np.where(idx < 0, idx + n, idx)
+            if np.any((idx < 0) | (idx >= n)):
+                raise IndexError(f"frame index out of range (0..{n - 1})")
+            parts = [self._t.block(species, what, slice(self._first + i, self._first + i + 1), particles)
+                     for i in idx]
+            block = np.concatenate(parts, axis=0)
+            return block[0] if np.ndim(frames) == 0 else block
+        except (KeyError, OSError) as exc:
+            raise AnalysisError(f"{self.path}: species {species!r}: cannot read {what} ({exc})") from None
+
     def wrapped(self, species: str, frames=slice(None), particles=slice(None)) -> np.ndarray:
-        frames = self._frames(species, frames)
-        return np.asarray(self._group(species)["position/value"][frames, particles], np.float64)
+        return np.asarray(self._block(species, "position", frames, particles), np.float64)
 
     def unwrapped(self, species: str, frames=slice(None), particles=slice(None)) -> np.ndarray:
         """position + image * L, float64, shape (frames, particles, 3)."""
-        frames = self._frames(species, frames)
-        g = self._group(species)
-        pos = np.asarray(g["position/value"][frames, particles], np.float64)
-        if "image" in g:
-            img = g["image/value"][frames, particles]
-            pos += img.astype(np.float64) * self.info(species).box
-        return pos
+        return self._block(species, "unwrapped", frames, particles)
 
     def orientation(self, species: str, frames=slice(None), particles=slice(None)) -> np.ndarray:
-        g = self._group(species)
-        if "orientation" not in g:
+        if not self.info(species).has_orientation:
             raise AnalysisError(f"{self.path}: species {species!r} has no orientations (not a swimmer)")
-        frames = self._frames(species, frames)
-        return np.asarray(g["orientation/value"][frames, particles], np.float64)
+        return np.asarray(self._block(species, "orientation", frames, particles), np.float64)
 
 
 def swimmer_volume_fraction(traj: TrajectoryFile) -> float:
@@ -211,12 +234,25 @@ def default_swimmer_species(traj: TrajectoryFile) -> str:
     return names[0]
 
 
+def default_tracer_species(traj: TrajectoryFile) -> tuple[str, str]:
+    """(species, why) when --species is not given: the only species, or the only passive
+    one; otherwise an error listing the choices."""
+    names = traj.species
+    if len(names) == 1:
+        return names[0], "the only species"
+    passive = [s for s in names if not traj.info(s).swimming]
+    if len(passive) == 1:
+        return passive[0], "the only passive species"
+    raise AnalysisError(f"{traj.path}: several {'passive ' if passive else ''}species "
+                        f"({', '.join(passive or names)}); name one with --species")
+
+
 def lags_to_frames(lags, frame_dt: float, n_frames: int, rtol: float = 1e-6) -> np.ndarray:
     """Time lags -> integer frame lags; error unless each is a multiple of the frame interval."""
     out = []
     for lag in lags:
         k = lag / frame_dt
-        kr = int(round(k))
+        kr = round(k)
         if kr < 1 or abs(k - kr) > rtol * max(kr, 1):
             raise AnalysisError(
                 f"lag {lag:g} is not a positive multiple of the frame interval {frame_dt:g}"
@@ -229,9 +265,5 @@ def lags_to_frames(lags, frame_dt: float, n_frames: int, rtol: float = 1e-6) -> 
     return np.asarray(out, dtype=np.int64)
 
 
-def _box_edges(e) -> np.ndarray:
-    """H5MD allows fixed edges (a dataset) or time-dependent ones (a step/time/value group);
-    squirmsim writes the latter (MDAnalysis needs it), the box never changes."""
-    if isinstance(e, h5py.Group):
-        return np.asarray(e["value"][0], dtype=np.float64).reshape(3)
-    return np.asarray(e[()], dtype=np.float64).reshape(3)
+__all__ = ["AnalysisError", "SpeciesInfo", "TrajectoryFile", "default_swimmer_species",
+           "default_tracer_species", "lags_to_frames", "swimmer_volume_fraction"]

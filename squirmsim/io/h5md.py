@@ -23,8 +23,14 @@ Details of the layout that the architecture document leaves open or that MDAnaly
   orientation and box/edges (elements sampled together).
 * ``/particles/<s>/species`` is H5MD's species element, an (N_s,) int32 dataset of the
   species index, and carries the attributes (radius, swim_speed, ...) of the layout.
-* ``/particles`` tracks creation order, so the first group (the one MDAnalysis reads) is
-  the scene's first species.
+* ``/particles`` tracks creation order. With several species its first group (the one
+  MDAnalysis reads) is ``/particles/all``: every particle in the engine's order, its
+  ``position``, ``image`` and ``velocity`` values HDF5 virtual datasets over the species'
+  own (no data stored twice), ``step``/``time`` and ``box`` hard links to the first
+  species', and the attribute ``view_of`` (the species, in order) that tells readers it is
+  a view, not a species. With one species the first group is that species.
+* ``/observables/dt`` holds the frame interval (output.every x time.dt) at every frame,
+  its ``step``/``time`` linked to the frames': MDAnalysis takes its ``dt`` from there.
 
 Additions: ``/particles/<s>/radius`` (N_s,) float64 (a per-particle array that the XDMF
 file uses for glyph scaling) and ``/parameters`` attrs ``box``.
@@ -54,6 +60,8 @@ ELEMENTS = ("position", "image", "velocity", "orientation")
 _DTYPES = {"position": "f8", "image": "i4", "velocity": "f8", "orientation": "f8"}
 _NAME = re.compile(r"[A-Za-z0-9_.-]+\Z")
 _CHUNK_BYTES = 1 << 18
+ALL = "all"  # the all-particles view of a multi-species file (not a species name)
+_VIEW_ELEMENTS = ("position", "image", "velocity")
 
 
 @dataclass
@@ -69,6 +77,11 @@ class SpeciesInfo:
         """From a ``squirmsim.scene_types.Species``."""
         attrs = dict(swim_speed=sp.swim_speed, beta=sp.beta, rigid=sp.rigid, flow=sp.flow)
         return cls(sp.name, sp.count, sp.radius, sp.swims, attrs)
+
+
+class WriteFailed(OSError):
+    """Writing a frame failed (disk full, file size limit, I/O error): the frames committed
+    before it stay readable; the message says which and how to go on."""
 
 
 class Series(NamedTuple):
@@ -138,13 +151,22 @@ def _walk_series(g: h5py.Group) -> Iterator[h5py.Group]:
                 yield from _walk_series(obj)
 
 
+def _is_view(g) -> bool:
+    return "view_of" in g.attrs
+
+
+def _species_groups(f: h5py.File) -> list[tuple[str, h5py.Group]]:
+    """The species groups of /particles (the all-particles view left out)."""
+    return [(k, g) for k, g in f["particles"].items() if not _is_view(g)]
+
+
 def _all_series(f: h5py.File) -> list[h5py.Group]:
-    tops = [f[top] for top in ("particles", "fields", "observables") if top in f]
-    return [s for top in tops for s in _walk_series(top)]
+    tops = [f[top] for top in ("fields", "observables") if top in f]
+    return _particle_series(f) + [s for top in tops for s in _walk_series(top)]
 
 
 def _particle_series(f: h5py.File) -> list[h5py.Group]:
-    return list(_walk_series(f["particles"]))
+    return [s for _, g in _species_groups(f) for s in _walk_series(g)]
 
 
 def _dataset_paths(g: h5py.Group, prefix: str = "") -> Iterator[str]:
@@ -168,7 +190,7 @@ def _attr(v):
 
 def _read_species(f: h5py.File) -> list[SpeciesInfo]:
     out = []
-    for name, g in f["particles"].items():
+    for name, g in _species_groups(f):
         a = {k: _attr(v) for k, v in g["species"].attrs.items()}
         index = a.pop("index", len(out))
         radius, swimming = float(a.pop("radius")), bool(a.pop("swimming", "orientation" in g))
@@ -179,7 +201,7 @@ def _read_species(f: h5py.File) -> list[SpeciesInfo]:
 def _read_box(f: h5py.File) -> np.ndarray:
     if "box" in f["parameters"].attrs:
         return np.asarray(f["parameters"].attrs["box"], dtype=np.float64)
-    edges = next(iter(f["particles"].values()))["box/edges"]  # H5MD files of other writers
+    edges = _species_groups(f)[0][1]["box/edges"]  # H5MD files of other writers
     return np.asarray(edges[()] if isinstance(edges, h5py.Dataset) else edges["value"][0], float)
 
 
@@ -235,7 +257,8 @@ def clear_open_flags(path) -> bool:
 
     Also raises the superblock's end-of-allocation address to the file size: a killed
     writer may have written chunks past the last address it recorded, which a later
-    (non-SWMR) open would otherwise reject as "addr overflow". Only for a file whose
+    (non-SWMR) open would otherwise reject as "addr overflow"; and the other way round, a
+    file shorter than its recorded end (writes refused by a full disk) is padded to it. Only for a file whose
     writer is known to be dead: a live SWMR writer does not lock the file, so this cannot
     check. Returns whether anything was changed.
     """
@@ -247,9 +270,15 @@ def clear_open_flags(path) -> bool:
     o = sb[9]  # size of file addresses
     fmt = {4: "<I", 8: "<Q"}[o]
     at = 12 + 2 * o  # after the base and superblock-extension addresses
-    eoa = max(struct.unpack_from(fmt, sb, at)[0], os.path.getsize(path))
+    stored, size = struct.unpack_from(fmt, sb, at)[0], os.path.getsize(path)
+    eoa = max(stored, size)
     sb = sb[:11] + b"\0" + sb[12:at] + struct.pack(fmt, eoa) + sb[at + o:]
     with open(path, "r+b") as fh:
+        if stored > size:
+            # the writer died with space allocated that never reached the disk (the disk
+            # filled up mid-frame): HDF5 refuses such a "truncated" file, so the missing
+            # tail is restored as zeros; only the uncommitted frame ever pointed there
+            fh.truncate(stored)
         fh.write(sb + struct.pack("<I", _lookup3(sb)))
     return True
 
@@ -292,11 +321,14 @@ class TrajectoryWriter:
         self._attach(f)
 
     @classmethod
-    def open_append(cls, path, *, recover: bool = False, swmr: bool = True) -> "TrajectoryWriter":
+    def open_append(cls, path, *, recover: bool = False, swmr: bool = True,
+                    keep_through: Optional[int] = None) -> "TrajectoryWriter":
         """Reopen for appending; frames left incomplete by a crash are dropped.
 
         A file whose writer was killed is still marked open: ``recover=True`` (the caller
         asserts that writer is dead) clears the mark, otherwise this raises OSError.
+        ``keep_through``: also drop every entry with a later step (as `truncate_after`),
+        in the same short stretch outside SWMR mode that the repair needs anyway.
         """
         if is_open_for_write(path):
             if not recover:
@@ -307,6 +339,8 @@ class TrajectoryWriter:
         self._swmr = swmr
         f = h5py.File(path, "a", libver="latest")
         _repair(f)
+        if keep_through is not None:
+            _cut(f, keep_through)
         self._attach(f)
         return self
 
@@ -314,7 +348,8 @@ class TrajectoryWriter:
 
     def _attach(self, f: h5py.File) -> None:
         self._f = f
-        self.path = f.filename
+        self.path = getattr(self, "_moved", None) or f.filename
+        self._failed = getattr(self, "_failed", None)
         self.species = _read_species(f)
         self.box = _read_box(f)
         self._n_total = sum(s.count for s in self.species)
@@ -339,7 +374,7 @@ class TrajectoryWriter:
         """SWMR forbids creating and shrinking objects: leave SWMR mode around the change."""
         self.flush()
         if self._f.swmr_mode:
-            path = self._f.filename
+            path = self.path
             self._f.close()
             self._f = h5py.File(path, "a", libver="latest")
         try:
@@ -348,12 +383,31 @@ class TrajectoryWriter:
             self._f.flush()
             self._attach(self._f)
 
+    def moved(self, path) -> None:
+        """The open file was renamed to ``path`` (reopens go there)."""
+        self._moved = self.path = os.fspath(path)
+
     def _commit(self, entries) -> None:
         """Append entries (series group, index, step, time, [(value dataset, row), ...]).
 
         ``step`` is the commit mark: it is written only once values and times are on disk.
         (Under SWMR a resize reaches the file at once, the data at the next flush.)
+        A failed write (disk full, RLIMIT_FSIZE, I/O error) raises `WriteFailed`; the
+        entries committed before stay complete, the failed one has no step and is dropped
+        by readers and by `open_append`.
         """
+        if self._failed:
+            raise WriteFailed(self._failed)
+        try:
+            self._commit_entries(entries)
+        except (OSError, RuntimeError) as e:  # h5py raises RuntimeError from a failed flush
+            step = entries[0][2] if entries else "?"
+            self._failed = (f"{self.path}: writing the frame of step {step} failed ({_reason(e)}); "
+                            f"the {self._frames} frames before it are complete and readable. "
+                            f"Free space, then `squirmsim resume {self.path}`")
+            raise WriteFailed(self._failed) from None
+
+    def _commit_entries(self, entries) -> None:
         entries = entries + [(self._obs[k], i, st, t, [(self._obs[k]["value"], v)])
                              for k, i, st, t, v in self._pending]
         self._pending = []
@@ -390,6 +444,9 @@ class TrajectoryWriter:
             rows = [(g["box/edges/value"], self.box)]
             rows += [(g[el]["value"], arrays[el][sl]) for el in ELEMENTS if el in g]
             entries.append((g["position"], n, step, time, rows))  # step/time shared by hard links
+        dt = self._obs.get("dt")
+        if dt is not None and "frame_interval" in dt.attrs:  # its step/time are the frames'
+            entries.append((dt, n, step, time, [(dt["value"], float(dt.attrs["frame_interval"]))]))
         self._commit(entries)
         self._frames, self._last_step = n + 1, step
 
@@ -426,11 +483,7 @@ class TrajectoryWriter:
     def truncate_after(self, step: int) -> None:
         """Drop every entry (frames, fields, observables) with step > ``step``."""
         with self._structural() as f:
-            for g in _all_series(f):
-                keep = int(np.searchsorted(g["step"][: _series_len(g)], step, side="right"))
-                for k in ("value", "step", "time"):
-                    if g[k].shape[0] > keep:
-                        g[k].resize(keep, axis=0)
+            _cut(f, step)
 
     @property
     def n_frames(self) -> int:
@@ -448,6 +501,11 @@ class TrajectoryWriter:
 
     def close(self) -> None:
         if self._f.id.valid:
+            if self._failed:
+                # Nothing more can reach the file, and HDF5 cannot close a file whose
+                # flush failed (closing retries the flush and may crash): leave it as a
+                # killed writer would, its committed frames intact; the caller exits.
+                return
             self.flush()
             self._f.close()
 
@@ -456,6 +514,17 @@ class TrajectoryWriter:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _reason(e: OSError) -> str:
+    import errno
+
+    text, code = str(e), getattr(e, "errno", None)
+    if code in (errno.ENOSPC, errno.EDQUOT) or "No space" in text or "errno = 28" in text:
+        return "disk full"
+    if code == errno.EFBIG or "File too large" in text:
+        return "file size limit reached"
+    return f"I/O error: {text.splitlines()[0] if text else type(e).__name__}"
 
 
 def _create_layout(f, box, species, scene_toml, author, field_shape, field_stride,
@@ -468,8 +537,9 @@ def _create_layout(f, box, species, scene_toml, author, field_shape, field_strid
     p = f.create_group("parameters")
     p.attrs["squirmsim_version"], p.attrs["box"] = __version__, box
     p.create_dataset("scene", data=scene_toml, dtype=h5py.string_dtype("utf-8"))
-    # MDAnalysis reads the first group of /particles: keep the scene's species order
+    # MDAnalysis reads the first group of /particles: the all-particles view, or the species
     parts = f.create_group("particles", track_order=True)
+    view = parts.create_group(ALL) if len(species) > 1 else None
     for i, s in enumerate(species):
         g = parts.create_group(s.name)
         pos = _new_series(g.create_group("position"), (s.count, 3), "f8")
@@ -485,7 +555,14 @@ def _create_layout(f, box, species, scene_toml, author, field_shape, field_strid
                      "index": i}.items():
             sp.attrs[k] = v
         g.create_dataset("radius", data=np.full(s.count, float(s.radius)))
+    if view is not None:
+        _create_view(f, view, species)
     obs = f.create_group("observables")
+    interval = _frame_interval(scene_toml)
+    if interval is not None:  # MDAnalysis's dt (it reads observables into ts.data)
+        first = parts[species[0].name]["position"]
+        g = _new_series(obs.create_group("dt"), (), "f8", first["step"], first["time"])
+        g.attrs["frame_interval"] = interval
     if not isinstance(observables, dict):
         observables = dict.fromkeys(observables, np.float64)
     for name, dtype in observables.items():
@@ -508,6 +585,50 @@ def _create_layout(f, box, species, scene_toml, author, field_shape, field_strid
         v.attrs["origin"] = np.asarray(grid_origin, dtype=np.float64)
 
 
+def _frame_interval(scene_toml: str) -> Optional[float]:
+    """output.every x time.dt of a resolved scene, or None (not a squirmsim scene)."""
+    try:
+        d = tomllib.loads(scene_toml)
+        return float(d["time"]["dt"]) * int(d["output"]["every"])
+    except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError):
+        return None
+
+
+def _create_view(f: h5py.File, view: h5py.Group, species) -> None:
+    """/particles/all: virtual datasets over the species' values (unlimited in time, so
+    they grow with them), step/time and box hard-linked from the first species."""
+    U = h5py.h5s.UNLIMITED
+    first = f["particles"][species[0].name]
+    view.attrs["view_of"] = np.array([s.name.encode() for s in species])
+    view["box"] = first["box"]
+    N = sum(s.count for s in species)
+    for el in _VIEW_ELEMENTS:
+        g = view.create_group(el)
+        g["step"], g["time"] = first["position/step"], first["position/time"]
+        dtype = np.dtype(_DTYPES[el])
+        dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+        dcpl.set_fill_value(np.array(np.nan if dtype.kind == "f" else 0, dtype=dtype))
+        vspace = h5py.h5s.create_simple((0, N, 3), (U, N, 3))
+        start = 0
+        for s in species:
+            src = h5py.h5s.create_simple((0, s.count, 3), (U, s.count, 3))
+            src.select_hyperslab((0, 0, 0), (U, 1, 1), block=(1, s.count, 3))
+            vspace.select_hyperslab((0, start, 0), (U, 1, 1), block=(1, s.count, 3))
+            dcpl.set_virtual(vspace, b".", f"/particles/{s.name}/{el}/value".encode(), src)
+            start += s.count
+        h5py.h5d.create(g.id, b"value", h5py.h5t.py_create(dtype), vspace, dcpl=dcpl).close()
+
+
+def _cut(f: h5py.File, step: int) -> None:
+    """Drop every entry (frames, fields, observables) with a step after ``step``."""
+    for g in _all_series(f):
+        keep = int(np.searchsorted(g["step"][: _series_len(g)], step, side="right"))
+        for k in ("value", "step", "time"):
+            if g[k].shape[0] > keep:
+                g[k].resize(keep, axis=0)
+    f.flush()
+
+
 def _repair(f: h5py.File) -> None:
     """Cut every series to its complete entries and all species to a common frame count."""
     parts = {g.name for g in _particle_series(f)}
@@ -518,6 +639,41 @@ def _repair(f: h5py.File) -> None:
             if g[k].shape[0] > n:
                 g[k].resize(n, axis=0)
     f.flush()
+
+
+def estimate_size(species: Sequence[SpeciesInfo], frames: int, scene_toml: str = "",
+                  field_shape=None, field_stride: int = 1, field_frames: int = 0) -> int:
+    """Bytes of a trajectory of ``frames`` frames as this writer lays it out.
+
+    HDF5 allocates whole chunks: a dataset of n frames takes ceil(n / chunk) chunks of
+    ``chunk`` rows (see `_chunk_frames`), so a short run's file is mostly the first chunk
+    of each dataset. Metadata: a fixed part plus a few KiB per object (measured against
+    files written here, tests/test_h5md.py)."""
+    def series(row_shape, dtype, n, per_chunk=None):
+        rows = per_chunk or _chunk_frames(row_shape, dtype)
+        row = int(np.prod(row_shape, dtype=np.int64)) * np.dtype(dtype).itemsize
+        return math.ceil(n / rows) * rows * row if n else 0
+
+    total, objects = 0, 0
+    for s in species:
+        shared = series((), "i8", frames, 1024) + series((), "f8", frames, 1024)  # step, time
+        total += shared + series((3,), "f8", frames)  # box/edges
+        for el in ELEMENTS:
+            if el != "orientation" or s.swimming:
+                total += series((s.count, 3), _DTYPES[el], frames)
+                objects += 1
+        total += s.count * (4 + 8)  # species index and radius
+        objects += 8
+    if len(species) > 1:
+        objects += 6  # the all-particles view (virtual: metadata only)
+    if _frame_interval(scene_toml) is not None:
+        total += series((), "f8", frames, 1024)
+        objects += 1
+    if field_shape is not None and field_frames:
+        stored = [math.ceil(int(n) / int(field_stride)) for n in np.broadcast_to(field_shape, (3,))]
+        total += series((3, *stored), "f4", field_frames, 1) + 2 * series((), "f8", field_frames, 1024)
+        objects += 3
+    return int(total + 4 * 1024 + 1536 * objects + len(scene_toml.encode()))
 
 
 # ----------------------------------------------------------------------------- reader
@@ -619,6 +775,22 @@ class Trajectory:
             raise KeyError(f"species {name!r} has no {what} (not swimming)")
         return _read_rows(g[what]["value"], frames, self._frames)
 
+    def block(self, name: str, what: str, frames: slice, particles: slice = slice(None)) -> np.ndarray:
+        """One species' ``what`` (an element or "unwrapped") for a range of committed frames
+        and of particles, read as one hyperslab (the analysis layer streams with this)."""
+        start, stop, step = frames.indices(self._frames)
+        sel = (slice(start, stop, step), particles)
+        if what == "unwrapped":
+            g = self._group(name)
+            out = np.asarray(g["position/value"][sel], dtype=np.float64)
+            if "image" in g:
+                out += g["image/value"][sel].astype(np.float64) * self.box
+            return out
+        g = self._group(name)
+        if what not in g:
+            raise KeyError(f"species {name!r} has no {what} (not swimming)")
+        return np.asarray(g[what]["value"][sel])
+
     def positions(self, name=None, frames=slice(None)) -> np.ndarray:
         """Wrapped positions in [0, L); name=None: all species concatenated."""
         return self._read(name, "position", frames)
@@ -709,5 +881,19 @@ class Trajectory:
         self.close()
 
 
-def open_trajectory(path) -> Trajectory:
-    return Trajectory(path)
+def open_trajectory(path, recover: bool = False) -> Trajectory:
+    """Open for reading. ``recover``: a file a killed run left marked open outside SWMR
+    mode (killed while cutting it back on resume), which no HDF5 reader opens, has that
+    mark cleared first, but only when the run's writer lock shows that no live run holds
+    it (`squirmsim.io.lock`); the committed frames are then read as from any killed run."""
+    try:
+        return Trajectory(path)
+    except OSError:
+        if not recover or not is_open_for_write(path):
+            raise
+        from .lock import writer_alive
+
+        if writer_alive(path) is not False:
+            raise
+        clear_open_flags(path)
+        return Trajectory(path)
