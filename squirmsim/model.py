@@ -16,7 +16,7 @@ from .fcm import accuracy
 from .fcm.engine import FCM
 from .fcm.noise import RandomFlow
 from .physics import squirmers
-from .physics.steric import Barrier, default_strength
+from .physics.steric import Barrier, ContactSubsteps, default_strength
 from .scene_types import Scene, SceneError
 
 
@@ -71,6 +71,20 @@ def phases_of(sp) -> np.ndarray:
     return np.asarray(sp.phases, float)
 
 
+def make_barrier(scene: Scene):
+    """The scene's steric barrier (None when off or with a single particle)."""
+    st = scene.steric
+    sp_list = list(scene.species)
+    radii = np.concatenate([np.full(s.count, s.radius) for s in sp_list]) if sp_list else np.zeros(0)
+    if not st.enabled or radii.size < 2:
+        return None
+    speeds = np.concatenate([np.full(s.count, s.swim_speed) for s in sp_list])
+    forces = np.concatenate([np.tile(np.asarray(s.force, float), (s.count, 1)) for s in sp_list])
+    strength = st.strength if st.strength is not None else default_strength(
+        radii, speeds, forces, scene.viscosity, scene.thermal.kT)
+    return Barrier(radii, np.asarray(scene.domain.box, float), strength, st.range, st.overlap_stop)
+
+
 @dataclass
 class Physics:
     """What a scene switches on, for `validate` and for skipping work."""
@@ -85,7 +99,7 @@ class Physics:
 
 
 class Model:
-    def __init__(self, scene: Scene, threads: int | None = None):
+    def __init__(self, scene: Scene, threads: int | None = None, wisdom=None):
         self.scene = scene
         self.threads = set_threads(scene.solver.threads if threads is None else threads)
         sp_list = [s for s in scene.species]
@@ -127,24 +141,29 @@ class Model:
         else:
             self.beat = None
 
-        st = scene.steric
-        self.barrier = None
-        if st.enabled and N > 1:
-            speeds = np.concatenate([np.full(s.count, s.swim_speed) for s in sp_list])
-            strength = st.strength if st.strength is not None else default_strength(
-                self.radii, speeds, self.F_ext, self.eta, self.kT)
-            self.barrier = Barrier(self.radii, self.box, strength, st.range, st.overlap_stop)
+        self.barrier = make_barrier(scene)
+        # the barrier is sub-stepped within each step (stable at any dt, steric.ContactSubsteps)
+        self.contacts = ContactSubsteps(self.barrier, self.eta) if self.barrier is not None else None
+        self._F_barrier = np.zeros((N, 3))  # barrier forces at the last evaluation point
 
         self.engine = FCM(self.box, self.grid, self.eta, self.radii, rigid=self.rigid, rotation=self.swims,
                           tolerance=scene.solver.tolerance, threads=self.threads,
                           planning=scene.solver.fft_planning, two_grid=scene.solver.two_grid,
-                          cg_max_iterations=scene.solver.cg_max_iterations)
+                          cg_max_iterations=scene.solver.cg_max_iterations,
+                          precision=getattr(scene.solver, "precision", "double"), wisdom=wisdom)
         self.noise = RandomFlow(self.engine.stokes, self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
-        self.S = np.zeros((N, 3, 3))  # rigidity stresslets: the CG warm start
+        # Rigidity stresslets of the last two solves, less their response to the random flow
+        # (drawn afresh each step, so unpredictable; solved on the coarse grid in each step):
+        # what is left follows the configuration smoothly, and its linear extrapolation
+        # (solves are equally spaced in time for every stepper) is the warm start. Both
+        # are checkpointed, so a resumed run predicts exactly as the uninterrupted one.
+        self.S = np.zeros((N, 3, 3))
+        self.S_prev = None  # None: one point of history, no extrapolation yet
         self.cg_iterations = 0
         self.cg_residual = 0.0
+        self.warm_residual = 0.0  # of the last solve's warm start, against cg_tolerance
         self.solves = 0
-        self.fluid_at_rest = True  # the last evaluation skipped the solve: the flow is zero
+        self.fine_corrections = 0  # fine rigidity corrections over the run (0 = predictor always met it)
 
     @property
     def physics(self) -> Physics:
@@ -174,7 +193,9 @@ class Model:
         N = self.N
         F = self.F_ext.copy()
         if self.barrier is not None:
-            self.barrier.forces(Y, out=F)
+            self._F_barrier[:] = 0.0
+            self.barrier.forces(Y, out=self._F_barrier)
+            F += self._F_barrier
         G = H = K = None
         if self.beat is not None:
             U, B1, B2 = self.beat.modes(t)
@@ -191,16 +212,22 @@ class Model:
             V = np.zeros((N, 3))
             W = np.zeros((N, 3))
             self.S[:] = 0.0
+            self.S_prev = None
             self.cg_iterations = 0
-            self.fluid_at_rest = True
+            self.engine.rest()
         else:
-            self.fluid_at_rest = False
             self.engine.set_positions(Y)
-            sol = self.engine.solve(F=F, G=G, H=H, K=K, S0=self.S, background=background)
-            self.S = sol.S
+            S0 = self.S if self.S_prev is None else 2.0 * self.S - self.S_prev
+            sol = self.engine.solve(F=F, G=G, H=H, K=K, S0=S0, background=background,
+                                    predict_background=True)
+            self.S_prev = self.S
+            base = sol.S if sol.S_refined is None else sol.S_refined
+            self.S = base if sol.S_background is None else base - sol.S_background
             self.cg_iterations = sol.iterations
             self.cg_residual = sol.residual
+            self.warm_residual = sol.warm_residual
             self.solves += 1 + sol.iterations
+            self.fine_corrections += sol.iterations
             V, W = sol.V, sol.Omega
         if self.beat is not None:
             V[self.sw] += U[:, None] * p[self.sw]
@@ -209,24 +236,36 @@ class Model:
         W[~self.swims] = 0.0
         return V, W
 
-    def flow_field(self):
-        """The flow of the last evaluation (the engine's buffers are stale after a skipped solve)."""
-        u = self.engine.last_flow
-        return np.zeros_like(u) if self.fluid_at_rest else u
+    def advance(self, Y, V, dt):
+        """(Y + dt V, V), with pairs in the barrier's reach sub-stepped (steric.ContactSubsteps);
+        V is the last evaluation's velocity, whose barrier forces the sub-steps correct; the
+        second value is the velocity that moved the particles (V except for sub-stepped pairs)."""
+        if self.contacts is None:
+            return Y + dt * V, V
+        return self.contacts.advance(Y, V, dt, self._F_barrier)
+
+    def flow_field(self, out=None):
+        """The total flow of the last evaluation (a new array, or written into `out`)."""
+        return self.engine.last_flow_into(out)
+
+    # --- what a checkpoint keeps beyond positions and S ------------------------------------
+    def predictor_state(self) -> dict:
+        return {} if self.S_prev is None else {"S_prev": self.S_prev}
+
+    def restore_predictor(self, state: dict) -> None:
+        S_prev = state.get("S_prev")
+        self.S_prev = None if S_prev is None else np.asarray(S_prev, float)
+
+    def wisdom(self) -> tuple:
+        """FFTW wisdom of the measured plans (empty with fft_planning = "estimate")."""
+        return self.engine.wisdom()
 
     # --- facts for validate --------------------------------------------------------
     def memory_bytes(self) -> int:
-        nx, ny, nz = self.grid
-        real = 3 * nx * ny * nz * 8
-        spec = 3 * nx * ny * (nz // 2 + 1) * 16
-        green = nx * ny * (nz // 2 + 1) * 8
-        total = real + spec + green
-        if self.rigid.any():
-            total += real
+        """Bytes of the engine's grids, spectra, tables and the random flow's own field."""
+        total = self.engine.memory_bytes()
         if self.noise is not None:
-            total += real + spec  # kept random field + its normal draws
-        w = self.engine._tabD.shape[2]
-        total += 3 * self.N * 3 * w * 8
+            total += self.noise.memory_bytes()
         return int(total)
 
     def diffusivity(self, radius: float) -> float:

@@ -92,25 +92,12 @@ def describe(scene: Scene, timing: bool = True) -> str:
 
 def _stiffness(scene, barrier) -> str:
     """The stiffest pair of species in the barrier, and what it asks of the time step."""
-    from .physics.steric import contact_relaxation_rate
+    from .physics.steric import stability_line
 
     sp = [s for s in scene.species if s.count]
-    worst = None
-    for i, a in enumerate(sp):
-        for b in sp[i:]:
-            if a is b and a.count < 2:
-                continue
-            rate = contact_relaxation_rate(a.radius, b.radius, barrier.a_ref, barrier.strength, barrier.range,
-                                           scene.viscosity)
-            if worst is None or rate > worst[0]:
-                worst = (rate, a.name, b.name)
-    if worst is None:
-        return "  stability     no pairs"
-    rate, a, b = worst
-    z = rate * scene.time.dt
-    verdict = "ok" if z < 1.0 else ("marginal" if z < 2.0 else "a pair pushed to contact would go unstable")
-    return (f"  stability     {a}-{b} contact relaxes at {rate:.4g}/time: dt*rate = {z:.2f} "
-            f"({verdict}; explicit schemes need < 2)")
+    pairs = [(a.name, a.radius, b.name, b.radius) for i, a in enumerate(sp) for b in sp[i:]
+             if not (a is b and a.count < 2)]
+    return stability_line(pairs, barrier, scene.viscosity, scene.time.dt)
 
 
 def _timing(scene, model, integ) -> str:

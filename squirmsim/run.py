@@ -321,7 +321,7 @@ def _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progr
     # From here a SIGTERM/SIGINT only sets a flag: setup (which may rewrite the file on
     # resume) is never cut short; the loop writes a checkpoint and stops.
     with _Signals() as sig:
-        model = Model(scene, threads=threads)
+        model = Model(scene, threads=threads, wisdom=state.get("wisdom") if state else None)
         dt = scene.time.dt
         steps = scene.time.steps
         every = scene.output.every
@@ -335,6 +335,7 @@ def _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progr
                 start = int(state["step"])
                 Y, p = state["Y"], state["p"]
                 model.S = state["S"]
+                model.restore_predictor(state.get("predictor", {}))
             else:
                 start = 0
                 Y, p = initial_state(scene, model)
@@ -353,7 +354,8 @@ def _run(scene, out, cpath, resolved, name, stepper, state, resume, locks, progr
 
         def save_checkpoint(step, Y, p):
             if saved["step"] != step:
-                ckpt.write(cpath, step=step, Y=Y, p=p, S=model.S, scene=resolved, version=__version__)
+                ckpt.write(cpath, step=step, Y=Y, p=p, S=model.S, scene=resolved, version=__version__,
+                           predictor=model.predictor_state(), wisdom=model.wisdom())
                 saved["step"] = step
 
         t0 = _time.perf_counter()

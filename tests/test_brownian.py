@@ -765,8 +765,10 @@ def drift_samples(drift_reference):
     # the steppers take the step's random flow from model.random_flow(step), at both stages
     for s in (0, 1):
         model.S[:] = 0.0
+        model.restore_predictor({})  # the same warm start (no extrapolation) for both
         direct = steppers.drifter_corrector(model, Y_DR, p, s, dt)[0]
         model.S[:] = 0.0
+        model.restore_predictor({})
         given = steppers.drifter_corrector(GivenNoise(model, model.random_flow(s).copy()), Y_DR, p, s, dt)[0]
         assert np.array_equal(direct, given)
     return dict(drift=dt * KT * drift_reference[0], dt=dt, DC=DC, EM=EM, EM1=EM1)

@@ -58,6 +58,10 @@ class Solution:
     iterations: int = 0  # fine-grid CG iterations (or two-grid corrections)
     residual: float = 0.0  # relative strain residual reached on the fine grid
     coarse_iterations: int = 0  # CG iterations on the coarse grid (two-grid solves only)
+    S_background: np.ndarray | None = None  # the part of S predicted for the background's strain
+    warm_residual: float = 0.0  # relative strain residual of the warm start (before any correction)
+    S_refined: np.ndarray | None = None  # S plus the coarse (or Jacobi) solve of the residual left:
+    # not applied to the flow; a better base than S for predicting the next solve's S
 
 
 class FCM:
@@ -68,8 +72,10 @@ class FCM:
     """
 
     def __init__(self, box, grid, viscosity, radii, *, rigid=None, rotation=None,
-                 tolerance=1e-4, threads=1, planning="estimate", cg_max_iterations=200, two_grid="auto"):
-        self.stokes = SpectralStokes(box, grid, viscosity, threads=threads, planning=planning)
+                 tolerance=1e-4, threads=1, planning="estimate", cg_max_iterations=200, two_grid="auto",
+                 precision="double", wisdom=None):
+        self.stokes = SpectralStokes(box, grid, viscosity, threads=threads, planning=planning,
+                                     precision=precision, wisdom=wisdom)
         self.box = self.stokes.box
         self.h = self.stokes.h
         self.eta = float(viscosity)
@@ -97,16 +103,17 @@ class FCM:
         self._start = np.zeros((N, 3), np.int64)
         self._zero3 = np.zeros((N, 3))
         self._zero33 = np.zeros((N, 3, 3))
-        self._u = None  # total flow buffer, allocated when a rigidity solve needs it
+        self._u = None  # total flow buffer, allocated when a fine rigidity correction needs it
+        self._last = None  # (flow buffer, background) of the last solve
         # Self-term of the rigidity map: E = -3 S / (20 pi eta a^3) (σ_Θ is chosen for it).
         self.self_strain = 3.0 / (20.0 * math.pi * self.eta * self.radii ** 3)
         self.positions = None
-        self.coarse = self._make_coarse(planning, threads, two_grid)
+        self.coarse = self._make_coarse(planning, threads, two_grid, precision)
         # wall time per stage (s), for `validate` and the benchmarks; a few perf_counter calls a solve
         self.timers = defaultdict(float)
         self.counts = defaultdict(int)
 
-    def _make_coarse(self, planning, threads, two_grid):
+    def _make_coarse(self, planning, threads, two_grid, precision):
         """A grid for the rigidity iterations alone, when the rigid particles are large.
 
         The CG only moves stresslets of rigid particles, whose Θ is resolved by a grid set
@@ -125,7 +132,7 @@ class FCM:
         if any(gc >= gf for gc, gf in zip(grid, self.stokes.grid)):
             return None
         return FCM(self.box, grid, self.eta, r, rigid=np.ones(r.size, bool), tolerance=self.tolerance,
-                   threads=threads, planning=planning, two_grid=False)
+                   threads=threads, planning=planning, two_grid=False, precision=precision)
 
     # --- configuration -------------------------------------------------------------
     def set_positions(self, Y):
@@ -160,8 +167,8 @@ class FCM:
         self.counts["spread"] += 1
         return out
 
-    def flow(self, F=None, G=None, S=None, H=None):
-        """Velocity field (3, nx, ny, nz) of the given forcing; a view of an internal buffer."""
+    def _flow(self, F=None, G=None, S=None, H=None):
+        """Velocity field of the given forcing in the solver's own buffer (overwritten by the next)."""
         self.spread(F, G, S, H)
         t0 = time.perf_counter()
         u = self.stokes.solve_in_place()
@@ -169,21 +176,34 @@ class FCM:
         self.counts["fft"] += 1
         return u
 
-    def average(self, u, needV=None, needM=None):
-        """(V, M): V = ∫ u Δ and M_ij = ∫ ∂_j u_i Θ at each particle."""
+    def flow(self, F=None, G=None, S=None, H=None, out=None):
+        """Velocity field (3, nx, ny, nz) of the given forcing: a new array, or written into `out`."""
+        u = self._flow(F, G, S, H)
+        if out is None:
+            return u.copy()
+        np.copyto(out, u)
+        return out
+
+    def average(self, u, needV=None, needM=None, background=None):
+        """(V, M): V = ∫ u Δ and M_ij = ∫ ∂_j u_i Θ at each particle (of u + background if given)."""
         needV = self.needV if needV is None else needV
         needM = self.needM if needM is None else needM
         t0 = time.perf_counter()
         V = np.zeros((self.N, 3))
         M = np.zeros((self.N, 3, 3))
-        kernels.gather(u, self._start, self.m, self._tabD, self._tabT, self._dist, self.sigT,
-                       needV, needM, self.stokes.cell_volume, V, M)
+        if background is None:
+            kernels.gather(u, self._start, self.m, self._tabD, self._tabT, self._dist, self.sigT,
+                           needV, needM, self.stokes.cell_volume, V, M)
+        else:
+            kernels.gather_sum(u, background, self._start, self.m, self._tabD, self._tabT, self._dist, self.sigT,
+                               needV, needM, self.stokes.cell_volume, V, M)
         self.timers["gather"] += time.perf_counter() - t0
         self.counts["gather"] += 1
         return V, M
 
     # --- mobility problem -------------------------------------------------------------
-    def solve(self, F=None, G=None, H=None, K=None, S0=None, background=None) -> Solution:
+    def solve(self, F=None, G=None, H=None, K=None, S0=None, background=None,
+              predict_background=False) -> Solution:
         """Velocities of rigid and free particles.
 
         F (N,3) forces; G (N,3,3) and H (N,3) squirming modes; K (N,3,3) the strain each
@@ -192,70 +212,134 @@ class FCM:
         For rigid particles, S solves ∫E(u)Θ_n = K_n by preconditioned conjugate gradients
         on the five independent components; the flow of each CG direction is accumulated so
         that the final velocities need no extra solve.
+
+        predict_background (two-grid solves): the background's strain at the rigid
+        particles is gathered first and its rigid response solved on the coarse grid and
+        added to S0, so that a warm start that predicts the rest (e.g. extrapolated from
+        previous steps) usually meets the fine residual at once: one fine solve. That
+        response is returned as Solution.S_background. The fine residual still decides.
         """
         rigid = self.rigid
         nr = int(rigid.sum())
         S = np.zeros((self.N, 3, 3)) if S0 is None or nr == 0 else np.array(S0, float)
         S[~rigid] = 0.0
-        u = self.flow(F, G, S if nr else None, H)
-        if background is not None:
-            kernels.axpy(u, 1.0, background)
+        Sbg = None
+        coarse_it = 0
+        d = self.self_strain[rigid][:, None] if nr else None
+        if nr and predict_background and background is not None and self.coarse is not None:
+            _, Mb = self.average(background, needV=np.zeros(self.N, bool), needM=rigid)
+            rb = to_five(Mb[rigid])
+            self.coarse.set_positions(self.positions[rigid])
+            xb, _, k = _pcg(self._coarse_apply, rb, d, 0.1 * self.cg_tolerance * float(np.linalg.norm(rb)),
+                            self.cg_max_iterations)
+            coarse_it += k
+            Sbg = np.zeros((self.N, 3, 3))
+            Sbg[rigid] = from_five(xb)
+            S += Sbg
+        u = self._flow(F, G, S if nr else None, H)
+        self._last = (u, background)
         if nr == 0:
-            V, M = self.average(u)
+            V, M = self.average(u, background=background)
             return Solution(V, rotation_from_gradient(M), _sym(M), S)
 
-        if self._u is None:
-            self._u = np.empty_like(u)
-        utot = self._u
-        np.copyto(utot, u)
         Kr = np.zeros((nr, 5)) if K is None else to_five(np.asarray(K, float)[rigid])
-        onlyM = np.zeros(self.N, bool)
-        _, M = self.average(utot, needV=onlyM, needM=rigid)
+        # one gather for everything: when the warm start already meets the residual it is final
+        V, M = self.average(u, background=background)
         # B = -(map S -> E) is SPD; solve B x = E_now - K for the correction x.
         r = to_five(M[rigid]) - Kr
-        d = self.self_strain[rigid][:, None]
         s = to_five(S[rigid])
         scale = float(np.linalg.norm(r + d * s))
         target = self.cg_tolerance * scale
-        Sp = np.zeros((self.N, 3, 3))
+        warm = float(np.linalg.norm(r)) / scale if scale > 0 else 0.0
+        it = 0
+        if float(np.linalg.norm(r)) > target:
+            if self._u is None:
+                self._u = np.empty_like(u)
+            utot = self._u
+            np.copyto(utot, u)
+            self._last = (utot, background)
+            Sp = np.zeros((self.N, 3, 3))
+            onlyM = np.zeros(self.N, bool)
 
-        def fine_flow(p):
-            Sp[rigid] = from_five(p)
-            up = self.flow(S=Sp)
-            _, Mp = self.average(up, needV=onlyM, needM=rigid)
-            return -to_five(Mp[rigid]), up
+            def fine_flow(p):
+                Sp[rigid] = from_five(p)
+                up = self._flow(S=Sp)
+                _, Mp = self.average(up, needV=onlyM, needM=rigid)
+                return -to_five(Mp[rigid]), up
 
-        it = coarse_it = 0
-        if self.coarse is None:
-            x, r, it = _pcg(fine_flow, r, d, target, self.cg_max_iterations,
-                            lambda alpha, up: kernels.axpy(utot, alpha, up))
-            s += x
-        else:
-            # Two grids: CG on the coarse grid that resolves the rigid particles, one fine
-            # solve per correction; the fine residual decides convergence, as without it.
-            self.coarse.set_positions(self.positions[rigid])
-            while float(np.linalg.norm(r)) > target and it < self.cg_max_iterations:
-                x, _, k = _pcg(self._coarse_apply, r, d, 0.1 * target, self.cg_max_iterations)
-                coarse_it += k
-                q, ux = fine_flow(x)
-                kernels.axpy(utot, 1.0, ux)
+            if self.coarse is None:
+                x, r, it = _pcg(fine_flow, r, d, target, self.cg_max_iterations,
+                                lambda alpha, up: kernels.axpy(utot, alpha, up))
                 s += x
-                r = r - q
-                it += 1
+            else:
+                # Two grids: CG on the coarse grid that resolves the rigid particles, one fine
+                # solve per correction; the fine residual decides convergence, as without it.
+                self.coarse.set_positions(self.positions[rigid])
+                while float(np.linalg.norm(r)) > target and it < self.cg_max_iterations:
+                    x, _, k = _pcg(self._coarse_apply, r, d, 0.1 * target, self.cg_max_iterations)
+                    coarse_it += k
+                    q, ux = fine_flow(x)
+                    kernels.axpy(utot, 1.0, ux)
+                    s += x
+                    r = r - q
+                    it += 1
+            S[rigid] = from_five(s)
+            V, M = self.average(utot, background=background)
         res = float(np.linalg.norm(r)) / scale if scale > 0 else 0.0
-        S[rigid] = from_five(s)
-        V, M = self.average(utot)
-        return Solution(V, rotation_from_gradient(M), _sym(M), S, it, res, coarse_it)
+        # An accepted residual (<= target) left in S would accumulate in an extrapolation
+        # from one step to the next (measured: the warm residual then grows by ~0.15 target
+        # per step); the residual's own solution, on the coarse grid, removes it.
+        if self.coarse is not None and float(np.linalg.norm(r)) > 0:
+            self.coarse.set_positions(self.positions[rigid])
+            xr, _, k = _pcg(self._coarse_apply, r, d, 0.1 * target, self.cg_max_iterations)
+            coarse_it += k
+        else:
+            xr = r / d
+        Sr = S.copy()
+        Sr[rigid] += from_five(xr)
+        return Solution(V, rotation_from_gradient(M), _sym(M), S, it, res, coarse_it, Sbg, warm, Sr)
 
     def _coarse_apply(self, p):
         c = self.coarse
-        M = c.average(c.flow(S=from_five(p)), needV=np.zeros(c.N, bool))[1]
+        M = c.average(c._flow(S=from_five(p)), needV=np.zeros(c.N, bool))[1]
         return -to_five(M), None
+
+    def rest(self):
+        """The fluid is at rest (a caller skipped the solve): the last flow is zero."""
+        self._last = None
+
+    def last_flow_into(self, out=None):
+        """The total flow field of the last solve (rigidity and background included), as a new
+        array or written into `out`; zero before any solve."""
+        if out is None:
+            out = np.zeros(self.stokes.real.shape, self.stokes.real_dtype)
+        if self._last is None:
+            out[...] = 0.0
+            return out
+        u, bg = self._last
+        np.copyto(out, u)
+        if bg is not None:
+            kernels.axpy(out, 1.0, bg)
+        return out
 
     @property
     def last_flow(self):
-        """The total flow field of the last solve (rigidity included)."""
-        return self._u if self._u is not None and self.rigid.any() else self.stokes.real
+        """A copy of the total flow field of the last solve (see last_flow_into)."""
+        return self.last_flow_into()
+
+    def wisdom(self) -> tuple:
+        """FFTW wisdom of the measured plans (empty for "estimate"): saved with a run."""
+        return self.stokes.wisdom()
+
+    def memory_bytes(self) -> int:
+        """Bytes held by the engine: grids, spectra, Green's function, tables, coarse grid."""
+        total = self.stokes.memory_bytes()
+        total += sum(a.nbytes for a in (self._tabD, self._tabT, self._dist, self._start))
+        if self.rigid.any():
+            total += self.stokes.real.nbytes  # the corrections' flow buffer
+        if self.coarse is not None:
+            total += self.coarse.memory_bytes()
+        return int(total)
 
 
 def _pcg(apply, r, d, target, maxit, on_step=None):

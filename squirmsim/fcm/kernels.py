@@ -213,6 +213,77 @@ def gather(u, start, m, tabD, tabT, dist, sigT, needV, needM, dV, V, M):
 
 
 @njit(cache=True, parallel=True)
+def gather_sum(u, b, start, m, tabD, tabT, dist, sigT, needV, needM, dV, V, M):
+    """`gather` of the field u + b, read in the same pass (a background flow is never added
+    onto u over the whole grid)."""
+    nx, ny, nz = u.shape[1], u.shape[2], u.shape[3]
+    N = start.shape[0]
+    for p in prange(N):
+        if not (needV[p] or needM[p]):
+            continue
+        v0 = 0.0
+        v1 = 0.0
+        v2 = 0.0
+        m00 = 0.0
+        m01 = 0.0
+        m02 = 0.0
+        m10 = 0.0
+        m11 = 0.0
+        m12 = 0.0
+        m20 = 0.0
+        m21 = 0.0
+        m22 = 0.0
+        iT2 = 1.0 / sigT[p] ** 2
+        nV = needV[p]
+        nM = needM[p]
+        for jx in range(2 * m[p, 0] + 1):
+            ix = (start[p, 0] + jx) % nx
+            dx = dist[p, 0, jx]
+            for jy in range(2 * m[p, 1] + 1):
+                iy = (start[p, 1] + jy) % ny
+                dy = dist[p, 1, jy]
+                gDxy = tabD[p, 0, jx] * tabD[p, 1, jy]
+                gTxy = tabT[p, 0, jx] * tabT[p, 1, jy]
+                for jz in range(2 * m[p, 2] + 1):
+                    iz = (start[p, 2] + jz) % nz
+                    u0 = u[0, ix, iy, iz] + b[0, ix, iy, iz]
+                    u1 = u[1, ix, iy, iz] + b[1, ix, iy, iz]
+                    u2 = u[2, ix, iy, iz] + b[2, ix, iy, iz]
+                    if nV:
+                        gD = gDxy * tabD[p, 2, jz]
+                        v0 += gD * u0
+                        v1 += gD * u1
+                        v2 += gD * u2
+                    if nM:
+                        dz = dist[p, 2, jz]
+                        w = gTxy * tabT[p, 2, jz] * iT2
+                        wx = w * dx
+                        wy = w * dy
+                        wz = w * dz
+                        m00 += u0 * wx
+                        m01 += u0 * wy
+                        m02 += u0 * wz
+                        m10 += u1 * wx
+                        m11 += u1 * wy
+                        m12 += u1 * wz
+                        m20 += u2 * wx
+                        m21 += u2 * wy
+                        m22 += u2 * wz
+        V[p, 0] = v0 * dV
+        V[p, 1] = v1 * dV
+        V[p, 2] = v2 * dV
+        M[p, 0, 0] = m00 * dV
+        M[p, 0, 1] = m01 * dV
+        M[p, 0, 2] = m02 * dV
+        M[p, 1, 0] = m10 * dV
+        M[p, 1, 1] = m11 * dV
+        M[p, 1, 2] = m12 * dV
+        M[p, 2, 0] = m20 * dV
+        M[p, 2, 1] = m21 * dV
+        M[p, 2, 2] = m22 * dV
+
+
+@njit(cache=True, parallel=True)
 def project_stokes(fh, kx, ky, kz, green):
     """In place: f̂ -> û = (I - k̂k̂) f̂ / (eta k^2); green = 1/(eta k^2), zero at k=0 and Nyquist."""
     nx, ny, nzh = fh.shape[1], fh.shape[2], fh.shape[3]

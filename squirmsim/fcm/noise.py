@@ -15,6 +15,14 @@ makes <ũ ũᵀ> = (2kT/(ΔV dt)) L for the grid's own Stokes operator L, hence
 <Ṽ Ṽᵀ> = (2 kT/dt) M for the grid's own FCM mobility M = ΔV Jᵀ L J exactly.
 The k_z = 0 plane of the r2c layout must be Hermitian: ŵ(k) and ŵ(-k) are built from
 the same pair of draws. Nyquist modes and k = 0 carry nothing (green = 0 there).
+
+The draws z are independent, zero-mean, unit-variance, but uniform rather than normal
+(sqrt(3) (2u - 1), u on 2^16 levels from one Philox block per mode, drawn and coloured
+in one pass, no buffer of deviates): the FDT above needs only their covariance, and
+every velocity or field value is a sum over >= 1e4 independent modes, so its excess
+kurtosis is -1.2 / (number of modes it averages), < 1e-4 for a tracer of the paper's
+grid (tests/test_speed.py checks a tracer's random velocity is Gaussian to that power).
+This is 20x cheaper than Box-Muller normals, which were a quarter of a Brownian step.
 """
 
 from __future__ import annotations
@@ -26,10 +34,34 @@ from numba import njit, prange
 
 from .. import rng
 
+_SQRT3 = math.sqrt(3.0)
+_U16 = 1.0 / 65536.0
+
+
+@njit(cache=True, inline="always")
+def _mode_draws(b, c1, c2, c3, k0, k1):
+    """Six unit-variance uniform deviates of mode b (one Philox block, 16 bits each)."""
+    x0, x1, x2, x3 = rng.philox4x32(np.uint64(b) & rng._MASK, c1, c2, c3, k0, k1)
+    m = np.uint64(0xFFFF)
+    s = np.uint64(16)
+    a0 = _SQRT3 * ((2.0 * np.float64(x0 & m) + 1.0) * _U16 - 1.0)
+    a1 = _SQRT3 * ((2.0 * np.float64(x0 >> s) + 1.0) * _U16 - 1.0)
+    a2 = _SQRT3 * ((2.0 * np.float64(x1 & m) + 1.0) * _U16 - 1.0)
+    a3 = _SQRT3 * ((2.0 * np.float64(x1 >> s) + 1.0) * _U16 - 1.0)
+    a4 = _SQRT3 * ((2.0 * np.float64(x2 & m) + 1.0) * _U16 - 1.0)
+    a5 = _SQRT3 * ((2.0 * np.float64(x2 >> s) + 1.0) * _U16 - 1.0)
+    return complex(a0, a1), complex(a2, a3), complex(a4, a5)
+
 
 @njit(cache=True, parallel=True)
-def _colour(spec, z, kx, ky, kz, green, amp):
+def draw_colour(spec, seed, step, stream, kx, ky, kz, green, amp):
+    """spec = the step's coloured random spectrum, a function of (seed, step, stream) only."""
     nx, ny, nzh = spec.shape[1], spec.shape[2], spec.shape[3]
+    k0s = np.uint64(seed) & rng._MASK
+    k1s = (np.uint64(seed) >> rng._S32) & rng._MASK
+    c1 = np.uint64(stream) & rng._MASK
+    c2 = np.uint64(step) & rng._MASK
+    c3 = (np.uint64(step) >> rng._S32) & rng._MASK
     r2 = 1.0 / math.sqrt(2.0)
     for i in prange(nx):
         ip = (nx - i) % nx
@@ -41,18 +73,12 @@ def _colour(spec, z, kx, ky, kz, green, amp):
                     for c in range(3):
                         spec[c, i, j, l] = 0.0
                     continue
-                # unit-variance complex draws z: E|z|^2 = 1 after the r2 below (N sits in amp)
+                w0, w1, w2 = _mode_draws((i * ny + j) * nzh + l, c1, c2, c3, k0s, k1s)
                 if l == 0:
-                    w0 = (complex(z[0, i, j, l, 0], z[0, i, j, l, 1])
-                          + complex(z[0, ip, jp, l, 0], -z[0, ip, jp, l, 1])) * r2
-                    w1 = (complex(z[1, i, j, l, 0], z[1, i, j, l, 1])
-                          + complex(z[1, ip, jp, l, 0], -z[1, ip, jp, l, 1])) * r2
-                    w2 = (complex(z[2, i, j, l, 0], z[2, i, j, l, 1])
-                          + complex(z[2, ip, jp, l, 0], -z[2, ip, jp, l, 1])) * r2
-                else:
-                    w0 = complex(z[0, i, j, l, 0], z[0, i, j, l, 1])
-                    w1 = complex(z[1, i, j, l, 0], z[1, i, j, l, 1])
-                    w2 = complex(z[2, i, j, l, 0], z[2, i, j, l, 1])
+                    v0, v1, v2 = _mode_draws((ip * ny + jp) * nzh, c1, c2, c3, k0s, k1s)
+                    w0 = (w0 + v0.conjugate()) * r2
+                    w1 = (w1 + v1.conjugate()) * r2
+                    w2 = (w2 + v2.conjugate()) * r2
                 k0 = kx[i]
                 k1 = ky[j]
                 k2 = kz[l]
@@ -65,7 +91,11 @@ def _colour(spec, z, kx, ky, kz, green, amp):
 
 
 class RandomFlow:
-    """ũ of one step: a function of (seed, step) only, drawn once and reused by both DC stages."""
+    """ũ of one step: a function of (seed, step) only, drawn once and reused by both DC stages.
+
+    It owns its field and spectrum (and their plans): the solver's buffers are never
+    touched, so the solver's flow stays valid whatever is drawn.
+    """
 
     def __init__(self, stokes, kT: float, dt: float, seed: int):
         self.stokes = stokes
@@ -73,17 +103,22 @@ class RandomFlow:
         self.dt = float(dt)
         self.seed = int(seed)
         nx, ny, nz = stokes.grid
-        self._z = np.zeros((3, nx, ny, nz // 2 + 1, 2))
-        self.field = np.zeros((3, nx, ny, nz))
+        self.field, self._spec, _, self._backward = stokes.make_buffers()
+        self.field[...] = 0.0
         N = nx * ny * nz
         V = float(np.prod(stokes.box))
         # unit-variance complex draws stand for fft(w) / sqrt(N) of a unit white field w
         self.amp = N * math.sqrt(2.0 * self.kT / (V * self.dt))
+        self.step = None
 
     def draw(self, step: int) -> np.ndarray:
-        rng.fill_normal(self._z, self.seed, int(step), rng.STREAM_RANDOM_FLOW)
+        """The random flow of `step` (the returned array is overwritten by the next draw)."""
         s = self.stokes
-        _colour(s.spec, self._z, s.kx, s.ky, s.kz, s.green, self.amp)
-        s.backward()
-        np.copyto(self.field, s.real)
+        draw_colour(self._spec, self.seed, int(step), rng.STREAM_RANDOM_FLOW, s.kx, s.ky, s.kz, s.green,
+                    self.amp * s.inverse_scale)
+        self._backward()
+        self.step = int(step)
         return self.field
+
+    def memory_bytes(self) -> int:
+        return int(self.field.nbytes + self._spec.nbytes)

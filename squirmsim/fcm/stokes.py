@@ -5,16 +5,37 @@ factors cancel (u_x = (1/V) Σ_k û(k) e^{ikx} and f̂(k) = ΔV Σ_x f_x e^{-ikx
 The k = 0 mode is zero (no mean flow) and Nyquist modes of even grids are zero:
 they cannot be differentiated consistently (model.md §2).
 
-Plans are made once per grid; FFTW_ESTIMATE plans are deterministic, so the same
-input gives bit-identical output for any thread count (checked in the tests).
+Two ways to plan, both giving bit-identical output for any thread count:
+
+* "estimate": one FFTW_ESTIMATE 3-D plan per component (deterministic, portable, slow:
+  ~2-4x a measured plan at 192^3);
+* "measure": each 3-D transform is cut into a fixed number of slabs (set by the grid
+  alone), a 2-D transform over (y, z) per x-slab then a 1-D transform along x per
+  y-slab, every slab by its own single-threaded FFTW_MEASURE plan, the slabs run by a
+  pool of `threads` workers. A slab's arithmetic does not depend on which worker runs
+  it or how many there are, so the bits do not depend on the thread count; the plans
+  FFTW measured are kept as wisdom (`wisdom()`), and a run resumed with that wisdom
+  makes exactly the same plans, hence the same bits.
+
+precision "single" keeps the grids in float32 (the Gaussians, tables and sums over
+particles stay float64): the transforms cost about half and the grid memory halves,
+for a relative velocity error ~1e-6 (tests/test_speed.py, benchmarks/float32_error.py),
+far below any tolerance the Gaussians' supports are chosen for (>= 1e-5).
 """
 
 from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pyfftw
 
 from . import kernels
+
+PLANNING = ("estimate", "measure")
+PRECISION = ("double", "single")
+# Slabs per transform: enough to balance 2-16 workers, few enough that a slab stays long.
+SLABS = 8
 
 
 def wavenumbers(L: float, n: int, real_axis: bool = False) -> np.ndarray:
@@ -23,13 +44,92 @@ def wavenumbers(L: float, n: int, real_axis: bool = False) -> np.ndarray:
     return 2.0 * np.pi * freq
 
 
+def import_wisdom(wisdom) -> None:
+    """Make FFTW's planner reuse measured plans (a tuple of bytes from `SpectralStokes.wisdom`)."""
+    if wisdom:
+        pyfftw.import_wisdom(tuple(bytes(w) for w in wisdom))
+
+
+def export_wisdom() -> tuple:
+    return tuple(pyfftw.export_wisdom())
+
+
+def _bounds(n, parts):
+    edges = np.linspace(0, n, min(parts, n) + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+
+class SlabTransforms:
+    """Forward r2c and backward c2r of a (3, nx, ny, nz) field, slab by slab (see module doc).
+
+    The backward transform is NOT normalised: callers fold 1/N into their multipliers.
+    """
+
+    def __init__(self, real, spec, threads):
+        flags = ("FFTW_MEASURE",)
+        xs = _bounds(real.shape[1], SLABS)
+        ys = _bounds(real.shape[2], SLABS)
+        f1, f2, b1, b2 = [], [], [], []
+        for c in range(real.shape[0]):
+            for a, b in xs:
+                f1.append(pyfftw.FFTW(real[c, a:b], spec[c, a:b], axes=(1, 2), threads=1,
+                                      flags=flags + ("FFTW_DESTROY_INPUT",)))
+                b1.append(pyfftw.FFTW(spec[c, a:b], real[c, a:b], axes=(1, 2), threads=1,
+                                      direction="FFTW_BACKWARD", flags=flags + ("FFTW_DESTROY_INPUT",)))
+            for a, b in ys:
+                f2.append(pyfftw.FFTW(spec[c, :, a:b], spec[c, :, a:b], axes=(0,), threads=1, flags=flags))
+                b2.append(pyfftw.FFTW(spec[c, :, a:b], spec[c, :, a:b], axes=(0,), threads=1,
+                                      direction="FFTW_BACKWARD", flags=flags))
+        # measuring overwrote the arrays
+        real[...] = 0.0
+        spec[...] = 0.0
+        self._stages_fwd = (f1, f2)
+        self._stages_bwd = (b2, b1)
+        self.threads = int(threads)
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+
+    def _run(self, stages):
+        for plans in stages:
+            if self._pool is None:
+                for p in plans:
+                    p.execute()
+            else:
+                for _ in self._pool.map(_execute, plans):
+                    pass
+
+    def forward(self):
+        self._run(self._stages_fwd)
+
+    def backward(self):
+        self._run(self._stages_bwd)
+
+    def close(self):
+        if self._pool is not None:
+            self._pool.shutdown(wait=False)
+            self._pool = None
+
+
+def _execute(plan):
+    plan.execute()
+
+
 class SpectralStokes:
     """One grid's FFT plans, wavenumbers and Green's function, reused every solve."""
 
-    def __init__(self, box, grid, viscosity: float, threads: int = 1, planning: str = "estimate"):
+    def __init__(self, box, grid, viscosity: float, threads: int = 1, planning: str = "estimate",
+                 precision: str = "double", wisdom=None):
+        if planning not in PLANNING:
+            raise ValueError(f"planning must be one of {PLANNING}, not {planning!r}")
+        if precision not in PRECISION:
+            raise ValueError(f"precision must be one of {PRECISION}, not {precision!r}")
         self.box = np.asarray(box, float)
         self.grid = tuple(int(n) for n in grid)
         self.eta = float(viscosity)
+        self.threads = int(threads)
+        self.planning = planning
+        self.precision = precision
+        self.real_dtype = np.float32 if precision == "single" else np.float64
+        self.complex_dtype = np.complex64 if precision == "single" else np.complex128
         nx, ny, nz = self.grid
         self.h = self.box / np.asarray(self.grid)
         self.cell_volume = float(np.prod(self.h))
@@ -47,29 +147,58 @@ class SpectralStokes:
             green[:, :, nz // 2] = 0.0
         green[0, 0, 0] = 0.0
         self.green = green
-        flags = ("FFTW_MEASURE",) if planning == "measure" else ("FFTW_ESTIMATE",)
-        self.real = pyfftw.empty_aligned((3, nx, ny, nz), dtype="float64")
-        self.spec = pyfftw.empty_aligned((3, nx, ny, nz // 2 + 1), dtype="complex128")
-        # One 3-D plan per component: FFTW_ESTIMATE picks faster plans for a contiguous
-        # 3-D array than for the batched 4-D one (measured ~25 % at 192^3 on 2 cores).
-        fl = flags + ("FFTW_DESTROY_INPUT",)
-        self._fwd = [pyfftw.FFTW(self.real[c], self.spec[c], axes=(0, 1, 2), threads=threads, flags=fl)
-                     for c in range(3)]
-        self._bwd = [pyfftw.FFTW(self.spec[c], self.real[c], axes=(0, 1, 2), direction="FFTW_BACKWARD",
-                                 threads=threads, flags=fl) for c in range(3)]
+        # what the backward transform leaves to multiply by: 1 (normalised) or 1/N
+        self.inverse_scale = 1.0 if planning == "estimate" else 1.0 / (nx * ny * nz)
+        self._green_solve = green if planning == "estimate" else green * self.inverse_scale
+        if planning == "measure":
+            import_wisdom(wisdom)
+        self.real, self.spec, self._fwd, self._bwd = self.make_buffers()
         self.real[...] = 0.0
 
+    def make_buffers(self):
+        """(real, spec, forward plans, backward plans) of a new field of this grid.
+
+        The random flow owns such a set, so it never writes into the solver's buffers.
+        """
+        nx, ny, nz = self.grid
+        real = pyfftw.empty_aligned((3, nx, ny, nz), dtype=self.real_dtype)
+        spec = pyfftw.empty_aligned((3, nx, ny, nz // 2 + 1), dtype=self.complex_dtype)
+        if self.planning == "measure":
+            t = SlabTransforms(real, spec, self.threads)
+            return real, spec, t.forward, t.backward
+        # One 3-D plan per component: FFTW_ESTIMATE picks faster plans for a contiguous
+        # 3-D array than for the batched 4-D one (measured ~25 % at 192^3 on 2 cores).
+        fl = ("FFTW_ESTIMATE", "FFTW_DESTROY_INPUT")
+        fwd = [pyfftw.FFTW(real[c], spec[c], axes=(0, 1, 2), threads=self.threads, flags=fl) for c in range(3)]
+        bwd = [pyfftw.FFTW(spec[c], real[c], axes=(0, 1, 2), direction="FFTW_BACKWARD",
+                           threads=self.threads, flags=fl) for c in range(3)]
+        return real, spec, _sequence(fwd), _sequence(bwd)
+
+    def wisdom(self) -> tuple:
+        """FFTW's wisdom after planning (bytes): saved with a run, it fixes the measured plans."""
+        return export_wisdom() if self.planning == "measure" else ()
+
     def forward(self):
-        for plan in self._fwd:
-            plan()
+        self._fwd()
 
     def backward(self):
-        for plan in self._bwd:
-            plan()
+        """Inverse transform of self.spec into self.real, times `inverse_scale` short of normalised."""
+        self._bwd()
 
     def solve_in_place(self):
         """self.real holds the force density on entry and the velocity on return."""
         self.forward()
-        kernels.project_stokes(self.spec, self.kx, self.ky, self.kz, self.green)
+        kernels.project_stokes(self.spec, self.kx, self.ky, self.kz, self._green_solve)
         self.backward()
         return self.real
+
+    def memory_bytes(self) -> int:
+        return int(self.real.nbytes + self.spec.nbytes + self.green.nbytes
+                   + (self._green_solve.nbytes if self._green_solve is not self.green else 0))
+
+
+def _sequence(plans):
+    def run():
+        for p in plans:
+            p()
+    return run

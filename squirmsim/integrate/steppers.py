@@ -7,6 +7,10 @@ A stepper sees a `model` with
     swim_velocity(p, t) -> U(t) p
 and advances unwrapped positions Y and orientations p by one step. Each returns the
 velocity that moved the particles, (Y_new - Y)/dt, for the trajectory file.
+
+A model may also offer advance(Y, V, dt) -> Y_new for the position update by the last
+evaluation's V (the full model sub-steps the steric barrier there, so that its stiffness
+does not limit dt); without it the update is Y + dt V.
 """
 
 from __future__ import annotations
@@ -14,20 +18,28 @@ from __future__ import annotations
 from ..physics.squirmers import rotate
 
 
+def _advance(model, Y, V, dt):
+    """(Y_new, the velocity that moved the particles)."""
+    adv = getattr(model, "advance", None)
+    return (Y + dt * V, V) if adv is None else adv(Y, V, dt)
+
+
 def euler(model, Y, p, step, dt):
     t = step * dt
     V, W = model.velocities(Y, p, t)
-    return Y + dt * V, rotate(p, dt * W), V
+    Yn, Vm = _advance(model, Y, V, dt)
+    return Yn, rotate(p, dt * W), Vm
 
 
 def midpoint(model, Y, p, step, dt):
     """Explicit midpoint (RK2): second order, two solves a step."""
     t = step * dt
     V1, W1 = model.velocities(Y, p, t)
-    Ym = Y + 0.5 * dt * V1
+    Ym = _advance(model, Y, V1, 0.5 * dt)[0]
     pm = rotate(p, 0.5 * dt * W1)
     V, W = model.velocities(Ym, pm, t + 0.5 * dt)
-    return Y + dt * V, rotate(p, dt * W), V
+    Yn, Vm = _advance(model, Y, V, dt)
+    return Yn, rotate(p, dt * W), Vm
 
 
 def euler_maruyama(model, Y, p, step, dt):
@@ -35,7 +47,8 @@ def euler_maruyama(model, Y, p, step, dt):
     t = step * dt
     field = model.random_flow(step)
     V, W = model.velocities(Y, p, t, background=field)
-    return Y + dt * V, rotate(p, dt * W), V
+    Yn, Vm = _advance(model, Y, V, dt)
+    return Yn, rotate(p, dt * W), Vm
 
 
 def drifter_corrector(model, Y, p, step, dt):
@@ -50,7 +63,8 @@ def drifter_corrector(model, Y, p, step, dt):
     V0 = model.noise_velocity(Y, field) + model.swim_velocity(p, t)
     Ym = Y + 0.5 * dt * V0
     V, W = model.velocities(Ym, p, t + 0.5 * dt, background=field)
-    return Y + dt * V, rotate(p, dt * W), V
+    Yn, Vm = _advance(model, Y, V, dt)
+    return Yn, rotate(p, dt * W), Vm
 
 
 INTEGRATORS = {

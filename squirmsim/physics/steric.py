@@ -108,3 +108,194 @@ def contact_relaxation_rate(a_i, a_j, a_ref, strength, range_factor, viscosity):
     k = strength * (min(a_i, a_j) / a_ref) * (8.0 * s / (R * R - s * s) - 1.0 / s)
     mobility = (1.0 / a_i + 1.0 / a_j) / (6.0 * math.pi * viscosity)
     return k * mobility
+
+
+# Explicit midpoint sub-steps are stable for h * rate < 2; a quarter of that keeps a contact's
+# relaxation resolved (its error per sub-step ~ (h rate)^3 / 6 < 0.3 %).
+SUBSTEP_RATE = 0.5
+
+
+@njit(cache=True)
+def _pair_force(Y, radii, box, i, j, fref, a_ref, rng_factor, d):
+    """Barrier force on i from j (the law above) into d (3,), and r / (a_i + a_j)."""
+    r2 = 0.0
+    for a in range(3):
+        d[a] = _min_image(Y[i, a] - Y[j, a], box[a])
+        r2 += d[a] * d[a]
+    s = radii[i] + radii[j]
+    R = rng_factor * s
+    ratio = math.sqrt(r2) / s
+    if r2 >= R * R:
+        for a in range(3):
+            d[a] = 0.0
+        return ratio, 0.0
+    scale = min(radii[i], radii[j]) / a_ref
+    q = (R * R - r2) / (R * R - s * s)
+    mag = fref * scale * q * q * q * q / s
+    # stiffness |dF/dr| (the derivative of mag * r): for the sub-step size
+    stiff = abs(mag * (1.0 - 8.0 * r2 / (q * (R * R - s * s)))) if q > 0 else 0.0
+    for a in range(3):
+        d[a] *= mag
+    return ratio, stiff
+
+
+@njit(cache=True)
+def _substep_forces(Y, radii, box, I, J, fref, a_ref, rng_factor, mob, F, kcontact):
+    """Barrier forces of the listed pairs on Y, and the largest relaxation rate among them."""
+    F[:] = 0.0
+    d = np.empty(3)
+    rate = 0.0
+    worst = np.inf
+    for k in range(I.size):
+        i = I[k]
+        j = J[k]
+        ratio, stiff = _pair_force(Y, radii, box, i, j, fref, a_ref, rng_factor, d)
+        worst = min(worst, ratio)
+        for a in range(3):
+            F[i, a] += d[a]
+            F[j, a] -= d[a]
+        if ratio < rng_factor + 0.05:  # in range or about to be: at least the contact's rate
+            stiff = max(stiff, kcontact[k])
+        rate = max(rate, stiff * (mob[i] + mob[j]))
+    return rate, worst
+
+
+@njit(cache=True)
+def _advance(Y, V, dt, F0, radii, box, I, J, fref, a_ref, rng_factor, mob, kcontact, max_substeps):
+    """Y + ∫ [V + mob (F_b(Y(t)) - F0)] dt by explicit midpoint sub-steps sized by the stiffness.
+
+    Only particles in a listed pair move by sub-steps; the rest move by dt V exactly.
+    Returns (new positions, sub-steps taken, smallest r / (a_i + a_j) met).
+    """
+    N = Y.shape[0]
+    out = Y + dt * V
+    if I.size == 0:
+        return out, 0, np.inf
+    inpair = np.zeros(N, np.bool_)
+    for k in range(I.size):
+        inpair[I[k]] = True
+        inpair[J[k]] = True
+    idx = np.flatnonzero(inpair)
+    X = Y.copy()
+    Xm = Y.copy()
+    F = np.zeros((N, 3))
+    t = 0.0
+    n = 0
+    worst = np.inf
+    while t < dt and n < max_substeps:
+        rate, w = _substep_forces(X, radii, box, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
+        worst = min(worst, w)
+        h = dt - t
+        if rate * h > SUBSTEP_RATE:
+            h = SUBSTEP_RATE / rate
+            if t + h > dt:
+                h = dt - t
+        for p in idx:
+            for a in range(3):
+                Xm[p, a] = X[p, a] + 0.5 * h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
+        _, w = _substep_forces(Xm, radii, box, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
+        worst = min(worst, w)
+        for p in idx:
+            for a in range(3):
+                X[p, a] += h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
+        t += h
+        n += 1
+    for p in idx:
+        for a in range(3):
+            out[p, a] = X[p, a]
+    _, w = _substep_forces(X, radii, box, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
+    return out, n, min(worst, w)
+
+
+def _contact_stiffness(radii, I, J, strength, a_ref, range_factor):
+    s = radii[I] + radii[J]
+    R = range_factor * s
+    return strength * (np.minimum(radii[I], radii[J]) / a_ref) * (8.0 * s / (R * R - s * s) - 1.0 / s)
+
+
+class ContactSubsteps:
+    """The barrier integrated stably at any time step (the time step is set by accuracy).
+
+    A step moves every particle by dt V, V from the full solve with the barrier forces F0
+    at the evaluation point; pairs within reach of the barrier instead follow
+        dY_i/dt = V_i + mu_i (F_b(Y(t)) - F0)_i,   mu_i = 1 / (6 pi eta a_i)
+    over the step, by explicit midpoint sub-steps of at most SUBSTEP_RATE / rate, rate
+    the largest relaxation rate |dF/dr| (mu_i + mu_j) of those pairs (the contact's for
+    any pair in range). Self-mobilities only: the barrier's own far field is in V at F0;
+    its change within a step moves the pair by the self-mobilities (which overestimate
+    the pair's relative mobility by the FCM mutual term, < 25 % at contact: a slightly
+    stiffer, still stable, relaxation). Explicit barriers need dt * rate < 2; this needs
+    nothing of dt (tests/test_barrier.py).
+    """
+
+    def __init__(self, barrier: Barrier, viscosity: float, max_substeps: int = 100000):
+        self.barrier = barrier
+        self.eta = float(viscosity)
+        self.mob = 1.0 / (6.0 * math.pi * float(viscosity) * barrier.radii)
+        self.max_substeps = int(max_substeps)
+        self.substeps = 0  # of the last advance
+
+    def advance(self, Y, V, dt, F0):
+        """(new positions, the velocity that moved them); raises Overlap below the stop distance."""
+        b = self.barrier
+        Y = np.ascontiguousarray(Y, float)
+        V = np.ascontiguousarray(V, float)
+        vmax = float(np.abs(V).max(initial=0.0))
+        cutoff = b.cutoff + 2.0 * vmax * dt + 0.05 * b.radii.min()
+        I, J = pairs_within(Y, b.box, cutoff)
+        if I.size:
+            s = b.radii[I] + b.radii[J]
+            dd = Y[I] - Y[J]
+            dd -= b.box * np.floor(dd / b.box + 0.5)
+            keep = np.sqrt((dd * dd).sum(axis=1)) < b.range * s + 2.0 * vmax * dt + 0.05 * b.radii.min()
+            I, J = I[keep], J[keep]
+        k = _contact_stiffness(b.radii, I, J, b.strength, b.a_ref, b.range)
+        out, n, worst = _advance(Y, V, float(dt), np.ascontiguousarray(F0, float), b.radii, b.box, I, J,
+                                 b.strength, b.a_ref, b.range, self.mob, k, self.max_substeps)
+        self.substeps = int(n)
+        if worst < b.overlap_stop:
+            i, j = _worst_pair(out, b.radii, b.box, I, J)
+            raise Overlap(i, j, worst)
+        moved = V
+        if I.size:
+            moved = V.copy()
+            idx = np.union1d(I, J)
+            moved[idx] = (out[idx] - Y[idx]) / dt
+        return out, moved
+
+    def substeps_at_contact(self, dt: float) -> int:
+        """Sub-steps a step of dt takes with the stiffest pair of species at contact."""
+        b = self.barrier
+        r = np.unique(b.radii)
+        worst = max(contact_relaxation_rate(x, y, b.a_ref, b.strength, b.range, self.eta) for x in r for y in r)
+        return max(1, math.ceil(dt * worst / SUBSTEP_RATE))
+
+
+def _worst_pair(Y, radii, box, I, J):
+    if I.size == 0:
+        return 0, 0
+    d = Y[I] - Y[J]
+    d -= box * np.floor(d / box + 0.5)
+    ratio = np.sqrt((d * d).sum(axis=1)) / (radii[I] + radii[J])
+    k = int(np.argmin(ratio))
+    return int(I[k]), int(J[k])
+
+
+def stability_line(pairs, barrier: Barrier, viscosity: float, dt: float) -> str:
+    """`validate`'s line on the barrier's stiffness: the stiffest pair of species at contact
+    and the sub-steps it takes a step (the barrier is sub-stepped, so any dt is stable).
+
+    pairs: (name, radius, name, radius) of the species pairs that can meet.
+    """
+    worst = None
+    for na, ra, nb, rb in pairs:
+        rate = contact_relaxation_rate(ra, rb, barrier.a_ref, barrier.strength, barrier.range, viscosity)
+        if worst is None or rate > worst[0]:
+            worst = (rate, na, nb)
+    if worst is None:
+        return "  stability     no pairs"
+    rate, a, b = worst
+    z = rate * dt
+    n = max(1, math.ceil(z / SUBSTEP_RATE))
+    return (f"  stability     {a}-{b} contact relaxes at {rate:.4g}/time: dt*rate = {z:.2f}; the barrier is "
+            f"sub-stepped ({n} sub-step{'s' if n > 1 else ''} a step at contact): stable at this dt")

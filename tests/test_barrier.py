@@ -1,0 +1,144 @@
+"""The steric barrier sub-stepped within each step (steric.ContactSubsteps): stable at any
+time step the hydrodynamics allows, and converged in dt where the explicit barrier was not.
+
+References are the same scenes at a time step 8x smaller (a converged reference: the
+explicit scheme is stable there); the tolerances are the issue's (5 %).
+"""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from squirmsim.integrate import INTEGRATORS
+from squirmsim.model import Model
+from squirmsim.physics.steric import Barrier, ContactSubsteps, Overlap, contact_relaxation_rate
+from tests.test_brownian import scene
+
+ETA = 1.0e-3
+
+
+def run_scene(sc, steps):
+    model = Model(sc)
+    step = INTEGRATORS["drifter-corrector" if sc.thermal.kT > 0 else "midpoint"]
+    Y = np.concatenate([s.positions for s in sc.species]).astype(float)
+    p = np.tile([0.0, 0.0, 1.0], (model.N, 1))
+    for s in sc.species:
+        if s.orientations is not None:
+            p[model.slices[s.name]] = s.orientations
+    worst = np.inf
+    for n in range(steps):
+        Y, p, _ = step(model, Y, p, n, sc.time.dt)
+        assert np.all(np.isfinite(Y)), n
+        d = Y[:, None, :] - Y[None, :, :]
+        d -= model.box * np.floor(d / model.box + 0.5)
+        r = np.sqrt((d ** 2).sum(-1)) / (model.radii[:, None] + model.radii[None, :])
+        np.fill_diagonal(r, np.inf)
+        worst = min(worst, r.min())
+    return Y, worst, model
+
+
+SQUIRMER = dict(name="squirmer", radius=5.0, count=1, positions=[[10.0, 10.0, 4.0]], orientations=[[0.0, 0.0, 1.0]],
+                swim_speed=100.0, beta=0.5, flow=True, rigid=True)
+
+
+def passing(dt, T=0.16):
+    tracer = dict(name="tracer", radius=1.0, count=1, positions=[[11.5, 10.0, 14.0]], rigid=False)
+    sc = scene(28.0, [SQUIRMER, tracer], kT=0.0, dt=dt, steps=1, tolerance=1e-2,
+               steric=dict(enabled=True), integrator="midpoint")
+    Y, worst, model = run_scene(sc, int(round(T / dt)))
+    return Y[1] - np.array([11.5, 10.0, 14.0]), worst, model
+
+
+def test_squirmer_passing_tracer_converged_at_dt_2e3():
+    """Impact parameter 1.5 um: the squirmer (a = 5) runs into the tracer (a = 1), pushes it
+    aside through the barrier (r down to 1.03 (a_i + a_j)) and passes it. The tracer's
+    displacement at dt = 2e-3 is within 5 % of dt = 2.5e-4 (the contact would relax at
+    ~3000/s, dt * rate = 5.9 at 2e-3). The explicit barrier meets this too (error 3e-4:
+    the pair never reaches the stiff part of the law); the test guards that sub-stepping
+    keeps the dynamics, the head-on test below is the one the explicit barrier fails."""
+    ref, w_ref, m = passing(2.5e-4)
+    got, w_got, _ = passing(2e-3)
+    b = m.barrier
+    assert 2e-3 * contact_relaxation_rate(1.0, 5.0, b.a_ref, b.strength, b.range, ETA) > 2.0
+    assert w_ref < 1.1  # the barrier acted (the pair came within its range)
+    assert np.linalg.norm(ref) > 2.0  # the tracer was displaced by more than its radius
+    err = np.linalg.norm(got - ref) / np.linalg.norm(ref)
+    assert err < 0.05, (got, ref, err)
+
+
+def test_head_on_squirmers_with_squeezed_brownian_tracers_clean_at_dt_2e3():
+    """Two squirmers swimming at each other with three Brownian tracers between them: at
+    dt = 2e-3 no overlap stop and nothing non-finite, and the pairs hold near contact. (The
+    explicit barrier stops here with an overlap, r = 0.63 (a_i + a_j), tracer-squirmer.)"""
+    sq = dict(SQUIRMER, count=2, positions=[[15.0, 15.0, 6.0], [15.0, 15.0, 24.0]],
+              orientations=[[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
+    tr = dict(name="tracer", radius=1.0, count=3, rigid=False,
+              positions=[[15.0, 15.0, 13.0], [15.3, 15.0, 15.4], [14.8, 15.2, 17.8]])
+    kT = 6 * math.pi * ETA * 1.0 * 0.34
+    sc = scene(30.0, [sq, tr], kT=kT, dt=2e-3, steps=1, tolerance=1e-2, seed=3,
+               steric=dict(enabled=True))
+    Y, worst, model = run_scene(sc, 60)
+    assert worst > model.barrier.overlap_stop
+    assert worst < 1.1  # they were squeezed into the barrier's range
+    assert model.contacts.substeps > 1
+
+
+def test_substeps_relax_a_pressed_pair_to_the_force_balance():
+    """Two tracers pressed together by opposite forces F: the barrier balances F where
+    F_b(r) = F. One step of dt = 10 / rate (50x the explicit bound) ends there."""
+    radii = np.array([1.0, 1.0])
+    box = np.array([20.0] * 3)
+    F = 2.0
+    bar = Barrier(radii, box, strength=10.0)
+    cs = ContactSubsteps(bar, ETA)
+    mu = 1 / (6 * math.pi * ETA)
+    Y = np.array([[10.0, 10, 10], [12.15, 10, 10]])
+    V = np.array([[F * mu, 0, 0], [-F * mu, 0, 0]])  # the external forces' velocities
+    rate = contact_relaxation_rate(1.0, 1.0, 1.0, 10.0, 1.1, ETA)
+    dt = 10.0 / rate
+    for _ in range(20):
+        Fb = bar.forces(Y)
+        Y, _ = cs.advance(Y, V + mu * Fb, dt, Fb)
+    r = Y[1, 0] - Y[0, 0]
+    s, R = 2.0, 2.2
+
+    def excess(x):  # |F_b(x)| - F, decreasing in x on (s, R)
+        q = (R * R - x * x) / (R * R - s * s)
+        return 10.0 * q ** 4 * x / s - F
+
+    lo, hi = 1.5, R
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if excess(mid) > 0 else (lo, mid)
+    assert abs(r - lo) < 1e-6 * s, (r, lo)
+    # the explicit update at this dt does not settle there (it overlaps or oscillates)
+    Y = np.array([[10.0, 10, 10], [12.15, 10, 10]])
+    try:
+        for _ in range(20):
+            Fb = bar.forces(Y)
+            Y = Y + dt * (V + mu * Fb)
+        assert abs((Y[1, 0] - Y[0, 0]) - lo) > 0.01
+    except Overlap:
+        pass
+
+
+PAPER = sorted((Path(__file__).resolve().parents[1] / "configs" / "paper").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", PAPER, ids=[p.stem for p in PAPER])
+def test_paper_scenes_validate_without_stability_warning(path):
+    """Every shipped paper scene: a time step of at least 1e-3 and `validate`'s stability
+    line states the sub-steps, with no warning (report._stiffness is what validate prints)."""
+    from squirmsim.model import make_barrier
+    from squirmsim.report import _stiffness
+    from squirmsim.scene import load_scene
+
+    sc = load_scene(path)
+    assert sc.time.dt >= 1e-3 or any(s.gait.kind != "steady" for s in sc.species), sc.time.dt
+    b = make_barrier(sc)
+    if b is None:
+        return
+    line = _stiffness(sc, b)
+    assert "sub-stepped" in line and "unstable" not in line and "marginal" not in line, line

@@ -1,0 +1,136 @@
+"""The levers of the fast step, each against the slow path it replaces.
+
+* measured slab plans ("measure"): the same solve as the estimate plans to rounding, bit-
+  identical for any thread count, and bit-identical again after the wisdom is exported,
+  forgotten and imported (what a resumed run does);
+* float32 grids ("single"): velocities within 1e-5 of float64, far below the tolerance;
+* the random flow's uniform draws: a particle's random velocity is Gaussian;
+* the rigidity predictor: after two steps of history the fine residual is met without a
+  fine correction in most steps, and the residual reached is still below the CG target.
+"""
+
+import math
+
+import numba
+import numpy as np
+import pyfftw
+import pytest
+
+from squirmsim.fcm.engine import FCM
+from squirmsim.fcm.noise import RandomFlow
+from squirmsim.fcm.stokes import SpectralStokes
+from squirmsim.integrate import INTEGRATORS
+from squirmsim.model import Model
+from tests.test_brownian import scene
+
+ETA = 1.0e-3
+L = 12.0
+RADII = [1.0, 1.0, 2.0, 1.5]
+Y0 = np.array([[1.0, 2.0, 3.0], [4.1, 2.2, 5.0], [7.5, 8.0, 6.0], [3.0, 9.0, 10.5]])
+F0 = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, 0.2], [-0.3, 0.2, 1.0], [0.5, 0.5, 0.0]])
+
+
+@pytest.fixture(autouse=True)
+def _restore_threads():
+    n = numba.get_num_threads()
+    yield
+    numba.set_num_threads(n)
+
+
+def solve(planning="estimate", precision="double", threads=1, wisdom=None):
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    e = FCM([L] * 3, (40, 40, 40), ETA, RADII, rigid=[True, False, True, False], tolerance=1e-4,
+            threads=threads, planning=planning, precision=precision, wisdom=wisdom)
+    e.set_positions(Y0)
+    return e.solve(F=F0), e
+
+
+def rel(a, b):
+    return np.abs(a - b).max() / np.abs(b).max()
+
+
+def test_measured_slab_plans_match_estimate_and_any_thread_count():
+    ref, _ = solve("estimate")
+    one, _ = solve("measure", threads=1)
+    assert rel(one.V, ref.V) < 1e-12
+    assert rel(one.S, ref.S) < 1e-10
+    for th in (2, 3):
+        other, _ = solve("measure", threads=th)
+        assert np.array_equal(other.V, one.V), th
+        assert np.array_equal(other.S, one.S), th
+
+
+def test_wisdom_reimported_gives_the_same_bits():
+    a, e = solve("measure", threads=2)
+    wisdom = e.wisdom()
+    assert wisdom and all(isinstance(w, bytes) for w in wisdom)
+    pyfftw.forget_wisdom()
+    b, _ = solve("measure", threads=1, wisdom=wisdom)
+    assert np.array_equal(a.V, b.V)
+    assert np.array_equal(a.Omega, b.Omega)
+
+
+def test_float32_grids_stay_far_below_the_tolerance():
+    """Single-precision grids move velocities by ~1e-6 relative: 100x below the tolerance."""
+    ref, _ = solve("measure", "double")
+    got, e = solve("measure", "single")
+    assert e.stokes.real.dtype == np.float32
+    err = rel(got.V, ref.V)
+    assert err < 1e-5, err
+    assert rel(got.S, ref.S) < 1e-4 * 0.1 + 1e-5
+
+
+def test_random_velocity_of_uniform_draws_is_gaussian():
+    """The modes are drawn uniform (variance exact; the FDT tests of test_brownian check the
+    covariance), so a particle's random velocity, a sum over all modes under its Gaussian,
+    must be Gaussian: excess kurtosis 0 within 4 SE (4 sqrt(24/n) = 0.22 for n = 2000 x 3;
+    a single-mode draw would give -1.2, a sum over two -0.6)."""
+    st = SpectralStokes([L] * 3, (24, 24, 24), ETA)
+    rf = RandomFlow(st, 1.0, 1.0, seed=11)
+    e = FCM([L] * 3, (24, 24, 24), ETA, [1.0])
+    e.set_positions(np.array([[3.3, 4.4, 5.5]]))
+    V = np.array([e.average(rf.draw(s))[0][0] for s in range(2000)])
+    z = (V - V.mean(0)) / V.std(0)
+    kurt = (z ** 4).mean(0) - 3.0
+    assert np.all(np.abs(kurt) < 4 * math.sqrt(24 / 2000)), kurt
+    assert np.abs((z ** 3).mean(0)).max() < 4 * math.sqrt(6 / 2000)
+
+
+def test_random_flow_does_not_touch_the_solver_buffers():
+    e = FCM([L] * 3, (24, 24, 24), ETA, RADII[:1])
+    rf = RandomFlow(e.stokes, 1.0, 1.0, seed=1)
+    e.set_positions(Y0[:1])
+    e.solve(F=F0[:1])
+    before = e.last_flow
+    f = rf.draw(3)
+    assert not np.shares_memory(f, e.stokes.real) and not np.shares_memory(f, e.stokes.spec)
+    assert np.array_equal(before, e.last_flow)
+    assert not np.shares_memory(e.last_flow, e.stokes.real)
+    out = np.empty_like(before)
+    assert e.flow(F=F0[:1], out=out) is out
+
+
+def test_rigidity_predictor_skips_fine_corrections():
+    """Brownian squirmers (rigid, two-grid) with tracers: from the third step on, the warm
+    start (extrapolated stresslets + the coarse response to the step's random flow) meets
+    the fine residual in most steps; every step still ends below the CG target."""
+    sq = dict(name="squirmer", radius=5.0, count=2, positions=[[8.0, 8.0, 8.0], [20.0, 20.0, 21.0]],
+              orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]], swim_speed=100.0, beta=0.5, flow=True, rigid=True)
+    tr = dict(name="tracer", radius=1.0, count=6, rigid=False,
+              positions=[[2.0, 3.0, 4.0], [15.0, 5.0, 9.0], [20.0, 8.0, 2.0], [5.0, 22.0, 14.0],
+                         [12.0, 14.0, 25.0], [25.0, 25.0, 10.0]])
+    kT = 6 * math.pi * ETA * 0.34
+    sc = scene(30.0, [sq, tr], kT=kT, dt=5e-4, steps=1, tolerance=1e-3, seed=5, steric=dict(enabled=True))
+    model = Model(sc)
+    assert model.engine.coarse is not None
+    Y = np.concatenate([s.positions for s in sc.species]).astype(float)
+    p = np.tile([0.0, 0.0, 1.0], (model.N, 1))
+    p[:2] = np.array(sq["orientations"])
+    step = INTEGRATORS["drifter-corrector"]
+    corrections = []
+    for n in range(12):
+        k = model.fine_corrections
+        Y, p, _ = step(model, Y, p, n, sc.time.dt)
+        corrections.append(model.fine_corrections - k)
+        assert model.cg_residual <= model.engine.cg_tolerance
+    assert sum(corrections[2:]) <= 3, corrections
