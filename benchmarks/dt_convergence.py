@@ -7,7 +7,7 @@ The scene is configs/paper/phi_2.2.toml at half the box edge (L = 57.5 um, 96^3,
 squirmers, 157 tracers: docs/reproduction.md), the same seed (same initial state) for
 every dt, frames every 0.02 s (a multiple of every dt). Each run is analysed by
 `squirmsim analyze all --lags 0.12`; the table lists, per dt, the tracers' D_eff (MSD
-fit), the power-law tail exponent and the excess kurtosis of displacements at
+fit), the power-law tail exponent (SE: jackknife) and the excess kurtosis of displacements at
 Δt = 0.12 s, each with its standard error (tracer blocks / jackknife), the wall time and
 simulated seconds per wall-clock hour. A dt is supported when its values agree with
 dt = 5e-4 within their combined standard errors (|difference| < 2 SE).
@@ -82,7 +82,7 @@ def main():
         tl = summ["tails"]["lags"][0]["power_law"] or {}
         k, kse, _ = kurtosis_at(ana, 0.12)
         row = (dt, msd["d_eff"], msd.get("d_eff_se", math.nan), tl.get("exponent", math.nan),
-               tl.get("exponent_se", math.nan), k, kse, wall)
+               tl.get("se_jackknife", tl.get("se_fit", math.nan)), k, kse, wall)
         rows.append(row)
         sph = 3600.0 * a.duration / wall if wall else math.nan
         print(f"{dt:8.1e} {row[1]:8.4f} {row[2]:7.4f} {row[3]:8.3f} {row[4]:6.3f} {k:10.3f} {kse:6.3f} "

@@ -111,7 +111,7 @@ def main():
             resolve_grid_of(sc)) else None)
         print(f"{name:>14} {r['precision']:>6} {r['planning']:>8} {r['dt']:7.1e} {r['step_s']:7.3f} "
               f"{r['floor_s']:7.3f} {r['ratio']:6.2f} {statistics.median(r['ratios']):9.2f} "
-              f"{r['transforms']:9.1f} {str(r['corrections']):>14} {peak_rss_bytes() / 2**20:8.0f} "
+              f"{r['transforms']:9.1f} {r['corrections']!s:>14} {peak_rss_bytes() / 2**20:8.0f} "
               f"{r['model_bytes'] / 2**20:8.0f} {r['sim_s_per_hour']:8.2f}", flush=True)
 
 

@@ -159,6 +159,7 @@ class Model:
         # are checkpointed, so a resumed run predicts exactly as the uninterrupted one.
         self.S = np.zeros((N, 3, 3))
         self.S_prev = None  # None: one point of history, no extrapolation yet
+        self.F_prev = self.F_prev2 = None  # forces of the last two solves (for F_change)
         self.cg_iterations = 0
         self.cg_residual = 0.0
         self.warm_residual = 0.0  # of the last solve's warm start, against cg_tolerance
@@ -213,13 +214,22 @@ class Model:
             W = np.zeros((N, 3))
             self.S[:] = 0.0
             self.S_prev = None
+            self.F_prev = self.F_prev2 = None
             self.cg_iterations = 0
             self.engine.rest()
         else:
             self.engine.set_positions(Y)
             S0 = self.S if self.S_prev is None else 2.0 * self.S - self.S_prev
+            # forces changing faster than linearly (the barrier's): their rigid response is
+            # predicted on the coarse grid, so that a contact does not cost a fine correction
+            F_change = None
+            if self.S_prev is not None and self.F_prev is not None and self.F_prev2 is not None:
+                F_change = F - (2.0 * self.F_prev - self.F_prev2)
+            elif self.F_prev is not None:
+                F_change = F - self.F_prev
             sol = self.engine.solve(F=F, G=G, H=H, K=K, S0=S0, background=background,
-                                    predict_background=True)
+                                    predict_background=True, F_change=F_change)
+            self.F_prev2, self.F_prev = self.F_prev, F
             self.S_prev = self.S
             base = sol.S if sol.S_refined is None else sol.S_refined
             self.S = base if sol.S_background is None else base - sol.S_background
@@ -250,11 +260,13 @@ class Model:
 
     # --- what a checkpoint keeps beyond positions and S ------------------------------------
     def predictor_state(self) -> dict:
-        return {} if self.S_prev is None else {"S_prev": self.S_prev}
+        d = {"S_prev": self.S_prev, "F_prev": self.F_prev, "F_prev2": self.F_prev2}
+        return {k: v for k, v in d.items() if v is not None}
 
     def restore_predictor(self, state: dict) -> None:
-        S_prev = state.get("S_prev")
-        self.S_prev = None if S_prev is None else np.asarray(S_prev, float)
+        for k in ("S_prev", "F_prev", "F_prev2"):
+            v = state.get(k)
+            setattr(self, k, None if v is None else np.asarray(v, float))
 
     def wisdom(self) -> tuple:
         """FFTW wisdom of the measured plans (empty with fft_planning = "estimate")."""

@@ -13,7 +13,12 @@ import pytest
 
 from squirmsim.integrate import INTEGRATORS
 from squirmsim.model import Model
-from squirmsim.physics.steric import Barrier, ContactSubsteps, Overlap, contact_relaxation_rate
+from squirmsim.physics.steric import (
+    Barrier,
+    ContactSubsteps,
+    Overlap,
+    contact_relaxation_rate,
+)
 from tests.test_brownian import scene
 
 ETA = 1.0e-3
@@ -59,7 +64,7 @@ def test_squirmer_passing_tracer_converged_at_dt_2e3():
     the pair never reaches the stiff part of the law); the test guards that sub-stepping
     keeps the dynamics, the head-on test below is the one the explicit barrier fails."""
     ref, w_ref, m = passing(2.5e-4)
-    got, w_got, _ = passing(2e-3)
+    got, _, _ = passing(2e-3)
     b = m.barrier
     assert 2e-3 * contact_relaxation_rate(1.0, 5.0, b.a_ref, b.strength, b.range, ETA) > 2.0
     assert w_ref < 1.1  # the barrier acted (the pair came within its range)
@@ -79,7 +84,7 @@ def test_head_on_squirmers_with_squeezed_brownian_tracers_clean_at_dt_2e3():
     kT = 6 * math.pi * ETA * 1.0 * 0.34
     sc = scene(30.0, [sq, tr], kT=kT, dt=2e-3, steps=1, tolerance=1e-2, seed=3,
                steric=dict(enabled=True))
-    Y, worst, model = run_scene(sc, 60)
+    _, worst, model = run_scene(sc, 60)
     assert worst > model.barrier.overlap_stop
     assert worst < 1.1  # they were squeezed into the barrier's range
     assert model.contacts.substeps > 1

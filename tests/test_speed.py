@@ -134,3 +134,59 @@ def test_rigidity_predictor_skips_fine_corrections():
         corrections.append(model.fine_corrections - k)
         assert model.cg_residual <= model.engine.cg_tolerance
     assert sum(corrections[2:]) <= 3, corrections
+
+
+def _small_run(tmp_path, tag, threads, steps=16):
+    import squirmsim.run as runmod
+    sc = scene(10.0, [dict(name="squirmer", radius=2.5, count=2, positions=[[2.5, 2.5, 2.5], [7.0, 6.5, 6.0]],
+                           swim_speed=2.0, beta=-0.5, orientations=[[1.0, 0.2, 0.0], [0.0, -1.0, 0.3]]),
+                      dict(name="tracer", radius=0.5, count=4, rigid=False,
+                           positions=[[5.6, 2.2, 2.1], [2.0, 5.0, 7.0], [8.0, 8.0, 1.0], [7.0, 3.0, 8.0]])],
+               kT=0.05, dt=0.02, steps=steps, seed=8, steric={"enabled": True}, tolerance=1e-3,
+               threads=threads, every=2, path=str(tmp_path / f"{tag}.h5"))
+    sc.solver.fft_planning = "measure"
+    sc.solver.precision = "single"
+    sc.output.checkpoint_every = 5
+    return runmod, sc
+
+
+def _positions(path):
+    import h5py
+    with h5py.File(path, "r") as f:
+        return {k: f[f"particles/{k}/position/value"][...] for k in ("squirmer", "tracer")}
+
+
+def test_fast_run_bit_identical_for_1_and_2_threads_and_after_resume(tmp_path):
+    """Measured plans + float32 grids + predictor + sub-stepped barrier, a Brownian run:
+    threads 1 and 2 give the same bits; a run interrupted at step 7, FFTW's wisdom then
+    forgotten (a new process), resumed from its checkpoint (wisdom and predictor history
+    restored) on the other thread count, gives the same bits again."""
+    from squirmsim.io import checkpoint as ckpt
+
+    runmod, sc1 = _small_run(tmp_path, "t1", 1)
+    runmod.run(sc1)
+    _, sc2 = _small_run(tmp_path, "t2", 2)
+    res = runmod.run(sc2)
+    a, b = _positions(tmp_path / "t1.h5"), _positions(tmp_path / "t2.h5")
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
+    assert res.stats["cg_iterations_sum"] < 16  # the predictor skipped most fine corrections
+
+    class Interrupt:
+        def __call__(self, n, steps, info):
+            if n == 7:
+                import os
+                import signal
+                os.kill(os.getpid(), signal.SIGTERM)
+
+    _, sc3 = _small_run(tmp_path, "t3", 2)
+    r = runmod.run(sc3, progress=Interrupt())
+    assert r.interrupted
+    state = ckpt.read(r.checkpoint)
+    assert state["wisdom"] and "S_prev" in state["predictor"]
+    pyfftw.forget_wisdom()
+    _, sc3b = _small_run(tmp_path, "t3", 1)
+    runmod.run(sc3b, resume=True)
+    c = _positions(tmp_path / "t3.h5")
+    for k in a:
+        assert np.array_equal(a[k], c[k]), k

@@ -101,6 +101,7 @@ class FCM:
         self._tabT = np.zeros((N, 3, w))
         self._dist = np.zeros((N, 3, w))
         self._start = np.zeros((N, 3), np.int64)
+        self._idx = np.zeros((N, 3, w), np.int64)
         self._zero3 = np.zeros((N, 3))
         self._zero33 = np.zeros((N, 3, 3))
         self._u = None  # total flow buffer, allocated when a fine rigidity correction needs it
@@ -108,6 +109,7 @@ class FCM:
         # Self-term of the rigidity map: E = -3 S / (20 pi eta a^3) (σ_Θ is chosen for it).
         self.self_strain = 3.0 / (20.0 * math.pi * self.eta * self.radii ** 3)
         self.positions = None
+        self._items = None
         self.coarse = self._make_coarse(planning, threads, two_grid, precision)
         # wall time per stage (s), for `validate` and the benchmarks; a few perf_counter calls a solve
         self.timers = defaultdict(float)
@@ -144,12 +146,15 @@ class FCM:
                                 np.asarray(self.stokes.grid, np.int64),
                                 self._tabD, self._tabT, self._dist, self._start)
         self._planes = kernels.plane_lists(self._start, self.m, self.stokes.grid[0])
+        kernels.index_tables(self._start, self.m, np.asarray(self.stokes.grid, np.int64), self._idx)
+        if self._items is None:  # set by the supports alone
+            self._items = kernels.plane_items(self.m, self.N)
         self.positions = Y
         self.timers["tables"] += time.perf_counter() - t0
 
     # --- the three stages of a solve ---------------------------------------------
     def spread(self, F=None, G=None, S=None, H=None, out=None):
-        """Force density of the given terms into `out` (default: the FFT input buffer)."""
+        """Force density of the given terms into `out` (default: a new array)."""
         F = self._zero3 if F is None else np.ascontiguousarray(F, float)
         G = self._zero33 if G is None else np.ascontiguousarray(G, float)
         S = self._zero33 if S is None else np.ascontiguousarray(S, float)
@@ -157,19 +162,19 @@ class FCM:
         useD = np.any(F != 0, axis=1)
         useG = np.any(G.reshape(-1, 9) != 0, axis=1)
         useT = np.any(S.reshape(-1, 9) != 0, axis=1) | np.any(H != 0, axis=1)
-        out = self.stokes.real if out is None else out
+        out = np.empty(self.stokes.real.shape, self.stokes.real_dtype) if out is None else out
         t0 = time.perf_counter()
         kernels.zero(out)
         ptr, part, offs = self._planes
-        kernels.spread(out, ptr, part, offs, self._start, self.m, self._tabD, self._tabT, self._dist,
-                       self.sigD, self.sigT, F, G, S, H, useD, useG, useT)
+        kernels.spread_idx(out, ptr, part, offs, self._idx, self.m, self._tabD, self._tabT, self._dist,
+                           self.sigD, self.sigT, F, G, S, H, useD, useG, useT)
         self.timers["spread"] += time.perf_counter() - t0
         self.counts["spread"] += 1
         return out
 
     def _flow(self, F=None, G=None, S=None, H=None):
         """Velocity field of the given forcing in the solver's own buffer (overwritten by the next)."""
-        self.spread(F, G, S, H)
+        self.spread(F, G, S, H, out=self.stokes.real)
         t0 = time.perf_counter()
         u = self.stokes.solve_in_place()
         self.timers["fft"] += time.perf_counter() - t0
@@ -191,19 +196,18 @@ class FCM:
         t0 = time.perf_counter()
         V = np.zeros((self.N, 3))
         M = np.zeros((self.N, 3, 3))
-        if background is None:
-            kernels.gather(u, self._start, self.m, self._tabD, self._tabT, self._dist, self.sigT,
-                           needV, needM, self.stokes.cell_volume, V, M)
-        else:
-            kernels.gather_sum(u, background, self._start, self.m, self._tabD, self._tabT, self._dist, self.sigT,
-                               needV, needM, self.stokes.cell_volume, V, M)
+        ip, jx = self._items
+        kernels.gather_planes(u, u if background is None else background, background is not None, ip, jx,
+                              self._idx, self.m, self._tabD, self._tabT, self._dist, self.sigT,
+                              np.asarray(needV, np.bool_), np.asarray(needM, np.bool_), self.stokes.cell_volume,
+                              V, M)
         self.timers["gather"] += time.perf_counter() - t0
         self.counts["gather"] += 1
         return V, M
 
     # --- mobility problem -------------------------------------------------------------
     def solve(self, F=None, G=None, H=None, K=None, S0=None, background=None,
-              predict_background=False) -> Solution:
+              predict_background=False, F_change=None) -> Solution:
         """Velocities of rigid and free particles.
 
         F (N,3) forces; G (N,3,3) and H (N,3) squirming modes; K (N,3,3) the strain each
@@ -218,6 +222,11 @@ class FCM:
         added to S0, so that a warm start that predicts the rest (e.g. extrapolated from
         previous steps) usually meets the fine residual at once: one fine solve. That
         response is returned as Solution.S_background. The fine residual still decides.
+        F_change (two-grid solves): forces the warm start does not account for (e.g. the
+        barrier forces' departure from their extrapolation); their strain at the rigid
+        particles is computed on the coarse grid (every particle's force on a Gaussian
+        the coarse grid resolves: an approximation, good enough for a warm start) and its
+        rigid response added to S0 (not to S_background).
         """
         rigid = self.rigid
         nr = int(rigid.sum())
@@ -236,6 +245,16 @@ class FCM:
             Sbg = np.zeros((self.N, 3, 3))
             Sbg[rigid] = from_five(xb)
             S += Sbg
+        if nr and F_change is not None and self.coarse is not None and np.any(F_change != 0):
+            ca = self._coarse_forces()
+            ca.set_positions(self.positions)
+            _, Mf = ca.average(ca._flow(F=F_change), needV=np.zeros(self.N, bool), needM=rigid)
+            rf = to_five(Mf[rigid])
+            self.coarse.set_positions(self.positions[rigid])
+            xf, _, k = _pcg(self._coarse_apply, rf, d, 0.1 * self.cg_tolerance * float(np.linalg.norm(rf)),
+                            self.cg_max_iterations)
+            coarse_it += k
+            S[rigid] += from_five(xf)
         u = self._flow(F, G, S if nr else None, H)
         self._last = (u, background)
         if nr == 0:
@@ -299,6 +318,30 @@ class FCM:
         Sr[rigid] += from_five(xr)
         return Solution(V, rotation_from_gradient(M), _sym(M), S, it, res, coarse_it, Sbg, warm, Sr)
 
+    def _coarse_forces(self):
+        """The coarse grid with every particle, for F_change.
+
+        Exact widths on a coarse grid: the strain at rigid particle m of a force on j is a
+        Gaussian smoothing of the point-force strain with variance sT_m^2 + sD_j^2, however
+        it is split between the spread and the gather. Splitting it as s'^2 (gather) +
+        sT^2 + sD_j^2 - s'^2 (spread), with s'^2 = (sT^2 + sD_min^2) / 2, keeps every width
+        >= s' (~1.7 um for the paper's squirmers and tracers), which the coarse grid
+        resolves to ~1 %: good for a warm start (the fine residual decides).
+        """
+        if getattr(self, "_coarse_all", None) is None:
+            c = self.coarse
+            sT = float(self.sigT[self.rigid].min())
+            sp2 = 0.5 * (sT ** 2 + float(self.sigD.min()) ** 2)
+            spread = np.sqrt(sT ** 2 + self.sigD ** 2 - sp2)
+            radii = spread / accuracy.SIGMA_DELTA_OVER_A
+            ca = FCM(self.box, c.stokes.grid, self.eta, radii, rigid=self.rigid, tolerance=self.tolerance,
+                     threads=c.stokes.threads, planning=c.stokes.planning, two_grid=False,
+                     precision=c.stokes.precision)
+            ca.sigT = ca.sigT.copy()
+            ca.sigT[self.rigid] = math.sqrt(sp2)
+            self._coarse_all = ca
+        return self._coarse_all
+
     def _coarse_apply(self, p):
         c = self.coarse
         M = c.average(c._flow(S=from_five(p)), needV=np.zeros(c.N, bool))[1]
@@ -334,7 +377,7 @@ class FCM:
     def memory_bytes(self) -> int:
         """Bytes held by the engine: grids, spectra, Green's function, tables, coarse grid."""
         total = self.stokes.memory_bytes()
-        total += sum(a.nbytes for a in (self._tabD, self._tabT, self._dist, self._start))
+        total += sum(a.nbytes for a in (self._tabD, self._tabT, self._dist, self._start, self._idx))
         if self.rigid.any():
             total += self.stokes.real.nbytes  # the corrections' flow buffer
         if self.coarse is not None:

@@ -143,6 +143,74 @@ def spread(out, ptr, part, offs, start, m, tabD, tabT, dist, sigD, sigT,
 
 
 @njit(cache=True, parallel=True)
+def spread_idx(out, ptr, part, offs, idx, m, tabD, tabT, dist, sigD, sigT,
+               F, G, S, H, useD, useG, useT):
+    """`spread` with the supports' grid indices from index_tables (no modulo in the loops):
+    the same sums in the same order, so the same bits."""
+    nx = out.shape[1]
+    for ix in prange(nx):
+        for e in range(ptr[ix], ptr[ix + 1]):
+            p = part[e]
+            jx = offs[e]
+            dx = dist[p, 0, jx]
+            gDx = tabD[p, 0, jx]
+            gTx = tabT[p, 0, jx]
+            iD2 = 1.0 / sigD[p] ** 2
+            iT2 = 1.0 / sigT[p] ** 2
+            F0, F1, F2 = F[p, 0], F[p, 1], F[p, 2]
+            # grad-Delta coefficient: -G d / sD^2, linear in d: constant part (x) + y, z parts
+            g00 = G[p, 0, 0] * iD2
+            g01 = G[p, 0, 1] * iD2
+            g02 = G[p, 0, 2] * iD2
+            g11 = G[p, 1, 1] * iD2
+            g12 = G[p, 1, 2] * iD2
+            g22 = G[p, 2, 2] * iD2
+            s00 = S[p, 0, 0] * iT2
+            s01 = S[p, 0, 1] * iT2
+            s02 = S[p, 0, 2] * iT2
+            s11 = S[p, 1, 1] * iT2
+            s12 = S[p, 1, 2] * iT2
+            s22 = S[p, 2, 2] * iT2
+            H0, H1, H2 = H[p, 0], H[p, 1], H[p, 2]
+            iT4 = iT2 * iT2
+            my = m[p, 1]
+            mz = m[p, 2]
+            uD = useD[p]
+            uG = useG[p]
+            uT = useT[p]
+            for jy in range(2 * my + 1):
+                iy = idx[p, 1, jy]
+                dy = dist[p, 1, jy]
+                gDxy = gDx * tabD[p, 1, jy]
+                gTxy = gTx * tabT[p, 1, jy]
+                for jz in range(2 * mz + 1):
+                    iz = idx[p, 2, jz]
+                    dz = dist[p, 2, jz]
+                    f0 = 0.0
+                    f1 = 0.0
+                    f2 = 0.0
+                    if uD or uG:
+                        gD = gDxy * tabD[p, 2, jz]
+                        if uD:
+                            f0 += gD * F0
+                            f1 += gD * F1
+                            f2 += gD * F2
+                        if uG:
+                            f0 -= gD * (g00 * dx + g01 * dy + g02 * dz)
+                            f1 -= gD * (g01 * dx + g11 * dy + g12 * dz)
+                            f2 -= gD * (g02 * dx + g12 * dy + g22 * dz)
+                    if uT:
+                        gT = gTxy * tabT[p, 2, jz]
+                        lap = (dx * dx + dy * dy + dz * dz) * iT4 - 3.0 * iT2
+                        f0 += gT * (H0 * lap - (s00 * dx + s01 * dy + s02 * dz))
+                        f1 += gT * (H1 * lap - (s01 * dx + s11 * dy + s12 * dz))
+                        f2 += gT * (H2 * lap - (s02 * dx + s12 * dy + s22 * dz))
+                    out[0, ix, iy, iz] += f0
+                    out[1, ix, iy, iz] += f1
+                    out[2, ix, iy, iz] += f2
+
+
+@njit(cache=True, parallel=True)
 def gather(u, start, m, tabD, tabT, dist, sigT, needV, needM, dV, V, M):
     """V_p = ∫ u Delta_p and M_p,ij = ∫ ∂_j u_i Theta_p for the particles that need them."""
     nx, ny, nz = u.shape[1], u.shape[2], u.shape[3]
@@ -324,3 +392,186 @@ def zero(y):
     for i in prange(yf.size):
         yf[i] = 0.0
 
+
+
+@njit(cache=True)
+def plane_items(m, N):
+    """Work items of a gather: one per (particle, x-offset of its support), in particle order.
+
+    A squirmer's support is ~100x a tracer's; items of one x-plane each balance the
+    threads whatever the mix, and summing a particle's items in order keeps the result
+    independent of the thread count.
+    """
+    n = 0
+    for p in range(N):
+        n += 2 * m[p, 0] + 1
+    ip = np.empty(n, np.int64)
+    jx = np.empty(n, np.int64)
+    k = 0
+    for p in range(N):
+        for j in range(2 * m[p, 0] + 1):
+            ip[k] = p
+            jx[k] = j
+            k += 1
+    return ip, jx
+
+
+@njit(cache=True, parallel=True)
+def index_tables(start, m, n, idx):
+    """idx[p, a, j] = (start[p, a] + j) mod n[a]: grid indices of the supports (no modulo in hot loops)."""
+    N = start.shape[0]
+    for p in prange(N):
+        for a in range(3):
+            for j in range(2 * m[p, a] + 1):
+                idx[p, a, j] = (start[p, a] + j) % n[a]
+
+
+@njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
+def _line(u0s, u1s, u2s, b0s, b1s, b2s, useb, tz, sz, dz, nV, nM, acc):
+    """One z-line of a support (contiguous slices): sums of u Δz, u Θz, u dz Θz.
+
+    Reassociated (SIMD); the order is fixed by the compiled code, not by the threads.
+    Called with literal flags, so each combination compiles to its own branch-free loop.
+    """
+    v0 = 0.0
+    v1 = 0.0
+    v2 = 0.0
+    a0 = 0.0
+    a1 = 0.0
+    a2 = 0.0
+    c0 = 0.0
+    c1 = 0.0
+    c2 = 0.0
+    for jz in range(tz.size):
+        u0 = np.float64(u0s[jz])
+        u1 = np.float64(u1s[jz])
+        u2 = np.float64(u2s[jz])
+        if useb:
+            u0 += b0s[jz]
+            u1 += b1s[jz]
+            u2 += b2s[jz]
+        if nV:
+            g = tz[jz]
+            v0 += g * u0
+            v1 += g * u1
+            v2 += g * u2
+        if nM:
+            w = sz[jz]
+            wz = w * dz[jz]
+            a0 += u0 * w
+            a1 += u1 * w
+            a2 += u2 * w
+            c0 += u0 * wz
+            c1 += u1 * wz
+            c2 += u2 * wz
+    acc[0] = v0
+    acc[1] = v1
+    acc[2] = v2
+    acc[3] = a0
+    acc[4] = a1
+    acc[5] = a2
+    acc[6] = c0
+    acc[7] = c1
+    acc[8] = c2
+
+
+@njit(cache=True, inline="always")
+def _line_any(u0s, u1s, u2s, b0s, b1s, b2s, useb, tz, sz, dz, nV, nM, acc):
+    if useb:
+        if nV and nM:
+            _line(u0s, u1s, u2s, b0s, b1s, b2s, True, tz, sz, dz, True, True, acc)
+        elif nV:
+            _line(u0s, u1s, u2s, b0s, b1s, b2s, True, tz, sz, dz, True, False, acc)
+        else:
+            _line(u0s, u1s, u2s, b0s, b1s, b2s, True, tz, sz, dz, False, True, acc)
+    else:
+        if nV and nM:
+            _line(u0s, u1s, u2s, b0s, b1s, b2s, False, tz, sz, dz, True, True, acc)
+        elif nV:
+            _line(u0s, u1s, u2s, b0s, b1s, b2s, False, tz, sz, dz, True, False, acc)
+        else:
+            _line(u0s, u1s, u2s, b0s, b1s, b2s, False, tz, sz, dz, False, True, acc)
+
+
+@njit(cache=True, parallel=True)
+def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT, needV, needM, dV, V, M):
+    """`gather` (of u, or of u + b when useb) parallel over plane items (see plane_items).
+
+    idx from index_tables. M_ij = Σ u_i d_j Θ / sT^2: per z-line the sums of u Θ and
+    u dz Θ, times dx and dy (constant on the line) outside the line.
+    """
+    n = items_p.size
+    part = np.zeros((n, 12))
+    for k in prange(n):
+        p = items_p[k]
+        nV = needV[p]
+        nM = needM[p]
+        if not (nV or nM):
+            continue
+        jx = items_jx[k]
+        iT2 = 1.0 / sigT[p] ** 2
+        ix = idx[p, 0, jx]
+        dx = dist[p, 0, jx]
+        gDx = tabD[p, 0, jx]
+        gTx = tabT[p, 0, jx] * iT2
+        wz = 2 * m[p, 2] + 1
+        izs = idx[p, 2, :wz]
+        tz = tabD[p, 2, :wz]
+        sz = tabT[p, 2, :wz]
+        dz = dist[p, 2, :wz]
+        acc = np.zeros(12)
+        line = np.zeros(9)
+        iz0 = izs[0]
+        contiguous = iz0 + wz <= u.shape[3] and izs[wz - 1] == iz0 + wz - 1
+        # a wrapped line is copied out first (rare: a support across the box edge)
+        w0 = np.empty(wz, u.dtype)
+        w1 = np.empty(wz, u.dtype)
+        w2 = np.empty(wz, u.dtype)
+        x0 = np.empty(wz, b.dtype)
+        x1 = np.empty(wz, b.dtype)
+        x2 = np.empty(wz, b.dtype)
+        for jy in range(2 * m[p, 1] + 1):
+            iy = idx[p, 1, jy]
+            dy = dist[p, 1, jy]
+            if contiguous:
+                _line_any(u[0, ix, iy, iz0:iz0 + wz], u[1, ix, iy, iz0:iz0 + wz], u[2, ix, iy, iz0:iz0 + wz],
+                          b[0, ix, iy, iz0:iz0 + wz], b[1, ix, iy, iz0:iz0 + wz], b[2, ix, iy, iz0:iz0 + wz],
+                          useb, tz, sz, dz, nV, nM, line)
+            else:
+                for jz in range(wz):
+                    w0[jz] = u[0, ix, iy, izs[jz]]
+                    w1[jz] = u[1, ix, iy, izs[jz]]
+                    w2[jz] = u[2, ix, iy, izs[jz]]
+                    if useb:
+                        x0[jz] = b[0, ix, iy, izs[jz]]
+                        x1[jz] = b[1, ix, iy, izs[jz]]
+                        x2[jz] = b[2, ix, iy, izs[jz]]
+                _line_any(w0, w1, w2, x0, x1, x2, useb, tz, sz, dz, nV, nM, line)
+            gD = gDx * tabD[p, 1, jy]
+            gT = gTx * tabT[p, 1, jy]
+            acc[0] += gD * line[0]
+            acc[1] += gD * line[1]
+            acc[2] += gD * line[2]
+            for c in range(3):
+                acc[3 + 3 * c] += gT * line[3 + c] * dx
+                acc[4 + 3 * c] += gT * line[3 + c] * dy
+                acc[5 + 3 * c] += gT * line[6 + c]
+        for c in range(12):
+            part[k, c] = acc[c]
+    # the items of a particle are contiguous: sum them in order, one particle per thread
+    N = V.shape[0]
+    first = np.zeros(N + 1, np.int64)
+    for k in range(n):
+        first[items_p[k] + 1] += 1
+    for p in range(N):
+        first[p + 1] += first[p]
+    for p in prange(N):
+        acc = np.zeros(12)
+        for k in range(first[p], first[p + 1]):
+            for c in range(12):
+                acc[c] += part[k, c]
+        for c in range(3):
+            V[p, c] = acc[c] * dV
+        for a in range(3):
+            for c in range(3):
+                M[p, a, c] = acc[3 + 3 * a + c] * dV

@@ -41,7 +41,7 @@ _U16 = 1.0 / 65536.0
 @njit(cache=True, inline="always")
 def _mode_draws(b, c1, c2, c3, k0, k1):
     """Six unit-variance uniform deviates of mode b (one Philox block, 16 bits each)."""
-    x0, x1, x2, x3 = rng.philox4x32(np.uint64(b) & rng._MASK, c1, c2, c3, k0, k1)
+    x0, x1, x2, _ = rng.philox4x32(np.uint64(b) & rng._MASK, c1, c2, c3, k0, k1)
     m = np.uint64(0xFFFF)
     s = np.uint64(16)
     a0 = _SQRT3 * ((2.0 * np.float64(x0 & m) + 1.0) * _U16 - 1.0)

@@ -1,0 +1,90 @@
+"""What time step the chlamydomonas gait (beat period T = 0.0189 s) needs.
+
+    python benchmarks/gait_dt.py > benchmarks/results/gait_dt.txt
+
+A chlamydomonas squirmer (a = 5, mean U = 49.5 um/s, the paper's gait, mean beta 0.5)
+with five tracers (a = 1) around it, no Brownian motion, explicit midpoint; the
+displacements after 0.096 s (5.08 beats, a multiple of every dt) at dt = 2.5e-4, 5e-4, 1e-3, 2e-3 against dt = 1.25e-4 (the
+reference): relative error of the squirmer's and the tracers' displacements. The
+tracers sit 1.5-4 radii from the squirmer's surface, where its oscillating flow is
+strongest; solver tolerance 1e-2 (the error here is the time step's, the same grid for all).
+"""
+
+import numpy as np
+
+from squirmsim.integrate import INTEGRATORS
+from squirmsim.model import Model
+from squirmsim.scene import parse_scene
+
+T = 0.0189
+TRACERS = [[20.0, 20.0, 31.5], [27.0, 20.0, 20.0], [20.0, 12.0, 24.0], [14.0, 26.0, 16.0], [25.0, 25.0, 27.0]]
+
+
+def scene(dt):
+    pos = ", ".join(f"[{x}, {y}, {z}]" for x, y, z in TRACERS)
+    return parse_scene(f"""
+[domain]
+box = 40.0
+grid = "auto"
+[fluid]
+viscosity = 1.0e-3
+[thermal]
+kT = 0.0
+[[species]]
+name = "squirmer"
+radius = 5.0
+count = 1
+positions = [[20.0, 20.0, 20.0]]
+orientations = [[0.0, 0.0, 1.0]]
+swim_speed = 49.54
+beta = 0.5
+flow = true
+gait = "chlamydomonas"
+phase = "synchronous"
+rigid = true
+[[species]]
+name = "tracer"
+radius = 1.0
+count = 5
+positions = [{pos}]
+rigid = false
+[time]
+dt = {dt!r}
+steps = {int(round(0.096 / dt))}
+seed = 1
+integrator = "midpoint"
+[output]
+path = "unused.h5"
+checkpoint_every = 0
+[solver]
+tolerance = 1e-2
+""")
+
+
+def displacements(dt):
+    sc = scene(dt)
+    model = Model(sc)
+    Y = np.concatenate([s.positions for s in sc.species]).astype(float)
+    p = np.tile([0.0, 0.0, 1.0], (model.N, 1))
+    Y0 = Y.copy()
+    step = INTEGRATORS["midpoint"]
+    for n in range(sc.time.steps):
+        Y, p, _ = step(model, Y, p, n, dt)
+    return Y - Y0, sc.time.steps
+
+
+def main():
+    print("# python benchmarks/gait_dt.py  (0.096 s = 5.08 beats of T = 0.0189 s; reference dt = 1.25e-4)")
+    ref, _ = displacements(1.25e-4)
+    print(f"{'dt':>8} {'T/dt':>6} {'steps':>6} {'squirmer_err':>12} {'tracer_err_max':>14} {'tracer_err_rms':>14}")
+    for dt in (2.5e-4, 5e-4, 1e-3, 2e-3):
+        d, n = displacements(dt)
+        es = np.linalg.norm(d[0] - ref[0]) / np.linalg.norm(ref[0])
+        et = np.linalg.norm(d[1:] - ref[1:], axis=1) / np.linalg.norm(ref[1:], axis=1)
+        print(f"{dt:8.2e} {T / dt:6.1f} {n:6d} {es:12.2e} {et.max():14.2e} {np.sqrt((et ** 2).mean()):14.2e}",
+              flush=True)
+    print("# tracer displacements (reference, um): " + ", ".join(f"{np.linalg.norm(x):.3f}" for x in ref[1:]))
+
+
+if __name__ == "__main__":
+    main()
