@@ -1,6 +1,6 @@
 """Step time of the paper's scenes against their FFT floor, timed in the same process.
 
-    python benchmarks/paper_steps.py [--steps 7] [--threads 2] [--scenes phi_2.2,phi_15] \
+    python benchmarks/paper_steps.py [--steps 10] [--threads 2] [--scenes phi_2.2,phi_15] \
         [--set key=value ...] > benchmarks/results/paper_steps_after.txt
 
 Per scene (as shipped, Brownian drifter-corrector, full model with rigidity): the median
@@ -92,7 +92,7 @@ def measure(scene, steps, floor=None):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--steps", type=int, default=7)
+    ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--scenes", default="phi_2.2")
     ap.add_argument("--set", dest="sets", action="append", default=[])
@@ -113,6 +113,8 @@ def main():
               f"{r['floor_s']:7.3f} {r['ratio']:6.2f} {statistics.median(r['ratios']):9.2f} "
               f"{r['transforms']:9.1f} {r['corrections']!s:>14} {peak_rss_bytes() / 2**20:8.0f} "
               f"{r['model_bytes'] / 2**20:8.0f} {r['sim_s_per_hour']:8.2f}", flush=True)
+        print(f"# {name} per-step ratio (fine corrections): "
+              + ", ".join(f"{x:.2f} ({c})" for x, c in zip(r["ratios"], r["corrections"])), flush=True)
 
 
 def resolve_grid_of(scene):
