@@ -322,7 +322,8 @@ def run(scene: Scene, *, path=None, overwrite: bool = False, resume: bool = Fals
     target = _check_target(scene, path, overwrite, resume)
     try:
         preflight.check(scene)  # memory and time step: refused before anything is allocated or written
-        return _execute(lambda: Simulation(scene, threads=threads), target, progress)
+        wisdom = target.state.get("wisdom") if target.state else None  # the measured plans of the run resumed
+        return _execute(lambda: Simulation(scene, threads=threads, wisdom=wisdom), target, progress)
     finally:
         target.release()
 
@@ -372,6 +373,7 @@ def _open_writer(sim: Simulation, target: _Target) -> TrajectoryWriter:
         if target.state is not None:
             st = target.state
             sim.set_state(int(st["step"]), st["Y"], st["p"], st["S"])
+            sim.model.restore_predictor(st.get("predictor", {}))
         # repaired and cut back to the checkpoint in one non-SWMR stretch
         return TrajectoryWriter.open_append(out, recover=True, keep_through=sim.step_index - 1)
     fevery = scene.output.fields_every
@@ -391,8 +393,10 @@ class _Checkpoints:
     def save(self) -> None:
         step = self.sim.step_index
         if self.saved != step:
+            model = self.sim.model
             ckpt.write(self.path, step=step, Y=self.sim.positions(), p=self.sim.orientations(),
-                       S=self.sim.model.S, scene=self.resolved, version=__version__)
+                       S=model.S, scene=self.resolved, version=__version__,
+                       predictor=model.predictor_state(), wisdom=model.wisdom())
             self.saved = step
 
 

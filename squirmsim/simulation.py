@@ -143,11 +143,14 @@ class Simulation:
     species name in `[[species]]` order.
     """
 
-    def __init__(self, scene: SceneLike, *, overrides: Iterable[str] = (), threads: int | None = None):
+    def __init__(self, scene: SceneLike, *, overrides: Iterable[str] = (), threads: int | None = None,
+                 wisdom: tuple | None = None):
+        # wisdom: FFTW wisdom of measured plans to reuse (a checkpoint's), so a resumed run
+        # plans exactly as the run it continues
         self.scene: Scene = load_scene(scene, overrides)
         self.integrator: str = integrator_name(self.scene)
         self._stepper: Stepper = INTEGRATORS[self.integrator]
-        self.model = Model(self.scene, threads=threads)
+        self.model = Model(self.scene, threads=threads, wisdom=wisdom)
         self._Y, self._p = initial_state(self.scene, self.model)
         self._V: np.ndarray | None = None
         self._step = 0

@@ -4,6 +4,10 @@ A stepper asks its model only what `protocol.SteppableModel` lists (the full sol
 the step's random flow, the Δ-average of a flow alone, the swimming velocity) and
 advances unwrapped positions Y and orientations p by one step. Each returns the
 velocity that moved the particles, (Y_new - Y)/dt, for the trajectory file.
+
+A model may also offer advance(Y, V, dt) -> Y_new for the position update by the last
+evaluation's V (the full model sub-steps the steric barrier there, so that its stiffness
+does not limit dt); without it the update is Y + dt V.
 """
 
 from __future__ import annotations
@@ -16,20 +20,28 @@ from .protocol import SteppableModel, Stepper
 StepResult = tuple[np.ndarray, np.ndarray, np.ndarray]  # (Y_new, p_new, (Y_new - Y) / dt)
 
 
+def _advance(model, Y, V, dt):
+    """(Y_new, the velocity that moved the particles)."""
+    adv = getattr(model, "advance", None)
+    return (Y + dt * V, V) if adv is None else adv(Y, V, dt)
+
+
 def euler(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
     t = step * dt
     V, W = model.velocities(Y, p, t)
-    return Y + dt * V, rotate(p, dt * W), V
+    Yn, Vm = _advance(model, Y, V, dt)
+    return Yn, rotate(p, dt * W), Vm
 
 
 def midpoint(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
     """Explicit midpoint (RK2): second order, two solves a step."""
     t = step * dt
     V1, W1 = model.velocities(Y, p, t)
-    Ym = Y + 0.5 * dt * V1
+    Ym = _advance(model, Y, V1, 0.5 * dt)[0]
     pm = rotate(p, 0.5 * dt * W1)
     V, W = model.velocities(Ym, pm, t + 0.5 * dt)
-    return Y + dt * V, rotate(p, dt * W), V
+    Yn, Vm = _advance(model, Y, V, dt)
+    return Yn, rotate(p, dt * W), Vm
 
 
 def euler_maruyama(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
@@ -37,7 +49,8 @@ def euler_maruyama(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: in
     t = step * dt
     field = model.random_flow(step)
     V, W = model.velocities(Y, p, t, background=field)
-    return Y + dt * V, rotate(p, dt * W), V
+    Yn, Vm = _advance(model, Y, V, dt)
+    return Yn, rotate(p, dt * W), Vm
 
 
 def drifter_corrector(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
@@ -52,7 +65,8 @@ def drifter_corrector(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step:
     V0 = model.noise_velocity(Y, field) + model.swim_velocity(p, t)
     Ym = Y + 0.5 * dt * V0
     V, W = model.velocities(Ym, p, t + 0.5 * dt, background=field)
-    return Y + dt * V, rotate(p, dt * W), V
+    Yn, Vm = _advance(model, Y, V, dt)
+    return Yn, rotate(p, dt * W), Vm
 
 
 INTEGRATORS: dict[str, Stepper] = {  # the registry: time.integrator names -> steppers
