@@ -39,22 +39,27 @@ def available_memory() -> tuple[int, int]:
 
 
 def buffer_bytes(scene: Scene, grid) -> int:
-    """Bytes of the engine's grid buffers and Gaussian tables (as `Model.memory_bytes`)."""
+    """Bytes of the engine's grid buffers and Gaussian tables (as `Model.memory_bytes`; the
+    two-grid rigidity solve's coarse grid, at most an eighth of the fine one, is left out)."""
     nx, ny, nz = (int(n) for n in grid)
-    real = 3 * nx * ny * nz * 8
-    spec = 3 * nx * ny * (nz // 2 + 1) * 16
+    single = scene.solver.precision == "single"
+    real = 3 * nx * ny * nz * (4 if single else 8)
+    spec = 3 * nx * ny * (nz // 2 + 1) * (8 if single else 16)
     green = nx * ny * (nz // 2 + 1) * 8
+    if scene.solver.fft_planning == "measure":
+        green *= 2  # the Green's function and its copy scaled for unnormalised transforms
     total = real + spec + green
     if any(s.rigid for s in scene.species):
-        total += real
+        total += real  # the rigidity corrections' flow
     if scene.thermal.kT > 0:
-        total += real + spec
+        total += real + spec  # the random flow's own field and spectrum
     tol = scene.solver.tolerance
     h = min(L / n for L, n in zip(scene.domain.box, grid))
     w = max((2 * accuracy.support_halfwidth(accuracy.sigma_delta(s.radius), h, tol) + 1
              for s in scene.species), default=1)
     n_particles = sum(s.count for s in scene.species)
-    total += 3 * n_particles * 3 * w * 8  # three (N, 3, w) tables
+    total += 4 * n_particles * 3 * w * 8  # four (N, 3, w) tables: two Gaussians, distances, grid indices
+    total += n_particles * 3 * 8  # support starts
     return int(total)
 
 

@@ -122,7 +122,7 @@ def _stiffness(scene, barrier) -> str:
     sp = [s for s in scene.species if s.count]
     pairs = [(a.name, a.radius, b.name, b.radius) for i, a in enumerate(sp) for b in sp[i:]
              if not (a is b and a.count < 2)]
-    return stability_line(pairs, barrier, scene.viscosity, scene.time.dt)
+    return stability_line(pairs, barrier, scene.viscosity, scene.time.dt, scene.units.per("time"))
 
 
 def _timing(sim) -> str:

@@ -281,11 +281,12 @@ def _worst_pair(Y, radii, box, I, J):
     return int(I[k]), int(J[k])
 
 
-def stability_line(pairs, barrier: Barrier, viscosity: float, dt: float) -> str:
+def stability_line(pairs, barrier: Barrier, viscosity: float, dt: float, per_time: str = "/time") -> str:
     """`validate`'s line on the barrier's stiffness: the stiffest pair of species at contact
     and the sub-steps it takes a step (the barrier is sub-stepped, so any dt is stable).
 
-    pairs: (name, radius, name, radius) of the species pairs that can meet.
+    pairs: (name, radius, name, radius) of the species pairs that can meet; per_time: the
+    rate's unit ("/s" when the scene states its units).
     """
     worst = None
     for na, ra, nb, rb in pairs:
@@ -297,5 +298,5 @@ def stability_line(pairs, barrier: Barrier, viscosity: float, dt: float) -> str:
     rate, a, b = worst
     z = rate * dt
     n = max(1, math.ceil(z / SUBSTEP_RATE))
-    return (f"  stability     {a}-{b} contact relaxes at {rate:.4g}/time: dt*rate = {z:.2f}; the barrier is "
+    return (f"  stability     {a}-{b} contact relaxes at {rate:.4g}{per_time}: dt*rate = {z:.2f}; the barrier is "
             f"sub-stepped ({n} sub-step{'s' if n > 1 else ''} a step at contact): stable at this dt")
