@@ -12,9 +12,8 @@ strongest; solver tolerance 1e-2 (the error here is the time step's, the same gr
 
 import numpy as np
 
-from squirmsim.integrate import INTEGRATORS
-from squirmsim.model import Model
 from squirmsim.scene import parse_scene
+from squirmsim.simulation import Simulation
 
 T = 0.0189
 TRACERS = [[20.0, 20.0, 31.5], [27.0, 20.0, 20.0], [20.0, 12.0, 24.0], [14.0, 26.0, 16.0], [25.0, 25.0, 27.0]]
@@ -62,15 +61,10 @@ tolerance = 1e-2
 
 
 def displacements(dt):
-    sc = scene(dt)
-    model = Model(sc)
-    Y = np.concatenate([s.positions for s in sc.species]).astype(float)
-    p = np.tile([0.0, 0.0, 1.0], (model.N, 1))
-    Y0 = Y.copy()
-    step = INTEGRATORS["midpoint"]
-    for n in range(sc.time.steps):
-        Y, p, _ = step(model, Y, p, n, dt)
-    return Y - Y0, sc.time.steps
+    sim = Simulation(scene(dt))  # the scene places the particles and orients the squirmer along z
+    Y0 = sim.positions()
+    sim.step(sim.scene.time.steps)
+    return sim.positions() - Y0, sim.scene.time.steps
 
 
 def main():

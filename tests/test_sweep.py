@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -166,7 +167,10 @@ def test_local_cluster_sweep_failures_threads_and_rerun(tmp_path):
         assert e["seed"] == int(name[-1]) and len(e["attempts"]) == 1
         if "1e-9" in name:
             assert e["status"] == "failed" and "overlap" in e["error"] and "squirmer[0]" in e["error"]
-            assert f"FAILED {name}: step 45: squirmer[0] and squirmer[1] overlap" in r.stderr
+            # the step of the overlap is the physics' (the head-on pair meets near step 45);
+            # what is tested is that the screen says what sweep.json records
+            m = re.search(rf"FAILED {name}: (step \d+): squirmer\[0\] and squirmer\[1\] overlap", r.stderr)
+            assert m and e["error"].startswith(m.group(1)) and 42 < int(m.group(1).split()[1]) <= 50, r.stderr
         else:
             assert e["status"] == "done" and e["error"] is None and e["wall_s"] > 0
             assert e["values"] == {"steric.strength": "auto"}
