@@ -103,7 +103,7 @@ class Model:
         self.squirms = np.concatenate([np.full(s.count, s.squirms) for s in sp_list])
         self.F_ext = np.concatenate([np.tile(np.asarray(s.force, float), (s.count, 1)) for s in sp_list])
         self.kT = scene.thermal.kT
-        self.grid = resolve_grid(scene)
+        self.grid = resolve_grid(scene) if scene.solver.method == "fcm" else None  # fast: its engine's
 
         sw = np.flatnonzero(self.swims)
         self.sw = sw
@@ -135,11 +135,18 @@ class Model:
                 self.radii, speeds, self.F_ext, self.eta, self.kT)
             self.barrier = Barrier(self.radii, self.box, strength, st.range, st.overlap_stop)
 
-        self.engine = FCM(self.box, self.grid, self.eta, self.radii, rigid=self.rigid, rotation=self.swims,
-                          tolerance=scene.solver.tolerance, threads=self.threads,
-                          planning=scene.solver.fft_planning, two_grid=scene.solver.two_grid,
-                          cg_max_iterations=scene.solver.cg_max_iterations)
-        self.noise = RandomFlow(self.engine.stokes, self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
+        if scene.solver.method == "fast":
+            from .fcm.fast import make_fast_engine  # the engine is the only difference
+
+            self.engine = make_fast_engine(scene, self)
+            self.grid = self.engine.grid
+            self.noise = self.engine.random_flow(self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
+        else:
+            self.engine = FCM(self.box, self.grid, self.eta, self.radii, rigid=self.rigid, rotation=self.swims,
+                              tolerance=scene.solver.tolerance, threads=self.threads,
+                              planning=scene.solver.fft_planning, two_grid=scene.solver.two_grid,
+                              cg_max_iterations=scene.solver.cg_max_iterations)
+            self.noise = RandomFlow(self.engine.stokes, self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
         self.S = np.zeros((N, 3, 3))  # rigidity stresslets: the CG warm start
         self.cg_iterations = 0
         self.cg_residual = 0.0

@@ -73,11 +73,12 @@ _KEYS = {
     "steric": ("enabled", "strength", "range", "overlap_stop"),
     "time": ("dt", "steps", "duration", "seed", "integrator"),
     "output": ("path", "every", "fields_every", "fields_stride", "checkpoint_every"),
-    "solver": ("tolerance", "threads", "cg_max_iterations", "fft_planning", "two_grid"),
+    "solver": ("tolerance", "threads", "cg_max_iterations", "fft_planning", "two_grid", "method"),
 }
 INTEGRATORS = ("auto", "euler", "midpoint", "euler-maruyama", "drifter-corrector")
 FFT_PLANNING = ("estimate", "measure")
 TWO_GRID = ("auto", "off")
+METHODS = ("fcm", "fast")  # fast: grid set by the large particles (fcm/fast.py)
 GAITS = ("steady", "chlamydomonas")
 _NAME = re.compile(r"[A-Za-z0-9_-]+")
 # A --set of one key of these pairs replaces the other one given in the file.
@@ -460,7 +461,8 @@ def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
                     threads=so.integer("threads", 0, ge=0),
                     cg_max_iterations=so.integer("cg_max_iterations", 200, ge=1),
                     fft_planning=so.choice("fft_planning", "estimate", FFT_PLANNING),
-                    two_grid=so.choice("two_grid", "auto", TWO_GRID))
+                    two_grid=so.choice("two_grid", "auto", TWO_GRID),
+                    method=so.choice("method", "fcm", METHODS))
 
     scene = Scene(domain=domain, viscosity=viscosity, species=species, thermal=thermal,
                   steric=steric, time=time, output=output, solver=solver, source=source)

@@ -137,6 +137,7 @@ class Solver:
     cg_max_iterations: int = 200
     fft_planning: str = "estimate"  # "estimate" is bit-reproducible across thread counts
     two_grid: str = "auto"  # rigidity CG on a coarse grid when the rigid particles are large
+    method: str = "fcm"  # "fast": one grid set by the large particles, small ones coupled spectrally
 
 
 @dataclass

@@ -1,0 +1,130 @@
+"""Fast method against the full model on a paper scene: agreement and step time, one run.
+
+    PYTHONPATH=. python benchmarks/fast_speed.py configs/paper/phi_2.2.toml [--tracers N] [--repeat R]
+
+Both models are built from the same scene (solver.method = fcm | fast), 2 threads.
+Agreement: deterministic velocities (kT = 0 solve, no random flow) at the scene's
+initial state with every tenth tracer moved into barrier contact with a squirmer, so
+forced tracers, contacts and rigid squirmers are all exercised. Timing: medians of
+drifter-corrector steps of each model, and of 9 float64 FFTW_MEASURE r2c transforms of
+the paper grid (the floor the issue states), all in this process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+import pyfftw
+
+from squirmsim.integrate.steppers import drifter_corrector
+from squirmsim.model import Model
+from squirmsim.run import initial_state
+from squirmsim.scene import load_scene
+
+
+def median_time(fn, repeat):
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)), ts
+
+
+def fft_floor(grid, threads, repeat):
+    a = pyfftw.empty_aligned(grid, dtype="float64")
+    b = pyfftw.empty_aligned(grid[:2] + (grid[2] // 2 + 1,), dtype="complex128")
+    plan = pyfftw.FFTW(a, b, axes=(0, 1, 2), threads=threads, flags=("FFTW_MEASURE",))
+    a[...] = np.random.default_rng(0).normal(size=grid)
+
+    def nine():
+        for _ in range(9):
+            plan()
+    nine()
+    return median_time(nine, repeat)[0]
+
+
+def contact_state(scene, model, Y):
+    """Every tenth tracer put at 1.05 (a_s + a_t) from a squirmer: barrier forces on."""
+    Y = Y.copy()
+    sq = [s for s in scene.species if s.swims or s.rigid]
+    tr = [s for s in scene.species if not (s.swims or s.rigid)]
+    if not sq or not tr:
+        return Y
+    isq = np.arange(model.slices[sq[0].name].start, model.slices[sq[0].name].stop)
+    itr = np.arange(model.slices[tr[0].name].start, model.slices[tr[0].name].stop)
+    rng = np.random.default_rng(5)
+    box = model.box
+    for k, i in enumerate(itr[::10]):
+        j = isq[k % isq.size]
+        for _ in range(100):
+            d = rng.normal(size=3)
+            y = Y[j] + 1.05 * (sq[0].radius + tr[0].radius) * d / np.linalg.norm(d)
+            x = Y - y
+            x -= box * np.round(x / box)
+            r = np.linalg.norm(x, axis=1) / (model.radii + tr[0].radius)
+            r[[i, j]] = np.inf
+            if r.min() > 1.0:
+                Y[i] = y
+                break
+    return Y
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("scene")
+    ap.add_argument("--tracers", type=int, default=None, help="override the tracer count")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--skip-fcm", action="store_true", help="no full model (too large a box)")
+    a = ap.parse_args()
+    over = ["output.path=/tmp/fast_speed.h5"]
+    if a.tracers:
+        over.append(f"species.tracer.count={a.tracers}")
+    scenes = {m: load_scene(a.scene, over + [f"solver.method=\"{m}\""]) for m in ("fcm", "fast")}
+    models = {m: Model(s, threads=a.threads) for m, s in scenes.items() if not (a.skip_fcm and m == "fcm")}
+    fast = models["fast"]
+    e = fast.engine
+    print(f"scene {a.scene}  N = {fast.N}  threads {fast.threads}")
+    print(f"fast grid {e.grid}  Sigma {e.Sigma:.4g}  tau {e.tau:.4g}  pair cut-off {e.pair_cutoff:.4g}")
+    Y, p = initial_state(scenes["fast"], fast)
+    Yc = contact_state(scenes["fast"], fast, Y)
+    t = 0.0
+    Vf, Wf = fast.velocities(Yc, p, t)
+    if "fcm" in models:
+        full = models["fcm"]
+        print(f"fcm grid {full.grid}")
+        Vr, Wr = full.velocities(Yc, p, t)
+        scale = np.abs(Vr).max()
+        err = np.abs(Vf - Vr).max(axis=1) / scale
+        large = fast.rigid | fast.swims
+        print(f"deterministic velocities, fast vs fcm, max|dV|/max|V|: large {err[large].max():.3e}  "
+              f"small {err[~large].max():.3e}  (tolerance {scenes['fast'].solver.tolerance:g})")
+        werr = np.abs(Wf - Wr)[fast.swims].max() / max(np.abs(Wr[fast.swims]).max(), 1e-300)
+        print(f"swimmer rotation, max|dW|/max|W|: {werr:.3e}")
+    nfft = fft_floor(tuple(scenes["fcm"].domain.grid or (192,) * 3), a.threads, a.repeat)
+    print(f"9 x r2c FFTW_MEASURE {tuple(scenes['fcm'].domain.grid or (192,) * 3)}: {nfft:.4f} s (median of {a.repeat})")
+    res = {}
+    for m, model in models.items():
+        st = {"n": 0}
+        Ys, ps = Y.copy(), p.copy()
+
+        def step():
+            nonlocal Ys, ps
+            Ys, ps, _ = drifter_corrector(model, Ys, ps, st["n"], scenes[m].time.dt)
+            st["n"] += 1
+        step()  # compile / warm
+        res[m], ts = median_time(step, a.repeat if m == "fast" else max(2, a.repeat // 2))
+        print(f"{m:4s} step (drifter-corrector): median {res[m]:.4f} s  runs {[round(x, 4) for x in ts]}")
+    print(f"fast step / 9 FFTs: {res['fast'] / nfft:.3f}")
+    if "fcm" in res:
+        print(f"fcm step / fast step: {res['fcm'] / res['fast']:.1f}")
+    tm = dict(e.timers)
+    print("fast timers (s, cumulative):", {k: round(v, 3) for k, v in tm.items()})
+
+
+if __name__ == "__main__":
+    main()

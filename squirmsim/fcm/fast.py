@@ -1,0 +1,390 @@
+"""The fast method: one grid set by the large particles, small particles coupled spectrally.
+
+Same interface as fcm.engine.FCM (set_positions / solve / average, Solution), so the
+Model and the steppers do not know which engine they drive.
+
+* Large particles (rigid or swimming) live on a grid that resolves their envelopes; the
+  rigidity CG involves them alone.
+* Small non-rigid particles' velocities: the grid's flow is band-limited by the large
+  envelopes, so V_s = (1/V) Σ_k û(k) ĝ_s(k) e^{ik·Y_s} is exact to the tolerance. It is
+  evaluated by Gaussian gridding on the same grid: û ĝ_s/ĝ_τ back to real space, then a
+  τ-Gaussian average at Y_s (τ = Σ/√2 makes the alias of the band edge meet the
+  tolerance without upsampling; see evaluation_width). Measured faster here than a
+  FINUFFT type-2 transform, whose upsampled FFTs cost more than the whole step
+  (benchmarks/fast_speed.py).
+* Forces on small particles: spread with the resolved width Σ plus a potential dipole,
+  and corrected by the short-range pair terms of fcm.fast_pairs, self term included.
+* Brownian motion (the split option): large particles get the grid's random flow (FDT on
+  the grid, as in FCM); small particles get that flow at their own ĝ_s plus an
+  independent increment carrying the rest of the exact periodic self-mobility,
+  variance 2 kT (μ_s - m_s)/dt, m_s the part the grid already carries. The one
+  approximation of the method: small–small and small–large noise correlations shorter
+  than the grid's resolution are dropped.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numba import njit, prange
+
+from .. import rng
+from . import accuracy, kernels
+from .engine import FCM, Solution, _sym, rotation_from_gradient
+from .fast_pairs import cutoff, pair_corrections
+from .noise import RandomFlow
+
+# Evaluating the grid's flow at a small particle weights its band edge by ĝ_s ~ 1 rather
+# than by a second large Gaussian: the large envelopes must reach the tolerance with one
+# Gaussian factor, exp(-(π σ/h)²/2), i.e. √2 finer than FCM's own criterion.
+SINGLE_GAUSSIAN = math.sqrt(2.0)
+PAIR_SAFETY = 0.1  # pair tails cut where they fall below a tenth of the tolerance
+STREAM_SMALL_NOISE = 1  # rng stream of the small particles' independent increments
+
+
+def large_envelopes(radii, rigid, rotation, squirms):
+    """(σ, derivative) of every Gaussian the large particles put on the grid."""
+    out = []
+    for a, r, w, q in zip(radii, rigid, rotation, squirms):
+        out.append((float(accuracy.sigma_delta(a)), bool(q)))
+        if r or w:
+            out.append((float(accuracy.sigma_theta(a)), bool(w)))
+    return out
+
+
+def fast_spacing(envelopes, tolerance):
+    """(h_max, Σ): spacing resolving the large envelopes and the spreading width Σ.
+
+    Σ is the narrowest large envelope; its potential dipole carries k², hence derivative.
+    """
+    sigma = min(s for s, _ in envelopes)
+    h = accuracy.max_spacing(list(envelopes) + [(sigma, True)], tolerance) / SINGLE_GAUSSIAN
+    return h, sigma
+
+
+def evaluation_width(sigma_grid):
+    """τ of the Gaussian gridding: alias ĝ_τ(2π/h - k)/ĝ_τ(k) times the flow's ĝ_Σ(k) stays
+    below ĝ_Σ(π/h) at every k when τ ≥ Σ/√2 (the exponent k²Σ²/2 + 2π(π/h - k)τ²/h is
+    smallest at the band edge then)."""
+    return sigma_grid / math.sqrt(2.0)
+
+
+def grid_spectrum_weights(stokes):
+    """Weights of the r2c half-spectrum entries in a full k-sum (1 on the k_z = 0 plane, else 2)."""
+    w = np.full(stokes.green.shape, 2.0)
+    w[:, :, 0] = 1.0
+    if stokes.grid[2] % 2 == 0:
+        w[:, :, -1] = 1.0
+    return w
+
+
+@njit(cache=True, parallel=True)
+def _filter(spec, filt):
+    for c in range(3):
+        for i in prange(spec.shape[1]):
+            for j in range(spec.shape[2]):
+                for l in range(spec.shape[3]):
+                    spec[c, i, j, l] *= filt[i, j, l]
+
+
+class _Coarse(FCM):
+    """The large particles' FCM; slots of small particles spread only while forced."""
+
+    active = None
+
+    def set_positions(self, Y):
+        super().set_positions(Y)
+        if self.active is not None:
+            ptr, part, offs = kernels.plane_lists(self._start[self.active], self.m[self.active],
+                                                  self.stokes.grid[0])
+            self._planes = (ptr, self.active[part], offs)
+
+
+class _SmallGroup:
+    """Small particles of one width: spectral filter ĝ_s/ĝ_τ and a τ-Gaussian average."""
+
+    def __init__(self, index, sigma, box, grid, eta, tau, tolerance, threads, planning, green):
+        self.index = index
+        self.sigma = float(sigma)
+        self.fcm = FCM(box, grid, eta, np.full(index.size, tau * math.sqrt(math.pi)),
+                       tolerance=tolerance, threads=threads, planning=planning, two_grid="off")
+        st = self.fcm.stokes
+        kk = st.kx[:, None, None] ** 2 + st.ky[None, :, None] ** 2 + st.kz[None, None, :] ** 2
+        self.filt = np.where(green > 0, np.exp(-0.5 * kk * (self.sigma ** 2 - tau ** 2)), 0.0)
+        self._noM = np.zeros(index.size, bool)
+
+    def evaluate(self, u):
+        st = self.fcm.stokes
+        np.copyto(st.real, u)
+        st.forward()
+        _filter(st.spec, self.filt)
+        st.backward()
+        return self.fcm.average(st.real, needM=self._noM)[0]
+
+
+class FastRandomFlow(RandomFlow):
+    """The grid's random flow plus the small particles' independent increments of the step."""
+
+    def __init__(self, stokes, kT, dt, seed, small_std):
+        super().__init__(stokes, kT, dt, seed)
+        self.small_std = np.asarray(small_std, float)
+        self.small = np.zeros((self.small_std.size, 3))
+
+    def draw(self, step):
+        field = super().draw(step)
+        rng.fill_normal(self.small, self.seed, int(step), STREAM_SMALL_NOISE)
+        self.small *= self.small_std[:, None]
+        return field
+
+
+class FastFCM:
+    """FCM for large particles on their own grid, small non-rigid particles coupled spectrally.
+
+    large[n]: particle n is resolved by the grid (rigid or swimming); the others must be
+    non-rigid and need no rotation. grid: default the coarsest meeting the tolerance.
+    """
+
+    def __init__(self, box, viscosity, radii, large, *, rigid=None, rotation=None, squirms=None,
+                 tolerance=1e-4, threads=1, planning="estimate", cg_max_iterations=200, grid=None):
+        self.radii = np.asarray(radii, float)
+        N = self.N = self.radii.size
+        self.large = np.asarray(large, bool)
+        rigid = np.zeros(N, bool) if rigid is None else np.asarray(rigid, bool)
+        rotation = np.zeros(N, bool) if rotation is None else np.asarray(rotation, bool)
+        squirms = np.zeros(N, bool) if squirms is None else np.asarray(squirms, bool)
+        if not self.large.any():
+            raise ValueError("the fast method needs at least one large particle")
+        if np.any((rigid | rotation) & ~self.large):
+            raise ValueError("small particles must be non-rigid and need no rotation")
+        self.eta = float(viscosity)
+        self.tolerance = float(tolerance)
+        self.il = np.flatnonzero(self.large)
+        self.isml = np.flatnonzero(~self.large)
+        nl, ns = self.il.size, self.isml.size
+        env = large_envelopes(self.radii[self.il], rigid[self.il], rotation[self.il], squirms[self.il])
+        h, self.Sigma = fast_spacing(env, self.tolerance)
+        box = np.broadcast_to(np.asarray(box, float), (3,)).copy()
+        self.grid = tuple(grid) if grid is not None else accuracy.auto_grid(box, h)
+        self.sigD = accuracy.sigma_delta(self.radii)
+        self.sigT = accuracy.sigma_theta(self.radii)
+        radii_c = np.concatenate([self.radii[self.il], np.full(ns, self.Sigma * math.sqrt(math.pi))])
+        self.coarse = _Coarse(box, self.grid, self.eta, radii_c,
+                              rigid=np.concatenate([rigid[self.il], np.zeros(ns, bool)]),
+                              rotation=np.concatenate([rotation[self.il], np.zeros(ns, bool)]),
+                              tolerance=tolerance, threads=threads, planning=planning,
+                              cg_max_iterations=cg_max_iterations, two_grid="off")
+        # small slots: force on Δ_Σ, potential dipole -c F on ∇²Θ_Σ (same width)
+        self.coarse.sigT[nl:] = self.Sigma
+        self.coarse.needV[nl:] = False
+        self.stokes = self.coarse.stokes
+        self.box = self.coarse.box
+        self.h = self.coarse.h
+        self.cg_tolerance = self.coarse.cg_tolerance
+        self.timers = self.coarse.timers
+        self.counts = self.coarse.counts
+        self.needM = np.zeros(N, bool)
+        self.needM[self.il] = self.coarse.needM[:nl]
+        self.csmall = 0.5 * (self.Sigma ** 2 - self.sigD[self.isml] ** 2)
+        self.tau = evaluation_width(self.Sigma)
+        green = self.stokes.green
+        self.groups = []
+        sig_small = self.sigD[self.isml]
+        for s in np.unique(sig_small):
+            idx = np.flatnonzero(sig_small == s)
+            self.groups.append(_SmallGroup(idx, s, box, self.grid, self.eta, self.tau, tolerance, threads,
+                                           planning, green))
+        # pair cut-off: worst (source width, target width) combination, both envelopes
+        eps = PAIR_SAFETY * self.tolerance
+        tw = set(np.round(self.sigD, 12)) | set(np.round(self.sigT[self.needM], 12))
+        rc = 0.0
+        for si in set(np.round(sig_small, 12)):
+            c = 0.5 * (self.Sigma ** 2 - si ** 2)
+            for sj in tw:
+                rc = max(rc, cutoff(math.sqrt(si ** 2 + sj ** 2), math.sqrt(self.Sigma ** 2 + sj ** 2),
+                                    c, self.eta, eps, 0.5 * float(self.box.min())))
+        self.pair_cutoff = rc
+        if ns and rc >= 0.5 * float(self.box.min()) * (1 - 1e-9):
+            raise ValueError(f"box edge {self.box.min():g} is too small for the fast method's pair "
+                             f"corrections (cut-off {rc:.3g} must be below half the box)")
+        self.noise = None
+        self.positions = None
+
+    # --- facts ---------------------------------------------------------------------
+    @property
+    def _tabD(self):
+        return self.coarse._tabD
+
+    @property
+    def last_flow(self):
+        return self.coarse.last_flow
+
+    def grid_self_mobility(self, sigma):
+        """m_s: the self-mobility (1/V) Σ_grid ĝ_s² (2/3)/(η k²) the grid's flow carries for width σ."""
+        st = self.stokes
+        kk = st.kx[:, None, None] ** 2 + st.ky[None, :, None] ** 2 + st.kz[None, None, :] ** 2
+        w = grid_spectrum_weights(st)
+        return float(np.sum(w * np.exp(-kk * sigma ** 2) * st.green) * (2.0 / 3.0) / np.prod(st.box))
+
+    def random_flow(self, kT, dt, seed):
+        """The step's random flow for this engine (registered: solve/average recognise it)."""
+        L = float(np.cbrt(np.prod(self.box)))
+        a = self.radii[self.isml]
+        x = a / L
+        mu = (1.0 - 2.8372974794806 * x + 4.0 * x ** 3) / (6.0 * math.pi * self.eta * a)
+        m = np.empty(a.size)
+        for g in self.groups:
+            m[g.index] = self.grid_self_mobility(g.sigma)
+        self.small_mobility = (mu, m)
+        std = np.sqrt(2.0 * kT * np.maximum(mu - m, 0.0) / dt)
+        self.noise = FastRandomFlow(self.stokes, kT, dt, seed, std)
+        return self.noise
+
+    # --- configuration ---------------------------------------------------------------
+    def set_positions(self, Y):
+        Y = np.mod(np.asarray(Y, float), self.box)
+        if Y.shape != (self.N, 3):
+            raise ValueError(f"positions must have shape ({self.N}, 3), not {Y.shape}")
+        self.positions = Y
+        t0 = time.perf_counter()
+        Ys = Y[self.isml]
+        for g in self.groups:
+            g.fcm.set_positions(Ys[g.index])
+        self.timers["small_tables"] += time.perf_counter() - t0
+        self._coarse_active = None
+
+    def _place_coarse(self, forced):
+        """Tables on the grid; the plane lists hold the large particles and the forced small ones."""
+        nl = self.il.size
+        active = np.concatenate([np.arange(nl), nl + np.flatnonzero(forced)])
+        key = active.tobytes()
+        if self._coarse_active == key:
+            return
+        self.coarse.active = active
+        self.coarse.set_positions(np.concatenate([self.positions[self.il], self.positions[self.isml]]))
+        self._coarse_active = key
+
+    def _small_velocities(self, u):
+        t0 = time.perf_counter()
+        V = np.zeros((self.isml.size, 3))
+        for g in self.groups:
+            V[g.index] = g.evaluate(u)
+        self.timers["small_eval"] += time.perf_counter() - t0
+        return V
+
+    def _add_noise(self, V, background):
+        if self.noise is not None and background is self.noise.field:
+            V[self.isml] += self.noise.small
+
+    # --- the engine interface ---------------------------------------------------------
+    def average(self, u, needV=None, needM=None):
+        """(V, M) of a flow alone (no forcing): large particles on the grid, small spectrally."""
+        needM = self.needM if needM is None else np.asarray(needM, bool)
+        self._place_coarse(np.zeros(self.isml.size, bool))
+        nl = self.il.size
+        cV = np.zeros(self.coarse.N, bool)
+        cV[:nl] = True
+        cM = np.zeros(self.coarse.N, bool)
+        cM[:nl] = needM[self.il]
+        Vc, Mc = self.coarse.average(u, needV=cV, needM=cM)
+        V = np.zeros((self.N, 3))
+        M = np.zeros((self.N, 3, 3))
+        V[self.il] = Vc[:nl]
+        M[self.il] = Mc[:nl]
+        if self.isml.size:
+            V[self.isml] = self._small_velocities(u)
+        self._add_noise(V, u)
+        return V, M
+
+    def solve(self, F=None, G=None, H=None, K=None, S0=None, background=None) -> Solution:
+        N, nl, ns = self.N, self.il.size, self.isml.size
+        il, isml = self.il, self.isml
+        F = np.zeros((N, 3)) if F is None else np.asarray(F, float)
+        Fs = F[isml]
+        forced = np.any(Fs != 0, axis=1)
+        Nc = self.coarse.N
+        Fc = np.zeros((Nc, 3))
+        Hc = np.zeros((Nc, 3))
+        Fc[:nl] = F[il]
+        Fc[nl:] = Fs
+        Hc[nl:] = -self.csmall[:, None] * Fs
+        if H is not None:
+            Hc[:nl] = np.asarray(H, float)[il]
+        Gc = None
+        if G is not None:
+            Gc = np.zeros((Nc, 3, 3))
+            Gc[:nl] = np.asarray(G, float)[il]
+        Vcorr = np.zeros((N, 3))
+        Mcorr = np.zeros((N, 3, 3))
+        if forced.any():
+            t0 = time.perf_counter()
+            q = np.flatnonzero(forced)
+            pair_corrections(self.positions, self.box, isml[q], np.ascontiguousarray(Fs[q]),
+                             self.sigD[isml[q]], self.csmall[q], self.Sigma ** 2, self.sigD, self.sigT,
+                             self.needM, self.pair_cutoff, self.eta, Vcorr, Mcorr)
+            self.timers["pairs"] += time.perf_counter() - t0
+        # rigid targets: the grid must supply the strain K minus what the pair terms add
+        Kc = np.zeros((Nc, 3, 3))
+        if K is not None:
+            Kc[:nl] = np.asarray(K, float)[il]
+        Kc[:nl] -= _sym(Mcorr[il])
+        S0c = None
+        if S0 is not None:
+            S0c = np.zeros((Nc, 3, 3))
+            S0c[:nl] = np.asarray(S0, float)[il]
+        self._place_coarse(forced)
+        sol = self.coarse.solve(F=Fc, G=Gc, H=Hc, K=Kc, S0=S0c, background=background)
+        V = np.zeros((N, 3))
+        Om = np.zeros((N, 3))
+        E = np.zeros((N, 3, 3))
+        S = np.zeros((N, 3, 3))
+        V[il] = sol.V[:nl]
+        rot = self.coarse.needM[:nl]
+        Om[il] = sol.Omega[:nl] + np.where(rot[:, None], rotation_from_gradient(Mcorr[il]), 0.0)
+        E[il] = sol.E[:nl] + _sym(Mcorr[il])
+        S[il] = sol.S[:nl]
+        if ns:
+            V[isml] = self._small_velocities(self.coarse.last_flow)
+        V += Vcorr
+        self._add_noise(V, background)
+        return Solution(V, Om, E, S, sol.iterations, sol.residual, sol.coarse_iterations)
+
+
+SMALL_FRACTION = 0.5  # a rigid or swimming species this much smaller than the largest is "small"
+
+
+def classify(species):
+    """(large names, spectrally coupled names) of [(name, radius, rigid, swims)], or ValueError.
+
+    Large: rigid or swimming species, whose envelopes set the grid. Coupled spectrally:
+    non-rigid passive species. A rigid or swimming species under SMALL_FRACTION of the
+    largest radius would set a grid as fine as the full model's: refused, by name.
+    """
+    species = [s for s in species]
+    lg = [s for s in species if s[2] or s[3]]
+    if not lg:
+        raise ValueError("\"fast\" needs a rigid or swimming species to set the grid and this scene has none; "
+                         "use method = \"fcm\"")
+    amax = max(s[1] for s in lg)
+    for name, a, rigid, swims in lg:
+        if a < SMALL_FRACTION * amax:
+            why = "rigid" if rigid else "swimming"
+            raise ValueError(f"species '{name}' is small (radius {a:g} < {SMALL_FRACTION:g} x {amax:g}) and {why}: "
+                             f"\"fast\" couples only non-rigid, non-swimming small particles spectrally; "
+                             f"use method = \"fcm\"" + (" or rigid = false" if rigid else ""))
+    return [s[0] for s in lg], [s[0] for s in species if not (s[2] or s[3])]
+
+
+def make_fast_engine(scene, model):
+    """The Model's hook: FastFCM from a resolved scene (a one-line SceneError where it cannot apply)."""
+    from ..scene_types import SceneError
+
+    try:
+        classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
+        large = model.rigid | model.swims
+        return FastFCM(model.box, model.eta, model.radii, large, rigid=model.rigid, rotation=model.swims,
+                       squirms=model.squirms, tolerance=scene.solver.tolerance, threads=model.threads,
+                       planning=scene.solver.fft_planning, cg_max_iterations=scene.solver.cg_max_iterations)
+    except ValueError as e:
+        raise SceneError("solver.method", str(e)) from None

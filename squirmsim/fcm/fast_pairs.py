@@ -1,0 +1,190 @@
+"""Short-range pair corrections of the fast method: a small particle's force, exactly.
+
+The fast grid spreads the force F_i of a small particle (true width σ_i) with a
+resolved width Σ plus a potential dipole, Fourier factor ĝ_Σ(k) (1 + c_i k²) with
+c_i = (Σ² - σ_i²)/2, which equals ĝ_i(k) to O(k²). FCM's pair mobility depends on the
+two widths only through w² = σ_i² + σ_j², so the velocity the grid misses at a target j
+(averaged with its own width σ_j) is
+
+    C(x) F_i,   C = M(x; w₁) - M(x; w₂) + c_i ∇²M(x; w₂),
+    w₁² = σ_i² + σ_j² (true),  w₂² = Σ² + σ_j² (what the grid did),
+
+with M(x; w) the unbounded FCM pair mobility of combined width w and
+∇²M = -(1/η) [g_w I + ∇∇ψ_w], g_w the Gaussian of variance w², ψ_w = erf(r/√2w)/(4πr).
+Its spectrum is O(k²) at k → 0 (the dipole cancels the O(1) part), so C decays like a
+Gaussian and its periodic image sum is the k ≠ 0 lattice sum: a cut-off below L/2 with
+the minimum image is exact to the cut-off's tolerance. The self term is C(0).
+Strain and rotation of a target averaged with Θ_j are the gradient of the same C with
+σ_j = σ_Θ,j (central differences of the closed form: error ~1e-9 relative).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+_SQ2 = math.sqrt(2.0)
+_SQPI = math.sqrt(math.pi)
+
+
+@njit(cache=True)
+def _add_mobility(x0, x1, x2, r, w, eta, s, C):
+    """C += s M(x; w) (unbounded FCM pair mobility of combined width w, r > 0)."""
+    z = r / (_SQ2 * w)
+    e = math.erf(z)
+    g = math.exp(-0.5 * r * r / (w * w))
+    w2r2 = w * w / (r * r)
+    A = ((1.0 + w2r2) * e - (_SQ2 * w / (r * _SQPI)) * g) / (8.0 * math.pi * eta * r)
+    B = ((1.0 - 3.0 * w2r2) * e + (3.0 * _SQ2 * w / (r * _SQPI)) * g) / (8.0 * math.pi * eta * r ** 3)
+    x = (x0, x1, x2)
+    for i in range(3):
+        C[i, i] += s * A
+        for j in range(3):
+            C[i, j] += s * B * x[i] * x[j]
+
+
+@njit(cache=True)
+def _add_laplacian(x0, x1, x2, r, w, eta, s, C):
+    """C += s ∇²M(x; w) = -(s/η) [g_w I + ψ'' x̂x̂ + (ψ'/r)(I - x̂x̂)]."""
+    q = math.exp(-0.5 * r * r / (w * w))
+    gw = q / (2.0 * math.pi * w * w) ** 1.5
+    E = math.erf(r / (_SQ2 * w))
+    E1 = math.sqrt(2.0 / math.pi) / w * q
+    E2 = -(r / (w * w)) * E1
+    f = 1.0 / (4.0 * math.pi)
+    d1 = f * (E1 / r - E / (r * r))
+    d2 = f * (E2 / r - 2.0 * E1 / (r * r) + 2.0 * E / r ** 3)
+    x = (x0 / r, x1 / r, x2 / r)
+    for i in range(3):
+        C[i, i] += -(s / eta) * (gw + d1 / r)
+        for j in range(3):
+            C[i, j] += -(s / eta) * (d2 - d1 / r) * x[i] * x[j]
+
+
+@njit(cache=True)
+def _a0(w, eta):
+    return 1.0 / (3.0 * math.sqrt(2.0 * math.pi) * math.pi * eta * w)
+
+
+@njit(cache=True)
+def correction(x0, x1, x2, w1, w2, c, eta, C):
+    """C = M(x; w1) - M(x; w2) + c ∇²M(x; w2), its r -> 0 limit at coincident points."""
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = 0.0
+    r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    if r < 1e-6 * w2:
+        d = _a0(w1, eta) - _a0(w2, eta) - (2.0 * c / (3.0 * eta)) / (2.0 * math.pi * w2 * w2) ** 1.5
+        for i in range(3):
+            C[i, i] = d
+        return
+    _add_mobility(x0, x1, x2, r, w1, eta, 1.0, C)
+    _add_mobility(x0, x1, x2, r, w2, eta, -1.0, C)
+    _add_laplacian(x0, x1, x2, r, w2, eta, c, C)
+
+
+@njit(cache=True)
+def correction_norm(r, w1, w2, c, eta):
+    """Largest |entry| of C at distance r (C = a I + b x xᵀ: eigenvalues a and a + b r²)."""
+    C = np.zeros((3, 3))
+    correction(r, 0.0, 0.0, w1, w2, c, eta, C)
+    return max(abs(C[0, 0]), abs(C[1, 1]))
+
+
+def cutoff(w1, w2, c, eta, eps, r_max):
+    """Smallest r_c with |C(r)| <= eps/(8πηr) and |C(r)| w2/r <= eps/(8πηr) (gradients) beyond it.
+
+    Relative to the Stokeslet at r, the exact pair mobility's own scale there, so the
+    neglected tail is below eps of the pair interaction at every distance.
+    """
+    rs = np.arange(0.05 * w2, r_max, 0.02 * w2)
+    last = 0.0
+    for r in rs:
+        n = correction_norm(r, w1, w2, c, eta) * 8.0 * math.pi * eta * r
+        if n * max(1.0, r / w2) > eps:
+            last = r
+    return float(last + 0.02 * w2)
+
+
+@njit(cache=True)
+def _min_image(d, L):
+    return d - L * math.floor(d / L + 0.5)
+
+
+@njit(cache=True, parallel=True)
+def pair_corrections(Y, box, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, rc, eta, V, M):
+    """V[j] += Σ_i C_ij F_i (self term included) and M[j] += ∇C_ij F_i where needM[j].
+
+    src: particle indices of the forced small particles, F (ns, 3) their forces,
+    sig_src their true σ_Δ, c_src their dipole coefficients, sig2_grid = Σ².
+    Parallel over targets (no write conflicts); sources in cells of edge >= rc.
+    """
+    N = Y.shape[0]
+    ns = src.size
+    nc = np.empty(3, np.int64)
+    for a in range(3):
+        nc[a] = max(1, int(math.floor(box[a] / rc)))
+    brute = nc[0] < 3 or nc[1] < 3 or nc[2] < 3
+    ncell = nc[0] * nc[1] * nc[2]
+    head = np.full(ncell, -1, np.int64)
+    nxt = np.full(ns, -1, np.int64)
+    cell = np.zeros(ns, np.int64)
+    for q in range(ns - 1, -1, -1):
+        c = 0
+        for a in range(3):
+            x = Y[src[q], a] - box[a] * math.floor(Y[src[q], a] / box[a])
+            c = c * nc[a] + min(int(x / box[a] * nc[a]), nc[a] - 1)
+        cell[q] = c
+        nxt[q] = head[c]
+        head[c] = q
+    rc2 = rc * rc
+    for j in prange(N):
+        C = np.zeros((3, 3))
+        Cp = np.zeros((3, 3))
+        Cm = np.zeros((3, 3))
+        cj = np.zeros(3, np.int64)
+        for a in range(3):
+            x = Y[j, a] - box[a] * math.floor(Y[j, a] / box[a])
+            cj[a] = min(int(x / box[a] * nc[a]), nc[a] - 1)
+        nvisit = 1 if brute else 27
+        for o in range(nvisit):
+            if brute:
+                q = 0
+            else:
+                ox = o // 9 - 1
+                oy = (o // 3) % 3 - 1
+                oz = o % 3 - 1
+                cc = (((cj[0] + ox) % nc[0]) * nc[1] + (cj[1] + oy) % nc[1]) * nc[2] + (cj[2] + oz) % nc[2]
+                q = head[cc]
+            while q >= 0 and q < ns:
+                i = src[q]
+                x0 = _min_image(Y[j, 0] - Y[i, 0], box[0])
+                x1 = _min_image(Y[j, 1] - Y[i, 1], box[1])
+                x2 = _min_image(Y[j, 2] - Y[i, 2], box[2])
+                if i == j:
+                    x0 = 0.0
+                    x1 = 0.0
+                    x2 = 0.0
+                if x0 * x0 + x1 * x1 + x2 * x2 < rc2:
+                    si2 = sig_src[q] ** 2
+                    w1 = math.sqrt(si2 + sigD[j] ** 2)
+                    w2 = math.sqrt(sig2_grid + sigD[j] ** 2)
+                    correction(x0, x1, x2, w1, w2, c_src[q], eta, C)
+                    for a in range(3):
+                        V[j, a] += C[a, 0] * F[q, 0] + C[a, 1] * F[q, 1] + C[a, 2] * F[q, 2]
+                    if needM[j] and i != j:
+                        w1 = math.sqrt(si2 + sigT[j] ** 2)
+                        w2 = math.sqrt(sig2_grid + sigT[j] ** 2)
+                        h = 1e-4 * w2
+                        for k in range(3):
+                            e0 = h if k == 0 else 0.0
+                            e1 = h if k == 1 else 0.0
+                            e2 = h if k == 2 else 0.0
+                            correction(x0 + e0, x1 + e1, x2 + e2, w1, w2, c_src[q], eta, Cp)
+                            correction(x0 - e0, x1 - e1, x2 - e2, w1, w2, c_src[q], eta, Cm)
+                            for a in range(3):
+                                M[j, a, k] += ((Cp[a, 0] - Cm[a, 0]) * F[q, 0] + (Cp[a, 1] - Cm[a, 1]) * F[q, 1]
+                                               + (Cp[a, 2] - Cm[a, 2]) * F[q, 2]) / (2.0 * h)
+                q = q + 1 if brute else nxt[q]
