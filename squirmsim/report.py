@@ -76,6 +76,7 @@ def describe(scene: Scene, timing: bool = True) -> str:
     else:
         L.append("  steric        off")
     L.append(f"  forces        {'on' if ph.forces else 'off'}")
+    L += _fast_method(scene, model)
     steps = scene.time.steps
     L.append(f"time       dt = {scene.time.dt:g}, {steps} steps (t = {steps * scene.time.dt:g}), "
              f"integrator {integ}, seed {scene.time.seed}")
@@ -88,6 +89,41 @@ def describe(scene: Scene, timing: bool = True) -> str:
     if timing:
         L.append(_timing(scene, model, integ))
     return "\n".join(L)
+
+
+def _fast_method(scene, model) -> list[str]:
+    """solver.method = "fast": which species set the grid, which are coupled spectrally, the approximation."""
+    if scene.solver.method != "fast":
+        return []
+    from .fcm.fast import classify
+    from .model import envelopes
+
+    e = model.engine
+    tol = scene.solver.tolerance
+    large, small = classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
+    env = envelopes(scene)
+
+    def grid_of(names):
+        h = accuracy.max_spacing([(sg, d) for n, _, sg, d in env if n in names], tol)
+        return "x".join(map(str, accuracy.auto_grid(scene.domain.box, h)))
+    full = grid_of({s.name for s in scene.species})
+    L = [f"method     fast: grid {'x'.join(map(str, e.grid))} set by the large species {', '.join(large)} "
+         f"(the full model needs {full}); spectrally coupled: {', '.join(small) or 'none'}"]
+    L.append("  grids each species alone would need (full-model criterion): "
+             + ", ".join(f"{s.name} {grid_of({s.name})}" for s in scene.species if s.count > 0))
+    L.append(f"  small particles: velocities from the grid's spectrum with their own Gaussian (Gaussian gridding, "
+             f"tau = {e.tau:.4g}); forces spread with Sigma = {e.Sigma:.4g} + potential dipole, "
+             f"pair corrections within {e.pair_cutoff:.4g}")
+    if model.noise is not None:
+        mu, m = e.small_mobility
+        share = ", ".join(sorted({f"{float(x):.3f}" for x in m / mu}))
+        L.append(f"  approximation: small particles' Brownian increments are the grid's random flow at their "
+                 f"Gaussian (share {share} of the self-mobility) plus an independent remainder: their noise "
+                 f"correlations shorter than the grid's resolution (tracer-tracer, tracer-swimmer near contact) "
+                 f"and the drift of those are dropped")
+    else:
+        L.append("  no approximation at kT = 0: every velocity is the full model's to the tolerance")
+    return L
 
 
 def _stiffness(scene, barrier) -> str:

@@ -174,7 +174,9 @@ class FastFCM:
                               rigid=np.concatenate([rigid[self.il], np.zeros(ns, bool)]),
                               rotation=np.concatenate([rotation[self.il], np.zeros(ns, bool)]),
                               tolerance=tolerance, threads=threads, planning=planning,
-                              cg_max_iterations=cg_max_iterations, two_grid="off")
+                              cg_max_iterations=cg_max_iterations, two_grid="on")
+        # (two_grid "on": the rigidity CG on a grid resolving Θ alone, one correction on this
+        # grid per pass; halves the fast step on phi_2.2 with its 4 -> 1 fine solves)
         # small slots: force on Δ_Σ, potential dipole -c F on ∇²Θ_Σ (same width)
         self.coarse.sigT[nl:] = self.Sigma
         self.coarse.needV[nl:] = False

@@ -1,0 +1,290 @@
+"""solver.method = "fast" (fcm/fast.py): exactness against the lattice oracle and the full
+model, the Brownian split, and the refusals.
+
+References: tests/reference/lattice.py (continuum FCM, exact to ~1e-10), the full engine
+(method = "fcm") on its own grid, and the closed-form periodic self-mobility (model.md §2).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from squirmsim.fcm import fast_pairs
+from squirmsim.fcm.fast import FastFCM, classify
+from squirmsim.integrate import steppers
+from squirmsim.model import Model
+from squirmsim.scene_types import SceneError
+from tests import test_brownian as tb
+from tests.reference import lattice
+
+ETA = 1.0
+TOL = 1e-4
+
+
+def rel(a, b):
+    return np.abs(np.asarray(a) - np.asarray(b)).max() / np.abs(np.asarray(b)).max()
+
+
+# ------------------------------------------------------------------ pair corrections
+
+def test_correction_continuous_at_contact_and_decays():
+    """C(x) -> C(0) (the closed-form self term) as r -> 0, and it is short-ranged.
+
+    The closed form at r = 0 is a separate branch; a wrong constant there (e.g. the
+    point-dipole instead of the regularised one) differs from the r -> 0 limit by O(1).
+    The far decay checks the dipole cancels the 1/r^3 tail: without it |C| 8πηr would
+    tend to (Σ² - σ²)/r² ~ 5e-2 at r = 10, not below 1e-5.
+    """
+    s, S, sj = 0.564, 2.3, 0.564
+    w1, w2, c = math.hypot(s, sj), math.hypot(S, sj), 0.5 * (S ** 2 - s ** 2)
+    C0 = np.zeros((3, 3))
+    C1 = np.zeros((3, 3))
+    fast_pairs.correction(0.0, 0.0, 0.0, w1, w2, c, ETA, C0)
+    fast_pairs.correction(1e-3, 2e-3, -1e-3, w1, w2, c, ETA, C1)
+    assert np.abs(C1 - C0).max() < 1e-5 * abs(C0[0, 0])
+    # self term of fast-method.md: A0(w1) - A0(w2) - (Σ² - σ²) sqrt(2π)/(12 π² η w2³)
+    a0 = lambda w: 1.0 / (3.0 * math.sqrt(2.0 * math.pi) * math.pi * ETA * w)  # noqa: E731
+    ref = a0(w1) - a0(w2) - (S ** 2 - s ** 2) * math.sqrt(2 * math.pi) / (12 * math.pi ** 2 * ETA * w2 ** 3)
+    assert abs(C0[0, 0] - ref) < 1e-12 * abs(ref)
+    assert fast_pairs.correction_norm(12.0, w1, w2, c, ETA) * 8 * math.pi * ETA * 12.0 < 1e-4
+    assert fast_pairs.correction_norm(6.0, w1, w2, c, ETA) * 8 * math.pi * ETA * 6.0 > 1e-2
+
+
+# ------------------------------------------------------------- deterministic, oracle
+
+L_OR = 24.0
+R_OR = np.array([2.5, 2.5, 0.5, 0.5, 0.5, 0.5])
+Y_OR = np.array([[5, 5, 5], [12, 13, 9], [5, 5, 8.2], [12.5, 13, 12.6], [18, 18, 18], [19.2, 18.3, 18.1]], float)
+F_OR = np.array([[0, 0, 0], [0, 0, 0.5], [0.3, -0.2, 1.0], [1, 0.5, -0.4], [0.2, 0.1, 0.3], [0, 0, 0]], float)
+P_OR = np.array([[0, 0, 1], [1, 0, 0]] + [[0, 0, 1]] * 4, float)
+U_OR = np.array([10.0, 8.0, 0, 0, 0, 0])
+B_OR = np.array([0.5, -0.5, 0, 0, 0, 0])
+
+
+@pytest.fixture(scope="module")
+def oracle():
+    """Two rigid squirmers (a puller, a pusher, one forced), two forced tracers in contact
+    with them (3.2 and 3.6 from the centres: a + a_t = 3), a forced tracer touching a free
+    one (r = 1.24), one free tracer near it."""
+    large = R_OR > 1
+    return lattice.squirmer_lattice(L_OR, Y_OR, R_OR, U_OR, B_OR, P_OR, large, forces=F_OR, eta=ETA)
+
+
+def fast_solve(grid=None, pair_cutoff=None):
+    large = R_OR > 1
+    e = FastFCM((L_OR,) * 3, ETA, R_OR, large, rigid=large, rotation=large, squirms=large, tolerance=TOL,
+                grid=grid)
+    if pair_cutoff is not None:
+        e.pair_cutoff = pair_cutoff
+    modes = lattice.squirmer_modes(R_OR[:2], U_OR[:2], B_OR[:2] * 1.5 * U_OR[:2], P_OR[:2], ETA)
+    G = np.zeros((6, 3, 3))
+    H = np.zeros((6, 3))
+    K = np.zeros((6, 3, 3))
+    G[:2], H[:2], K[:2] = modes["G"], modes["H"], modes["K"]
+    e.set_positions(Y_OR)
+    sol = e.solve(F=F_OR, G=G, H=H, K=K)
+    V = sol.V.copy()
+    V[:2] += U_OR[:2, None] * P_OR[:2] - modes["W"]
+    return e, sol, V
+
+
+def test_fast_matches_oracle(oracle):
+    """Every velocity within the tolerance of the continuum FCM (measured 6e-6 at 1e-4),
+    swimmer rotation as the full engine gets it (measured 2.4e-4 of max|Ω|; the full
+    engine on its 84³ grid: 1.3e-4), strains of the rigid squirmers meet K to the CG
+    tolerance with the tracers' contact forces included."""
+    e, sol, V = fast_solve()
+    assert e.grid[0] < 84  # the full model needs 84³ here
+    assert rel(V, oracle["V"]) <= TOL
+    assert rel(V[2:], oracle["V"][2:]) <= TOL  # the tracers on their own scale too
+    assert rel(sol.Omega[:2], oracle["Omega"][:2]) <= 5 * TOL
+    assert rel(sol.S[:2], oracle["S"][:2]) < 1e-2
+
+
+def test_pair_corrections_are_needed(oracle):
+    """Without the short-range pair terms (self term kept) the same scene misses by far
+    more than the tolerance (14x): the oracle test can tell a correct correction from none."""
+    _, _, V = fast_solve(pair_cutoff=1e-9)
+    assert rel(V[2:], oracle["V"][2:]) > 10 * TOL  # measured 1.4e-3; the free tracer beside a forced one: 5 %
+
+
+def test_grid_criterion_is_needed(oracle):
+    """On FCM's own criterion grid (24³ here) the band edge of the large envelopes, weighted by
+    the tracers' ĝ_s ~ 1 instead of a second Gaussian, costs more than the tolerance (6.5e-4
+    measured): the √2 finer grid of fast_spacing is what meets it."""
+    _, _, V = fast_solve(grid=(24, 24, 24))
+    assert rel(V[2:], oracle["V"][2:]) > 2 * TOL
+
+
+# ------------------------------------------------------------------ against method=fcm
+
+def scene_pair(kT=0.0, steps=2, seed=3, extra_tracers=30):
+    """Two rigid squirmers and tracers, some in contact with them (barrier forces on)."""
+    rng = np.random.default_rng(seed)
+    L = 30.0
+    sq = np.array([[8.0, 8.0, 8.0], [20.0, 19.0, 16.0]])
+    tr = [sq[0] + 3.3 * np.array([0.0, 0.0, 1.0]), sq[0] + 3.35 * np.array([1.0, 0.0, 0.0]),
+          sq[1] + 3.3 * np.array([0.0, 0.6, 0.8])]
+    while len(tr) < 3 + extra_tracers:
+        y = rng.uniform(0, L, 3)
+        d = np.linalg.norm((np.vstack([sq, tr]) - y + L / 2) % L - L / 2, axis=1)
+        if d[:2].min() > 4.0 and d[2:].min() > 2.0:
+            tr.append(y)
+    species = [dict(name="squirmer", radius=2.5, positions=sq, swim_speed=10.0, beta=0.5, rigid=True,
+                    orientations=[[0, 0, 1], [1, 0, 0]]),
+               dict(name="tracer", radius=0.75, positions=np.array(tr), rigid=False, force=[0.0, 0.0, 0.05])]
+    return {m: _with_method(tb.scene(L, species, kT=kT, dt=1e-3, steps=steps, seed=seed, tolerance=TOL,
+                                     steric={"enabled": True}), m) for m in ("fcm", "fast")}
+
+
+def _with_method(scene, method):
+    scene.solver.method = method
+    return scene
+
+
+@pytest.fixture(scope="module")
+def pair_models():
+    sc = scene_pair()
+    return sc, {m: Model(s, threads=2) for m, s in sc.items()}
+
+
+def test_fast_matches_full_model(pair_models):
+    """Model velocities, fast vs fcm, with forced tracers (external force on all of them,
+    barrier contacts with both rigid squirmers): within the tolerance of the full model's
+    own error budget (both are within TOL of the continuum), on a grid 42³ against 70³."""
+    sc, models = pair_models
+    Y = np.concatenate([s.positions for s in sc["fcm"].species])
+    p = np.zeros((len(Y), 3))
+    p[:2] = [[0, 0, 1], [1, 0, 0]]
+    out = {m: mod.velocities(Y, p, 0.0) for m, mod in models.items()}
+    assert models["fast"].grid[0] < 0.65 * models["fcm"].grid[0]  # 42 vs 70 here
+    assert models["fast"].barrier.forces(Y)[2:5].any()
+    assert rel(out["fast"][0], out["fcm"][0]) <= 2 * TOL
+    # rotation on its natural scale U/a (|Ω| itself is 5e-4 U/a here: measured 2.3e-6 apart)
+    assert np.abs(out["fast"][1][:2] - out["fcm"][1][:2]).max() <= TOL * 10.0 / 2.5
+
+
+# ---------------------------------------------------------------------------- Brownian
+
+L_BR = 14.0
+R_BR = np.array([1.5, 1.5] + [0.3] * 6)
+Y_BR = np.array([[2.0, 2.0, 2.0], [5.2, 3.0, 2.5], [2.0, 2.0, 4.3], [5.0, 5.5, 5.0], [9.0, 9.0, 9.0],
+                 [11.0, 3.0, 7.0], [3.0, 11.0, 12.0], [7.5, 7.0, 12.0]])
+N_BR = 3000
+
+
+@pytest.fixture(scope="module")
+def brownian_samples():
+    large = R_BR > 1
+    e = FastFCM((L_BR,) * 3, ETA, R_BR, large, tolerance=TOL)
+    M = tb.mobility(e, Y_BR)
+    rf = e.random_flow(1.0, 1.0, 77)
+    e.set_positions(Y_BR)
+    X = np.empty((N_BR, 3 * len(Y_BR)))
+    for s in range(N_BR):
+        X[s] = e.average(rf.draw(s))[0].ravel()
+    return e, M, X * math.sqrt(0.5)  # sqrt(dt / 2kT): covariance must be the mobility
+
+
+def test_large_particles_fdt(brownian_samples):
+    """Large particles on the fast grid: <ṼṼᵀ> dt/2kT = the same engine's mobility (the
+    normalisation checks of test_brownian on the large block; power as stated there:
+    18000 whitened values, SE 1.05 %, a 5 % error fails at 4.8 SE)."""
+    e, M, X = brownian_samples
+    idx = np.concatenate([3 * i + np.arange(3) for i in e.il])
+    tb._normalisation_checks(M[np.ix_(idx, idx)], X[:, idx])
+
+
+def test_small_particles_self_diffusion_and_cross_correlation(brownian_samples):
+    """Small particles: variance = exact periodic self-mobility (model.md §2), the grid's
+    share plus the independent remainder; small-large covariance = the mobility (exact:
+    the large envelopes band-limit it).
+
+    Power: 18000 samples of the small self-variance (SE 1.05 %), bound 4 SE, a missing
+    remainder (grid share m_s/μ_s printed) or a wrong amplitude fails by far more; each
+    small-large entry within 4.5 SE of M.
+    """
+    e, M, X = brownian_samples
+    mu, m = e.small_mobility
+    print(f"\n  grid share of the small self-mobility m_s/mu_s = {float(m[0] / mu[0]):.3f}")
+    ref = lattice.periodic_self_mobility(0.3, L_BR, ETA)
+    assert abs(mu[0] - ref) < 1e-6 * ref
+    ids = np.concatenate([3 * i + np.arange(3) for i in e.isml])
+    var = np.mean(X[:, ids] ** 2) / ref
+    se = math.sqrt(2.0 / (N_BR * ids.size))
+    assert abs(var - 1.0) < 4 * se, (var, se)
+    assert m[0] / mu[0] < 1 - 10 * se  # the remainder is resolved by this test
+    il = np.concatenate([3 * i + np.arange(3) for i in e.il])
+    C, z = tb.cov_z(X, 0.5 * (M + M.T))
+    assert np.abs(z[np.ix_(ids, il)]).max() < 4.5
+
+
+def test_small_increments_shared_by_both_stages():
+    """The drifter and the corrector of one step see the same small-particle increment
+    (keyed on (seed, step, stream)); a new step draws a new one; a redraw is identical."""
+    sc = scene_pair(kT=1e-3, extra_tracers=5)["fast"]
+    model = Model(sc, threads=1)
+    Y = np.concatenate([s.positions for s in sc.species])
+    f = model.random_flow(4)
+    a = model.noise.small.copy()
+    V0 = model.noise_velocity(Y, f)
+    model.random_flow(5)
+    assert not np.allclose(model.noise.small, a)
+    f = model.random_flow(4)
+    assert np.array_equal(model.noise.small, a)
+    e = model.engine
+    ns = e.isml
+    # the increments enter both stages: remove them and the spectral part is what is left
+    e.noise = None
+    V0b = e.average(f)[0]
+    e.noise = model.noise
+    assert np.allclose(V0[ns] - V0b[ns], a, rtol=0, atol=1e-12 * np.abs(a).max())
+    assert np.array_equal(V0[e.il], V0b[e.il])
+    p = np.zeros((len(Y), 3))
+    p[:2] = [[0, 0, 1], [1, 0, 0]]
+    Ym = Y + 1e-3 * V0
+    V1 = model.velocities(Ym, p, 0.0, background=f)[0]
+    e.noise = None
+    V1b = model.velocities(Ym, p, 0.0, background=f)[0]
+    e.noise = model.noise
+    assert np.allclose(V1[ns] - V1b[ns], a, rtol=0, atol=1e-9 * np.abs(a).max())
+
+
+def test_fast_run_steps(tmp_path):
+    """A Brownian fast run through the stepper: finite, and the same for 1 and 2 threads
+    is not claimed (FFTW_ESTIMATE with threads), but a rerun is bit-identical."""
+    sc = scene_pair(kT=1e-3, extra_tracers=5)["fast"]
+    Y0 = np.concatenate([s.positions for s in sc.species])
+    p0 = np.tile([0.0, 0.0, 1.0], (len(Y0), 1))
+    p0[1] = [1, 0, 0]
+    outs = []
+    for _ in range(2):
+        model = Model(sc, threads=1)
+        Y, p = Y0.copy(), p0.copy()
+        for n in range(3):
+            Y, p, _ = steppers.drifter_corrector(model, Y, p, n, sc.time.dt)
+        outs.append(Y)
+    assert np.all(np.isfinite(outs[0]))
+    assert np.array_equal(outs[0], outs[1])
+
+
+# ---------------------------------------------------------------------------- refusals
+
+def test_classify_names_species_and_refuses():
+    assert classify([("sq", 5.0, True, True), ("tr", 1.0, False, False)]) == (["sq"], ["tr"])
+    with pytest.raises(ValueError, match="rigid or swimming species"):
+        classify([("tr", 1.0, False, False)])
+    with pytest.raises(ValueError, match="'tr' is small.*rigid"):
+        classify([("sq", 5.0, True, True), ("tr", 1.0, True, False)])
+    with pytest.raises(ValueError, match="'tr' is small.*swimming"):
+        classify([("sq", 5.0, True, True), ("tr", 1.0, False, True)])
+
+
+def test_fast_without_large_species_is_a_scene_error():
+    sc = tb.scene(20.0, [dict(name="tracer", radius=0.5, count=4, rigid=False)], kT=0.0, dt=1e-3, steps=1)
+    sc.solver.method = "fast"
+    with pytest.raises(SceneError, match="solver.method"):
+        Model(sc)
