@@ -114,7 +114,7 @@ def test_pair_corrections_are_needed(oracle):
 def test_grid_criterion_is_needed(oracle):
     """On FCM's own criterion grid (24³ here) the band edge of the large envelopes, weighted by
     the tracers' ĝ_s ~ 1 instead of a second Gaussian, costs more than the tolerance (6.5e-4
-    measured): the √2 finer grid of fast_spacing is what meets it."""
+    measured): the single-Gaussian criterion of fast_spacing (30³) is what meets it."""
     _, _, V = fast_solve(grid=(24, 24, 24))
     assert rel(V[2:], oracle["V"][2:]) > 2 * TOL
 

@@ -38,8 +38,9 @@ from .noise import RandomFlow
 
 # Evaluating the grid's flow at a small particle weights its band edge by ĝ_s ~ 1 rather
 # than by a second large Gaussian: the large envelopes must reach the tolerance with one
-# Gaussian factor, exp(-(π σ/h)²/2), i.e. √2 finer than FCM's own criterion.
-SINGLE_GAUSSIAN = math.sqrt(2.0)
+# Gaussian factor, exp(-(π σ/h)²/2) <= tol, besides FCM's own criterion for the large-large
+# coupling. Measured on the oracle scene of tests/test_fast.py (tol 1e-4): FCM's criterion
+# alone (24³) misses by 6.5e-4, 28³ (just coarser than this criterion's 30³) gives 9e-6.
 PAIR_SAFETY = 0.1  # pair tails cut where they fall below a tenth of the tolerance
 STREAM_SMALL_NOISE = 1  # rng stream of the small particles' independent increments
 
@@ -60,8 +61,9 @@ def fast_spacing(envelopes, tolerance):
     Σ is the narrowest large envelope; its potential dipole carries k², hence derivative.
     """
     sigma = min(s for s, _ in envelopes)
-    h = accuracy.max_spacing(list(envelopes) + [(sigma, True)], tolerance) / SINGLE_GAUSSIAN
-    return h, sigma
+    h_pair = accuracy.max_spacing(list(envelopes) + [(sigma, True)], tolerance)
+    h_single = sigma * math.pi / math.sqrt(2.0 * math.log(1.0 / tolerance))
+    return min(h_pair, h_single), sigma
 
 
 def evaluation_width(sigma_grid):
