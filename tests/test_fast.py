@@ -288,3 +288,24 @@ def test_fast_without_large_species_is_a_scene_error():
     sc.solver.method = "fast"
     with pytest.raises(SceneError, match="solver.method"):
         Model(sc)
+
+
+@pytest.mark.parametrize("species, words", [
+    ('[[species]]\nname = "tracer"\nradius = 0.5\ncount = 4\nrigid = false\n', "rigid or swimming species"),
+    ('[[species]]\nname = "sq"\nradius = 2.5\ncount = 1\nrigid = true\nswim_speed = 1.0\n'
+     '[[species]]\nname = "bead"\nradius = 0.5\ncount = 2\nrigid = true\n', "'bead' is small"),
+])
+def test_cli_refuses_fast_in_one_line(tmp_path, species, words):
+    from click.testing import CliRunner
+
+    from squirmsim import cli
+
+    scene = tmp_path / "s.toml"
+    scene.write_text('[domain]\nbox = 30.0\n[fluid]\nviscosity = 1.0\n' + species
+                     + '[time]\ndt = 0.01\nsteps = 2\n[output]\npath = "o.h5"\n[solver]\nmethod = "fast"\n')
+    for cmd in ("validate", "run"):
+        r = CliRunner().invoke(cli.main, [cmd, str(scene)])
+        assert r.exit_code == 2, r.output
+        lines = r.output.strip().splitlines()
+        assert len(lines) == 1 and "solver.method" in lines[0] and words in lines[0], r.output
+    assert not (tmp_path / "o.h5").exists()

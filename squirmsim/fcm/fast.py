@@ -34,7 +34,7 @@ from .. import rng
 from . import accuracy, kernels
 from .engine import FCM, Solution, _sym, rotation_from_gradient
 from .fast_pairs import cutoff, pair_corrections
-from .noise import RandomFlow
+from .noise import RandomFlow, _colour
 
 # Evaluating the grid's flow at a small particle weights its band edge by ĝ_s ~ 1 rather
 # than by a second large Gaussian: the large envelopes must reach the tolerance with one
@@ -117,6 +117,8 @@ class _SmallGroup:
         self.filt = np.where(green > 0, np.exp(-0.5 * kk * (self.sigma ** 2 - tau ** 2)), 0.0)
         self._noM = np.zeros(index.size, bool)
 
+        self.noise_real = None  # the step's random flow, filtered (kept for the drifter)
+
     def evaluate(self, u):
         st = self.fcm.stokes
         np.copyto(st.real, u)
@@ -125,20 +127,41 @@ class _SmallGroup:
         st.backward()
         return self.fcm.average(st.real, needM=self._noM)[0]
 
+    def filter_spectrum(self, spec):
+        """Keep the filtered real-space field of a flow given by its spectrum (3 inverse FFTs, no forward)."""
+        st = self.fcm.stokes
+        np.copyto(st.spec, spec)
+        _filter(st.spec, self.filt)
+        st.backward()
+        if self.noise_real is None:
+            self.noise_real = np.empty_like(st.real)
+        np.copyto(self.noise_real, st.real)
+
+    def evaluate_noise(self):
+        return self.fcm.average(self.noise_real, needM=self._noM)[0]
+
 
 class FastRandomFlow(RandomFlow):
     """The grid's random flow plus the small particles' independent increments of the step."""
 
-    def __init__(self, stokes, kT, dt, seed, small_std):
+    def __init__(self, stokes, kT, dt, seed, small_std, on_spectrum=None):
         super().__init__(stokes, kT, dt, seed)
         self.small_std = np.asarray(small_std, float)
         self.small = np.zeros((self.small_std.size, 3))
+        self.on_spectrum = on_spectrum
 
     def draw(self, step):
-        field = super().draw(step)
+        # RandomFlow.draw with a look at the spectrum before its inverse transform
+        rng.fill_normal(self._z, self.seed, int(step), rng.STREAM_RANDOM_FLOW)
+        s = self.stokes
+        _colour(s.spec, self._z, s.kx, s.ky, s.kz, s.green, self.amp)
+        if self.on_spectrum is not None:
+            self.on_spectrum(s.spec)
+        s.backward()
+        np.copyto(self.field, s.real)
         rng.fill_normal(self.small, self.seed, int(step), STREAM_SMALL_NOISE)
         self.small *= self.small_std[:, None]
-        return field
+        return self.field
 
 
 class FastFCM:
@@ -242,8 +265,14 @@ class FastFCM:
             m[g.index] = self.grid_self_mobility(g.sigma)
         self.small_mobility = (mu, m)
         std = np.sqrt(2.0 * kT * np.maximum(mu - m, 0.0) / dt)
-        self.noise = FastRandomFlow(self.stokes, kT, dt, seed, std)
+        self.noise = FastRandomFlow(self.stokes, kT, dt, seed, std, on_spectrum=self._noise_spectrum)
         return self.noise
+
+    def _noise_spectrum(self, spec):
+        t0 = time.perf_counter()
+        for g in self.groups:
+            g.filter_spectrum(spec)
+        self.timers["small_eval"] += time.perf_counter() - t0
 
     # --- configuration ---------------------------------------------------------------
     def set_positions(self, Y):
@@ -297,7 +326,13 @@ class FastFCM:
         V[self.il] = Vc[:nl]
         M[self.il] = Mc[:nl]
         if self.isml.size:
-            V[self.isml] = self._small_velocities(u)
+            if self.noise is not None and u is self.noise.field:  # the drifter: filtered at the draw
+                t0 = time.perf_counter()
+                for g in self.groups:
+                    V[self.isml[g.index]] = g.evaluate_noise()
+                self.timers["small_eval"] += time.perf_counter() - t0
+            else:
+                V[self.isml] = self._small_velocities(u)
         self._add_noise(V, u)
         return V, M
 
