@@ -9,9 +9,10 @@ mkdir -p "$out"
 SEEDS=${SEEDS:-"1 2 3"}
 SCENES=${SCENES:-"phi_2.2 phi_10"}
 common="--set domain.box=57.5 --set domain.grid=96 --set species.tracer.count=157 --set time.duration=1.0 --set solver.threads=2"
+# seed-major for each method, so that a cut-short sweep still has every scene
 for method in ${METHODS:-fast fcm}; do
-  for s in $SCENES; do
-    for seed in $SEEDS; do
+  for seed in $SEEDS; do
+    for s in $SCENES; do
       f="$out/${s}_${method}_s$seed.h5"
       [ -f "$f" ] && [ ! -f "$f.ckpt" ] && continue
       echo "$(date -u +%T) run $f"

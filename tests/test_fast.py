@@ -254,21 +254,22 @@ def test_small_increments_shared_by_both_stages():
 
 
 def test_fast_run_steps(tmp_path):
-    """A Brownian fast run through the stepper: finite, and the same for 1 and 2 threads
-    is not claimed (FFTW_ESTIMATE with threads), but a rerun is bit-identical."""
+    """A Brownian fast run through the stepper: finite, bit-identical on a rerun and for
+    1 and 2 threads (deterministic FFTW_ESTIMATE plans, kernels summing in a fixed order)."""
     sc = scene_pair(kT=1e-3, extra_tracers=5)["fast"]
     Y0 = np.concatenate([s.positions for s in sc.species])
     p0 = np.tile([0.0, 0.0, 1.0], (len(Y0), 1))
     p0[1] = [1, 0, 0]
     outs = []
-    for _ in range(2):
-        model = Model(sc, threads=1)
+    for threads in (1, 1, 2):
+        model = Model(sc, threads=threads)
         Y, p = Y0.copy(), p0.copy()
         for n in range(3):
             Y, p, _ = steppers.drifter_corrector(model, Y, p, n, sc.time.dt)
         outs.append(Y)
     assert np.all(np.isfinite(outs[0]))
     assert np.array_equal(outs[0], outs[1])
+    assert np.array_equal(outs[0], outs[2])
 
 
 # ---------------------------------------------------------------------------- refusals
