@@ -85,6 +85,9 @@ def main():
     if a.tracers:
         over.append(f"species.tracer.count={a.tracers}")
     scenes = {m: load_scene(a.scene, over + [f"solver.method=\"{m}\""]) for m in ("fcm", "fast")}
+    # the floor is timed with FFTW_MEASURE plans: the fast engine with the same planning too
+    # (the scenes' default "estimate" is the bit-reproducible choice)
+    scenes["fast-measure"] = load_scene(a.scene, over + ['solver.method="fast"', 'solver.fft_planning="measure"'])
     models = {m: Model(s, threads=a.threads) for m, s in scenes.items() if not (a.skip_fcm and m == "fcm")}
     fast = models["fast"]
     e = fast.engine
@@ -117,11 +120,12 @@ def main():
             Ys, ps, _ = drifter_corrector(model, Ys, ps, st["n"], scenes[m].time.dt)
             st["n"] += 1
         step()  # compile / warm
-        res[m], ts = median_time(step, a.repeat if m == "fast" else max(2, a.repeat // 2))
-        print(f"{m:4s} step (drifter-corrector): median {res[m]:.4f} s  runs {[round(x, 4) for x in ts]}")
-    print(f"fast step / 9 FFTs: {res['fast'] / nfft:.3f}")
-    if "fcm" in res:
-        print(f"fcm step / fast step: {res['fcm'] / res['fast']:.1f}")
+        res[m], ts = median_time(step, a.repeat if m != "fcm" else max(2, a.repeat // 2))
+        print(f"{m:12s} step (drifter-corrector): median {res[m]:.4f} s  runs {[round(x, 4) for x in ts]}")
+    for m in ("fast", "fast-measure"):
+        print(f"{m} step / 9 FFTs: {res[m] / nfft:.3f}")
+        if "fcm" in res:
+            print(f"fcm step / {m} step: {res['fcm'] / res[m]:.1f}")
     tm = dict(e.timers)
     print("fast timers (s, cumulative):", {k: round(v, 3) for k, v in tm.items()})
 

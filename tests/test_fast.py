@@ -310,3 +310,21 @@ def test_cli_refuses_fast_in_one_line(tmp_path, species, words):
         lines = r.output.strip().splitlines()
         assert len(lines) == 1 and "solver.method" in lines[0] and words in lines[0], r.output
     assert not (tmp_path / "o.h5").exists()
+
+
+def test_validate_names_species_grids_and_approximation(tmp_path):
+    from click.testing import CliRunner
+
+    from squirmsim import cli
+
+    scene = tmp_path / "s.toml"
+    scene.write_text('[domain]\nbox = 30.0\n[fluid]\nviscosity = 1.0\n[thermal]\nkT = 0.001\n'
+                     '[[species]]\nname = "sq"\nradius = 2.5\ncount = 2\nrigid = true\nswim_speed = 1.0\n'
+                     '[[species]]\nname = "tr"\nradius = 0.75\ncount = 10\nrigid = false\n'
+                     '[time]\ndt = 0.01\nsteps = 2\n[output]\npath = "o.h5"\n[solver]\nmethod = "fast"\n')
+    r = CliRunner().invoke(cli.main, ["validate", str(scene)])
+    assert r.exit_code == 0, r.output
+    out = r.output
+    assert "set by the large species sq" in out and "spectrally coupled: tr" in out
+    assert "grids each species alone would need" in out and "tr 70x70x70" in out
+    assert "approximation: small particles' Brownian increments" in out
