@@ -64,8 +64,8 @@ def main():
             out = root / "analysis" / f"{scene}_{method}"
             d = analyse(files, out)
             got[method] = (stats(d, out), len(files))
-            pdfs[(scene, method)] = read_csv(out / f"pdf_lag_{LAG:g}".replace(".", "p") + ".csv") \
-                if (out / (f"pdf_lag_{LAG:g}".replace(".", "p") + ".csv")).exists() else None
+            pdf = out / (f"pdf_lag_{LAG:g}".replace(".", "p") + ".csv")
+            pdfs[(scene, method)] = read_csv(pdf) if pdf.exists() else None
         if len(got) < 2:
             continue
         (a, na), (b, nb) = got["fcm"], got["fast"]
