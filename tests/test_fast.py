@@ -328,3 +328,15 @@ def test_validate_names_species_grids_and_approximation(tmp_path):
     assert "set by the large species sq" in out and "spectrally coupled: tr" in out
     assert "grids each species alone would need" in out and "tr 70x70x70" in out
     assert "approximation: small particles' Brownian increments" in out
+
+
+def test_brownian_fast_needs_a_cubic_box():
+    from squirmsim.scene import parse_scene
+
+    text = ('[domain]\nbox = [30.0, 30.0, 36.0]\n[fluid]\nviscosity = 1.0\n[thermal]\nkT = 0.001\n'
+            '[[species]]\nname = "sq"\nradius = 2.5\ncount = 1\nrigid = true\n'
+            '[[species]]\nname = "tr"\nradius = 0.75\ncount = 3\nrigid = false\n'
+            '[time]\ndt = 0.01\nsteps = 2\n[output]\npath = "o.h5"\n[solver]\nmethod = "fast"\n')
+    with pytest.raises(SceneError, match="cubic box"):
+        Model(parse_scene(text))
+    Model(parse_scene(text.replace("kT = 0.001", "kT = 0.0")))  # deterministic: any box

@@ -421,6 +421,9 @@ def make_fast_engine(scene, model):
 
     try:
         classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
+        if scene.thermal.kT > 0 and np.ptp(model.box) > 1e-12 * model.box.max():
+            raise ValueError("\"fast\" with Brownian motion needs a cubic box (the small particles' exact "
+                             "periodic self-mobility, model.md §2, is the cube's)")
         large = model.rigid | model.swims
         return FastFCM(model.box, model.eta, model.radii, large, rigid=model.rigid, rotation=model.swims,
                        squirms=model.squirms, tolerance=scene.solver.tolerance, threads=model.threads,
