@@ -81,7 +81,7 @@ def main():
     scenes = sorted({s for s, _ in pdfs})
     fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4.2), squeeze=False)
     for ax, scene in zip(axes[0], scenes):
-        for method, style in (("fcm", dict(color="k", marker="o", ms=3, lw=0)), ("fast", dict(color="C3", lw=1.5))):
+        for method, style in (("fcm", {"color": "k", "marker": "o", "ms": 3, "lw": 0}), ("fast", {"color": "C3", "lw": 1.5})):
             rows = pdfs.get((scene, method))
             if not rows:
                 continue

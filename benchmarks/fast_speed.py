@@ -13,7 +13,6 @@ the paper grid (the floor the issue states), all in this process.
 from __future__ import annotations
 
 import argparse
-import math
 import time
 
 import numpy as np
@@ -112,13 +111,11 @@ def main():
     print(f"9 x r2c FFTW_MEASURE {tuple(scenes['fcm'].domain.grid or (192,) * 3)}: {nfft:.4f} s (median of {a.repeat})")
     res = {}
     for m, model in models.items():
-        st = {"n": 0}
-        Ys, ps = Y.copy(), p.copy()
+        state = {"n": 0, "Y": Y.copy(), "p": p.copy()}
 
-        def step():
-            nonlocal Ys, ps
-            Ys, ps, _ = drifter_corrector(model, Ys, ps, st["n"], scenes[m].time.dt)
-            st["n"] += 1
+        def step(model=model, state=state, dt=scenes[m].time.dt):
+            state["Y"], state["p"], _ = drifter_corrector(model, state["Y"], state["p"], state["n"], dt)
+            state["n"] += 1
         step()  # compile / warm
         res[m], ts = median_time(step, a.repeat if m != "fcm" else max(2, a.repeat // 2))
         print(f"{m:12s} step (drifter-corrector): median {res[m]:.4f} s  runs {[round(x, 4) for x in ts]}")

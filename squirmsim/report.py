@@ -107,8 +107,8 @@ def _fast_method(scene, model) -> list[str]:
         h = accuracy.max_spacing([(sg, d) for n, _, sg, d in env if n in names], tol)
         return "x".join(map(str, accuracy.auto_grid(scene.domain.box, h)))
     full = grid_of({s.name for s in scene.species})
-    L = [f"method     fast: grid {'x'.join(map(str, e.grid))} set by the large species {', '.join(large)} "
-         f"(the full model needs {full}); spectrally coupled: {', '.join(small) or 'none'}"]
+    L = [(f"method     fast: grid {'x'.join(map(str, e.grid))} set by the large species {', '.join(large)} "
+          f"(the full model needs {full}); spectrally coupled: {', '.join(small) or 'none'}")]
     L.append("  grids each species alone would need (full-model criterion): "
              + ", ".join(f"{s.name} {grid_of({s.name})}" for s in scene.species if s.count > 0))
     L.append(f"  small particles: velocities from the grid's spectrum with their own Gaussian (Gaussian gridding, "

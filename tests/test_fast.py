@@ -46,7 +46,7 @@ def test_correction_continuous_at_contact_and_decays():
     fast_pairs.correction(1e-3, 2e-3, -1e-3, w1, w2, c, ETA, C1)
     assert np.abs(C1 - C0).max() < 1e-5 * abs(C0[0, 0])
     # self term of fast-method.md: A0(w1) - A0(w2) - (Σ² - σ²) sqrt(2π)/(12 π² η w2³)
-    a0 = lambda w: 1.0 / (3.0 * math.sqrt(2.0 * math.pi) * math.pi * ETA * w)  # noqa: E731
+    a0 = lambda w: 1.0 / (3.0 * math.sqrt(2.0 * math.pi) * math.pi * ETA * w)
     ref = a0(w1) - a0(w2) - (S ** 2 - s ** 2) * math.sqrt(2 * math.pi) / (12 * math.pi ** 2 * ETA * w2 ** 3)
     assert abs(C0[0, 0] - ref) < 1e-12 * abs(ref)
     assert fast_pairs.correction_norm(12.0, w1, w2, c, ETA) * 8 * math.pi * ETA * 12.0 < 1e-4
@@ -133,9 +133,10 @@ def scene_pair(kT=0.0, steps=2, seed=3, extra_tracers=30):
         d = np.linalg.norm((np.vstack([sq, tr]) - y + L / 2) % L - L / 2, axis=1)
         if d[:2].min() > 4.0 and d[2:].min() > 2.0:
             tr.append(y)
-    species = [dict(name="squirmer", radius=2.5, positions=sq, swim_speed=10.0, beta=0.5, rigid=True,
-                    orientations=[[0, 0, 1], [1, 0, 0]]),
-               dict(name="tracer", radius=0.75, positions=np.array(tr), rigid=False, force=[0.0, 0.0, 0.05])]
+    species = [{"name": "squirmer", "radius": 2.5, "positions": sq, "swim_speed": 10.0, "beta": 0.5, "rigid": True,
+                "orientations": [[0, 0, 1], [1, 0, 0]]},
+               {"name": "tracer", "radius": 0.75, "positions": np.array(tr), "rigid": False,
+                "force": [0.0, 0.0, 0.05]}]
     return {m: _with_method(tb.scene(L, species, kT=kT, dt=1e-3, steps=steps, seed=seed, tolerance=TOL,
                                      steric={"enabled": True}), m) for m in ("fcm", "fast")}
 
@@ -218,7 +219,7 @@ def test_small_particles_self_diffusion_and_cross_correlation(brownian_samples):
     assert abs(var - 1.0) < 4 * se, (var, se)
     assert m[0] / mu[0] < 1 - 10 * se  # the remainder is resolved by this test
     il = np.concatenate([3 * i + np.arange(3) for i in e.il])
-    C, z = tb.cov_z(X, 0.5 * (M + M.T))
+    _, z = tb.cov_z(X, 0.5 * (M + M.T))
     assert np.abs(z[np.ix_(ids, il)]).max() < 4.5
 
 
@@ -285,7 +286,7 @@ def test_classify_names_species_and_refuses():
 
 
 def test_fast_without_large_species_is_a_scene_error():
-    sc = tb.scene(20.0, [dict(name="tracer", radius=0.5, count=4, rigid=False)], kT=0.0, dt=1e-3, steps=1)
+    sc = tb.scene(20.0, [{"name": "tracer", "radius": 0.5, "count": 4, "rigid": False}], kT=0.0, dt=1e-3, steps=1)
     sc.solver.method = "fast"
     with pytest.raises(SceneError, match="solver.method"):
         Model(sc)
@@ -293,8 +294,8 @@ def test_fast_without_large_species_is_a_scene_error():
 
 @pytest.mark.parametrize("species, words", [
     ('[[species]]\nname = "tracer"\nradius = 0.5\ncount = 4\nrigid = false\n', "rigid or swimming species"),
-    ('[[species]]\nname = "sq"\nradius = 2.5\ncount = 1\nrigid = true\nswim_speed = 1.0\n'
-     '[[species]]\nname = "bead"\nradius = 0.5\ncount = 2\nrigid = true\n', "'bead' is small"),
+    (('[[species]]\nname = "sq"\nradius = 2.5\ncount = 1\nrigid = true\nswim_speed = 1.0\n'
+      '[[species]]\nname = "bead"\nradius = 0.5\ncount = 2\nrigid = true\n'), "'bead' is small"),
 ])
 def test_cli_refuses_fast_in_one_line(tmp_path, species, words):
     from click.testing import CliRunner

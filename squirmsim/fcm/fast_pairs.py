@@ -125,7 +125,7 @@ def pair_corrections(Y, box, src, F, sig_src, c_src, sig2_grid, sigD, sigT, need
     ns = src.size
     nc = np.empty(3, np.int64)
     for a in range(3):
-        nc[a] = max(1, min(64, int(math.floor(box[a] / rc))))
+        nc[a] = max(1, min(64, math.floor(box[a] / rc)))
     brute = nc[0] < 3 or nc[1] < 3 or nc[2] < 3
     ncell = nc[0] * nc[1] * nc[2]
     head = np.full(ncell, -1, np.int64)
