@@ -30,6 +30,22 @@ def analyse(files, out):
     return json.loads((out / "summary.json").read_text())
 
 
+def complete(path):
+    """A finished run: not open for writing, frames up to the scene's last step."""
+    import tomli
+
+    from squirmsim.io.h5md import open_trajectory
+
+    try:
+        with open_trajectory(path) as t:
+            s = t.summary()
+            steps = int(tomli.loads(t.scene_toml)["time"]["steps"])
+    except (OSError, KeyError, ValueError):
+        return False
+    last = max((sp["last_step"] or -1) for sp in s["species"])
+    return not s.get("open_for_write") and last >= steps
+
+
 def read_csv(path):
     with open(path) as f:
         rows = [r for r in f if not r.startswith("#")]
@@ -58,7 +74,7 @@ def main():
         got = {}
         for method in ("fcm", "fast"):
             files = sorted(root.glob(f"{scene}_{method}_s*.h5"))
-            files = [f for f in files if not Path(str(f) + ".ckpt").exists()]
+            files = [f for f in files if complete(f)]
             if not files:
                 continue
             out = root / "analysis" / f"{scene}_{method}"
@@ -78,7 +94,7 @@ def main():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    scenes = sorted({s for s, _ in pdfs})
+    scenes = [s for s in ("phi_2.2", "phi_10") if any(k[0] == s for k in pdfs)]
     fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4.2), squeeze=False)
     for ax, scene in zip(axes[0], scenes):
         for method, style in (("fcm", {"color": "k", "marker": "o", "ms": 3, "lw": 0}), ("fast", {"color": "C3", "lw": 1.5})):
