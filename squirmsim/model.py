@@ -141,7 +141,7 @@ class Model:
         self.squirms = np.concatenate([np.full(s.count, s.squirms) for s in sp_list])
         self.F_ext = np.concatenate([np.tile(np.asarray(s.force, float), (s.count, 1)) for s in sp_list])
         self.kT = scene.thermal.kT
-        self.grid = resolve_grid(scene)
+        self.grid = resolve_grid(scene) if scene.solver.method == "fcm" else None  # fast: its engine's
 
         sw = np.flatnonzero(self.swims)
         self.sw = sw
@@ -171,12 +171,19 @@ class Model:
         self.contacts = ContactSubsteps(self.barrier, self.eta) if self.barrier is not None else None
         self._F_barrier = np.zeros((N, 3))  # barrier forces at the last evaluation point
 
-        self.engine = FCM(self.box, self.grid, self.eta, self.radii, rigid=self.rigid, rotation=self.swims,
-                          tolerance=scene.solver.tolerance, threads=self.threads,
-                          planning=scene.solver.fft_planning, two_grid=scene.solver.two_grid,
-                          cg_max_iterations=scene.solver.cg_max_iterations,
-                          precision=getattr(scene.solver, "precision", "double"), wisdom=wisdom)
-        self.noise = RandomFlow(self.engine.stokes, self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
+        if scene.solver.method == "fast":
+            from .fcm.fast import make_fast_engine  # the engine is the only difference
+
+            self.engine = make_fast_engine(scene, self, wisdom)
+            self.grid = self.engine.grid
+            self.noise = self.engine.random_flow(self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
+        else:
+            self.engine = FCM(self.box, self.grid, self.eta, self.radii, rigid=self.rigid, rotation=self.swims,
+                              tolerance=scene.solver.tolerance, threads=self.threads,
+                              planning=scene.solver.fft_planning, two_grid=scene.solver.two_grid,
+                              cg_max_iterations=scene.solver.cg_max_iterations,
+                              precision=getattr(scene.solver, "precision", "double"), wisdom=wisdom)
+            self.noise = RandomFlow(self.engine.stokes, self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
         # Rigidity stresslets of the last two solves, less their response to the random flow
         # (drawn afresh each step, so unpredictable; solved on the coarse grid in each step):
         # what is left follows the configuration smoothly, and its linear extrapolation

@@ -79,12 +79,13 @@ _KEYS = {
     "steric": ("enabled", "strength", "range", "overlap_stop"),
     "time": ("dt", "steps", "duration", "seed", "integrator"),
     "output": ("path", "every", "fields_every", "fields_stride", "checkpoint_every"),
-    "solver": ("tolerance", "threads", "cg_max_iterations", "fft_planning", "two_grid", "precision"),
+    "solver": ("tolerance", "threads", "cg_max_iterations", "fft_planning", "two_grid", "precision", "method"),
 }
 INTEGRATORS = integrator_names()  # "auto" and the steppers registered in squirmsim.integrate
 FFT_PLANNING = ("estimate", "measure")
 TWO_GRID = ("auto", "off")
 PRECISION = ("double", "single")
+METHODS = ("fcm", "fast")  # fast: grid set by the large particles (fcm/fast.py)
 GAITS = ("steady", "chlamydomonas")
 _NAME = re.compile(r"[A-Za-z0-9_-]+")
 # A --set of one key of these pairs replaces the other one given in the file.
@@ -477,7 +478,8 @@ def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
                     cg_max_iterations=so.integer("cg_max_iterations", 200, ge=1),
                     fft_planning=so.choice("fft_planning", "estimate", FFT_PLANNING),
                     two_grid=so.choice("two_grid", "auto", TWO_GRID),
-                    precision=so.choice("precision", "double", PRECISION))
+                    precision=so.choice("precision", "double", PRECISION),
+                    method=so.choice("method", "fcm", METHODS))
 
     un = _sub(top, "units", "units")
     names = []

@@ -141,6 +141,7 @@ class Solver:
     fft_planning: str = "estimate"  # "estimate" is bit-reproducible across thread counts
     two_grid: str = "auto"  # rigidity CG on a coarse grid when the rigid particles are large
     precision: str = "double"  # "single": float32 grids (velocity error ~1e-6, fcm/stokes.py)
+    method: str = "fcm"  # "fast": one grid set by the large particles, small ones coupled spectrally
 
 
 @dataclass
