@@ -60,5 +60,15 @@ def test_cell_counts_stay_order_n():
     assert g.fill.sum() == 3
 
 
+def test_tiny_reach_does_not_overflow_the_cell_count():
+    """A reach of 1e-9 in a box of 30 asks for 3e10 cells per axis (2.7e31 in all, past
+    int64): the count is capped at O(N) and the pair list is the brute force's (empty)."""
+    n = cell_counts(np.full(3, 30.0), 1e-9, 10)
+    assert np.all(n >= 1) and np.prod(n) <= 80
+    Y = np.random.default_rng(1).uniform(0, 30, (10, 3))
+    I, J = pairs_within(Y, np.full(3, 30.0), 1e-9)
+    assert I.size == 0 and J.size == 0
+
+
 def test_placement_uses_the_same_cell_list():
     assert placement.CellGrid is CellGrid

@@ -23,7 +23,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
+
+from ..physics.neighbours import _min_image, pairs_within
 
 _SQ2 = math.sqrt(2.0)
 _SQPI = math.sqrt(math.pi)
@@ -109,82 +111,71 @@ def cutoff(w1, w2, c, eta, eps, r_max):
 
 
 @njit(cache=True)
-def _min_image(d, L):
-    return d - L * math.floor(d / L + 0.5)
+def _add_correction(Y, box, j, i, q, self_term, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M,
+                    C, Cp, Cm):
+    """Target j's velocity (and strain-rotation moments) from forced small particle i = src[q]."""
+    x0 = x1 = x2 = 0.0
+    if not self_term:
+        x0 = _min_image(Y[j, 0] - Y[i, 0], box[0])
+        x1 = _min_image(Y[j, 1] - Y[i, 1], box[1])
+        x2 = _min_image(Y[j, 2] - Y[i, 2], box[2])
+    si2 = sig_src[q] ** 2
+    w1 = math.sqrt(si2 + sigD[j] ** 2)
+    w2 = math.sqrt(sig2_grid + sigD[j] ** 2)
+    correction(x0, x1, x2, w1, w2, c_src[q], eta, C)
+    for a in range(3):
+        V[j, a] += C[a, 0] * F[q, 0] + C[a, 1] * F[q, 1] + C[a, 2] * F[q, 2]
+    if needM[j] and not self_term:
+        w1 = math.sqrt(si2 + sigT[j] ** 2)
+        w2 = math.sqrt(sig2_grid + sigT[j] ** 2)
+        h = 1e-4 * w2
+        for k in range(3):
+            e0 = h if k == 0 else 0.0
+            e1 = h if k == 1 else 0.0
+            e2 = h if k == 2 else 0.0
+            correction(x0 + e0, x1 + e1, x2 + e2, w1, w2, c_src[q], eta, Cp)
+            correction(x0 - e0, x1 - e1, x2 - e2, w1, w2, c_src[q], eta, Cm)
+            for a in range(3):
+                M[j, a, k] += ((Cp[a, 0] - Cm[a, 0]) * F[q, 0] + (Cp[a, 1] - Cm[a, 1]) * F[q, 1]
+                               + (Cp[a, 2] - Cm[a, 2]) * F[q, 2]) / (2.0 * h)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
+def _pair_corrections(Y, box, I, J, src, q_of, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M):
+    C = np.zeros((3, 3))
+    Cp = np.zeros((3, 3))
+    Cm = np.zeros((3, 3))
+    for q in range(src.size):  # the exact self term of each forced small particle
+        i = src[q]
+        _add_correction(Y, box, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M,
+                        C, Cp, Cm)
+    for k in range(I.size):  # pairs in the pair list's order, whatever the thread count
+        i = I[k]
+        j = J[k]
+        if q_of[i] >= 0:
+            _add_correction(Y, box, j, i, q_of[i], False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta,
+                            V, M, C, Cp, Cm)
+        if q_of[j] >= 0:
+            _add_correction(Y, box, i, j, q_of[j], False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta,
+                            V, M, C, Cp, Cm)
+
+
 def pair_corrections(Y, box, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, rc, eta, V, M):
     """V[j] += Σ_i C_ij F_i (self term included) and M[j] += ∇C_ij F_i where needM[j].
 
     src: particle indices of the forced small particles, F (ns, 3) their forces,
-    sig_src their true σ_Δ, c_src their dipole coefficients, sig2_grid = Σ².
-    Parallel over targets (no write conflicts); sources in cells of edge >= rc.
+    sig_src their true σ_Δ, c_src their dipole coefficients, sig2_grid = Σ². The pairs
+    closer than rc come from the package's one cell list (physics.neighbours), kept
+    where a forced small particle is one of the two.
     """
-    N = Y.shape[0]
-    ns = src.size
-    nc = np.empty(3, np.int64)
-    for a in range(3):
-        nc[a] = max(1, min(64, math.floor(box[a] / rc)))
-    brute = nc[0] < 3 or nc[1] < 3 or nc[2] < 3
-    ncell = nc[0] * nc[1] * nc[2]
-    head = np.full(ncell, -1, np.int64)
-    nxt = np.full(ns, -1, np.int64)
-    cell = np.zeros(ns, np.int64)
-    for q in range(ns - 1, -1, -1):
-        c = 0
-        for a in range(3):
-            x = Y[src[q], a] - box[a] * math.floor(Y[src[q], a] / box[a])
-            c = c * nc[a] + min(int(x / box[a] * nc[a]), nc[a] - 1)
-        cell[q] = c
-        nxt[q] = head[c]
-        head[c] = q
-    rc2 = rc * rc
-    for j in prange(N):
-        C = np.zeros((3, 3))
-        Cp = np.zeros((3, 3))
-        Cm = np.zeros((3, 3))
-        cj = np.zeros(3, np.int64)
-        for a in range(3):
-            x = Y[j, a] - box[a] * math.floor(Y[j, a] / box[a])
-            cj[a] = min(int(x / box[a] * nc[a]), nc[a] - 1)
-        nvisit = 1 if brute else 27
-        for o in range(nvisit):
-            if brute:
-                q = 0
-            else:
-                ox = o // 9 - 1
-                oy = (o // 3) % 3 - 1
-                oz = o % 3 - 1
-                cc = (((cj[0] + ox) % nc[0]) * nc[1] + (cj[1] + oy) % nc[1]) * nc[2] + (cj[2] + oz) % nc[2]
-                q = head[cc]
-            while q >= 0 and q < ns:
-                i = src[q]
-                x0 = _min_image(Y[j, 0] - Y[i, 0], box[0])
-                x1 = _min_image(Y[j, 1] - Y[i, 1], box[1])
-                x2 = _min_image(Y[j, 2] - Y[i, 2], box[2])
-                if i == j:
-                    x0 = 0.0
-                    x1 = 0.0
-                    x2 = 0.0
-                if x0 * x0 + x1 * x1 + x2 * x2 < rc2:
-                    si2 = sig_src[q] ** 2
-                    w1 = math.sqrt(si2 + sigD[j] ** 2)
-                    w2 = math.sqrt(sig2_grid + sigD[j] ** 2)
-                    correction(x0, x1, x2, w1, w2, c_src[q], eta, C)
-                    for a in range(3):
-                        V[j, a] += C[a, 0] * F[q, 0] + C[a, 1] * F[q, 1] + C[a, 2] * F[q, 2]
-                    if needM[j] and i != j:
-                        w1 = math.sqrt(si2 + sigT[j] ** 2)
-                        w2 = math.sqrt(sig2_grid + sigT[j] ** 2)
-                        h = 1e-4 * w2
-                        for k in range(3):
-                            e0 = h if k == 0 else 0.0
-                            e1 = h if k == 1 else 0.0
-                            e2 = h if k == 2 else 0.0
-                            correction(x0 + e0, x1 + e1, x2 + e2, w1, w2, c_src[q], eta, Cp)
-                            correction(x0 - e0, x1 - e1, x2 - e2, w1, w2, c_src[q], eta, Cm)
-                            for a in range(3):
-                                M[j, a, k] += ((Cp[a, 0] - Cm[a, 0]) * F[q, 0] + (Cp[a, 1] - Cm[a, 1]) * F[q, 1]
-                                               + (Cp[a, 2] - Cm[a, 2]) * F[q, 2]) / (2.0 * h)
-                q = q + 1 if brute else nxt[q]
+    Y = np.ascontiguousarray(Y, float)
+    box = np.asarray(box, float)
+    I, J = pairs_within(Y, box, rc)
+    q_of = np.full(Y.shape[0], -1, np.int64)
+    q_of[src] = np.arange(src.size)
+    keep = (q_of[I] >= 0) | (q_of[J] >= 0)
+    _pair_corrections(Y, box, np.ascontiguousarray(I[keep]), np.ascontiguousarray(J[keep]),
+                      np.asarray(src, np.int64), q_of, np.ascontiguousarray(F, float),
+                      np.asarray(sig_src, float), np.asarray(c_src, float), float(sig2_grid),
+                      np.asarray(sigD, float), np.asarray(sigT, float), np.asarray(needM, np.bool_),
+                      float(eta), V, M)

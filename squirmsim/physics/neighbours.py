@@ -20,11 +20,11 @@ _min_image = njit(cache=True, inline="always")(min_image)
 def cell_counts(box: np.ndarray, reach: float, n_particles: int) -> np.ndarray:
     """Cells per axis, each edge >= reach. Tiny particles in a huge box get fewer, larger
     cells (still >= reach), so that the table stays O(N) in memory."""
-    n = np.maximum(1, np.floor(box / reach).astype(np.int64))
+    n = np.maximum(1.0, np.floor(np.asarray(box, float) / reach))  # float: a tiny reach overflows int64
     max_cells = max(27, 8 * n_particles)
     if np.prod(n) > max_cells:
-        n = np.maximum(1, np.floor(n * (max_cells / np.prod(n)) ** (1 / 3)).astype(np.int64))
-    return n
+        n = np.maximum(1.0, np.floor(n * (max_cells / np.prod(n)) ** (1 / 3)))
+    return n.astype(np.int64)
 
 
 class CellGrid:
