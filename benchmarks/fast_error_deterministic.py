@@ -15,10 +15,8 @@ import time
 
 import numpy as np
 
-from squirmsim.integrate.steppers import INTEGRATORS, choose_integrator
-from squirmsim.model import Model
-from squirmsim.run import initial_state
 from squirmsim.scene import load_scene
+from squirmsim.simulation import Simulation
 
 
 def main():
@@ -28,14 +26,13 @@ def main():
     traj, times = {}, {}
     for m in ("fcm", "fast"):
         sc = load_scene("configs/paper/phi_2.2.toml", over + [f'solver.method="{m}"'])
-        model = Model(sc, threads=2)
-        step = INTEGRATORS[choose_integrator(sc.time.integrator, False)]
-        Y, p = initial_state(sc, model)
-        out = [Y.copy()]
+        sim = Simulation(sc, threads=2)
+        model = sim.model
+        out = [sim.positions()]
         t0 = time.perf_counter()
-        for n in range(steps):
-            Y, p, _ = step(model, Y, p, n, sc.time.dt)
-            out.append(Y.copy())
+        for _ in range(steps):
+            sim.step(1)
+            out.append(sim.positions())
         times[m] = (time.perf_counter() - t0) / steps
         traj[m] = np.array(out)
         print(f"{m}: grid {model.grid}, {times[m]:.4f} s/step", flush=True)

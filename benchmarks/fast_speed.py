@@ -18,10 +18,9 @@ import time
 import numpy as np
 import pyfftw
 
-from squirmsim.integrate.steppers import drifter_corrector
-from squirmsim.model import Model
 from squirmsim.run import initial_state
 from squirmsim.scene import load_scene
+from squirmsim.simulation import Simulation
 
 
 def median_time(fn, repeat):
@@ -87,7 +86,8 @@ def main():
     # the floor is timed with FFTW_MEASURE plans: the fast engine with the same planning too
     # (the scenes' default "estimate" is the bit-reproducible choice)
     scenes["fast-measure"] = load_scene(a.scene, over + ['solver.method="fast"', 'solver.fft_planning="measure"'])
-    models = {m: Model(s, threads=a.threads) for m, s in scenes.items() if not (a.skip_fcm and m == "fcm")}
+    sims = {m: Simulation(s, threads=a.threads) for m, s in scenes.items() if not (a.skip_fcm and m == "fcm")}
+    models = {m: sim.model for m, sim in sims.items()}
     fast = models["fast"]
     e = fast.engine
     print(f"scene {a.scene}  N = {fast.N}  threads {fast.threads}")
@@ -110,12 +110,11 @@ def main():
     nfft = fft_floor(tuple(scenes["fcm"].domain.grid or (192,) * 3), a.threads, a.repeat)
     print(f"9 x r2c FFTW_MEASURE {tuple(scenes['fcm'].domain.grid or (192,) * 3)}: {nfft:.4f} s (median of {a.repeat})")
     res = {}
-    for m, model in models.items():
-        state = {"n": 0, "Y": Y.copy(), "p": p.copy()}
+    for m, sim in sims.items():
+        sim.set_state(0, Y, p)
 
-        def step(model=model, state=state, dt=scenes[m].time.dt):
-            state["Y"], state["p"], _ = drifter_corrector(model, state["Y"], state["p"], state["n"], dt)
-            state["n"] += 1
+        def step(sim=sim):
+            sim.step(1)
         step()  # compile / warm
         res[m], ts = median_time(step, a.repeat if m != "fcm" else max(2, a.repeat // 2))
         print(f"{m:12s} step (drifter-corrector): median {res[m]:.4f} s  runs {[round(x, 4) for x in ts]}")
