@@ -185,6 +185,11 @@ class Model:
         self.S = np.zeros((N, 3, 3))
         self.S_prev = None  # None: one point of history, no extrapolation yet
         self.F_prev = self.F_prev2 = None  # forces of the last two solves (for F_change)
+        self.Sc = self.Sc_prev = None  # coarse-grid stresslets of the last two solves (coarse predictor)
+        # predict the warm start from the coarse grid's solve of this configuration (measured at
+        # the paper's 2.2 % scene: warm residual 0.1-0.2 of the CG target instead of 1-3, so no
+        # fine correction; benchmarks/results/paper_steps_after.txt); False: extrapolation alone
+        self.coarse_predictor = True
         self.cg_iterations = 0
         self.cg_residual = 0.0
         self.warm_residual = 0.0  # of the last solve's warm start, against cg_tolerance
@@ -241,20 +246,41 @@ class Model:
             self.S[:] = 0.0
             self.S_prev = None
             self.F_prev = self.F_prev2 = None
+            self.Sc = self.Sc_prev = None
             self.cg_iterations = 0
             self.engine.rest()
         else:
             self.engine.set_positions(Y)
-            S0 = self.S if self.S_prev is None else 2.0 * self.S - self.S_prev
+            Sc = None
+            if self.coarse_predictor:
+                # warm start = the coarse grid's solution now + the fine-coarse difference,
+                # extrapolated (it follows the configuration smoothly; S alone does not)
+                Sc_guess = None if self.Sc is None else (self.Sc if self.Sc_prev is None
+                                                         else 2.0 * self.Sc - self.Sc_prev)
+                Sc = self.engine.coarse_rigidity(F=F, G=G, H=H, K=K, S0=Sc_guess)
+            if Sc is not None and self.Sc is None:
+                S0 = Sc
+            elif Sc is not None and self.Sc_prev is None:
+                S0 = self.S + (Sc - self.Sc)
+            elif Sc is not None:
+                S0 = 2.0 * self.S - self.S_prev + (Sc - (2.0 * self.Sc - self.Sc_prev))
+            else:
+                S0 = self.S if self.S_prev is None else 2.0 * self.S - self.S_prev
             # forces changing faster than linearly (the barrier's): their rigid response is
             # predicted on the coarse grid, so that a contact does not cost a fine correction
+            # (not needed with the coarse predictor, whose solution saw this step's forces)
             F_change = None
-            if self.S_prev is not None and self.F_prev is not None and self.F_prev2 is not None:
+            if Sc is not None:
+                F_change = None
+            elif self.S_prev is not None and self.F_prev is not None and self.F_prev2 is not None:
                 F_change = F - (2.0 * self.F_prev - self.F_prev2)
             elif self.F_prev is not None:
                 F_change = F - self.F_prev
             sol = self.engine.solve(F=F, G=G, H=H, K=K, S0=S0, background=background,
                                     predict_background=True, F_change=F_change)
+            if Sc is not None:
+                self.Sc_prev = self.Sc
+                self.Sc = Sc
             self.F_prev2, self.F_prev = self.F_prev, F
             self.S_prev = self.S
             base = sol.S if sol.S_refined is None else sol.S_refined
@@ -286,11 +312,12 @@ class Model:
 
     # --- what a checkpoint keeps beyond positions and S ------------------------------------
     def predictor_state(self) -> dict:
-        d = {"S_prev": self.S_prev, "F_prev": self.F_prev, "F_prev2": self.F_prev2}
+        d = {"S_prev": self.S_prev, "F_prev": self.F_prev, "F_prev2": self.F_prev2, "Sc": self.Sc,
+             "Sc_prev": self.Sc_prev}
         return {k: v for k, v in d.items() if v is not None}
 
     def restore_predictor(self, state: dict) -> None:
-        for k in ("S_prev", "F_prev", "F_prev2"):
+        for k in ("S_prev", "F_prev", "F_prev2", "Sc", "Sc_prev"):
             v = state.get(k)
             setattr(self, k, None if v is None else np.asarray(v, float))
 

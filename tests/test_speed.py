@@ -6,7 +6,9 @@
 * float32 grids ("single"): velocities within 1e-5 of float64, far below the tolerance;
 * the random flow's uniform draws: a particle's random velocity is Gaussian;
 * the rigidity predictor: after two steps of history the fine residual is met without a
-  fine correction in most steps, and the residual reached is still below the CG target.
+  fine correction in most steps, and the residual reached is still below the CG target;
+  predicted from the coarse grid's solve of the current configuration, the warm residual
+  meets the target from the first step and the displacements agree to the tolerance.
 """
 
 import math
@@ -136,6 +138,43 @@ def test_rigidity_predictor_skips_fine_corrections():
     assert sum(corrections[2:]) <= 3, corrections
 
 
+def _predictor_run(coarse_predictor, steps=10):
+    sq = dict(name="squirmer", radius=5.0, count=2, positions=[[8.0, 8.0, 8.0], [20.0, 19.0, 18.5]],
+              orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]], swim_speed=100.0, beta=0.5, flow=True, rigid=True)
+    tr = dict(name="tracer", radius=1.0, count=4, rigid=False,
+              positions=[[2.0, 3.0, 4.0], [15.0, 5.0, 9.0], [5.0, 22.0, 14.0], [25.0, 25.0, 10.0]])
+    sc = scene(30.0, [sq, tr], kT=6 * math.pi * ETA * 0.34, dt=5e-4, steps=1, tolerance=1e-3, seed=5,
+               steric=dict(enabled=True))
+    model = Model(sc)
+    model.coarse_predictor = coarse_predictor
+    Y0 = np.concatenate([s.positions for s in sc.species]).astype(float)
+    p = np.tile([0.0, 0.0, 1.0], (model.N, 1))
+    p[:2] = np.array(sq["orientations"])
+    step = INTEGRATORS["drifter-corrector"]
+    Y, warm = Y0, []
+    for n in range(steps):
+        Y, p, _ = step(model, Y, p, n, sc.time.dt)
+        assert model.cg_residual <= model.engine.cg_tolerance
+        warm.append(model.warm_residual / model.engine.cg_tolerance)
+    return np.array(warm), Y - Y0, model
+
+
+def test_coarse_predictor_beats_extrapolation_and_keeps_velocities():
+    """Brownian squirmers and tracers, drifter-corrector, the same seeds: with the warm start
+    from the coarse grid's solve of each configuration the warm residual is below the CG
+    target from the very first step (no fine correction: extrapolation has no history there)
+    and stays at a fraction of it; the displacements agree to the tolerance. (At the paper's
+    2.2 % scene extrapolation alone leaves 1-3x the target: benchmarks/results/paper_steps_after.txt.)"""
+    wc, dc, mc = _predictor_run(True)
+    we, de, me = _predictor_run(False)
+    assert mc.fine_corrections == 0, wc
+    assert wc[0] < 1.0 < we[0]
+    assert me.fine_corrections > mc.fine_corrections
+    assert np.median(wc) < 0.5  # (this pair is far apart: extrapolation does as well after two steps)
+    assert np.abs(dc - de).max() < 1e-3 * np.abs(de).max()
+    assert "Sc" in mc.predictor_state() and "Sc_prev" in mc.predictor_state()
+
+
 def _small_run(tmp_path, tag, threads, steps=16):
     import squirmsim.run as runmod
     sc = scene(10.0, [dict(name="squirmer", radius=2.5, count=2, positions=[[2.5, 2.5, 2.5], [7.0, 6.5, 6.0]],
@@ -183,7 +222,7 @@ def test_fast_run_bit_identical_for_1_and_2_threads_and_after_resume(tmp_path):
     r = runmod.run(sc3, progress=Interrupt())
     assert r.interrupted
     state = ckpt.read(r.checkpoint)
-    assert state["wisdom"] and "S_prev" in state["predictor"]
+    assert state["wisdom"] and "S_prev" in state["predictor"] and "Sc_prev" in state["predictor"]
     pyfftw.forget_wisdom()
     _, sc3b = _small_run(tmp_path, "t3", 1)
     runmod.run(sc3b, resume=True)

@@ -290,20 +290,27 @@ class FCM:
                 x, r, it = _pcg(fine_flow, r, d, target, self.cg_max_iterations,
                                 lambda alpha, up: kernels.axpy(utot, alpha, up))
                 s += x
+                S[rigid] = from_five(s)
+                V, M = self.average(utot, background=background)
             else:
                 # Two grids: CG on the coarse grid that resolves the rigid particles, one fine
                 # solve per correction; the fine residual decides convergence, as without it.
+                # Each correction's flow is gathered at every particle at once (the averages are
+                # linear in u): no second gather of the total flow.
                 self.coarse.set_positions(self.positions[rigid])
                 while float(np.linalg.norm(r)) > target and it < self.cg_max_iterations:
                     x, _, k = _pcg(self._coarse_apply, r, d, 0.1 * target, self.cg_max_iterations)
                     coarse_it += k
-                    q, ux = fine_flow(x)
+                    Sp[rigid] = from_five(x)
+                    ux = self._flow(S=Sp)
+                    dV, dM = self.average(ux)
+                    V += dV
+                    M += dM
                     kernels.axpy(utot, 1.0, ux)
                     s += x
-                    r = r - q
+                    r = r - (-to_five(dM[rigid]))
                     it += 1
-            S[rigid] = from_five(s)
-            V, M = self.average(utot, background=background)
+                S[rigid] = from_five(s)
         res = float(np.linalg.norm(r)) / scale if scale > 0 else 0.0
         # An accepted residual (<= target) left in S would accumulate in an extrapolation
         # from one step to the next (measured: the warm residual then grows by ~0.15 target
@@ -317,6 +324,42 @@ class FCM:
         Sr = S.copy()
         Sr[rigid] += from_five(xr)
         return Solution(V, rotation_from_gradient(M), _sym(M), S, it, res, coarse_it, Sbg, warm, Sr)
+
+    def coarse_rigidity(self, F=None, G=None, H=None, K=None, S0=None) -> np.ndarray | None:
+        """Rigidity stresslets of the current configuration solved on the coarse grid alone
+        (no background flow), CG warm-started at S0; None without a coarse grid.
+
+        The fine solution differs from it by what the coarse grid misses, which follows the
+        configuration smoothly: predicting S as this plus the extrapolated difference tracks
+        changes that an extrapolation of S alone cannot (near pairs, random turns of the
+        squirmers). Forces act through `_coarse_forces` (exact widths, ~1 %).
+        """
+        rigid = self.rigid
+        if self.coarse is None or not rigid.any():
+            return None
+        c = self.coarse
+        nr = int(rigid.sum())
+        S = np.zeros((self.N, 3, 3)) if S0 is None else np.array(S0, float)
+        S[~rigid] = 0.0
+        r = np.zeros((nr, 5))
+        if F is not None and np.any(F != 0):
+            ca = self._coarse_forces()
+            ca.set_positions(self.positions)
+            _, Mf = ca.average(ca._flow(F=F), needV=np.zeros(self.N, bool), needM=rigid)
+            r += to_five(Mf[rigid])
+        c.set_positions(self.positions[rigid])
+        Gr = None if G is None else np.asarray(G, float)[rigid]
+        Hr = None if H is None else np.asarray(H, float)[rigid]
+        _, Mc = c.average(c._flow(G=Gr, S=S[rigid], H=Hr), needV=np.zeros(c.N, bool))
+        r += to_five(Mc)
+        if K is not None:
+            r -= to_five(np.asarray(K, float)[rigid])
+        d = self.self_strain[rigid][:, None]
+        scale = float(np.linalg.norm(r + d * to_five(S[rigid])))
+        x, _, k = _pcg(self._coarse_apply, r, d, 0.1 * self.cg_tolerance * scale, self.cg_max_iterations)
+        self.counts["coarse_rigidity_it"] += k
+        S[rigid] += from_five(x)
+        return S
 
     def _coarse_forces(self):
         """The coarse grid with every particle, for F_change.

@@ -493,6 +493,70 @@ def _line_any(u0s, u1s, u2s, b0s, b1s, b2s, useb, tz, sz, dz, nV, nM, acc):
             _line(u0s, u1s, u2s, b0s, b1s, b2s, False, tz, sz, dz, False, True, acc)
 
 
+_GATHER_BLOCK = 8
+
+
+@njit(cache=True, inline="always")
+def _gather_item(u, b, useb, k, items_p, items_jx, idx, m, tabD, tabT, dist, sigT, needV, needM,
+                 part, acc, line, w0, w1, w2, x0, x1, x2):
+    """Sums of one plane item of gather_planes into part[k] (scratch arrays from the caller)."""
+    p = items_p[k]
+    nV = needV[p]
+    nM = needM[p]
+    if not (nV or nM):
+        return
+    jx = items_jx[k]
+    iT2 = 1.0 / sigT[p] ** 2
+    ix = idx[p, 0, jx]
+    dx = dist[p, 0, jx]
+    gDx = tabD[p, 0, jx]
+    gTx = tabT[p, 0, jx] * iT2
+    wz = 2 * m[p, 2] + 1
+    izs = idx[p, 2, :wz]
+    tz = tabD[p, 2, :wz]
+    sz = tabT[p, 2, :wz]
+    dz = dist[p, 2, :wz]
+    for c in range(12):
+        acc[c] = 0.0
+    iz0 = izs[0]
+    contiguous = iz0 + wz <= u.shape[3] and izs[wz - 1] == iz0 + wz - 1
+    # a wrapped line is copied out first (rare: a support across the box edge)
+    v0 = w0[:wz]
+    v1 = w1[:wz]
+    v2 = w2[:wz]
+    y0 = x0[:wz]
+    y1 = x1[:wz]
+    y2 = x2[:wz]
+    for jy in range(2 * m[p, 1] + 1):
+        iy = idx[p, 1, jy]
+        dy = dist[p, 1, jy]
+        if contiguous:
+            _line_any(u[0, ix, iy, iz0:iz0 + wz], u[1, ix, iy, iz0:iz0 + wz], u[2, ix, iy, iz0:iz0 + wz],
+                      b[0, ix, iy, iz0:iz0 + wz], b[1, ix, iy, iz0:iz0 + wz], b[2, ix, iy, iz0:iz0 + wz],
+                      useb, tz, sz, dz, nV, nM, line)
+        else:
+            for jz in range(wz):
+                v0[jz] = u[0, ix, iy, izs[jz]]
+                v1[jz] = u[1, ix, iy, izs[jz]]
+                v2[jz] = u[2, ix, iy, izs[jz]]
+                if useb:
+                    y0[jz] = b[0, ix, iy, izs[jz]]
+                    y1[jz] = b[1, ix, iy, izs[jz]]
+                    y2[jz] = b[2, ix, iy, izs[jz]]
+            _line_any(v0, v1, v2, y0, y1, y2, useb, tz, sz, dz, nV, nM, line)
+        gD = gDx * tabD[p, 1, jy]
+        gT = gTx * tabT[p, 1, jy]
+        acc[0] += gD * line[0]
+        acc[1] += gD * line[1]
+        acc[2] += gD * line[2]
+        for c in range(3):
+            acc[3 + 3 * c] += gT * line[3 + c] * dx
+            acc[4 + 3 * c] += gT * line[3 + c] * dy
+            acc[5 + 3 * c] += gT * line[6 + c]
+    for c in range(12):
+        part[k, c] = acc[c]
+
+
 @njit(cache=True, parallel=True)
 def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT, needV, needM, dV, V, M):
     """`gather` (of u, or of u + b when useb) parallel over plane items (see plane_items).
@@ -502,62 +566,24 @@ def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT,
     """
     n = items_p.size
     part = np.zeros((n, 12))
-    for k in prange(n):
-        p = items_p[k]
-        nV = needV[p]
-        nM = needM[p]
-        if not (nV or nM):
-            continue
-        jx = items_jx[k]
-        iT2 = 1.0 / sigT[p] ** 2
-        ix = idx[p, 0, jx]
-        dx = dist[p, 0, jx]
-        gDx = tabD[p, 0, jx]
-        gTx = tabT[p, 0, jx] * iT2
-        wz = 2 * m[p, 2] + 1
-        izs = idx[p, 2, :wz]
-        tz = tabD[p, 2, :wz]
-        sz = tabT[p, 2, :wz]
-        dz = dist[p, 2, :wz]
+    wmax = 1
+    for p in range(m.shape[0]):
+        wmax = max(wmax, 2 * m[p, 2] + 1)
+    # Blocks of items: scratch arrays are made once a block, not once an item (measured ~12 %
+    # of a gather at the paper's grid). Each item's sums are as before, so the bits are too.
+    nblk = (n + _GATHER_BLOCK - 1) // _GATHER_BLOCK
+    for kb in prange(nblk):
         acc = np.zeros(12)
         line = np.zeros(9)
-        iz0 = izs[0]
-        contiguous = iz0 + wz <= u.shape[3] and izs[wz - 1] == iz0 + wz - 1
-        # a wrapped line is copied out first (rare: a support across the box edge)
-        w0 = np.empty(wz, u.dtype)
-        w1 = np.empty(wz, u.dtype)
-        w2 = np.empty(wz, u.dtype)
-        x0 = np.empty(wz, b.dtype)
-        x1 = np.empty(wz, b.dtype)
-        x2 = np.empty(wz, b.dtype)
-        for jy in range(2 * m[p, 1] + 1):
-            iy = idx[p, 1, jy]
-            dy = dist[p, 1, jy]
-            if contiguous:
-                _line_any(u[0, ix, iy, iz0:iz0 + wz], u[1, ix, iy, iz0:iz0 + wz], u[2, ix, iy, iz0:iz0 + wz],
-                          b[0, ix, iy, iz0:iz0 + wz], b[1, ix, iy, iz0:iz0 + wz], b[2, ix, iy, iz0:iz0 + wz],
-                          useb, tz, sz, dz, nV, nM, line)
-            else:
-                for jz in range(wz):
-                    w0[jz] = u[0, ix, iy, izs[jz]]
-                    w1[jz] = u[1, ix, iy, izs[jz]]
-                    w2[jz] = u[2, ix, iy, izs[jz]]
-                    if useb:
-                        x0[jz] = b[0, ix, iy, izs[jz]]
-                        x1[jz] = b[1, ix, iy, izs[jz]]
-                        x2[jz] = b[2, ix, iy, izs[jz]]
-                _line_any(w0, w1, w2, x0, x1, x2, useb, tz, sz, dz, nV, nM, line)
-            gD = gDx * tabD[p, 1, jy]
-            gT = gTx * tabT[p, 1, jy]
-            acc[0] += gD * line[0]
-            acc[1] += gD * line[1]
-            acc[2] += gD * line[2]
-            for c in range(3):
-                acc[3 + 3 * c] += gT * line[3 + c] * dx
-                acc[4 + 3 * c] += gT * line[3 + c] * dy
-                acc[5 + 3 * c] += gT * line[6 + c]
-        for c in range(12):
-            part[k, c] = acc[c]
+        w0 = np.empty(wmax, u.dtype)
+        w1 = np.empty(wmax, u.dtype)
+        w2 = np.empty(wmax, u.dtype)
+        x0 = np.empty(wmax, b.dtype)
+        x1 = np.empty(wmax, b.dtype)
+        x2 = np.empty(wmax, b.dtype)
+        for k in range(kb * _GATHER_BLOCK, min(n, (kb + 1) * _GATHER_BLOCK)):
+            _gather_item(u, b, useb, k, items_p, items_jx, idx, m, tabD, tabT, dist, sigT, needV, needM,
+                         part, acc, line, w0, w1, w2, x0, x1, x2)
     # the items of a particle are contiguous: sum them in order, one particle per thread
     N = V.shape[0]
     first = np.zeros(N + 1, np.int64)
