@@ -257,6 +257,11 @@ class FastFCM:
     def rest(self):
         self.coarse.rest()
 
+    def coarse_rigidity(self, F=None, G=None, H=None, K=None, S0=None):
+        """None: the Model's coarse-grid predictor is not applied here (its warm start stays the
+        extrapolation of S; the fast grid is coarse already, and the fine residual decides)."""
+        return None
+
     def wisdom(self) -> tuple:
         return self.coarse.wisdom()
 
