@@ -414,6 +414,12 @@ def test_sigkill_at_random_moments_then_resume(tmp_path, crash_reference):
         if proc.returncode == 0:
             finished = True
             break
+        if proc.returncode == 2 and frames_seen and frames_seen[-1][0] == 501:
+            # the previous kill landed after the run had written its last frame (a machine
+            # faster than the reference's rate allows for): resume rightly refuses
+            assert "is complete (all 500 steps)" in err, err
+            finished = True
+            break
         assert proc.returncode == -signal.SIGKILL, err
         killed += 1
         if out.exists():
