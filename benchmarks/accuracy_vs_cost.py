@@ -52,8 +52,17 @@ def problems():
     radii = np.array([1.0])
     H, G, W, K = squirming_modes(radii, np.array([1.5 * U]), np.array([-4.5 * U]), p, ETA)
     ref = -U * 4 * math.pi / 3 * (1 / L) ** 3 * p  # periodic speed minus the U p added outside the engine
-    yield ("squirmer", L, radii, dict(rigid=[True], rotation=[True]), dict(G=G, H=H, K=K), ref, W, np.zeros((1, 3)),
-           np.array([[5.3, 6.1, 4.7]]))
+    yield (
+        "squirmer",
+        L,
+        radii,
+        dict(rigid=[True], rotation=[True]),
+        dict(G=G, H=H, K=K),
+        ref,
+        W,
+        np.zeros((1, 3)),
+        np.array([[5.3, 6.1, 4.7]]),
+    )
 
     Y = np.array([[3.0, 3.0, 3.0], [5.6, 3.5, 3.2], [4.0, 5.2, 3.5]])
     p = np.array([[1.0, 0.0, 0.0], [-0.6, 0.0, 0.8], [0, 0, 1.0]])
@@ -65,8 +74,17 @@ def problems():
     GG[:2], HH[:2], KK[:2] = G, H, K
     WW = np.zeros((3, 3))
     WW[:2] = W
-    yield ("pair", L, radii, dict(rigid=[True, True, False], rotation=[True, True, False]),
-           dict(G=GG, H=HH, K=KK), refd["V"] - Us[:, None] * p, WW, refd["Omega"][:2], Y)
+    yield (
+        "pair",
+        L,
+        radii,
+        dict(rigid=[True, True, False], rotation=[True, True, False]),
+        dict(G=GG, H=HH, K=KK),
+        refd["V"] - Us[:, None] * p,
+        WW,
+        refd["Omega"][:2],
+        Y,
+    )
 
 
 def measure(name, L, radii, flags, src, ref, W, Om_ref, Y, tol, grid=None, support_tol=None, cg_tol=None):
@@ -115,6 +133,7 @@ def main():
             print(f"{name:>9} {'cg_tol':>8} {ct:9.0e} {gg:5d} {m:3d} {it:5d} {t:9.4f} {err:9.2e}", flush=True)
     try:
         import matplotlib
+
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 

@@ -98,7 +98,7 @@ threads = 1
 
 def self_mobility(L):
     x = A / L
-    return (1 - 2.837297 * x + 4 * x ** 3) / (6 * math.pi * ETA * A)
+    return (1 - 2.837297 * x + 4 * x**3) / (6 * math.pi * ETA * A)
 
 
 def simulate(args):
@@ -107,7 +107,7 @@ def simulate(args):
     from squirmsim import Simulation
     from squirmsim.scene import parse_scene
 
-    dt = ell ** 2 / (2 * KT * self_mobility(L))
+    dt = ell**2 / (2 * KT * self_mobility(L))
     # start near contact (r = 2.22 a) or near the cube's corner, the farthest configuration
     rel = np.array([2.2, 0.1, 0.3]) if start == "contact" else 0.45 * L * np.array([1.0, 0.98, 1.02])
     Y = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 1.0] + rel])
@@ -143,8 +143,8 @@ def barrier_potential(L, strength, rs):
     F = np.array(F)
     U_num = -integrate.cumulative_trapezoid(F[::-1], grid[::-1], initial=0.0)[::-1]  # U(R) = 0
     U_num = np.interp(rs, grid, U_num, right=0.0)
-    q = np.clip((R ** 2 - rs ** 2) / (R ** 2 - S ** 2), 0.0, None)
-    U_cf = strength * (R ** 2 - S ** 2) * q ** 5 / (10 * S)
+    q = np.clip((R**2 - rs**2) / (R**2 - S**2), 0.0, None)
+    U_cf = strength * (R**2 - S**2) * q**5 / (10 * S)
     return U_num / KT, U_cf / KT
 
 
@@ -153,8 +153,8 @@ def sphere_in_cube_fraction(rs, L, n=400_000):
     edge L, from a Fibonacci lattice on the unit sphere (error ~ 1/n)."""
     k = np.arange(n) + 0.5
     z = 1 - 2 * k / n
-    phi = math.pi * (1 + 5 ** 0.5) * k
-    u = np.stack([np.sqrt(1 - z ** 2) * np.cos(phi), np.sqrt(1 - z ** 2) * np.sin(phi), z], axis=1)
+    phi = math.pi * (1 + 5**0.5) * k
+    u = np.stack([np.sqrt(1 - z**2) * np.cos(phi), np.sqrt(1 - z**2) * np.sin(phi), z], axis=1)
     m = np.abs(u).max(axis=1)
     return np.array([np.mean(m * r <= L / 2) for r in rs])
 
@@ -163,7 +163,7 @@ def reference_bins(L, strength, edges):
     # below 1.5 a, U > 100 kT: the density is zero there to double precision
     rs = np.linspace(max(edges[0], 1.5), edges[-1], 20001)
     U_num, U_cf = barrier_potential(L, strength, rs)
-    w = 4 * math.pi * rs ** 2 * sphere_in_cube_fraction(rs, L) * np.exp(-U_num)
+    w = 4 * math.pi * rs**2 * sphere_in_cube_fraction(rs, L) * np.exp(-U_num)
     cum = integrate.cumulative_trapezoid(w, rs, initial=0.0)
     P = np.diff(np.interp(edges, rs, cum, left=0.0))
     return P / P.sum(), float(np.max(np.abs(U_num - U_cf))), rs, w
@@ -214,7 +214,9 @@ def block_histogram(runs, edges, blocks_per_run):
     H = []
     for r in runs:
         B = len(r) // blocks_per_run
-        H += [np.histogram(x[np.isfinite(x)], edges)[0] for x in (r[b * B:(b + 1) * B] for b in range(blocks_per_run))]
+        H += [
+            np.histogram(x[np.isfinite(x)], edges)[0] for x in (r[b * B : (b + 1) * B] for b in range(blocks_per_run))
+        ]
     H = np.array(H, float)
     N = H.sum(axis=1, keepdims=True)  # samples in range per block (may be 0 for sub-ranges)
     P = H.sum(0) / N.sum()
@@ -248,8 +250,11 @@ def table(out, results, edges, P_ref, P_em1d, sel, blocks):
     ref = P_ref[idx] / P_ref[idx].sum()
     em1 = P_em1d[idx] / P_em1d[idx].sum()
     sub = np.r_[edges[idx], edges[idx[-1] + 1]]
-    out(f"{'r_lo':>5} {'r_hi':>5} {'P_ref':>8} | " + " | ".join(
-        f"{'P_' + k[:2]:>8} {'SE':>7} {'dev/SE':>7} {'rel':>7}" for k in results) + f" | {'P_EM,1D':>8}")
+    out(
+        f"{'r_lo':>5} {'r_hi':>5} {'P_ref':>8} | "
+        + " | ".join(f"{'P_' + k[:2]:>8} {'SE':>7} {'dev/SE':>7} {'rel':>7}" for k in results)
+        + f" | {'P_EM,1D':>8}"
+    )
     rows, summary = [], {}
     for name, (r, _, _, _) in results.items():
         rr = [x[(x >= sub[0]) & (x < sub[-1])] for x in r]
@@ -257,9 +262,15 @@ def table(out, results, edges, P_ref, P_em1d, sel, blocks):
         masked = [np.where((x >= sub[0]) & (x < sub[-1]), x, np.nan) for x in r]
         P, se, _, bl = blocked_se(masked, sub, blocks)
         z = (P - ref) / se
-        chi2 = float(np.sum(z ** 2))
-        summary[name] = (chi2, len(P) - 1, float(np.max(np.abs(P / ref - 1))), float(np.max(np.abs(z))),
-                         sum(len(x) for x in rr) / sum(len(x) for x in r), bl)
+        chi2 = float(np.sum(z**2))
+        summary[name] = (
+            chi2,
+            len(P) - 1,
+            float(np.max(np.abs(P / ref - 1))),
+            float(np.max(np.abs(z))),
+            sum(len(x) for x in rr) / sum(len(x) for x in r),
+            bl,
+        )
         rows.append((P, se, z))
     for i in range(len(ref)):
         cells = " | ".join(f"{P[i]:8.5f} {se[i]:7.5f} {z[i]:7.2f} {P[i] / ref[i] - 1:7.3f}" for P, se, z in rows)
@@ -269,9 +280,11 @@ def table(out, results, edges, P_ref, P_em1d, sel, blocks):
         P, se, _ = rows[list(results).index(name)]
         cr = P[near].sum() / ref[near].sum()
         cr_se = math.sqrt(np.sum(se[near] ** 2)) / ref[near].sum()
-        out(f"{name}: chi2 = {chi2:.1f} for {dof} dof (p = {stats.chi2.sf(chi2, dof):.3g}), "
+        out(
+            f"{name}: chi2 = {chi2:.1f} for {dof} dof (p = {stats.chi2.sf(chi2, dof):.3g}), "
             f"max |P/P_ref - 1| = {maxdev:.3f}, max |dev|/SE = {maxz:.2f}, "
-            f"P(r < 2.1 a)/ref = {cr:.3f} +- {cr_se:.3f}; fraction of the time in these bins {frac:.2f}")
+            f"P(r < 2.1 a)/ref = {cr:.3f} +- {cr_se:.3f}; fraction of the time in these bins {frac:.2f}"
+        )
         out(f"  SE(10 blocks/run) / SE({blocks} blocks/run) per bin: {np.round(bl[10] / bl[blocks], 2).tolist()}")
     out(f"1-D Euler-Maruyama estimate: P(r < 2.1 a)/ref = {em1[near].sum() / ref[near].sum():.3f}")
 
@@ -288,10 +301,17 @@ def main(argv=None):
     ap.add_argument("--burn", type=int, default=10_000, help="initial steps of each run left out")
     ap.add_argument("--quick", action="store_true", help="20000 steps (smoke test)")
     ap.add_argument("--with-em", action="store_true", help="second run with Euler-Maruyama instead of a second DC seed")
-    ap.add_argument("--cg-tolerance", type=float, default=None,
-                    help="relative residual of the rigidity CG (default: the engine's, from solver.tolerance)")
-    ap.add_argument("--no-rigid", action="store_true",
-                    help="control: non-rigid spheres (their FCM mobility is divergence-free, so no drift is needed)")
+    ap.add_argument(
+        "--cg-tolerance",
+        type=float,
+        default=None,
+        help="relative residual of the rigidity CG (default: the engine's, from solver.tolerance)",
+    )
+    ap.add_argument(
+        "--no-rigid",
+        action="store_true",
+        help="control: non-rigid spheres (their FCM mobility is divergence-free, so no drift is needed)",
+    )
     ap.add_argument("--out", default=None, help="also write the report here")
     ap.add_argument("--save", default=None, help="save the pair-distance series (npz) here")
     ap.add_argument("--load", default=None, help="analyse a saved npz instead of simulating")
@@ -305,15 +325,21 @@ def main(argv=None):
 
     args = argv if argv is not None else sys.argv[1:]
     out("# " + " ".join(["python"] + [shlex.quote(x) for x in [sys.argv[0]] + list(args)]))
-    out(f"# two {'non-rigid' if a.no_rigid else 'rigid'} spheres a = {A}, box {a.box} a, grid {a.grid}^3, "
+    out(
+        f"# two {'non-rigid' if a.no_rigid else 'rigid'} spheres a = {A}, box {a.box} a, grid {a.grid}^3, "
         f"barrier F_ref = {a.strength} kT/a "
         f"(range 1.1), rms step {a.ell} a per component, {steps} steps per run, runs: drifter-corrector "
-        f"seed {a.seed} and " + (f"euler-maruyama seed {a.seed}" if a.with_em else f"drifter-corrector seed {a.seed + 1}"))
+        f"seed {a.seed} and "
+        + (f"euler-maruyama seed {a.seed}" if a.with_em else f"drifter-corrector seed {a.seed + 1}")
+    )
     t0 = time.perf_counter()
     second = ("euler-maruyama", a.seed) if a.with_em else ("drifter-corrector", a.seed + 1)
-    jobs = [(name, a.box, a.grid, a.ell, steps, seed, a.strength * KT / A, not a.no_rigid, a.cg_tolerance, start)
-            for (name, seed), start in zip((("drifter-corrector", a.seed), second),
-                                           ("contact", "contact" if a.with_em else "corner"))]
+    jobs = [
+        (name, a.box, a.grid, a.ell, steps, seed, a.strength * KT / A, not a.no_rigid, a.cg_tolerance, start)
+        for (name, seed), start in zip(
+            (("drifter-corrector", a.seed), second), ("contact", "contact" if a.with_em else "corner")
+        )
+    ]
     if a.load:
         z = np.load(a.load, allow_pickle=True)
         runs = [tuple(x) for x in z["runs"]]
@@ -327,34 +353,46 @@ def main(argv=None):
     results = {}
     for name, r, wall, dt, grid in runs:  # the two DC seeds are pooled (blocks stay within a run)
         rr, w0, _, _ = results.get(name, ([], 0.0, None, None))
-        results[name] = (rr + [r[a.burn:]], w0 + wall, dt, grid)
+        results[name] = (rr + [r[a.burn :]], w0 + wall, dt, grid)
 
     edges = bin_edges(a.box)
     P_ref, dU, ref_rs, ref_w = reference_bins(a.box, a.strength * KT / A, edges)
     P_em1d = em_bias_1d(a.box, a.grid, edges, ref_rs, ref_w)
     dt = results["drifter-corrector"][2]
-    out(f"# dt = {dt:.6g}; simulation wall time {t_sim:.0f} s; "
-        + ", ".join(f"{k}: {len(v[0])} x {len(v[0][0])} steps, {v[1]:.0f} s of process time "
-                    f"({1e3 * v[1] / (len(v[0]) * len(v[0][0])):.2f} ms/step)"
-                    for k, v in results.items()) + f"; grid {results['drifter-corrector'][3]}")
+    out(
+        f"# dt = {dt:.6g}; simulation wall time {t_sim:.0f} s; "
+        + ", ".join(
+            f"{k}: {len(v[0])} x {len(v[0][0])} steps, {v[1]:.0f} s of process time "
+            f"({1e3 * v[1] / (len(v[0]) * len(v[0][0])):.2f} ms/step)"
+            for k, v in results.items()
+        )
+        + f"; grid {results['drifter-corrector'][3]}"
+    )
     U_show = barrier_potential(a.box, a.strength * KT / A, np.array([1.8, 1.9, 2.0, 2.1]))[0]
-    out(f"# barrier potential: engine forces integrated vs closed form F_ref (R^2-S^2) q^5/(10 S): "
-        f"max |dU| = {dU:.2e} kT; U(1.8, 1.9, 2.0, 2.1 a) = {np.round(U_show, 3).tolist()} kT")
-    out(f"# reference p(r) ∝ A(r) exp(-U/kT); first {a.burn} steps of each run left out; SE per bin: "
-        f"the largest of the block estimates with 10, 20, {a.blocks} blocks per run")
+    out(
+        f"# barrier potential: engine forces integrated vs closed form F_ref (R^2-S^2) q^5/(10 S): "
+        f"max |dU| = {dU:.2e} kT; U(1.8, 1.9, 2.0, 2.1 a) = {np.round(U_show, 3).tolist()} kT"
+    )
+    out(
+        f"# reference p(r) ∝ A(r) exp(-U/kT); first {a.burn} steps of each run left out; SE per bin: "
+        f"the largest of the block estimates with 10, 20, {a.blocks} blocks per run"
+    )
     far = a.box / math.sqrt(2)  # beyond it the sphere of radius r meets the cube's edges
     P_far = float(np.sum(P_ref[edges[:-1] >= far - 1e-9]))
     for (name, r, *_), job in zip(runs, jobs):
-        x = r[a.burn:]
+        x = r[a.burn :]
         B = len(x) // 10
-        out(f"# run {name} seed {job[5]} (start near the {job[-1]}): fraction of time with r > "
-            f"{edges[edges >= far - 1e-9][0]:.2f} a = {np.mean(x > edges[edges >= far - 1e-9][0]):.4f} "
-            f"(reference {P_far:.4f}); per tenth of the run "
-            f"{np.round([np.mean(x[i * B:(i + 1) * B] > edges[edges >= far - 1e-9][0]) for i in range(10)], 3).tolist()}")
+        r_far = edges[edges >= far - 1e-9][0]
+        tenths = np.round([np.mean(x[i * B : (i + 1) * B] > r_far) for i in range(10)], 3).tolist()
+        out(
+            f"# run {name} seed {job[5]} (start near the {job[-1]}): fraction of time with r > "
+            f"{r_far:.2f} a = {np.mean(x > r_far):.4f} (reference {P_far:.4f}); per tenth of the run {tenths}"
+        )
     ball = edges[1:] <= a.box / 2 + 1e-12
-    for title, sel in ((f"inscribed ball r < L/2 = {a.box / 2:g} a: p ∝ r^2 exp(-U/kT), conditional on r < L/2",
-                        ball),
-                       ("whole cube (r up to L sqrt(3)/2), conditional on nothing", np.ones_like(ball))):
+    for title, sel in (
+        (f"inscribed ball r < L/2 = {a.box / 2:g} a: p ∝ r^2 exp(-U/kT), conditional on r < L/2", ball),
+        ("whole cube (r up to L sqrt(3)/2), conditional on nothing", np.ones_like(ball)),
+    ):
         out()
         out("## " + title)
         table(out, results, edges, P_ref, P_em1d, sel, a.blocks)

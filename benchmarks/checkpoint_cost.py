@@ -41,8 +41,10 @@ def main():
     t = statistics.median(ts)
     every = sc.output.checkpoint_every
     print(f"# python benchmarks/checkpoint_cost.py {a.scene}" + (f" --step-s {a.step_s}" if a.step_s else ""))
-    print(f"{N} particles: checkpoint {size / 1024:.0f} KiB, write median {1e3 * t:.1f} ms "
-          f"(min {1e3 * min(ts):.1f}, max {1e3 * max(ts):.1f}) over 20 writes")
+    print(
+        f"{N} particles: checkpoint {size / 1024:.0f} KiB, write median {1e3 * t:.1f} ms "
+        f"(min {1e3 * min(ts):.1f}, max {1e3 * max(ts):.1f}) over 20 writes"
+    )
     if a.step_s:
         print(f"every {every} steps at {a.step_s:g} s/step: {100 * t / (every * a.step_s):.5f} % of run time")
 

@@ -28,9 +28,15 @@ HALF = ["domain.box=57.5", "domain.grid=96", "species.tracer.count=157"]
 def run_one(dt, duration, work, threads):
     out = work / f"dt_{dt:g}.h5"
     every = int(round(0.02 / dt))
-    sets = HALF + [f"time.dt={dt!r}", f"time.duration={duration!r}", f"output.every={every}",
-                   "output.checkpoint_every=0", f"solver.threads={threads}",
-                   'solver.fft_planning="measure"', 'solver.precision="single"']
+    sets = HALF + [
+        f"time.dt={dt!r}",
+        f"time.duration={duration!r}",
+        f"output.every={every}",
+        "output.checkpoint_every=0",
+        f"solver.threads={threads}",
+        'solver.fft_planning="measure"',
+        'solver.precision="single"',
+    ]
     wall = None
     if not out.exists():
         cmd = [sys.executable, "-m", "squirmsim.cli", "run", str(ROOT / "configs/paper/phi_2.2.toml"), "-o", str(out)]
@@ -44,13 +50,29 @@ def run_one(dt, duration, work, threads):
         wall = float((work / f"dt_{dt:g}.wall").read_text())
     ana = work / f"analysis_{dt:g}"
     if not (ana / "summary.json").exists():
-        subprocess.run([sys.executable, "-m", "squirmsim.cli", "analyze", "all", str(out), "--lags", "0.12",
-                        "--no-figures", "-o", str(ana)], check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "squirmsim.cli",
+                "analyze",
+                "all",
+                str(out),
+                "--lags",
+                "0.12",
+                "--no-figures",
+                "-o",
+                str(ana),
+            ],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
     return json.loads((ana / "summary.json").read_text()), ana, wall
 
 
 def kurtosis_at(ana, lag):
     import csv
+
     with open(ana / "kurtosis.csv") as f:
         rows = [r for r in csv.DictReader(line for line in f if not line.startswith("#"))]
     best = min(rows, key=lambda r: abs(float(r["lag"]) - lag))
@@ -66,11 +88,14 @@ def main():
     a = ap.parse_args()
     work = Path(a.work)
     work.mkdir(parents=True, exist_ok=True)
-    print(f"# nice -n 5 python benchmarks/dt_convergence.py --dts {a.dts} --duration {a.duration:g} "
-          f"--threads {a.threads}")
+    print(
+        f"# nice -n 5 python benchmarks/dt_convergence.py --dts {a.dts} --duration {a.duration:g} --threads {a.threads}"
+    )
     print("# half-box phi_2.2 (L = 57.5, 96^3, 8 squirmers, 157 tracers), seed 1, frames every 0.02 s")
-    print(f"{'dt':>8} {'D_eff':>8} {'±SE':>7} {'tail_exp':>8} {'±SE':>6} {'kurt(0.12)':>10} {'±SE':>6} "
-          f"{'wall_s':>7} {'sim_s/h':>8}")
+    print(
+        f"{'dt':>8} {'D_eff':>8} {'±SE':>7} {'tail_exp':>8} {'±SE':>6} {'kurt(0.12)':>10} {'±SE':>6} "
+        f"{'wall_s':>7} {'sim_s/h':>8}"
+    )
     rows = []
     for dt in (float(x) for x in a.dts.split(",")):
         try:
@@ -81,12 +106,23 @@ def main():
         msd = summ["msd"]
         tl = summ["tails"]["lags"][0]["power_law"] or {}
         k, kse, _ = kurtosis_at(ana, 0.12)
-        row = (dt, msd["d_eff"], msd.get("d_eff_se", math.nan), tl.get("exponent", math.nan),
-               tl.get("se_jackknife", tl.get("se_fit", math.nan)), k, kse, wall)
+        row = (
+            dt,
+            msd["d_eff"],
+            msd.get("d_eff_se", math.nan),
+            tl.get("exponent", math.nan),
+            tl.get("se_jackknife", tl.get("se_fit", math.nan)),
+            k,
+            kse,
+            wall,
+        )
         rows.append(row)
         sph = 3600.0 * a.duration / wall if wall else math.nan
-        print(f"{dt:8.1e} {row[1]:8.4f} {row[2]:7.4f} {row[3]:8.3f} {row[4]:6.3f} {k:10.3f} {kse:6.3f} "
-              f"{(wall or math.nan):7.0f} {sph:8.2f}", flush=True)
+        print(
+            f"{dt:8.1e} {row[1]:8.4f} {row[2]:7.4f} {row[3]:8.3f} {row[4]:6.3f} {k:10.3f} {kse:6.3f} "
+            f"{(wall or math.nan):7.0f} {sph:8.2f}",
+            flush=True,
+        )
     ref = rows[0]
     print(f"# agreement with dt = {ref[0]:g} (|difference| / combined SE):")
     for r in rows[1:]:

@@ -25,8 +25,22 @@ LAG = 0.12
 
 def analyse(files, out):
     if not (out / "summary.json").exists():
-        subprocess.run([sys.executable, "-m", "squirmsim.cli", "analyze", "all", *map(str, files),
-                        "--lags", f"{LAG:g}", "-o", str(out), "--no-figures"], check=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "squirmsim.cli",
+                "analyze",
+                "all",
+                *map(str, files),
+                "--lags",
+                f"{LAG:g}",
+                "-o",
+                str(out),
+                "--no-figures",
+            ],
+            check=True,
+        )
     return json.loads((out / "summary.json").read_text())
 
 
@@ -68,7 +82,10 @@ def main():
     root = Path(sys.argv[1])
     figdir = Path(sys.argv[2]) if len(sys.argv) > 2 else Path("docs/fast_method")
     figdir.mkdir(parents=True, exist_ok=True)
-    table = ["| scene | quantity (Δt = 0.12 s) | fcm | fast | fast − fcm | in combined SE |", "|---|---|---|---|---|---|"]
+    table = [
+        "| scene | quantity (Δt = 0.12 s) | fcm | fast | fast − fcm | in combined SE |",
+        "|---|---|---|---|---|---|",
+    ]
     pdfs = {}
     for scene in ("phi_2.2", "phi_10"):
         got = {}
@@ -88,16 +105,23 @@ def main():
         for q in a:
             (va, sa), (vb, sb) = a[q], b[q]
             z = (vb - va) / math.hypot(sa, sb) if math.hypot(sa, sb) > 0 else math.nan
-            table.append(f"| {scene} ({na} + {nb} seeds) | {q} | {va:.4g} ± {sa:.2g} | {vb:.4g} ± {sb:.2g} | "
-                         f"{vb - va:+.3g} | {z:+.2f} |")
+            table.append(
+                f"| {scene} ({na} + {nb} seeds) | {q} | {va:.4g} ± {sa:.2g} | {vb:.4g} ± {sb:.2g} | "
+                f"{vb - va:+.3g} | {z:+.2f} |"
+            )
     print("\n".join(table))
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     scenes = [s for s in ("phi_2.2", "phi_10") if any(k[0] == s for k in pdfs)]
     fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4.2), squeeze=False)
     for ax, scene in zip(axes[0], scenes):
-        for method, style in (("fcm", {"color": "k", "marker": "o", "ms": 3, "lw": 0}), ("fast", {"color": "C3", "lw": 1.5})):
+        for method, style in (
+            ("fcm", {"color": "k", "marker": "o", "ms": 3, "lw": 0}),
+            ("fast", {"color": "C3", "lw": 1.5}),
+        ):
             rows = pdfs.get((scene, method))
             if not rows:
                 continue

@@ -21,8 +21,13 @@ from squirmsim.simulation import Simulation
 
 def main():
     steps = int(sys.argv[1]) if len(sys.argv) > 1 else 200
-    over = ["domain.box=57.5", "domain.grid=96", "species.tracer.count=157", "thermal.kT=0.0",
-            "output.path='/tmp/fast_err.h5'"]
+    over = [
+        "domain.box=57.5",
+        "domain.grid=96",
+        "species.tracer.count=157",
+        "thermal.kT=0.0",
+        "output.path='/tmp/fast_err.h5'",
+    ]
     traj, times = {}, {}
     for m in ("fcm", "fast"):
         sc = load_scene("configs/paper/phi_2.2.toml", over + [f'solver.method="{m}"'])
@@ -40,10 +45,14 @@ def main():
     d = np.linalg.norm(traj["fast"] - traj["fcm"], axis=2)
     disp = np.linalg.norm(traj["fcm"][-1] - traj["fcm"][0], axis=1)
     print(f"steps {steps}, dt {sc.time.dt:g} (t = {steps * sc.time.dt:g} s)")
-    print(f"largest swimmer position difference {d[:, large].max():.3e} um "
-          f"(swimmers moved {disp[large].mean():.3g} um on average)")
-    print(f"largest tracer position difference  {d[:, ~large].max():.3e} um = {d[:, ~large].max() / 1.0:.3e} a_t "
-          f"(tracers moved up to {disp[~large].max():.3g} um)")
+    print(
+        f"largest swimmer position difference {d[:, large].max():.3e} um "
+        f"(swimmers moved {disp[large].mean():.3g} um on average)"
+    )
+    print(
+        f"largest tracer position difference  {d[:, ~large].max():.3e} um = {d[:, ~large].max() / 1.0:.3e} a_t "
+        f"(tracers moved up to {disp[~large].max():.3g} um)"
+    )
     for k in (50, 100, 150, 200):
         if k <= steps:
             print(f"  after {k:3d} steps: swimmers {d[k, large].max():.3e}  tracers {d[k, ~large].max():.3e}")

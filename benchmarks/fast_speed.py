@@ -41,6 +41,7 @@ def fft_floor(grid, threads, repeat):
     def nine():
         for _ in range(9):
             plan()
+
     nine()
     return median_time(nine, repeat)[0]
 
@@ -82,7 +83,7 @@ def main():
     over = ["output.path=/tmp/fast_speed.h5"]
     if a.tracers:
         over.append(f"species.tracer.count={a.tracers}")
-    scenes = {m: load_scene(a.scene, over + [f"solver.method=\"{m}\""]) for m in ("fcm", "fast")}
+    scenes = {m: load_scene(a.scene, over + [f'solver.method="{m}"']) for m in ("fcm", "fast")}
     # the floor is timed with FFTW_MEASURE plans: the fast engine with the same planning too
     # (the scenes' default "estimate" is the bit-reproducible choice)
     scenes["fast-measure"] = load_scene(a.scene, over + ['solver.method="fast"', 'solver.fft_planning="measure"'])
@@ -103,8 +104,10 @@ def main():
         scale = np.abs(Vr).max()
         err = np.abs(Vf - Vr).max(axis=1) / scale
         large = fast.rigid | fast.swims
-        print(f"deterministic velocities, fast vs fcm, max|dV|/max|V|: large {err[large].max():.3e}  "
-              f"small {err[~large].max():.3e}  (tolerance {scenes['fast'].solver.tolerance:g})")
+        print(
+            f"deterministic velocities, fast vs fcm, max|dV|/max|V|: large {err[large].max():.3e}  "
+            f"small {err[~large].max():.3e}  (tolerance {scenes['fast'].solver.tolerance:g})"
+        )
         werr = np.abs(Wf - Wr)[fast.swims].max() / max(np.abs(Wr[fast.swims]).max(), 1e-300)
         print(f"swimmer rotation, max|dW|/max|W|: {werr:.3e}")
     nfft = fft_floor(tuple(scenes["fcm"].domain.grid or (192,) * 3), a.threads, a.repeat)
@@ -115,6 +118,7 @@ def main():
 
         def step(sim=sim):
             sim.step(1)
+
         step()  # compile / warm
         res[m], ts = median_time(step, a.repeat if m != "fcm" else max(2, a.repeat // 2))
         print(f"{m:12s} step (drifter-corrector): median {res[m]:.4f} s  runs {[round(x, 4) for x in ts]}")

@@ -47,11 +47,17 @@ def main():
                     k = Om_ref.shape[0]
                     err = max(err, np.abs(sol.Omega[:k] - Om_ref).max() / scale)
                 out[prec] = (err, V, sol.Omega)
-            diff = max(np.abs(out["single"][1] - out["double"][1]).max(),
-                       np.abs(out["single"][2] - out["double"][2]).max()) / scale
+            diff = (
+                max(
+                    np.abs(out["single"][1] - out["double"][1]).max(), np.abs(out["single"][2] - out["double"][2]).max()
+                )
+                / scale
+            )
             ok = "yes" if out["single"][0] < tol else "NO"
-            print(f"{name:>9} {tol:7.0e} {g:5d} {out['double'][0]:9.2e} {out['single'][0]:9.2e} {diff:9.2e} {ok:>7}",
-                  flush=True)
+            print(
+                f"{name:>9} {tol:7.0e} {g:5d} {out['double'][0]:9.2e} {out['single'][0]:9.2e} {diff:9.2e} {ok:>7}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

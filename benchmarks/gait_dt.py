@@ -4,9 +4,9 @@
 
 A chlamydomonas squirmer (a = 5, mean U = 49.5 um/s, the paper's gait, mean beta 0.5)
 with five tracers (a = 1) around it, no Brownian motion, explicit midpoint; the
-displacements after 0.096 s (5.08 beats, a multiple of every dt) at dt = 2.5e-4, 5e-4, 1e-3, 2e-3 against dt = 1.25e-4 (the
-reference): relative error of the squirmer's and the tracers' displacements. The
-tracers sit 1.5-4 radii from the squirmer's surface, where its oscillating flow is
+displacements after 0.096 s (5.08 beats, a multiple of every dt) at dt = 2.5e-4, 5e-4,
+1e-3, 2e-3 against dt = 1.25e-4 (the reference): relative error of the squirmer's and the
+tracers' displacements. The tracers sit 1.5-4 radii from the squirmer's surface, where its oscillating flow is
 strongest; solver tolerance 1e-2 (the error here is the time step's, the same grid for all).
 """
 
@@ -75,8 +75,7 @@ def main():
         d, n = displacements(dt)
         es = np.linalg.norm(d[0] - ref[0]) / np.linalg.norm(ref[0])
         et = np.linalg.norm(d[1:] - ref[1:], axis=1) / np.linalg.norm(ref[1:], axis=1)
-        print(f"{dt:8.2e} {T / dt:6.1f} {n:6d} {es:12.2e} {et.max():14.2e} {np.sqrt((et ** 2).mean()):14.2e}",
-              flush=True)
+        print(f"{dt:8.2e} {T / dt:6.1f} {n:6d} {es:12.2e} {et.max():14.2e} {np.sqrt((et**2).mean()):14.2e}", flush=True)
     print("# tracer displacements (reference, um): " + ", ".join(f"{np.linalg.norm(x):.3f}" for x in ref[1:]))
 
 

@@ -38,8 +38,9 @@ class Floor:
         self.spec = pyfftw.empty_aligned((nx, ny, nz // 2 + 1), dtype="complex128")
         fl = ("FFTW_MEASURE", "FFTW_DESTROY_INPUT")
         self.fwd = pyfftw.FFTW(self.real, self.spec, axes=(0, 1, 2), threads=threads, flags=fl)
-        self.bwd = pyfftw.FFTW(self.spec, self.real, axes=(0, 1, 2), direction="FFTW_BACKWARD",
-                               threads=threads, flags=fl)
+        self.bwd = pyfftw.FFTW(
+            self.spec, self.real, axes=(0, 1, 2), direction="FFTW_BACKWARD", threads=threads, flags=fl
+        )
         self.real[...] = np.random.default_rng(0).standard_normal(self.real.shape)
         self.fwd.execute()
 
@@ -83,11 +84,24 @@ def measure(scene, steps, floor=None):
         corr.append(model.fine_corrections - k0)
     per_step = 6 * statistics.mean(fine) + (3 if model.noise is not None else 0)
     tm, tf = statistics.median(times), statistics.median(floors)
-    return dict(integrator=name, grid=model.grid, N=model.N, threads=model.threads, step_s=tm,
-                floor_s=tf, ratio=tm / tf, ratios=[a / b for a, b in zip(times, floors)],
-                transforms=per_step, corrections=corr, dt=dt, sim_s_per_hour=3600.0 / tm * dt,
-                model_bytes=model.memory_bytes(), build_s=t_build,
-                precision=scene.solver.precision, planning=scene.solver.fft_planning), floor
+    return dict(
+        integrator=name,
+        grid=model.grid,
+        N=model.N,
+        threads=model.threads,
+        step_s=tm,
+        floor_s=tf,
+        ratio=tm / tf,
+        ratios=[a / b for a, b in zip(times, floors)],
+        transforms=per_step,
+        corrections=corr,
+        dt=dt,
+        sim_s_per_hour=3600.0 / tm * dt,
+        model_bytes=model.memory_bytes(),
+        build_s=t_build,
+        precision=scene.solver.precision,
+        planning=scene.solver.fft_planning,
+    ), floor
 
 
 def main():
@@ -97,28 +111,42 @@ def main():
     ap.add_argument("--scenes", default="phi_2.2")
     ap.add_argument("--set", dest="sets", action="append", default=[])
     a = ap.parse_args()
-    print(f"# python benchmarks/paper_steps.py --steps {a.steps} --threads {a.threads} --scenes {a.scenes}"
-          + "".join(f" --set '{s}'" for s in a.sets))
-    print("# step_s and floor_s: medians over the same steps, timed alternately; floor = 9 float64 "
-          "FFTW_MEASURE transforms of the grid; ratio = step_s / floor_s (median of per-step ratios in [])")
-    print(f"{'scene':>14} {'prec':>6} {'plan':>8} {'dt':>7} {'step_s':>7} {'floor_s':>7} {'ratio':>6} "
-          f"{'ratio_med':>9} {'FFTs/step':>9} {'fine_corr':>14} {'peak_MB':>8} {'model_MB':>8} {'sim_s/h':>8}")
+    print(
+        f"# python benchmarks/paper_steps.py --steps {a.steps} --threads {a.threads} --scenes {a.scenes}"
+        + "".join(f" --set '{s}'" for s in a.sets)
+    )
+    print(
+        "# step_s and floor_s: medians over the same steps, timed alternately; floor = 9 float64 "
+        "FFTW_MEASURE transforms of the grid; ratio = step_s / floor_s (median of per-step ratios in [])"
+    )
+    print(
+        f"{'scene':>14} {'prec':>6} {'plan':>8} {'dt':>7} {'step_s':>7} {'floor_s':>7} {'ratio':>6} "
+        f"{'ratio_med':>9} {'FFTs/step':>9} {'fine_corr':>14} {'peak_MB':>8} {'model_MB':>8} {'sim_s/h':>8}"
+    )
     floor = None
     for name in a.scenes.split(","):
         path = ROOT / "configs" / "paper" / f"{name}.toml"
         sc = load_scene(path, [f"solver.threads={a.threads}"] + a.sets)
-        r, floor = measure(sc, a.steps, floor if floor is not None and floor.real.shape == tuple(
-            resolve_grid_of(sc)) else None)
-        print(f"{name:>14} {r['precision']:>6} {r['planning']:>8} {r['dt']:7.1e} {r['step_s']:7.3f} "
-              f"{r['floor_s']:7.3f} {r['ratio']:6.2f} {statistics.median(r['ratios']):9.2f} "
-              f"{r['transforms']:9.1f} {r['corrections']!s:>14} {peak_rss_bytes() / 2**20:8.0f} "
-              f"{r['model_bytes'] / 2**20:8.0f} {r['sim_s_per_hour']:8.2f}", flush=True)
-        print(f"# {name} per-step ratio (fine corrections): "
-              + ", ".join(f"{x:.2f} ({c})" for x, c in zip(r["ratios"], r["corrections"])), flush=True)
+        r, floor = measure(
+            sc, a.steps, floor if floor is not None and floor.real.shape == tuple(resolve_grid_of(sc)) else None
+        )
+        print(
+            f"{name:>14} {r['precision']:>6} {r['planning']:>8} {r['dt']:7.1e} {r['step_s']:7.3f} "
+            f"{r['floor_s']:7.3f} {r['ratio']:6.2f} {statistics.median(r['ratios']):9.2f} "
+            f"{r['transforms']:9.1f} {r['corrections']!s:>14} {peak_rss_bytes() / 2**20:8.0f} "
+            f"{r['model_bytes'] / 2**20:8.0f} {r['sim_s_per_hour']:8.2f}",
+            flush=True,
+        )
+        print(
+            f"# {name} per-step ratio (fine corrections): "
+            + ", ".join(f"{x:.2f} ({c})" for x, c in zip(r["ratios"], r["corrections"])),
+            flush=True,
+        )
 
 
 def resolve_grid_of(scene):
     from squirmsim.model import resolve_grid
+
     return resolve_grid(scene)
 
 

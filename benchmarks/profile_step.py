@@ -1,6 +1,6 @@
 """Time per step of a scene, with the share of each stage (median of repeated steps).
 
-    python benchmarks/profile_step.py configs/paper/phi_2.2.toml [--steps 5] [--set key=value ...]
+python benchmarks/profile_step.py configs/paper/phi_2.2.toml [--steps 5] [--set key=value ...]
 """
 
 import argparse
@@ -35,8 +35,18 @@ def profile(scene, steps=5):
     shares = {k: v / total for k, v in T.items()}
     if model.noise is not None:
         shares["random flow"] = noise / total
-    return dict(integrator=name, grid=model.grid, N=model.N, median_s=tm, min_s=min(times), max_s=max(times),
-                cg=its, shares=shares, counts=dict(model.engine.counts), threads=model.threads)
+    return dict(
+        integrator=name,
+        grid=model.grid,
+        N=model.N,
+        median_s=tm,
+        min_s=min(times),
+        max_s=max(times),
+        cg=its,
+        shares=shares,
+        counts=dict(model.engine.counts),
+        threads=model.threads,
+    )
 
 
 def main():
@@ -48,7 +58,9 @@ def main():
     r = profile(load_scene(a.scene, a.sets), a.steps)
     print(f"{a.scene} {' '.join(a.sets)}: grid {r['grid']}, N = {r['N']}, {r['integrator']}, {r['threads']} threads")
     print(f"  step median {r['median_s']:.3f} s (min {r['min_s']:.3f}, max {r['max_s']:.3f}); CG iterations {r['cg']}")
-    print("  shares: " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in sorted(r["shares"].items(), key=lambda kv: -kv[1])))
+    print(
+        "  shares: " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in sorted(r["shares"].items(), key=lambda kv: -kv[1]))
+    )
     print(f"  calls over {a.steps} steps: {r['counts']}")
 
 

@@ -59,15 +59,26 @@ def part1(repeats, threads, planning):
 
 def part2(repeats, threads, planning, counts):
     print(f"\n# Part 2: paper mixtures in 115^3, grid 192^3, tolerance 2e-4, threads {threads}, FFTW {planning}")
-    print(f"{'N_sq':>5} {'phi_v%':>7} {'solve_s':>8} {'spread_s':>9} {'gather_s':>9} {'fft_s':>7} "
-          f"{'cg_it':>6} {'cg_solve_s':>10} {'Mupd/s/core':>11} {'(spread+gather)/fft':>19}")
+    print(
+        f"{'N_sq':>5} {'phi_v%':>7} {'solve_s':>8} {'spread_s':>9} {'gather_s':>9} {'fft_s':>7} "
+        f"{'cg_it':>6} {'cg_solve_s':>10} {'Mupd/s/core':>11} {'(spread+gather)/fft':>19}"
+    )
     rng = np.random.default_rng(1)
     L = 115.0
     for nb in counts:
         radii, Y = random_config(L, nb, 1255, rng)
         rigid = radii > 2
-        e = FCM((L,) * 3, (192,) * 3, ETA, radii, rigid=rigid, rotation=rigid, tolerance=2e-4,
-                threads=threads, planning=planning)
+        e = FCM(
+            (L,) * 3,
+            (192,) * 3,
+            ETA,
+            radii,
+            rigid=rigid,
+            rotation=rigid,
+            tolerance=2e-4,
+            threads=threads,
+            planning=planning,
+        )
         e.set_positions(Y)
         p = rng.standard_normal((nb, 3))
         p /= np.linalg.norm(p, axis=1)[:, None]
@@ -86,9 +97,11 @@ def part2(repeats, threads, planning, counts):
         t_solve = t_spread + t_fft + t_gather
         pts = float(np.sum(np.prod(2 * e.m + 1, axis=1)))
         mups = pts / t_spread / threads / 1e6
-        phi = nb * 4 / 3 * np.pi * 125 / L ** 3 * 100
-        print(f"{nb:>5} {phi:7.2f} {t_solve:8.3f} {t_spread:9.3f} {t_gather:9.3f} {t_fft:7.3f} {it:>6} "
-              f"{t_cg:10.3f} {mups:11.1f} {(t_spread + t_gather) / t_fft:19.2f}")
+        phi = nb * 4 / 3 * np.pi * 125 / L**3 * 100
+        print(
+            f"{nb:>5} {phi:7.2f} {t_solve:8.3f} {t_spread:9.3f} {t_gather:9.3f} {t_fft:7.3f} {it:>6} "
+            f"{t_cg:10.3f} {mups:11.1f} {(t_spread + t_gather) / t_fft:19.2f}"
+        )
 
 
 def main():

@@ -15,8 +15,8 @@ import time
 import click
 
 from . import __version__
-from .clierrors import OneLineErrors, fail as _fail
-
+from .clierrors import OneLineErrors
+from .clierrors import fail as _fail
 
 # The library names its arguments (resume=True); the user of the CLI typed flags.
 _FLAG_KEYS = {"resume": "--resume", "overwrite": "--overwrite", "overrides": "--set"}
@@ -54,13 +54,19 @@ class _Progress:
         if self.tty:
             w = 30
             fill = int(w * n / max(steps, 1))
-            click.echo(f"\r[{'#' * fill}{'.' * (w - fill)}] {n}/{steps}  {rate:.2f} steps/s  "
-                       f"ETA {_hms(eta)}  CG {cg}   ", err=True, nl=False)
+            click.echo(
+                f"\r[{'#' * fill}{'.' * (w - fill)}] {n}/{steps}  {rate:.2f} steps/s  ETA {_hms(eta)}  CG {cg}   ",
+                err=True,
+                nl=False,
+            )
             if n >= steps:
                 click.echo("", err=True)
         else:
-            click.echo(f"step {n}/{steps} ({100 * n / max(steps, 1):.0f}%)  {rate:.2f} steps/s  "
-                       f"ETA {_hms(eta)}  CG iterations {cg}", err=True)
+            click.echo(
+                f"step {n}/{steps} ({100 * n / max(steps, 1):.0f}%)  {rate:.2f} steps/s  "
+                f"ETA {_hms(eta)}  CG iterations {cg}",
+                err=True,
+            )
 
 
 def _hms(s):
@@ -101,8 +107,9 @@ def main():
 def _in_resume_terms(e, traj) -> str:
     """`resume TRAJ` answers in its own terms, not in those of `run --resume`."""
     msg = e.problem if e.key == "resume" else _says(e)
-    msg = msg.replace("start again with overwrite=True",
-                      "start it again with `squirmsim run SCENE -o " + str(traj) + " --overwrite`")
+    msg = msg.replace(
+        "start again with overwrite=True", "start it again with `squirmsim run SCENE -o " + str(traj) + " --overwrite`"
+    )
     msg = msg.replace("overwrite=True", "--overwrite")
     return msg if msg.startswith(str(traj)) else f"{traj}: {msg}"
 
@@ -139,17 +146,25 @@ def _execute(scene, path=None, overwrite=False, resume=False, resume_cmd=False):
     if res.interrupted:
         if first["n"] is not None and first["n"].tty:
             click.echo("", err=True)  # end the progress bar's line
-        click.echo(f"interrupted at step {res.step} of {scene.time.steps}: checkpoint {res.checkpoint}; "
-                   f"continue with `squirmsim resume {res.path}`", err=True)
+        click.echo(
+            f"interrupted at step {res.step} of {scene.time.steps}: checkpoint {res.checkpoint}; "
+            f"continue with `squirmsim resume {res.path}`",
+            err=True,
+        )
         sys.exit(EXIT_INTERRUPTED)
     avg = st["cg_iterations_sum"] / max(st["evaluations"], 1)
     how = ""
     if resume:
-        how = (f" ({_no_checkpoint_reason(res.path)}: rerun from step 0)" if res.resumed_without_checkpoint
-               else f" (resumed at step {res.start_step})")
-    click.echo(f"wrote {res.path}{how}: {res.frames} frames, {res.steps_done} steps in {res.wall_s:.1f} s "
-               f"({res.steps_done / max(res.wall_s, 1e-9):.2f} steps/s, {st['integrator']}, "
-               f"CG iterations mean {avg:.1f} max {st['cg_iterations_max']})")
+        how = (
+            f" ({_no_checkpoint_reason(res.path)}: rerun from step 0)"
+            if res.resumed_without_checkpoint
+            else f" (resumed at step {res.start_step})"
+        )
+    click.echo(
+        f"wrote {res.path}{how}: {res.frames} frames, {res.steps_done} steps in {res.wall_s:.1f} s "
+        f"({res.steps_done / max(res.wall_s, 1e-9):.2f} steps/s, {st['integrator']}, "
+        f"CG iterations mean {avg:.1f} max {st['cg_iterations_max']})"
+    )
 
 
 _BEFORE_RUN: dict = {}
@@ -235,9 +250,9 @@ def validate_cmd(scene, sets, timing):
 @click.argument("traj", type=click.Path(dir_okay=False))
 def info_cmd(traj):
     """What a trajectory file holds, whether its run is complete, and how to resume it."""
-    from .report import trajectory_info
-
     from pathlib import Path
+
+    from .report import trajectory_info
 
     if not Path(traj).is_file():
         _fail(f"{traj}: no such trajectory")
@@ -254,11 +269,15 @@ def info_cmd(traj):
             from .run import WriterLock
 
             if WriterLock.held(traj):
-                _fail(f"{traj}: a run is writing it and has it open outside SWMR mode for a moment "
-                      f"(opening it, cutting it back); try again")
-            _fail(f"{traj}: marked open for writing by a run that was killed while opening it or "
-                  f"cutting it back, and unreadable until that mark is cleared: `squirmsim resume "
-                  f"{traj}` clears it and continues (or: h5clear -s {traj})")
+                _fail(
+                    f"{traj}: a run is writing it and has it open outside SWMR mode for a moment "
+                    f"(opening it, cutting it back); try again"
+                )
+            _fail(
+                f"{traj}: marked open for writing by a run that was killed while opening it or "
+                f"cutting it back, and unreadable until that mark is cleared: `squirmsim resume "
+                f"{traj}` clears it and continues (or: h5clear -s {traj})"
+            )
         _fail(f"{traj}: not a readable squirmsim trajectory ({e})")
 
 
@@ -271,6 +290,7 @@ def _mount_analysis():
         @main.command("analyze")
         def analyze():
             _fail(f"analysis unavailable: {why}")
+
         return
     main.add_command(analyze, "analyze")
 

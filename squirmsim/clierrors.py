@@ -33,4 +33,3 @@ class OneLineErrors(click.Group):
         except click.Abort:
             fail("aborted", 1)
         sys.exit(rv if isinstance(rv, int) else 0)
-

@@ -103,8 +103,11 @@ def make_barrier(scene: Scene):
         return None
     speeds = np.concatenate([np.full(s.count, s.swim_speed) for s in sp_list])
     forces = np.concatenate([np.tile(np.asarray(s.force, float), (s.count, 1)) for s in sp_list])
-    strength = st.strength if st.strength is not None else default_strength(
-        radii, speeds, forces, scene.viscosity, scene.thermal.kT)
+    strength = (
+        st.strength
+        if st.strength is not None
+        else default_strength(radii, speeds, forces, scene.viscosity, scene.thermal.kT)
+    )
     return Barrier(radii, np.asarray(scene.domain.box, float), strength, st.range, st.overlap_stop)
 
 
@@ -178,12 +181,24 @@ class Model:
             self.grid = self.engine.grid
             self.noise = self.engine.random_flow(self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
         else:
-            self.engine = FCM(self.box, self.grid, self.eta, self.radii, rigid=self.rigid, rotation=self.swims,
-                              tolerance=scene.solver.tolerance, threads=self.threads,
-                              planning=scene.solver.fft_planning, two_grid=scene.solver.two_grid,
-                              cg_max_iterations=scene.solver.cg_max_iterations,
-                              precision=getattr(scene.solver, "precision", "double"), wisdom=wisdom)
-            self.noise = RandomFlow(self.engine.stokes, self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
+            self.engine = FCM(
+                self.box,
+                self.grid,
+                self.eta,
+                self.radii,
+                rigid=self.rigid,
+                rotation=self.swims,
+                tolerance=scene.solver.tolerance,
+                threads=self.threads,
+                planning=scene.solver.fft_planning,
+                two_grid=scene.solver.two_grid,
+                cg_max_iterations=scene.solver.cg_max_iterations,
+                precision=getattr(scene.solver, "precision", "double"),
+                wisdom=wisdom,
+            )
+            self.noise = (
+                RandomFlow(self.engine.stokes, self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
+            )
         # Rigidity stresslets of the last two solves, less their response to the random flow
         # (drawn afresh each step, so unpredictable; solved on the coarse grid in each step):
         # what is left follows the configuration smoothly, and its linear extrapolation
@@ -205,10 +220,15 @@ class Model:
 
     @property
     def physics(self) -> Physics:
-        return Physics(rigid=int(self.rigid.sum()), swimmers=int(self.swims.sum()),
-                       squirmers=int(self.squirms.sum()), brownian=self.kT > 0,
-                       steric=self.barrier is not None, forces=bool(np.any(self.F_ext != 0)),
-                       time_dependent=bool(self.beat is not None and self.beat.time_dependent))
+        return Physics(
+            rigid=int(self.rigid.sum()),
+            swimmers=int(self.swims.sum()),
+            squirmers=int(self.squirms.sum()),
+            brownian=self.kT > 0,
+            steric=self.barrier is not None,
+            forces=bool(np.any(self.F_ext != 0)),
+            time_dependent=bool(self.beat is not None and self.beat.time_dependent),
+        )
 
     # --- the stepper's interface (integrate.protocol.SteppableModel) -----------------
     def swim_velocity(self, p: np.ndarray, t: float) -> np.ndarray:
@@ -227,8 +247,9 @@ class Model:
         V, _ = self.engine.average(field, needM=np.zeros(self.N, bool))
         return V
 
-    def velocities(self, Y: np.ndarray, p: np.ndarray, t: float,
-                   background: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def velocities(
+        self, Y: np.ndarray, p: np.ndarray, t: float, background: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         N = self.N
         F = self.F_ext.copy()
         if self.barrier is not None:
@@ -262,8 +283,9 @@ class Model:
             if self.coarse_predictor:
                 # warm start = the coarse grid's solution now + the fine-coarse difference,
                 # extrapolated (it follows the configuration smoothly; S alone does not)
-                Sc_guess = None if self.Sc is None else (self.Sc if self.Sc_prev is None
-                                                         else 2.0 * self.Sc - self.Sc_prev)
+                Sc_guess = (
+                    None if self.Sc is None else (self.Sc if self.Sc_prev is None else 2.0 * self.Sc - self.Sc_prev)
+                )
                 Sc = self.engine.coarse_rigidity(F=F, G=G, H=H, K=K, S0=Sc_guess)
             if Sc is not None and self.Sc is None:
                 S0 = Sc
@@ -283,8 +305,9 @@ class Model:
                 F_change = F - (2.0 * self.F_prev - self.F_prev2)
             elif self.F_prev is not None:
                 F_change = F - self.F_prev
-            sol = self.engine.solve(F=F, G=G, H=H, K=K, S0=S0, background=background,
-                                    predict_background=True, F_change=F_change)
+            sol = self.engine.solve(
+                F=F, G=G, H=H, K=K, S0=S0, background=background, predict_background=True, F_change=F_change
+            )
             if Sc is not None:
                 self.Sc_prev = self.Sc
                 self.Sc = Sc
@@ -319,8 +342,13 @@ class Model:
 
     # --- what a checkpoint keeps beyond positions and S ------------------------------------
     def predictor_state(self) -> dict:
-        d = {"S_prev": self.S_prev, "F_prev": self.F_prev, "F_prev2": self.F_prev2, "Sc": self.Sc,
-             "Sc_prev": self.Sc_prev}
+        d = {
+            "S_prev": self.S_prev,
+            "F_prev": self.F_prev,
+            "F_prev2": self.F_prev2,
+            "Sc": self.Sc,
+            "Sc_prev": self.Sc_prev,
+        }
         return {k: v for k, v in d.items() if v is not None}
 
     def restore_predictor(self, state: dict) -> None:
@@ -344,4 +372,4 @@ class Model:
         """Periodic-box Stokes–Einstein D = kT mu for a sphere alone in this box (model.md §2)."""
         L = float(np.cbrt(np.prod(self.box)))
         x = radius / L
-        return self.kT * (1 - 2.837297 * x + 4 * x ** 3) / (6 * math.pi * self.eta * radius)
+        return self.kT * (1 - 2.837297 * x + 4 * x**3) / (6 * math.pi * self.eta * radius)

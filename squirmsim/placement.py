@@ -97,8 +97,10 @@ def random_positions(
 
     phi = (4.0 / 3.0) * np.pi * (np.sum(radii**3) + np.sum(fixed_r**3)) / np.prod(box)
     if phi > MAX_VOLUME_FRACTION:
-        raise PackingError(None, f"total volume fraction {phi:.3g} is above {MAX_VOLUME_FRACTION}: "
-                                 "cannot be packed by random placement")
+        raise PackingError(
+            None,
+            f"total volume fraction {phi:.3g} is above {MAX_VOLUME_FRACTION}: cannot be packed by random placement",
+        )
     if n == 0:
         return np.empty((0, 3))
 

@@ -55,8 +55,9 @@ def buffer_bytes(scene: Scene, grid) -> int:
         total += real + spec  # the random flow's own field and spectrum
     tol = scene.solver.tolerance
     h = min(L / n for L, n in zip(scene.domain.box, grid))
-    w = max((2 * accuracy.support_halfwidth(accuracy.sigma_delta(s.radius), h, tol) + 1
-             for s in scene.species), default=1)
+    w = max(
+        (2 * accuracy.support_halfwidth(accuracy.sigma_delta(s.radius), h, tol) + 1 for s in scene.species), default=1
+    )
     n_particles = sum(s.count for s in scene.species)
     total += 4 * n_particles * 3 * w * 8  # four (N, 3, w) tables: two Gaussians, distances, grid indices
     total += n_particles * 3 * 8  # support starts
@@ -81,10 +82,13 @@ def check_memory(scene: Scene, grid=None) -> int:
     if need > avail:
         key = "domain.grid" if scene.domain.grid is not None else "solver.tolerance"
         smallest = min(s.radius for s in scene.species)
-        raise SceneError(key, f"the scene needs ~{_fmt(need)} of memory ({' x '.join(map(str, grid))} grid, "
-                         f"its buffers and tables) but this machine has {_fmt(avail)} available "
-                         f"({_fmt(total)} in all); the grid follows the smallest radius ({smallest:g}) "
-                         f"and solver.tolerance: raise either, or shrink the box")
+        raise SceneError(
+            key,
+            f"the scene needs ~{_fmt(need)} of memory ({' x '.join(map(str, grid))} grid, "
+            f"its buffers and tables) but this machine has {_fmt(avail)} available "
+            f"({_fmt(total)} in all); the grid follows the smallest radius ({smallest:g}) "
+            f"and solver.tolerance: raise either, or shrink the box",
+        )
     return need
 
 
@@ -115,12 +119,13 @@ def largest_dt(scene: Scene) -> tuple[float, str]:
         a = radius[name]
         if v > 0 and a / v < best:
             best = a / v
-            why = (f"{name} (a = {a:g}) moving at up to {v:.4g}{_per(scene, 'velocity')} "
-                   f"(its own speed plus the fastest other particle's)")
+            why = (
+                f"{name} (a = {a:g}) moving at up to {v:.4g}{_per(scene, 'velocity')} "
+                f"(its own speed plus the fastest other particle's)"
+            )
         if D > 0 and a * a / (6.0 * D) < best:
             best = a * a / (6.0 * D)
-            why = (f"{name} (a = {a:g}) diffusing with D = {D:.4g}{_per(scene, 'diffusivity')} "
-                   f"(rms step sqrt(6 D dt))")
+            why = f"{name} (a = {a:g}) diffusing with D = {D:.4g}{_per(scene, 'diffusivity')} (rms step sqrt(6 D dt))"
     return best, why
 
 
@@ -134,8 +139,11 @@ def check_time_step(scene: Scene) -> None:
     dt = scene.time.dt
     if dt > dt_max:
         tu = _per(scene, "time")
-        raise SceneError("time.dt", f"{dt:g}{tu} moves a particle further than its own radius in one step "
-                         f"({why}); the largest dt that would not is {dt_max:.3g}{tu}")
+        raise SceneError(
+            "time.dt",
+            f"{dt:g}{tu} moves a particle further than its own radius in one step "
+            f"({why}); the largest dt that would not is {dt_max:.3g}{tu}",
+        )
 
 
 def check(scene: Scene) -> None:

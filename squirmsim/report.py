@@ -32,52 +32,74 @@ def describe(scene: Scene, timing: bool = True) -> str:
     tol = scene.solver.tolerance
     V = float(np.prod(box))
     L = []
-    L.append(f"scene      {scene.source or '(text)'}"
-             + (f"   units: length {scene.units.length or '-'}, time {scene.units.time or '-'}"
-                if scene.units.stated else "   units: none stated (numbers in scene units)"))
+    L.append(
+        f"scene      {scene.source or '(text)'}"
+        + (
+            f"   units: length {scene.units.length or '-'}, time {scene.units.time or '-'}"
+            if scene.units.stated
+            else "   units: none stated (numbers in scene units)"
+        )
+    )
     lu = f" {scene.units.length}" if scene.units.length else ""
-    L.append(f"box        {' x '.join(f'{x:g}' for x in box)}{lu}   grid {' x '.join(map(str, grid))}"
-             f"{' (auto)' if scene.domain.grid is None else ''}   h = {' , '.join(f'{x:.4g}' for x in h)}{lu}")
+    L.append(
+        f"box        {' x '.join(f'{x:g}' for x in box)}{lu}   grid {' x '.join(map(str, grid))}"
+        f"{' (auto)' if scene.domain.grid is None else ''}   h = {' , '.join(f'{x:.4g}' for x in h)}{lu}"
+    )
     from .model import envelopes
 
     h_max = accuracy.max_spacing([(s, d) for _, _, s, d in envelopes(scene)], tol)
     L.append(f"tolerance  {tol:g} (needs h <= {h_max:.4g}{lu})   threads {model.threads}")
-    phi_all = sum(s.count * 4 / 3 * math.pi * s.radius ** 3 for s in scene.species) / V
-    L.append(f"species    {sum(s.count for s in scene.species)} particles, phi = {100 * phi_all:.3f} % in all"
-             f"   (sigma/h: of the coarsest spacing, {h.max():.4g}{lu})")
+    phi_all = sum(s.count * 4 / 3 * math.pi * s.radius**3 for s in scene.species) / V
+    L.append(
+        f"species    {sum(s.count for s in scene.species)} particles, phi = {100 * phi_all:.3f} % in all"
+        f"   (sigma/h: of the coarsest spacing, {h.max():.4g}{lu})"
+    )
     for s in scene.species:
-        phi = s.count * 4 / 3 * math.pi * s.radius ** 3 / V
+        phi = s.count * 4 / 3 * math.pi * s.radius**3 / V
         sD, sT = accuracy.sigma_delta(s.radius), accuracy.sigma_theta(s.radius)
         m = [accuracy.support_halfwidth(sD, hh, tol) for hh in h]
-        line = (f"  {s.name:<12} N = {s.count:<6d} a = {f'{s.radius:g}{lu}':<8} phi = {100 * phi:.3f} %  "
-                f"sigma_D/h = {sD / h.max():.2f}")
+        line = (
+            f"  {s.name:<12} N = {s.count:<6d} a = {f'{s.radius:g}{lu}':<8} phi = {100 * phi:.3f} %  "
+            f"sigma_D/h = {sD / h.max():.2f}"
+        )
         if s.rigid or s.swims:
             line += f"  sigma_T/h = {sT / h.max():.2f}"
         line += f"  support {'x'.join(str(2 * k + 1) for k in m)}"
         L.append(line)
     ph = model.physics
     L.append("physics")
-    L.append(f"  rigidity      {'on: ' + str(ph.rigid) + ' rigid spheres, CG to ' + format(model.engine.cg_tolerance, 'g') if ph.rigid else 'off (no rigid particles)'}")
+    rigidity = (
+        f"on: {ph.rigid} rigid spheres, CG to {model.engine.cg_tolerance:g}" if ph.rigid else "off (no rigid particles)"
+    )
+    L.append(f"  rigidity      {rigidity}")
     if ph.swimmers:
         sq = [s for s in scene.species if s.swims]
-        desc = ", ".join(f"{s.name}: U = {s.swim_speed:g}, beta = {s.beta:g}, gait {s.gait.kind}"
-                         f"{'' if s.flow else ', no flow'}" for s in sq)
+        desc = ", ".join(
+            f"{s.name}: U = {s.swim_speed:g}, beta = {s.beta:g}, gait {s.gait.kind}{'' if s.flow else ', no flow'}"
+            for s in sq
+        )
         L.append(f"  swimming      on: {ph.swimmers} swimmers ({ph.squirmers} with squirming modes); {desc}")
     else:
         L.append("  swimming      off (no species swims)")
     if ph.brownian:
         du = scene.units.of("diffusivity")
-        Ds = ", ".join(f"{s.name}: D = {model.diffusivity(s.radius):.4g}{' ' + du if du else ''}"
-                       for s in scene.species)
-        src = (f" (matched D0 = {scene.thermal.match_D0:g} for {scene.thermal.match_species})"
-               if scene.thermal.match_species else "")
+        Ds = ", ".join(
+            f"{s.name}: D = {model.diffusivity(s.radius):.4g}{' ' + du if du else ''}" for s in scene.species
+        )
+        src = (
+            f" (matched D0 = {scene.thermal.match_D0:g} for {scene.thermal.match_species})"
+            if scene.thermal.match_species
+            else ""
+        )
         L.append(f"  brownian      on: kT = {scene.thermal.kT:.6g}{src}; periodic-box diffusivities {Ds}")
     else:
         L.append("  brownian      off (kT = 0)")
     if ph.steric:
         b = model.barrier
-        L.append(f"  steric        on: F_ref = {b.strength:.4g}, range {b.range:g} (a_i+a_j), "
-                 f"stop below {b.overlap_stop:g} (a_i+a_j)")
+        L.append(
+            f"  steric        on: F_ref = {b.strength:.4g}, range {b.range:g} (a_i+a_j), "
+            f"stop below {b.overlap_stop:g} (a_i+a_j)"
+        )
         L.append(_stiffness(scene, b))
     else:
         L.append("  steric        off")
@@ -85,12 +107,16 @@ def describe(scene: Scene, timing: bool = True) -> str:
     L += _fast_method(scene, model)
     steps = scene.time.steps
     tu = f" {scene.units.time}" if scene.units.time else ""
-    L.append(f"time       dt = {scene.time.dt:g}{tu}, {steps} steps (t = {steps * scene.time.dt:g}{tu}), "
-             f"integrator {integ}, seed {scene.time.seed}")
+    L.append(
+        f"time       dt = {scene.time.dt:g}{tu}, {steps} steps (t = {steps * scene.time.dt:g}{tu}), "
+        f"integrator {integ}, seed {scene.time.seed}"
+    )
     frames, size = output_estimate(scene, model.grid)
-    L.append(f"output     {scene.output.path}: {frames} frames (~{_fmt_bytes(size)})"
-             f"{', fields every ' + str(scene.output.fields_every) if scene.output.fields_every else ', no fields'}"
-             f", checkpoint every {scene.output.checkpoint_every}")
+    L.append(
+        f"output     {scene.output.path}: {frames} frames (~{_fmt_bytes(size)})"
+        f"{', fields every ' + str(scene.output.fields_every) if scene.output.fields_every else ', no fields'}"
+        f", checkpoint every {scene.output.checkpoint_every}"
+    )
     L.append(f"memory     ~{_fmt_bytes(model.memory_bytes())} (grid buffers and Gaussian tables)")
     if timing:
         L.append(_timing(sim))
@@ -111,8 +137,9 @@ def output_estimate(scene: Scene, grid) -> tuple[int, int]:
     frames = _frames_written(scene.time.steps, out.every)
     fframes = _frames_written(scene.time.steps, out.fields_every) if out.fields_every else 0
     species = [SpeciesInfo.from_scene(s) for s in scene.species]
-    size = estimate_size(species, frames, scene_to_toml(scene), grid if out.fields_every else None,
-                         out.fields_stride, fframes)
+    size = estimate_size(
+        species, frames, scene_to_toml(scene), grid if out.fields_every else None, out.fields_stride, fframes
+    )
     return frames, size
 
 
@@ -131,21 +158,32 @@ def _fast_method(scene, model) -> list[str]:
     def grid_of(names):
         h = accuracy.max_spacing([(sg, d) for n, _, sg, d in env if n in names], tol)
         return "x".join(map(str, accuracy.auto_grid(scene.domain.box, h)))
+
     full = grid_of({s.name for s in scene.species})
-    L = [(f"method     fast: grid {'x'.join(map(str, e.grid))} set by the large species {', '.join(large)} "
-          f"(the full model needs {full}); spectrally coupled: {', '.join(small) or 'none'}")]
-    L.append("  grids each species alone would need (full-model criterion): "
-             + ", ".join(f"{s.name} {grid_of({s.name})}" for s in scene.species if s.count > 0))
-    L.append(f"  small particles: velocities from the grid's spectrum with their own Gaussian (Gaussian gridding, "
-             f"tau = {e.tau:.4g}); forces spread with Sigma = {e.Sigma:.4g} + potential dipole, "
-             f"pair corrections within {e.pair_cutoff:.4g}")
+    L = [
+        (
+            f"method     fast: grid {'x'.join(map(str, e.grid))} set by the large species {', '.join(large)} "
+            f"(the full model needs {full}); spectrally coupled: {', '.join(small) or 'none'}"
+        )
+    ]
+    L.append(
+        "  grids each species alone would need (full-model criterion): "
+        + ", ".join(f"{s.name} {grid_of({s.name})}" for s in scene.species if s.count > 0)
+    )
+    L.append(
+        f"  small particles: velocities from the grid's spectrum with their own Gaussian (Gaussian gridding, "
+        f"tau = {e.tau:.4g}); forces spread with Sigma = {e.Sigma:.4g} + potential dipole, "
+        f"pair corrections within {e.pair_cutoff:.4g}"
+    )
     if model.noise is not None:
         mu, m = e.small_mobility
         share = ", ".join(sorted({f"{float(x):.3f}" for x in m / mu}))
-        L.append(f"  approximation: small particles' Brownian increments are the grid's random flow at their "
-                 f"Gaussian (share {share} of the self-mobility) plus an independent remainder: their noise "
-                 f"correlations shorter than the grid's resolution (tracer-tracer, tracer-swimmer near contact) "
-                 f"and the drift of those are dropped")
+        L.append(
+            f"  approximation: small particles' Brownian increments are the grid's random flow at their "
+            f"Gaussian (share {share} of the self-mobility) plus an independent remainder: their noise "
+            f"correlations shorter than the grid's resolution (tracer-tracer, tracer-swimmer near contact) "
+            f"and the drift of those are dropped"
+        )
     else:
         L.append("  no approximation at kT = 0: every velocity is the full model's to the tolerance")
     return L
@@ -156,8 +194,9 @@ def _stiffness(scene, barrier) -> str:
     from .physics.steric import stability_line
 
     sp = [s for s in scene.species if s.count]
-    pairs = [(a.name, a.radius, b.name, b.radius) for i, a in enumerate(sp) for b in sp[i:]
-             if not (a is b and a.count < 2)]
+    pairs = [
+        (a.name, a.radius, b.name, b.radius) for i, a in enumerate(sp) for b in sp[i:] if not (a is b and a.count < 2)
+    ]
     return stability_line(pairs, barrier, scene.viscosity, scene.time.dt, scene.units.per("time"))
 
 
@@ -170,8 +209,10 @@ def _timing(sim) -> str:
         sim.step()
         dt = time.perf_counter() - t0
     total = dt * scene.time.steps
-    return (f"cost       {dt:.3g} s per step measured (CG iterations {model.cg_iterations}); "
-            f"whole run ~{total / 60:.1f} min on {model.threads} thread(s)")
+    return (
+        f"cost       {dt:.3g} s per step measured (CG iterations {model.cg_iterations}); "
+        f"whole run ~{total / 60:.1f} min on {model.threads} thread(s)"
+    )
 
 
 def trajectory_info(path) -> str:
@@ -179,7 +220,6 @@ def trajectory_info(path) -> str:
 
     from .io.h5md import open_trajectory
     from .run import checkpoint_path
-
     from .units import Units
 
     with open_trajectory(path, recover=True) as t:
@@ -193,13 +233,17 @@ def trajectory_info(path) -> str:
     try:
         d = tomli.loads(text)
         steps_total = int(d["time"]["steps"])
-        L.append(f"scene      seed {d['time'].get('seed')}, dt {d['time']['dt']}{tu}, {steps_total} steps, "
-                 f"integrator {d['time'].get('integrator')}")
+        L.append(
+            f"scene      seed {d['time'].get('seed')}, dt {d['time']['dt']}{tu}, {steps_total} steps, "
+            f"integrator {d['time'].get('integrator')}"
+        )
     except Exception:  # a foreign or damaged parameter block: report what is there
         L.append("scene      (stored scene unreadable)")
     for sp in s["species"]:
-        L.append(f"species    {sp['name']}: {sp['count']} particles, radius {sp.get('radius')}{lu}, "
-                 f"{sp['frames']} frames, steps {sp['first_step']}..{sp['last_step']}")
+        L.append(
+            f"species    {sp['name']}: {sp['count']} particles, radius {sp.get('radius')}{lu}, "
+            f"{sp['frames']} frames, steps {sp['first_step']}..{sp['last_step']}"
+        )
     last = max((sp["last_step"] for sp in s["species"] if sp["last_step"] is not None), default=None)
     ck = checkpoint_path(path)
     got = "no frames yet" if last is None else f"frames up to step {last}"
@@ -209,22 +253,31 @@ def trajectory_info(path) -> str:
         L.append(f"status     complete: {got}")
     elif os.path.exists(ck):
         from .io import checkpoint
+
         try:
             at = f"checkpoint at step {checkpoint.read(ck)['step']}"
         except (OSError, KeyError, ValueError):
             at = f"checkpoint {ck} unreadable"
         L.append(f"status     incomplete: {got}, {at}; continue with `squirmsim resume {path}`")
     else:
-        L.append(f"status     incomplete: {got}, no checkpoint (killed before the first one, or "
-                 f"stopped by an error); `squirmsim resume {path}` reruns it from step 0")
+        L.append(
+            f"status     incomplete: {got}, no checkpoint (killed before the first one, or "
+            f"stopped by an error); `squirmsim resume {path}` reruns it from step 0"
+        )
     if s.get("open_for_write"):
         from .run import WriterLock
 
         alive = WriterLock.held(path)
-        L.append("writer     " + ("a run is writing this file now" if alive else
-                                  "the run writing this file was killed (the file is still marked open)"
-                                  if alive is False else
-                                  "the file is marked open for writing: a run is writing it now, or was killed"))
+        L.append(
+            "writer     "
+            + (
+                "a run is writing this file now"
+                if alive
+                else "the run writing this file was killed (the file is still marked open)"
+                if alive is False
+                else "the file is marked open for writing: a run is writing it now, or was killed"
+            )
+        )
     if s.get("fields"):
         L.append(f"fields     {s['fields']}")
     return "\n".join(L)

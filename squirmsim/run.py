@@ -26,8 +26,18 @@ from .scene import scene_to_toml
 from .scene_types import Scene, SceneError
 from .simulation import RunError, Simulation, initial_state, integrator_name
 
-__all__ = ["EXIT_INTERRUPTED", "RunError", "RunResult", "WriterLock", "checkpoint_path", "initial_state",
-           "integrator_name", "read_for_resume", "run", "run_simulation"]
+__all__ = [
+    "EXIT_INTERRUPTED",
+    "RunError",
+    "RunResult",
+    "WriterLock",
+    "checkpoint_path",
+    "initial_state",
+    "integrator_name",
+    "read_for_resume",
+    "run",
+    "run_simulation",
+]
 
 Progress = Callable[[int, int, dict], None]
 
@@ -94,11 +104,15 @@ def _resume_state(out: Path, cpath: str, resolved: str, scene: Scene, locked: bo
     try:
         stored, stored_steps = read_for_resume(out, locked)
     except (OSError, KeyError, ValueError) as e:
-        raise SceneError("resume", f"{out} is not a readable squirmsim trajectory ({e}); "
-                         "start again with overwrite=True") from None
+        raise SceneError(
+            "resume", f"{out} is not a readable squirmsim trajectory ({e}); start again with overwrite=True"
+        ) from None
     if not _same_scene(stored, resolved):
-        raise SceneError("resume", f"{out} was made from a different scene (its stored resolved "
-                         "scene differs); run without resume=True and a new output path")
+        raise SceneError(
+            "resume",
+            f"{out} was made from a different scene (its stored resolved "
+            "scene differs); run without resume=True and a new output path",
+        )
     steps = scene.time.steps
     state = None
     if os.path.exists(cpath):
@@ -107,14 +121,22 @@ def _resume_state(out: Path, cpath: str, resolved: str, scene: Scene, locked: bo
         except (OSError, KeyError, ValueError) as e:
             raise SceneError("resume", f"{cpath} is unreadable ({e}); start again with overwrite=True") from None
         if not _same_scene(state["scene"], resolved):
-            raise SceneError("resume", f"{cpath} belongs to a different scene than {out}; "
-                             "start again with overwrite=True")
+            raise SceneError(
+                "resume", f"{cpath} belongs to a different scene than {out}; start again with overwrite=True"
+            )
         start = state["step"]
         N = sum(s.count for s in scene.species)
-        if not 0 <= start <= steps or state["Y"].shape != (N, 3) or state["p"].shape != (N, 3) \
-                or state["S"].shape != (N, 3, 3):
-            raise SceneError("resume", f"{cpath} does not fit the scene (step {start}, "
-                             f"{state['Y'].shape[0]} particles); start again with overwrite=True")
+        if (
+            not 0 <= start <= steps
+            or state["Y"].shape != (N, 3)
+            or state["p"].shape != (N, 3)
+            or state["S"].shape != (N, 3, 3)
+        ):
+            raise SceneError(
+                "resume",
+                f"{cpath} does not fit the scene (step {start}, "
+                f"{state['Y'].shape[0]} particles); start again with overwrite=True",
+            )
     else:
         if len(stored_steps) and stored_steps[-1] >= steps:
             raise SceneError("resume", f"{out} is complete (all {steps} steps): nothing to resume")
@@ -123,8 +145,11 @@ def _resume_state(out: Path, cpath: str, resolved: str, scene: Scene, locked: bo
     expected = np.arange(0, start, scene.output.every, dtype=np.int64)
     have = stored_steps[stored_steps < start]
     if not np.array_equal(have, expected):
-        raise SceneError("resume", f"{out} holds {len(have)} frames before step {start} but the run "
-                         f"wrote {len(expected)}: it does not match its checkpoint; start again with overwrite=True")
+        raise SceneError(
+            "resume",
+            f"{out} holds {len(have)} frames before step {start} but the run "
+            f"wrote {len(expected)}: it does not match its checkpoint; start again with overwrite=True",
+        )
     return state
 
 
@@ -147,8 +172,10 @@ def read_for_resume(path, locked: bool = False) -> tuple[str, np.ndarray]:
             if attempt or not is_open_for_write(path):
                 raise
             if not locked and WriterLock.held(path):
-                raise SceneError("resume", f"{path} is being written by a squirmsim run that is still "
-                                 "going; it cannot be resumed now") from None
+                raise SceneError(
+                    "resume",
+                    f"{path} is being written by a squirmsim run that is still going; it cannot be resumed now",
+                ) from None
             clear_open_flags(path)
     raise AssertionError("unreachable")  # pragma: no cover
 
@@ -175,8 +202,7 @@ class WriterLock:
         import struct
         import sys
 
-        return sys.platform.startswith("linux") and hasattr(fcntl, "F_OFD_SETLK") \
-            and struct.calcsize("P") == 8
+        return sys.platform.startswith("linux") and hasattr(fcntl, "F_OFD_SETLK") and struct.calcsize("P") == 8
 
     def _flock(self, kind):
         import struct
@@ -231,8 +257,11 @@ class WriterLock:
 def _lock_or_refuse(path, key: str, what: str) -> WriterLock:
     lock = WriterLock(path)
     if not lock.acquire():
-        raise SceneError(key, f"{path} is being written by a squirmsim run that is still going; "
-                         f"{what} (stop it with SIGTERM, it checkpoints, then resume)")
+        raise SceneError(
+            key,
+            f"{path} is being written by a squirmsim run that is still going; "
+            f"{what} (stop it with SIGTERM, it checkpoints, then resume)",
+        )
     return lock
 
 
@@ -307,15 +336,23 @@ def _check_target(scene: Scene, path, overwrite: bool, resume: bool) -> _Target:
             raise
     elif out.exists():
         if not overwrite:
-            raise SceneError("output.path", f"{out} exists; pass overwrite=True to replace it or resume=True "
-                             "to continue it")
+            raise SceneError(
+                "output.path", f"{out} exists; pass overwrite=True to replace it or resume=True to continue it"
+            )
         if out.is_file():
             _lock_or_refuse(out, "output.path", "it cannot be overwritten now").release()
     return _Target(out, cpath, resolved, resume, state, [] if lock is None else [lock])
 
 
-def run(scene: Scene, *, path=None, overwrite: bool = False, resume: bool = False,
-        progress: Progress | None = None, threads: int | None = None) -> RunResult:
+def run(
+    scene: Scene,
+    *,
+    path=None,
+    overwrite: bool = False,
+    resume: bool = False,
+    progress: Progress | None = None,
+    threads: int | None = None,
+) -> RunResult:
     """``squirmsim run``: `Simulation(scene).run(...)`, with the output checked before the
     model is built (a refused run costs nothing and writes nothing)."""
     integrator_name(scene)  # a bad time.integrator is the first problem reported
@@ -328,8 +365,9 @@ def run(scene: Scene, *, path=None, overwrite: bool = False, resume: bool = Fals
         target.release()
 
 
-def run_simulation(sim: Simulation, *, path=None, overwrite: bool = False, resume: bool = False,
-                   progress: Progress | None = None) -> RunResult:
+def run_simulation(
+    sim: Simulation, *, path=None, overwrite: bool = False, resume: bool = False, progress: Progress | None = None
+) -> RunResult:
     """`Simulation.run`: the same run for a simulation already built (at step 0)."""
     target = _check_target(sim.scene, path, overwrite, resume)
     try:
@@ -355,14 +393,24 @@ def _execute(make: Callable[[], Simulation], target: _Target, progress: Progress
         # ParaView's view of fields and particles, written when the run completes (it
         # records the dataset sizes, so a resumed run writes it at its end)
         from .io.xdmf import write_xdmf
+
         write_xdmf(target.out, target.out.with_suffix(".xdmf"))
     wall = _time.perf_counter() - t0
     stats = sim.stats.as_dict()
     stats["wall_s"] = wall
     n = sim.step_index
-    return RunResult(str(target.out), n - start, frames, wall, interrupted,
-                     target.cpath if interrupted else None, stats, start_step=start, step=n,
-                     resumed_without_checkpoint=target.resume and target.state is None)
+    return RunResult(
+        str(target.out),
+        n - start,
+        frames,
+        wall,
+        interrupted,
+        target.cpath if interrupted else None,
+        stats,
+        start_step=start,
+        step=n,
+        resumed_without_checkpoint=target.resume and target.state is None,
+    )
 
 
 def _open_writer(sim: Simulation, target: _Target) -> TrajectoryWriter:
@@ -377,10 +425,16 @@ def _open_writer(sim: Simulation, target: _Target) -> TrajectoryWriter:
         # repaired and cut back to the checkpoint in one non-SWMR stretch
         return TrajectoryWriter.open_append(out, recover=True, keep_through=sim.step_index - 1)
     fevery = scene.output.fields_every
-    return _create_trajectory(out, target.cpath, target.locks, box=sim.model.box,
-                              species=[SpeciesInfo.from_scene(s) for s in scene.species],
-                              scene_toml=target.resolved, field_shape=sim.model.grid if fevery else None,
-                              field_stride=scene.output.fields_stride)
+    return _create_trajectory(
+        out,
+        target.cpath,
+        target.locks,
+        box=sim.model.box,
+        species=[SpeciesInfo.from_scene(s) for s in scene.species],
+        scene_toml=target.resolved,
+        field_shape=sim.model.grid if fevery else None,
+        field_stride=scene.output.fields_stride,
+    )
 
 
 class _Checkpoints:
@@ -394,14 +448,23 @@ class _Checkpoints:
         step = self.sim.step_index
         if self.saved != step:
             model = self.sim.model
-            ckpt.write(self.path, step=step, Y=self.sim.positions(), p=self.sim.orientations(),
-                       S=model.S, scene=self.resolved, version=__version__,
-                       predictor=model.predictor_state(), wisdom=model.wisdom())
+            ckpt.write(
+                self.path,
+                step=step,
+                Y=self.sim.positions(),
+                p=self.sim.orientations(),
+                S=model.S,
+                scene=self.resolved,
+                version=__version__,
+                predictor=model.predictor_state(),
+                wisdom=model.wisdom(),
+            )
             self.saved = step
 
 
-def _loop(sim: Simulation, writer: TrajectoryWriter, target: _Target, sig: _Signals,
-          progress: Progress | None) -> tuple[int, bool]:
+def _loop(
+    sim: Simulation, writer: TrajectoryWriter, target: _Target, sig: _Signals, progress: Progress | None
+) -> tuple[int, bool]:
     """Step to `time.steps`, writing frames and fields as they fall due: (frames, interrupted)."""
     out, model = sim.scene.output, sim.model
     steps, dt = sim.scene.time.steps, sim.dt
@@ -420,8 +483,14 @@ def _loop(sim: Simulation, writer: TrajectoryWriter, target: _Target, sig: _Sign
             raise RunError(f"{e}; frames up to step {n - 1} are kept", e.step) from None
         if n % out.every == 0 or n == steps:
             Y = sim.positions()
-            writer.write_frame(n, n * dt, np.mod(Y, box), np.floor_divide(Y, box).astype(np.int32),
-                               pending.V, sim.orientations() if orient else None)
+            writer.write_frame(
+                n,
+                n * dt,
+                np.mod(Y, box),
+                np.floor_divide(Y, box).astype(np.int32),
+                pending.V,
+                sim.orientations() if orient else None,
+            )
             frames += 1
         if out.fields_every > 0 and (n % out.fields_every == 0 or n == steps):
             writer.write_field(n, n * dt, model.flow_field())

@@ -12,8 +12,9 @@ Details architecture.md leaves open, settled here:
 - count >= 1; volume_fraction in (0, 1) and must round to >= 1 particle; with given
   positions, count/volume_fraction may be omitted, and if given must match the rows.
 - Given positions outside [0, L) are wrapped into it, and the scene says so (`Scene.notes`,
-  printed by the CLI); pairs closer than a_i + a_j (minimum image) are errors. Random ones keep >= gap (a_i + a_j) with gap = steric.range (1.1 when the
-  barrier is off), falling back to a_i + a_j when that jams.
+  printed by the CLI); pairs closer than a_i + a_j (minimum image) are errors. Random ones
+  keep >= gap (a_i + a_j) with gap = steric.range (1.1 when the barrier is off), falling
+  back to a_i + a_j when that jams.
 - Orientations of passive species (swim_speed = 0) are checked and then dropped.
 - A --set of one key of an exclusive pair (count/volume_fraction, steps/duration,
   kT/match_diffusivity) removes the other one from the file; setting both is an error.
@@ -33,8 +34,8 @@ from __future__ import annotations
 import difflib
 import math
 import re
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 import tomli_w
@@ -72,8 +73,21 @@ _KEYS = {
     "fluid": ("viscosity",),
     "thermal": ("kT", "match_diffusivity"),
     "match_diffusivity": ("species", "D0"),
-    "species": ("name", "radius", "count", "volume_fraction", "positions", "force", "rigid",
-                "swim_speed", "beta", "orientations", "flow", "gait", "phase"),
+    "species": (
+        "name",
+        "radius",
+        "count",
+        "volume_fraction",
+        "positions",
+        "force",
+        "rigid",
+        "swim_speed",
+        "beta",
+        "orientations",
+        "flow",
+        "gait",
+        "phase",
+    ),
     "gait": ("period", "U", "B2"),
     "series": ("mean", "sin", "cos"),
     "steric": ("enabled", "strength", "range", "overlap_stop"),
@@ -89,8 +103,14 @@ METHODS = ("fcm", "fast")  # fast: grid set by the large particles (fcm/fast.py)
 GAITS = ("steady", "chlamydomonas")
 _NAME = re.compile(r"[A-Za-z0-9_-]+")
 # A --set of one key of these pairs replaces the other one given in the file.
-_EXCLUSIVE = {"count": "volume_fraction", "volume_fraction": "count", "steps": "duration",
-              "duration": "steps", "kT": "match_diffusivity", "match_diffusivity": "kT"}
+_EXCLUSIVE = {
+    "count": "volume_fraction",
+    "volume_fraction": "count",
+    "steps": "duration",
+    "duration": "steps",
+    "kT": "match_diffusivity",
+    "match_diffusivity": "kT",
+}
 _REQUIRED = object()
 SEED_LIMIT = 2**64  # Philox4x32-10's key is 64 bits (squirmsim.rng)
 
@@ -101,6 +121,7 @@ def _chlamydomonas() -> Gait:
     Phased terms are expanded exactly: A sin(kwt + f) = A cos f sin kwt + A sin f cos kwt
     and A cos(kwt + f) = A cos f cos kwt - A sin f sin kwt.
     """
+
     def series(mean, terms):
         k_max = max(k for k, *_ in terms)
         s, c = [0.0] * k_max, [0.0] * k_max
@@ -113,11 +134,20 @@ def _chlamydomonas() -> Gait:
                 s[k - 1] -= amp * math.sin(phi)
         return FourierSeries(mean, tuple(s), tuple(c))
 
-    U = series(49.54, [(1, "sin", 122.24, 0.0), (1, "cos", -34.724, 0.0),
-                       (2, "sin", -8.44, 0.0), (2, "cos", -12.76, 0.0)])
-    B2 = series(4.5347, [(1, "sin", 91.4529, 0.1666), (1, "cos", 64.0530, 1.7373),
-                         (2, "sin", -92.6420, 2.0054), (2, "cos", -84.7192, 3.5761),
-                         (3, "sin", -5.9849, -1.7125), (3, "cos", -10.4545, -0.9154)])
+    U = series(
+        49.54, [(1, "sin", 122.24, 0.0), (1, "cos", -34.724, 0.0), (2, "sin", -8.44, 0.0), (2, "cos", -12.76, 0.0)]
+    )
+    B2 = series(
+        4.5347,
+        [
+            (1, "sin", 91.4529, 0.1666),
+            (1, "cos", 64.0530, 1.7373),
+            (2, "sin", -92.6420, 2.0054),
+            (2, "cos", -84.7192, 3.5761),
+            (3, "sin", -5.9849, -1.7125),
+            (3, "cos", -10.4545, -0.9154),
+        ],
+    )
     return Gait(kind="chlamydomonas", period=0.0189, U=U, B2=B2)
 
 
@@ -125,6 +155,7 @@ CHLAMYDOMONAS = _chlamydomonas()
 
 
 # ---------------------------------------------------------------------------- entry points
+
 
 def load_scene(path, overrides: Iterable[str] = ()) -> Scene:
     """Read and resolve a scene file; files it names are relative to its folder."""
@@ -151,6 +182,7 @@ def parse_scene(text: str, source: str = "", base_dir=".", overrides: Iterable[s
 
 
 # ---------------------------------------------------------------------------- overrides
+
 
 def _apply_overrides(raw: dict, overrides: Iterable[str]) -> None:
     """Set each "a.b.c=value" in the raw TOML tree; species by name or index.
@@ -210,9 +242,16 @@ def _species_entry(entries: list, part: str, where: str) -> dict:
 
 # ---------------------------------------------------------------------------- value checks
 
+
 def _kind(v) -> str:
-    for t, word in ((bool, "a boolean"), (int, "an integer"), (float, "a number"),
-                    (str, "a string"), (list, "an array"), (dict, "a table")):
+    for t, word in (
+        (bool, "a boolean"),
+        (int, "an integer"),
+        (float, "a number"),
+        (str, "a string"),
+        (list, "an array"),
+        (dict, "a table"),
+    ):
         if isinstance(v, t):
             return word
     return f"a {type(v).__name__}"
@@ -244,8 +283,12 @@ def _number(v, key, *, gt=None, ge=None, lt=None, le=None) -> float:
     v = float(v)
     if not math.isfinite(v):
         raise SceneError(key, f"must be finite, got {v}")
-    for bound, ok, op in ((gt, lambda b: v > b, ">"), (ge, lambda b: v >= b, ">="),
-                          (lt, lambda b: v < b, "<"), (le, lambda b: v <= b, "<=")):
+    for bound, ok, op in (
+        (gt, lambda b: v > b, ">"),
+        (ge, lambda b: v >= b, ">="),
+        (lt, lambda b: v < b, "<"),
+        (le, lambda b: v <= b, "<="),
+    ):
         if bound is not None and not ok(bound):
             raise SceneError(key, f"must be {op} {bound:g}, got {v:g}")
     return v
@@ -313,12 +356,15 @@ def _sub(table: _Table, k: str, schema: str) -> _Table:
 
 def _vector3(v, key) -> tuple[float, float, float]:
     if not isinstance(v, list) or len(v) != 3:
-        raise SceneError(key, f"must be an array of 3 numbers, not {_kind(v)}"
-                         + (f" of length {len(v)}" if isinstance(v, list) else ""))
+        raise SceneError(
+            key,
+            f"must be an array of 3 numbers, not {_kind(v)}" + (f" of length {len(v)}" if isinstance(v, list) else ""),
+        )
     return tuple(_number(x, f"{key}[{i}]") for i, x in enumerate(v))
 
 
 # ---------------------------------------------------------------------------- points
+
 
 def _points(value, key: str, base_dir: Path):
     """(array or None, source) for positions/orientations: "random" | rows | file."""
@@ -381,14 +427,14 @@ def _unit_rows(p: np.ndarray, key: str) -> np.ndarray:
 
 # ---------------------------------------------------------------------------- gait
 
+
 def _gait(value, key: str, beta: float) -> Gait:
     if isinstance(value, str):
         if value == "steady":
             return Gait()
         if value == "chlamydomonas":
             return CHLAMYDOMONAS
-        raise SceneError(key, f"unknown gait {value!r}" + _suggest(value, GAITS)
-                         + "; or a table { period, U, B2 }")
+        raise SceneError(key, f"unknown gait {value!r}" + _suggest(value, GAITS) + "; or a table { period, U, B2 }")
     t = _Table(value, key, "gait") if isinstance(value, dict) else None
     if t is None:
         raise SceneError(key, f'must be "steady", "chlamydomonas" or a table, not {_kind(value)}')
@@ -414,6 +460,7 @@ def _series(gait: _Table, k: str) -> FourierSeries:
 
 
 # ---------------------------------------------------------------------------- resolve
+
 
 def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
     top = _Table(raw, "", "")
@@ -448,8 +495,9 @@ def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
     tt = _sub(top, "time", "time")
     dt = tt.number("dt", gt=0)
     if ("steps" in tt) == ("duration" in tt):
-        raise SceneError(tt.key("steps"), "give exactly one of steps and duration"
-                         + (", not both" if "steps" in tt else ""))
+        raise SceneError(
+            tt.key("steps"), "give exactly one of steps and duration" + (", not both" if "steps" in tt else "")
+        )
     if "steps" in tt:
         steps = tt.integer("steps", ge=1)
     else:
@@ -458,8 +506,9 @@ def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
             raise SceneError(tt.key("duration"), f"is shorter than one time step (dt = {dt:g})")
     seed = tt.integer("seed", 0, ge=0)
     if seed >= SEED_LIMIT:
-        raise SceneError(tt.key("seed"), f"must be below 2^64 = {SEED_LIMIT} (the random generator's "
-                         f"key is 64 bits), got {seed}")
+        raise SceneError(
+            tt.key("seed"), f"must be below 2^64 = {SEED_LIMIT} (the random generator's key is 64 bits), got {seed}"
+        )
     time = Time(dt=dt, steps=steps, seed=seed, integrator=tt.choice("integrator", "auto", INTEGRATORS))
 
     ot = _sub(top, "output", "output")
@@ -467,19 +516,24 @@ def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
     path = ot.get("path", default_path)
     if not isinstance(path, str) or not path:
         raise SceneError(ot.key("path"), "must be a non-empty string")
-    output = Output(path=path, every=ot.integer("every", 10, ge=1),
-                    fields_every=ot.integer("fields_every", 0, ge=0),
-                    fields_stride=ot.integer("fields_stride", 1, ge=1),
-                    checkpoint_every=ot.integer("checkpoint_every", 1000, ge=0))
+    output = Output(
+        path=path,
+        every=ot.integer("every", 10, ge=1),
+        fields_every=ot.integer("fields_every", 0, ge=0),
+        fields_stride=ot.integer("fields_stride", 1, ge=1),
+        checkpoint_every=ot.integer("checkpoint_every", 1000, ge=0),
+    )
 
     so = _sub(top, "solver", "solver")
-    solver = Solver(tolerance=so.number("tolerance", 1e-4, gt=0, le=0.1),
-                    threads=so.integer("threads", 0, ge=0),
-                    cg_max_iterations=so.integer("cg_max_iterations", 200, ge=1),
-                    fft_planning=so.choice("fft_planning", "estimate", FFT_PLANNING),
-                    two_grid=so.choice("two_grid", "auto", TWO_GRID),
-                    precision=so.choice("precision", "double", PRECISION),
-                    method=so.choice("method", "fcm", METHODS))
+    solver = Solver(
+        tolerance=so.number("tolerance", 1e-4, gt=0, le=0.1),
+        threads=so.integer("threads", 0, ge=0),
+        cg_max_iterations=so.integer("cg_max_iterations", 200, ge=1),
+        fft_planning=so.choice("fft_planning", "estimate", FFT_PLANNING),
+        two_grid=so.choice("two_grid", "auto", TWO_GRID),
+        precision=so.choice("precision", "double", PRECISION),
+        method=so.choice("method", "fcm", METHODS),
+    )
 
     un = _sub(top, "units", "units")
     names = []
@@ -488,9 +542,19 @@ def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
         if not isinstance(v, str):
             raise SceneError(un.key(k), f'must be a string such as "µm" or "s", not {_kind(v)}')
         names.append(v.strip())
-    scene = Scene(domain=domain, viscosity=viscosity, species=species, thermal=thermal,
-                  steric=steric, time=time, output=output, solver=solver, source=source,
-                  units=Units(*names), notes=notes)
+    scene = Scene(
+        domain=domain,
+        viscosity=viscosity,
+        species=species,
+        thermal=thermal,
+        steric=steric,
+        time=time,
+        output=output,
+        solver=solver,
+        source=source,
+        units=Units(*names),
+        notes=notes,
+    )
     _fill_random(scene, uses_fraction)
     return scene
 
@@ -538,8 +602,10 @@ def _species(t: _Table, box, base_dir, notes) -> tuple[Species, bool]:
         moved = np.flatnonzero(np.any(wrapped != positions, axis=1))
         if moved.size:
             i = int(moved[0])
-            notes.append(f"{t.key('positions')}: {_rows(moved.size)} outside the box [0, L) wrapped into "
-                         f"it (periodic images), e.g. row {i} {_xyz(positions[i])} -> {_xyz(wrapped[i])}")
+            notes.append(
+                f"{t.key('positions')}: {_rows(moved.size)} outside the box [0, L) wrapped into "
+                f"it (periodic images), e.g. row {i} {_xyz(positions[i])} -> {_xyz(wrapped[i])}"
+            )
         positions = wrapped
 
     if "count" in t and "volume_fraction" in t:
@@ -564,16 +630,26 @@ def _species(t: _Table, box, base_dir, notes) -> tuple[Species, bool]:
     orientations, ori_src = _points(t.get("orientations", "random"), t.key("orientations"), base_dir)
     if orientations is not None:
         if len(orientations) != count:
-            raise SceneError(t.key("orientations"), f"has {_rows(len(orientations))} but the species has {count} particles")
+            raise SceneError(
+                t.key("orientations"), f"has {_rows(len(orientations))} but the species has {count} particles"
+            )
         orientations = _unit_rows(orientations, t.key("orientations"))
     if swim_speed == 0.0:  # passive: the engine tracks no orientation (checked, then dropped)
         orientations, ori_src = None, "none"
 
     s = Species(
-        name=t.data["name"], radius=radius, count=count, positions=positions, positions_source=pos_src,
+        name=t.data["name"],
+        radius=radius,
+        count=count,
+        positions=positions,
+        positions_source=pos_src,
         force=_vector3(t.get("force", [0.0, 0.0, 0.0]), t.key("force")),
-        rigid=t.boolean("rigid", True), swim_speed=swim_speed, beta=beta,
-        orientations=orientations, orientations_source=ori_src, flow=t.boolean("flow", True),
+        rigid=t.boolean("rigid", True),
+        swim_speed=swim_speed,
+        beta=beta,
+        orientations=orientations,
+        orientations_source=ori_src,
+        flow=t.boolean("flow", True),
         gait=_gait(t.get("gait", "steady"), t.key("gait"), beta),
         phase=t.choice("phase", "synchronous", placement.PHASE_MODES),
     )
@@ -592,9 +668,11 @@ def _check_given_overlaps(species: list[Species], box) -> None:
     i, j, dist = hit
     owners = [(s, k) for s in given for k in range(s.count)]
     (si, ki), (sj, kj) = owners[i], owners[j]
-    raise SceneError(f"species.{si.name}.positions",
-                     f"{si.name}[{ki}] and {sj.name}[{kj}] overlap: distance {dist:.6g} < "
-                     f"a_i + a_j = {si.radius + sj.radius:g} (periodic minimum image)")
+    raise SceneError(
+        f"species.{si.name}.positions",
+        f"{si.name}[{ki}] and {sj.name}[{kj}] overlap: distance {dist:.6g} < "
+        f"a_i + a_j = {si.radius + sj.radius:g} (periodic minimum image)",
+    )
 
 
 def _thermal(t: _Table, species: list[Species], viscosity: float) -> Thermal:
@@ -625,9 +703,13 @@ def _fill_random(scene: Scene, uses_fraction: dict[str, bool]) -> None:
         gap = scene.steric.range if scene.steric.enabled else 1.1  # start outside the barrier
         try:
             x = placement.random_positions(
-                box, radii, placement.rng_for(seed, placement.POSITIONS), gap=gap,
+                box,
+                radii,
+                placement.rng_for(seed, placement.POSITIONS),
+                gap=gap,
                 fixed_positions=np.concatenate([s.positions for s in fixed]) if fixed else None,
-                fixed_radii=np.concatenate([np.full(s.count, s.radius) for s in fixed]) if fixed else None)
+                fixed_radii=np.concatenate([np.full(s.count, s.radius) for s in fixed]) if fixed else None,
+            )
         except placement.PackingError as e:
             if e.index is None:  # refused up front: blame the bulkiest random species
                 culprit = max(todo, key=lambda s: s.count * s.radius**3)
@@ -637,7 +719,7 @@ def _fill_random(scene: Scene, uses_fraction: dict[str, bool]) -> None:
             raise SceneError(f"species.{culprit.name}.{key}", e.problem) from None
         start = 0
         for s in todo:
-            s.positions, start = x[start:start + s.count], start + s.count
+            s.positions, start = x[start : start + s.count], start + s.count
     for i, s in enumerate(species):
         if not s.swims:
             continue
@@ -648,24 +730,37 @@ def _fill_random(scene: Scene, uses_fraction: dict[str, bool]) -> None:
 
 # ---------------------------------------------------------------------------- write back
 
+
 def scene_to_toml(scene: Scene) -> str:
     """The resolved scene as TOML: every default explicit, counts/steps/kT/seed
     resolved, given positions and orientations inlined; random ones stay "random"
     (they regenerate exactly from the seed). parse_scene() of it equals the scene."""
     box = scene.domain.box
-    thermal = ({"match_diffusivity": {"species": scene.thermal.match_species, "D0": scene.thermal.match_D0}}
-               if scene.thermal.match_species is not None else {"kT": scene.thermal.kT})
+    thermal = (
+        {"match_diffusivity": {"species": scene.thermal.match_species, "D0": scene.thermal.match_D0}}
+        if scene.thermal.match_species is not None
+        else {"kT": scene.thermal.kT}
+    )
     doc = {
-        "domain": {"box": box[0] if len(set(box)) == 1 else list(box),
-                   "grid": "auto" if scene.domain.grid is None else list(scene.domain.grid)},
+        "domain": {
+            "box": box[0] if len(set(box)) == 1 else list(box),
+            "grid": "auto" if scene.domain.grid is None else list(scene.domain.grid),
+        },
         "fluid": {"viscosity": scene.viscosity},
         "thermal": thermal,
         "species": [_species_doc(s) for s in scene.species],
-        "steric": {"enabled": scene.steric.enabled,
-                   "strength": "auto" if scene.steric.strength is None else scene.steric.strength,
-                   "range": scene.steric.range, "overlap_stop": scene.steric.overlap_stop},
-        "time": {"dt": scene.time.dt, "steps": scene.time.steps, "seed": scene.time.seed,
-                 "integrator": scene.time.integrator},
+        "steric": {
+            "enabled": scene.steric.enabled,
+            "strength": "auto" if scene.steric.strength is None else scene.steric.strength,
+            "range": scene.steric.range,
+            "overlap_stop": scene.steric.overlap_stop,
+        },
+        "time": {
+            "dt": scene.time.dt,
+            "steps": scene.time.steps,
+            "seed": scene.time.seed,
+            "integrator": scene.time.integrator,
+        },
         "output": vars(scene.output).copy(),
         "solver": vars(scene.solver).copy(),
     }
@@ -683,16 +778,27 @@ def scene_to_toml(scene: Scene) -> str:
 def _species_doc(s: Species) -> dict:
     gait: object = s.gait.kind
     if s.gait.kind == "fourier":
-        gait = {"period": s.gait.period,
-                **{k: {"mean": f.mean, "sin": list(f.sin), "cos": list(f.cos)}
-                   for k, f in (("U", s.gait.U), ("B2", s.gait.B2))}}
+        gait = {
+            "period": s.gait.period,
+            **{
+                k: {"mean": f.mean, "sin": list(f.sin), "cos": list(f.cos)}
+                for k, f in (("U", s.gait.U), ("B2", s.gait.B2))
+            },
+        }
     given_ori = s.orientations is not None and s.orientations_source != "random"
     return {
-        "name": s.name, "radius": s.radius, "count": s.count,
+        "name": s.name,
+        "radius": s.radius,
+        "count": s.count,
         "positions": "random" if s.positions_source == "random" else s.positions.tolist(),
-        "force": list(s.force), "rigid": s.rigid, "swim_speed": s.swim_speed, "beta": s.beta,
+        "force": list(s.force),
+        "rigid": s.rigid,
+        "swim_speed": s.swim_speed,
+        "beta": s.beta,
         "orientations": s.orientations.tolist() if given_ori else "random",
-        "flow": s.flow, "gait": gait, "phase": s.phase,
+        "flow": s.flow,
+        "gait": gait,
+        "phase": s.phase,
     }
 
 
@@ -702,6 +808,7 @@ _PLACEHOLDER = "@squirmsim-array-"
 def _compact(node, arrays: list[str]):
     """Replace numeric arrays (and arrays of numeric rows) by placeholders whose
     one-row-per-line text is substituted after tomli_w."""
+
     def numeric(v):
         return isinstance(v, (int, float)) and not isinstance(v, bool)
 

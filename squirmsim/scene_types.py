@@ -6,7 +6,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Optional
 
 import numpy as np
 
@@ -42,8 +41,8 @@ class Gait:
 
     kind: str = "steady"  # "steady" | "chlamydomonas" | "fourier"
     period: float = 0.0
-    U: Optional[FourierSeries] = None
-    B2: Optional[FourierSeries] = None
+    U: FourierSeries | None = None
+    B2: FourierSeries | None = None
 
 
 @dataclass
@@ -52,21 +51,21 @@ class Species:
     radius: float
     count: int
     # (count, 3) in [0, L); after parsing always set, random ones drawn from the seed.
-    positions: Optional[np.ndarray] = None
+    positions: np.ndarray | None = None
     positions_source: str = "random"  # "random" (regenerated from the seed) | "inline" | the file path
     force: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rigid: bool = True
     swim_speed: float = 0.0
     beta: float = 0.0
     # (count, 3) unit vectors for swimming species after parsing; None for passive ones.
-    orientations: Optional[np.ndarray] = None
+    orientations: np.ndarray | None = None
     orientations_source: str = "random"  # "random" | "inline" | the file path | "none" (passive)
     flow: bool = True
     gait: Gait = field(default_factory=Gait)
     phase: str = "synchronous"  # "synchronous" | "random" | "half-shifted"
     # (count,) beat phase offsets in radians for swimming species (None otherwise):
     # particle k beats at w t + phases[k]. Filled by the scene from `phase` and the seed.
-    phases: Optional[np.ndarray] = None
+    phases: np.ndarray | None = None
 
     def __eq__(self, other):
         # Array-aware field comparison (the generated __eq__ would compare arrays
@@ -98,20 +97,20 @@ class Species:
 @dataclass
 class Domain:
     box: tuple[float, float, float]
-    grid: Optional[tuple[int, int, int]]  # None = "auto"
+    grid: tuple[int, int, int] | None  # None = "auto"
 
 
 @dataclass
 class Thermal:
     kT: float = 0.0
-    match_species: Optional[str] = None  # when kT came from match_diffusivity
-    match_D0: Optional[float] = None
+    match_species: str | None = None  # when kT came from match_diffusivity
+    match_D0: float | None = None
 
 
 @dataclass
 class Steric:
     enabled: bool = True
-    strength: Optional[float] = None  # F_ref; None = automatic (see physics.steric)
+    strength: float | None = None  # F_ref; None = automatic (see physics.steric)
     range: float = 1.1  # R_ref / (a_i + a_j)
     overlap_stop: float = 0.7  # stop when r < overlap_stop (a_i + a_j)
 

@@ -86,8 +86,11 @@ def integrator_name(scene: Scene) -> str:
     """The stepper a scene uses: its `time.integrator`, with "auto" resolved."""
     name = choose_integrator(scene.time.integrator, scene.thermal.kT > 0)
     if scene.thermal.kT > 0 and name in ("euler", "midpoint"):
-        raise SceneError("time.integrator", f"'{name}' has no Brownian motion but thermal.kT > 0; "
-                         "use \"drifter-corrector\" (or \"euler-maruyama\", which misses the drift)")
+        raise SceneError(
+            "time.integrator",
+            f"'{name}' has no Brownian motion but thermal.kT > 0; "
+            'use "drifter-corrector" (or "euler-maruyama", which misses the drift)',
+        )
     return name
 
 
@@ -111,8 +114,12 @@ class StepStats:
     cg_iterations_sum: int = 0
 
     def as_dict(self) -> dict:
-        return {"integrator": self.integrator, "cg_iterations_max": self.cg_iterations_max,
-                "cg_iterations_sum": self.cg_iterations_sum, "evaluations": self.evaluations}
+        return {
+            "integrator": self.integrator,
+            "cg_iterations_max": self.cg_iterations_max,
+            "cg_iterations_sum": self.cg_iterations_sum,
+            "evaluations": self.evaluations,
+        }
 
 
 @dataclass
@@ -143,8 +150,14 @@ class Simulation:
     species name in `[[species]]` order.
     """
 
-    def __init__(self, scene: SceneLike, *, overrides: Iterable[str] = (), threads: int | None = None,
-                 wisdom: tuple | None = None):
+    def __init__(
+        self,
+        scene: SceneLike,
+        *,
+        overrides: Iterable[str] = (),
+        threads: int | None = None,
+        wisdom: tuple | None = None,
+    ):
         # wisdom: FFTW wisdom of measured plans to reuse (a checkpoint's), so a resumed run
         # plans exactly as the run it continues
         self.scene: Scene = load_scene(scene, overrides)
@@ -247,9 +260,12 @@ class Simulation:
         try:
             Yn, pn, V = self._stepper(self.model, self._Y, self._p, n, self.dt)
         except Overlap as e:
-            raise RunError(f"step {n}: {self.particle_name(e.i)} and {self.particle_name(e.j)} "
-                           f"overlap (r = {e.ratio:.3f} (a_i+a_j) < steric.overlap_stop): "
-                           "reduce time.dt or raise steric.strength", step=n) from None
+            raise RunError(
+                f"step {n}: {self.particle_name(e.i)} and {self.particle_name(e.j)} "
+                f"overlap (r = {e.ratio:.3f} (a_i+a_j) < steric.overlap_stop): "
+                "reduce time.dt or raise steric.strength",
+                step=n,
+            ) from None
         st = self.stats
         st.evaluations += 1
         st.cg_iterations_max = max(st.cg_iterations_max, self.model.cg_iterations)
@@ -291,8 +307,14 @@ class Simulation:
         return f"particle {i}"
 
     # --- the CLI's run ---------------------------------------------------------------
-    def run(self, path: str | os.PathLike | None = None, *, overwrite: bool = False, resume: bool = False,
-            progress: Callable[[int, int, dict], None] | None = None) -> RunResult:
+    def run(
+        self,
+        path: str | os.PathLike | None = None,
+        *,
+        overwrite: bool = False,
+        resume: bool = False,
+        progress: Callable[[int, int, dict], None] | None = None,
+    ) -> RunResult:
         """Run the scene's `time.steps` from step 0 (or, with ``resume``, from the
         checkpoint of ``path``) writing the H5MD trajectory, fields and checkpoints exactly
         as ``squirmsim run`` does; SIGTERM/SIGINT write a checkpoint and stop
@@ -303,6 +325,8 @@ class Simulation:
         from . import run as _run
 
         if self._step != 0:
-            raise RuntimeError("run() starts from the scene's initial state; this simulation has been "
-                               "stepped already (make a new Simulation)")
+            raise RuntimeError(
+                "run() starts from the scene's initial state; this simulation has been "
+                "stepped already (make a new Simulation)"
+            )
         return _run.run_simulation(self, path=path, overwrite=overwrite, resume=resume, progress=progress)

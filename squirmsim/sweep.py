@@ -44,11 +44,15 @@ from .sweep_task import execute_run, file_state, host_cores  # noqa: F401
 
 SWEEP_JSON = "sweep.json"
 # keys a sweep sets itself: varying them would break the naming or the thread rule
-RESERVED = {"time.seed": "use --seeds", "output.path": "the sweep names the files",
-            "solver.threads": "use --threads (or let the sweep fill each host)"}
+RESERVED = {
+    "time.seed": "use --seeds",
+    "output.path": "the sweep names the files",
+    "solver.threads": "use --threads (or let the sweep fill each host)",
+}
 
 
 # ------------------------------------------------------------------------ the plan
+
 
 def split_values(text: str) -> list[str]:
     """Top-level comma-separated values: commas inside [...], {...} or quotes do not split."""
@@ -118,10 +122,10 @@ def _clean(text: str) -> str:
 @dataclass
 class RunSpec:
     name: str
-    values: dict           # key -> parsed value
-    raw: dict              # key -> value as written on the command line
+    values: dict  # key -> parsed value
+    raw: dict  # key -> value as written on the command line
     seed: int
-    path: str              # absolute trajectory path
+    path: str  # absolute trajectory path
     overrides: list = field(default_factory=list)
 
     @property
@@ -146,9 +150,16 @@ def plan(varies: list[tuple[str, list[str]]], seeds: list[int], out_dir) -> list
                 digest = hashlib.sha1(json.dumps([raw, seed], sort_keys=True).encode()).hexdigest()[:8]
                 name = f"{name}_{digest}"
             names[name] = (raw, seed)
-            specs.append(RunSpec(name=name, values={k: toml_value(v) for k, v in raw.items()}, raw=raw,
-                                 seed=seed, path=str(out_dir / f"{name}.h5"),
-                                 overrides=[f"{k}={v}" for k, v in raw.items()]))
+            specs.append(
+                RunSpec(
+                    name=name,
+                    values={k: toml_value(v) for k, v in raw.items()},
+                    raw=raw,
+                    seed=seed,
+                    path=str(out_dir / f"{name}.h5"),
+                    overrides=[f"{k}={v}" for k, v in raw.items()],
+                )
+            )
     return specs
 
 
@@ -161,6 +172,7 @@ def load_run_scene(scene_path, sets, spec: RunSpec):
 
 
 # ------------------------------------------------------------------------ the record
+
 
 def _now() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
@@ -207,8 +219,10 @@ class Progress:
 
     def line(self, running: int) -> str:
         fail = f", {self.failed} failed" if self.failed else ""
-        return (f"{self.done}/{self.total} runs done{fail}, {running} in progress, "
-                f"{_hms(time.monotonic() - self.t0)} elapsed, ETA {_hms(self.eta())}")
+        return (
+            f"{self.done}/{self.total} runs done{fail}, {running} in progress, "
+            f"{_hms(time.monotonic() - self.t0)} elapsed, ETA {_hms(self.eta())}"
+        )
 
     def run_finished(self, name: str, result: dict, running: int):
         self.finished += 1
@@ -223,6 +237,7 @@ class Progress:
 
 
 # ------------------------------------------------------------------------ the driver
+
 
 @dataclass
 class SweepResult:
@@ -271,8 +286,14 @@ def prepare(scene_path, varies: list[tuple[str, list[str]]], seeds: int, out_dir
     return Prepared(str(scene_path), list(varies), list(sets), seed_list, out_dir, specs, scenes)
 
 
-def run_sweep(prep: Prepared, client, *, threads: int | None = None,
-              echo: Callable[[str], None] = print, heartbeat_s: float = 60.0) -> SweepResult:
+def run_sweep(
+    prep: Prepared,
+    client,
+    *,
+    threads: int | None = None,
+    echo: Callable[[str], None] = print,
+    heartbeat_s: float = 60.0,
+) -> SweepResult:
     """Run the runs of ``prep`` that are not complete on ``client``: a distributed Client,
     or a function returning (client, threads per run or None), called only when some run
     is left to do (a rerun of a complete sweep starts no cluster)."""
@@ -287,13 +308,26 @@ def run_sweep(prep: Prepared, client, *, threads: int | None = None,
     for spec in specs:
         old = previous.get(spec.name, {})
         entries[spec.name] = {
-            "name": spec.name, "values": spec.values, "seed": spec.seed, "path": spec.file,
-            "status": "pending", "wall_s": float(old.get("wall_s", 0.0)), "error": None,
-            "steps": scenes[spec.name].time.steps, "attempts": list(old.get("attempts", [])),
+            "name": spec.name,
+            "values": spec.values,
+            "seed": spec.seed,
+            "path": spec.file,
+            "status": "pending",
+            "wall_s": float(old.get("wall_s", 0.0)),
+            "error": None,
+            "steps": scenes[spec.name].time.steps,
+            "attempts": list(old.get("attempts", [])),
         }
-    record = {"scene": str(Path(scene_path).resolve()), "vary": {k: v for k, v in varies},
-              "set": list(sets), "seeds": seed_list, "created": read_record(out_dir).get("created", _now()),
-              "updated": _now(), "total": len(specs), "runs": [entries[s.name] for s in specs]}
+    record = {
+        "scene": str(Path(scene_path).resolve()),
+        "vary": {k: v for k, v in varies},
+        "set": list(sets),
+        "seeds": seed_list,
+        "created": read_record(out_dir).get("created", _now()),
+        "updated": _now(),
+        "total": len(specs),
+        "runs": [entries[s.name] for s in specs],
+    }
 
     todo = []
     for spec in specs:  # complete runs are skipped here, without a task
@@ -309,8 +343,10 @@ def run_sweep(prep: Prepared, client, *, threads: int | None = None,
     prog = Progress(len(specs), already, sum(1 for e in entries.values() if e["status"] == "failed"), echo)
     _summarise(record)
     write_record(out_dir, record)
-    echo(f"sweep: {len(specs)} runs ({len(varies)} parameter(s) x {seeds} seed(s)) in {out_dir}: "
-         f"{already} complete, {len(todo)} to run" + (f", {prog.failed} failed" if prog.failed else ""))
+    echo(
+        f"sweep: {len(specs)} runs ({len(varies)} parameter(s) x {seeds} seed(s)) in {out_dir}: "
+        f"{already} complete, {len(todo)} to run" + (f", {prog.failed} failed" if prog.failed else "")
+    )
 
     if todo:
         if callable(client) and not hasattr(client, "submit"):
@@ -319,8 +355,15 @@ def run_sweep(prep: Prepared, client, *, threads: int | None = None,
         slots = slots_by_host(client) if threads is None else None
         futures = {}
         for spec in todo:
-            fut = client.submit(execute_run, scenes[spec.name], spec.path, threads, slots,
-                                key=f"squirmsim-run-{spec.name}-{os.getpid()}", pure=False)
+            fut = client.submit(
+                execute_run,
+                scenes[spec.name],
+                spec.path,
+                threads,
+                slots,
+                key=f"squirmsim-run-{spec.name}-{os.getpid()}",
+                pure=False,
+            )
             futures[fut] = spec
             entries[spec.name]["status"] = "queued"
         write_record(out_dir, record)
@@ -338,8 +381,10 @@ def run_sweep(prep: Prepared, client, *, threads: int | None = None,
                 except Exception as exc:  # noqa: BLE001 - the worker died (KilledWorker), or the task could not run
                     res = {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "wall_s": 0.0}
                 e = entries[spec.name]
-                e["attempts"].append({k: res.get(k) for k in ("start_step", "step", "steps_done", "wall_s",
-                                                              "threads", "host", "status")} | {"at": _now()})
+                e["attempts"].append(
+                    {k: res.get(k) for k in ("start_step", "step", "steps_done", "wall_s", "threads", "host", "status")}
+                    | {"at": _now()}
+                )
                 e["wall_s"] += float(res.get("wall_s") or 0.0)
                 e["status"] = res["status"] if res["status"] == "done" else "failed"
                 e["error"] = res.get("error")

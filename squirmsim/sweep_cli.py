@@ -9,20 +9,42 @@ import click
 
 @click.command("sweep")
 @click.argument("scene", type=click.Path(dir_okay=False))
-@click.option("--vary", "varies", multiple=True, metavar="KEY=V1,V2,...",
-              help="A scene key and its values (TOML values, as --set); repeat for a Cartesian product.")
-@click.option("--seeds", default=1, show_default=True, type=int,
-              help="Seeds per combination: time.seed + 0 .. N-1.")
+@click.option(
+    "--vary",
+    "varies",
+    multiple=True,
+    metavar="KEY=V1,V2,...",
+    help="A scene key and its values (TOML values, as --set); repeat for a Cartesian product.",
+)
+@click.option("--seeds", default=1, show_default=True, type=int, help="Seeds per combination: time.seed + 0 .. N-1.")
 @click.option("-o", "--output", "out_dir", required=True, help="Sweep folder: one trajectory per run, sweep.json.")
 @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="Override a scene key for every run.")
-@click.option("--workers", type=int, default=None,
-              help="Local worker processes, one run each at a time (default 1); each run gets cores // workers threads.")
-@click.option("--threads", type=click.IntRange(1), default=None,
-              help="Threads per run (default: the host's cores over the runs it executes at once).")
-@click.option("--scheduler", default=None, metavar="ADDRESS",
-              help="Use the workers of an existing Dask scheduler (tcp://host:port) instead of a local cluster.")
-@click.option("--slurm", "slurm_jobs", type=click.IntRange(0), default=None, metavar="JOBS",
-              help="Run on Slurm through dask-jobqueue (settings: dask config jobqueue.slurm), JOBS batch jobs.")
+@click.option(
+    "--workers",
+    type=int,
+    default=None,
+    help="Local worker processes, one run each at a time (default 1); each run gets cores // workers threads.",
+)
+@click.option(
+    "--threads",
+    type=click.IntRange(1),
+    default=None,
+    help="Threads per run (default: the host's cores over the runs it executes at once).",
+)
+@click.option(
+    "--scheduler",
+    default=None,
+    metavar="ADDRESS",
+    help="Use the workers of an existing Dask scheduler (tcp://host:port) instead of a local cluster.",
+)
+@click.option(
+    "--slurm",
+    "slurm_jobs",
+    type=click.IntRange(0),
+    default=None,
+    metavar="JOBS",
+    help="Run on Slurm through dask-jobqueue (settings: dask config jobqueue.slurm), JOBS batch jobs.",
+)
 def sweep_cmd(scene, varies, seeds, out_dir, sets, workers, threads, scheduler, slurm_jobs):
     """Run SCENE over the product of --vary values and --seeds seeds, on Dask.
 

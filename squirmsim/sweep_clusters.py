@@ -27,8 +27,15 @@ def local_cluster(workers: int):
     from distributed import LocalCluster
 
     quiet_workers()
-    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                        scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR)
+    return LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        scheduler_port=0,
+        dashboard_address=None,
+        silence_logs=logging.ERROR,
+    )
 
 
 def slurm_cluster(jobs: int, **overrides):
@@ -79,14 +86,14 @@ def check_cluster_options(workers: int | None, scheduler: str | None, slurm: int
     if scheduler is not None and slurm is not None:
         raise SweepError("--scheduler and --slurm: give one of them")
     if workers is not None and (scheduler is not None or slurm is not None):
-        raise SweepError("--workers: only for the local cluster (the workers of --scheduler or "
-                         "--slurm are set up there)")
+        raise SweepError(
+            "--workers: only for the local cluster (the workers of --scheduler or --slurm are set up there)"
+        )
     if workers is not None and workers < 1:
         raise SweepError(f"--workers: must be >= 1, got {workers}")
 
 
-def main_client(workers: int | None, scheduler: str | None, slurm: int | None,
-                connect_timeout: float = 60.0):
+def main_client(workers: int | None, scheduler: str | None, slurm: int | None, connect_timeout: float = 60.0):
     """(client, cluster or None, threads per run or None = per host at the workers)."""
     from distributed import Client
 
@@ -108,5 +115,3 @@ def main_client(workers: int | None, scheduler: str | None, slurm: int | None,
     n = 1 if workers is None else workers
     cluster = local_cluster(n)
     return Client(cluster), cluster, max(1, host_cores() // n)
-
-

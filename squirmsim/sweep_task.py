@@ -50,8 +50,9 @@ def file_state(scene, path) -> tuple[str, str | None]:
     except Exception:  # noqa: BLE001 - an unreadable stored scene matches nothing
         same = False
     if not same:
-        return "foreign", (f"{p} is complete but was made from a different scene; remove it "
-                           "or sweep into another folder")
+        return "foreign", (
+            f"{p} is complete but was made from a different scene; remove it or sweep into another folder"
+        )
     return "complete", None
 
 
@@ -116,8 +117,9 @@ def _checkpoint_step(path) -> int | None:
         return None  # unreadable: resume reports it
 
 
-def execute_run(scene, path: str, threads: int | None = None, host_slots: dict | None = None,
-                lock_wait_s: float = 600.0) -> dict:
+def execute_run(
+    scene, path: str, threads: int | None = None, host_slots: dict | None = None, lock_wait_s: float = 600.0
+) -> dict:
     """Run, resume or skip one run; never raises for the run's own failure (it is reported).
 
     threads: fixed threads per run; else ``cores // slots`` with slots the number of runs
@@ -132,15 +134,22 @@ def execute_run(scene, path: str, threads: int | None = None, host_slots: dict |
         threads = max(1, host_cores() // max(1, slots))
     else:
         host = None
-    out = {"status": "failed", "error": None, "start_step": None, "step": None, "steps_done": 0,
-           "threads": threads, "host": host or socket.gethostname(), "wall_s": 0.0}
+    out = {
+        "status": "failed",
+        "error": None,
+        "start_step": None,
+        "step": None,
+        "steps_done": 0,
+        "threads": threads,
+        "host": host or socket.gethostname(),
+        "wall_s": 0.0,
+    }
     scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, threads=threads))
     try:
         state, why = file_state(scene, path)
         if state == "incomplete" and WriterLock.held(path):
             if not _wait_for_writer(path, lock_wait_s):
-                raise SceneError("resume", f"{path} is still being written by another run after "
-                                             f"{lock_wait_s:.0f} s")
+                raise SceneError("resume", f"{path} is still being written by another run after {lock_wait_s:.0f} s")
             state, why = file_state(scene, path)
         if state == "foreign":
             out["error"] = why
@@ -158,8 +167,13 @@ def execute_run(scene, path: str, threads: int | None = None, host_slots: dict |
                     raise
                 gc.collect()
                 res = run(scene, path=path, resume=file_state(scene, path)[0] == "incomplete", threads=threads)
-            out.update(start_step=res.start_step, step=res.step, steps_done=res.steps_done,
-                       frames=res.frames, cg_iterations_max=res.stats.get("cg_iterations_max"))
+            out.update(
+                start_step=res.start_step,
+                step=res.step,
+                steps_done=res.steps_done,
+                frames=res.frames,
+                cg_iterations_max=res.stats.get("cg_iterations_max"),
+            )
             if res.interrupted:
                 out.update(status="interrupted", error=f"interrupted at step {res.step}: checkpoint written")
             else:
@@ -170,5 +184,3 @@ def execute_run(scene, path: str, threads: int | None = None, host_slots: dict |
         out["error"] = f"{type(e).__name__}: {e}"
     out["wall_s"] = time.perf_counter() - t0
     return out
-
-

@@ -57,6 +57,6 @@ class Units:
         return f"{x:{fmt}} {u}" if u else f"{x:{fmt}} (scene units)"
 
     def per(self, kind: str = "time") -> str:
-        """" /s" for rates: "3.2/s", or "3.2 per time unit"."""
+        """ " /s" for rates: "3.2/s", or "3.2 per time unit"."""
         u = self.of(kind)
         return f"/{u}" if u else " per time unit"

@@ -202,7 +202,7 @@ def test_mixture_fit_recovers_parameters(tmp_path):
     inc = np.where(rng.random(shape) < f, rng.laplace(0, lam, shape), rng.normal(0, sigma, shape))
     _increment_file(tmp_path / "m.h5", inc)
     with SeedPool([tmp_path / "m.h5"], "tracer", blocks_per_file=16) as scene:
-        pdf, = displacement_pdfs(scene, [1])
+        (pdf,) = displacement_pdfs(scene, [1])
     fit = fit_mixture(pdf)
     for got, true, se in zip((fit.f, fit.sigma, fit.lam), (f, sigma, lam), fit.se_fit):
         assert abs(got - true) < 3 * se
@@ -219,7 +219,7 @@ def test_power_law_tail_exponent(tmp_path):
     inc = rng.choice([-1.0, 1.0], shape) * rng.random(shape) ** (-1.0 / 3.0)
     _increment_file(tmp_path / "p.h5", inc)
     with SeedPool([tmp_path / "p.h5"], "tracer", blocks_per_file=16) as scene:
-        pdf, = displacement_pdfs(scene, [1])
+        (pdf,) = displacement_pdfs(scene, [1])
     fit = fit_power_law_tail(pdf, from_std=2.0)
     assert fit is not None and fit.n_bins >= 5
     assert abs(fit.exponent - 4.0) < 3 * max(fit.se_jackknife, fit.se_fit)
@@ -245,10 +245,13 @@ def test_pair_distribution_uniform_is_one(tmp_path):
         d -= L * np.round(d / L)
         pts = pts[np.all(np.linalg.norm(d, axis=2) >= r_ex, axis=1)]
         tracers[k] = pts[:n_t]
-    sw = dict(unwrapped=np.broadcast_to(centres, (frames, 4, 3)), radius=3.0, swim_speed=1.0,
-              orientation=np.broadcast_to(p / np.linalg.norm(p, axis=1, keepdims=True), (frames, 4, 3)))
-    write_trajectory(tmp_path / "g.h5", {"squirmer": sw, "tracer": dict(unwrapped=tracers, radius=1.0)},
-                     L, FRAME_DT)
+    sw = dict(
+        unwrapped=np.broadcast_to(centres, (frames, 4, 3)),
+        radius=3.0,
+        swim_speed=1.0,
+        orientation=np.broadcast_to(p / np.linalg.norm(p, axis=1, keepdims=True), (frames, 4, 3)),
+    )
+    write_trajectory(tmp_path / "g.h5", {"squirmer": sw, "tracer": dict(unwrapped=tracers, radius=1.0)}, L, FRAME_DT)
     pair = pair_distribution([tmp_path / "g.h5"], "squirmer", "tracer", n_r=30, n_theta=18)
     assert pair.exclusion_radius == 4.0 and pair.r_edges[-1] == 15.0
     inside = pair.r_edges[1:] <= r_ex
@@ -326,8 +329,9 @@ def test_sweep_recovers_linear_law(tmp_path):
     assert law.n_scenes == 4
     assert abs(law.alpha - alpha) < 3 * law.alpha_se and law.alpha_se < 8
     assert abs(law.d0 - d0) < 3 * law.d0_se
-    fixed = fit_dilute_law([p.phi_v for p in points], [p.fit.d_eff for p in points],
-                           [p.fit.d_eff_se for p in points], d0=d0)
+    fixed = fit_dilute_law(
+        [p.phi_v for p in points], [p.fit.d_eff for p in points], [p.fit.d_eff_se for p in points], d0=d0
+    )
     assert fixed.d0_fixed and abs(fixed.alpha - alpha) < 3 * fixed.alpha_se
 
 

@@ -24,10 +24,15 @@ DT = 0.01
 def _scene(path, seed, n_swimmers=5, n_tracers=80, frames=120, L=20.0, d=0.5):
     rng = np.random.default_rng(seed)
     x, p = swimmers(rng, n_swimmers, frames, 2.0, DT, L)
-    write_trajectory(path, {
-        "squirmer": dict(unwrapped=x, radius=2.0, swim_speed=2.0, beta=0.5, orientation=p),
-        "tracer": dict(unwrapped=brownian(rng, n_tracers, frames, d, DT, L), radius=0.4),
-    }, L, DT)
+    write_trajectory(
+        path,
+        {
+            "squirmer": dict(unwrapped=x, radius=2.0, swim_speed=2.0, beta=0.5, orientation=p),
+            "tracer": dict(unwrapped=brownian(rng, n_tracers, frames, d, DT, L), radius=0.4),
+        },
+        L,
+        DT,
+    )
     return str(path)
 
 
@@ -55,8 +60,18 @@ def test_all_pools_seeds_and_writes_everything(files, tmp_path):
     for section in ("msd", "pdf", "tails", "kurtosis", "swimmers", "gr"):
         for name in summary[section]["files"]:
             assert (out / name).stat().st_size > 0, name
-    for stem in ("pdf_linear", "pdf_log", "pdf_rescaled", "pdf_tails", "msd_linear", "msd_log",
-                 "kurtosis", "swimmer_msd", "polar_order", "pair_distribution"):
+    for stem in (
+        "pdf_linear",
+        "pdf_log",
+        "pdf_rescaled",
+        "pdf_tails",
+        "msd_linear",
+        "msd_log",
+        "kurtosis",
+        "swimmer_msd",
+        "polar_order",
+        "pair_distribution",
+    ):
         assert (out / f"{stem}.png").exists() and (out / f"{stem}.pdf").exists()
     header = (out / "msd.csv").read_text().splitlines()[1]
     assert header.startswith("lag,msd_x,msd_y,msd_z,msd,msd_se,local_slope,fit")
@@ -87,15 +102,18 @@ def test_sweep_command(tmp_path):
     assert (tmp_path / "sw" / "deff_vs_phi.png").exists()
 
 
-@pytest.mark.parametrize("args, message", [
-    (["msd", "missing.h5"], "no such file"),
-    (["msd", "{f}", "--species", "nope"], "unknown species 'nope'"),
-    (["pdf", "{f}", "--lags", "0.015"], "not a positive multiple of the frame interval"),
-    (["pdf", "{f}", "--lags", "abc"], "expected comma-separated numbers"),
-    (["pdf", "{f}", "--lags", "5.0"], "not shorter than the trajectory"),
-    (["gr", "{f}", "--swimmers", "tracer"], "has no orientations"),
-    (["msd", "{noth5}"], "not an HDF5 file"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["msd", "missing.h5"], "no such file"),
+        (["msd", "{f}", "--species", "nope"], "unknown species 'nope'"),
+        (["pdf", "{f}", "--lags", "0.015"], "not a positive multiple of the frame interval"),
+        (["pdf", "{f}", "--lags", "abc"], "expected comma-separated numbers"),
+        (["pdf", "{f}", "--lags", "5.0"], "not shorter than the trajectory"),
+        (["gr", "{f}", "--swimmers", "tracer"], "has no orientations"),
+        (["msd", "{noth5}"], "not an HDF5 file"),
+    ],
+)
 def test_errors_are_one_line_exit_2(files, tmp_path, args, message):
     noth5 = tmp_path / "x.h5"
     noth5.write_text("plain text")
@@ -119,8 +137,9 @@ def test_pooling_different_scenes_is_an_error(files, tmp_path):
 
 def _one_species(path, n=40, frames=120, d=0.5, name="sphere", scene=""):
     rng = np.random.default_rng(3)
-    write_trajectory(path, {name: dict(unwrapped=brownian(rng, n, frames, d, DT, 20.0), radius=1.0)},
-                     20.0, DT, scene=scene)
+    write_trajectory(
+        path, {name: dict(unwrapped=brownian(rng, n, frames, d, DT, 20.0), radius=1.0)}, 20.0, DT, scene=scene
+    )
     return str(path)
 
 
@@ -141,8 +160,9 @@ def test_species_defaults_to_the_only_passive_one(files, tmp_path):
 def test_several_passive_species_is_an_error_naming_species(tmp_path):
     rng = np.random.default_rng(0)
     path = tmp_path / "two.h5"
-    write_trajectory(path, {n: dict(unwrapped=brownian(rng, 10, 50, 0.5, DT, 20.0), radius=1.0)
-                            for n in ("a", "b")}, 20.0, DT)
+    write_trajectory(
+        path, {n: dict(unwrapped=brownian(rng, 10, 50, 0.5, DT, 20.0), radius=1.0) for n in ("a", "b")}, 20.0, DT
+    )
     r = CliRunner().invoke(analyze, ["all", str(path), "-o", str(tmp_path / "o")])
     assert r.exit_code == 2 and not (tmp_path / "o").exists()
     line = r.stderr.strip()
@@ -182,8 +202,9 @@ def test_ballistic_fit_is_flagged_on_screen_and_in_summary(tmp_path):
     x = x0[None] + np.array([0.0, 0.0, -53.0])[None, None] * t[:, None, None]
     x += 1e-3 * np.random.default_rng(2).normal(size=x.shape)
     path = tmp_path / "settle.h5"
-    write_trajectory(path, {"sphere": dict(unwrapped=x, radius=1.0)}, 20.0, DT,
-                     scene='[units]\nlength = "µm"\ntime = "s"\n')
+    write_trajectory(
+        path, {"sphere": dict(unwrapped=x, radius=1.0)}, 20.0, DT, scene='[units]\nlength = "µm"\ntime = "s"\n'
+    )
     r = CliRunner().invoke(analyze, ["all", str(path), "-o", str(tmp_path / "a")])
     assert r.exit_code == 0, r.output + r.stderr
     assert "NOT TRUSTED" in r.output and "µm²/s" in r.output

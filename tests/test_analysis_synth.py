@@ -6,8 +6,8 @@ squirmsim.io, so the analysis reader is checked against the documented format.
 
 from __future__ import annotations
 
-import numpy as np
 import h5py
+import numpy as np
 
 
 def wrap(unwrapped: np.ndarray, box: np.ndarray):

@@ -32,8 +32,15 @@ SCENE = {
     "domain": {"box": 8.0},
     "fluid": {"viscosity": 1.0},
     "species": [
-        {"name": "swimmer", "radius": 1.0, "count": 2, "swim_speed": 0.5, "beta": -1.0,
-         "positions": [[2.0, 2.0, 2.0], [5.0, 5.5, 6.0]], "orientations": [[1.0, 0.0, 0.0], [0.0, 0.6, 0.8]]},
+        {
+            "name": "swimmer",
+            "radius": 1.0,
+            "count": 2,
+            "swim_speed": 0.5,
+            "beta": -1.0,
+            "positions": [[2.0, 2.0, 2.0], [5.0, 5.5, 6.0]],
+            "orientations": [[1.0, 0.0, 0.0], [0.0, 0.6, 0.8]],
+        },
         {"name": "tracer", "radius": 0.5, "count": 2, "rigid": False, "force": [0.0, 0.0, -0.3]},
     ],
     "time": {"dt": 0.05, "steps": 12, "seed": 3},
@@ -93,8 +100,9 @@ def test_step_matches_the_written_trajectory(tmp_path):
             if k:  # the file stores a step's velocity with the frame the step leaves
                 sim2 = Simulation(SCENE)
                 sim2.step(n + 1)
-                assert np.array_equal(sim2.velocities(), np.concatenate(
-                    [t.velocities(name)[k] for name in ("swimmer", "tracer")]))
+                assert np.array_equal(
+                    sim2.velocities(), np.concatenate([t.velocities(name)[k] for name in ("swimmer", "tracer")])
+                )
     assert sim.positions().shape == (4, 3)
     assert np.allclose(np.linalg.norm(sim.orientations("swimmer"), axis=1), 1.0)
     with pytest.raises(KeyError, match="no species 'nope'"):
@@ -160,8 +168,13 @@ def test_library_errors_name_arguments_not_flags(tmp_path):
     assert e.value.key == "output.path" and "overwrite=True" in str(e.value) and "--" not in str(e.value)
     # the CLI says the same in its own words
     (tmp_path / "s.toml").write_text(_toml(SCENE))
-    r = subprocess.run([sys.executable, "-m", "squirmsim.cli", "run", "s.toml", "-o", "x.h5"], cwd=tmp_path,
-                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    r = subprocess.run(
+        [sys.executable, "-m", "squirmsim.cli", "run", "s.toml", "-o", "x.h5"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     assert r.returncode == 2 and "--overwrite" in r.stderr and "overwrite=True" not in r.stderr
     src = "\n".join(p.read_text() for p in (ROOT / "squirmsim").rglob("*.py") if p.name != "cli.py")
     assert not re.search(r"SceneError\(\s*\"--", src)
@@ -179,13 +192,16 @@ def test_threads_are_scoped():
 
 
 def test_import_is_light_and_has_no_side_effects_beyond_omp_wait():
-    code = ("import os, sys; os.environ.pop('OMP_WAIT_POLICY', None); env = dict(os.environ); "
-            "import squirmsim; "
-            "assert 'numba' not in sys.modules and 'pyfftw' not in sys.modules, 'heavy import'; "
-            "changed = {k for k in set(env) | set(os.environ) if env.get(k) != os.environ.get(k)}; "
-            "assert changed == {'OMP_WAIT_POLICY'}, changed; print(squirmsim.__version__)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    code = (
+        "import os, sys; os.environ.pop('OMP_WAIT_POLICY', None); env = dict(os.environ); "
+        "import squirmsim; "
+        "assert 'numba' not in sys.modules and 'pyfftw' not in sys.modules, 'heavy import'; "
+        "changed = {k for k in set(env) | set(os.environ) if env.get(k) != os.environ.get(k)}; "
+        "assert changed == {'OMP_WAIT_POLICY'}, changed; print(squirmsim.__version__)"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == squirmsim.__version__
 
@@ -225,11 +241,19 @@ def test_step_stops_cleanly_on_an_overlap():
     (two tracers kicked 2 a rms per step against a negligible barrier, as in test_brownian)."""
     from squirmsim import RunError
 
-    sim = Simulation({"domain": {"box": 8.0, "grid": 18}, "fluid": {"viscosity": 1.0}, "thermal": {"kT": 1e9},
-                      "species": [{"name": "tracer", "radius": 1.0, "count": 2,
-                                   "positions": [[2.0, 2.0, 2.0], [4.04, 2.0, 2.0]]}],
-                      "steric": {"strength": 1e-6, "overlap_stop": 0.99},
-                      "time": {"dt": 1e-3, "steps": 200, "seed": 4}, "output": {"path": "ov.h5"}})
+    sim = Simulation(
+        {
+            "domain": {"box": 8.0, "grid": 18},
+            "fluid": {"viscosity": 1.0},
+            "thermal": {"kT": 1e9},
+            "species": [
+                {"name": "tracer", "radius": 1.0, "count": 2, "positions": [[2.0, 2.0, 2.0], [4.04, 2.0, 2.0]]}
+            ],
+            "steric": {"strength": 1e-6, "overlap_stop": 0.99},
+            "time": {"dt": 1e-3, "steps": 200, "seed": 4},
+            "output": {"path": "ov.h5"},
+        }
+    )
     seen = []
     sim.observe(lambda s: seen.append((s.step_index, s.positions())))
     with pytest.raises(RunError) as e:

@@ -38,20 +38,37 @@ def run_scene(sc, steps):
         assert np.all(np.isfinite(Y)), n
         d = Y[:, None, :] - Y[None, :, :]
         d -= model.box * np.floor(d / model.box + 0.5)
-        r = np.sqrt((d ** 2).sum(-1)) / (model.radii[:, None] + model.radii[None, :])
+        r = np.sqrt((d**2).sum(-1)) / (model.radii[:, None] + model.radii[None, :])
         np.fill_diagonal(r, np.inf)
         worst = min(worst, r.min())
     return Y, worst, model
 
 
-SQUIRMER = dict(name="squirmer", radius=5.0, count=1, positions=[[10.0, 10.0, 4.0]], orientations=[[0.0, 0.0, 1.0]],
-                swim_speed=100.0, beta=0.5, flow=True, rigid=True)
+SQUIRMER = dict(
+    name="squirmer",
+    radius=5.0,
+    count=1,
+    positions=[[10.0, 10.0, 4.0]],
+    orientations=[[0.0, 0.0, 1.0]],
+    swim_speed=100.0,
+    beta=0.5,
+    flow=True,
+    rigid=True,
+)
 
 
 def passing(dt, T=0.16):
     tracer = dict(name="tracer", radius=1.0, count=1, positions=[[11.5, 10.0, 14.0]], rigid=False)
-    sc = scene(28.0, [SQUIRMER, tracer], kT=0.0, dt=dt, steps=1, tolerance=1e-2,
-               steric=dict(enabled=True), integrator="midpoint")
+    sc = scene(
+        28.0,
+        [SQUIRMER, tracer],
+        kT=0.0,
+        dt=dt,
+        steps=1,
+        tolerance=1e-2,
+        steric=dict(enabled=True),
+        integrator="midpoint",
+    )
     Y, worst, model = run_scene(sc, int(round(T / dt)))
     return Y[1] - np.array([11.5, 10.0, 14.0]), worst, model
 
@@ -77,13 +94,21 @@ def test_head_on_squirmers_with_squeezed_brownian_tracers_clean_at_dt_2e3():
     """Two squirmers swimming at each other with three Brownian tracers between them: at
     dt = 2e-3 no overlap stop and nothing non-finite, and the pairs hold near contact. (The
     explicit barrier stops here with an overlap, r = 0.63 (a_i + a_j), tracer-squirmer.)"""
-    sq = dict(SQUIRMER, count=2, positions=[[15.0, 15.0, 6.0], [15.0, 15.0, 24.0]],
-              orientations=[[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
-    tr = dict(name="tracer", radius=1.0, count=3, rigid=False,
-              positions=[[15.0, 15.0, 13.0], [15.3, 15.0, 15.4], [14.8, 15.2, 17.8]])
+    sq = dict(
+        SQUIRMER,
+        count=2,
+        positions=[[15.0, 15.0, 6.0], [15.0, 15.0, 24.0]],
+        orientations=[[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]],
+    )
+    tr = dict(
+        name="tracer",
+        radius=1.0,
+        count=3,
+        rigid=False,
+        positions=[[15.0, 15.0, 13.0], [15.3, 15.0, 15.4], [14.8, 15.2, 17.8]],
+    )
     kT = 6 * math.pi * ETA * 1.0 * 0.34
-    sc = scene(30.0, [sq, tr], kT=kT, dt=2e-3, steps=1, tolerance=1e-2, seed=3,
-               steric=dict(enabled=True))
+    sc = scene(30.0, [sq, tr], kT=kT, dt=2e-3, steps=1, tolerance=1e-2, seed=3, steric=dict(enabled=True))
     _, worst, model = run_scene(sc, 60)
     assert worst > model.barrier.overlap_stop
     assert worst < 1.1  # they were squeezed into the barrier's range
@@ -111,7 +136,7 @@ def test_substeps_relax_a_pressed_pair_to_the_force_balance():
 
     def excess(x):  # |F_b(x)| - F, decreasing in x on (s, R)
         q = (R * R - x * x) / (R * R - s * s)
-        return 10.0 * q ** 4 * x / s - F
+        return 10.0 * q**4 * x / s - F
 
     lo, hi = 1.5, R
     for _ in range(100):

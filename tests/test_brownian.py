@@ -39,10 +39,18 @@ KT = 1.0
 
 # ----------------------------------------------------------------------------- helpers
 
+
 def engine(L, grid, radii, rigid=False, rotation=None, tol=1e-4):
     radii = np.asarray(radii, float)
-    return FCM((L,) * 3, (grid,) * 3, ETA, radii, rigid=np.broadcast_to(rigid, radii.shape).copy(),
-               rotation=rotation, tolerance=tol)
+    return FCM(
+        (L,) * 3,
+        (grid,) * 3,
+        ETA,
+        radii,
+        rigid=np.broadcast_to(rigid, radii.shape).copy(),
+        rotation=rotation,
+        tolerance=tol,
+    )
 
 
 def mobility(e, Y, cg=1e-10):
@@ -81,8 +89,9 @@ def random_velocities(e, Y, n, seed, rigid=False, kT=KT, dt=1.0, with_omega=Fals
             v, g = e.average(f)
             V[s] = v.ravel()
             if with_omega:
-                W[s] = (0.5 * np.stack([g[:, 2, 1] - g[:, 1, 2], g[:, 0, 2] - g[:, 2, 0],
-                                        g[:, 1, 0] - g[:, 0, 1]], axis=1)).ravel()
+                W[s] = (
+                    0.5 * np.stack([g[:, 2, 1] - g[:, 1, 2], g[:, 0, 2] - g[:, 2, 0], g[:, 1, 0] - g[:, 0, 1]], axis=1)
+                ).ravel()
     k = math.sqrt(dt / (2.0 * kT))
     return (V * k, W * k) if with_omega else V * k
 
@@ -94,13 +103,13 @@ def cov_z(X, M):
     n = X.shape[0]
     C = X.T @ X / n
     d = np.diag(M)
-    return C, (C - M) / np.sqrt((np.outer(d, d) + M ** 2) / n)
+    return C, (C - M) / np.sqrt((np.outer(d, d) + M**2) / n)
 
 
 def frobenius_expected(M, n):
     """Expected ||C - M||_F / ||M||_F of the sample covariance of n Gaussian samples."""
     d = np.diag(M)
-    return math.sqrt(np.sum(np.outer(d, d) + M ** 2) / n) / np.linalg.norm(M)
+    return math.sqrt(np.sum(np.outer(d, d) + M**2) / n) / np.linalg.norm(M)
 
 
 def whiten(X, M):
@@ -108,9 +117,24 @@ def whiten(X, M):
     return linalg.solve_triangular(Lc, X.T, lower=True).T
 
 
-def scene(box, species, *, kT, dt, steps, grid=None, seed=0, steric=None, tolerance=1e-4, threads=2,
-          integrator="auto", every=1, path="brownian.h5"):
+def scene(
+    box,
+    species,
+    *,
+    kT,
+    dt,
+    steps,
+    grid=None,
+    seed=0,
+    steric=None,
+    tolerance=1e-4,
+    threads=2,
+    integrator="auto",
+    every=1,
+    path="brownian.h5",
+):
     """A scene from plain Python values (architecture.md schema), through parse_scene."""
+
     def val(v):
         if isinstance(v, bool):
             return "true" if v else "false"
@@ -120,8 +144,15 @@ def scene(box, species, *, kT, dt, steps, grid=None, seed=0, steric=None, tolera
             return "[" + ", ".join(val(x) for x in v) + "]"
         return repr(float(v)) if isinstance(v, float) else repr(v)
 
-    lines = ["[domain]", f"box = {val(float(box))}", f"grid = {val(grid if grid else 'auto')}",
-             "[fluid]", f"viscosity = {ETA!r}", "[thermal]", f"kT = {float(kT)!r}"]
+    lines = [
+        "[domain]",
+        f"box = {val(float(box))}",
+        f"grid = {val(grid if grid else 'auto')}",
+        "[fluid]",
+        f"viscosity = {ETA!r}",
+        "[thermal]",
+        f"kT = {float(kT)!r}",
+    ]
     for sp in species:
         lines.append("[[species]]")
         lines += [f"{k} = {val(np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)}" for k, v in sp.items()]
@@ -130,10 +161,20 @@ def scene(box, species, *, kT, dt, steps, grid=None, seed=0, steric=None, tolera
         lines.append("enabled = false")
     else:
         lines += [f"{k} = {val(v)}" for k, v in steric.items()]
-    lines += ["[time]", f"dt = {float(dt)!r}", f"steps = {int(steps)}", f"seed = {int(seed)}",
-              f'integrator = "{integrator}"',
-              "[output]", f'path = "{path}"', f"every = {int(every)}", "checkpoint_every = 0",
-              "[solver]", f"tolerance = {tolerance!r}", f"threads = {int(threads)}"]
+    lines += [
+        "[time]",
+        f"dt = {float(dt)!r}",
+        f"steps = {int(steps)}",
+        f"seed = {int(seed)}",
+        f'integrator = "{integrator}"',
+        "[output]",
+        f'path = "{path}"',
+        f"every = {int(every)}",
+        "checkpoint_every = 0",
+        "[solver]",
+        f"tolerance = {tolerance!r}",
+        f"threads = {int(threads)}",
+    ]
     return parse_scene("\n".join(lines) + "\n")
 
 
@@ -201,15 +242,17 @@ def _shape_checks(M, X):
     Kolmogorov-Smirnov after removing c."""
     n, d = X.shape
     W = whiten(X, M)
-    c = float(np.mean(W ** 2))
+    c = float(np.mean(W**2))
     C, z = cov_z(X / math.sqrt(c), M)
     iu = np.triu_indices(d)
     assert np.abs(z[iu]).max() < 4.5, np.abs(z[iu]).max()
     T = whitened_T(W / math.sqrt(c))
     assert T < stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1), T
     ks = stats.kstest((W / math.sqrt(c)).ravel(), "norm")
-    print(f"\n  scale c = {c:.4f}, max |z| = {np.abs(z[iu]).max():.2f}, T = {T:.1f} "
-          f"({d * (d + 1) // 2 - 1} dof), KS p = {ks.pvalue:.3f}")
+    print(
+        f"\n  scale c = {c:.4f}, max |z| = {np.abs(z[iu]).max():.2f}, T = {T:.1f} "
+        f"({d * (d + 1) // 2 - 1} dof), KS p = {ks.pvalue:.3f}"
+    )
     assert ks.pvalue > 1e-3, ks
     return c, C, z, W
 
@@ -244,10 +287,12 @@ def _normalisation_checks(M, X):
     n, d = X.shape
     W = whiten(X, M)
     C, z = cov_z(X, M)
-    print(f"\n  whitened variance {np.mean(W ** 2):.4f} +- {math.sqrt(2.0 / (n * d)):.4f}, "
-          f"||C - M||/||M|| = {np.linalg.norm(C - M) / np.linalg.norm(M):.4f} "
-          f"(sampling expectation {frobenius_expected(M, n):.4f}), max |z| = {np.abs(z).max():.2f}")
-    assert abs(np.mean(W ** 2) - 1.0) < 4 * math.sqrt(2.0 / (n * d)), np.mean(W ** 2)
+    print(
+        f"\n  whitened variance {np.mean(W**2):.4f} +- {math.sqrt(2.0 / (n * d)):.4f}, "
+        f"||C - M||/||M|| = {np.linalg.norm(C - M) / np.linalg.norm(M):.4f} "
+        f"(sampling expectation {frobenius_expected(M, n):.4f}), max |z| = {np.abs(z).max():.2f}"
+    )
+    assert abs(np.mean(W**2) - 1.0) < 4 * math.sqrt(2.0 / (n * d)), np.mean(W**2)
     assert np.abs(z[np.triu_indices(d)]).max() < 4.5
     assert np.linalg.norm(C - M) / np.linalg.norm(M) < 1.3 * frobenius_expected(M, n)
     return W
@@ -282,7 +327,7 @@ def test_fdt_rigid_shape(fdt_rigid):
     _shape_checks(M, X)
     # discrimination: the same samples against the free mobility
     Wf = whiten(X, 0.5 * (Mfree + Mfree.T))
-    Tf = whitened_T(Wf / math.sqrt(np.mean(Wf ** 2)))
+    Tf = whitened_T(Wf / math.sqrt(np.mean(Wf**2)))
     d = X.shape[1]
     q = stats.chi2.ppf(0.999, d * (d + 1) // 2 - 1)
     print(f"  T against the non-rigid mobility: {Tf:.1f} (0.999 quantile {q:.1f})")
@@ -297,6 +342,7 @@ def test_fdt_rigid_normalisation(fdt_rigid):
 
 
 # ------------------------------------------------- 3. Fourier draw vs real-space stress
+
 
 def real_space_flow(grid, L, kT, dt, rng):
     """ũ = solve(∇·P) from the real-space fluctuating stress of model.md §5, written here
@@ -316,7 +362,7 @@ def real_space_flow(grid, L, kT, dt, rng):
     k1 = 2 * np.pi * np.fft.fftfreq(n, L / n)
     kr = 2 * np.pi * np.fft.rfftfreq(n, L / n)
     K = np.stack(np.meshgrid(k1, k1, kr, indexing="ij"))
-    k2 = np.sum(K ** 2, axis=0)
+    k2 = np.sum(K**2, axis=0)
     keep = k2 > 0
     if n % 2 == 0:
         keep &= (np.abs(K[0]) < np.pi * n / L - 1e-9) & (np.abs(K[1]) < np.pi * n / L - 1e-9)
@@ -329,8 +375,8 @@ def real_space_flow(grid, L, kT, dt, rng):
 
 def _spectrum(uh, K, keep, L, n, kT, dt, shells):
     """Per-shell mean of sum_c |û_c|^2 over its theory N^2 (2kT/(V dt)) tr(I - k̂k̂)/(η k^2)."""
-    k2 = np.sum(K ** 2, axis=0)
-    theory = (n ** 3) ** 2 * 2 * kT / (L ** 3 * dt) * 2.0 / (ETA * np.where(keep, k2, 1.0))
+    k2 = np.sum(K**2, axis=0)
+    theory = (n**3) ** 2 * 2 * kT / (L**3 * dt) * 2.0 / (ETA * np.where(keep, k2, 1.0))
     p = np.sum(np.abs(uh) ** 2, axis=0) / theory
     kk = np.sqrt(k2)
     return np.array([p[keep & (kk >= lo) & (kk < hi)].mean() for lo, hi in shells])
@@ -348,7 +394,7 @@ def spectra():
     rng = np.random.default_rng(304)
     # 8 shells of |k| with equal numbers of active modes (k != 0, off the Nyquist planes)
     _, _, K, keep = real_space_flow(G_SP, L_SP, KT, 1.0, np.random.default_rng(0))
-    kk = np.sqrt(np.sum(K ** 2, axis=0))[keep]
+    kk = np.sqrt(np.sum(K**2, axis=0))[keep]
     edges = np.quantile(kk, np.linspace(0, 1, 9))
     edges[-1] *= 1.0001
     shells = list(zip(edges[:-1], edges[1:]))
@@ -359,7 +405,7 @@ def spectra():
         _, uhR, K, keep = real_space_flow(G_SP, L_SP, KT, 1.0, rng)
         for uh, out in ((uhF, sF), (uhR, sR)):
             out.append(_spectrum(uh, K, keep, L_SP, G_SP, KT, 1.0, shells))
-            scale = np.abs(uh).max() * np.sqrt(np.sum(K ** 2, axis=0)).max()
+            scale = np.abs(uh).max() * np.sqrt(np.sum(K**2, axis=0)).max()
             div.append(np.abs(np.einsum("jxyz,jxyz->xyz", K, uh)).max() / scale)
             nyq.append(np.abs(uh[:, ~keep]).max() / np.abs(uh).max())
     return np.array(sF), np.array(sR), np.array(div), np.array(nyq)
@@ -422,8 +468,8 @@ def test_real_space_stress_gives_the_mobility(real_vs_fourier):
     M, XR, _ = real_vs_fourier
     n, d = XR.shape
     W = whiten(XR, M)
-    print(f"\n  real-space stress: whitened variance {np.mean(W ** 2):.4f} +- {math.sqrt(2 / (n * d)):.4f}")
-    assert abs(np.mean(W ** 2) - 1) < 4 * math.sqrt(2 / (n * d)), np.mean(W ** 2)
+    print(f"\n  real-space stress: whitened variance {np.mean(W**2):.4f} +- {math.sqrt(2 / (n * d)):.4f}")
+    assert abs(np.mean(W**2) - 1) < 4 * math.sqrt(2 / (n * d)), np.mean(W**2)
     _, z = cov_z(XR, M)
     assert np.abs(z[np.triu_indices(d)]).max() < 4.5
     assert stats.kstest(W.ravel(), "norm").pvalue > 1e-3
@@ -438,15 +484,18 @@ def test_fourier_draw_equals_real_space_stress(real_vs_fourier):
     n, d = XR.shape
     CR, CF = XR.T @ XR / n, XF.T @ XF / n
     dg = np.diag(M)
-    z = (CR - CF) / np.sqrt(2 * (np.outer(dg, dg) + M ** 2) / n)
+    z = (CR - CF) / np.sqrt(2 * (np.outer(dg, dg) + M**2) / n)
     assert np.abs(z[np.triu_indices(d)]).max() < 4.5
     vR, vF = np.mean(whiten(XR, M) ** 2), np.mean(whiten(XF, M) ** 2)
-    print(f"\n  whitened variance: Fourier {vF:.4f}, real-space {vR:.4f} (SE of the difference "
-          f"{math.sqrt(4 / (n * d)):.4f}); max two-sample |z| = {np.abs(z).max():.2f}")
+    print(
+        f"\n  whitened variance: Fourier {vF:.4f}, real-space {vR:.4f} (SE of the difference "
+        f"{math.sqrt(4 / (n * d)):.4f}); max two-sample |z| = {np.abs(z).max():.2f}"
+    )
     assert abs(vF - vR) < 4 * math.sqrt(4 / (n * d)), (vF, vR)
 
 
 # ------------------------------------------------------------ 4. isolated sphere: D = kT mu
+
 
 def test_isolated_sphere_diffusion():
     """One Brownian sphere through Model + drifter_corrector: D = kT mu, mu the periodic
@@ -462,8 +511,15 @@ def test_isolated_sphere_diffusion():
     L, a, n = 6.0, 1.0, 18000
     mu = lattice.periodic_self_mobility(a, L, ETA)
     dt = 0.5
-    sc = scene(L, [dict(name="tracer", radius=a, count=1, positions=[[1.3, 2.1, 4.4]], rigid=False)],
-               kT=KT, dt=dt, steps=n, grid=12, seed=7)
+    sc = scene(
+        L,
+        [dict(name="tracer", radius=a, count=1, positions=[[1.3, 2.1, 4.4]], rigid=False)],
+        kT=KT,
+        dt=dt,
+        steps=n,
+        grid=12,
+        seed=7,
+    )
     model = Model(sc)
     Y = np.array([[1.3, 2.1, 4.4]])
     p = np.tile([0.0, 0.0, 1.0], (1, 1))
@@ -474,14 +530,16 @@ def test_isolated_sphere_diffusion():
         traj[s + 1] = Y[0]
     dx = np.diff(traj, axis=0)
     D_ref = KT * mu
-    D1 = np.mean(dx ** 2) / (2 * dt)
+    D1 = np.mean(dx**2) / (2 * dt)
     se1 = D_ref * math.sqrt(2.0 / dx.size)
     assert se1 / D_ref < 0.02 / 3
     lag = 50
     w = traj[::lag]
     D50 = np.mean(np.diff(w, axis=0) ** 2) / (2 * lag * dt)
-    print(f"\n  D/(kT mu) = {D1 / D_ref:.4f} +- {se1 / D_ref:.4f} (lag 1), {D50 / D_ref:.4f} (lag 50); "
-          f"D/(kT/(6 pi eta a)) = {D1 * 6 * math.pi * ETA * a / KT:.4f}")
+    print(
+        f"\n  D/(kT mu) = {D1 / D_ref:.4f} +- {se1 / D_ref:.4f} (lag 1), {D50 / D_ref:.4f} (lag 50); "
+        f"D/(kT/(6 pi eta a)) = {D1 * 6 * math.pi * ETA * a / KT:.4f}"
+    )
     assert abs(D1 / D_ref - 1) < 0.02, D1 / D_ref
     assert abs(D50 / D_ref - 1) < 4 * math.sqrt(2.0 / (3 * (len(w) - 1))), D50 / D_ref
     for c in range(3):
@@ -490,6 +548,7 @@ def test_isolated_sphere_diffusion():
 
 
 # ----------------------------------------------------------------- 5. rotational diffusion
+
 
 def rotational_mobility_lattice(a, L, eta=ETA, kmax_factor=8.0):
     """Continuum FCM rotational self-mobility in a periodic cube (per component):
@@ -500,9 +559,9 @@ def rotational_mobility_lattice(a, L, eta=ETA, kmax_factor=8.0):
     m = int(math.ceil(kmax_factor / sT / dk))
     k1 = dk * np.arange(-m, m + 1)
     k2 = k1[:, None, None] ** 2 + k1[None, :, None] ** 2 + k1[None, None, :] ** 2
-    g = np.exp(-k2 * sT ** 2)
+    g = np.exp(-k2 * sT**2)
     g[m, m, m] = 0.0
-    return float(g.sum() * (2.0 / 3.0) / (4 * eta * L ** 3))
+    return float(g.sum() * (2.0 / 3.0) / (4 * eta * L**3))
 
 
 def rotational_mobility_closed_form(a, L, eta=ETA):
@@ -510,7 +569,7 @@ def rotational_mobility_closed_form(a, L, eta=ETA):
     k = 0 term tr(I - k̂k̂)/3 / (4 eta V) = 1/(6 eta L^3) (Poisson summation); the image
     rotlet couplings are traceless (I - 3x̂x̂)/r^3 and cancel in the cubic lattice, up to
     Gaussian overlap terms exp(-L^2/(4 sigma_T^2)) (< 1e-20 here)."""
-    return (1 - 4 * math.pi / 3 * (a / L) ** 3) / (8 * math.pi * eta * a ** 3)
+    return (1 - 4 * math.pi / 3 * (a / L) ** 3) / (8 * math.pi * eta * a**3)
 
 
 def test_rotational_mobility_reference():
@@ -520,7 +579,7 @@ def test_rotational_mobility_reference():
     sT2 = float(lattice.sigma_theta(1.0)) ** 2
     for L in (4.0, 5.0, 8.0, 12.0):
         rel = rotational_mobility_lattice(1.0, L) / rotational_mobility_closed_form(1.0, L) - 1
-        assert abs(rel) < 10 * math.exp(-L ** 2 / (4 * sT2)) + 1e-13, (L, rel)
+        assert abs(rel) < 10 * math.exp(-(L**2) / (4 * sT2)) + 1e-13, (L, rel)
 
 
 L_ROT = 5.0
@@ -539,9 +598,11 @@ def test_rotational_fdt():
     C = W.T @ W / n
     est = np.trace(C) / 3
     se = mu_r * math.sqrt(2 / (3 * n))
-    print(f"\n  mu_r(grid)/mu_r(L) = {est / mu_r:.4f} +- {se / mu_r:.4f}; "
-          f"mu_r(grid) 8 pi eta a^3 = {est * 8 * math.pi * ETA:.4f} "
-          f"(periodic prediction {mu_r * 8 * math.pi * ETA:.4f})")
+    print(
+        f"\n  mu_r(grid)/mu_r(L) = {est / mu_r:.4f} +- {se / mu_r:.4f}; "
+        f"mu_r(grid) 8 pi eta a^3 = {est * 8 * math.pi * ETA:.4f} "
+        f"(periodic prediction {mu_r * 8 * math.pi * ETA:.4f})"
+    )
     assert abs(est - mu_r) < 4 * se, (est / mu_r, se / mu_r)
     assert abs(est - 1 / (8 * math.pi * ETA)) > 4 * se
     off = C[~np.eye(3, dtype=bool)]
@@ -561,10 +622,10 @@ def test_rotational_fdt_shape():
     V, W = random_velocities(e, np.array([[1.1, 2.7, 3.3]]), n, seed=506, with_omega=True)
     mu_r = rotational_mobility_closed_form(1.0, L_ROT)
     mu = lattice.periodic_self_mobility(1.0, L_ROT, ETA)
-    ratio = np.mean(W ** 2) / np.mean(V ** 2)
+    ratio = np.mean(W**2) / np.mean(V**2)
     print(f"\n  (var Omega / var V) / (mu_r / mu) = {ratio / (mu_r / mu):.4f} +- {math.sqrt(4 / (3 * n)):.4f}")
     assert abs(ratio / (mu_r / mu) - 1) < 4 * math.sqrt(4 / (3 * n)), ratio / (mu_r / mu)
-    vc = np.mean(W ** 2, axis=0) / np.mean(W ** 2)
+    vc = np.mean(W**2, axis=0) / np.mean(W**2)
     assert np.all(np.abs(vc - 1) < 4.5 * math.sqrt(2 / n))
     C = np.corrcoef(np.hstack([V, W]).T)
     assert np.abs(C[~np.eye(6, dtype=bool)]).max() < 4.5 / math.sqrt(n)
@@ -588,9 +649,27 @@ def test_orientation_autocorrelation():
     Dr = KT * mu_r
     s2 = 0.02
     dt = s2 / (2 * Dr)
-    sc = scene(L_ROT, [dict(name="sq", radius=a, count=1, positions=[[2.2, 1.7, 3.1]], rigid=False,
-                            swim_speed=1e-9, flow=False, orientations=[[0.0, 0.0, 1.0]])],
-               kT=KT, dt=dt, steps=n, grid=12, seed=9, tolerance=1e-3)
+    sc = scene(
+        L_ROT,
+        [
+            dict(
+                name="sq",
+                radius=a,
+                count=1,
+                positions=[[2.2, 1.7, 3.1]],
+                rigid=False,
+                swim_speed=1e-9,
+                flow=False,
+                orientations=[[0.0, 0.0, 1.0]],
+            )
+        ],
+        kT=KT,
+        dt=dt,
+        steps=n,
+        grid=12,
+        seed=9,
+        tolerance=1e-3,
+    )
     model = Model(sc)
     Y = np.array([[2.2, 1.7, 3.1]])
     p = np.array([[0.0, 0.0, 1.0]])
@@ -620,13 +699,16 @@ def test_orientation_autocorrelation():
     blocks = 20
     B = n // blocks
     for lag in (25, 50, 100):
-        vals = [np.mean(np.sum(P[b * B + lag:(b + 1) * B] * P[b * B:(b + 1) * B - lag], axis=1))
-                for b in range(blocks)]
+        vals = [
+            np.mean(np.sum(P[b * B + lag : (b + 1) * B] * P[b * B : (b + 1) * B - lag], axis=1)) for b in range(blocks)
+        ]
         est, se = np.mean(vals), np.std(vals, ddof=1) / math.sqrt(blocks)
-        print(f"  <p(t).p(0)> at 2 D_r t = {2 * Dr * lag * dt:.2f}: {est:.4f} +- {se:.4f} "
-              f"(c^n = {c_exact ** lag:.4f}, exp(-2 D_r t) = {math.exp(-2 * Dr * lag * dt):.4f})")
-        assert abs(est - c_exact ** lag) < 4 * se, (lag, est, c_exact ** lag, se)
-        assert abs(c_exact ** lag / math.exp(-2 * Dr * lag * dt) - 1) < lag * s2 ** 2 / 12 * 1.1
+        print(
+            f"  <p(t).p(0)> at 2 D_r t = {2 * Dr * lag * dt:.2f}: {est:.4f} +- {se:.4f} "
+            f"(c^n = {c_exact**lag:.4f}, exp(-2 D_r t) = {math.exp(-2 * Dr * lag * dt):.4f})"
+        )
+        assert abs(est - c_exact**lag) < 4 * se, (lag, est, c_exact**lag, se)
+        assert abs(c_exact**lag / math.exp(-2 * Dr * lag * dt) - 1) < lag * s2**2 / 12 * 1.1
 
 
 # ---------------------------------------------------------------------- 6. thermal drift
@@ -658,6 +740,7 @@ def engine_column(e):
             return e.solve(F=F).V.ravel()
         finally:
             e.cg_tolerance = old
+
     return col
 
 
@@ -683,9 +766,11 @@ def test_drift_reference(drift_reference):
     opposite on the two spheres; zero (< 1e-3 of it) without rigidity, since the FCM
     mobility of Gaussian blobs is divergence-free (the projector kills ∇Δ)."""
     div, div_free, div_lat = drift_reference
-    print(f"\n  div M (engine) = {np.round(div, 7).tolist()}\n  rel. diff to the lattice oracle "
-          f"{np.abs(div - div_lat).max() / np.abs(div_lat).max():.1e}; "
-          f"non-rigid |div M| max {np.abs(div_free).max():.1e}")
+    print(
+        f"\n  div M (engine) = {np.round(div, 7).tolist()}\n  rel. diff to the lattice oracle "
+        f"{np.abs(div - div_lat).max() / np.abs(div_lat).max():.1e}; "
+        f"non-rigid |div M| max {np.abs(div_free).max():.1e}"
+    )
     assert np.abs(div - div_lat).max() < 0.01 * np.abs(div_lat).max()
     assert np.abs(div[:3] + div[3:]).max() < 0.01 * np.abs(div).max()
     assert np.abs(div_free).max() < 1e-3 * np.abs(div).max()
@@ -742,7 +827,7 @@ def drift_samples(drift_reference):
     per-draw SD is 0.5 x the drift (mostly from rho^2 ~ chi^2_6): 300 draws give SE 3 %.
     """
     mu = lattice.periodic_self_mobility(1.0, L_DR, ETA)
-    dt = ELL ** 2 / (2 * KT * mu)
+    dt = ELL**2 / (2 * KT * mu)
     sp = dict(name="bead", radius=1.0, count=2, positions=Y_DR.tolist(), rigid=True)
     model = Model(scene(L_DR, [sp], kT=KT, dt=dt, steps=1, grid=G_DR, seed=606))
     ef = engine(L_DR, G_DR, [1.0, 1.0])
@@ -757,11 +842,13 @@ def drift_samples(drift_reference):
         u = model.random_flow(s).copy()
         EM1[s] = (steppers.euler_maruyama(model, Y_DR, p, s, dt)[0] - Y_DR).ravel()
         fields = drift_design_fields(ef, Mf, u, rng)
-        DC[s] = np.mean([steppers.drifter_corrector(GivenNoise(model, f), Y_DR, p, s, dt)[0] - Y_DR
-                         for f in fields], axis=0).ravel()
+        DC[s] = np.mean(
+            [steppers.drifter_corrector(GivenNoise(model, f), Y_DR, p, s, dt)[0] - Y_DR for f in fields], axis=0
+        ).ravel()
         if s < N_EM:
-            EM[s] = np.mean([steppers.euler_maruyama(GivenNoise(model, f), Y_DR, p, s, dt)[0] - Y_DR
-                             for f in fields], axis=0).ravel()
+            EM[s] = np.mean(
+                [steppers.euler_maruyama(GivenNoise(model, f), Y_DR, p, s, dt)[0] - Y_DR for f in fields], axis=0
+            ).ravel()
     # the steppers take the step's random flow from model.random_flow(step), at both stages
     for s in (0, 1):
         model.S[:] = 0.0
@@ -792,11 +879,13 @@ def test_drifter_corrector_gives_thermal_drift(drift_samples):
     m, se = x.mean(0), x.std(0, ddof=1) / math.sqrt(n)
     ax = _axial(x)
     ax_m, ax_se, ax_d = ax.mean(), ax.std(ddof=1) / math.sqrt(n), _axial(d)
-    print(f"\ndrift along the pair axis: DC {ax_m:.4e} +- {ax_se:.1e}, dt kT div M {ax_d:.4e} "
-          f"(ratio {ax_m / ax_d:.3f} +- {ax_se / ax_d:.3f})")
+    print(
+        f"\ndrift along the pair axis: DC {ax_m:.4e} +- {ax_se:.1e}, dt kT div M {ax_d:.4e} "
+        f"(ratio {ax_m / ax_d:.3f} +- {ax_se / ax_d:.3f})"
+    )
     assert abs(ax_m - ax_d) < 3 * ax_se, (ax_m, ax_d, ax_se)
     assert ax_se < 0.05 * ax_d
-    assert np.all(np.abs(m - d) < 3 * se), ((m - d) / se)
+    assert np.all(np.abs(m - d) < 3 * se), (m - d) / se
 
 
 def test_euler_maruyama_misses_the_drift(drift_samples):
@@ -815,7 +904,7 @@ def test_euler_maruyama_misses_the_drift(drift_samples):
     assert abs(_axial(em).mean() - _axial(d)) > 20 * ax_se
     em1 = drift_samples["EM1"]
     assert np.all(np.abs(em1.mean(0)) < 4 * em1.std(0, ddof=1) / math.sqrt(len(em1)))
-    rms = math.sqrt(np.mean(em1 ** 2))
+    rms = math.sqrt(np.mean(em1**2))
     assert abs(rms / ELL - 1) < 0.12, rms
 
 
@@ -832,10 +921,19 @@ def test_large_steps_run_or_stop_cleanly(tmp_path):
     although some barrier kicks reach several a in one step."""
     L, a, dt = 8.0, 1.0, 1e-3
     mu = lattice.periodic_self_mobility(a, L, ETA)
-    kT = 0.3 ** 2 / (2 * mu * dt)
+    kT = 0.3**2 / (2 * mu * dt)
     pos = [[1.0, 1.0, 1.0], [3.5, 1.4, 1.2], [1.5, 4.0, 5.0], [5.5, 5.0, 3.0], [6.0, 2.0, 6.0]]
-    sc = scene(L, [dict(name="tracer", radius=a, count=5, positions=pos, rigid=True)], kT=kT, dt=dt,
-               steps=40, grid=18, seed=3, steric={"enabled": True}, path=str(tmp_path / "big.h5"))
+    sc = scene(
+        L,
+        [dict(name="tracer", radius=a, count=5, positions=pos, rigid=True)],
+        kT=kT,
+        dt=dt,
+        steps=40,
+        grid=18,
+        seed=3,
+        steric={"enabled": True},
+        path=str(tmp_path / "big.h5"),
+    )
     try:
         runmod.run(sc)
         stopped = None
@@ -851,8 +949,10 @@ def test_large_steps_run_or_stop_cleanly(tmp_path):
     # Gaussian; 600 values, SE ~ 5 %): robust to the few barrier kicks of several a that
     # pairs entering the (kT-scaled, explicitly integrated) barrier receive at this dt
     ell = np.median(np.abs(step)) / 0.6745
-    print(f"\n  step from median |dx|: {ell:.3f} a; largest |dx| {np.abs(step).max():.2f} a; "
-          f"{'stopped: ' + stopped if stopped else 'ran through'}")
+    print(
+        f"\n  step from median |dx|: {ell:.3f} a; largest |dx| {np.abs(step).max():.2f} a; "
+        f"{'stopped: ' + stopped if stopped else 'ran through'}"
+    )
     assert 0.24 < ell < 0.38, (ell, stopped)
 
 
@@ -864,9 +964,17 @@ def test_overlap_stop_names_the_pair(tmp_path):
     make the stop certain whatever the noise amplitude.)"""
     L, a, dt = 8.0, 1.0, 1e-3
     kT = 0.9**2 * a**2 / (6 * dt) * 6 * math.pi * ETA * a  # sqrt(6 D dt) = 0.9 a, D = kT / (6 pi eta a)
-    sc = scene(L, [dict(name="tracer", radius=a, count=2, positions=[[2.0, 2.0, 2.0], [4.04, 2.0, 2.0]])],
-               kT=kT, dt=dt, steps=200, grid=18, seed=4,
-               steric={"enabled": True, "strength": 1e-6, "overlap_stop": 0.99}, path=str(tmp_path / "ov.h5"))
+    sc = scene(
+        L,
+        [dict(name="tracer", radius=a, count=2, positions=[[2.0, 2.0, 2.0], [4.04, 2.0, 2.0]])],
+        kT=kT,
+        dt=dt,
+        steps=200,
+        grid=18,
+        seed=4,
+        steric={"enabled": True, "strength": 1e-6, "overlap_stop": 0.99},
+        path=str(tmp_path / "ov.h5"),
+    )
     with pytest.raises(runmod.RunError) as ei:
         runmod.run(sc)
     msg = str(ei.value)
@@ -894,25 +1002,46 @@ def test_tracer_at_barrier_edge_of_a_squirmer(tmp_path):
     kT = 0.002 / (mu_t * dt) / 2  # tracer rms step 0.045 a per component
     ys = [3.0, 5.0, 5.0]
     yt = [3.0 + 1.1 * (a_s + a_t), 5.0, 5.0]
-    sc = scene(L, [dict(name="squirmer", radius=a_s, count=1, positions=[ys], swim_speed=U, beta=0.5,
-                        orientations=[[1.0, 0.0, 0.0]]),
-                   dict(name="tracer", radius=a_t, count=1, positions=[yt], rigid=False)],
-               kT=kT, dt=dt, steps=150, seed=5, steric={"enabled": True}, tolerance=1e-3,
-               every=5, path=str(tmp_path / "edge.h5"))
+    sc = scene(
+        L,
+        [
+            dict(
+                name="squirmer",
+                radius=a_s,
+                count=1,
+                positions=[ys],
+                swim_speed=U,
+                beta=0.5,
+                orientations=[[1.0, 0.0, 0.0]],
+            ),
+            dict(name="tracer", radius=a_t, count=1, positions=[yt], rigid=False),
+        ],
+        kT=kT,
+        dt=dt,
+        steps=150,
+        seed=5,
+        steric={"enabled": True},
+        tolerance=1e-3,
+        every=5,
+        path=str(tmp_path / "edge.h5"),
+    )
     runmod.run(sc)
     with h5py.File(tmp_path / "edge.h5", "r") as f:
         xs = f["particles/squirmer/position/value"][...] + L * f["particles/squirmer/image/value"][...]
         xt = f["particles/tracer/position/value"][...] + L * f["particles/tracer/image/value"][...]
     assert np.all(np.isfinite(xs)) and np.all(np.isfinite(xt))
     r = np.linalg.norm(xt[:, 0] - xs[:, 0], axis=1)
-    print(f"\n  min r = {r.min() / (a_s + a_t):.3f} (a_s + a_t); squirmer dx = {xs[-1, 0, 0] - xs[0, 0, 0]:.2f}, "
-          f"tracer dx = {xt[-1, 0, 0] - xt[0, 0, 0]:.2f}")
+    print(
+        f"\n  min r = {r.min() / (a_s + a_t):.3f} (a_s + a_t); squirmer dx = {xs[-1, 0, 0] - xs[0, 0, 0]:.2f}, "
+        f"tracer dx = {xt[-1, 0, 0] - xt[0, 0, 0]:.2f}"
+    )
     assert r.min() > 0.85 * (a_s + a_t), r.min()
     assert xs[-1, 0, 0] - xs[0, 0, 0] > 0.5 * U * 150 * dt  # the squirmer advanced
     assert xt[-1, 0, 0] - xt[0, 0, 0] > 0.5  # ... and pushed the tracer ahead
 
 
 # ----------------------------------------------------------------------- 8. reproducibility
+
 
 def test_brownian_run_bit_identical_for_1_and_2_threads(tmp_path):
     """A short Brownian run with squirmers and tracers (drifter-corrector, barrier, rigid
@@ -923,19 +1052,40 @@ def test_brownian_run_bit_identical_for_1_and_2_threads(tmp_path):
     files = []
     for threads in (1, 2):
         path = tmp_path / f"t{threads}.h5"
-        sc = scene(L, [dict(name="squirmer", radius=1.5, count=2, positions=pos_s, swim_speed=2.0, beta=-0.5,
-                            orientations=[[1.0, 0.2, 0.0], [0.0, -1.0, 0.3]]),
-                       dict(name="tracer", radius=1.0, count=4, positions=pos_t, rigid=False)],
-                   kT=0.05, dt=0.02, steps=20, seed=8, steric={"enabled": True}, tolerance=1e-3,
-                   threads=threads, every=2, path=str(path))
+        sc = scene(
+            L,
+            [
+                dict(
+                    name="squirmer",
+                    radius=1.5,
+                    count=2,
+                    positions=pos_s,
+                    swim_speed=2.0,
+                    beta=-0.5,
+                    orientations=[[1.0, 0.2, 0.0], [0.0, -1.0, 0.3]],
+                ),
+                dict(name="tracer", radius=1.0, count=4, positions=pos_t, rigid=False),
+            ],
+            kT=0.05,
+            dt=0.02,
+            steps=20,
+            seed=8,
+            steric={"enabled": True},
+            tolerance=1e-3,
+            threads=threads,
+            every=2,
+            path=str(path),
+        )
         runmod.run(sc)
         files.append(path)
     seen = []
     with h5py.File(files[0], "r") as f1, h5py.File(files[1], "r") as f2:
+
         def visit(name, obj):
             if isinstance(obj, h5py.Dataset):
                 seen.append(name)
                 assert np.array_equal(obj[...], f2[name][...]), name
+
         f1["particles"].visititems(lambda n, o: visit("particles/" + n, o))
     assert any(s.endswith("tracer/position/value") for s in seen)
     assert any(s.endswith("squirmer/orientation/value") for s in seen)

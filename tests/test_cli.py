@@ -39,8 +39,12 @@ REPO = Path(__file__).resolve().parents[1]
 # 8 rigid unit spheres on a jittered 2x2x2 lattice in a box of 12, the lower layer just
 # above z = 0 so that it settles through the periodic boundary (images change)
 _rng = np.random.default_rng(2)
-POSITIONS = [[3 + 6 * i + _rng.uniform(-1, 1), 3 + 6 * j + _rng.uniform(-1, 1), 0.3 + 6 * k + _rng.uniform(0, 0.2)]
-             for i in range(2) for j in range(2) for k in range(2)]
+POSITIONS = [
+    [3 + 6 * i + _rng.uniform(-1, 1), 3 + 6 * j + _rng.uniform(-1, 1), 0.3 + 6 * k + _rng.uniform(0, 0.2)]
+    for i in range(2)
+    for j in range(2)
+    for k in range(2)
+]
 BOX, DT, STEPS, F = 12.0, 0.5, 30, -1.0
 
 SEDIMENTATION = f"""\
@@ -54,7 +58,7 @@ viscosity = 1.0
 [[species]]
 name = "sphere"
 radius = 1.0
-positions = [{", ".join("[%.4f, %.4f, %.4f]" % tuple(p) for p in POSITIONS)}]
+positions = [{", ".join("[{:.4f}, {:.4f}, {:.4f}]".format(*p) for p in POSITIONS)}]
 force = [0.0, 0.0, {F}]
 rigid = true
 
@@ -131,8 +135,9 @@ def squirmsim_cmd():
 
 def run_process(args, cwd):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-    return subprocess.run(squirmsim_cmd() + [str(a) for a in args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        squirmsim_cmd() + [str(a) for a in args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300
+    )
 
 
 def listing(folder):
@@ -151,15 +156,21 @@ def old_output(tmp_path_factory):
 
 # ----------------------------------------------------------------------------- bad input
 
-POS_LINE = SEDIMENTATION.splitlines()[[i for i, l in enumerate(SEDIMENTATION.splitlines())
-                                       if l.startswith("positions")][0]]
+POS_LINE = SEDIMENTATION.splitlines()[
+    [i for i, l in enumerate(SEDIMENTATION.splitlines()) if l.startswith("positions")][0]
+]
 
 # (id, (old, new) text replacements, extra args, key, what the message says)
 BAD = [
     ("unknown-key", [("box = 12.0", "box = 12.0\nboxx = 3.0")], [], "domain.boxx", "unknown key"),
     ("unknown-table", [("[solver]", "[solvr]")], [], "solvr", "unknown key"),
-    ("unknown-species-key", [("radius = 1.0", 'radius = 1.0\ncolour = "red"')], [],
-     "species.sphere.colour", "unknown key"),
+    (
+        "unknown-species-key",
+        [("radius = 1.0", 'radius = 1.0\ncolour = "red"')],
+        [],
+        "species.sphere.colour",
+        "unknown key",
+    ),
     ("type-radius", [("radius = 1.0", 'radius = "big"')], [], "species.sphere.radius", "must be a number"),
     ("type-steps", [("steps = 30", "steps = 1.5")], [], "time.steps", "must be an integer"),
     ("type-rigid", [("rigid = true", "rigid = 1")], [], "species.sphere.rigid", "true or false"),
@@ -170,19 +181,38 @@ BAD = [
     ("zero-viscosity", [("viscosity = 1.0", "viscosity = 0.0")], [], "fluid.viscosity", "must be > 0"),
     ("zero-count", [(POS_LINE, "count = 0")], [], "species.sphere.count", ">= 1"),
     ("zero-every", [("every = 1", "every = 0")], [], "output.every", ">= 1"),
-    ("overlapping-positions", [(POS_LINE, "positions = [[1.0, 1.0, 1.0], [2.5, 1.0, 1.0]]")], [],
-     "species.sphere.positions", "overlap"),
-    ("overlap-through-boundary", [(POS_LINE, "positions = [[0.2, 5.0, 5.0], [11.5, 5.0, 5.0]]")], [],
-     "species.sphere.positions", "overlap"),
+    (
+        "overlapping-positions",
+        [(POS_LINE, "positions = [[1.0, 1.0, 1.0], [2.5, 1.0, 1.0]]")],
+        [],
+        "species.sphere.positions",
+        "overlap",
+    ),
+    (
+        "overlap-through-boundary",
+        [(POS_LINE, "positions = [[0.2, 5.0, 5.0], [11.5, 5.0, 5.0]]")],
+        [],
+        "species.sphere.positions",
+        "overlap",
+    ),
     ("rows-vs-count", [(POS_LINE, POS_LINE + "\ncount = 5")], [], "species.sphere.positions", "8 rows"),
-    ("unpackable-volume-fraction", [(POS_LINE, "volume_fraction = 0.6")], [],
-     "species.sphere.volume_fraction", ""),
+    ("unpackable-volume-fraction", [(POS_LINE, "volume_fraction = 0.6")], [], "species.sphere.volume_fraction", ""),
     ("grid-too-coarse", [("grid = 20", "grid = 8")], [], "domain.grid", "coarse"),
     ("grid-too-coarse-for-tolerance", [("tolerance = 1e-2", "tolerance = 1e-5")], [], "domain.grid", ""),
-    ("missing-positions-file", [(POS_LINE, 'positions = "nope.npy"')], [], "species.sphere.positions",
-     "file not found"),
-    ("brownian-with-euler", [("[[species]]", "[thermal]\nkT = 0.01\n\n[[species]]")], [], "time.integrator",
-     "no Brownian motion"),
+    (
+        "missing-positions-file",
+        [(POS_LINE, 'positions = "nope.npy"')],
+        [],
+        "species.sphere.positions",
+        "file not found",
+    ),
+    (
+        "brownian-with-euler",
+        [("[[species]]", "[thermal]\nkT = 0.01\n\n[[species]]")],
+        [],
+        "time.integrator",
+        "no Brownian motion",
+    ),
     ("both-steps-and-duration", [("steps = 30", "steps = 30\nduration = 1.0")], [], "time.steps", "exactly one"),
     ("invalid-toml", [("[domain]", "[domain")], [], "scene.toml", "invalid TOML"),
     ("set-unknown-key", [], ["--set", "domain.boxx=3"], "domain.boxx", "unknown key"),
@@ -270,12 +300,14 @@ def sedimentation(tmp_path_factory):
 def test_sedimentation_run_writes_documented_h5md(sedimentation):
     d, path, r = sedimentation
     assert listing(d) == ["sed.h5", "sed.toml"]  # default path <stem>.h5; no checkpoint left
-    assert re.search(rf"wrote sed\.h5: {STEPS + 1} frames, {STEPS} steps in [\d.]+ s \([\d.]+ steps/s, euler",
-                     r.stdout), r.stdout
+    assert re.search(
+        rf"wrote sed\.h5: {STEPS + 1} frames, {STEPS} steps in [\d.]+ s \([\d.]+ steps/s, euler", r.stdout
+    ), r.stdout
     # not a terminal: a one-line status (here only the last one: the run is short)
     status = r.stderr.strip().splitlines()
-    assert status and all(re.fullmatch(r"step \d+/30 \(\d+%\)  [\d.]+ steps/s  ETA \d\d:\d\d  CG iterations \d+", s)
-                          for s in status), r.stderr
+    assert status and all(
+        re.fullmatch(r"step \d+/30 \(\d+%\)  [\d.]+ steps/s  ETA \d\d:\d\d  CG iterations \d+", s) for s in status
+    ), r.stderr
     assert status[-1].startswith("step 30/30 (100%)")
     with h5py.File(path, "r") as f:  # closed cleanly: a plain open works
         assert list(f["h5md"].attrs["version"]) == [1, 1]
@@ -305,8 +337,8 @@ def test_sedimentation_run_writes_documented_h5md(sedimentation):
     np.testing.assert_allclose(u_motion, u_stored, rtol=1e-10, atol=1e-14)
     # and it is the hindered settling of a (nearly) simple cubic array (Hasimoto 1959)
     U0 = abs(F) / (6 * math.pi * 1.0 * 1.0)
-    phi = 8 * 4 / 3 * math.pi / BOX ** 3
-    hasimoto = 1 - 1.7601 * phi ** (1 / 3) + phi - 1.5593 * phi ** 2
+    phi = 8 * 4 / 3 * math.pi / BOX**3
+    hasimoto = 1 - 1.7601 * phi ** (1 / 3) + phi - 1.5593 * phi**2
     assert u_stored[2] < 0 and abs(-u_stored[2] / U0 - hasimoto) < 0.03, (u_stored, U0 * hasimoto)
     assert np.all(np.abs(u_stored[:2]) < 0.02 * U0)
     # squirmsim's own reader agrees
@@ -330,8 +362,18 @@ def test_set_overrides(tmp_path, monkeypatch, sedimentation):
     _, ref, _ = sedimentation
     monkeypatch.chdir(tmp_path)
     (tmp_path / "sed.toml").write_text(SEDIMENTATION)
-    r = invoke("run", "sed.toml", "--set", "time.steps=12", "--set", "species.0.force=[0.0, 0.0, -2.0]",
-               "--set", "output.every=4", "--set", "output.path=over.h5")  # not TOML: a string
+    r = invoke(
+        "run",
+        "sed.toml",
+        "--set",
+        "time.steps=12",
+        "--set",
+        "species.0.force=[0.0, 0.0, -2.0]",
+        "--set",
+        "output.every=4",
+        "--set",
+        "output.path=over.h5",
+    )  # not TOML: a string
     assert r.exit_code == 0, r.output
     assert listing(tmp_path) == ["over.h5", "sed.toml"]
     with open_trajectory("over.h5") as t, open_trajectory(ref) as base:
@@ -365,7 +407,7 @@ def test_validate_reports_the_resolved_scene(tmp_path, monkeypatch):
         line = next(l for l in out.splitlines() if l.strip().startswith(name))
         assert f"N = {n}" in line
         phi = float(re.search(r"phi = ([\d.]+) %", line).group(1))
-        assert phi == pytest.approx(100 * n * 4 / 3 * math.pi * a ** 3 / 12.0 ** 3, abs=1e-3)
+        assert phi == pytest.approx(100 * n * 4 / 3 * math.pi * a**3 / 12.0**3, abs=1e-3)
         sD = float(re.search(r"sigma_D/h = ([\d.]+)", line).group(1))
         assert sD == pytest.approx(accuracy.sigma_delta(a) / h, abs=0.006)
         if rigid:
@@ -374,10 +416,15 @@ def test_validate_reports_the_resolved_scene(tmp_path, monkeypatch):
         else:
             assert "sigma_T" not in line
     total = float(re.search(r"10 particles, phi = ([\d.]+) % in all", out).group(1))
-    assert total == pytest.approx(100 * (4 + 6 * 0.8 ** 3) * 4 / 3 * math.pi / 12.0 ** 3, abs=1e-3)
+    assert total == pytest.approx(100 * (4 + 6 * 0.8**3) * 4 / 3 * math.pi / 12.0**3, abs=1e-3)
     assert re.search(r"^physics", out, re.M)
-    for phys, state in (("rigidity", "on"), ("swimming", "on"), ("brownian", "on"), ("steric", "on"),
-                        ("forces", "off")):
+    for phys, state in (
+        ("rigidity", "on"),
+        ("swimming", "on"),
+        ("brownian", "on"),
+        ("steric", "on"),
+        ("forces", "off"),
+    ):
         assert re.search(rf"^  {phys} +{state}", out, re.M), (phys, out)
     assert "kT = 0.01" in out and "beta = -1" in out
     assert "integrator drifter-corrector" in out and "40 steps" in out
@@ -392,8 +439,13 @@ def test_validate_deterministic_scene(tmp_path, monkeypatch):
     r = invoke("validate", "sed.toml", "--no-timing", "--set", "steric.enabled=false")
     assert r.exit_code == 0, r.output
     out = r.stdout
-    for phys, state in (("rigidity", "on"), ("swimming", "off"), ("brownian", "off"), ("steric", "off"),
-                        ("forces", "on")):
+    for phys, state in (
+        ("rigidity", "on"),
+        ("swimming", "off"),
+        ("brownian", "off"),
+        ("steric", "off"),
+        ("forces", "on"),
+    ):
         assert re.search(rf"^  {phys} +{state}", out, re.M), (phys, out)
     assert "integrator euler" in out and "per step" not in out
     assert re.search(r"N = 8 .*phi = 1\.939 %", out)
@@ -434,8 +486,9 @@ def test_info_on_incomplete_runs(tmp_path, monkeypatch):
     assert re.search(r"status +complete", invoke("info", "sq.h5").stdout)
     # stopped before its first checkpoint with none written: resume reruns from step 0
     with pytest.raises(KeyboardInterrupt):
-        R.run(load_scene("sq.toml", ["output.checkpoint_every=0"]), path="nock.h5",
-              progress=_Stop(6, "KeyboardInterrupt"))
+        R.run(
+            load_scene("sq.toml", ["output.checkpoint_every=0"]), path="nock.h5", progress=_Stop(6, "KeyboardInterrupt")
+        )
     r = invoke("info", "nock.h5")
     assert r.exit_code == 0, r.output
     status = next(l for l in r.stdout.splitlines() if l.startswith("status"))
@@ -498,9 +551,14 @@ def test_info_and_resume_of_a_file_with_no_frames_yet(tmp_path, monkeypatch):
 
     sc = load_scene("sq.toml")
     locks = []
-    R._create_trajectory(Path("sq.h5"), R.checkpoint_path("sq.h5"), locks, box=sc.domain.box,
-                         species=[SpeciesInfo.from_scene(s) for s in sc.species],
-                         scene_toml=R.scene_to_toml(sc)).close()
+    R._create_trajectory(
+        Path("sq.h5"),
+        R.checkpoint_path("sq.h5"),
+        locks,
+        box=sc.domain.box,
+        species=[SpeciesInfo.from_scene(s) for s in sc.species],
+        scene_toml=R.scene_to_toml(sc),
+    ).close()
     for lock in locks:
         lock.release()
     r = invoke("info", "sq.h5")
@@ -513,13 +571,16 @@ def test_info_and_resume_of_a_file_with_no_frames_yet(tmp_path, monkeypatch):
         np.testing.assert_array_equal(t.steps(), np.arange(0, 41, 5))
 
 
-@pytest.mark.parametrize("args,key,what", [
-    (["-o", "nodir/x.h5"], "output.path", "folder nodir does not exist"),
-    (["-o", "folder"], "output.path", "is a folder"),
-    (["-o", "folder", "--overwrite"], "output.path", "is a folder"),
-    (["--resume", "--overwrite"], "--resume", "give one of them"),
-    (["--resume"], "--resume", "does not exist"),
-])
+@pytest.mark.parametrize(
+    "args,key,what",
+    [
+        (["-o", "nodir/x.h5"], "output.path", "folder nodir does not exist"),
+        (["-o", "folder"], "output.path", "is a folder"),
+        (["-o", "folder", "--overwrite"], "output.path", "is a folder"),
+        (["--resume", "--overwrite"], "--resume", "give one of them"),
+        (["--resume"], "--resume", "does not exist"),
+    ],
+)
 def test_output_path_problems(tmp_path, monkeypatch, args, key, what):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "sed.toml").write_text(SEDIMENTATION)

@@ -8,17 +8,40 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SECTIONS = {1: "Particles", 2: "Force-coupling method", 3: "Squirmers", 4: "Steric barrier",
-            5: "Brownian motion", 6: "Analysis definitions", 7: "The paper's scenes",
-            8: "Facts that shape a fast implementation"}
+SECTIONS = {
+    1: "Particles",
+    2: "Force-coupling method",
+    3: "Squirmers",
+    4: "Steric barrier",
+    5: "Brownian motion",
+    6: "Analysis definitions",
+    7: "The paper's scenes",
+    8: "Facts that shape a fast implementation",
+}
 
 # a word each citing comment uses, that the section it cites must contain (topic check)
-TOPICS = {2: ("mobility", "envelope", "Gaussian", "Nyquist", "rotation", "FCM", "stresslet", "Stokes",
-              "grid", "lattice", "Delta", "Theta", "A(r)"),
-          3: ("squirm", "beat", "Guasto", "Blake", "stresslet", "gait", "shape"),
-          4: ("barrier", "Dance"), 5: ("Brownian", "random", "drift", "noise", "fluctuat", "Philox",
-                                       "i.i.d", "Stokes–Einstein", "stress"),
-          7: ("a_sw", "squirmer suspensions"), 8: ("x - Y", "pass", "polynomial", "d = x - Y")}
+TOPICS = {
+    2: (
+        "mobility",
+        "envelope",
+        "Gaussian",
+        "Nyquist",
+        "rotation",
+        "FCM",
+        "stresslet",
+        "Stokes",
+        "grid",
+        "lattice",
+        "Delta",
+        "Theta",
+        "A(r)",
+    ),
+    3: ("squirm", "beat", "Guasto", "Blake", "stresslet", "gait", "shape"),
+    4: ("barrier", "Dance"),
+    5: ("Brownian", "random", "drift", "noise", "fluctuat", "Philox", "i.i.d", "Stokes–Einstein", "stress"),
+    7: ("a_sw", "squirmer suspensions"),
+    8: ("x - Y", "pass", "polynomial", "d = x - Y"),
+}
 
 
 def tracked_text_files():
@@ -56,7 +79,7 @@ def test_every_citation_points_to_a_section_on_its_topic():
                 lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
                 cites += 1
                 assert 1 <= lo <= hi <= 8, (p, k + 1, line)
-                context = " ".join(lines[max(0, k - 3): k + 4])
+                context = " ".join(lines[max(0, k - 3) : k + 4])
                 if lo == hi and lo in TOPICS:
                     words = [w for w in TOPICS[lo] if w.lower() in context.lower()]
                     assert words, (p, k + 1, line)  # the comment talks about the section's topic
@@ -82,8 +105,19 @@ def test_nothing_links_outside_the_repository():
 
 def test_model_md_cites_its_literature():
     text = (ROOT / "docs" / "model.md").read_text()
-    for ref in ("Maxey & Patel 2001", "Lomholt & Maxey 2003", "Keaveny 2014", "Delmotte & Keaveny 2015",
-                "Delmotte et al. 2015b", "Blake 1971", "Ishikawa et al. 2006", "Dance et al. 2004",
-                "Hasimoto 1959", "Leptos et al. 2009", "Thiffeault 2015", "Guasto et al. 2010",
-                "Salmon et al. 2011"):
+    for ref in (
+        "Maxey & Patel 2001",
+        "Lomholt & Maxey 2003",
+        "Keaveny 2014",
+        "Delmotte & Keaveny 2015",
+        "Delmotte et al. 2015b",
+        "Blake 1971",
+        "Ishikawa et al. 2006",
+        "Dance et al. 2004",
+        "Hasimoto 1959",
+        "Leptos et al. 2009",
+        "Thiffeault 2015",
+        "Guasto et al. 2010",
+        "Salmon et al. 2011",
+    ):
         assert text.count(ref) >= 2, ref  # cited in the text and listed under Literature

@@ -30,6 +30,7 @@ def rel(a, b):
 
 # ------------------------------------------------------------------ pair corrections
 
+
 def test_correction_continuous_at_contact_and_decays():
     """C(x) -> C(0) (the closed-form self term) as r -> 0, and it is short-ranged.
 
@@ -39,15 +40,18 @@ def test_correction_continuous_at_contact_and_decays():
     tend to (Σ² - σ²)/r² ~ 5e-2 at r = 10, not below 1e-5.
     """
     s, S, sj = 0.564, 2.3, 0.564
-    w1, w2, c = math.hypot(s, sj), math.hypot(S, sj), 0.5 * (S ** 2 - s ** 2)
+    w1, w2, c = math.hypot(s, sj), math.hypot(S, sj), 0.5 * (S**2 - s**2)
     C0 = np.zeros((3, 3))
     C1 = np.zeros((3, 3))
     fast_pairs.correction(0.0, 0.0, 0.0, w1, w2, c, ETA, C0)
     fast_pairs.correction(1e-3, 2e-3, -1e-3, w1, w2, c, ETA, C1)
     assert np.abs(C1 - C0).max() < 1e-5 * abs(C0[0, 0])
+
     # self term of fast-method.md: A0(w1) - A0(w2) - (Σ² - σ²) sqrt(2π)/(12 π² η w2³)
-    a0 = lambda w: 1.0 / (3.0 * math.sqrt(2.0 * math.pi) * math.pi * ETA * w)
-    ref = a0(w1) - a0(w2) - (S ** 2 - s ** 2) * math.sqrt(2 * math.pi) / (12 * math.pi ** 2 * ETA * w2 ** 3)
+    def a0(w):
+        return 1.0 / (3.0 * math.sqrt(2.0 * math.pi) * math.pi * ETA * w)
+
+    ref = a0(w1) - a0(w2) - (S**2 - s**2) * math.sqrt(2 * math.pi) / (12 * math.pi**2 * ETA * w2**3)
     assert abs(C0[0, 0] - ref) < 1e-12 * abs(ref)
     assert fast_pairs.correction_norm(12.0, w1, w2, c, ETA) * 8 * math.pi * ETA * 12.0 < 1e-4
     assert fast_pairs.correction_norm(6.0, w1, w2, c, ETA) * 8 * math.pi * ETA * 6.0 > 1e-2
@@ -75,8 +79,7 @@ def oracle():
 
 def fast_solve(grid=None, pair_cutoff=None):
     large = R_OR > 1
-    e = FastFCM((L_OR,) * 3, ETA, R_OR, large, rigid=large, rotation=large, squirms=large, tolerance=TOL,
-                grid=grid)
+    e = FastFCM((L_OR,) * 3, ETA, R_OR, large, rigid=large, rotation=large, squirms=large, tolerance=TOL, grid=grid)
     if pair_cutoff is not None:
         e.pair_cutoff = pair_cutoff
     modes = lattice.squirmer_modes(R_OR[:2], U_OR[:2], B_OR[:2] * 1.5 * U_OR[:2], P_OR[:2], ETA)
@@ -121,24 +124,40 @@ def test_grid_criterion_is_needed(oracle):
 
 # ------------------------------------------------------------------ against method=fcm
 
+
 def scene_pair(kT=0.0, steps=2, seed=3, extra_tracers=30):
     """Two rigid squirmers and tracers, some in contact with them (barrier forces on)."""
     rng = np.random.default_rng(seed)
     L = 30.0
     sq = np.array([[8.0, 8.0, 8.0], [20.0, 19.0, 16.0]])
-    tr = [sq[0] + 3.3 * np.array([0.0, 0.0, 1.0]), sq[0] + 3.35 * np.array([1.0, 0.0, 0.0]),
-          sq[1] + 3.3 * np.array([0.0, 0.6, 0.8])]
+    tr = [
+        sq[0] + 3.3 * np.array([0.0, 0.0, 1.0]),
+        sq[0] + 3.35 * np.array([1.0, 0.0, 0.0]),
+        sq[1] + 3.3 * np.array([0.0, 0.6, 0.8]),
+    ]
     while len(tr) < 3 + extra_tracers:
         y = rng.uniform(0, L, 3)
         d = np.linalg.norm((np.vstack([sq, tr]) - y + L / 2) % L - L / 2, axis=1)
         if d[:2].min() > 4.0 and d[2:].min() > 2.0:
             tr.append(y)
-    species = [{"name": "squirmer", "radius": 2.5, "positions": sq, "swim_speed": 10.0, "beta": 0.5, "rigid": True,
-                "orientations": [[0, 0, 1], [1, 0, 0]]},
-               {"name": "tracer", "radius": 0.75, "positions": np.array(tr), "rigid": False,
-                "force": [0.0, 0.0, 0.05]}]
-    return {m: _with_method(tb.scene(L, species, kT=kT, dt=1e-3, steps=steps, seed=seed, tolerance=TOL,
-                                     steric={"enabled": True}), m) for m in ("fcm", "fast")}
+    species = [
+        {
+            "name": "squirmer",
+            "radius": 2.5,
+            "positions": sq,
+            "swim_speed": 10.0,
+            "beta": 0.5,
+            "rigid": True,
+            "orientations": [[0, 0, 1], [1, 0, 0]],
+        },
+        {"name": "tracer", "radius": 0.75, "positions": np.array(tr), "rigid": False, "force": [0.0, 0.0, 0.05]},
+    ]
+    return {
+        m: _with_method(
+            tb.scene(L, species, kT=kT, dt=1e-3, steps=steps, seed=seed, tolerance=TOL, steric={"enabled": True}), m
+        )
+        for m in ("fcm", "fast")
+    }
 
 
 def _with_method(scene, method):
@@ -181,8 +200,11 @@ def test_measured_plans_give_the_estimate_plans_velocities():
         p = np.zeros((len(Y), 3))
         p[:2] = [[0, 0, 1], [1, 0, 0]]
         f = model.random_flow(4)
-        out[planning] = (model.noise_velocity(Y, f), model.velocities(Y, p, 0.0, background=f)[0],
-                         model.velocities(Y, p, 0.0)[0])
+        out[planning] = (
+            model.noise_velocity(Y, f),
+            model.velocities(Y, p, 0.0, background=f)[0],
+            model.velocities(Y, p, 0.0)[0],
+        )
     for a, b in zip(out["estimate"], out["measure"]):
         assert rel(b, a) < 1e-9
 
@@ -191,8 +213,18 @@ def test_measured_plans_give_the_estimate_plans_velocities():
 
 L_BR = 14.0
 R_BR = np.array([1.5, 1.5] + [0.3] * 6)
-Y_BR = np.array([[2.0, 2.0, 2.0], [5.2, 3.0, 2.5], [2.0, 2.0, 4.3], [5.0, 5.5, 5.0], [9.0, 9.0, 9.0],
-                 [11.0, 3.0, 7.0], [3.0, 11.0, 12.0], [7.5, 7.0, 12.0]])
+Y_BR = np.array(
+    [
+        [2.0, 2.0, 2.0],
+        [5.2, 3.0, 2.5],
+        [2.0, 2.0, 4.3],
+        [5.0, 5.5, 5.0],
+        [9.0, 9.0, 9.0],
+        [11.0, 3.0, 7.0],
+        [3.0, 11.0, 12.0],
+        [7.5, 7.0, 12.0],
+    ]
+)
 N_BR = 3000
 
 
@@ -298,6 +330,7 @@ def test_fast_run_steps(tmp_path):
 
 # ---------------------------------------------------------------------------- refusals
 
+
 def test_classify_names_species_and_refuses():
     assert classify([("sq", 5.0, True, True), ("tr", 1.0, False, False)]) == (["sq"], ["tr"])
     with pytest.raises(ValueError, match="rigid or swimming species"):
@@ -315,19 +348,30 @@ def test_fast_without_large_species_is_a_scene_error():
         Model(sc)
 
 
-@pytest.mark.parametrize("species, words", [
-    ('[[species]]\nname = "tracer"\nradius = 0.5\ncount = 4\nrigid = false\n', "rigid or swimming species"),
-    (('[[species]]\nname = "sq"\nradius = 2.5\ncount = 1\nrigid = true\nswim_speed = 1.0\n'
-      '[[species]]\nname = "bead"\nradius = 0.5\ncount = 2\nrigid = true\n'), "'bead' is small"),
-])
+@pytest.mark.parametrize(
+    "species, words",
+    [
+        ('[[species]]\nname = "tracer"\nradius = 0.5\ncount = 4\nrigid = false\n', "rigid or swimming species"),
+        (
+            (
+                '[[species]]\nname = "sq"\nradius = 2.5\ncount = 1\nrigid = true\nswim_speed = 1.0\n'
+                '[[species]]\nname = "bead"\nradius = 0.5\ncount = 2\nrigid = true\n'
+            ),
+            "'bead' is small",
+        ),
+    ],
+)
 def test_cli_refuses_fast_in_one_line(tmp_path, species, words):
     from click.testing import CliRunner
 
     from squirmsim import cli
 
     scene = tmp_path / "s.toml"
-    scene.write_text('[domain]\nbox = 30.0\n[fluid]\nviscosity = 1.0\n' + species
-                     + '[time]\ndt = 0.01\nsteps = 2\n[output]\npath = "o.h5"\n[solver]\nmethod = "fast"\n')
+    scene.write_text(
+        "[domain]\nbox = 30.0\n[fluid]\nviscosity = 1.0\n"
+        + species
+        + '[time]\ndt = 0.01\nsteps = 2\n[output]\npath = "o.h5"\n[solver]\nmethod = "fast"\n'
+    )
     for cmd in ("validate", "run"):
         r = CliRunner().invoke(cli.main, [cmd, str(scene)])
         assert r.exit_code == 2, r.output
@@ -342,10 +386,12 @@ def test_validate_names_species_grids_and_approximation(tmp_path):
     from squirmsim import cli
 
     scene = tmp_path / "s.toml"
-    scene.write_text('[domain]\nbox = 30.0\n[fluid]\nviscosity = 1.0\n[thermal]\nkT = 0.001\n'
-                     '[[species]]\nname = "sq"\nradius = 2.5\ncount = 2\nrigid = true\nswim_speed = 1.0\n'
-                     '[[species]]\nname = "tr"\nradius = 0.75\ncount = 10\nrigid = false\n'
-                     '[time]\ndt = 0.01\nsteps = 2\n[output]\npath = "o.h5"\n[solver]\nmethod = "fast"\n')
+    scene.write_text(
+        "[domain]\nbox = 30.0\n[fluid]\nviscosity = 1.0\n[thermal]\nkT = 0.001\n"
+        '[[species]]\nname = "sq"\nradius = 2.5\ncount = 2\nrigid = true\nswim_speed = 1.0\n'
+        '[[species]]\nname = "tr"\nradius = 0.75\ncount = 10\nrigid = false\n'
+        '[time]\ndt = 0.01\nsteps = 2\n[output]\npath = "o.h5"\n[solver]\nmethod = "fast"\n'
+    )
     r = CliRunner().invoke(cli.main, ["validate", str(scene)])
     assert r.exit_code == 0, r.output
     out = r.output
@@ -357,10 +403,12 @@ def test_validate_names_species_grids_and_approximation(tmp_path):
 def test_brownian_fast_needs_a_cubic_box():
     from squirmsim.scene import parse_scene
 
-    text = ('[domain]\nbox = [30.0, 30.0, 36.0]\n[fluid]\nviscosity = 1.0\n[thermal]\nkT = 0.001\n'
-            '[[species]]\nname = "sq"\nradius = 2.5\ncount = 1\nrigid = true\n'
-            '[[species]]\nname = "tr"\nradius = 0.75\ncount = 3\nrigid = false\n'
-            '[time]\ndt = 0.01\nsteps = 2\n[output]\npath = "o.h5"\n[solver]\nmethod = "fast"\n')
+    text = (
+        "[domain]\nbox = [30.0, 30.0, 36.0]\n[fluid]\nviscosity = 1.0\n[thermal]\nkT = 0.001\n"
+        '[[species]]\nname = "sq"\nradius = 2.5\ncount = 1\nrigid = true\n'
+        '[[species]]\nname = "tr"\nradius = 0.75\ncount = 3\nrigid = false\n'
+        '[time]\ndt = 0.01\nsteps = 2\n[output]\npath = "o.h5"\n[solver]\nmethod = "fast"\n'
+    )
     with pytest.raises(SceneError, match="cubic box"):
         Model(parse_scene(text))
     Model(parse_scene(text.replace("kT = 0.001", "kT = 0.0")))  # deterministic: any box

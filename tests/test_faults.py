@@ -79,8 +79,15 @@ def _cli(args, cwd, limit=None):
     def cap():
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
-    return subprocess.run([sys.executable, "-m", "squirmsim.cli", *args], cwd=cwd, env=_env(),
-                          capture_output=True, text=True, timeout=300, preexec_fn=cap if limit else None)
+    return subprocess.run(
+        [sys.executable, "-m", "squirmsim.cli", *args],
+        cwd=cwd,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+        preexec_fn=cap if limit else None,
+    )
 
 
 def test_disk_full_stops_with_one_line_keeps_frames_and_resume_finishes(tmp_path):
@@ -161,8 +168,14 @@ def test_new_file_is_never_outside_swmr_and_locked_from_its_first_moment(tmp_pat
     from squirmsim.io.h5md import SpeciesInfo
 
     locks = []
-    w = R._create_trajectory(tmp_path / "run.h5", str(tmp_path / "run.h5.ckpt"), locks, box=10.0,
-                             species=[SpeciesInfo("a", 2, 1.0, False)], scene_toml="")
+    w = R._create_trajectory(
+        tmp_path / "run.h5",
+        str(tmp_path / "run.h5.ckpt"),
+        locks,
+        box=10.0,
+        species=[SpeciesInfo("a", 2, 1.0, False)],
+        scene_toml="",
+    )
     try:
         copy = tmp_path / "at_rename.h5"
         assert is_open_for_write(copy) and not killed_outside_swmr(copy)

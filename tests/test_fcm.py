@@ -184,7 +184,7 @@ def test_hard_case_dense_packing_30_percent():
     from squirmsim import placement
 
     L, a = 12.0, 1.0
-    n = int(round(0.30 * L ** 3 / (4 / 3 * math.pi * a ** 3)))
+    n = int(round(0.30 * L**3 / (4 / 3 * math.pi * a**3)))
     Y = placement.random_positions(L, np.full(n, a), placement.rng_for(7, placement.POSITIONS), gap=1.0)
     e = make(L, np.full(n, a), rigid=True)
     e.set_positions(Y)

@@ -39,21 +39,31 @@ def make_frames(n_frames, every=10, seed=0):
     frames = []
     for k in range(n_frames):
         o = rng.normal(size=(N, 3))
-        frames.append(dict(
-            step=every * k, time=0.01 * every * k,
-            positions=rng.random((N, 3)) * BOX,
-            images=rng.integers(-3, 4, (N, 3)),
-            velocities=rng.normal(size=(N, 3)),
-            orientations=o / np.linalg.norm(o, axis=1, keepdims=True),
-        ))
+        frames.append(
+            dict(
+                step=every * k,
+                time=0.01 * every * k,
+                positions=rng.random((N, 3)) * BOX,
+                images=rng.integers(-3, 4, (N, 3)),
+                velocities=rng.normal(size=(N, 3)),
+                orientations=o / np.linalg.norm(o, axis=1, keepdims=True),
+            )
+        )
     return frames
 
 
 def write_file(path, frames, fields_every=2):
     rng = np.random.default_rng(1)
     fields = []
-    with TrajectoryWriter(path, box=BOX, species=SPECIES, scene_toml=SCENE, field_shape=GRID,
-                          field_stride=STRIDE, observables=["polar_order"]) as w:
+    with TrajectoryWriter(
+        path,
+        box=BOX,
+        species=SPECIES,
+        scene_toml=SCENE,
+        field_shape=GRID,
+        field_stride=STRIDE,
+        observables=["polar_order"],
+    ) as w:
         for k, fr in enumerate(frames):
             w.write_frame(**fr)
             w.write_observable("polar_order", fr["step"], fr["time"], 0.1 * k)
@@ -92,7 +102,8 @@ def test_round_trip(traj):
             np.testing.assert_array_equal(t.images(name), stacked(frames, "images", s))
             np.testing.assert_array_equal(t.velocities(name), stacked(frames, "velocities", s))
             np.testing.assert_array_equal(
-                t.unwrapped(name), stacked(frames, "positions", s) + stacked(frames, "images", s) * BOX)
+                t.unwrapped(name), stacked(frames, "positions", s) + stacked(frames, "images", s) * BOX
+            )
         np.testing.assert_array_equal(t.orientations("squirmer"), stacked(frames, "orientations", sl["squirmer"]))
         with pytest.raises(KeyError):
             t.orientations("tracer")
@@ -258,11 +269,13 @@ def _check_consistent(path):
     """What a killed writer must leave: a readable file with complete frames."""
     with h5py.File(path, "r", swmr=True) as f:
         for top in ("particles", "fields", "observables"):
+
             def visit(name, g):
                 if isinstance(g, h5py.Group) and "value" in g:
                     lengths = [g[k].shape[0] for k in ("step", "time", "value")]
                     # at most the one frame being written when killed is incomplete
                     assert max(lengths) - min(lengths) <= 1, (top, name, lengths)
+
             f[top].visititems(visit)
     with open_trajectory(path) as t:
         n = t.n_frames()
@@ -286,8 +299,13 @@ def test_sigkill_leaves_readable_file(tmp_path):
     rnd = random.Random(1234)
     for trial in range(6):
         path = tmp_path / f"killed{trial}.h5"
-        proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], env=env,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", WRITER, str(path)],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         try:
             assert proc.stdout.readline().strip() == "ready", proc.stderr.read()
             if trial == 0:  # SWMR: a reader may follow the live run

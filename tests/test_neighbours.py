@@ -35,8 +35,9 @@ def test_min_image_is_the_nearest_image():
     assert min_image(1.25, 1.0) == pytest.approx(0.25) and min_image(-0.75, 1.0) == pytest.approx(0.25)
 
 
-@pytest.mark.parametrize("N,L,cutoff", [(200, 20.0, 2.0), (60, 10.0, 3.3), (40, 9.0, 4.0), (5, 50.0, 2.0),
-                                        (300, [12.0, 30.0, 18.0], 2.5)])
+@pytest.mark.parametrize(
+    "N,L,cutoff", [(200, 20.0, 2.0), (60, 10.0, 3.3), (40, 9.0, 4.0), (5, 50.0, 2.0), (300, [12.0, 30.0, 18.0], 2.5)]
+)
 def test_pairs_within_matches_brute_force(N, L, cutoff):
     """Every cell layout: 3+ cells per axis, fewer than 3 (all pairs), and a dilute box
     whose cell count is capped at O(N); positions unwrapped far outside the box."""

@@ -17,8 +17,13 @@ from squirmsim.model import Model
 from squirmsim.scene import load_scene
 
 PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper"
-SMALL = ['domain.box=30.0', 'domain.grid="auto"', 'species.tracer.count=4',
-         'species.squirmer.count=2', 'solver.tolerance=1e-2']
+SMALL = [
+    "domain.box=30.0",
+    'domain.grid="auto"',
+    "species.tracer.count=4",
+    "species.squirmer.count=2",
+    "solver.tolerance=1e-2",
+]
 
 
 def _model(stem):
@@ -29,8 +34,7 @@ def test_case_i_has_the_barrier_of_case_iii():
     sc = load_scene(PAPER / "phi_2.2.toml", SMALL)
     sw = next(s for s in sc.species if s.name == "squirmer")
     want = 4.0 * 6.0 * math.pi * sc.viscosity * sw.radius * sw.swim_speed  # model.md §4
-    got = {stem: _model(stem).barrier.strength
-           for stem in ("case_i_passive_2.2", "case_ii_noflow_2.2", "phi_2.2")}
+    got = {stem: _model(stem).barrier.strength for stem in ("case_i_passive_2.2", "case_ii_noflow_2.2", "phi_2.2")}
     assert sc.steric.strength is None  # case (iii) is Delmotte's default, not a copied number
     for stem, f in got.items():
         assert abs(f / want - 1) < 1e-12, (stem, f, want)

@@ -52,7 +52,7 @@ def test_run_then_analyze_gives_stokes_einstein(tmp_path):
     msd = json.loads((out / "summary.json").read_text())["msd"]
     L, a = 12.0, 1.0
     x = a / L
-    D_ref = 1.0 * (1 - 2.837297 * x + 4 * x ** 3)  # D0 = kT/(6 pi eta a) = 1, periodic correction
+    D_ref = 1.0 * (1 - 2.837297 * x + 4 * x**3)  # D0 = kT/(6 pi eta a) = 1, periodic correction
     assert msd["d_eff_se"] < 0.1 * D_ref
     assert abs(msd["d_eff"] - D_ref) < 4 * msd["d_eff_se"], (msd["d_eff"], msd["d_eff_se"], D_ref)
     assert math.isfinite(msd["tau"])

@@ -49,8 +49,7 @@ checkpoint_every = 0
 
 
 def _scene(tmp_path, **kw):
-    v = dict(box=20.0, kT=0.0, a=1.0, n=4, F=-1.0, rigid="true", dt=2.5e-4, seed=0,
-             out=str(tmp_path / "out.h5"))
+    v = dict(box=20.0, kT=0.0, a=1.0, n=4, F=-1.0, rigid="true", dt=2.5e-4, seed=0, out=str(tmp_path / "out.h5"))
     v.update(kw)
     p = tmp_path / "scene.toml"
     p.write_text(BASE.format(**v))
@@ -78,8 +77,7 @@ def test_memory_estimate_matches_the_model():
     """The preflight sum is the model's own memory_bytes (same buffers, before allocating)."""
     from squirmsim.model import Model
 
-    sc = parse_scene(BASE.format(box=20.0, kT=0.01, a=1.0, n=4, F=-1.0, rigid="true", dt=2.5e-4,
-                                 seed=0, out="x.h5"))
+    sc = parse_scene(BASE.format(box=20.0, kT=0.01, a=1.0, n=4, F=-1.0, rigid="true", dt=2.5e-4, seed=0, out="x.h5"))
     m = Model(sc)
     assert preflight.buffer_bytes(sc, m.grid) == m.memory_bytes()
 
@@ -118,8 +116,9 @@ def test_seed_outside_the_philox_key_is_refused(tmp_path):
 
 
 def test_position_outside_the_box_is_wrapped_with_a_note(tmp_path):
-    text = BASE.format(box=40.0, kT=0.0, a=1.0, n=2, F=-1.0, rigid="true", dt=2.5e-4, seed=0,
-                       out=str(tmp_path / "o.h5")).replace("count = 2", "positions = [[45.0, 1.0, 2.0], [10.0, 10.0, 10.0]]")
+    text = BASE.format(
+        box=40.0, kT=0.0, a=1.0, n=2, F=-1.0, rigid="true", dt=2.5e-4, seed=0, out=str(tmp_path / "o.h5")
+    ).replace("count = 2", "positions = [[45.0, 1.0, 2.0], [10.0, 10.0, 10.0]]")
     sc = parse_scene(text)
     np.testing.assert_allclose(sc.species[0].positions[0], [5.0, 1.0, 2.0])
     assert len(sc.notes) == 1 and "species.sphere.positions: 1 row outside the box" in sc.notes[0]
@@ -158,16 +157,21 @@ def _size(text: str) -> float:
     return float(num) * {"B": 1, "KiB": 1024, "MiB": 1024**2, "GiB": 1024**3}[unit]
 
 
-@pytest.mark.parametrize("steps, every, extra", [
-    (10, 3, ""),  # off-cadence last frame
-    (40, 1, '\n[[species]]\nname = "tracer"\nradius = 0.5\ncount = 30\nrigid = false\n'),  # two species
-])
+@pytest.mark.parametrize(
+    "steps, every, extra",
+    [
+        (10, 3, ""),  # off-cadence last frame
+        (40, 1, '\n[[species]]\nname = "tracer"\nradius = 0.5\ncount = 30\nrigid = false\n'),  # two species
+    ],
+)
 def test_validate_output_size_within_20_percent_of_the_file(tmp_path, steps, every, extra):
-    text = BASE.format(box=20.0, kT=0.0, a=1.0, n=4, F=-1.0, rigid="true", dt=2.5e-4, seed=0,
-                       out=str(tmp_path / "out.h5"))
-    text = text.replace("steps = 10", f"steps = {steps}").replace("checkpoint_every = 0",
-                                                                  f"checkpoint_every = 0\nevery = {every}")
-    text += '\n[solver]\ntolerance = 1e-2\n' + extra
+    text = BASE.format(
+        box=20.0, kT=0.0, a=1.0, n=4, F=-1.0, rigid="true", dt=2.5e-4, seed=0, out=str(tmp_path / "out.h5")
+    )
+    text = text.replace("steps = 10", f"steps = {steps}").replace(
+        "checkpoint_every = 0", f"checkpoint_every = 0\nevery = {every}"
+    )
+    text += "\n[solver]\ntolerance = 1e-2\n" + extra
     p = tmp_path / "s.toml"
     p.write_text(text)
     r = _invoke("validate", p, "--no-timing")

@@ -36,7 +36,7 @@ HASIMOTO_XI = 2.8372974794806
 
 def _richardson(Ls, values, powers):
     """Extrapolate values(L) = v_inf + sum_p c_p L^-p to L -> infinity."""
-    A = np.array([[1.0] + [L ** -p for p in powers] for L in Ls])
+    A = np.array([[1.0] + [L**-p for p in powers] for L in Ls])
     vals = np.stack([np.ravel(v) for v in values])
     return np.linalg.solve(A, vals)[0].reshape(np.shape(values[0]))
 
@@ -44,6 +44,7 @@ def _richardson(Ls, values, powers):
 # --------------------------------------------------------------------------------
 # model.md §2: self-mobility in a periodic cube
 # --------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("L_over_a", [6.0, 10.0, 20.0])
 def test_self_mobility_periodic(L_over_a):
@@ -58,7 +59,7 @@ def test_self_mobility_periodic(L_over_a):
     # erfc(L/2 sigma) (< 1e-12 here): the oracle reproduces it to round-off, which
     # shows the k-sum (cut at |k| sigma = 8) is converged.
     x = a / L
-    mu_exact = (1.0 - HASIMOTO_XI * x + 4.0 * x ** 3) / (6.0 * np.pi * eta * a)
+    mu_exact = (1.0 - HASIMOTO_XI * x + 4.0 * x**3) / (6.0 * np.pi * eta * a)
     assert np.allclose(V, mu_exact * F[0], rtol=1e-11, atol=0)
 
 
@@ -66,10 +67,11 @@ def test_self_mobility_periodic(L_over_a):
 # model.md §2: pair mobility, unbounded closed form vs periodic lattice
 # --------------------------------------------------------------------------------
 
+
 def test_pair_mobility_image_decay():
     a, eta = 1.0, 1.0
     x = np.array([1.0, 2.0, -1.5])
-    x *= 3.0 * a / np.linalg.norm(x)             # r = 3a, generic direction
+    x *= 3.0 * a / np.linalg.norm(x)  # r = 3a, generic direction
     M_unb = pair_mobility_unbounded(x, a, eta)
     Y0 = np.array([0.11, 0.23, -0.31])
     D, resid = {}, {}
@@ -77,7 +79,7 @@ def test_pair_mobility_image_decay():
         # |k| sigma_D < 6: the tail of Delta^2 is e^-36, round-off level, and it
         # saves 2.4x in run time at L = 80a against the default 8.
         M = mobility_lattice(L, [Y0 + x, Y0], a, eta=eta, kmax_factor=6.0)
-        D[L] = M[0:3, 3:6] - M_unb                 # V of particle 0 per F on 1
+        D[L] = M[0:3, 3:6] - M_unb  # V of particle 0 per F on 1
         # The leading image term is the same constant shift as in the self-
         # mobility: -xi/(6 pi eta L) I (regular part R0/L of the lattice Green's
         # function); what remains is O(r^2/L^3).
@@ -105,13 +107,14 @@ def test_pair_closed_form_limits():
     # far field: Oseen tensor (I + x x / r^2) / (8 pi eta r)
     x = np.array([30.0, -20.0, 10.0])
     r = np.linalg.norm(x)
-    oseen = (np.eye(3) + np.outer(x, x) / r ** 2) / (8 * np.pi * eta * r)
+    oseen = (np.eye(3) + np.outer(x, x) / r**2) / (8 * np.pi * eta * r)
     assert np.allclose(pair_mobility_unbounded(x, a, eta), oseen, rtol=1e-3)
 
 
 # --------------------------------------------------------------------------------
 # Symmetry of the mobility
 # --------------------------------------------------------------------------------
+
 
 def test_mobility_symmetric_positive_definite():
     # unequal radii, so the symmetry is not an artefact of identical envelopes
@@ -130,8 +133,8 @@ def test_grand_mobility_reciprocity():
     L, radii = 8.0, [1.0, 1.3]
     Y = np.array([[0.1, -0.2, 0.3], [1.9, 1.2, -1.4]])
     basis = stresslet_basis()
-    Mf = np.zeros((10, 6))   # E coordinates (n, alpha) per unit force (m, j)
-    Ms = np.zeros((6, 10))   # V per unit basis stresslet
+    Mf = np.zeros((10, 6))  # E coordinates (n, alpha) per unit force (m, j)
+    Ms = np.zeros((6, 10))  # V per unit basis stresslet
     Mes = np.zeros((10, 10))
     for m in range(2):
         for j in range(3):
@@ -164,10 +167,9 @@ def test_self_strain_of_stresslet():
     """
     a, eta = 1.2, 1.0
     S = stresslet_basis()[2] + 0.5 * stresslet_basis()[1]
-    Es = [fcm_lattice(La * a, [[0.1, 0.0, 0.2]], a, stresslets=[S], eta=eta)["E"][0]
-          for La in (8.0, 10.0, 12.0)]
-    expect = -3.0 * S / (20 * np.pi * eta * a ** 3)
-    assert np.allclose(Es[-1], expect, rtol=0, atol=20 / 12.0 ** 3 * np.abs(expect).max())
+    Es = [fcm_lattice(La * a, [[0.1, 0.0, 0.2]], a, stresslets=[S], eta=eta)["E"][0] for La in (8.0, 10.0, 12.0)]
+    expect = -3.0 * S / (20 * np.pi * eta * a**3)
+    assert np.allclose(Es[-1], expect, rtol=0, atol=20 / 12.0**3 * np.abs(expect).max())
     E_inf = _richardson([8.0, 10.0, 12.0], Es, [3, 5])
     assert np.allclose(E_inf, expect, rtol=0, atol=1e-5 * np.abs(expect).max())
 
@@ -185,7 +187,7 @@ def test_force_induced_rotation_and_strain_far_field():
     eta = 1.0
     a_n, a_m = 1.0, 1.4
     x = np.array([2.0, -2.5, 1.7])
-    x *= 4.0 / np.linalg.norm(x)                 # x = Y_n - Y_m
+    x *= 4.0 / np.linalg.norm(x)  # x = Y_n - Y_m
     F = np.array([0.4, 0.9, -0.3])
     Y = np.array([[0.1, 0.2, 0.3], [0.1, 0.2, 0.3]])
     Y[0] += x
@@ -200,13 +202,19 @@ def test_force_induced_rotation_and_strain_far_field():
     E = _richardson(Ls, Es, [3, 5])
     rr = np.linalg.norm(x)
     xF = x @ F
-    Om_ref = np.cross(F, x) / (8 * np.pi * eta * rr ** 3)
-    E0 = (np.eye(3) * xF / rr ** 3 - 3 * np.outer(x, x) * xF / rr ** 5) / (8 * np.pi * eta)
+    Om_ref = np.cross(F, x) / (8 * np.pi * eta * rr**3)
+    E0 = (np.eye(3) * xF / rr**3 - 3 * np.outer(x, x) * xF / rr**5) / (8 * np.pi * eta)
     s2 = sigma_delta(a_m) ** 2 + sigma_theta(a_n) ** 2
     # sym grad of (s^2/2) lap J F, with lap J = (I - 3 xx/r^2)/(4 pi eta r^3)
-    E2 = (s2 / 2) / (4 * np.pi * eta) * (
-        -3 * (np.outer(F, x) + np.outer(x, F)) / rr ** 5
-        - 3 * np.eye(3) * xF / rr ** 5 + 15 * np.outer(x, x) * xF / rr ** 7)
+    E2 = (
+        (s2 / 2)
+        / (4 * np.pi * eta)
+        * (
+            -3 * (np.outer(F, x) + np.outer(x, F)) / rr**5
+            - 3 * np.eye(3) * xF / rr**5
+            + 15 * np.outer(x, x) * xF / rr**7
+        )
+    )
     assert np.allclose(Om, Om_ref, rtol=0, atol=1e-3 * np.abs(Om_ref).max())
     assert np.allclose(E, E0 + E2, rtol=0, atol=1e-3 * np.abs(E0).max())
     # the regularisation term is resolved, not lost in the tolerance
@@ -217,10 +225,11 @@ def test_force_induced_rotation_and_strain_far_field():
 # Rigidity
 # --------------------------------------------------------------------------------
 
+
 def test_rigid_pair_constraint_and_mobility():
     """Rigid stresslets meet E_n = 0, and the rigid mobility is SPD and below FCM's."""
     L, radii = 8.0, [1.0, 1.2]
-    Y = np.array([[0.0, 0.1, 0.2], [2.4, 0.3, -0.2]])   # gap 0.2 a: strong coupling
+    Y = np.array([[0.0, 0.1, 0.2], [2.4, 0.3, -0.2]])  # gap 0.2 a: strong coupling
     Mr = np.zeros((6, 6))
     for m in range(2):
         for j in range(3):
@@ -245,6 +254,7 @@ def test_rigid_pair_constraint_and_mobility():
 # model.md §3: squirmers
 # --------------------------------------------------------------------------------
 
+
 def test_squirmer_mode_constants():
     # model.md prints the constants to 6 digits (0.139796 is 0.13979576 rounded, a
     # 1.8e-6 relative step), hence 5e-6 tolerances.
@@ -252,13 +262,13 @@ def test_squirmer_mode_constants():
     B2 = 0.7 * 1.5 * U
     p = np.array([0.0, 0.6, 0.8])
     m = squirmer_modes(a, U, B2, p, eta)
-    assert np.isclose(m["C"] * a ** 3, 0.166869, rtol=5e-6)
+    assert np.isclose(m["C"] * a**3, 0.166869, rtol=5e-6)
     assert np.allclose(m["W"], 0.698979 * U * p, rtol=5e-6)
     assert np.allclose(m["W"], 0.465986 * 1.5 * U * p, rtol=5e-6)
     K = -0.139796 * (B2 / a) * (3 * np.outer(p, p) - np.eye(3))
     assert np.allclose(m["K"], K, rtol=0, atol=5e-6 * np.abs(K).max())
-    assert np.allclose(m["H"], -(4 / 3) * np.pi * eta * a ** 3 * 1.5 * U * p)
-    assert np.allclose(m["G"], (4 / 3) * np.pi * eta * a ** 2 * B2 * (3 * np.outer(p, p) - np.eye(3)))
+    assert np.allclose(m["H"], -(4 / 3) * np.pi * eta * a**3 * 1.5 * U * p)
+    assert np.allclose(m["G"], (4 / 3) * np.pi * eta * a**2 * B2 * (3 * np.outer(p, p) - np.eye(3)))
 
 
 @pytest.mark.parametrize("beta", [-3.0, 0.5, 3.0])
@@ -312,8 +322,7 @@ def test_blake_far_field(beta, seed):
     Ls = (24.0, 32.0, 40.0, 48.0)
     # |k| sigma_T < 6: the bare Theta^ tail is e^-18 ~ 1e-8 of the near field and
     # the phases at r >= 6a cancel it further; checked against 8: 1.5e-8 of |u|.
-    us = [fcm_lattice(L, [Y0], a, G=[m["G"]], H=[m["H"]], eta=eta, points=Y0 + x,
-                      kmax_factor=6.0)["u"] for L in Ls]
+    us = [fcm_lattice(L, [Y0], a, G=[m["G"]], H=[m["H"]], eta=eta, points=Y0 + x, kmax_factor=6.0)["u"] for L in Ls]
     u_inf = _richardson(Ls, us, [3, 5, 7])
     u_low = _richardson(Ls[1:], us[1:], [3, 5])
     norm = lambda v: np.linalg.norm(v, axis=1)  # noqa: E731
@@ -322,8 +331,7 @@ def test_blake_far_field(beta, seed):
     u_blake = blake_flow(x, p, a, U, beta)
     c = d @ p
     q = a / rr
-    u4 = (B2 * q ** 4 * 0.5 * (3 * c ** 2 - 1))[:, None] * d \
-        - (B2 * q ** 4 * c)[:, None] * (p - c[:, None] * d)
+    u4 = (B2 * q**4 * 0.5 * (3 * c**2 - 1))[:, None] * d - (B2 * q**4 * c)[:, None] * (p - c[:, None] * d)
     # the image bound is fine enough to resolve the regularisation difference
     assert np.all(image_bound < 0.5 * (1 - 3 / np.pi) * norm(u4))
     # vs Blake: within 10% of its regularisation-dependent (a/r)^4 part + images

@@ -34,12 +34,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 # Time-dependent gait with random beat phases: a resumed `squirmsim resume` re-parses the
 # stored scene, so the phases must regenerate from the seed exactly.
-GAIT = ('{ period = 1.0, U = { mean = 1.0, sin = [0.5], cos = [0.0] }, '
-        'B2 = { mean = 1.0, sin = [0.0], cos = [0.5] } }')
+GAIT = "{ period = 1.0, U = { mean = 1.0, sin = [0.5], cos = [0.0] }, B2 = { mean = 1.0, sin = [0.0], cos = [0.5] } }"
 
 
-def scene_text(*, kT=0.0, steps=40, every=5, checkpoint_every=7, fields_every=10,
-               integrator="auto", gait='"steady"'):
+def scene_text(*, kT=0.0, steps=40, every=5, checkpoint_every=7, fields_every=10, integrator="auto", gait='"steady"'):
     return f"""\
 [domain]
 box = 12.0
@@ -99,6 +97,7 @@ def contents(path) -> dict:
     """Every dataset (hard links included, by each of their paths) and every attribute."""
     out = {}
     with h5py.File(path, "r") as f:
+
         def walk(g, prefix):
             for k, v in sorted(g.attrs.items()):
                 out[f"{prefix}@{k}"] = np.asarray(v)
@@ -110,6 +109,7 @@ def contents(path) -> dict:
                     out[name] = np.asarray(obj[()])
                     for k, v in sorted(obj.attrs.items()):
                         out[f"{name}@{k}"] = np.asarray(v)
+
         walk(f, "")
     return out
 
@@ -118,8 +118,7 @@ def assert_same_file(got, want):
     a, b = contents(got), contents(want)
     assert sorted(a) == sorted(b), set(a) ^ set(b)
     assert any(k.startswith("/particles/") for k in a) and any(k.startswith("/parameters") for k in a)
-    bad = [k for k in a if a[k].dtype != b[k].dtype or a[k].shape != b[k].shape
-           or a[k].tobytes() != b[k].tobytes()]
+    bad = [k for k in a if a[k].dtype != b[k].dtype or a[k].shape != b[k].shape or a[k].tobytes() != b[k].tobytes()]
     assert not bad, f"differ: {bad[:8]}"
 
 
@@ -167,9 +166,9 @@ class Interrupt:
 
 
 SCENES = {
-    "squirmers": dict(kT=0.0),                                   # midpoint
+    "squirmers": dict(kT=0.0),  # midpoint
     "squirmers-euler": dict(kT=0.0, integrator="euler"),
-    "brownian": dict(kT=0.01, gait=GAIT),                        # drifter-corrector
+    "brownian": dict(kT=0.01, gait=GAIT),  # drifter-corrector
     "brownian-em": dict(kT=0.01, integrator="euler-maruyama"),
 }
 
@@ -228,7 +227,8 @@ def test_interrupted_twice_and_resume_with_other_thread_count(tmp_path, referenc
 
 @pytest.mark.parametrize("at,resumes_from", [(3, 0), (12, 7), (14, 14)])
 def test_keyboard_interrupt_without_handler_resumes_from_last_periodic_checkpoint(
-        tmp_path, references, at, resumes_from):
+    tmp_path, references, at, resumes_from
+):
     """An exception out of the loop leaves only the periodic checkpoints (every 7 steps);
     before the first one, resume reruns from step 0 (the initial state is the scene's)."""
     sc, ref = references["squirmers"]
@@ -252,8 +252,7 @@ def test_resume_refuses_mismatched_or_finished_files(tmp_path, references):
     def untouched():
         assert (out.read_bytes(), Path(R.checkpoint_path(out)).read_bytes()) == before
 
-    for change in ("time.seed=4", "time.dt=0.04", "species.tracer.count=5", "output.every=4",
-                   "thermal.kT=0.01"):
+    for change in ("time.seed=4", "time.dt=0.04", "species.tracer.count=5", "output.every=4", "thermal.kT=0.01"):
         with pytest.raises(R.SceneError, match="different scene") as e:
             R.run(load_scene(sc, [change]), path=out, resume=True)
         assert e.value.key == "resume"  # the library names its argument; the CLI says --resume
@@ -265,8 +264,15 @@ def test_resume_refuses_mismatched_or_finished_files(tmp_path, references):
     with open_trajectory(out) as t:
         assert t.steps()[-1] == 10
     state = ckpt.read(R.checkpoint_path(out))
-    ckpt.write(R.checkpoint_path(out), step=30, Y=state["Y"], p=state["p"], S=state["S"],
-               scene=state["scene"], version=state["version"])
+    ckpt.write(
+        R.checkpoint_path(out),
+        step=30,
+        Y=state["Y"],
+        p=state["p"],
+        S=state["S"],
+        scene=state["scene"],
+        version=state["version"],
+    )
     mid = out.read_bytes()
     with pytest.raises(R.SceneError, match="does not match its checkpoint"):
         R.run(load_scene(sc), path=out, resume=True)
@@ -294,13 +300,11 @@ def env():
 
 
 def launch(args, cwd):
-    return subprocess.Popen(cli(*args), cwd=cwd, env=env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(cli(*args), cwd=cwd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def run_cli(args, cwd, timeout=120):
-    return subprocess.run(cli(*args), cwd=cwd, env=env(), capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(cli(*args), cwd=cwd, env=env(), capture_output=True, text=True, timeout=timeout)
 
 
 def wait_for(cond, proc, timeout=60.0):
@@ -320,8 +324,7 @@ def mdanalysis_frames(path, n_particles=10):
     every particle (squirmers then tracers: the file's all-particles view), by the README's
     recipe."""
     mda = pytest.importorskip("MDAnalysis")
-    return mda.Universe.empty(n_particles, trajectory=True).load_new(str(path), format="H5MD",
-                                                                     convert_units=False)
+    return mda.Universe.empty(n_particles, trajectory=True).load_new(str(path), format="H5MD", convert_units=False)
 
 
 def killed_outside_swmr(path) -> bool:
@@ -385,8 +388,18 @@ def test_sigkill_at_random_moments_then_resume(tmp_path, crash_reference):
     # mid-frame, mid-checkpoint write). Each kill so advances the run by at most ~3
     # intervals (60 steps) whatever the machine's speed: 10 kills cannot finish 500 steps.
     interval = 20 / rate
-    kinds = ["startup", "running", "running", "startup", "running", "running", "startup",
-             "running", "running", "running"]
+    kinds = [
+        "startup",
+        "running",
+        "running",
+        "startup",
+        "running",
+        "running",
+        "startup",
+        "running",
+        "running",
+        "running",
+    ]
     moments = [(k, rnd.uniform(0.0, 1.8) if k == "startup" else rnd.uniform(0.0, 2 * interval)) for k in kinds]
     killed, finished, frames_seen = 0, False, []
     for kind, delay in moments:
@@ -460,8 +473,7 @@ def live_file_is_guarded(folder):
             assert t.n_frames() >= 1
         r = invoke("info", "run.h5")
         assert r.exit_code == 0 and "a run is writing this file now" in r.stdout, r.output
-        for args in (["resume", "run.h5"], ["run", "scene.toml", "--resume"],
-                     ["run", "scene.toml", "--overwrite"]):
+        for args in (["resume", "run.h5"], ["run", "scene.toml", "--resume"], ["run", "scene.toml", "--overwrite"]):
             r = invoke(*args)
             assert r.exit_code == 2, (args, r.output)
             assert "is being written by a squirmsim run that is still going" in one_line(r.stderr)

@@ -19,12 +19,21 @@ MASK = 0xFFFFFFFF
 
 # Random123 kat_vectors: philox4x32 10 rounds, (counter, key) -> output.
 KAT = [
-    ((0x00000000, 0x00000000, 0x00000000, 0x00000000), (0x00000000, 0x00000000),
-     (0x6627E8D5, 0xE169C58D, 0xBC57AC4C, 0x9B00DBD8)),
-    ((0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF), (0xFFFFFFFF, 0xFFFFFFFF),
-     (0x408F276D, 0x41C83B0E, 0xA20BC7C6, 0x6D5451FD)),
-    ((0x243F6A88, 0x85A308D3, 0x13198A2E, 0x03707344), (0xA4093822, 0x299F31D0),
-     (0xD16CFE09, 0x94FDCCEB, 0x5001E420, 0x24126EA1)),
+    (
+        (0x00000000, 0x00000000, 0x00000000, 0x00000000),
+        (0x00000000, 0x00000000),
+        (0x6627E8D5, 0xE169C58D, 0xBC57AC4C, 0x9B00DBD8),
+    ),
+    (
+        (0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF),
+        (0xFFFFFFFF, 0xFFFFFFFF),
+        (0x408F276D, 0x41C83B0E, 0xA20BC7C6, 0x6D5451FD),
+    ),
+    (
+        (0x243F6A88, 0x85A308D3, 0x13198A2E, 0x03707344),
+        (0xA4093822, 0x299F31D0),
+        (0xD16CFE09, 0x94FDCCEB, 0x5001E420, 0x24126EA1),
+    ),
 ]
 
 
@@ -48,8 +57,8 @@ def normals_py(n, seed, step, stream):
     for b in range((n + 3) // 4):
         x = philox_py((b, stream & MASK, step & MASK, (step >> 32) & MASK), (seed & MASK, (seed >> 32) & MASK))
         for u1, u2 in ((x[0], x[1]), (x[2], x[3])):
-            r = math.sqrt(-2.0 * math.log((u1 + 1.0) * 2.0 ** -32))
-            t = 2.0 * math.pi * u2 * 2.0 ** -32
+            r = math.sqrt(-2.0 * math.log((u1 + 1.0) * 2.0**-32))
+            t = 2.0 * math.pi * u2 * 2.0**-32
             out += [r * math.cos(t), r * math.sin(t)]
     return np.array(out[:n])
 
@@ -101,10 +110,10 @@ def test_normal_moments(big):
     n = big.size
     assert abs(big.mean()) < 5 / math.sqrt(n)
     assert abs(big.var() - 1.0) < 5 * math.sqrt(2.0 / n)
-    assert abs(np.mean(big ** 4) - 3.0) < 5 * math.sqrt(96.0 / n)
-    assert abs(np.mean(big ** 3)) < 5 * math.sqrt(15.0 / n)
+    assert abs(np.mean(big**4) - 3.0) < 5 * math.sqrt(96.0 / n)
+    assert abs(np.mean(big**3)) < 5 * math.sqrt(15.0 / n)
     # 32-bit uniforms: Box-Muller radii are cut at sqrt(-2 ln 2^-32) = 6.66
-    assert np.abs(big).max() <= math.sqrt(-2.0 * math.log(2.0 ** -32)) + 1e-12
+    assert np.abs(big).max() <= math.sqrt(-2.0 * math.log(2.0**-32)) + 1e-12
 
 
 def test_normal_ks(big):
@@ -126,16 +135,16 @@ def test_independence_of_streams_steps_seeds(big):
     n = big.size
     bound = 5 / math.sqrt(n)
     others = [
-        rng.normals((n,), 2024, 18, rng.STREAM_RANDOM_FLOW),      # next step
+        rng.normals((n,), 2024, 18, rng.STREAM_RANDOM_FLOW),  # next step
         rng.normals((n,), 2024, 17 + 2**32, rng.STREAM_RANDOM_FLOW),  # high step word
-        rng.normals((n,), 2024, 17, 1),                             # another stream
-        rng.normals((n,), 2025, 17, rng.STREAM_RANDOM_FLOW),        # next seed
+        rng.normals((n,), 2024, 17, 1),  # another stream
+        rng.normals((n,), 2025, 17, rng.STREAM_RANDOM_FLOW),  # next seed
         rng.normals((n,), 2024 + 2**32, 17, rng.STREAM_RANDOM_FLOW),  # high seed word
     ]
     for o in others:
         assert not np.array_equal(o[:16], big[:16])
         assert abs(np.corrcoef(big, o)[0, 1]) < bound
-        assert abs(np.corrcoef(big ** 2, o ** 2)[0, 1]) < bound
+        assert abs(np.corrcoef(big**2, o**2)[0, 1]) < bound
     for lag in (1, 2, 3, 4):
         assert abs(np.corrcoef(big[:-lag], big[lag:])[0, 1]) < bound
         assert abs(np.corrcoef(big[:-lag] ** 2, big[lag:] ** 2)[0, 1]) < bound

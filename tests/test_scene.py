@@ -41,8 +41,10 @@ def brute_overlaps(x, r, box, factor=1.0):
 
 # ---------------------------------------------------------------------------- error paths
 
+
 def _set(path, value):
     """Mutation: set doc[path] (dotted, species by index) to value; None deletes."""
+
     def apply(doc):
         *head, last = path.split(".")
         node = doc
@@ -52,6 +54,7 @@ def _set(path, value):
             del node[last]
         else:
             node[last] = value
+
     return apply
 
 
@@ -80,49 +83,114 @@ ERRORS = [
     ("no-species", _set("species", None), "species", "at least one"),
     ("count-and-fraction", _set("species.0.volume_fraction", 0.01), "species.tracer.count", "not both"),
     ("count-nor-fraction", _set("species.0.count", None), "species.tracer.count", "volume_fraction"),
-    ("fraction-range", lambda d: (_set("species.0.count", None)(d), _set("species.0.volume_fraction", 1.5)(d)),
-     "species.tracer.volume_fraction", "< 1"),
-    ("fraction-too-small", lambda d: (_set("species.0.count", None)(d), _set("species.0.volume_fraction", 1e-6)(d)),
-     "species.tracer.volume_fraction", "less than one particle"),
+    (
+        "fraction-range",
+        lambda d: (_set("species.0.count", None)(d), _set("species.0.volume_fraction", 1.5)(d)),
+        "species.tracer.volume_fraction",
+        "< 1",
+    ),
+    (
+        "fraction-too-small",
+        lambda d: (_set("species.0.count", None)(d), _set("species.0.volume_fraction", 1e-6)(d)),
+        "species.tracer.volume_fraction",
+        "less than one particle",
+    ),
     ("steps-and-duration", _set("time.duration", 1.0), "time.steps", "not both"),
     ("steps-nor-duration", _set("time.steps", None), "time.steps", "exactly one"),
-    ("duration-too-short", lambda d: (_set("time.steps", None)(d), _set("time.duration", 1e-4)(d)),
-     "time.duration", "shorter than one time step"),
-    ("positions-row-shape", _set("species.0.positions", [[1.0, 2.0, 3.0], [1.0, 2.0]]),
-     "species.tracer.positions[1]", "3 numbers"),
+    (
+        "duration-too-short",
+        lambda d: (_set("time.steps", None)(d), _set("time.duration", 1e-4)(d)),
+        "time.duration",
+        "shorter than one time step",
+    ),
+    (
+        "positions-row-shape",
+        _set("species.0.positions", [[1.0, 2.0, 3.0], [1.0, 2.0]]),
+        "species.tracer.positions[1]",
+        "3 numbers",
+    ),
     ("positions-not-rows", _set("species.0.positions", 5), "species.tracer.positions", '"random"'),
-    ("positions-count", _set("species.0.positions", [[1.0, 1.0, 1.0], [5.0, 5.0, 5.0]]),
-     "species.tracer.positions", "2 rows but count is 10"),
-    ("positions-overlap-periodic",
-     lambda d: (_set("species.0.positions", [[0.5, 5.0, 5.0]])(d), _set("species.0.count", 1)(d),
-                _set("species.1.count", 2)(d), _set("species.1.positions", [[10.0, 10.0, 10.0], [18.0, 5.0, 5.0]])(d)),
-     "species.tracer.positions", "tracer[0] and sw[1] overlap"),
+    (
+        "positions-count",
+        _set("species.0.positions", [[1.0, 1.0, 1.0], [5.0, 5.0, 5.0]]),
+        "species.tracer.positions",
+        "2 rows but count is 10",
+    ),
+    (
+        "positions-overlap-periodic",
+        lambda d: (
+            _set("species.0.positions", [[0.5, 5.0, 5.0]])(d),
+            _set("species.0.count", 1)(d),
+            _set("species.1.count", 2)(d),
+            _set("species.1.positions", [[10.0, 10.0, 10.0], [18.0, 5.0, 5.0]])(d),
+        ),
+        "species.tracer.positions",
+        "tracer[0] and sw[1] overlap",
+    ),
     ("positions-file-missing", _set("species.0.positions", "nowhere.npy"), "species.tracer.positions", "nowhere.npy"),
     ("positions-file-type", _set("species.0.positions", "pos.txt"), "species.tracer.positions", ".npy or .csv"),
     ("orientations-file-missing", _set("species.1.orientations", "ori.csv"), "species.sw.orientations", "ori.csv"),
-    ("orientations-zero", _set("species.1.orientations", [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
-     "species.sw.orientations", "row 1 is a zero vector"),
+    (
+        "orientations-zero",
+        _set("species.1.orientations", [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+        "species.sw.orientations",
+        "row 1 is a zero vector",
+    ),
     ("orientations-count", _set("species.1.orientations", [[1.0, 0.0, 0.0]]), "species.sw.orientations", "3 particles"),
     ("force-length", _set("species.0.force", [0.0, 1.0]), "species.tracer.force", "3 numbers"),
     ("swim-speed-negative", _set("species.1.swim_speed", -1.0), "species.sw.swim_speed", ">= 0"),
-    ("integrator-unknown", _set("time.integrator", "euler-maruyma"), "time.integrator", "did you mean 'euler-maruyama'"),
+    (
+        "integrator-unknown",
+        _set("time.integrator", "euler-maruyma"),
+        "time.integrator",
+        "did you mean 'euler-maruyama'",
+    ),
     ("gait-unknown", _set("species.1.gait", "chlamy"), "species.sw.gait", "did you mean 'chlamydomonas'"),
     ("gait-type", _set("species.1.gait", 3), "species.sw.gait", "must be"),
     ("gait-no-U", _set("species.1.gait", {"period": 0.02, "B2": {"mean": 1.0}}), "species.sw.gait.U", "missing"),
-    ("gait-period", _set("species.1.gait", {"period": 0.0, "U": {"mean": 1.0}, "B2": {"mean": 1.0}}),
-     "species.sw.gait.period", "> 0"),
-    ("gait-series-key", _set("species.1.gait", {"period": 1.0, "U": {"mean": 1.0, "sine": [1.0]}, "B2": {"mean": 1.0}}),
-     "species.sw.gait.U.sine", "did you mean 'sin'"),
-    ("gait-coefficient-type", _set("species.1.gait", {"period": 1.0, "U": {"mean": 1.0, "sin": [1.0, "x"]}, "B2": {"mean": 1.0}}),
-     "species.sw.gait.U.sin[1]", "number"),
-    ("gait-B2-mean-zero", _set("species.1.gait", {"period": 1.0, "U": {"mean": 1.0}, "B2": {"mean": 0.0}}),
-     "species.sw.gait.B2.mean", "nonzero"),
+    (
+        "gait-period",
+        _set("species.1.gait", {"period": 0.0, "U": {"mean": 1.0}, "B2": {"mean": 1.0}}),
+        "species.sw.gait.period",
+        "> 0",
+    ),
+    (
+        "gait-series-key",
+        _set("species.1.gait", {"period": 1.0, "U": {"mean": 1.0, "sine": [1.0]}, "B2": {"mean": 1.0}}),
+        "species.sw.gait.U.sine",
+        "did you mean 'sin'",
+    ),
+    (
+        "gait-coefficient-type",
+        _set("species.1.gait", {"period": 1.0, "U": {"mean": 1.0, "sin": [1.0, "x"]}, "B2": {"mean": 1.0}}),
+        "species.sw.gait.U.sin[1]",
+        "number",
+    ),
+    (
+        "gait-B2-mean-zero",
+        _set("species.1.gait", {"period": 1.0, "U": {"mean": 1.0}, "B2": {"mean": 0.0}}),
+        "species.sw.gait.B2.mean",
+        "nonzero",
+    ),
     ("phase-unknown", _set("species.1.phase", "half"), "species.sw.phase", "half-shifted"),
-    ("match-unknown-species", _set("thermal.match_diffusivity", {"species": "tracr", "D0": 0.34}),
-     "thermal.match_diffusivity.species", "did you mean 'tracer'"),
-    ("match-D0-missing", _set("thermal.match_diffusivity", {"species": "tracer"}), "thermal.match_diffusivity.D0", "missing"),
-    ("kT-and-match", _set("thermal", {"kT": 0.004, "match_diffusivity": {"species": "tracer", "D0": 0.34}}),
-     "thermal.match_diffusivity", "not both"),
+    (
+        "match-unknown-species",
+        _set("thermal.match_diffusivity", {"species": "tracr", "D0": 0.34}),
+        "thermal.match_diffusivity.species",
+        "did you mean 'tracer'",
+    ),
+    (
+        "match-D0-missing",
+        _set("thermal.match_diffusivity", {"species": "tracer"}),
+        "thermal.match_diffusivity.D0",
+        "missing",
+    ),
+    (
+        "kT-and-match",
+        _set("thermal", {"kT": 0.004, "match_diffusivity": {"species": "tracer", "D0": 0.34}}),
+        "thermal.match_diffusivity",
+        "not both",
+    ),
     ("kT-negative", _set("thermal.kT", -1e-3), "thermal.kT", ">= 0"),
     ("tolerance-zero", _set("solver.tolerance", 0.0), "solver.tolerance", "> 0"),
     ("tolerance-large", _set("solver.tolerance", 0.2), "solver.tolerance", "<= 0.1"),
@@ -135,11 +203,23 @@ ERRORS = [
     ("output-every", _set("output.every", 0), "output.every", ">= 1"),
     ("output-path", _set("output.path", ""), "output.path", "non-empty"),
     ("not-a-table", _set("time", 5), "time", "must be a table"),
-    ("cannot-pack-jammed", lambda d: (_set("species.0.count", None)(d), _set("species.0.volume_fraction", 0.45)(d),
-                                      _set("domain.box", 10.0)(d), _set("species.1.count", 1)(d)),
-     "species.tracer.volume_fraction", "cannot be packed"),
-    ("cannot-pack-refused", lambda d: (_set("species.0.count", 1200)(d), _set("domain.box", 10.0)(d)),
-     "species.tracer.count", "above 0.55"),
+    (
+        "cannot-pack-jammed",
+        lambda d: (
+            _set("species.0.count", None)(d),
+            _set("species.0.volume_fraction", 0.45)(d),
+            _set("domain.box", 10.0)(d),
+            _set("species.1.count", 1)(d),
+        ),
+        "species.tracer.volume_fraction",
+        "cannot be packed",
+    ),
+    (
+        "cannot-pack-refused",
+        lambda d: (_set("species.0.count", 1200)(d), _set("domain.box", 10.0)(d)),
+        "species.tracer.count",
+        "above 0.55",
+    ),
 ]
 
 
@@ -167,14 +247,17 @@ def test_error_scene_file_missing(tmp_path):
     assert err.value.key.endswith("nope.toml") and "not found" in err.value.problem
 
 
-@pytest.mark.parametrize("override, key, words", [
-    ("time.steps", "overrides", "key.path=value"),  # the argument; the CLI says --set
-    ("species.tracr.count=3", "species.tracr", "did you mean 'tracer'"),
-    ("species.7.count=3", "species.7", "there are 2"),
-    ("domain.box.x=3", "domain.box", "not a table"),
-    ("time.stpes=3", "time.stpes", "did you mean 'steps'"),
-    ("species.tracer.radius=-1", "species.tracer.radius", "> 0"),
-])
+@pytest.mark.parametrize(
+    "override, key, words",
+    [
+        ("time.steps", "overrides", "key.path=value"),  # the argument; the CLI says --set
+        ("species.tracr.count=3", "species.tracr", "did you mean 'tracer'"),
+        ("species.7.count=3", "species.7", "there are 2"),
+        ("domain.box.x=3", "domain.box", "not a table"),
+        ("time.stpes=3", "time.stpes", "did you mean 'steps'"),
+        ("species.tracer.radius=-1", "species.tracer.radius", "> 0"),
+    ],
+)
 def test_error_override(override, key, words):
     with pytest.raises(SceneError) as err:
         scene_of(overrides=[override])
@@ -182,6 +265,7 @@ def test_error_override(override, key, words):
 
 
 # ---------------------------------------------------------------------------- resolution
+
 
 def test_defaults():
     s = scene_of(source="runs/my_scene.toml")
@@ -225,8 +309,15 @@ def test_match_diffusivity():
 
 
 def test_overrides():
-    s = scene_of(overrides=["species.tracer.count=4", "species.1.radius=1.5", "output.path=x.h5",
-                            "time.integrator=euler", 'species.sw.gait="chlamydomonas"'])
+    s = scene_of(
+        overrides=[
+            "species.tracer.count=4",
+            "species.1.radius=1.5",
+            "output.path=x.h5",
+            "time.integrator=euler",
+            'species.sw.gait="chlamydomonas"',
+        ]
+    )
     assert s.species[0].count == 4 and s.species[1].radius == 1.5
     assert s.output.path == "x.h5" and s.time.integrator == "euler"
     assert s.species[1].gait == CHLAMYDOMONAS
@@ -250,15 +341,27 @@ def test_chlamydomonas_coefficients():
     w = 2 * math.pi / g.period
 
     def series(f, t):
-        return f.mean + sum(s * math.sin((k + 1) * w * t) + c * math.cos((k + 1) * w * t)
-                            for k, (s, c) in enumerate(zip(f.sin, f.cos)))
+        return f.mean + sum(
+            s * math.sin((k + 1) * w * t) + c * math.cos((k + 1) * w * t) for k, (s, c) in enumerate(zip(f.sin, f.cos))
+        )
 
     for t in np.linspace(0.0, 2 * g.period, 13)[1:] + 1.234e-4:
-        U = 49.54 + 122.24 * math.sin(w * t) - 34.724 * math.cos(w * t) - 8.44 * math.sin(2 * w * t) \
+        U = (
+            49.54
+            + 122.24 * math.sin(w * t)
+            - 34.724 * math.cos(w * t)
+            - 8.44 * math.sin(2 * w * t)
             - 12.76 * math.cos(2 * w * t)
-        B2 = (4.5347 + 91.4529 * math.sin(w * t + 0.1666) + 64.0530 * math.cos(w * t + 1.7373)
-              - 92.6420 * math.sin(2 * w * t + 2.0054) - 84.7192 * math.cos(2 * w * t + 3.5761)
-              - 5.9849 * math.sin(3 * w * t - 1.7125) - 10.4545 * math.cos(3 * w * t - 0.9154))
+        )
+        B2 = (
+            4.5347
+            + 91.4529 * math.sin(w * t + 0.1666)
+            + 64.0530 * math.cos(w * t + 1.7373)
+            - 92.6420 * math.sin(2 * w * t + 2.0054)
+            - 84.7192 * math.cos(2 * w * t + 3.5761)
+            - 5.9849 * math.sin(3 * w * t - 1.7125)
+            - 10.4545 * math.cos(3 * w * t - 0.9154)
+        )
         assert abs(series(g.U, t) - U) < 1e-12
         assert abs(series(g.B2, t) - B2) < 1e-12
 
@@ -272,6 +375,7 @@ def test_phases():
 
 # ---------------------------------------------------------------------------- round trip
 
+
 def test_round_trip(tmp_path):
     np.save(tmp_path / "sw.npy", np.array([[1.0, 1.0, 1.0], [10.0, 3.0, 7.0], [-4.0, 15.0, 15.0]]))
     (tmp_path / "ori.csv").write_text("px,py,pz\n1,0,0\n0,2,0\n0.3,0.4,0.5\n")
@@ -280,11 +384,23 @@ def test_round_trip(tmp_path):
     doc["thermal"] = {"match_diffusivity": {"species": "tracer", "D0": 0.34}}
     del doc["species"][0]["count"]
     doc["species"][0].update(volume_fraction=0.01, force=[0.0, 0.0, -0.1])
-    doc["species"][1].update(positions="sw.npy", orientations="ori.csv", phase="random",
-                             gait={"period": 0.02, "U": {"mean": 2, "sin": [1.0]}, "B2": {"mean": 1.0, "cos": [0.5, 0.25]}})
-    doc["species"].append({"name": "sw2", "radius": 1.5, "count": 4, "swim_speed": 5.0,
-                           "gait": "chlamydomonas", "phase": "half-shifted",
-                           "positions": [[15.0, 15.0, 2.0], [15.0, 2.0, 15.0], [2.0, 15.0, 15.0], [8.0, 8.0, 25.0]]})
+    doc["species"][1].update(
+        positions="sw.npy",
+        orientations="ori.csv",
+        phase="random",
+        gait={"period": 0.02, "U": {"mean": 2, "sin": [1.0]}, "B2": {"mean": 1.0, "cos": [0.5, 0.25]}},
+    )
+    doc["species"].append(
+        {
+            "name": "sw2",
+            "radius": 1.5,
+            "count": 4,
+            "swim_speed": 5.0,
+            "gait": "chlamydomonas",
+            "phase": "half-shifted",
+            "positions": [[15.0, 15.0, 2.0], [15.0, 2.0, 15.0], [2.0, 15.0, 15.0], [8.0, 8.0, 25.0]],
+        }
+    )
     doc["time"] = {"dt": 2e-3, "duration": 0.5, "seed": 7, "integrator": "midpoint"}
     doc["steric"] = {"strength": 3.5}
     (tmp_path / "rt.toml").write_text(tomli_w.dumps(doc))
@@ -310,6 +426,7 @@ def test_equality_sees_arrays():
 
 
 # ---------------------------------------------------------------------------- placement
+
 
 def test_reproducible_from_seed():
     a, b = scene_of(), scene_of()
@@ -349,8 +466,9 @@ def test_place_paper_mixture():
 
 def test_place_around_fixed():
     fixed = np.array([[0.5, 0.5, 0.5], [5.0, 5.0, 5.0]])
-    x = placement.random_positions(10.0, np.ones(40), placement.rng_for(0, 1), fixed_positions=fixed,
-                                   fixed_radii=[2.0, 2.0])
+    x = placement.random_positions(
+        10.0, np.ones(40), placement.rng_for(0, 1), fixed_positions=fixed, fixed_radii=[2.0, 2.0]
+    )
     allx = np.vstack([fixed, x])
     assert brute_overlaps(allx, np.r_[2.0, 2.0, np.ones(40)], 10.0) == 0
 
@@ -362,7 +480,9 @@ def test_find_overlap_matches_brute_force():
     hit = placement.find_overlap(x, r, 12.0)
     assert (hit is None) == (brute_overlaps(x, r, 12.0) == 0)
     x = rng.random((50, 3)) * 30.0
-    assert (placement.find_overlap(x, np.full(50, 0.5), 30.0) is None) == (brute_overlaps(x, np.full(50, 0.5), 30.0) == 0)
+    assert (placement.find_overlap(x, np.full(50, 0.5), 30.0) is None) == (
+        brute_overlaps(x, np.full(50, 0.5), 30.0) == 0
+    )
 
 
 def test_random_orientations_uniform():

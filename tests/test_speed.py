@@ -41,8 +41,18 @@ def _restore_threads():
 
 def solve(planning="estimate", precision="double", threads=1, wisdom=None):
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    e = FCM([L] * 3, (40, 40, 40), ETA, RADII, rigid=[True, False, True, False], tolerance=1e-4,
-            threads=threads, planning=planning, precision=precision, wisdom=wisdom)
+    e = FCM(
+        [L] * 3,
+        (40, 40, 40),
+        ETA,
+        RADII,
+        rigid=[True, False, True, False],
+        tolerance=1e-4,
+        threads=threads,
+        planning=planning,
+        precision=precision,
+        wisdom=wisdom,
+    )
     e.set_positions(Y0)
     return e.solve(F=F0), e
 
@@ -93,9 +103,9 @@ def test_random_velocity_of_uniform_draws_is_gaussian():
     e.set_positions(np.array([[3.3, 4.4, 5.5]]))
     V = np.array([e.average(rf.draw(s))[0][0] for s in range(2000)])
     z = (V - V.mean(0)) / V.std(0)
-    kurt = (z ** 4).mean(0) - 3.0
+    kurt = (z**4).mean(0) - 3.0
     assert np.all(np.abs(kurt) < 4 * math.sqrt(24 / 2000)), kurt
-    assert np.abs((z ** 3).mean(0)).max() < 4 * math.sqrt(6 / 2000)
+    assert np.abs((z**3).mean(0)).max() < 4 * math.sqrt(6 / 2000)
 
 
 def test_random_flow_does_not_touch_the_solver_buffers():
@@ -116,11 +126,31 @@ def test_rigidity_predictor_skips_fine_corrections():
     """Brownian squirmers (rigid, two-grid) with tracers: from the third step on, the warm
     start (extrapolated stresslets + the coarse response to the step's random flow) meets
     the fine residual in most steps; every step still ends below the CG target."""
-    sq = dict(name="squirmer", radius=5.0, count=2, positions=[[8.0, 8.0, 8.0], [20.0, 20.0, 21.0]],
-              orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]], swim_speed=100.0, beta=0.5, flow=True, rigid=True)
-    tr = dict(name="tracer", radius=1.0, count=6, rigid=False,
-              positions=[[2.0, 3.0, 4.0], [15.0, 5.0, 9.0], [20.0, 8.0, 2.0], [5.0, 22.0, 14.0],
-                         [12.0, 14.0, 25.0], [25.0, 25.0, 10.0]])
+    sq = dict(
+        name="squirmer",
+        radius=5.0,
+        count=2,
+        positions=[[8.0, 8.0, 8.0], [20.0, 20.0, 21.0]],
+        orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]],
+        swim_speed=100.0,
+        beta=0.5,
+        flow=True,
+        rigid=True,
+    )
+    tr = dict(
+        name="tracer",
+        radius=1.0,
+        count=6,
+        rigid=False,
+        positions=[
+            [2.0, 3.0, 4.0],
+            [15.0, 5.0, 9.0],
+            [20.0, 8.0, 2.0],
+            [5.0, 22.0, 14.0],
+            [12.0, 14.0, 25.0],
+            [25.0, 25.0, 10.0],
+        ],
+    )
     kT = 6 * math.pi * ETA * 0.34
     sc = scene(30.0, [sq, tr], kT=kT, dt=5e-4, steps=1, tolerance=1e-3, seed=5, steric=dict(enabled=True))
     model = Model(sc)
@@ -139,12 +169,27 @@ def test_rigidity_predictor_skips_fine_corrections():
 
 
 def _predictor_run(coarse_predictor, steps=10):
-    sq = dict(name="squirmer", radius=5.0, count=2, positions=[[8.0, 8.0, 8.0], [20.0, 19.0, 18.5]],
-              orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]], swim_speed=100.0, beta=0.5, flow=True, rigid=True)
-    tr = dict(name="tracer", radius=1.0, count=4, rigid=False,
-              positions=[[2.0, 3.0, 4.0], [15.0, 5.0, 9.0], [5.0, 22.0, 14.0], [25.0, 25.0, 10.0]])
-    sc = scene(30.0, [sq, tr], kT=6 * math.pi * ETA * 0.34, dt=5e-4, steps=1, tolerance=1e-3, seed=5,
-               steric=dict(enabled=True))
+    sq = dict(
+        name="squirmer",
+        radius=5.0,
+        count=2,
+        positions=[[8.0, 8.0, 8.0], [20.0, 19.0, 18.5]],
+        orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]],
+        swim_speed=100.0,
+        beta=0.5,
+        flow=True,
+        rigid=True,
+    )
+    tr = dict(
+        name="tracer",
+        radius=1.0,
+        count=4,
+        rigid=False,
+        positions=[[2.0, 3.0, 4.0], [15.0, 5.0, 9.0], [5.0, 22.0, 14.0], [25.0, 25.0, 10.0]],
+    )
+    sc = scene(
+        30.0, [sq, tr], kT=6 * math.pi * ETA * 0.34, dt=5e-4, steps=1, tolerance=1e-3, seed=5, steric=dict(enabled=True)
+    )
     model = Model(sc)
     model.coarse_predictor = coarse_predictor
     Y0 = np.concatenate([s.positions for s in sc.species]).astype(float)
@@ -177,12 +222,37 @@ def test_coarse_predictor_beats_extrapolation_and_keeps_velocities():
 
 def _small_run(tmp_path, tag, threads, steps=16):
     import squirmsim.run as runmod
-    sc = scene(10.0, [dict(name="squirmer", radius=2.5, count=2, positions=[[2.5, 2.5, 2.5], [7.0, 6.5, 6.0]],
-                           swim_speed=2.0, beta=-0.5, orientations=[[1.0, 0.2, 0.0], [0.0, -1.0, 0.3]]),
-                      dict(name="tracer", radius=0.5, count=4, rigid=False,
-                           positions=[[5.6, 2.2, 2.1], [2.0, 5.0, 7.0], [8.0, 8.0, 1.0], [7.0, 3.0, 8.0]])],
-               kT=0.05, dt=0.02, steps=steps, seed=8, steric={"enabled": True}, tolerance=1e-3,
-               threads=threads, every=2, path=str(tmp_path / f"{tag}.h5"))
+
+    sc = scene(
+        10.0,
+        [
+            dict(
+                name="squirmer",
+                radius=2.5,
+                count=2,
+                positions=[[2.5, 2.5, 2.5], [7.0, 6.5, 6.0]],
+                swim_speed=2.0,
+                beta=-0.5,
+                orientations=[[1.0, 0.2, 0.0], [0.0, -1.0, 0.3]],
+            ),
+            dict(
+                name="tracer",
+                radius=0.5,
+                count=4,
+                rigid=False,
+                positions=[[5.6, 2.2, 2.1], [2.0, 5.0, 7.0], [8.0, 8.0, 1.0], [7.0, 3.0, 8.0]],
+            ),
+        ],
+        kT=0.05,
+        dt=0.02,
+        steps=steps,
+        seed=8,
+        steric={"enabled": True},
+        tolerance=1e-3,
+        threads=threads,
+        every=2,
+        path=str(tmp_path / f"{tag}.h5"),
+    )
     sc.solver.fft_planning = "measure"
     sc.solver.precision = "single"
     sc.output.checkpoint_every = 5
@@ -191,6 +261,7 @@ def _small_run(tmp_path, tag, threads, steps=16):
 
 def _positions(path):
     import h5py
+
     with h5py.File(path, "r") as f:
         return {k: f[f"particles/{k}/position/value"][...] for k in ("squirmer", "tracer")}
 
@@ -216,6 +287,7 @@ def test_fast_run_bit_identical_for_1_and_2_threads_and_after_resume(tmp_path):
             if n == 7:
                 import os
                 import signal
+
                 os.kill(os.getpid(), signal.SIGTERM)
 
     _, sc3 = _small_run(tmp_path, "t3", 2)

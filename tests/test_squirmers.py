@@ -20,7 +20,7 @@ def _rows(a):
 
 def scene(L, species, *, steric=False, dt=1e-3, steps=1, tol=TOL, integrator="auto", extra=""):
     """A scene in code: species = list of dicts of TOML keys (positions/orientations arrays)."""
-    parts = [f"[domain]\nbox = {L!r}\ngrid = \"auto\"\n[fluid]\nviscosity = 1.0\n"]
+    parts = [f'[domain]\nbox = {L!r}\ngrid = "auto"\n[fluid]\nviscosity = 1.0\n']
     for sp in species:
         lines = ["[[species]]"]
         for k, v in sp.items():
@@ -34,8 +34,8 @@ def scene(L, species, *, steric=False, dt=1e-3, steps=1, tol=TOL, integrator="au
                 lines.append(f"{k} = {v!r}")
         parts.append("\n".join(lines) + "\n")
     parts.append(f"[steric]\nenabled = {'true' if steric else 'false'}\n")
-    parts.append(f"[time]\ndt = {dt!r}\nsteps = {steps}\nintegrator = \"{integrator}\"\n")
-    parts.append(f"[solver]\ntolerance = {tol!r}\nthreads = 0\n[output]\npath = \"unused.h5\"\n{extra}")
+    parts.append(f'[time]\ndt = {dt!r}\nsteps = {steps}\nintegrator = "{integrator}"\n')
+    parts.append(f'[solver]\ntolerance = {tol!r}\nthreads = 0\n[output]\npath = "unused.h5"\n{extra}')
     return parse_scene("\n".join(parts))
 
 
@@ -50,8 +50,7 @@ def test_isolated_squirmer_swims_at_periodic_speed(beta):
     rng = np.random.default_rng(int(10 * beta) + 40)
     p = unit(rng.standard_normal(3))
     Y = rng.uniform(0, L, 3)
-    m = Model(scene(L, [dict(name="sq", radius=a, positions=Y[None], orientations=p[None],
-                             swim_speed=U, beta=beta)]))
+    m = Model(scene(L, [dict(name="sq", radius=a, positions=Y[None], orientations=p[None], swim_speed=U, beta=beta)]))
     V, W = m.velocities(Y[None], p[None], 0.0)
     ref = U * (1 - 4 * math.pi / 3 * (a / L) ** 3) * p
     assert np.abs(V[0] - ref).max() <= TOL * U
@@ -84,8 +83,11 @@ def test_flow_field_against_lattice_and_blake():
     a, L, U, beta = 1.0, 16.0, 1.0, 0.5
     p = unit([0.3, -0.4, 0.87])
     Y = np.array([7.9, 8.3, 8.1])
-    m = Model(scene(L, [dict(name="sq", radius=a, positions=Y[None], orientations=p[None],
-                             swim_speed=U, beta=beta)], tol=1e-5))
+    m = Model(
+        scene(
+            L, [dict(name="sq", radius=a, positions=Y[None], orientations=p[None], swim_speed=U, beta=beta)], tol=1e-5
+        )
+    )
     m.velocities(Y[None], p[None], 0.0)
     u = m.engine.last_flow
     rng = np.random.default_rng(3)
@@ -101,8 +103,11 @@ def test_flow_field_against_lattice_and_blake():
     blake = lattice.blake_flow(d, p, a, U, beta)
     r = np.linalg.norm(d, axis=1)
     B2 = beta * 1.5 * U
-    bound = (4 * math.pi / 3) * (a / L) ** 3 * U + (8 * math.pi / 3) * a ** 2 * abs(B2) * r / L ** 3 \
+    bound = (
+        (4 * math.pi / 3) * (a / L) ** 3 * U
+        + (8 * math.pi / 3) * a**2 * abs(B2) * r / L**3
         + 2 * abs(3 / math.pi - 1) * abs(B2) * (a / r) ** 4
+    )
     err = np.linalg.norm(ug - blake, axis=1)
     assert np.all(err <= bound), (err / bound).max()
     # and Blake is a real reference near the squirmer, where its flow dwarfs the bound
@@ -124,11 +129,19 @@ def test_squirmer_groups_against_lattice(case):
         radii, U, beta, rigid, n = [1.0] * 3, [1.0] * 3, [1.5] * 3, [True] * 3, 3
     else:
         T = np.array([[3.3, 3.0, 6.0], [5.5, 5.0, 4.8]])
-        species = [dict(name="sq", radius=1.2, positions=Y[:2], orientations=p[:2], swim_speed=1.0, beta=0.5),
-                   dict(name="tracer", radius=0.5, positions=T, rigid=False)]
+        species = [
+            dict(name="sq", radius=1.2, positions=Y[:2], orientations=p[:2], swim_speed=1.0, beta=0.5),
+            dict(name="tracer", radius=0.5, positions=T, rigid=False),
+        ]
         Y = np.vstack([Y[:2], T])
         p = np.vstack([p[:2], [[0, 0, 1], [0, 0, 1]]])
-        radii, U, beta, rigid, n = [1.2, 1.2, 0.5, 0.5], [1.0, 1.0, 0, 0], [0.5, 0.5, 0, 0], [True, True, False, False], 4
+        radii, U, beta, rigid, n = (
+            [1.2, 1.2, 0.5, 0.5],
+            [1.0, 1.0, 0, 0],
+            [0.5, 0.5, 0, 0],
+            [True, True, False, False],
+            4,
+        )
     m = Model(scene(L, species))
     V, W = m.velocities(Y, p, 0.0)
     ref = lattice.squirmer_lattice(L, Y, radii, U, beta, p, rigid)
@@ -159,8 +172,11 @@ def test_no_flow_swimmers_go_straight_until_they_collide():
     Y = np.array([[3.0, 3.0, 3.0], [3.0, 12.0, 10.0], [10.0, 10.0, 15.0], [14.5, 10.0, 15.0]])
     p = unit([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
     U, dt = 1.0, 0.02
-    m = Model(scene(L, [dict(name="sq", radius=1.0, positions=Y, orientations=p, swim_speed=U, flow=False)],
-                    steric=True, dt=dt))
+    m = Model(
+        scene(
+            L, [dict(name="sq", radius=1.0, positions=Y, orientations=p, swim_speed=U, flow=False)], steric=True, dt=dt
+        )
+    )
     Yt, pt = Y.copy(), p.copy()
     # the last pair closes its gap of 2.5 a at 2U and enters the barrier range (2.2 a) after 57 steps
     for n in range(50):
@@ -180,9 +196,15 @@ def _chlamy_shapes(t, phase):
     w = 2 * math.pi / 0.0189
     x = w * t + phase
     u = 49.54 + 122.24 * np.sin(x) - 34.724 * np.cos(x) - 8.44 * np.sin(2 * x) - 12.76 * np.cos(2 * x)
-    b = (4.5347 + 91.4529 * np.sin(x + 0.1666) + 64.0530 * np.cos(x + 1.7373)
-         - 92.6420 * np.sin(2 * x + 2.0054) - 84.7192 * np.cos(2 * x + 3.5761)
-         - 5.9849 * np.sin(3 * x - 1.7125) - 10.4545 * np.cos(3 * x - 0.9154))
+    b = (
+        4.5347
+        + 91.4529 * np.sin(x + 0.1666)
+        + 64.0530 * np.cos(x + 1.7373)
+        - 92.6420 * np.sin(2 * x + 2.0054)
+        - 84.7192 * np.cos(2 * x + 3.5761)
+        - 5.9849 * np.sin(3 * x - 1.7125)
+        - 10.4545 * np.cos(3 * x - 0.9154)
+    )
     return u, b
 
 
@@ -193,8 +215,15 @@ def test_chlamydomonas_gait_rule(beta):
     from squirmsim.scene import CHLAMYDOMONAS as g
 
     U, phase = 100.0, 0.7
-    beat = squirmers.Beat([U], [beta], [g.period], [(g.U.mean, g.U.sin, g.U.cos)],
-                          [(g.B2.mean, g.B2.sin, g.B2.cos)], [phase], ["chlamydomonas"])
+    beat = squirmers.Beat(
+        [U],
+        [beta],
+        [g.period],
+        [(g.U.mean, g.U.sin, g.U.cos)],
+        [(g.B2.mean, g.B2.sin, g.B2.cos)],
+        [phase],
+        ["chlamydomonas"],
+    )
     t = np.arange(64) * g.period / 64  # exact means for trigonometric polynomials of degree < 32
     U_t, B1, B2 = np.array([beat.modes(ti) for ti in t])[:, :, 0].T
     assert abs(U_t.mean() / U - 1) < 1e-13
@@ -215,8 +244,19 @@ def test_model_uses_the_chlamydomonas_rule():
     from squirmsim.scene import CHLAMYDOMONAS
 
     a, L, U, beta = 1.0, 10.0, 3.0, 0.5
-    sc = scene(L, [dict(name="sq", radius=a, positions=np.array([[5.0, 5.0, 5.0]]),
-                        orientations=np.array([[0.0, 0.0, 1.0]]), swim_speed=U, beta=beta)])
+    sc = scene(
+        L,
+        [
+            dict(
+                name="sq",
+                radius=a,
+                positions=np.array([[5.0, 5.0, 5.0]]),
+                orientations=np.array([[0.0, 0.0, 1.0]]),
+                swim_speed=U,
+                beta=beta,
+            )
+        ],
+    )
     sc.species[0] = dataclasses.replace(sc.species[0], gait=CHLAMYDOMONAS, phases=np.zeros(1))
     m = Model(sc)
     t = np.arange(64) * CHLAMYDOMONAS.period / 64
@@ -229,8 +269,7 @@ def test_model_uses_the_chlamydomonas_rule():
 def test_custom_gait_mean_ratio_is_beta():
     """A custom table has no tuned beta: its shapes are scaled so mean(B2)/mean(B1) = beta."""
     U, beta, T = 2.0, 0.7, 1.0
-    beat = squirmers.Beat([U], [beta], [T], [(3.0, (1.0,), (0.5,))], [(0.8, (0.3, 0.2), ())], [0.4],
-                          ["fourier"])
+    beat = squirmers.Beat([U], [beta], [T], [(3.0, (1.0,), (0.5,))], [(0.8, (0.3, 0.2), ())], [0.4], ["fourier"])
     t = np.arange(16) * T / 16
     U_t, B1, B2 = np.array([beat.modes(ti) for ti in t])[:, :, 0].T
     assert abs(U_t.mean() / U - 1) < 1e-13
@@ -253,11 +292,14 @@ def test_time_dependent_squirmer_advances_one_mean_speed_per_beat():
     T = 1.0
     p = unit([0.2, 0.5, -0.84])
     Y = np.array([[5.0, 5.0, 5.0]])
-    gait = "{ period = 1.0, U = { mean = 1.0, sin = [2.0, 0.3], cos = [-0.5, 0.1] }, " \
-           "B2 = { mean = 0.4, sin = [1.0], cos = [0.5] } }"
+    gait = (
+        "{ period = 1.0, U = { mean = 1.0, sin = [2.0, 0.3], cos = [-0.5, 0.1] }, "
+        "B2 = { mean = 0.4, sin = [1.0], cos = [0.5] } }"
+    )
     txt_scene = scene(L, [dict(name="sq", radius=a, positions=Y, orientations=p[None], swim_speed=U, beta=0.5)])
     sp = txt_scene.species[0]
     from squirmsim.scene_types import FourierSeries, Gait
+
     sp.gait = Gait("fourier", T, FourierSeries(1.0, (2.0, 0.3), (-0.5, 0.1)), FourierSeries(0.4, (1.0,), (0.5,)))
     sp.phases = np.zeros(1)
     m = Model(txt_scene)
@@ -278,15 +320,18 @@ def test_orientation_stays_unit_over_a_million_steps():
     p = unit(rng.standard_normal((1, 3)))
     theta = 1e-2 * rng.standard_normal((1_000_000, 3))
     for k in range(1_000_000):
-        p = squirmers.rotate(p, theta[k:k + 1])
+        p = squirmers.rotate(p, theta[k : k + 1])
     assert abs(np.linalg.norm(p) - 1) < 1e-14
 
 
 def test_crossing_the_boundary_keeps_velocity():
     a, L, U = 1.0, 10.0, 1.0
     p = unit([1.0, 0.3, 0.0])
-    m = Model(scene(L, [dict(name="sq", radius=a, positions=[[5.0, 5.0, 5.0]], orientations=p[None],
-                             swim_speed=U, beta=-1.0)]))
+    m = Model(
+        scene(
+            L, [dict(name="sq", radius=a, positions=[[5.0, 5.0, 5.0]], orientations=p[None], swim_speed=U, beta=-1.0)]
+        )
+    )
     ref = U * (1 - 4 * math.pi / 3 * (a / L) ** 3) * p
     for x in (9.6, 9.99, 10.0, 10.2, 0.1):
         V, _ = m.velocities(np.array([[x, 5.0, 5.0]]), p[None], 0.0)
@@ -297,8 +342,16 @@ def test_head_on_collision_and_pinned_tracer():
     L = 16.0
     Y = np.array([[5.0, 8.0, 8.0], [11.0, 8.0, 8.0], [8.0, 8.0, 8.0]])
     p = unit([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    sc = scene(L, [dict(name="sq", radius=2.0, positions=Y[:2], orientations=p[:2], swim_speed=1.0, beta=0.5),
-                   dict(name="tracer", radius=0.5, positions=Y[2:], rigid=False)], steric=True, dt=0.005, tol=1e-3)
+    sc = scene(
+        L,
+        [
+            dict(name="sq", radius=2.0, positions=Y[:2], orientations=p[:2], swim_speed=1.0, beta=0.5),
+            dict(name="tracer", radius=0.5, positions=Y[2:], rigid=False),
+        ],
+        steric=True,
+        dt=0.005,
+        tol=1e-3,
+    )
     m = Model(sc)
     Yt, pt = Y.copy(), p.copy()
     rmin = np.inf
@@ -319,7 +372,7 @@ def test_head_on_collision_and_pinned_tracer():
 def test_strong_squirmers_dense_suspension_stays_stable():
     """beta = +-5 at phi = 15 %: no blow-up, CG converges every step (iterations printed)."""
     L, a = 8.0, 1.0
-    n = int(round(0.15 * L ** 3 / (4 / 3 * math.pi)))
+    n = int(round(0.15 * L**3 / (4 / 3 * math.pi)))
     half = n // 2
     txt = f"""
 [domain]
@@ -350,6 +403,7 @@ path = "unused.h5"
 """
     m = Model(parse_scene(txt))
     from squirmsim.run import initial_state
+
     Y, p = initial_state(m.scene, m)
     its = []
     for k in range(2000):

@@ -109,18 +109,25 @@ def reference(scene_path, sets, spec, threads, out):
 
 
 def test_values_split_at_top_level_commas():
-    assert S.split_values('0.1, 2,"a,b",[1, 2],{ x = 1, y = 2 }') == \
-        ["0.1", "2", '"a,b"', "[1, 2]", "{ x = 1, y = 2 }"]
+    assert S.split_values('0.1, 2,"a,b",[1, 2],{ x = 1, y = 2 }') == ["0.1", "2", '"a,b"', "[1, 2]", "{ x = 1, y = 2 }"]
     assert S.parse_vary("species.squirmer.beta=0.5,-1") == ("species.squirmer.beta", ["0.5", "-1"])
-    for bad, msg in [("beta", "expected KEY=V1"), ("a.b=1,,2", "empty value"), ("a.b=1,1", "repeated"),
-                     ("time.seed=1,2", "use --seeds"), ("output.path=a,b", "names the files")]:
+    for bad, msg in [
+        ("beta", "expected KEY=V1"),
+        ("a.b=1,,2", "empty value"),
+        ("a.b=1,1", "repeated"),
+        ("time.seed=1,2", "use --seeds"),
+        ("output.path=a,b", "names the files"),
+    ]:
         with pytest.raises(S.SweepError, match=msg):
             S.parse_vary(bad)
 
 
 def test_plan_is_the_product_times_seeds_with_unique_names(tmp_path):
-    varies = [("species.squirmer.radius", ["1.0", "2"]), ("species.tracer.radius", ["0.5"]),
-              ("thermal.kT", ["0", "1e-3"])]
+    varies = [
+        ("species.squirmer.radius", ["1.0", "2"]),
+        ("species.tracer.radius", ["0.5"]),
+        ("thermal.kT", ["0", "1e-3"]),
+    ]
     specs = S.plan(varies, [7, 8, 9], tmp_path)
     assert len(specs) == 2 * 1 * 2 * 3
     names = [s.name for s in specs]
@@ -137,11 +144,13 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path):
     scene = tmp_path / "s.toml"
     scene.write_text(HEADON)
     out = tmp_path / "sweep"
-    for args, msg in [(["--vary", "species.squirmer.beta=0.5,x"], "run beta-x_seed-3: species.squirmer.beta"),
-                      (["--vary", "time.seed=1,2"], "use --seeds"),
-                      (["--seeds", "0"], "--seeds"),
-                      (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "--workers"),
-                      (["--vary", "species.nope.radius=1"], "species.nope")]:
+    for args, msg in [
+        (["--vary", "species.squirmer.beta=0.5,x"], "run beta-x_seed-3: species.squirmer.beta"),
+        (["--vary", "time.seed=1,2"], "use --seeds"),
+        (["--seeds", "0"], "--seeds"),
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "--workers"),
+        (["--vary", "species.nope.radius=1"], "species.nope"),
+    ]:
         r = CliRunner().invoke(main, ["sweep", str(scene), *args, "-o", str(out)])
         assert r.exit_code == 2, (args, r.output)
         assert msg in r.stderr and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
@@ -159,8 +168,12 @@ def test_local_cluster_sweep_failures_threads_and_rerun(tmp_path):
     r = subprocess.run(args, check=False, env=env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 3, r.stderr  # some runs failed; each is listed with its error
     runs = runs_by_name(out)
-    assert sorted(runs) == ["strength-1e-9_seed-3", "strength-1e-9_seed-4",
-                            "strength-auto_seed-3", "strength-auto_seed-4"]
+    assert sorted(runs) == [
+        "strength-1e-9_seed-3",
+        "strength-1e-9_seed-4",
+        "strength-auto_seed-3",
+        "strength-auto_seed-4",
+    ]
     for name, e in runs.items():
         assert set(e) >= {"values", "seed", "path", "status", "wall_s", "error", "attempts"}
         assert (out / e["path"]).is_file() and e["path"] == f"{name}.h5"
@@ -180,8 +193,9 @@ def test_local_cluster_sweep_failures_threads_and_rerun(tmp_path):
     threads = max(1, S.host_cores() // 2)
     with TrajectoryFile(out / "strength-auto_seed-4.h5") as t:
         assert f"threads = {threads}\n" in t.scene_text()
-    spec = next(s for s in S.plan([("steric.strength", ["1e-9", '"auto"'])], [3, 4], out)
-                if s.name == "strength-auto_seed-4")
+    spec = next(
+        s for s in S.plan([("steric.strength", ["1e-9", '"auto"'])], [3, 4], out) if s.name == "strength-auto_seed-4"
+    )
     assert_same_file(out / spec.file, reference(scene, [], spec, threads, tmp_path / "ref.h5"))
 
     # rerun: complete runs are skipped (not even a cluster is needed for them), the failed
@@ -199,8 +213,11 @@ def test_local_cluster_sweep_failures_threads_and_rerun(tmp_path):
             assert "overlap" in e["error"]
 
     # `analyze sweep DIR`: the complete runs of equal values are one scene, seeds pooled
-    res = CliRunner().invoke(analyze, ["sweep", str(out), "-o", str(tmp_path / "an"), "--no-figures",
-                                       "--blocks", "2"], catch_exceptions=False)
+    res = CliRunner().invoke(
+        analyze,
+        ["sweep", str(out), "-o", str(tmp_path / "an"), "--no-figures", "--blocks", "2"],
+        catch_exceptions=False,
+    )
     assert res.exit_code == 0, res.output
     summary = json.loads((tmp_path / "an" / "summary.json").read_text())["sweep"]
     assert [s["values"] for s in summary["scenes"]] == [{"steric.strength": "auto"}]
@@ -233,8 +250,10 @@ def test_python_api_in_process_cluster_with_heartbeat(tmp_path):
     prep = S.prepare(scene, [], 1, tmp_path / "sw")
     lines = []
     # threads in this process, in-process transport (no socket at all)
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
+    with (
+        LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
         res = S.run_sweep(prep, client, threads=1, echo=lines.append, heartbeat_s=0.05)
     assert res.ok and [r["status"] for r in res.record["runs"]] == ["done"]
     assert any(line.startswith("sweep: 0/1 runs done, 1 in progress") for line in lines), lines
@@ -265,10 +284,12 @@ def test_sigkill_then_restart_resumes_every_run_bit_identically(tmp_path):
     out = tmp_path / "sw"
     vary = ["--vary", "time.steps=20,200"]
     args = cli("sweep", scene, *vary, "--seeds", 2, "--workers", 2, "-o", out)
-    proc = subprocess.Popen(args, env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)  # its own process group: workers included
+    proc = subprocess.Popen(
+        args, env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )  # its own process group: workers included
     long_runs = ["steps-200_seed-3", "steps-200_seed-4"]
     try:
+
         def ready():
             try:
                 runs = runs_by_name(out)
@@ -318,8 +339,10 @@ def test_task_waits_for_a_live_writer_then_resumes_and_never_overwrites_another_
     out = tmp_path / "run.h5"
     with pytest.raises(KeyboardInterrupt):  # killed at step 12: the checkpoint of step 10 is left
         R.run(sc, path=out, progress=Interrupt(12, "KeyboardInterrupt"))
-    hold = ("import sys, time; from squirmsim.run import WriterLock; lock = WriterLock(sys.argv[1]); "
-            "assert lock.acquire(); print('held', flush=True); time.sleep(2.0)")
+    hold = (
+        "import sys, time; from squirmsim.run import WriterLock; lock = WriterLock(sys.argv[1]); "
+        "assert lock.acquire(); print('held', flush=True); time.sleep(2.0)"
+    )
     holder = subprocess.Popen([sys.executable, "-c", hold, str(out)], env=env(), stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
@@ -354,21 +377,61 @@ def test_existing_scheduler_and_worker_on_loopback(tmp_path):
     wenv = dict(env(), DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED="False")
     procs = []
     try:
-        procs.append(subprocess.Popen(["dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
-                                       "--no-dashboard", "--scheduler-file", str(sched_file),
-                                       "--idle-timeout", "300"],
-                                      env=wenv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        procs.append(
+            subprocess.Popen(
+                [
+                    "dask",
+                    "scheduler",
+                    "--host",
+                    "127.0.0.1",
+                    "--port",
+                    "0",
+                    "--no-dashboard",
+                    "--scheduler-file",
+                    str(sched_file),
+                    "--idle-timeout",
+                    "300",
+                ],
+                env=wenv,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         _wait_for(sched_file.exists, 60, "the scheduler file", procs[0])
         time.sleep(0.2)  # written: wait for the address in it
         address = json.loads(sched_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
-        procs.append(subprocess.Popen(["dask", "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
-                                       "--no-nanny", "--no-dashboard", "--death-timeout", "60",
-                                       "--lifetime", "300s"],
-                                      env=wenv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        procs.append(
+            subprocess.Popen(
+                [
+                    "dask",
+                    "worker",
+                    address,
+                    "--host",
+                    "127.0.0.1",
+                    "--nthreads",
+                    "1",
+                    "--no-nanny",
+                    "--no-dashboard",
+                    "--death-timeout",
+                    "60",
+                    "--lifetime",
+                    "300s",
+                ],
+                env=wenv,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         out = tmp_path / "sw"
-        r = subprocess.run(cli("sweep", scene, "--vary", "species.squirmer.beta=0.5,2", "--scheduler", address,
-                               "-o", out), check=False, env=env(), capture_output=True, text=True, timeout=300)
+        r = subprocess.run(
+            cli("sweep", scene, "--vary", "species.squirmer.beta=0.5,2", "--scheduler", address, "-o", out),
+            check=False,
+            env=env(),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert r.returncode == 0, r.stderr
         runs = runs_by_name(out)
         assert sorted(runs) == ["beta-0.5_seed-3", "beta-2_seed-3"]
@@ -392,10 +455,15 @@ def test_slurm_job_script_from_dask_config():
     pytest.importorskip("dask_jobqueue")
     import dask
 
-    conf = {"jobqueue.slurm.cores": 8, "jobqueue.slurm.processes": 2, "jobqueue.slurm.memory": "16GB",
-            "jobqueue.slurm.walltime": "02:00:00", "jobqueue.slurm.queue": "compute",
-            "jobqueue.slurm.job-script-prologue": ["module load python"],
-            "jobqueue.slurm.scheduler-options": {"host": "127.0.0.1", "dashboard_address": "127.0.0.1:0"}}
+    conf = {
+        "jobqueue.slurm.cores": 8,
+        "jobqueue.slurm.processes": 2,
+        "jobqueue.slurm.memory": "16GB",
+        "jobqueue.slurm.walltime": "02:00:00",
+        "jobqueue.slurm.queue": "compute",
+        "jobqueue.slurm.job-script-prologue": ["module load python"],
+        "jobqueue.slurm.scheduler-options": {"host": "127.0.0.1", "dashboard_address": "127.0.0.1:0"},
+    }
     with dask.config.set(conf):
         cluster = S.slurm_cluster(0)
         try:
@@ -403,8 +471,15 @@ def test_slurm_job_script_from_dask_config():
             threads = S.slurm_threads_per_run(cluster)
         finally:
             cluster.close()
-    for line in ("#SBATCH --cpus-per-task=8", "#SBATCH -p compute", "#SBATCH -t 02:00:00", "module load python",
-                 "export DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False", "--nworkers 2", "tcp://127.0.0.1:"):
+    for line in (
+        "#SBATCH --cpus-per-task=8",
+        "#SBATCH -p compute",
+        "#SBATCH -t 02:00:00",
+        "module load python",
+        "export DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False",
+        "--nworkers 2",
+        "tcp://127.0.0.1:",
+    ):
         assert line in script, (line, script)
     # two worker processes per job, one run each at a time (the last --nthreads is the one
     # dask worker takes), each run with half of the job's 8 cores
@@ -436,7 +511,10 @@ def test_skip_is_reading_only_the_frames_after_the_burn_in(tmp_path):
     rng = np.random.default_rng(11)
     x = _tracers_file(tmp_path / "full.h5", rng, 0.5, 200, burn_in=50, d_burn=5.0)
     write_trajectory(tmp_path / "tail.h5", {"tracer": {"unwrapped": x[50:], "radius": 0.2}}, 20.0, DT)
-    with SeedPool([tmp_path / "full.h5"], "tracer", 4, skip=0.5) as a, SeedPool([tmp_path / "tail.h5"], "tracer", 4) as b:
+    with (
+        SeedPool([tmp_path / "full.h5"], "tracer", 4, skip=0.5) as a,
+        SeedPool([tmp_path / "tail.h5"], "tracer", 4) as b,
+    ):
         assert a.n_frames == [150] and a.frame_dt == pytest.approx(DT)
         ma, mb = scene_msd(a), scene_msd(b)
         np.testing.assert_allclose(ma.block_sums, mb.block_sums, rtol=1e-12, atol=1e-12)
@@ -478,8 +556,11 @@ def test_seed_errors_are_the_spread_across_seeds(tmp_path):
     assert blocks.d_eff_se < 0.5 * seeds.d_eff_se
     # the CLI: --errors seeds and --skip reach every command and the summary
     out = tmp_path / "an"
-    r = CliRunner().invoke(analyze, ["msd", *files, "--errors", "seeds", "--skip", "0.2", "-o", str(out),
-                                     "--no-figures"], catch_exceptions=False)
+    r = CliRunner().invoke(
+        analyze,
+        ["msd", *files, "--errors", "seeds", "--skip", "0.2", "-o", str(out), "--no-figures"],
+        catch_exceptions=False,
+    )
     assert r.exit_code == 0, r.output
     inputs = json.loads((out / "summary.json").read_text())["inputs"]
     assert inputs["errors"] == "seeds" and inputs["skip"] == 0.2 and inputs["n_frames"] == [130] * 6
@@ -500,16 +581,29 @@ def test_analyze_sweep_dir_pools_seeds_and_fits_each_family(tmp_path):
             for seed in (0, 1):
                 name = f"count-{n}_beta-{beta}_seed-{seed}"
                 _tracers_file(tmp_path / f"{name}.h5", rng, d0 + alpha * n * one, 200, n=100, n_swimmers=n)
-                runs.append({"name": name, "values": {"species.squirmer.count": n,
-                                                      "species.squirmer.beta": float(beta)},
-                             "seed": seed, "path": f"{name}.h5", "status": "done", "wall_s": 1.0})
+                runs.append(
+                    {
+                        "name": name,
+                        "values": {"species.squirmer.count": n, "species.squirmer.beta": float(beta)},
+                        "seed": seed,
+                        "path": f"{name}.h5",
+                        "status": "done",
+                        "wall_s": 1.0,
+                    }
+                )
     runs[0]["status"] = "failed"  # a failed run is left out and reported
-    (tmp_path / "sweep.json").write_text(json.dumps({
-        "vary": {"species.squirmer.count": ["0", "10", "20", "40"], "species.squirmer.beta": ["0.5", "-1"]},
-        "runs": runs}))
+    (tmp_path / "sweep.json").write_text(
+        json.dumps(
+            {
+                "vary": {"species.squirmer.count": ["0", "10", "20", "40"], "species.squirmer.beta": ["0.5", "-1"]},
+                "runs": runs,
+            }
+        )
+    )
     out = tmp_path / "an"
-    r = CliRunner().invoke(analyze, ["sweep", str(tmp_path), "-o", str(out), "--phi-max", "0.03",
-                                     "--no-figures"], catch_exceptions=False)
+    r = CliRunner().invoke(
+        analyze, ["sweep", str(tmp_path), "-o", str(out), "--phi-max", "0.03", "--no-figures"], catch_exceptions=False
+    )
     assert r.exit_code == 0, r.output
     summary = json.loads((out / "summary.json").read_text())["sweep"]
     assert len(summary["scenes"]) == 8 and summary["runs_not_complete"] == ["count-0_beta-0.5_seed-0"]

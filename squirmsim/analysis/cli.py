@@ -71,6 +71,7 @@ def _errors_as_one_line(f):
         except BaseException:
             _remove_if_new(out, existed)
             raise
+
     return wrapper
 
 
@@ -144,35 +145,61 @@ class Pooling:
 
 def pooling_options(f):
     """--skip and --errors, handed to the command as one `pool` argument."""
+
     @functools.wraps(f)
     def wrapper(*args, skip, errors, **kwargs):
         return f(*args, pool=Pooling(skip, errors == "seeds"), **kwargs)
 
-    wrapper = click.option("--errors", type=click.Choice(["blocks", "seeds"]), default="blocks", show_default=True,
-                           help="Standard errors from tracer blocks of every file, or across seeds "
-                                "(one block per file; needs >= 2 files).")(wrapper)
-    return click.option("--skip", type=click.FloatRange(min=0), default=0.0, show_default=True,
-                        help="Discard frames before this time (burn-in), in the files' time unit.")(wrapper)
+    wrapper = click.option(
+        "--errors",
+        type=click.Choice(["blocks", "seeds"]),
+        default="blocks",
+        show_default=True,
+        help="Standard errors from tracer blocks of every file, or across seeds "
+        "(one block per file; needs >= 2 files).",
+    )(wrapper)
+    return click.option(
+        "--skip",
+        type=click.FloatRange(min=0),
+        default=0.0,
+        show_default=True,
+        help="Discard frames before this time (burn-in), in the files' time unit.",
+    )(wrapper)
 
 
 # Shared options ------------------------------------------------------------------
 def traj_args(f, dir_okay=False):
     f = pooling_options(f)
     f = click.argument("traj", nargs=-1, required=True, type=click.Path(dir_okay=dir_okay))(f)
-    f = click.option("-o", "--out", "out", default="analysis", show_default=True,
-                     help="Output directory (created; summary.json in it is merged).")(f)
-    f = click.option("--species", default=None,
-                     help="Tracer species (default: the only species, or the only passive one).")(f)
-    f = click.option("--blocks", default=8, show_default=True, type=click.IntRange(1),
-                     help="Tracer blocks per file for standard errors.")(f)
+    f = click.option(
+        "-o",
+        "--out",
+        "out",
+        default="analysis",
+        show_default=True,
+        help="Output directory (created; summary.json in it is merged).",
+    )(f)
+    f = click.option(
+        "--species", default=None, help="Tracer species (default: the only species, or the only passive one)."
+    )(f)
+    f = click.option(
+        "--blocks",
+        default=8,
+        show_default=True,
+        type=click.IntRange(1),
+        help="Tracer blocks per file for standard errors.",
+    )(f)
     f = click.option("--no-figures", is_flag=True, help="Write tables and summary only.")(f)
     return f
 
 
 def lag_option(f):
-    return click.option("--lags", default=None,
-                        help="Comma-separated time lags (multiples of the frame interval). "
-                             "Default: 3 log-spaced lags up to a quarter of the run.")(f)
+    return click.option(
+        "--lags",
+        default=None,
+        help="Comma-separated time lags (multiples of the frame interval). "
+        "Default: 3 log-spaced lags up to a quarter of the run.",
+    )(f)
 
 
 def _scene_and_lags(traj, species, blocks, lags, pool=None):
@@ -208,8 +235,13 @@ def pdf_cmd(traj, out, species, blocks, no_figures, lags, deff, bins_per_std, po
             trusted = fit.finite and not tasks.msd_problems(scene, full, fit)
             deff = fit.d_eff if trusted else None
             if not trusted:
-                _warn("pdf", ["no trusted D_eff from the MSD: the rescaled PDF uses each lag's own "
-                              "standard deviation (give --deff to choose)"])
+                _warn(
+                    "pdf",
+                    [
+                        "no trusted D_eff from the MSD: the rescaled PDF uses each lag's own "
+                        "standard deviation (give --deff to choose)"
+                    ],
+                )
         pdfs = tasks.compute_pdfs(scene, ks, bins_per_std)
         out = _out_dir(out)
         merge_summary(out, "inputs", tasks.inputs_section(scene))
@@ -220,10 +252,20 @@ def pdf_cmd(traj, out, species, blocks, no_figures, lags, deff, bins_per_std, po
 @analyze.command("tails")
 @traj_args
 @lag_option
-@click.option("--from-std", default=3.0, show_default=True, type=click.FloatRange(min=0, min_open=True),
-              help="Fit the power law beyond this many standard deviations.")
-@click.option("--min-count", default=10, show_default=True, type=click.IntRange(1),
-              help="Ignore tail bins with fewer displacements.")
+@click.option(
+    "--from-std",
+    default=3.0,
+    show_default=True,
+    type=click.FloatRange(min=0, min_open=True),
+    help="Fit the power law beyond this many standard deviations.",
+)
+@click.option(
+    "--min-count",
+    default=10,
+    show_default=True,
+    type=click.IntRange(1),
+    help="Ignore tail bins with fewer displacements.",
+)
 @_errors_as_one_line
 def tails_cmd(traj, out, species, blocks, no_figures, lags, from_std, min_count, pool):
     """Power-law tail exponent and the Gaussian + exponential (Leptos) fit."""
@@ -257,8 +299,13 @@ def msd_cmd(traj, out, species, blocks, no_figures, max_lag, fit_max_lag, pool):
 @analyze.command("kurtosis")
 @traj_args
 @click.option("--lags", default=None, help="Comma-separated time lags (default: ~30 log-spaced).")
-@click.option("--threshold", default=0.1, show_default=True, type=click.FloatRange(min=0, min_open=True),
-              help="Gaussian once |excess kurtosis| falls below this.")
+@click.option(
+    "--threshold",
+    default=0.1,
+    show_default=True,
+    type=click.FloatRange(min=0, min_open=True),
+    help="Gaussian once |excess kurtosis| falls below this.",
+)
 @_errors_as_one_line
 def kurtosis_cmd(traj, out, species, blocks, no_figures, lags, threshold, pool):
     """Excess kurtosis of Δx against Δt; first lag with |kurtosis| below a threshold."""
@@ -279,8 +326,9 @@ def kurtosis_cmd(traj, out, species, blocks, no_figures, lags, threshold, pool):
 @click.option("--r-max", type=float, default=None, help="Largest r (default: half the box edge).")
 @click.option("--n-r", default=40, show_default=True, type=click.IntRange(1))
 @click.option("--n-theta", default=36, show_default=True, type=click.IntRange(1))
-@click.option("--max-frames", default=200, show_default=True, type=click.IntRange(1),
-              help="Frames used, evenly strided.")
+@click.option(
+    "--max-frames", default=200, show_default=True, type=click.IntRange(1), help="Frames used, evenly strided."
+)
 @_errors_as_one_line
 def gr_cmd(traj, out, species, blocks, no_figures, swimmers, r_max, n_r, n_theta, max_frames, pool):
     """Squirmer–tracer pair distribution g(r, θ) in the swimmer frame."""
@@ -290,8 +338,18 @@ def gr_cmd(traj, out, species, blocks, no_figures, swimmers, r_max, n_r, n_theta
         t.orientation(swimmers, slice(0, 1))
         t.info(species)
     out = _out_dir(out)
-    pair = tasks.run_pair(list(traj), out, swimmers, species, figures_on=not no_figures,
-                          r_max=r_max, n_r=n_r, n_theta=n_theta, max_frames=max_frames, skip=pool.skip)
+    pair = tasks.run_pair(
+        list(traj),
+        out,
+        swimmers,
+        species,
+        figures_on=not no_figures,
+        r_max=r_max,
+        n_r=n_r,
+        n_theta=n_theta,
+        max_frames=max_frames,
+        skip=pool.skip,
+    )
     click.echo(f"gr: {pair.n_frames} frames -> {out}")
 
 
@@ -305,15 +363,21 @@ def swimmers_cmd(traj, out, species, blocks, no_figures, swimmers, pool):
     with TrajectoryFile(traj[0]) as t:
         t.orientation(name, slice(0, 1))
     out = _out_dir(out)
-    tasks.run_swimmers(list(traj), out, name, blocks, figures_on=not no_figures, skip=pool.skip,
-                       seed_errors=pool.seed_errors)
+    tasks.run_swimmers(
+        list(traj), out, name, blocks, figures_on=not no_figures, skip=pool.skip, seed_errors=pool.seed_errors
+    )
     click.echo(f"swimmers: {name} -> {out}")
 
 
 @analyze.command("sweep")
 @functools.partial(traj_args, dir_okay=True)
-@click.option("--phi-max", default=0.022, show_default=True, type=click.FloatRange(min=0, min_open=True),
-              help="Largest phi_v (fraction) in the dilute linear fit.")
+@click.option(
+    "--phi-max",
+    default=0.022,
+    show_default=True,
+    type=click.FloatRange(min=0, min_open=True),
+    help="Largest phi_v (fraction) in the dilute linear fit.",
+)
 @click.option("--D0", "d0", type=float, default=None, help="Fix D0 instead of fitting it.")
 @click.option("--fit-max-lag", type=float, default=None, help="Longest lag of each MSD fit.")
 @_errors_as_one_line
@@ -324,32 +388,57 @@ def sweep_cmd(traj, out, species, blocks, no_figures, phi_max, d0, fit_max_lag, 
 
     if any(Path(t).is_dir() for t in traj):
         if len(traj) != 1 or not is_sweep_dir(traj[0]):
-            raise AnalysisError(f"{traj[0] if len(traj) == 1 else 'TRAJ'}: give one `squirmsim sweep` "
-                                "folder (with sweep.json) or trajectory files")
+            raise AnalysisError(
+                f"{traj[0] if len(traj) == 1 else 'TRAJ'}: give one `squirmsim sweep` "
+                "folder (with sweep.json) or trajectory files"
+            )
         if species is None:  # the default species of the sweep's first finished run
             _, runs = read_sweep_dir(traj[0])
             done = [r["file"] for r in runs if r["status"] == "done" and Path(r["file"]).is_file()]
             species = _species(done[:1], None) if done else "tracer"
         out = _out_dir(out)
-        points, fits, missing = tasks.run_sweep_dir(traj[0], out, species, phi_max, d0, fit_max_lag, blocks,
-                                                    figures_on=not no_figures, skip=pool.skip,
-                                                    seed_errors=pool.seed_errors)
+        points, fits, missing = tasks.run_sweep_dir(
+            traj[0],
+            out,
+            species,
+            phi_max,
+            d0,
+            fit_max_lag,
+            blocks,
+            figures_on=not no_figures,
+            skip=pool.skip,
+            seed_errors=pool.seed_errors,
+        )
         if missing:
-            click.echo(f"sweep: {len(missing)} run(s) not complete, left out: "
-                       + ", ".join(r.get("name", r["path"]) for r in missing), err=True)
+            click.echo(
+                f"sweep: {len(missing)} run(s) not complete, left out: "
+                + ", ".join(r.get("name", r["path"]) for r in missing),
+                err=True,
+            )
         fitted = [law for _, _, law in fits if law is not None]
         with TrajectoryFile(points[0].files[0]) as t:
             units = t.units
-        click.echo(f"sweep: {len(points)} scene(s) from {traj[0]}" + "".join(
-            f", alpha = {_pm(law.alpha, law.alpha_se, units, 'diffusivity')}" for law in fitted))
+        click.echo(
+            f"sweep: {len(points)} scene(s) from {traj[0]}"
+            + "".join(f", alpha = {_pm(law.alpha, law.alpha_se, units, 'diffusivity')}" for law in fitted)
+        )
         return
     species = _species(traj, species)
     out = _out_dir(out)
-    points, law = tasks.run_sweep(list(traj), out, species, phi_max, d0, fit_max_lag, blocks,
-                                  figures_on=not no_figures, skip=pool.skip, seed_errors=pool.seed_errors)
+    points, law = tasks.run_sweep(
+        list(traj),
+        out,
+        species,
+        phi_max,
+        d0,
+        fit_max_lag,
+        blocks,
+        figures_on=not no_figures,
+        skip=pool.skip,
+        seed_errors=pool.seed_errors,
+    )
     if law is None:
-        click.echo(f"sweep: {len(points)} scene(s); too few with phi_v <= {phi_max:g} for the dilute fit",
-                   err=True)
+        click.echo(f"sweep: {len(points)} scene(s); too few with phi_v <= {phi_max:g} for the dilute fit", err=True)
     else:
         with TrajectoryFile(traj[0]) as t:
             units = t.units
@@ -359,8 +448,13 @@ def sweep_cmd(traj, out, species, blocks, no_figures, phi_max, d0, fit_max_lag, 
 @analyze.command("all")
 @traj_args
 @lag_option
-@click.option("--threshold", default=0.1, show_default=True, type=click.FloatRange(min=0, min_open=True),
-              help="Kurtosis threshold for Gaussianity.")
+@click.option(
+    "--threshold",
+    default=0.1,
+    show_default=True,
+    type=click.FloatRange(min=0, min_open=True),
+    help="Kurtosis threshold for Gaussianity.",
+)
 @click.option("--from-std", default=3.0, show_default=True, type=click.FloatRange(min=0, min_open=True))
 @click.option("--swimmers", default=None, help="Swimming species (default: the only one, if any).")
 @_errors_as_one_line
@@ -387,8 +481,9 @@ def all_cmd(traj, out, species, blocks, no_figures, lags, threshold, from_std, s
         res = tasks.run_kurtosis(scene, out, None, threshold, figures_on=fig)
         units = scene.units
     if swimmers:
-        tasks.run_swimmers(list(traj), out, swimmers, blocks, figures_on=fig, skip=pool.skip,
-                           seed_errors=pool.seed_errors)
+        tasks.run_swimmers(
+            list(traj), out, swimmers, blocks, figures_on=fig, skip=pool.skip, seed_errors=pool.seed_errors
+        )
         tasks.run_pair(list(traj), out, swimmers, species, figures_on=fig, skip=pool.skip)
     _echo_msd("msd", fit, problems, units)
     if problems:
@@ -402,8 +497,10 @@ def _echo_msd(what, fit, problems, units):
     tau = f"{fit.tau:.4g}" + (f" {units.of('time')}" if units.of("time") else "")
     if fit.tau_bound == "lower":
         tau = "below the first lag (diffusive at every lag)"
-    click.echo(f"{what}: D_eff = {_pm(fit.d_eff, fit.d_eff_se, units, 'diffusivity')}, tau = {tau}"
-               + ("  (NOT TRUSTED, see the warnings)" if problems else ""))
+    click.echo(
+        f"{what}: D_eff = {_pm(fit.d_eff, fit.d_eff_se, units, 'diffusivity')}, tau = {tau}"
+        + ("  (NOT TRUSTED, see the warnings)" if problems else "")
+    )
     _warn(what, problems)
 
 
@@ -422,13 +519,22 @@ def _echo_kurtosis(res, threshold, units):
     t, status = res.gaussian_time_and_status(threshold)
     tu = units.of("time")
     if t is not None:
-        click.echo(f"kurtosis: Gaussian again (|kappa| < {threshold:g} after its peak) from Δt = {t:g}"
-                   + (f" {tu}" if tu else ""))
+        click.echo(
+            f"kurtosis: Gaussian again (|kappa| < {threshold:g} after its peak) from Δt = {t:g}"
+            + (f" {tu}" if tu else "")
+        )
         return
     click.echo("kurtosis: no Gaussianity time")
-    _warn("kurtosis", [{"never non-Gaussian": peak_text(res, threshold, tu),
-                        "not reached": f"kappa has not fallen back below {threshold:g} by the longest lag",
-                        "no data": "no finite kurtosis (too few displacements)"}[status]])
+    _warn(
+        "kurtosis",
+        [
+            {
+                "never non-Gaussian": peak_text(res, threshold, tu),
+                "not reached": f"kappa has not fallen back below {threshold:g} by the longest lag",
+                "no data": "no finite kurtosis (too few displacements)",
+            }[status]
+        ],
+    )
 
 
 main = analyze

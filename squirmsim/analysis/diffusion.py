@@ -81,14 +81,20 @@ class DiffusionFit:
         """Why D_eff should not be trusted (empty when it can be)."""
         out = []
         if self.tau_bound == "upper":
-            out.append("the MSD is ballistic over all fitted lags (tau at its search bound): "
-                       "D_eff and tau are not determined; a longer run is needed")
+            out.append(
+                "the MSD is ballistic over all fitted lags (tau at its search bound): "
+                "D_eff and tau are not determined; a longer run is needed"
+            )
         elif slope_at_fit_end is not None and math.isfinite(slope_at_fit_end) and slope_at_fit_end > 1.5:
-            out.append(f"the MSD is not yet diffusive at the longest fitted lag (local slope "
-                       f"{slope_at_fit_end:.2f}; 1 is diffusive): D_eff is not determined")
+            out.append(
+                f"the MSD is not yet diffusive at the longest fitted lag (local slope "
+                f"{slope_at_fit_end:.2f}; 1 is diffusive): D_eff is not determined"
+            )
         if not math.isfinite(self.d_eff_se):
-            out.append(f"no standard error for D_eff ({self.n_blocks} tracer block"
-                       f"{'s' if self.n_blocks != 1 else ''}; errors need 2 or more)")
+            out.append(
+                f"no standard error for D_eff ({self.n_blocks} tracer block"
+                f"{'s' if self.n_blocks != 1 else ''}; errors need 2 or more)"
+            )
         elif self.d_eff > 0 and self.d_eff_se > 0.5 * self.d_eff:
             out.append(f"D_eff is uncertain: standard error {100 * self.d_eff_se / self.d_eff:.0f} % of it")
         return out
@@ -112,6 +118,13 @@ def fit_msd(msd: MSDResult, max_lag: float | None = None) -> DiffusionFit:
     bound = None
     if at_bound and len(t):
         bound = "upper" if tau_full > t[-1] else "lower"
-    return DiffusionFit(d_eff=float(d), d_eff_se=float(d_se), tau=float(tau), tau_se=float(tau_se),
-                        tau_at_bound=at_bound, fit_max_lag=float(t[-1]) if len(t) else math.nan,
-                        n_blocks=len(per_block), tau_bound=bound)
+    return DiffusionFit(
+        d_eff=float(d),
+        d_eff_se=float(d_se),
+        tau=float(tau),
+        tau_se=float(tau_se),
+        tau_at_bound=at_bound,
+        fit_max_lag=float(t[-1]) if len(t) else math.nan,
+        n_blocks=len(per_block),
+        tau_bound=bound,
+    )

@@ -34,11 +34,12 @@ def iter_displacements(scene: SeedPool, frame_lags, budget: int = DEFAULT_BUDGET
     ks = [int(k) for k in frame_lags]
     kmin, kmax = min(ks), max(ks)
     plans = []
-    for traj, n_frames, count in zip(scene.trajs, scene.n_frames, scene.counts):
+    for n_frames, count in zip(scene.n_frames, scene.counts):
         batch, chunk = _tiles(n_frames, count, kmin, kmax, budget)
         plans.append((batch, chunk))
-    total = sum(math.ceil(c / b) * math.ceil((t - kmin) / ch)
-                for (b, ch), t, c in zip(plans, scene.n_frames, scene.counts))
+    total = sum(
+        math.ceil(c / b) * math.ceil((t - kmin) / ch) for (b, ch), t, c in zip(plans, scene.n_frames, scene.counts)
+    )
     with Progress(label, total) as progress:
         for fi, traj in enumerate(scene.trajs):
             n_frames, count = scene.n_frames[fi], scene.counts[fi]
@@ -51,7 +52,7 @@ def iter_displacements(scene: SeedPool, frame_lags, budget: int = DEFAULT_BUDGET
                     for j, k in enumerate(ks):
                         n = min(chunk, n_frames - k - s)  # origins s .. s+n-1
                         if n > 0:
-                            yield j, blocks, window[k:k + n] - window[:n]
+                            yield j, blocks, window[k : k + n] - window[:n]
                     progress.advance()
 
 

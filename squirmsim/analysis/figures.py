@@ -21,6 +21,8 @@ from .kurtosis import peak_text
 from .pdf import gaussian_density
 from .tails import mixture_density
 
+NO_UNITS = Units()  # frozen: one shared default for the labels of unit-less scenes
+
 FORMATS = ("png", "pdf")
 
 
@@ -39,7 +41,7 @@ def save(fig, out_dir: Path, stem: str) -> list[str]:
     return names
 
 
-def _lag_label(lag, units=Units()):
+def _lag_label(lag, units=NO_UNITS):
     u = units.of("time")
     return f"Δt = {lag:.4g}" + (f" {u}" if u else "")
 
@@ -73,7 +75,7 @@ def _drift_note(pdfs, units):
 
 
 # ---------------------------------------------------------------- PDFs and tails
-def plot_pdfs(pdfs, out_dir, d_eff=None, mixtures=None, units=Units(), notes=()) -> list[str]:
+def plot_pdfs(pdfs, out_dir, d_eff=None, mixtures=None, units=NO_UNITS, notes=()) -> list[str]:
     """d_eff None: the rescaled PDF uses each lag's own standard deviation instead."""
     files = []
     drift = _drift_note(pdfs, units)
@@ -83,7 +85,7 @@ def plot_pdfs(pdfs, out_dir, d_eff=None, mixtures=None, units=Units(), notes=())
         for i, p in enumerate(pdfs):
             ok = p.pooled_counts > 0
             x = p.bins.centers[ok]
-            line, = ax.plot(x, p.density[ok], "o", ms=2.5, label=_lag_label(p.lag, units))
+            (line,) = ax.plot(x, p.density[ok], "o", ms=2.5, label=_lag_label(p.lag, units))
             ax.plot(x, gaussian_density(x, p.std**2), "-", lw=0.8, color=line.get_color(), alpha=0.6)
             if mixtures and mixtures[i] is not None:
                 m = mixtures[i]
@@ -128,7 +130,7 @@ def plot_pdfs(pdfs, out_dir, d_eff=None, mixtures=None, units=Units(), notes=())
     return files
 
 
-def plot_tails(pdfs, fits, out_dir, guide_from_std=3.0, units=Units(), problems=()) -> list[str]:
+def plot_tails(pdfs, fits, out_dir, guide_from_std=3.0, units=NO_UNITS, problems=()) -> list[str]:
     """problems: per lag, why no exponent was fitted (None where one was)."""
     fig, ax = _figure()
     problems = list(problems) or [None] * len(pdfs)
@@ -136,14 +138,21 @@ def plot_tails(pdfs, fits, out_dir, guide_from_std=3.0, units=Units(), problems=
     for p, fit, why in zip(pdfs, fits, problems):
         dens = p.tail_density()
         ok = dens > 0
-        line, = ax.loglog(p.tail_bins.centers[ok], dens[ok], "o-", ms=3, lw=0.8, label=_lag_label(p.lag, units))
+        (line,) = ax.loglog(p.tail_bins.centers[ok], dens[ok], "o-", ms=3, lw=0.8, label=_lag_label(p.lag, units))
         if fit is None and why:
             notes.append(f"{_lag_label(p.lag, units)}: {why}")
         if fit is not None:
             x = np.geomspace(fit.x_from, fit.x_to, 20)
-            ax.loglog(x, fit.prefactor * x ** -fit.exponent, "-", lw=2, alpha=0.5, color=line.get_color(),
-                      label=f"fit ν = {fit.exponent:.2f}" + (f" ± {fit.se_jackknife:.2f}"
-                                                              if math.isfinite(fit.se_jackknife) else ""))
+            ax.loglog(
+                x,
+                fit.prefactor * x**-fit.exponent,
+                "-",
+                lw=2,
+                alpha=0.5,
+                color=line.get_color(),
+                label=f"fit ν = {fit.exponent:.2f}"
+                + (f" ± {fit.se_jackknife:.2f}" if math.isfinite(fit.se_jackknife) else ""),
+            )
     # Guide lines from the first lag's density at guide_from_std std, as in the paper's tail figure.
     p = pdfs[0]
     dens, x = p.tail_density(), p.tail_bins.centers
@@ -164,7 +173,7 @@ def plot_tails(pdfs, fits, out_dir, guide_from_std=3.0, units=Units(), problems=
 
 
 # ---------------------------------------------------------------- MSD and kurtosis
-def plot_msd(msd, fit, out_dir, phi_v=None, stem="msd", units=Units(), problems=()) -> list[str]:
+def plot_msd(msd, fit, out_dir, phi_v=None, stem="msd", units=NO_UNITS, problems=()) -> list[str]:
     t, y = msd.lags[1:], msd.pooled[1:]
     per_dir = msd.per_direction[1:]
     files = []
@@ -175,13 +184,24 @@ def plot_msd(msd, fit, out_dir, phi_v=None, stem="msd", units=Units(), problems=
         ax.plot(t, y, "k-", lw=1.5, label="pooled")
         if fit is not None and math.isfinite(fit.d_eff):
             se = f" ± {fit.d_eff_se:.2g}" if math.isfinite(fit.d_eff_se) else ""
-            ax.plot(t, langevin_msd(t, fit.d_eff, fit.tau), "r--", lw=1,
-                    label=f"fit D_eff = {fit.d_eff:.4g}{se} {units.of('diffusivity')}, "
-                          f"τ = {fit.tau:.3g} {units.of('time')}" + (" (untrusted)" if problems else ""))
+            ax.plot(
+                t,
+                langevin_msd(t, fit.d_eff, fit.tau),
+                "r--",
+                lw=1,
+                label=f"fit D_eff = {fit.d_eff:.4g}{se} {units.of('diffusivity')}, "
+                f"τ = {fit.tau:.3g} {units.of('time')}" + (" (untrusted)" if problems else ""),
+            )
         if log and phi_v is not None and phi_v > 0:
             d_leptos = reference.leptos_line(phi_v)
-            ax.plot(t, 2 * d_leptos * t, ":", color="tab:blue", lw=1,
-                    label=f"Leptos et al. 2009 at φ_v = {100 * phi_v:.2g}% (µm, s)")
+            ax.plot(
+                t,
+                2 * d_leptos * t,
+                ":",
+                color="tab:blue",
+                lw=1,
+                label=f"Leptos et al. 2009 at φ_v = {100 * phi_v:.2g}% (µm, s)",
+            )
         if log:
             ax.set_xscale("log")
             ax.set_yscale("log")
@@ -194,7 +214,7 @@ def plot_msd(msd, fit, out_dir, phi_v=None, stem="msd", units=Units(), problems=
     return files
 
 
-def plot_kurtosis(res, threshold, out_dir, phi_v=None, units=Units()) -> list[str]:
+def plot_kurtosis(res, threshold, out_dir, phi_v=None, units=NO_UNITS) -> list[str]:
     fig, ax = _figure()
     ax.errorbar(res.lags, res.kurtosis, yerr=res.kurtosis_se, fmt="o-", ms=3, lw=1, capsize=2)
     ax.axhspan(-threshold, threshold, color="0.85", zorder=0, label=f"|κ| < {threshold:g}")
@@ -202,12 +222,24 @@ def plot_kurtosis(res, threshold, out_dir, phi_v=None, units=Units()) -> list[st
     t_g, status = res.gaussian_time_and_status(threshold)
     tu = units.of("time")
     if t_g is not None:
-        ax.axvline(t_g, color="tab:green", ls="--", lw=1,
-                   label=f"Gaussian again (after the peak): {t_g:.3g}{' ' + tu if tu else ''}")
+        ax.axvline(
+            t_g,
+            color="tab:green",
+            ls="--",
+            lw=1,
+            label=f"Gaussian again (after the peak): {t_g:.3g}{' ' + tu if tu else ''}",
+        )
     else:
-        _warn(ax, [{"never non-Gaussian": peak_text(res, threshold, tu).replace("kappa", "κ"),
+        _warn(
+            ax,
+            [
+                {
+                    "never non-Gaussian": peak_text(res, threshold, tu).replace("kappa", "κ"),
                     "not reached": "κ has not fallen back below the threshold by the longest lag",
-                    "no data": "no finite kurtosis (too few displacements)"}[status]])
+                    "no data": "no finite kurtosis (too few displacements)",
+                }[status]
+            ],
+        )
     t_ref = reference.gaussian_time_for(phi_v) if phi_v else None
     if t_ref is not None:
         ax.axvline(t_ref, color="tab:red", ls=":", lw=1.2, label=f"Thiffeault 2014: {t_ref:g} s")
@@ -220,7 +252,7 @@ def plot_kurtosis(res, threshold, out_dir, phi_v=None, units=Units()) -> list[st
 
 
 # ---------------------------------------------------------------- swimmers
-def plot_swimmer_msd(msd, slope, out_dir, units=Units()) -> list[str]:
+def plot_swimmer_msd(msd, slope, out_dir, units=NO_UNITS) -> list[str]:
     fig, (ax, ax2) = _figure(1, 2)
     t, y = msd.lags[1:], msd.pooled[1:]
     ax.loglog(t, y, "k-", lw=1.5, label="swimmers")
@@ -240,7 +272,7 @@ def plot_swimmer_msd(msd, slope, out_dir, units=Units()) -> list[str]:
     return save(fig, out_dir, "swimmer_msd")
 
 
-def plot_polar_order(times, order, se, out_dir, n_swimmers=None, units=Units()) -> list[str]:
+def plot_polar_order(times, order, se, out_dir, n_swimmers=None, units=NO_UNITS) -> list[str]:
     fig, ax = _figure()
     ax.plot(times, order, "k-", lw=1.5, label="simulation", zorder=3)
     if np.any(np.isfinite(se)):
@@ -256,7 +288,7 @@ def plot_polar_order(times, order, se, out_dir, n_swimmers=None, units=Units()) 
     return save(fig, out_dir, "polar_order")
 
 
-def plot_pair(pair, out_dir, units=Units()) -> list[str]:
+def plot_pair(pair, out_dir, units=NO_UNITS) -> list[str]:
     """Polar map: swimming direction up; theta mirrored to the left half (axial symmetry)."""
     fig = Figure(figsize=(5.5, 5), layout="constrained")
     FigureCanvasAgg(fig)
@@ -268,13 +300,15 @@ def plot_pair(pair, out_dir, units=Units()) -> list[str]:
     g = np.ma.masked_where(inside | ~np.isfinite(pair.g), pair.g)
     vmax = max(2.0, float(np.nanpercentile(pair.g, 99))) if np.any(np.isfinite(pair.g)) else 2.0
     for sign in (1, -1):
-        mesh = ax.pcolormesh(sign * pair.theta_edges, pair.r_edges, g, cmap="viridis",
-                             vmin=0, vmax=vmax, shading="flat")
+        mesh = ax.pcolormesh(
+            sign * pair.theta_edges, pair.r_edges, g, cmap="viridis", vmin=0, vmax=vmax, shading="flat"
+        )
     phi = np.linspace(0, 2 * math.pi, 200)
     ax.plot(phi, np.full_like(phi, pair.swimmer_radius), "w-", lw=1.5, label="swimmer radius")
     ax.plot(phi, np.full_like(phi, pair.exclusion_radius), "w--", lw=1.2, label="excluded volume")
-    ax.annotate("", xy=(0, 0.8 * pair.swimmer_radius), xytext=(0, 0),
-                arrowprops=dict(color="w", width=1.5, headwidth=6))
+    ax.annotate(
+        "", xy=(0, 0.8 * pair.swimmer_radius), xytext=(0, 0), arrowprops=dict(color="w", width=1.5, headwidth=6)
+    )
     ax.set_rmax(pair.r_edges[-1])
     # theta is measured from p on both halves (the map is mirrored), so label 0..180 twice.
     ax.set_thetagrids([0, 45, 90, 135, 180, 225, 270, 315], ["0°", "45°", "90°", "135°", "180°", "135°", "90°", "45°"])
@@ -283,15 +317,16 @@ def plot_pair(pair, out_dir, units=Units()) -> list[str]:
     ax.tick_params(axis="y", labelsize=7)
     for lab in ax.get_yticklabels():
         lab.set_bbox(dict(facecolor="white", alpha=0.8, edgecolor="none", pad=1))
-    ax.text(math.radians(112.5), 1.13 * pair.r_edges[-1], units.label("r", "length"), fontsize=8,
-            ha="center", va="center")
+    ax.text(
+        math.radians(112.5), 1.13 * pair.r_edges[-1], units.label("r", "length"), fontsize=8, ha="center", va="center"
+    )
     fig.colorbar(mesh, ax=ax, shrink=0.8, label="g(r, θ)")
     ax.set_title("squirmer–tracer g(r, θ); swimming direction up", fontsize=9)
     return save(fig, out_dir, "pair_distribution")
 
 
 # ---------------------------------------------------------------- sweep
-def plot_sweep(points, law, out_dir, units=Units()) -> list[str]:
+def plot_sweep(points, law, out_dir, units=NO_UNITS) -> list[str]:
     fig, ax = _figure()
     phi = np.array([p.phi_v for p in points])
     d = np.array([p.fit.d_eff for p in points])
@@ -302,16 +337,27 @@ def plot_sweep(points, law, out_dir, units=Units()) -> list[str]:
         # the law is fitted (and claimed) up to phi_max only, and drawn no further than its data
         used = phi[phi <= law.phi_max * (1 + 1e-9)]
         x = np.linspace(0, float(used.max()) if used.size else law.phi_max, 50)
-        ax.plot(100 * x, law.d0 + law.alpha * x, "k-", lw=1,
-                label=f"fit α = {law.alpha:.4g} ± {law.alpha_se:.2g} (φ_v ≤ {100 * law.phi_max:g}%)")
+        ax.plot(
+            100 * x,
+            law.d0 + law.alpha * x,
+            "k-",
+            lw=1,
+            label=f"fit α = {law.alpha:.4g} ± {law.alpha_se:.2g} (φ_v ≤ {100 * law.phi_max:g}%)",
+        )
     lep = reference.load()["leptos2009_dilute_law"]
     xl = np.linspace(0, lep["phi_v_range"][1], 20)
     ax.plot(100 * xl, reference.leptos_line(xl), "b--", lw=1, label="Leptos et al. 2009: α = 81.3 µm²/s")
     semi = reference.load()["delmotte_semidilute"]
     if top >= semi["phi_v_range"][0]:
         (p0, p1), (r0, r1) = semi["phi_v_range"], semi["Deff_over_D0_range"]
-        ax.fill_between([100 * p0, 100 * p1], [semi["D0"] * r0] * 2, [semi["D0"] * r1] * 2,
-                        color="tab:orange", alpha=0.25, label="Delmotte et al.: D_eff/D0 = 11–22")
+        ax.fill_between(
+            [100 * p0, 100 * p1],
+            [semi["D0"] * r0] * 2,
+            [semi["D0"] * r1] * 2,
+            color="tab:orange",
+            alpha=0.25,
+            label="Delmotte et al.: D_eff/D0 = 11–22",
+        )
     ax.set_xlabel("φ_v (%)")
     ax.set_ylabel(units.label("D_eff", "diffusivity"))
     ax.legend(fontsize=7)

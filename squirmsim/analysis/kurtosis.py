@@ -30,19 +30,20 @@ def excess_kurtosis(sums: np.ndarray) -> np.ndarray:
 
 @dataclass
 class KurtosisResult:
-    lags: np.ndarray        # time lags
+    lags: np.ndarray  # time lags
     frame_lags: np.ndarray
     kurtosis: np.ndarray
     kurtosis_se: np.ndarray
-    msd: np.ndarray         # <Δx²> per direction, pooled over x, y, z
+    msd: np.ndarray  # <Δx²> per direction, pooled over x, y, z
     n_samples: np.ndarray
 
     def gaussian_time(self, threshold: float):
         """The first lag after the kurtosis peak at which |kurtosis| < threshold, or None.
 
         It is defined only once kappa has risen above the threshold (by two standard
-        errors at its peak, so that noise does not count) and fallen back: a lag before the peak (where kappa is still small because the displacements are
-        still those of the short-time Gaussian) is not the approach to Gaussianity.
+        errors at its peak, so that noise does not count) and fallen back: a lag before the
+        peak (where kappa is still small because the displacements are still those of the
+        short-time Gaussian) is not the approach to Gaussianity.
         """
         return self.gaussian_time_and_status(threshold)[0]
 
@@ -64,15 +65,17 @@ class KurtosisResult:
         return float(self.lags[peak + after[0]]), "reached"
 
 
-def peak_text(res: "KurtosisResult", threshold: float, time_unit: str = "") -> str:
+def peak_text(res: KurtosisResult, threshold: float, time_unit: str = "") -> str:
     """Why there is no Gaussianity time when kappa never rose significantly, in words."""
     k = np.where(np.isfinite(res.kurtosis), res.kurtosis, -np.inf)
     i = int(np.argmax(k))
     se = res.kurtosis_se[i]
     pm = f" ± {se:.2g}" if np.isfinite(se) else " (no error estimate)"
-    return (f"kappa's peak, {res.kurtosis[i]:.3g}{pm} at Δt = {res.lags[i]:.3g}"
-            f"{' ' + time_unit if time_unit else ''}, is not 2 standard errors above {threshold:g}: "
-            f"no Gaussianity time")
+    return (
+        f"kappa's peak, {res.kurtosis[i]:.3g}{pm} at Δt = {res.lags[i]:.3g}"
+        f"{' ' + time_unit if time_unit else ''}, is not 2 standard errors above {threshold:g}: "
+        f"no Gaussianity time"
+    )
 
 
 def kurtosis_vs_lag(scene: SeedPool, frame_lags, budget: int = DEFAULT_BUDGET) -> KurtosisResult:

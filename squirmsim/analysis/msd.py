@@ -42,8 +42,8 @@ def msd_fft(x: np.ndarray) -> np.ndarray:
 
 @dataclass
 class MSDResult:
-    lags: np.ndarray          # (K,) time lags, K = max frame lag + 1 (lag 0 included)
-    block_sums: np.ndarray    # (blocks, K, 3): sum over particles of each one's MSD
+    lags: np.ndarray  # (K,) time lags, K = max frame lag + 1 (lag 0 included)
+    block_sums: np.ndarray  # (blocks, K, 3): sum over particles of each one's MSD
     block_counts: np.ndarray  # (blocks,) particles per block
 
     @property
@@ -56,7 +56,7 @@ class MSDResult:
         """(K,) <Δx²> per direction, averaged over x, y, z."""
         return self.per_direction.mean(axis=1)
 
-    def truncated(self, max_frame_lag: int) -> "MSDResult":
+    def truncated(self, max_frame_lag: int) -> MSDResult:
         k = max_frame_lag + 1
         return MSDResult(self.lags[:k], self.block_sums[:, :k], self.block_counts)
 

@@ -25,8 +25,9 @@ def _nelder_mead_once(f, x0, step, xtol, ftol, max_iter):
     for _ in range(max_iter):
         order = np.argsort(values)
         simplex, values = simplex[order], values[order]
-        if (np.max(np.abs(simplex[1:] - simplex[0])) < xtol
-                and abs(values[-1] - values[0]) <= ftol * (abs(values[0]) + ftol)):
+        if np.max(np.abs(simplex[1:] - simplex[0])) < xtol and abs(values[-1] - values[0]) <= ftol * (
+            abs(values[0]) + ftol
+        ):
             break
         centroid = simplex[:-1].mean(axis=0)
         reflected = centroid + (centroid - simplex[-1])
@@ -64,9 +65,7 @@ def hessian(f, x, rel_step=1e-4):
         for j in range(i + 1, n):
             ej = np.zeros(n)
             ej[j] = h[j]
-            H[i, j] = H[j, i] = (
-                f(x + ei + ej) - f(x + ei - ej) - f(x - ei + ej) + f(x - ei - ej)
-            ) / (4 * h[i] * h[j])
+            H[i, j] = H[j, i] = (f(x + ei + ej) - f(x + ei - ej) - f(x - ei + ej) + f(x - ei - ej)) / (4 * h[i] * h[j])
     return H
 
 

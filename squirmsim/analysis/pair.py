@@ -21,9 +21,9 @@ from .read import AnalysisError, TrajectoryFile
 @dataclass
 class PairDistribution:
     r_edges: np.ndarray
-    theta_edges: np.ndarray   # radians, 0 .. pi
-    counts: np.ndarray        # (n_r, n_theta)
-    expected: np.ndarray      # uniform-density counts per bin
+    theta_edges: np.ndarray  # radians, 0 .. pi
+    counts: np.ndarray  # (n_r, n_theta)
+    expected: np.ndarray  # uniform-density counts per bin
     n_frames: int
     swimmer_radius: float
     tracer_radius: float
@@ -60,9 +60,17 @@ def frame_selection(n_frames: int, max_frames: int) -> slice:
     return slice(0, n_frames, stride)
 
 
-def pair_distribution(paths, swimmers: str, tracers: str, r_max: float | None = None,
-                      n_r: int = 40, n_theta: int = 36, max_frames: int = 200,
-                      chunk_frames: int = 16, skip: float = 0.0) -> PairDistribution:
+def pair_distribution(
+    paths,
+    swimmers: str,
+    tracers: str,
+    r_max: float | None = None,
+    n_r: int = 40,
+    n_theta: int = 36,
+    max_frames: int = 200,
+    chunk_frames: int = 16,
+    skip: float = 0.0,
+) -> PairDistribution:
     trajs = []
     try:
         for p in paths:
@@ -87,7 +95,7 @@ def pair_distribution(paths, swimmers: str, tracers: str, r_max: float | None = 
                 n_t = traj.info(tracers).count
                 rho = n_t / traj.info(tracers).volume
                 for c in range(0, len(frames), chunk_frames):
-                    fs = frames[c:c + chunk_frames]
+                    fs = frames[c : c + chunk_frames]
                     sl = slice(int(fs[0]), int(fs[-1]) + 1, sel.step)
                     xs = traj.wrapped(swimmers, sl)
                     ps = traj.orientation(swimmers, sl)
@@ -101,15 +109,19 @@ def pair_distribution(paths, swimmers: str, tracers: str, r_max: float | None = 
         for t in trajs:
             t.close()
     return PairDistribution(
-        r_edges=r_edges, theta_edges=theta_edges, counts=counts,
-        expected=pairs_per_volume * bin_volumes(r_edges, theta_edges), n_frames=n_used,
-        swimmer_radius=sw.radius, tracer_radius=tr.radius,
+        r_edges=r_edges,
+        theta_edges=theta_edges,
+        counts=counts,
+        expected=pairs_per_volume * bin_volumes(r_edges, theta_edges),
+        n_frames=n_used,
+        swimmer_radius=sw.radius,
+        tracer_radius=tr.radius,
     )
 
 
 def _accumulate(counts, x, p, y, box, r_edges, theta_edges):
-    d = y[None, :, :] - x[:, None, :]          # (N_p, N_t, 3) separations
-    d -= box * np.round(d / box)               # minimum image
+    d = y[None, :, :] - x[:, None, :]  # (N_p, N_t, 3) separations
+    d -= box * np.round(d / box)  # minimum image
     r = np.sqrt(np.einsum("ijk,ijk->ij", d, d))
     pn = p / np.linalg.norm(p, axis=1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):

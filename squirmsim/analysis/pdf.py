@@ -23,17 +23,17 @@ from .scene import SeedPool
 
 @dataclass
 class LagPDF:
-    lag: float                 # time lag
+    lag: float  # time lag
     frame_lag: int
-    n: int                     # number of displacements (all pooled)
+    n: int  # number of displacements (all pooled)
     mean: float
-    std: float                 # pooled over directions, each centred on its mean
-    bins: Bins                 # linear bins
-    counts: np.ndarray         # (blocks, bins)
-    tail_bins: Bins            # log-spaced bins of |Δx|
-    tail_counts: np.ndarray    # (blocks, bins)
-    block_n: np.ndarray        # displacements per block
-    drift: np.ndarray = None   # (3,) mean displacement per direction, removed before binning
+    std: float  # pooled over directions, each centred on its mean
+    bins: Bins  # linear bins
+    counts: np.ndarray  # (blocks, bins)
+    tail_bins: Bins  # log-spaced bins of |Δx|
+    tail_counts: np.ndarray  # (blocks, bins)
+    block_n: np.ndarray  # displacements per block
+    drift: np.ndarray = None  # (3,) mean displacement per direction, removed before binning
 
     @property
     def pooled_counts(self) -> np.ndarray:
@@ -103,12 +103,21 @@ def displacement_pdfs(
     out = []
     for j, k in enumerate(ks):
         block_n = moments.sums[j, :, :, 0].sum(axis=1)
-        out.append(LagPDF(
-            lag=float(k * scene.frame_dt), frame_lag=int(k), n=int(round(block_n.sum())),
-            mean=float(pooled[j, :, 1].sum() / pooled[j, :, 0].sum()), std=float(std[j]),
-            bins=lin[j], counts=hist.counts[j], tail_bins=log[j], tail_counts=tails.counts[j],
-            block_n=block_n, drift=np.asarray(mean[j], dtype=float),
-        ))
+        out.append(
+            LagPDF(
+                lag=float(k * scene.frame_dt),
+                frame_lag=int(k),
+                n=int(round(block_n.sum())),
+                mean=float(pooled[j, :, 1].sum() / pooled[j, :, 0].sum()),
+                std=float(std[j]),
+                bins=lin[j],
+                counts=hist.counts[j],
+                tail_bins=log[j],
+                tail_counts=tails.counts[j],
+                block_n=block_n,
+                drift=np.asarray(mean[j], dtype=float),
+            )
+        )
     return out
 
 

@@ -15,7 +15,7 @@ def polar_order(traj: TrajectoryFile, swimmers: str, chunk_frames: int = 1024) -
     for s in range(0, T, chunk_frames):
         p = traj.orientation(swimmers, slice(s, min(s + chunk_frames, T)))
         p = p / np.linalg.norm(p, axis=2, keepdims=True)
-        out[s:s + len(p)] = np.linalg.norm(p.sum(axis=1), axis=1) / p.shape[1]
+        out[s : s + len(p)] = np.linalg.norm(p.sum(axis=1), axis=1) / p.shape[1]
     return np.asarray(t[:T]), out
 
 

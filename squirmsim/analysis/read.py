@@ -107,8 +107,11 @@ class TrajectoryFile:
         first = int(np.searchsorted(t, self.skip - tol, side="left"))
         if first >= n:
             self.close()
-            raise AnalysisError(f"{self.path}: --skip {self.skip:g} leaves no frames "
-                                f"(the last frame is at time {t[-1]:g})" if n else f"{self.path}: no frames")
+            raise AnalysisError(
+                f"{self.path}: --skip {self.skip:g} leaves no frames (the last frame is at time {t[-1]:g})"
+                if n
+                else f"{self.path}: no frames"
+            )
         return first
 
     def first_frame(self, species: str) -> int:
@@ -140,8 +143,11 @@ class TrajectoryFile:
         if species not in self._info:
             s = next(x for x in self._t.species if x.name == species)
             self._info[species] = SpeciesInfo(
-                name=species, count=s.count, radius=float(s.radius if s.radius is not None else math.nan),
-                swim_speed=float(s.attrs.get("swim_speed", 0.0)), beta=float(s.attrs.get("beta", 0.0)),
+                name=species,
+                count=s.count,
+                radius=float(s.radius if s.radius is not None else math.nan),
+                swim_speed=float(s.attrs.get("swim_speed", 0.0)),
+                beta=float(s.attrs.get("beta", 0.0)),
                 box=np.asarray(self._t.box, dtype=np.float64).reshape(3),
                 has_orientation="orientation" in self._f["particles"][species],
             )
@@ -164,8 +170,10 @@ class TrajectoryFile:
         """Time between stored frames; frames must be evenly spaced."""
         t = self.times(species)
         if len(t) < 2:
-            raise AnalysisError(f"{self.path}: not enough data: species {species!r} has "
-                                f"{len(t)} frame{'s' if len(t) != 1 else ''} (at least 2 needed)")
+            raise AnalysisError(
+                f"{self.path}: not enough data: species {species!r} has "
+                f"{len(t)} frame{'s' if len(t) != 1 else ''} (at least 2 needed)"
+            )
         d = np.diff(t)
         dt = float(np.median(d))
         if dt <= 0 or np.max(np.abs(d - dt)) > 1e-6 * dt:
@@ -193,8 +201,7 @@ class TrajectoryFile:
             idx = np.where(idx < 0, idx + n, idx)
             if np.any((idx < 0) | (idx >= n)):
                 raise IndexError(f"frame index out of range (0..{n - 1})")
-            parts = [self._t.block(species, what, slice(self._first + i, self._first + i + 1), particles)
-                     for i in idx]
+            parts = [self._t.block(species, what, slice(self._first + i, self._first + i + 1), particles) for i in idx]
             block = np.concatenate(parts, axis=0)
             return block[0] if np.ndim(frames) == 0 else block
         except (KeyError, OSError) as exc:
@@ -243,8 +250,10 @@ def default_tracer_species(traj: TrajectoryFile) -> tuple[str, str]:
     passive = [s for s in names if not traj.info(s).swimming]
     if len(passive) == 1:
         return passive[0], "the only passive species"
-    raise AnalysisError(f"{traj.path}: several {'passive ' if passive else ''}species "
-                        f"({', '.join(passive or names)}); name one with --species")
+    raise AnalysisError(
+        f"{traj.path}: several {'passive ' if passive else ''}species "
+        f"({', '.join(passive or names)}); name one with --species"
+    )
 
 
 def lags_to_frames(lags, frame_dt: float, n_frames: int, rtol: float = 1e-6) -> np.ndarray:
@@ -254,16 +263,19 @@ def lags_to_frames(lags, frame_dt: float, n_frames: int, rtol: float = 1e-6) -> 
         k = lag / frame_dt
         kr = round(k)
         if kr < 1 or abs(k - kr) > rtol * max(kr, 1):
-            raise AnalysisError(
-                f"lag {lag:g} is not a positive multiple of the frame interval {frame_dt:g}"
-            )
+            raise AnalysisError(f"lag {lag:g} is not a positive multiple of the frame interval {frame_dt:g}")
         if kr >= n_frames:
-            raise AnalysisError(
-                f"lag {lag:g} ({kr} frames) is not shorter than the trajectory ({n_frames} frames)"
-            )
+            raise AnalysisError(f"lag {lag:g} ({kr} frames) is not shorter than the trajectory ({n_frames} frames)")
         out.append(kr)
     return np.asarray(out, dtype=np.int64)
 
 
-__all__ = ["AnalysisError", "SpeciesInfo", "TrajectoryFile", "default_swimmer_species",
-           "default_tracer_species", "lags_to_frames", "swimmer_volume_fraction"]
+__all__ = [
+    "AnalysisError",
+    "SpeciesInfo",
+    "TrajectoryFile",
+    "default_swimmer_species",
+    "default_tracer_species",
+    "lags_to_frames",
+    "swimmer_volume_fraction",
+]

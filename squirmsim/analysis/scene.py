@@ -17,14 +17,15 @@ from .read import AnalysisError, TrajectoryFile, lags_to_frames, swimmer_volume_
 
 
 class SeedPool:
-    def __init__(self, paths, species: str, blocks_per_file: int = 8, skip: float = 0.0,
-                 seed_errors: bool = False):
+    def __init__(self, paths, species: str, blocks_per_file: int = 8, skip: float = 0.0, seed_errors: bool = False):
         if not paths:
             raise AnalysisError("no trajectory files given")
         self.paths = [str(p) for p in paths]
         if seed_errors and len(self.paths) < 2:
-            raise AnalysisError("--errors seeds: standard errors across seeds need at least 2 files "
-                                f"of the scene (got {len(self.paths)})")
+            raise AnalysisError(
+                "--errors seeds: standard errors across seeds need at least 2 files "
+                f"of the scene (got {len(self.paths)})"
+            )
         self.species = species
         self.skip = float(skip)
         self.seed_errors = bool(seed_errors)

@@ -50,7 +50,7 @@ class DiluteFit:
     alpha: float
     alpha_se: float
     d0: float
-    d0_se: float            # 0 when D0 was given
+    d0_se: float  # 0 when D0 was given
     d0_fixed: bool
     phi_max: float
     n_scenes: int
@@ -91,20 +91,37 @@ def fit_dilute_law(phi, d_eff, d_se, phi_max: float = 0.022, d0: float | None = 
         scale = math.sqrt(chi2) if dof > 0 else math.nan
         alpha_se *= scale
         d0_se *= scale if d0 is None else 0.0
-    return DiluteFit(alpha=float(alpha), alpha_se=float(alpha_se), d0=float(d0_fit), d0_se=float(d0_se),
-                     d0_fixed=d0 is not None, phi_max=phi_max, n_scenes=int(use.sum()), chi2_per_dof=chi2)
+    return DiluteFit(
+        alpha=float(alpha),
+        alpha_se=float(alpha_se),
+        d0=float(d0_fit),
+        d0_se=float(d0_se),
+        d0_fixed=d0 is not None,
+        phi_max=phi_max,
+        n_scenes=int(use.sum()),
+        chi2_per_dof=chi2,
+    )
 
 
-def sweep(paths, species: str = "tracer", max_lag: float | None = None, blocks_per_file: int = 8,
-          phi_max: float = 0.022, d0: float | None = None, skip: float = 0.0, seed_errors: bool = False):
+def sweep(
+    paths,
+    species: str = "tracer",
+    max_lag: float | None = None,
+    blocks_per_file: int = 8,
+    phi_max: float = 0.022,
+    d0: float | None = None,
+    skip: float = 0.0,
+    seed_errors: bool = False,
+):
     """([ScenePoint], DiluteFit or None when too few dilute scenes)."""
     points = []
     for phi, files in group_by_phi(paths):
         with SeedPool(files, species, blocks_per_file, skip, seed_errors) as scene:
             points.append(ScenePoint(phi_v=phi, files=files, fit=fit_msd(scene_msd(scene), max_lag)))
     try:
-        law = fit_dilute_law([p.phi_v for p in points], [p.fit.d_eff for p in points],
-                             [p.fit.d_eff_se for p in points], phi_max, d0)
+        law = fit_dilute_law(
+            [p.phi_v for p in points], [p.fit.d_eff for p in points], [p.fit.d_eff_se for p in points], phi_max, d0
+        )
     except AnalysisError:
         law = None
     return points, law
@@ -164,8 +181,13 @@ class GroupPoint:
     fit: DiffusionFit
 
     def to_dict(self):
-        return {"values": self.values, "phi_v": self.phi_v, "seeds": self.seeds, "files": self.files,
-                **self.fit.to_dict()}
+        return {
+            "values": self.values,
+            "phi_v": self.phi_v,
+            "seeds": self.seeds,
+            "files": self.files,
+            **self.fit.to_dict(),
+        }
 
 
 def phi_families(points: list[GroupPoint]) -> list[tuple[dict, list[GroupPoint]]]:
@@ -186,8 +208,16 @@ def phi_families(points: list[GroupPoint]) -> list[tuple[dict, list[GroupPoint]]
     return [f for f in fams.values() if len({round(p.phi_v, 12) for p in f[1]}) > 1]
 
 
-def sweep_dir(folder, species: str = "tracer", max_lag: float | None = None, blocks_per_file: int = 8,
-              phi_max: float = 0.022, d0: float | None = None, skip: float = 0.0, seed_errors: bool = False):
+def sweep_dir(
+    folder,
+    species: str = "tracer",
+    max_lag: float | None = None,
+    blocks_per_file: int = 8,
+    phi_max: float = 0.022,
+    d0: float | None = None,
+    skip: float = 0.0,
+    seed_errors: bool = False,
+):
     """([GroupPoint], [(shared values, DiluteFit or None)], record, [runs not complete])."""
     record, runs = read_sweep_dir(folder)
     groups, missing = group_runs(runs)
@@ -200,8 +230,9 @@ def sweep_dir(folder, species: str = "tracer", max_lag: float | None = None, blo
     fits = []
     for fixed, fam in phi_families(points):
         try:
-            law = fit_dilute_law([p.phi_v for p in fam], [p.fit.d_eff for p in fam],
-                                 [p.fit.d_eff_se for p in fam], phi_max, d0)
+            law = fit_dilute_law(
+                [p.phi_v for p in fam], [p.fit.d_eff for p in fam], [p.fit.d_eff_se for p in fam], phi_max, d0
+            )
         except AnalysisError:
             law = None
         fits.append((fixed, fam, law))

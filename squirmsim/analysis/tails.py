@@ -34,14 +34,14 @@ def _erfc(x: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- power law
 @dataclass
 class PowerLawFit:
-    exponent: float        # nu in P ~ |Δx|^-nu
+    exponent: float  # nu in P ~ |Δx|^-nu
     se_fit: float
     se_jackknife: float
-    prefactor: float       # P = prefactor * |Δx|^-nu
+    prefactor: float  # P = prefactor * |Δx|^-nu
     x_from: float
     x_to: float
     n_bins: int
-    n_tail: int            # displacements in the fitted bins
+    n_tail: int  # displacements in the fitted bins
 
     def to_dict(self):
         return asdict(self)
@@ -60,8 +60,10 @@ def tail_fit_problem(pdf: LagPDF, from_std: float = 3.0, min_count: int = 10) ->
     pooled = pdf.tail_counts.sum(axis=0)
     beyond = bins.edges[:-1] >= from_std * pdf.std * (1 - 1e-12)
     n = int((beyond & (pooled >= min_count)).sum())
-    return (f"no power-law fit: {n} bin{'s' if n != 1 else ''} beyond {from_std:g} std hold "
-            f">= {min_count} displacements ({int(pooled[beyond].sum())} in all); 3 bins needed")
+    return (
+        f"no power-law fit: {n} bin{'s' if n != 1 else ''} beyond {from_std:g} std hold "
+        f">= {min_count} displacements ({int(pooled[beyond].sum())} in all); 3 bins needed"
+    )
 
 
 def fit_power_law_tail(pdf: LagPDF, from_std: float = 3.0, min_count: int = 10) -> PowerLawFit | None:
@@ -85,9 +87,14 @@ def fit_power_law_tail(pdf: LagPDF, from_std: float = 3.0, min_count: int = 10) 
     coef, cov = _power_law_coef(pdf.tail_density()[use], centers, pooled[use])
     _, se_jk = jackknife(estimate, per_block)
     return PowerLawFit(
-        exponent=float(-coef[1]), se_fit=float(math.sqrt(cov[1, 1])), se_jackknife=float(se_jk),
-        prefactor=float(math.exp(coef[0])), x_from=float(bins.edges[:-1][use][0]),
-        x_to=float(bins.edges[1:][use][-1]), n_bins=int(use.sum()), n_tail=int(pooled[use].sum()),
+        exponent=float(-coef[1]),
+        se_fit=float(math.sqrt(cov[1, 1])),
+        se_jackknife=float(se_jk),
+        prefactor=float(math.exp(coef[0])),
+        x_from=float(bins.edges[:-1][use][0]),
+        x_to=float(bins.edges[1:][use][-1]),
+        n_bins=int(use.sum()),
+        n_tail=int(pooled[use].sum()),
     )
 
 
@@ -97,7 +104,7 @@ class MixtureFit:
     f: float
     sigma: float
     lam: float
-    se_fit: tuple          # (f, sigma, lambda)
+    se_fit: tuple  # (f, sigma, lambda)
     se_jackknife: tuple
     nll: float
     n: int
@@ -110,8 +117,9 @@ class MixtureFit:
 
 def mixture_density(x, f, sigma, lam):
     x = np.asarray(x, dtype=float)
-    return ((1 - f) * np.exp(-0.5 * (x / sigma) ** 2) / math.sqrt(2 * math.pi * sigma**2)
-            + f * np.exp(-np.abs(x) / lam) / (2 * lam))
+    return (1 - f) * np.exp(-0.5 * (x / sigma) ** 2) / math.sqrt(2 * math.pi * sigma**2) + f * np.exp(
+        -np.abs(x) / lam
+    ) / (2 * lam)
 
 
 def _upper_tail(x, f, sigma, lam):
@@ -158,8 +166,11 @@ def _start_points(edges, counts):
     cdf = np.cumsum(counts) / counts.sum()
     q1, q3 = np.interp([0.25, 0.75], cdf, centers)
     sigma0 = max((q3 - q1) / 1.349, 1e-12 * (edges[-1] - edges[0]))
-    return [np.array([math.log(f0 / (1 - f0)), math.log(sigma0), math.log(m * sigma0)])
-            for f0 in (0.02, 0.2) for m in (1.5, 4.0)]
+    return [
+        np.array([math.log(f0 / (1 - f0)), math.log(sigma0), math.log(m * sigma0)])
+        for f0 in (0.02, 0.2)
+        for m in (1.5, 4.0)
+    ]
 
 
 def fit_mixture(pdf: LagPDF) -> MixtureFit:
@@ -184,5 +195,12 @@ def fit_mixture(pdf: LagPDF) -> MixtureFit:
         return np.array(_unpack(t))
 
     _, se_jk = jackknife(estimate, per_block)
-    return MixtureFit(f=f, sigma=sigma, lam=lam, se_fit=se_fit,
-                      se_jackknife=tuple(float(s) for s in se_jk), nll=value, n=int(counts.sum()))
+    return MixtureFit(
+        f=f,
+        sigma=sigma,
+        lam=lam,
+        se_fit=se_fit,
+        se_jackknife=tuple(float(s) for s in se_jk),
+        nll=value,
+        n=int(counts.sum()),
+    )

@@ -103,8 +103,7 @@ DERIVATIVE_ERROR_FACTOR = 15.0
 
 def max_spacing(envelopes, tolerance: float) -> float:
     """Largest h meeting the tolerance for every (sigma, derivative) envelope in use."""
-    return min(sig / min_sigma_over_h(tolerance / (DERIVATIVE_ERROR_FACTOR if der else 1.0))
-               for sig, der in envelopes)
+    return min(sig / min_sigma_over_h(tolerance / (DERIVATIVE_ERROR_FACTOR if der else 1.0)) for sig, der in envelopes)
 
 
 def auto_grid(box, h_max: float) -> tuple[int, int, int]:
@@ -118,6 +117,8 @@ def grid_problem(box, grid, h_max: float, tolerance: float) -> str | None:
         h = L / n
         if h > h_max * (1 + 1e-12):
             nmin = math.ceil(L / h_max - 1e-9)
-            return (f"spacing {h:.4g} is too coarse for the smallest Gaussian at tolerance {tolerance:g} "
-                    f"(needs h <= {h_max:.4g}: at least {nmin} points per edge of {L:g}, or grid = \"auto\")")
+            return (
+                f"spacing {h:.4g} is too coarse for the smallest Gaussian at tolerance {tolerance:g} "
+                f'(needs h <= {h_max:.4g}: at least {nmin} points per edge of {L:g}, or grid = "auto")'
+            )
     return None

@@ -22,13 +22,15 @@ from .stokes import SpectralStokes
 # Orthonormal basis (Frobenius) of symmetric traceless 3x3 matrices: in these five
 # coordinates the map S -> E of the rigidity problem is a symmetric matrix, so CG applies.
 _r2, _r6 = math.sqrt(2.0), math.sqrt(6.0)
-STRESSLET_BASIS = np.array([
-    [[1 / _r2, 0, 0], [0, -1 / _r2, 0], [0, 0, 0]],
-    [[1 / _r6, 0, 0], [0, 1 / _r6, 0], [0, 0, -2 / _r6]],
-    [[0, 1 / _r2, 0], [1 / _r2, 0, 0], [0, 0, 0]],
-    [[0, 0, 1 / _r2], [0, 0, 0], [1 / _r2, 0, 0]],
-    [[0, 0, 0], [0, 0, 1 / _r2], [0, 1 / _r2, 0]],
-])
+STRESSLET_BASIS = np.array(
+    [
+        [[1 / _r2, 0, 0], [0, -1 / _r2, 0], [0, 0, 0]],
+        [[1 / _r6, 0, 0], [0, 1 / _r6, 0], [0, 0, -2 / _r6]],
+        [[0, 1 / _r2, 0], [1 / _r2, 0, 0], [0, 0, 0]],
+        [[0, 0, 1 / _r2], [0, 0, 0], [1 / _r2, 0, 0]],
+        [[0, 0, 0], [0, 0, 1 / _r2], [0, 1 / _r2, 0]],
+    ]
+)
 
 
 CG_TOLERANCE_FACTOR = 10.0
@@ -71,11 +73,26 @@ class FCM:
     rotation[n]: Ω_n is wanted (swimmers' orientations); implies Θ-averaging.
     """
 
-    def __init__(self, box, grid, viscosity, radii, *, rigid=None, rotation=None,
-                 tolerance=1e-4, threads=1, planning="estimate", cg_max_iterations=200, two_grid="auto",
-                 precision="double", wisdom=None):
-        self.stokes = SpectralStokes(box, grid, viscosity, threads=threads, planning=planning,
-                                     precision=precision, wisdom=wisdom)
+    def __init__(
+        self,
+        box,
+        grid,
+        viscosity,
+        radii,
+        *,
+        rigid=None,
+        rotation=None,
+        tolerance=1e-4,
+        threads=1,
+        planning="estimate",
+        cg_max_iterations=200,
+        two_grid="auto",
+        precision="double",
+        wisdom=None,
+    ):
+        self.stokes = SpectralStokes(
+            box, grid, viscosity, threads=threads, planning=planning, precision=precision, wisdom=wisdom
+        )
         self.box = self.stokes.box
         self.h = self.stokes.h
         self.eta = float(viscosity)
@@ -94,8 +111,9 @@ class FCM:
         self.sigD = accuracy.sigma_delta(self.radii)
         self.sigT = accuracy.sigma_theta(self.radii)
         # Δ is the wider envelope, so its support covers Θ's terms too.
-        self.m = np.array([[accuracy.support_halfwidth(s, h, tolerance) for h in self.h]
-                           for s in self.sigD], dtype=np.int64).reshape(N, 3)
+        self.m = np.array(
+            [[accuracy.support_halfwidth(s, h, tolerance) for h in self.h] for s in self.sigD], dtype=np.int64
+        ).reshape(N, 3)
         w = 2 * int(self.m.max(initial=1)) + 1
         self._tabD = np.zeros((N, 3, w))
         self._tabT = np.zeros((N, 3, w))
@@ -107,7 +125,7 @@ class FCM:
         self._u = None  # total flow buffer, allocated when a fine rigidity correction needs it
         self._last = None  # (flow buffer, background) of the last solve
         # Self-term of the rigidity map: E = -3 S / (20 pi eta a^3) (σ_Θ is chosen for it).
-        self.self_strain = 3.0 / (20.0 * math.pi * self.eta * self.radii ** 3)
+        self.self_strain = 3.0 / (20.0 * math.pi * self.eta * self.radii**3)
         self.positions = None
         self._items = None
         self.coarse = self._make_coarse(planning, threads, two_grid, precision)
@@ -133,8 +151,18 @@ class FCM:
             return None
         if any(gc >= gf for gc, gf in zip(grid, self.stokes.grid)):
             return None
-        return FCM(self.box, grid, self.eta, r, rigid=np.ones(r.size, bool), tolerance=self.tolerance,
-                   threads=threads, planning=planning, two_grid=False, precision=precision)
+        return FCM(
+            self.box,
+            grid,
+            self.eta,
+            r,
+            rigid=np.ones(r.size, bool),
+            tolerance=self.tolerance,
+            threads=threads,
+            planning=planning,
+            two_grid=False,
+            precision=precision,
+        )
 
     # --- configuration -------------------------------------------------------------
     def set_positions(self, Y):
@@ -142,9 +170,18 @@ class FCM:
         Y = np.mod(np.asarray(Y, float), self.box)
         if Y.shape != (self.N, 3):  # the kernels index without bounds checks
             raise ValueError(f"positions must have shape ({self.N}, 3), not {Y.shape}")
-        kernels.gaussian_tables(Y, self.sigD, self.sigT, self.m, self.h,
-                                np.asarray(self.stokes.grid, np.int64),
-                                self._tabD, self._tabT, self._dist, self._start)
+        kernels.gaussian_tables(
+            Y,
+            self.sigD,
+            self.sigT,
+            self.m,
+            self.h,
+            np.asarray(self.stokes.grid, np.int64),
+            self._tabD,
+            self._tabT,
+            self._dist,
+            self._start,
+        )
         self._planes = kernels.plane_lists(self._start, self.m, self.stokes.grid[0])
         kernels.index_tables(self._start, self.m, np.asarray(self.stokes.grid, np.int64), self._idx)
         if self._items is None:  # set by the supports alone
@@ -166,8 +203,26 @@ class FCM:
         t0 = time.perf_counter()
         kernels.zero(out)
         ptr, part, offs = self._planes
-        kernels.spread_idx(out, ptr, part, offs, self._idx, self.m, self._tabD, self._tabT, self._dist,
-                           self.sigD, self.sigT, F, G, S, H, useD, useG, useT)
+        kernels.spread_idx(
+            out,
+            ptr,
+            part,
+            offs,
+            self._idx,
+            self.m,
+            self._tabD,
+            self._tabT,
+            self._dist,
+            self.sigD,
+            self.sigT,
+            F,
+            G,
+            S,
+            H,
+            useD,
+            useG,
+            useT,
+        )
         self.timers["spread"] += time.perf_counter() - t0
         self.counts["spread"] += 1
         return out
@@ -197,17 +252,32 @@ class FCM:
         V = np.zeros((self.N, 3))
         M = np.zeros((self.N, 3, 3))
         ip, jx = self._items
-        kernels.gather_planes(u, u if background is None else background, background is not None, ip, jx,
-                              self._idx, self.m, self._tabD, self._tabT, self._dist, self.sigT,
-                              np.asarray(needV, np.bool_), np.asarray(needM, np.bool_), self.stokes.cell_volume,
-                              V, M)
+        kernels.gather_planes(
+            u,
+            u if background is None else background,
+            background is not None,
+            ip,
+            jx,
+            self._idx,
+            self.m,
+            self._tabD,
+            self._tabT,
+            self._dist,
+            self.sigT,
+            np.asarray(needV, np.bool_),
+            np.asarray(needM, np.bool_),
+            self.stokes.cell_volume,
+            V,
+            M,
+        )
         self.timers["gather"] += time.perf_counter() - t0
         self.counts["gather"] += 1
         return V, M
 
     # --- mobility problem -------------------------------------------------------------
-    def solve(self, F=None, G=None, H=None, K=None, S0=None, background=None,
-              predict_background=False, F_change=None) -> Solution:
+    def solve(
+        self, F=None, G=None, H=None, K=None, S0=None, background=None, predict_background=False, F_change=None
+    ) -> Solution:
         """Velocities of rigid and free particles.
 
         F (N,3) forces; G (N,3,3) and H (N,3) squirming modes; K (N,3,3) the strain each
@@ -239,8 +309,9 @@ class FCM:
             _, Mb = self.average(background, needV=np.zeros(self.N, bool), needM=rigid)
             rb = to_five(Mb[rigid])
             self.coarse.set_positions(self.positions[rigid])
-            xb, _, k = _pcg(self._coarse_apply, rb, d, 0.1 * self.cg_tolerance * float(np.linalg.norm(rb)),
-                            self.cg_max_iterations)
+            xb, _, k = _pcg(
+                self._coarse_apply, rb, d, 0.1 * self.cg_tolerance * float(np.linalg.norm(rb)), self.cg_max_iterations
+            )
             coarse_it += k
             Sbg = np.zeros((self.N, 3, 3))
             Sbg[rigid] = from_five(xb)
@@ -251,8 +322,9 @@ class FCM:
             _, Mf = ca.average(ca._flow(F=F_change), needV=np.zeros(self.N, bool), needM=rigid)
             rf = to_five(Mf[rigid])
             self.coarse.set_positions(self.positions[rigid])
-            xf, _, k = _pcg(self._coarse_apply, rf, d, 0.1 * self.cg_tolerance * float(np.linalg.norm(rf)),
-                            self.cg_max_iterations)
+            xf, _, k = _pcg(
+                self._coarse_apply, rf, d, 0.1 * self.cg_tolerance * float(np.linalg.norm(rf)), self.cg_max_iterations
+            )
             coarse_it += k
             S[rigid] += from_five(xf)
         u = self._flow(F, G, S if nr else None, H)
@@ -287,8 +359,9 @@ class FCM:
                 return -to_five(Mp[rigid]), up
 
             if self.coarse is None:
-                x, r, it = _pcg(fine_flow, r, d, target, self.cg_max_iterations,
-                                lambda alpha, up: kernels.axpy(utot, alpha, up))
+                x, r, it = _pcg(
+                    fine_flow, r, d, target, self.cg_max_iterations, lambda alpha, up: kernels.axpy(utot, alpha, up)
+                )
                 s += x
                 S[rigid] = from_five(s)
                 V, M = self.average(utot, background=background)
@@ -374,12 +447,21 @@ class FCM:
         if getattr(self, "_coarse_all", None) is None:
             c = self.coarse
             sT = float(self.sigT[self.rigid].min())
-            sp2 = 0.5 * (sT ** 2 + float(self.sigD.min()) ** 2)
-            spread = np.sqrt(sT ** 2 + self.sigD ** 2 - sp2)
+            sp2 = 0.5 * (sT**2 + float(self.sigD.min()) ** 2)
+            spread = np.sqrt(sT**2 + self.sigD**2 - sp2)
             radii = spread / accuracy.SIGMA_DELTA_OVER_A
-            ca = FCM(self.box, c.stokes.grid, self.eta, radii, rigid=self.rigid, tolerance=self.tolerance,
-                     threads=c.stokes.threads, planning=c.stokes.planning, two_grid=False,
-                     precision=c.stokes.precision)
+            ca = FCM(
+                self.box,
+                c.stokes.grid,
+                self.eta,
+                radii,
+                rigid=self.rigid,
+                tolerance=self.tolerance,
+                threads=c.stokes.threads,
+                planning=c.stokes.planning,
+                two_grid=False,
+                precision=c.stokes.precision,
+            )
             ca.sigT = ca.sigT.copy()
             ca.sigT[self.rigid] = math.sqrt(sp2)
             self._coarse_all = ca

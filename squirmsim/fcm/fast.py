@@ -99,8 +99,7 @@ class _Coarse(FCM):
     def set_positions(self, Y):
         super().set_positions(Y)
         if self.active is not None:
-            ptr, part, offs = kernels.plane_lists(self._start[self.active], self.m[self.active],
-                                                  self.stokes.grid[0])
+            ptr, part, offs = kernels.plane_lists(self._start[self.active], self.m[self.active], self.stokes.grid[0])
             self._planes = (ptr, self.active[part], offs)
 
 
@@ -110,13 +109,21 @@ class _SmallGroup:
     def __init__(self, index, sigma, box, grid, eta, tau, tolerance, threads, planning, green):
         self.index = index
         self.sigma = float(sigma)
-        self.fcm = FCM(box, grid, eta, np.full(index.size, tau * math.sqrt(math.pi)),
-                       tolerance=tolerance, threads=threads, planning=planning, two_grid="off")
+        self.fcm = FCM(
+            box,
+            grid,
+            eta,
+            np.full(index.size, tau * math.sqrt(math.pi)),
+            tolerance=tolerance,
+            threads=threads,
+            planning=planning,
+            two_grid="off",
+        )
         st = self.fcm.stokes
         kk = st.kx[:, None, None] ** 2 + st.ky[None, :, None] ** 2 + st.kz[None, None, :] ** 2
         # on a spectrum drawn for this grid's backward transform (the random flow's), and on a
         # forward-backward pair, which unnormalised (measured) plans leave N times too large
-        self.filt = np.where(green > 0, np.exp(-0.5 * kk * (self.sigma ** 2 - tau ** 2)), 0.0)
+        self.filt = np.where(green > 0, np.exp(-0.5 * kk * (self.sigma**2 - tau**2)), 0.0)
         self.filt_roundtrip = self.filt * st.inverse_scale
         self._noM = np.zeros(index.size, bool)
 
@@ -156,8 +163,17 @@ class FastRandomFlow(RandomFlow):
     def draw(self, step):
         # RandomFlow.draw with a look at the spectrum before its inverse transform
         s = self.stokes
-        draw_colour(self._spec, self.seed, int(step), rng.STREAM_RANDOM_FLOW, s.kx, s.ky, s.kz, s.green,
-                    self.amp * s.inverse_scale)
+        draw_colour(
+            self._spec,
+            self.seed,
+            int(step),
+            rng.STREAM_RANDOM_FLOW,
+            s.kx,
+            s.ky,
+            s.kz,
+            s.green,
+            self.amp * s.inverse_scale,
+        )
         if self.on_spectrum is not None:
             self.on_spectrum(self._spec)
         self._backward()
@@ -174,8 +190,23 @@ class FastFCM:
     non-rigid and need no rotation. grid: default the coarsest meeting the tolerance.
     """
 
-    def __init__(self, box, viscosity, radii, large, *, rigid=None, rotation=None, squirms=None,
-                 tolerance=1e-4, threads=1, planning="estimate", cg_max_iterations=200, grid=None, wisdom=None):
+    def __init__(
+        self,
+        box,
+        viscosity,
+        radii,
+        large,
+        *,
+        rigid=None,
+        rotation=None,
+        squirms=None,
+        tolerance=1e-4,
+        threads=1,
+        planning="estimate",
+        cg_max_iterations=200,
+        grid=None,
+        wisdom=None,
+    ):
         self.radii = np.asarray(radii, float)
         N = self.N = self.radii.size
         self.large = np.asarray(large, bool)
@@ -198,11 +229,20 @@ class FastFCM:
         self.sigD = accuracy.sigma_delta(self.radii)
         self.sigT = accuracy.sigma_theta(self.radii)
         radii_c = np.concatenate([self.radii[self.il], np.full(ns, self.Sigma * math.sqrt(math.pi))])
-        self.coarse = _Coarse(box, self.grid, self.eta, radii_c,
-                              rigid=np.concatenate([rigid[self.il], np.zeros(ns, bool)]),
-                              rotation=np.concatenate([rotation[self.il], np.zeros(ns, bool)]),
-                              tolerance=tolerance, threads=threads, planning=planning,
-                              cg_max_iterations=cg_max_iterations, two_grid="on", wisdom=wisdom)
+        self.coarse = _Coarse(
+            box,
+            self.grid,
+            self.eta,
+            radii_c,
+            rigid=np.concatenate([rigid[self.il], np.zeros(ns, bool)]),
+            rotation=np.concatenate([rotation[self.il], np.zeros(ns, bool)]),
+            tolerance=tolerance,
+            threads=threads,
+            planning=planning,
+            cg_max_iterations=cg_max_iterations,
+            two_grid="on",
+            wisdom=wisdom,
+        )
         # (two_grid "on": the rigidity CG on a grid resolving Θ alone, one correction on this
         # grid per pass; halves the fast step on phi_2.2 with its 4 -> 1 fine solves)
         # small slots: force on Δ_Σ, potential dipole -c F on ∇²Θ_Σ (same width)
@@ -216,28 +256,40 @@ class FastFCM:
         self.counts = self.coarse.counts
         self.needM = np.zeros(N, bool)
         self.needM[self.il] = self.coarse.needM[:nl]
-        self.csmall = 0.5 * (self.Sigma ** 2 - self.sigD[self.isml] ** 2)
+        self.csmall = 0.5 * (self.Sigma**2 - self.sigD[self.isml] ** 2)
         self.tau = evaluation_width(self.Sigma)
         green = self.stokes.green
         self.groups = []
         sig_small = self.sigD[self.isml]
         for s in np.unique(sig_small):
             idx = np.flatnonzero(sig_small == s)
-            self.groups.append(_SmallGroup(idx, s, box, self.grid, self.eta, self.tau, tolerance, threads,
-                                           planning, green))
+            self.groups.append(
+                _SmallGroup(idx, s, box, self.grid, self.eta, self.tau, tolerance, threads, planning, green)
+            )
         # pair cut-off: worst (source width, target width) combination, both envelopes
         eps = PAIR_SAFETY * self.tolerance
         tw = set(np.round(self.sigD, 12)) | set(np.round(self.sigT[self.needM], 12))
         rc = 0.0
         for si in set(np.round(sig_small, 12)):
-            c = 0.5 * (self.Sigma ** 2 - si ** 2)
+            c = 0.5 * (self.Sigma**2 - si**2)
             for sj in tw:
-                rc = max(rc, cutoff(math.sqrt(si ** 2 + sj ** 2), math.sqrt(self.Sigma ** 2 + sj ** 2),
-                                    c, self.eta, eps, 0.5 * float(self.box.min())))
+                rc = max(
+                    rc,
+                    cutoff(
+                        math.sqrt(si**2 + sj**2),
+                        math.sqrt(self.Sigma**2 + sj**2),
+                        c,
+                        self.eta,
+                        eps,
+                        0.5 * float(self.box.min()),
+                    ),
+                )
         self.pair_cutoff = rc
         if ns and rc >= 0.5 * float(self.box.min()) * (1 - 1e-9):
-            raise ValueError(f"box edge {self.box.min():g} is too small for the fast method's pair "
-                             f"corrections (cut-off {rc:.3g} must be below half the box)")
+            raise ValueError(
+                f"box edge {self.box.min():g} is too small for the fast method's pair "
+                f"corrections (cut-off {rc:.3g} must be below half the box)"
+            )
         self.noise = None
         self.positions = None
 
@@ -279,14 +331,14 @@ class FastFCM:
         st = self.stokes
         kk = st.kx[:, None, None] ** 2 + st.ky[None, :, None] ** 2 + st.kz[None, None, :] ** 2
         w = grid_spectrum_weights(st)
-        return float(np.sum(w * np.exp(-kk * sigma ** 2) * st.green) * (2.0 / 3.0) / np.prod(st.box))
+        return float(np.sum(w * np.exp(-kk * sigma**2) * st.green) * (2.0 / 3.0) / np.prod(st.box))
 
     def random_flow(self, kT, dt, seed):
         """The step's random flow for this engine (registered: solve/average recognise it)."""
         L = float(np.cbrt(np.prod(self.box)))
         a = self.radii[self.isml]
         x = a / L
-        mu = (1.0 - 2.8372974794806 * x + 4.0 * x ** 3) / (6.0 * math.pi * self.eta * a)
+        mu = (1.0 - 2.8372974794806 * x + 4.0 * x**3) / (6.0 * math.pi * self.eta * a)
         m = np.empty(a.size)
         for g in self.groups:
             m[g.index] = self.grid_self_mobility(g.sigma)
@@ -363,8 +415,9 @@ class FastFCM:
         self._add_noise(V, u)
         return V, M
 
-    def solve(self, F=None, G=None, H=None, K=None, S0=None, background=None,
-              predict_background=False, F_change=None) -> Solution:
+    def solve(
+        self, F=None, G=None, H=None, K=None, S0=None, background=None, predict_background=False, F_change=None
+    ) -> Solution:
         N, nl, ns = self.N, self.il.size, self.isml.size
         il, isml = self.il, self.isml
         F = np.zeros((N, 3)) if F is None else np.asarray(F, float)
@@ -387,9 +440,22 @@ class FastFCM:
         if forced.any():
             t0 = time.perf_counter()
             q = np.flatnonzero(forced)
-            pair_corrections(self.positions, self.box, isml[q], np.ascontiguousarray(Fs[q]),
-                             self.sigD[isml[q]], self.csmall[q], self.Sigma ** 2, self.sigD, self.sigT,
-                             self.needM, self.pair_cutoff, self.eta, Vcorr, Mcorr)
+            pair_corrections(
+                self.positions,
+                self.box,
+                isml[q],
+                np.ascontiguousarray(Fs[q]),
+                self.sigD[isml[q]],
+                self.csmall[q],
+                self.Sigma**2,
+                self.sigD,
+                self.sigT,
+                self.needM,
+                self.pair_cutoff,
+                self.eta,
+                Vcorr,
+                Mcorr,
+            )
             self.timers["pairs"] += time.perf_counter() - t0
         # rigid targets: the grid must supply the strain K minus what the pair terms add
         Kc = np.zeros((Nc, 3, 3))
@@ -407,8 +473,9 @@ class FastFCM:
             Fcc[:nl] = F_change[il]
             Fcc[nl:] = F_change[isml]
         self._place_coarse(forced)
-        sol = self.coarse.solve(F=Fc, G=Gc, H=Hc, K=Kc, S0=S0c, background=background,
-                                predict_background=predict_background, F_change=Fcc)
+        sol = self.coarse.solve(
+            F=Fc, G=Gc, H=Hc, K=Kc, S0=S0c, background=background, predict_background=predict_background, F_change=Fcc
+        )
         V = np.zeros((N, 3))
         Om = np.zeros((N, 3))
         E = np.zeros((N, 3, 3))
@@ -430,9 +497,18 @@ class FastFCM:
             out[il] = a[:nl]
             return out
 
-        return Solution(V, Om, E, S, sol.iterations, sol.residual, sol.coarse_iterations,
-                        S_background=full(sol.S_background), warm_residual=sol.warm_residual,
-                        S_refined=full(sol.S_refined))
+        return Solution(
+            V,
+            Om,
+            E,
+            S,
+            sol.iterations,
+            sol.residual,
+            sol.coarse_iterations,
+            S_background=full(sol.S_background),
+            warm_residual=sol.warm_residual,
+            S_refined=full(sol.S_refined),
+        )
 
 
 SMALL_FRACTION = 0.5  # a rigid or swimming species this much smaller than the largest is "small"
@@ -448,15 +524,18 @@ def classify(species):
     species = [s for s in species]
     lg = [s for s in species if s[2] or s[3]]
     if not lg:
-        raise ValueError("\"fast\" needs a rigid or swimming species to set the grid and this scene has none; "
-                         "use method = \"fcm\"")
+        raise ValueError(
+            '"fast" needs a rigid or swimming species to set the grid and this scene has none; use method = "fcm"'
+        )
     amax = max(s[1] for s in lg)
-    for name, a, rigid, swims in lg:
+    for name, a, rigid, _swims in lg:
         if a < SMALL_FRACTION * amax:
             why = "rigid" if rigid else "swimming"
-            raise ValueError(f"species '{name}' is small (radius {a:g} < {SMALL_FRACTION:g} x {amax:g}) and {why}: "
-                             f"\"fast\" couples only non-rigid, non-swimming small particles spectrally; "
-                             f"use method = \"fcm\"" + (" or rigid = false" if rigid else ""))
+            raise ValueError(
+                f"species '{name}' is small (radius {a:g} < {SMALL_FRACTION:g} x {amax:g}) and {why}: "
+                f'"fast" couples only non-rigid, non-swimming small particles spectrally; '
+                f'use method = "fcm"' + (" or rigid = false" if rigid else "")
+            )
     return [s[0] for s in lg], [s[0] for s in species if not (s[2] or s[3])]
 
 
@@ -467,12 +546,24 @@ def make_fast_engine(scene, model, wisdom=None):
     try:
         classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
         if scene.thermal.kT > 0 and np.ptp(model.box) > 1e-12 * model.box.max():
-            raise ValueError("\"fast\" with Brownian motion needs a cubic box (the small particles' exact "
-                             "periodic self-mobility, model.md §2, is the cube's)")
+            raise ValueError(
+                '"fast" with Brownian motion needs a cubic box (the small particles\' exact '
+                "periodic self-mobility, model.md §2, is the cube's)"
+            )
         large = model.rigid | model.swims
-        return FastFCM(model.box, model.eta, model.radii, large, rigid=model.rigid, rotation=model.swims,
-                       squirms=model.squirms, tolerance=scene.solver.tolerance, threads=model.threads,
-                       planning=scene.solver.fft_planning, cg_max_iterations=scene.solver.cg_max_iterations,
-                       wisdom=wisdom)
+        return FastFCM(
+            model.box,
+            model.eta,
+            model.radii,
+            large,
+            rigid=model.rigid,
+            rotation=model.swims,
+            squirms=model.squirms,
+            tolerance=scene.solver.tolerance,
+            threads=model.threads,
+            planning=scene.solver.fft_planning,
+            cg_max_iterations=scene.solver.cg_max_iterations,
+            wisdom=wisdom,
+        )
     except ValueError as e:
         raise SceneError("solver.method", str(e)) from None

@@ -39,7 +39,7 @@ def _add_mobility(x0, x1, x2, r, w, eta, s, C):
     g = math.exp(-0.5 * r * r / (w * w))
     w2r2 = w * w / (r * r)
     A = ((1.0 + w2r2) * e - (_SQ2 * w / (r * _SQPI)) * g) / (8.0 * math.pi * eta * r)
-    B = ((1.0 - 3.0 * w2r2) * e + (3.0 * _SQ2 * w / (r * _SQPI)) * g) / (8.0 * math.pi * eta * r ** 3)
+    B = ((1.0 - 3.0 * w2r2) * e + (3.0 * _SQ2 * w / (r * _SQPI)) * g) / (8.0 * math.pi * eta * r**3)
     x = (x0, x1, x2)
     for i in range(3):
         C[i, i] += s * A
@@ -57,7 +57,7 @@ def _add_laplacian(x0, x1, x2, r, w, eta, s, C):
     E2 = -(r / (w * w)) * E1
     f = 1.0 / (4.0 * math.pi)
     d1 = f * (E1 / r - E / (r * r))
-    d2 = f * (E2 / r - 2.0 * E1 / (r * r) + 2.0 * E / r ** 3)
+    d2 = f * (E2 / r - 2.0 * E1 / (r * r) + 2.0 * E / r**3)
     x = (x0 / r, x1 / r, x2 / r)
     for i in range(3):
         C[i, i] += -(s / eta) * (gw + d1 / r)
@@ -111,8 +111,7 @@ def cutoff(w1, w2, c, eta, eps, r_max):
 
 
 @njit(cache=True)
-def _add_correction(Y, box, j, i, q, self_term, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M,
-                    C, Cp, Cm):
+def _add_correction(Y, box, j, i, q, self_term, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm):
     """Target j's velocity (and strain-rotation moments) from forced small particle i = src[q]."""
     x0 = x1 = x2 = 0.0
     if not self_term:
@@ -136,8 +135,9 @@ def _add_correction(Y, box, j, i, q, self_term, F, sig_src, c_src, sig2_grid, si
             correction(x0 + e0, x1 + e1, x2 + e2, w1, w2, c_src[q], eta, Cp)
             correction(x0 - e0, x1 - e1, x2 - e2, w1, w2, c_src[q], eta, Cm)
             for a in range(3):
-                M[j, a, k] += ((Cp[a, 0] - Cm[a, 0]) * F[q, 0] + (Cp[a, 1] - Cm[a, 1]) * F[q, 1]
-                               + (Cp[a, 2] - Cm[a, 2]) * F[q, 2]) / (2.0 * h)
+                M[j, a, k] += (
+                    (Cp[a, 0] - Cm[a, 0]) * F[q, 0] + (Cp[a, 1] - Cm[a, 1]) * F[q, 1] + (Cp[a, 2] - Cm[a, 2]) * F[q, 2]
+                ) / (2.0 * h)
 
 
 @njit(cache=True)
@@ -147,17 +147,18 @@ def _pair_corrections(Y, box, I, J, src, q_of, F, sig_src, c_src, sig2_grid, sig
     Cm = np.zeros((3, 3))
     for q in range(src.size):  # the exact self term of each forced small particle
         i = src[q]
-        _add_correction(Y, box, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M,
-                        C, Cp, Cm)
+        _add_correction(Y, box, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm)
     for k in range(I.size):  # pairs in the pair list's order, whatever the thread count
         i = I[k]
         j = J[k]
         if q_of[i] >= 0:
-            _add_correction(Y, box, j, i, q_of[i], False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta,
-                            V, M, C, Cp, Cm)
+            _add_correction(
+                Y, box, j, i, q_of[i], False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+            )
         if q_of[j] >= 0:
-            _add_correction(Y, box, i, j, q_of[j], False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta,
-                            V, M, C, Cp, Cm)
+            _add_correction(
+                Y, box, i, j, q_of[j], False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+            )
 
 
 def pair_corrections(Y, box, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, rc, eta, V, M):
@@ -174,8 +175,21 @@ def pair_corrections(Y, box, src, F, sig_src, c_src, sig2_grid, sigD, sigT, need
     q_of = np.full(Y.shape[0], -1, np.int64)
     q_of[src] = np.arange(src.size)
     keep = (q_of[I] >= 0) | (q_of[J] >= 0)
-    _pair_corrections(Y, box, np.ascontiguousarray(I[keep]), np.ascontiguousarray(J[keep]),
-                      np.asarray(src, np.int64), q_of, np.ascontiguousarray(F, float),
-                      np.asarray(sig_src, float), np.asarray(c_src, float), float(sig2_grid),
-                      np.asarray(sigD, float), np.asarray(sigT, float), np.asarray(needM, np.bool_),
-                      float(eta), V, M)
+    _pair_corrections(
+        Y,
+        box,
+        np.ascontiguousarray(I[keep]),
+        np.ascontiguousarray(J[keep]),
+        np.asarray(src, np.int64),
+        q_of,
+        np.ascontiguousarray(F, float),
+        np.asarray(sig_src, float),
+        np.asarray(c_src, float),
+        float(sig2_grid),
+        np.asarray(sigD, float),
+        np.asarray(sigT, float),
+        np.asarray(needM, np.bool_),
+        float(eta),
+        V,
+        M,
+    )

@@ -71,8 +71,7 @@ def plane_lists(start, m, nx):
 
 
 @njit(cache=True, parallel=True)
-def spread(out, ptr, part, offs, start, m, tabD, tabT, dist, sigD, sigT,
-           F, G, S, H, useD, useG, useT):
+def spread(out, ptr, part, offs, start, m, tabD, tabT, dist, sigD, sigT, F, G, S, H, useD, useG, useT):
     """Add every particle's force density to out (3, nx, ny, nz).
 
     useD[p]: F on Delta; useG[p]: G on grad Delta; useT[p]: S on grad Theta and H on lap Theta.
@@ -143,8 +142,7 @@ def spread(out, ptr, part, offs, start, m, tabD, tabT, dist, sigD, sigT,
 
 
 @njit(cache=True, parallel=True)
-def spread_idx(out, ptr, part, offs, idx, m, tabD, tabT, dist, sigD, sigT,
-               F, G, S, H, useD, useG, useT):
+def spread_idx(out, ptr, part, offs, idx, m, tabD, tabT, dist, sigD, sigT, F, G, S, H, useD, useG, useT):
     """`spread` with the supports' grid indices from index_tables (no modulo in the loops):
     the same sums in the same order, so the same bits."""
     nx = out.shape[1]
@@ -393,7 +391,6 @@ def zero(y):
         yf[i] = 0.0
 
 
-
 @njit(cache=True)
 def plane_items(m, N):
     """Work items of a gather: one per (particle, x-offset of its support), in particle order.
@@ -497,8 +494,31 @@ _GATHER_BLOCK = 8
 
 
 @njit(cache=True, inline="always")
-def _gather_item(u, b, useb, k, items_p, items_jx, idx, m, tabD, tabT, dist, sigT, needV, needM,
-                 part, acc, line, w0, w1, w2, x0, x1, x2):
+def _gather_item(
+    u,
+    b,
+    useb,
+    k,
+    items_p,
+    items_jx,
+    idx,
+    m,
+    tabD,
+    tabT,
+    dist,
+    sigT,
+    needV,
+    needM,
+    part,
+    acc,
+    line,
+    w0,
+    w1,
+    w2,
+    x0,
+    x1,
+    x2,
+):
     """Sums of one plane item of gather_planes into part[k] (scratch arrays from the caller)."""
     p = items_p[k]
     nV = needV[p]
@@ -531,9 +551,21 @@ def _gather_item(u, b, useb, k, items_p, items_jx, idx, m, tabD, tabT, dist, sig
         iy = idx[p, 1, jy]
         dy = dist[p, 1, jy]
         if contiguous:
-            _line_any(u[0, ix, iy, iz0:iz0 + wz], u[1, ix, iy, iz0:iz0 + wz], u[2, ix, iy, iz0:iz0 + wz],
-                      b[0, ix, iy, iz0:iz0 + wz], b[1, ix, iy, iz0:iz0 + wz], b[2, ix, iy, iz0:iz0 + wz],
-                      useb, tz, sz, dz, nV, nM, line)
+            _line_any(
+                u[0, ix, iy, iz0 : iz0 + wz],
+                u[1, ix, iy, iz0 : iz0 + wz],
+                u[2, ix, iy, iz0 : iz0 + wz],
+                b[0, ix, iy, iz0 : iz0 + wz],
+                b[1, ix, iy, iz0 : iz0 + wz],
+                b[2, ix, iy, iz0 : iz0 + wz],
+                useb,
+                tz,
+                sz,
+                dz,
+                nV,
+                nM,
+                line,
+            )
         else:
             for jz in range(wz):
                 v0[jz] = u[0, ix, iy, izs[jz]]
@@ -582,8 +614,31 @@ def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT,
         x1 = np.empty(wmax, b.dtype)
         x2 = np.empty(wmax, b.dtype)
         for k in range(kb * _GATHER_BLOCK, min(n, (kb + 1) * _GATHER_BLOCK)):
-            _gather_item(u, b, useb, k, items_p, items_jx, idx, m, tabD, tabT, dist, sigT, needV, needM,
-                         part, acc, line, w0, w1, w2, x0, x1, x2)
+            _gather_item(
+                u,
+                b,
+                useb,
+                k,
+                items_p,
+                items_jx,
+                idx,
+                m,
+                tabD,
+                tabT,
+                dist,
+                sigT,
+                needV,
+                needM,
+                part,
+                acc,
+                line,
+                w0,
+                w1,
+                w2,
+                x0,
+                x1,
+                x2,
+            )
     # the items of a particle are contiguous: sum them in order, one particle per thread
     N = V.shape[0]
     first = np.zeros(N + 1, np.int64)

@@ -148,8 +148,17 @@ class RandomFlow:
     def draw(self, step: int) -> np.ndarray:
         """The random flow of `step` (the returned array is overwritten by the next draw)."""
         s = self.stokes
-        draw_colour(self._spec, self.seed, int(step), rng.STREAM_RANDOM_FLOW, s.kx, s.ky, s.kz, s.green,
-                    self.amp * s.inverse_scale)
+        draw_colour(
+            self._spec,
+            self.seed,
+            int(step),
+            rng.STREAM_RANDOM_FLOW,
+            s.kx,
+            s.ky,
+            s.kz,
+            s.green,
+            self.amp * s.inverse_scale,
+        )
         self._backward()
         self.step = int(step)
         return self.field

@@ -72,14 +72,28 @@ class SlabTransforms:
         f1, f2, b1, b2 = [], [], [], []
         for c in range(real.shape[0]):
             for a, b in xs:
-                f1.append(pyfftw.FFTW(real[c, a:b], spec[c, a:b], axes=(1, 2), threads=1,
-                                      flags=flags + ("FFTW_DESTROY_INPUT",)))
-                b1.append(pyfftw.FFTW(spec[c, a:b], real[c, a:b], axes=(1, 2), threads=1,
-                                      direction="FFTW_BACKWARD", flags=flags + ("FFTW_DESTROY_INPUT",)))
+                f1.append(
+                    pyfftw.FFTW(
+                        real[c, a:b], spec[c, a:b], axes=(1, 2), threads=1, flags=flags + ("FFTW_DESTROY_INPUT",)
+                    )
+                )
+                b1.append(
+                    pyfftw.FFTW(
+                        spec[c, a:b],
+                        real[c, a:b],
+                        axes=(1, 2),
+                        threads=1,
+                        direction="FFTW_BACKWARD",
+                        flags=flags + ("FFTW_DESTROY_INPUT",),
+                    )
+                )
             for a, b in ys:
                 f2.append(pyfftw.FFTW(spec[c, :, a:b], spec[c, :, a:b], axes=(0,), threads=1, flags=flags))
-                b2.append(pyfftw.FFTW(spec[c, :, a:b], spec[c, :, a:b], axes=(0,), threads=1,
-                                      direction="FFTW_BACKWARD", flags=flags))
+                b2.append(
+                    pyfftw.FFTW(
+                        spec[c, :, a:b], spec[c, :, a:b], axes=(0,), threads=1, direction="FFTW_BACKWARD", flags=flags
+                    )
+                )
         # measuring overwrote the arrays
         real[...] = 0.0
         spec[...] = 0.0
@@ -116,8 +130,16 @@ def _execute(plan):
 class SpectralStokes:
     """One grid's FFT plans, wavenumbers and Green's function, reused every solve."""
 
-    def __init__(self, box, grid, viscosity: float, threads: int = 1, planning: str = "estimate",
-                 precision: str = "double", wisdom=None):
+    def __init__(
+        self,
+        box,
+        grid,
+        viscosity: float,
+        threads: int = 1,
+        planning: str = "estimate",
+        precision: str = "double",
+        wisdom=None,
+    ):
         if planning not in PLANNING:
             raise ValueError(f"planning must be one of {PLANNING}, not {planning!r}")
         if precision not in PRECISION:
@@ -170,8 +192,10 @@ class SpectralStokes:
         # 3-D array than for the batched 4-D one (measured ~25 % at 192^3 on 2 cores).
         fl = ("FFTW_ESTIMATE", "FFTW_DESTROY_INPUT")
         fwd = [pyfftw.FFTW(real[c], spec[c], axes=(0, 1, 2), threads=self.threads, flags=fl) for c in range(3)]
-        bwd = [pyfftw.FFTW(spec[c], real[c], axes=(0, 1, 2), direction="FFTW_BACKWARD",
-                           threads=self.threads, flags=fl) for c in range(3)]
+        bwd = [
+            pyfftw.FFTW(spec[c], real[c], axes=(0, 1, 2), direction="FFTW_BACKWARD", threads=self.threads, flags=fl)
+            for c in range(3)
+        ]
         return real, spec, _sequence(fwd), _sequence(bwd)
 
     def wisdom(self) -> tuple:
@@ -193,12 +217,17 @@ class SpectralStokes:
         return self.real
 
     def memory_bytes(self) -> int:
-        return int(self.real.nbytes + self.spec.nbytes + self.green.nbytes
-                   + (self._green_solve.nbytes if self._green_solve is not self.green else 0))
+        return int(
+            self.real.nbytes
+            + self.spec.nbytes
+            + self.green.nbytes
+            + (self._green_solve.nbytes if self._green_solve is not self.green else 0)
+        )
 
 
 def _sequence(plans):
     def run():
         for p in plans:
             p()
+
     return run

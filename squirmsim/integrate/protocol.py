@@ -14,8 +14,9 @@ import numpy as np
 
 @runtime_checkable
 class SteppableModel(Protocol):
-    def velocities(self, Y: np.ndarray, p: np.ndarray, t: float,
-                   background: Any | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def velocities(
+        self, Y: np.ndarray, p: np.ndarray, t: float, background: Any | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(V, Omega), each (N, 3): the full deterministic solve at (Y, p, t), plus the
         flow ``background`` (the step's random flow) when given, swimming included."""
         ...
@@ -35,7 +36,8 @@ class SteppableModel(Protocol):
 
 @runtime_checkable
 class Stepper(Protocol):
-    def __call__(self, model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int,
-                 dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def __call__(
+        self, model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One step from (Y, p) at time step * dt: (Y_new, p_new, (Y_new - Y) / dt)."""
         ...

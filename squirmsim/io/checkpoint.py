@@ -58,6 +58,13 @@ def read(path) -> dict:
     with h5py.File(path, "r") as f:
         pred = {k: v[()] for k, v in f["predictor"].items()} if "predictor" in f else {}
         wisdom = tuple(f["wisdom"][str(i)][()].tobytes() for i in range(len(f["wisdom"]))) if "wisdom" in f else ()
-        return {"step": int(f.attrs["step"]), "scene": f["scene"][()].decode() if isinstance(
-            f["scene"][()], bytes) else str(f["scene"][()]), "Y": f["Y"][()], "p": f["p"][()], "S": f["S"][()],
-            "version": str(f.attrs["squirmsim_version"]), "predictor": pred, "wisdom": wisdom}
+        return {
+            "step": int(f.attrs["step"]),
+            "scene": f["scene"][()].decode() if isinstance(f["scene"][()], bytes) else str(f["scene"][()]),
+            "Y": f["Y"][()],
+            "p": f["p"][()],
+            "S": f["S"][()],
+            "version": str(f.attrs["squirmsim_version"]),
+            "predictor": pred,
+            "wisdom": wisdom,
+        }

@@ -42,9 +42,10 @@ import math
 import os
 import re
 import struct
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any, Iterator, NamedTuple, Optional, Sequence
+from typing import Any, NamedTuple
 
 import h5py
 import numpy as np
@@ -73,7 +74,7 @@ class SpeciesInfo:
     attrs: dict[str, Any] = field(default_factory=dict)  # swim_speed, beta, rigid, flow, ...
 
     @classmethod
-    def from_scene(cls, sp) -> "SpeciesInfo":
+    def from_scene(cls, sp) -> SpeciesInfo:
         """From a ``squirmsim.scene_types.Species``."""
         attrs = dict(swim_speed=sp.swim_speed, beta=sp.beta, rigid=sp.rigid, flow=sp.flow)
         return cls(sp.name, sp.count, sp.radius, sp.swims, attrs)
@@ -112,8 +113,7 @@ def _chunk_frames(row_shape, dtype) -> int:
     return int(min(1024, max(1, _CHUNK_BYTES // max(row, 1))))
 
 
-def _new_series(g: h5py.Group, row_shape, dtype, step=None, time=None,
-                frames_per_chunk=None) -> h5py.Group:
+def _new_series(g: h5py.Group, row_shape, dtype, step=None, time=None, frames_per_chunk=None) -> h5py.Group:
     """A time-dependent H5MD element; ``step``/``time`` given are hard-linked, not copied."""
     if step is None:
         # fill values mark entries whose data never reached the disk
@@ -123,8 +123,13 @@ def _new_series(g: h5py.Group, row_shape, dtype, step=None, time=None,
     else:
         g["step"], g["time"] = step, time
     row_shape = tuple(row_shape)
-    g.create_dataset("value", (0, *row_shape), dtype, maxshape=(None, *row_shape),
-                     chunks=(frames_per_chunk or _chunk_frames(row_shape, dtype), *row_shape))
+    g.create_dataset(
+        "value",
+        (0, *row_shape),
+        dtype,
+        maxshape=(None, *row_shape),
+        chunks=(frames_per_chunk or _chunk_frames(row_shape, dtype), *row_shape),
+    )
     return g
 
 
@@ -272,7 +277,7 @@ def clear_open_flags(path) -> bool:
     at = 12 + 2 * o  # after the base and superblock-extension addresses
     stored, size = struct.unpack_from(fmt, sb, at)[0], os.path.getsize(path)
     eoa = max(stored, size)
-    sb = sb[:11] + b"\0" + sb[12:at] + struct.pack(fmt, eoa) + sb[at + o:]
+    sb = sb[:11] + b"\0" + sb[12:at] + struct.pack(fmt, eoa) + sb[at + o :]
     with open(path, "r+b") as fh:
         if stored > size:
             # the writer died with space allocated that never reached the disk (the disk
@@ -297,10 +302,22 @@ class TrajectoryWriter:
     box / field_shape; grid point (i, j, k) lies at ``grid_origin + (i, j, k) * spacing``.
     """
 
-    def __init__(self, path, *, box, species: Sequence[SpeciesInfo], scene_toml: str,
-                 author: str = "squirmsim user", field_shape=None, field_stride: int = 1,
-                 grid_spacing=None, grid_origin=(0.0, 0.0, 0.0), observables=(),
-                 mode: str = "x", swmr: bool = True):
+    def __init__(
+        self,
+        path,
+        *,
+        box,
+        species: Sequence[SpeciesInfo],
+        scene_toml: str,
+        author: str = "squirmsim user",
+        field_shape=None,
+        field_stride: int = 1,
+        grid_spacing=None,
+        grid_origin=(0.0, 0.0, 0.0),
+        observables=(),
+        mode: str = "x",
+        swmr: bool = True,
+    ):
         if mode not in ("w", "x"):
             raise ValueError(f"mode must be 'w' or 'x', got {mode!r}")
         species = list(species)
@@ -310,8 +327,9 @@ class TrajectoryWriter:
         box = _box3(box)
         f = h5py.File(path, mode, libver="latest")
         try:
-            _create_layout(f, box, species, scene_toml, author, field_shape, field_stride,
-                           grid_spacing, grid_origin, observables)
+            _create_layout(
+                f, box, species, scene_toml, author, field_shape, field_stride, grid_spacing, grid_origin, observables
+            )
             f.flush()
         except BaseException:
             f.close()
@@ -321,8 +339,9 @@ class TrajectoryWriter:
         self._attach(f)
 
     @classmethod
-    def open_append(cls, path, *, recover: bool = False, swmr: bool = True,
-                    keep_through: Optional[int] = None) -> "TrajectoryWriter":
+    def open_append(
+        cls, path, *, recover: bool = False, swmr: bool = True, keep_through: int | None = None
+    ) -> TrajectoryWriter:
         """Reopen for appending; frames left incomplete by a crash are dropped.
 
         A file whose writer was killed is still marked open: ``recover=True`` (the caller
@@ -332,8 +351,9 @@ class TrajectoryWriter:
         """
         if is_open_for_write(path):
             if not recover:
-                raise OSError(f"{path} is marked open for writing (writer running, or killed: "
-                              "pass recover=True if it is dead)")
+                raise OSError(
+                    f"{path} is marked open for writing (writer running, or killed: pass recover=True if it is dead)"
+                )
             clear_open_flags(path)
         self = cls.__new__(cls)
         self._swmr = swmr
@@ -361,10 +381,9 @@ class TrajectoryWriter:
         g0 = f["particles"][self.species[0].name]["position"]
         self._last_step = int(g0["step"][self._frames - 1]) if self._frames else None
         self._field = f["fields/velocity"] if "fields/velocity" in f else None
-        self._obs = {g.name[len("/observables/"):]: g for g in _walk_series(f["observables"])}
+        self._obs = {g.name[len("/observables/") :]: g for g in _walk_series(f["observables"])}
         self._obs_len = {k: _series_len(g) for k, g in self._obs.items()}
-        self._obs_last = {k: int(g["step"][n - 1]) for k, g in self._obs.items()
-                          if (n := self._obs_len[k])}
+        self._obs_last = {k: int(g["step"][n - 1]) for k, g in self._obs.items() if (n := self._obs_len[k])}
         self._pending = []  # observables waiting for the next commit
         if self._swmr and not f.swmr_mode:
             f.swmr_mode = True  # from here on no object may be created or shrunk
@@ -402,14 +421,15 @@ class TrajectoryWriter:
             self._commit_entries(entries)
         except (OSError, RuntimeError) as e:  # h5py raises RuntimeError from a failed flush
             step = entries[0][2] if entries else "?"
-            self._failed = (f"{self.path}: writing the frame of step {step} failed ({_reason(e)}); "
-                            f"the {self._frames} frames before it are complete and readable. "
-                            f"Free space, then `squirmsim resume {self.path}`")
+            self._failed = (
+                f"{self.path}: writing the frame of step {step} failed ({_reason(e)}); "
+                f"the {self._frames} frames before it are complete and readable. "
+                f"Free space, then `squirmsim resume {self.path}`"
+            )
             raise WriteFailed(self._failed) from None
 
     def _commit_entries(self, entries) -> None:
-        entries = entries + [(self._obs[k], i, st, t, [(self._obs[k]["value"], v)])
-                             for k, i, st, t, v in self._pending]
+        entries = entries + [(self._obs[k], i, st, t, [(self._obs[k]["value"], v)]) for k, i, st, t, v in self._pending]
         self._pending = []
         for g, i, _, time, rows in entries:
             for ds, row in rows:
@@ -422,11 +442,9 @@ class TrajectoryWriter:
 
     # -- writing
 
-    def write_frame(self, step: int, time: float, positions, images, velocities,
-                    orientations=None) -> None:
+    def write_frame(self, step: int, time: float, positions, images, velocities, orientations=None) -> None:
         """Global (N, 3) arrays in species order; orientation rows of passive species unused."""
-        arrays = {"position": positions, "image": images, "velocity": velocities,
-                  "orientation": orientations}
+        arrays = {"position": positions, "image": images, "velocity": velocities, "orientation": orientations}
         if orientations is None:
             if any(s.swimming for s in self.species):
                 raise ValueError("orientations are required: the trajectory has swimming species")
@@ -490,7 +508,7 @@ class TrajectoryWriter:
         return self._frames
 
     @property
-    def last_step(self) -> Optional[int]:
+    def last_step(self) -> int | None:
         return self._last_step
 
     def flush(self) -> None:
@@ -527,8 +545,9 @@ def _reason(e: OSError) -> str:
     return f"I/O error: {text.splitlines()[0] if text else type(e).__name__}"
 
 
-def _create_layout(f, box, species, scene_toml, author, field_shape, field_stride,
-                   grid_spacing, grid_origin, observables) -> None:
+def _create_layout(
+    f, box, species, scene_toml, author, field_shape, field_stride, grid_spacing, grid_origin, observables
+) -> None:
     h = f.create_group("h5md")
     h.attrs["version"] = np.array([1, 1], dtype=np.int32)
     h.create_group("author").attrs["name"] = author
@@ -551,8 +570,7 @@ def _create_layout(f, box, species, scene_toml, author, field_shape, field_strid
         for el in ("image", "velocity") + (("orientation",) if s.swimming else ()):
             _new_series(g.create_group(el), (s.count, 3), _DTYPES[el], step, time)
         sp = g.create_dataset("species", data=np.full(s.count, i, dtype=np.int32))
-        for k, v in {**s.attrs, "radius": float(s.radius), "swimming": bool(s.swimming),
-                     "index": i}.items():
+        for k, v in {**s.attrs, "radius": float(s.radius), "swimming": bool(s.swimming), "index": i}.items():
             sp.attrs[k] = v
         g.create_dataset("radius", data=np.full(s.count, float(s.radius)))
     if view is not None:
@@ -575,8 +593,9 @@ def _create_layout(f, box, species, scene_toml, author, field_shape, field_strid
         if stride < 1:
             raise ValueError("field_stride must be >= 1")
         stored = tuple(math.ceil(n / stride) for n in shape)
-        h_grid = box / shape if grid_spacing is None else np.broadcast_to(
-            np.asarray(grid_spacing, dtype=np.float64), (3,))
+        h_grid = (
+            box / shape if grid_spacing is None else np.broadcast_to(np.asarray(grid_spacing, dtype=np.float64), (3,))
+        )
         v = f.create_group("fields").create_group("velocity")
         _new_series(v, (3, *stored), "f4", frames_per_chunk=1)
         v.attrs["stride"] = np.int32(stride)
@@ -585,7 +604,7 @@ def _create_layout(f, box, species, scene_toml, author, field_shape, field_strid
         v.attrs["origin"] = np.asarray(grid_origin, dtype=np.float64)
 
 
-def _frame_interval(scene_toml: str) -> Optional[float]:
+def _frame_interval(scene_toml: str) -> float | None:
     """output.every x time.dt of a resolved scene, or None (not a squirmsim scene)."""
     try:
         d = tomllib.loads(scene_toml)
@@ -641,14 +660,21 @@ def _repair(f: h5py.File) -> None:
     f.flush()
 
 
-def estimate_size(species: Sequence[SpeciesInfo], frames: int, scene_toml: str = "",
-                  field_shape=None, field_stride: int = 1, field_frames: int = 0) -> int:
+def estimate_size(
+    species: Sequence[SpeciesInfo],
+    frames: int,
+    scene_toml: str = "",
+    field_shape=None,
+    field_stride: int = 1,
+    field_frames: int = 0,
+) -> int:
     """Bytes of a trajectory of ``frames`` frames as this writer lays it out.
 
     HDF5 allocates whole chunks: a dataset of n frames takes ceil(n / chunk) chunks of
     ``chunk`` rows (see `_chunk_frames`), so a short run's file is mostly the first chunk
     of each dataset. Metadata: a fixed part plus a few KiB per object (measured against
     files written here, tests/test_h5md.py)."""
+
     def series(row_shape, dtype, n, per_chunk=None):
         rows = per_chunk or _chunk_frames(row_shape, dtype)
         row = int(np.prod(row_shape, dtype=np.int64)) * np.dtype(dtype).itemsize
@@ -743,16 +769,16 @@ class Trajectory:
             raise KeyError(f"no species {name!r}; have {list(self._by_name)}")
         return self._f["particles"][name]
 
-    def n_frames(self, name: Optional[str] = None) -> int:
+    def n_frames(self, name: str | None = None) -> int:
         """Complete frames (the same for every species; name only checks it exists)."""
         if name is not None:
             self._group(name)
         return self._frames
 
-    def steps(self, name: Optional[str] = None) -> np.ndarray:
+    def steps(self, name: str | None = None) -> np.ndarray:
         return self._group(name or self.species[0].name)["position/step"][: self._frames]
 
-    def times(self, name: Optional[str] = None) -> np.ndarray:
+    def times(self, name: str | None = None) -> np.ndarray:
         return self._group(name or self.species[0].name)["position/time"][: self._frames]
 
     def _read(self, name, what, frames) -> np.ndarray:
@@ -808,8 +834,7 @@ class Trajectory:
         """name=None: NaN rows for passive species."""
         return self._read(name, "orientation", frames)
 
-    def iter_chunks(self, name=None, what: str = "position",
-                    chunk_frames: int = 64) -> Iterator[Chunk]:
+    def iter_chunks(self, name=None, what: str = "position", chunk_frames: int = 64) -> Iterator[Chunk]:
         """Stream ``what`` in blocks of at most ``chunk_frames`` frames (bounded memory)."""
         if chunk_frames < 1:
             raise ValueError("chunk_frames must be >= 1")
@@ -831,7 +856,7 @@ class Trajectory:
         if "observables" in self._f:
             for g in _walk_series(self._f["observables"]):
                 n = _series_len(g)
-                name = g.name[len("/observables/"):]
+                name = g.name[len("/observables/") :]
                 out[name] = Series(g["step"][:n], g["time"][:n], g["value"][:n])
         return out
 
@@ -845,17 +870,26 @@ class Trajectory:
             "open_for_write": is_open_for_write(self.path),  # running, or killed
             "squirmsim_version": _attr(self._f["parameters"].attrs.get("squirmsim_version")),
             "box": self.box.tolist(),
-            "species": [dict(name=s.name, count=s.count, radius=s.radius, swimming=s.swimming,
-                             **s.attrs, frames=self._frames,
-                             first_step=int(steps[0]) if self._frames else None,
-                             last_step=int(steps[-1]) if self._frames else None)
-                        for s in self.species],
+            "species": [
+                dict(
+                    name=s.name,
+                    count=s.count,
+                    radius=s.radius,
+                    swimming=s.swimming,
+                    **s.attrs,
+                    frames=self._frames,
+                    first_step=int(steps[0]) if self._frames else None,
+                    last_step=int(steps[-1]) if self._frames else None,
+                )
+                for s in self.species
+            ],
             "n_particles": sum(s.count for s in self.species),
             "frames": self._frames,
             "step_range": [int(steps[0]), int(steps[-1])] if self._frames else None,
             "time_range": [float(times[0]), float(times[-1])] if self._frames else None,
-            "fields": {k: dict(frames=len(fs), shape=list(fs.shape), stride=fs.stride)
-                       for k, fs in self.fields().items()},
+            "fields": {
+                k: dict(frames=len(fs), shape=list(fs.shape), stride=fs.stride) for k, fs in self.fields().items()
+            },
             "observables": {k: len(v.steps) for k, v in self.observables.items()},
             "datasets": sorted(_dataset_paths(self._f)),
             "scene": None,

@@ -11,17 +11,15 @@ from __future__ import annotations
 import os
 import struct
 import sys
-from typing import Optional
 
 _BYTE = 1 << 62  # the same byte as squirmsim.run.WriterLock
 
 
-def writer_alive(path) -> Optional[bool]:
+def writer_alive(path) -> bool | None:
     """True while a live run holds the lock, False when none does, None if unknowable."""
     import fcntl
 
-    if not (sys.platform.startswith("linux") and hasattr(fcntl, "F_OFD_GETLK")
-            and struct.calcsize("P") == 8):
+    if not (sys.platform.startswith("linux") and hasattr(fcntl, "F_OFD_GETLK") and struct.calcsize("P") == 8):
         return None
     try:
         fd = os.open(os.fspath(path), os.O_RDONLY)

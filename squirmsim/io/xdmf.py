@@ -48,16 +48,13 @@ class _Refs:
 
     def hdf(self, parent, path):
         ds = self.f[path]
-        item = ET.SubElement(parent, "DataItem", Format="HDF", Dimensions=_dims(ds.shape),
-                             **_number_type(ds.dtype))
+        item = ET.SubElement(parent, "DataItem", Format="HDF", Dimensions=_dims(ds.shape), **_number_type(ds.dtype))
         item.text = f"{self.h5_ref}:{path}"
         return item
 
     def slab(self, parent, path, start, count):
-        hs = ET.SubElement(parent, "DataItem", ItemType="HyperSlab", Type="HyperSlab",
-                           Dimensions=_dims(count))
-        sel = ET.SubElement(hs, "DataItem", Format="XML", NumberType="Int",
-                            Dimensions=f"3 {len(count)}")
+        hs = ET.SubElement(parent, "DataItem", ItemType="HyperSlab", Type="HyperSlab", Dimensions=_dims(count))
+        sel = ET.SubElement(hs, "DataItem", Format="XML", NumberType="Int", Dimensions=f"3 {len(count)}")
         sel.text = f"{_dims(start)}  {_dims([1] * len(count))}  {_dims(count)}"
         self.hdf(hs, path)
         return hs
@@ -65,8 +62,9 @@ class _Refs:
     def vector(self, parent, path, frame, n_points, component_axis):
         """Interlaced (n, 3) vector from the components along ``component_axis`` of frame."""
         shape = self.f[path].shape
-        fn = ET.SubElement(parent, "DataItem", ItemType="Function", Function="JOIN($0, $1, $2)",
-                           Dimensions=f"{_dims(n_points)} 3")
+        fn = ET.SubElement(
+            parent, "DataItem", ItemType="Function", Function="JOIN($0, $1, $2)", Dimensions=f"{_dims(n_points)} 3"
+        )
         for c in _PERMUTED:
             start = [0] * len(shape)
             start[0], start[component_axis] = frame, c
@@ -90,13 +88,11 @@ def write_xdmf(h5_path, xdmf_path=None) -> Path:
         root = ET.Element("Xdmf", Version="3.0")
         domain = ET.SubElement(root, "Domain")
         ET.SubElement(domain, "Information", Name="axes", Value=_AXES_NOTE)
-        temporal = ET.SubElement(domain, "Grid", Name="squirmsim", GridType="Collection",
-                                 CollectionType="Temporal")
+        temporal = ET.SubElement(domain, "Grid", Name="squirmsim", GridType="Collection", CollectionType="Temporal")
         for i, time in enumerate(np.union1d(frame_times, field_times)):
             frame = int(np.searchsorted(frame_times, time, side="right")) - 1
             snap = int(np.searchsorted(field_times, time, side="right")) - 1
-            spatial = ET.SubElement(temporal, "Grid", Name=f"t{i}", GridType="Collection",
-                                    CollectionType="Spatial")
+            spatial = ET.SubElement(temporal, "Grid", Name=f"t{i}", GridType="Collection", CollectionType="Spatial")
             ET.SubElement(spatial, "Time", Value=repr(float(time)))
             if snap >= 0:
                 _field_grid(spatial, refs, fields, snap)
@@ -117,8 +113,7 @@ def _field_grid(parent, refs: _Refs, fields, snap: int) -> None:
     ET.SubElement(g, "Topology", TopologyType="3DCoRectMesh", Dimensions=_dims(shape))
     geo = ET.SubElement(g, "Geometry", GeometryType="ORIGIN_DXDYDZ")
     for values in (fields.origin, fields.spacing):
-        item = ET.SubElement(geo, "DataItem", Format="XML", Dimensions="3", NumberType="Float",
-                             Precision="8")
+        item = ET.SubElement(geo, "DataItem", Format="XML", Dimensions="3", NumberType="Float", Precision="8")
         item.text = " ".join(repr(float(v)) for v in values)
     attr = ET.SubElement(g, "Attribute", Name="velocity", AttributeType="Vector", Center="Node")
     refs.vector(attr, path, snap, shape, component_axis=1)
@@ -128,8 +123,7 @@ def _particle_grid(parent, refs: _Refs, sp, frame: int) -> None:
     base = f"/particles/{sp.name}"
     n = sp.count
     g = ET.SubElement(parent, "Grid", Name=sp.name, GridType="Uniform")
-    ET.SubElement(g, "Topology", TopologyType="Polyvertex", NumberOfElements=str(n),
-                  NodesPerElement="1")
+    ET.SubElement(g, "Topology", TopologyType="Polyvertex", NumberOfElements=str(n), NodesPerElement="1")
     geo = ET.SubElement(g, "Geometry", GeometryType="X_Y_Z")
     for c in _PERMUTED:
         refs.slab(geo, f"{base}/position/value", (frame, 0, c), (1, n, 1))
@@ -137,12 +131,10 @@ def _particle_grid(parent, refs: _Refs, sp, frame: int) -> None:
     if f"{base}/radius" in refs.f:
         refs.hdf(attr, f"{base}/radius")
     else:  # files without the per-particle array: inline constant
-        item = ET.SubElement(attr, "DataItem", Format="XML", Dimensions=str(n), NumberType="Float",
-                             Precision="8")
+        item = ET.SubElement(attr, "DataItem", Format="XML", Dimensions=str(n), NumberType="Float", Precision="8")
         item.text = " ".join([repr(float(sp.radius))] * n)
     if sp.swimming:
-        attr = ET.SubElement(g, "Attribute", Name="orientation", AttributeType="Vector",
-                             Center="Node")
+        attr = ET.SubElement(g, "Attribute", Name="orientation", AttributeType="Vector", Center="Node")
         refs.vector(attr, f"{base}/orientation/value", frame, (n,), component_axis=2)
 
 

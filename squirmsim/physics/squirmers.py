@@ -33,9 +33,10 @@ def squirming_modes(a, B1, B2, p, viscosity):
     B2 = np.asarray(B2, float)
     p = np.asarray(p, float)
     eta = viscosity
-    H = (-(4.0 / 3.0) * math.pi * eta * a ** 3 * B1)[:, None] * p
-    G = ((4.0 / 3.0) * math.pi * eta * a ** 2 * B2)[:, None, None] * (
-        3.0 * p[:, :, None] * p[:, None, :] - np.eye(3)[None])
+    H = (-(4.0 / 3.0) * math.pi * eta * a**3 * B1)[:, None] * p
+    G = ((4.0 / 3.0) * math.pi * eta * a**2 * B2)[:, None, None] * (
+        3.0 * p[:, :, None] * p[:, None, :] - np.eye(3)[None]
+    )
     C = overlap_constant(a)
     W = (-(2.0 / (3.0 * eta)) * C)[:, None] * H
     K = (-(C / (5.0 * eta)))[:, None, None] * G

@@ -36,9 +36,11 @@ def default_strength(radii, swim_speeds, forces, viscosity, kT):
     whichever is largest.
     """
     radii = np.asarray(radii, float)
-    cands = [4.0 * 6.0 * math.pi * viscosity * float(np.max(radii * swim_speeds, initial=0.0)),
-             2.0 * float(np.max(np.linalg.norm(forces, axis=1), initial=0.0)) if len(forces) else 0.0,
-             40.0 * kT / float(radii.min()) if kT > 0 else 0.0]
+    cands = [
+        4.0 * 6.0 * math.pi * viscosity * float(np.max(radii * swim_speeds, initial=0.0)),
+        2.0 * float(np.max(np.linalg.norm(forces, axis=1), initial=0.0)) if len(forces) else 0.0,
+        40.0 * kT / float(radii.min()) if kT > 0 else 0.0,
+    ]
     f = max(cands)
     return f if f > 0 else 6.0 * math.pi * viscosity * float(radii.max())
 
@@ -250,8 +252,22 @@ class ContactSubsteps:
             keep = np.sqrt((dd * dd).sum(axis=1)) < b.range * s + 2.0 * vmax * dt + 0.05 * b.radii.min()
             I, J = I[keep], J[keep]
         k = _contact_stiffness(b.radii, I, J, b.strength, b.a_ref, b.range)
-        out, n, worst = _advance(Y, V, float(dt), np.ascontiguousarray(F0, float), b.radii, b.box, I, J,
-                                 b.strength, b.a_ref, b.range, self.mob, k, self.max_substeps)
+        out, n, worst = _advance(
+            Y,
+            V,
+            float(dt),
+            np.ascontiguousarray(F0, float),
+            b.radii,
+            b.box,
+            I,
+            J,
+            b.strength,
+            b.a_ref,
+            b.range,
+            self.mob,
+            k,
+            self.max_substeps,
+        )
         self.substeps = int(n)
         if worst < b.overlap_stop:
             i, j = _worst_pair(out, b.radii, b.box, I, J)
@@ -298,5 +314,7 @@ def stability_line(pairs, barrier: Barrier, viscosity: float, dt: float, per_tim
     rate, a, b = worst
     z = rate * dt
     n = max(1, math.ceil(z / SUBSTEP_RATE))
-    return (f"  stability     {a}-{b} contact relaxes at {rate:.4g}{per_time}: dt*rate = {z:.2f}; the barrier is "
-            f"sub-stepped ({n} sub-step{'s' if n > 1 else ''} a step at contact): stable at this dt")
+    return (
+        f"  stability     {a}-{b} contact relaxes at {rate:.4g}{per_time}: dt*rate = {z:.2f}; the barrier is "
+        f"sub-stepped ({n} sub-step{'s' if n > 1 else ''} a step at contact): stable at this dt"
+    )

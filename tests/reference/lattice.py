@@ -78,6 +78,7 @@ def stresslet_basis():
 # wavevectors and the core lattice sum
 # ----------------------------------------------------------------------------------
 
+
 def _box_edges(box):
     L = np.broadcast_to(np.asarray(box, dtype=float), (3,)).copy()
     if np.any(L <= 0):
@@ -110,7 +111,7 @@ class _HalfSpace:
         self.ky_axis = my * self.dk[1]
         self.kx = self.kx_axis[self.ix]
         self.ky = self.ky_axis[self.iy]
-        self.kperp2 = self.kx ** 2 + self.ky ** 2
+        self.kperp2 = self.kx**2 + self.ky**2
         self.kmax2 = kmax * kmax
         self.upper0 = ((MY > 0) | ((MY == 0) & (MX > 0))).ravel()
 
@@ -121,8 +122,13 @@ class _HalfSpace:
 
     def tables(self, X, s2, sign):
         """Per-axis x and y tables for points X (n,3) with variances s2 (n,)."""
-        return (self.axis_table(self.kx_axis, X[:, 0], s2, sign),
-                self.axis_table(self.ky_axis, X[:, 1], s2, sign), X[:, 2], s2, sign)
+        return (
+            self.axis_table(self.kx_axis, X[:, 0], s2, sign),
+            self.axis_table(self.ky_axis, X[:, 1], s2, sign),
+            X[:, 2],
+            s2,
+            sign,
+        )
 
     def factor(self, tab, kz, idx):
         """(len(idx), n) factor on the plane k_z = kz for the grid points idx."""
@@ -139,11 +145,10 @@ class _HalfSpace:
                 inside &= self.upper0
             idx = np.flatnonzero(inside)
             for start in range(0, len(idx), max_rows):
-                yield kz, idx[start:start + max_rows]
+                yield kz, idx[start : start + max_rows]
 
 
-def _lattice_core(L, Y, radii, F, S, G, H, eta, kmax_factor, points, kmax=None,
-                  es_index=None):
+def _lattice_core(L, Y, radii, F, S, G, H, eta, kmax_factor, points, kmax=None, es_index=None):
     """Batched lattice sum.
 
     F, H: (B, N, 3); S, G: (B, N, 3, 3) (any may be None).  The batch axis B lets
@@ -190,8 +195,9 @@ def _lattice_core(L, Y, radii, F, S, G, H, eta, kmax_factor, points, kmax=None,
     # i of the gradient terms is folded in here, where it is cheap.
     def cols(x):  # (B, N, 3) -> (N, 3B)
         return x.transpose(1, 0, 2).reshape(N, 3 * B).astype(complex)
+
     CF = cols(F) if has["F"] else None
-    CH = -cols(H) if has["H"] else None              # times k^2 below
+    CH = -cols(H) if has["H"] else None  # times k^2 below
     CS = [1j * cols(S[..., j]) for j in range(3)] if has["S"] else None  # S_ij k_j
     CG = [1j * cols(G[..., j]) for j in range(3)] if has["G"] else None
 
@@ -204,8 +210,8 @@ def _lattice_core(L, Y, radii, F, S, G, H, eta, kmax_factor, points, kmax=None,
     width = max(3 * B, N, M, 1)
     max_rows = int(max(2_000, _CHUNK_ELEMENTS // width))
 
-    acc_V = np.zeros((N, 3 * B), dtype=complex)               # sum conj(a_n) u^_(b,i)
-    acc_M = np.zeros((3, N, 3 * B), dtype=complex)            # sum conj(c_n) k_j u^_(b,i)
+    acc_V = np.zeros((N, 3 * B), dtype=complex)  # sum conj(a_n) u^_(b,i)
+    acc_M = np.zeros((3, N, 3 * B), dtype=complex)  # sum conj(c_n) k_j u^_(b,i)
     acc_u = None if points is None else np.zeros((M, 3 * B), dtype=complex)
 
     for kz, idx in hs.planes(max_rows):
@@ -230,7 +236,7 @@ def _lattice_core(L, Y, radii, F, S, G, H, eta, kmax_factor, points, kmax=None,
             if CG is not None:
                 t = a @ CG[j] if t is None else t + a @ CG[j]
             if t is not None:
-                fhat += t * K[:, j:j + 1]
+                fhat += t * K[:, j : j + 1]
         # Stokes: remove the longitudinal part, divide by eta k^2.
         fhat = fhat.reshape(nk, B, 3)
         kf = np.einsum("kbi,ki->kb", fhat, K) / k2[:, None]
@@ -240,7 +246,7 @@ def _lattice_core(L, Y, radii, F, S, G, H, eta, kmax_factor, points, kmax=None,
         ac, cc = a.conj().T, c.conj().T
         acc_V += ac @ uhat
         for j in range(3):
-            acc_M[j] += cc @ (uhat * K[:, j:j + 1])
+            acc_M[j] += cc @ (uhat * K[:, j : j + 1])
         if points is not None:
             acc_u += hs.factor(tabP, kz, idx).T @ uhat
         if nes:
@@ -284,9 +290,9 @@ def _es_block(c, K, k2, basis):
     Returns the chunk's sum_k Re(conj(c_m) c_n) Q as [(m, n), (beta, alpha)]
     (half-space; the caller applies -2/(V eta)).
     """
-    w = np.einsum("aij,kj->kai", basis, K)              # e_alpha k, (nk, 5, 3)
-    kw = np.einsum("kai,ki->ka", w, K)                  # k.e_alpha.k
-    Q = (np.einsum("kai,kbi->kab", w, w) - kw[:, :, None] * kw[:, None, :] / k2[:, None, None])
+    w = np.einsum("aij,kj->kai", basis, K)  # e_alpha k, (nk, 5, 3)
+    kw = np.einsum("kai,ki->ka", w, K)  # k.e_alpha.k
+    Q = np.einsum("kai,kbi->kab", w, w) - kw[:, :, None] * kw[:, None, :] / k2[:, None, None]
     Q = (Q / k2[:, None, None]).reshape(len(k2), 25)
     n = c.shape[1]
     R = (c.conj()[:, :, None] * c[:, None, :]).real.reshape(len(k2), n * n)
@@ -309,8 +315,9 @@ def _batch(x, N, shape):
     return x[None]
 
 
-def fcm_lattice(box, positions, radii, *, forces=None, stresslets=None, G=None, H=None,
-                eta=1.0, kmax_factor=8.0, points=None):
+def fcm_lattice(
+    box, positions, radii, *, forces=None, stresslets=None, G=None, H=None, eta=1.0, kmax_factor=8.0, points=None
+):
     """Continuum FCM flow in a triply periodic box as a dense k-space sum.
 
     box: float or 3 edges.  positions (N,3), radii scalar or (N,).
@@ -322,8 +329,16 @@ def fcm_lattice(box, positions, radii, *, forces=None, stresslets=None, G=None, 
     L, Y, r, N = _prep(box, positions, radii)
     pts = None if points is None else np.atleast_2d(np.asarray(points, dtype=float))
     V, Om, E, u = _lattice_core(
-        L, Y, r, _batch(forces, N, (3,)), _batch(stresslets, N, (3, 3)),
-        _batch(G, N, (3, 3)), _batch(H, N, (3,)), eta, kmax_factor, pts,
+        L,
+        Y,
+        r,
+        _batch(forces, N, (3,)),
+        _batch(stresslets, N, (3, 3)),
+        _batch(G, N, (3, 3)),
+        _batch(H, N, (3,)),
+        eta,
+        kmax_factor,
+        pts,
     )
     out = {"V": V[0], "Omega": Om[0], "E": E[0]}
     if pts is not None:
@@ -345,8 +360,9 @@ def mobility_lattice(box, positions, radii, *, eta=1.0, kmax_factor=8.0):
     return V.reshape(3 * N, 3 * N).T
 
 
-def rigid_lattice(box, positions, radii, rigid, *, forces=None, G=None, H=None, K=None,
-                  eta=1.0, kmax_factor=8.0, points=None):
+def rigid_lattice(
+    box, positions, radii, rigid, *, forces=None, G=None, H=None, K=None, eta=1.0, kmax_factor=8.0, points=None
+):
     """Solve the rigidity constraint E_n = K_n (E_n = int sym(grad u) Theta_n) exactly.
 
     Unknowns: the symmetric traceless stresslet S_n (5 components) of every particle
@@ -381,18 +397,15 @@ def rigid_lattice(box, positions, radii, rigid, *, forces=None, G=None, H=None, 
     A = np.zeros((0, 0))
     residual = 0.0
     if nr:
-        _, _, E0, _, A = _lattice_core(L, Y, r, Fb, None, Gb, Hb, eta, kmax_factor, None,
-                                       kmax=kmax, es_index=idx)
+        _, _, E0, _, A = _lattice_core(L, Y, r, Fb, None, Gb, Hb, eta, kmax_factor, None, kmax=kmax, es_index=idx)
         target = np.zeros((N, 3, 3)) if K is None else np.asarray(K, float).reshape(N, 3, 3)
         # coordinates in the orthonormal traceless basis
-        b = (np.einsum("nij,aij->na", target[idx], basis)
-             - np.einsum("nij,aij->na", E0[0, idx], basis)).reshape(5 * nr)
+        b = (np.einsum("nij,aij->na", target[idx], basis) - np.einsum("nij,aij->na", E0[0, idx], basis)).reshape(5 * nr)
         # A is symmetric negative definite; a dense LU solve is exact enough.
         s = np.linalg.solve(A, b)
         residual = float(np.max(np.abs(A @ s - b)))
         S[idx] = np.einsum("qa,aij->qij", s.reshape(nr, 5), basis)
-    V, Om, E, u = _lattice_core(L, Y, r, Fb, S[None], Gb, Hb, eta, kmax_factor, pts,
-                                kmax=kmax)
+    V, Om, E, u = _lattice_core(L, Y, r, Fb, S[None], Gb, Hb, eta, kmax_factor, pts, kmax=kmax)
     out = {"V": V[0], "Omega": Om[0], "E": E[0], "S": S, "M_ES": A, "residual": residual}
     if pts is not None:
         out["u"] = u[0]
@@ -402,6 +415,7 @@ def rigid_lattice(box, positions, radii, rigid, *, forces=None, G=None, H=None, 
 # ----------------------------------------------------------------------------------
 # squirmers (model.md §3)
 # ----------------------------------------------------------------------------------
+
 
 def squirmer_modes(a, U, B2, p, eta=1.0):
     """Squirming modes and their closed-form self-contamination, model.md §3.
@@ -418,9 +432,9 @@ def squirmer_modes(a, U, B2, p, eta=1.0):
     U = np.broadcast_to(np.asarray(U, float), (n,))
     B2 = np.broadcast_to(np.asarray(B2, float), (n,))
     B1 = 1.5 * U
-    H = -(4.0 / 3.0) * np.pi * eta * (a ** 3 * B1)[:, None] * p
+    H = -(4.0 / 3.0) * np.pi * eta * (a**3 * B1)[:, None] * p
     ppT = np.einsum("ni,nj->nij", p, p)
-    G = (4.0 / 3.0) * np.pi * eta * (a ** 2 * B2)[:, None, None] * (3.0 * ppT - np.eye(3))
+    G = (4.0 / 3.0) * np.pi * eta * (a**2 * B2)[:, None, None] * (3.0 * ppT - np.eye(3))
     C = (2.0 * np.pi * (sigma_delta(a) ** 2 + sigma_theta(a) ** 2)) ** -1.5
     W = -(2.0 / (3.0 * eta)) * C[:, None] * H
     K = -(C / (5.0 * eta))[:, None, None] * G
@@ -430,8 +444,9 @@ def squirmer_modes(a, U, B2, p, eta=1.0):
     return out
 
 
-def squirmer_lattice(box, positions, radii, swim_speed, beta, orientations, rigid, *,
-                     forces=None, eta=1.0, kmax_factor=8.0, points=None):
+def squirmer_lattice(
+    box, positions, radii, swim_speed, beta, orientations, rigid, *, forces=None, eta=1.0, kmax_factor=8.0, points=None
+):
     """Full squirmer reference (model.md §3) in a periodic box.
 
     Modes (H, G) for every particle from its swim speed U and beta (B2 = beta B1);
@@ -449,8 +464,19 @@ def squirmer_lattice(box, positions, radii, swim_speed, beta, orientations, rigi
     p = np.asarray(orientations, float).reshape(N, 3)
     p = p / np.linalg.norm(p, axis=1, keepdims=True)
     modes = squirmer_modes(r, U, beta * 1.5 * U, p, eta=eta)
-    res = rigid_lattice(L, Y, r, rigid, forces=forces, G=modes["G"], H=modes["H"],
-                        K=modes["K"], eta=eta, kmax_factor=kmax_factor, points=points)
+    res = rigid_lattice(
+        L,
+        Y,
+        r,
+        rigid,
+        forces=forces,
+        G=modes["G"],
+        H=modes["H"],
+        K=modes["K"],
+        eta=eta,
+        kmax_factor=kmax_factor,
+        points=points,
+    )
     res = dict(res)
     res["V"] = U[:, None] * p - modes["W"] + res["V"]
     res["E"] = res["E"] - modes["K"]
@@ -463,10 +489,11 @@ def squirmer_lattice(box, positions, radii, swim_speed, beta, orientations, rigi
 # closed forms
 # ----------------------------------------------------------------------------------
 
+
 def periodic_self_mobility(a, L, eta=1.0):
     """FCM self-mobility in a periodic cube, model.md §2 (Gaussian: 4, not 4 pi/3)."""
     x = a / L
-    return (1.0 - 2.837297 * x + 4.0 * x ** 3) / (6.0 * np.pi * eta * a)
+    return (1.0 - 2.837297 * x + 4.0 * x**3) / (6.0 * np.pi * eta * a)
 
 
 def _pair_AB(r, sigma, eta):
@@ -480,8 +507,8 @@ def _pair_AB(r, sigma, eta):
     if np.any(big):
         rb, sb = r[big], s[big]
         e, g = erf(sb), np.exp(-sb * sb) / SQRT_PI
-        A[big] = ((1 + 2 * sigma ** 2 / rb ** 2) * e - (2 * sigma / rb) * g) / (8 * np.pi * eta * rb)
-        B[big] = ((1 - 6 * sigma ** 2 / rb ** 2) * e + (6 * sigma / rb) * g) / (8 * np.pi * eta * rb ** 3)
+        A[big] = ((1 + 2 * sigma**2 / rb**2) * e - (2 * sigma / rb) * g) / (8 * np.pi * eta * rb)
+        B[big] = ((1 - 6 * sigma**2 / rb**2) * e + (6 * sigma / rb) * g) / (8 * np.pi * eta * rb**3)
     if np.any(~big):
         # From the erf and exp series (derived term by term, s = r/(2 sigma)):
         # A = 1/(8 pi eta sigma sqrt(pi)) sum_n (-1)^n s^2n/n! [1/(2n+1) + 1/(2n+3)]
@@ -489,13 +516,13 @@ def _pair_AB(r, sigma, eta):
         ss = s[~big] ** 2
         sa = np.zeros_like(ss)
         sb_ = np.zeros_like(ss)
-        term = np.ones_like(ss)           # (-1)^n s^2n / n!
+        term = np.ones_like(ss)  # (-1)^n s^2n / n!
         for n in range(20):
             sa += term * (1.0 / (2 * n + 1) + 1.0 / (2 * n + 3))
             sb_ += term / (n + 1) * (6.0 / (2 * n + 5) - 2.0 / (2 * n + 3))
             term = term * (-ss) / (n + 1)
         A[~big] = sa / (8 * np.pi * eta * sigma * SQRT_PI)
-        B[~big] = sb_ / (64 * np.pi * eta * sigma ** 3 * SQRT_PI)
+        B[~big] = sb_ / (64 * np.pi * eta * sigma**3 * SQRT_PI)
     return A, B
 
 
@@ -530,6 +557,6 @@ def blake_flow(x, p, a, U, beta):
     c = xh @ p
     q = a / r
     dip = -(B1 / 3.0) * q[:, None] ** 3 * (p[None, :] - 3.0 * c[:, None] * xh)
-    rad = (B2 * (q ** 4 - q ** 2) * 0.5 * (3 * c ** 2 - 1))[:, None] * xh
-    tan = -(B2 * q ** 4 * c)[:, None] * (p[None, :] - c[:, None] * xh)
+    rad = (B2 * (q**4 - q**2) * 0.5 * (3 * c**2 - 1))[:, None] * xh
+    tan = -(B2 * q**4 * c)[:, None] * (p[None, :] - c[:, None] * xh)
     return dip + rad + tan
