@@ -34,7 +34,7 @@ from .. import rng
 from . import accuracy, kernels
 from .engine import FCM, Solution, _sym, rotation_from_gradient
 from .fast_pairs import cutoff, pair_corrections
-from .noise import RandomFlow, draw_colour
+from .noise import RandomFlow
 
 # Evaluating the grid's flow at a small particle weights its band edge by ĝ_s ~ 1 rather
 # than by a second large Gaussian: the large envelopes must reach the tolerance with one
@@ -161,23 +161,7 @@ class FastRandomFlow(RandomFlow):
         self.on_spectrum = on_spectrum
 
     def draw(self, step):
-        # RandomFlow.draw with a look at the spectrum before its inverse transform
-        s = self.stokes
-        draw_colour(
-            self._spec,
-            self.seed,
-            int(step),
-            rng.STREAM_RANDOM_FLOW,
-            s.kx,
-            s.ky,
-            s.kz,
-            s.green,
-            self.amp * s.inverse_scale,
-        )
-        if self.on_spectrum is not None:
-            self.on_spectrum(self._spec)
-        self._backward()
-        self.step = int(step)
+        super().draw(step)  # on_spectrum: the small particles' filtered copies
         rng.fill_normal(self.small, self.seed, int(step), STREAM_SMALL_NOISE)
         self.small *= self.small_std[:, None]
         return self.field

@@ -144,6 +144,7 @@ class RandomFlow:
         # unit-variance complex draws stand for fft(w) / sqrt(N) of a unit white field w
         self.amp = N * math.sqrt(2.0 * self.kT / (V * self.dt))
         self.step = None
+        self.on_spectrum = None  # called with the step's spectrum before its inverse transform
 
     def draw(self, step: int) -> np.ndarray:
         """The random flow of `step` (the returned array is overwritten by the next draw)."""
@@ -159,6 +160,8 @@ class RandomFlow:
             s.green,
             self.amp * s.inverse_scale,
         )
+        if self.on_spectrum is not None:
+            self.on_spectrum(self._spec)
         self._backward()
         self.step = int(step)
         return self.field
