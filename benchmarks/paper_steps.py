@@ -21,10 +21,8 @@ from pathlib import Path
 import numpy as np
 import pyfftw
 
-from squirmsim.integrate import INTEGRATORS
-from squirmsim.model import Model
-from squirmsim.run import initial_state, integrator_name
 from squirmsim.scene import load_scene
+from squirmsim.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,23 +59,21 @@ def peak_rss_bytes():
 
 def measure(scene, steps, floor=None):
     t_build = time.perf_counter()
-    model = Model(scene)
+    sim = Simulation(scene)  # the one step loop of the CLI and the API
+    model = sim.model
     t_build = time.perf_counter() - t_build
-    name = integrator_name(scene)
-    step = INTEGRATORS[name]
-    dt = scene.time.dt
-    Y, p = initial_state(scene, model)
-    for n in range(2):  # compile, plan, fill the predictor's history
-        Y, p, _ = step(model, Y, p, n, dt)
+    name = sim.integrator
+    dt = sim.dt
+    sim.step(2)  # compile, plan, fill the predictor's history
     floor = floor or Floor(model.grid, model.threads)
     floor()
     e = model.engine
     times, floors, fine, corr = [], [], [], []
-    for n in range(2, 2 + steps):
+    for _ in range(steps):
         c0 = e.counts["fft"]
         k0 = model.fine_corrections
         t0 = time.perf_counter()
-        Y, p, _ = step(model, Y, p, n, dt)
+        sim.step(1)
         times.append(time.perf_counter() - t0)
         floors.append(floor())
         fine.append(e.counts["fft"] - c0)
