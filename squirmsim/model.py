@@ -199,6 +199,11 @@ class Model:
             self.noise = (
                 RandomFlow(self.engine.stokes, self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
             )
+            if self.noise is not None and self.engine.background_grid() is not None:
+                # the step's random flow cut to a grid that keeps the squirmers' strain of it,
+                # for the warm start's background strain (one fine gather fewer a step)
+                self.noise.on_spectrum = self._cut_noise
+        self._noise_cut = None  # (the random flow's field, the same flow on the background grid)
         # Rigidity stresslets of the last two solves, less their response to the random flow
         # (drawn afresh each step, so unpredictable; solved on the coarse grid in each step):
         # what is left follows the configuration smoothly, and its linear extrapolation
@@ -240,10 +245,16 @@ class Model:
     def random_flow(self, step: int) -> np.ndarray | None:
         return None if self.noise is None else self.noise.draw(step)
 
+    def _cut_noise(self, spec):
+        self._noise_cut = (self.noise.field, self.engine.cut_to_background_grid(spec))
+
     def noise_velocity(self, Y: np.ndarray, field: np.ndarray | None) -> np.ndarray:
         if field is None:
             return np.zeros((self.N, 3))
         self.engine.set_positions(Y)
+        cut = self._noise_cut
+        if cut is not None and field is cut[0]:
+            return self.engine.velocities_with_cut(field, cut[1])
         V, _ = self.engine.average(field, needM=np.zeros(self.N, bool))
         return V
 
@@ -305,8 +316,18 @@ class Model:
                 F_change = F - (2.0 * self.F_prev - self.F_prev2)
             elif self.F_prev is not None:
                 F_change = F - self.F_prev
+            cut = self._noise_cut
+            cut = cut[1] if cut is not None and background is not None and background is cut[0] else None
             sol = self.engine.solve(
-                F=F, G=G, H=H, K=K, S0=S0, background=background, predict_background=True, F_change=F_change
+                F=F,
+                G=G,
+                H=H,
+                K=K,
+                S0=S0,
+                background=background,
+                predict_background=True,
+                F_change=F_change,
+                background_cut=cut,
             )
             if Sc is not None:
                 self.Sc_prev = self.Sc

@@ -8,7 +8,10 @@
 * the rigidity predictor: after two steps of history the fine residual is met without a
   fine correction in most steps, and the residual reached is still below the CG target;
   predicted from the coarse grid's solve of the current configuration, the warm residual
-  meets the target from the first step and the displacements agree to the tolerance.
+  meets the target from the first step and the displacements agree to the tolerance;
+* the background grid (the rigid particles' averages from a flow's modes on a grid their
+  Δ and Θ resolve): the same velocities, rotations and random drift velocities as the
+  fine gathers to a small fraction of the tolerance, with one fine gather fewer a step.
 """
 
 import math
@@ -18,6 +21,7 @@ import numpy as np
 import pyfftw
 import pytest
 
+from squirmsim.fcm.accuracy import SUPPORT_SAFETY
 from squirmsim.fcm.engine import FCM
 from squirmsim.fcm.noise import RandomFlow
 from squirmsim.fcm.stokes import SpectralStokes
@@ -301,3 +305,76 @@ def test_fast_run_bit_identical_for_1_and_2_threads_and_after_resume(tmp_path):
     c = _positions(tmp_path / "t3.h5")
     for k in a:
         assert np.array_equal(a[k], c[k]), k
+
+
+def _squirmers_and_tracers(kT):
+    sq = dict(
+        name="squirmer",
+        radius=5.0,
+        count=2,
+        positions=[[8.0, 8.0, 8.0], [20.0, 19.0, 18.5]],
+        orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]],
+        swim_speed=100.0,
+        beta=0.5,
+        flow=True,
+        rigid=True,
+    )
+    tr = dict(
+        name="tracer",
+        radius=1.0,
+        count=5,
+        rigid=False,
+        positions=[[2.0, 3.0, 4.0], [15.0, 5.0, 9.0], [5.0, 22.0, 14.0], [25.0, 25.0, 10.0], [8.0, 8.0, 14.2]],
+        force=[0.0, 0.0, 2.0],
+    )
+    sc = scene(30.0, [sq, tr], kT=kT, dt=5e-4, steps=1, tolerance=1e-3, seed=5, steric=dict(enabled=True))
+    sc.solver.fft_planning = "measure"
+    sc.solver.precision = "single"
+    return sc
+
+
+@pytest.mark.parametrize("kT", [0.0, 6 * math.pi * ETA * 0.34])
+def test_background_grid_averages_match_the_fine_gathers(kT):
+    """Forced tracers (one touching a squirmer), rigid squirmers, with and without the random
+    flow: the rigid particles' V and M taken from the flow's modes on the background grid
+    give the velocities and rotations of the fine gathers to 2 x SUPPORT_SAFETY of the
+    tolerance (both CGs converged far below it, so only the averages differ, each by its
+    supports' truncation, <= SUPPORT_SAFETY x tolerance; measured ~5e-6 at tolerance 1e-4 on
+    the paper's half box). A wrong mode map or scale moves them by O(1). The drifter's random
+    velocities of the squirmers (from the cut random flow) agree as closely, and a step makes
+    two fine gathers (drifter and corrector), the background grid taking the third."""
+    sc = _squirmers_and_tracers(kT)
+    model = Model(sc)
+    e = model.engine
+    b = e.background_grid()
+    assert b is not None and all(g < n for g, n in zip(b.stokes.grid, e.stokes.grid))
+    e.cg_tolerance = 1e-9
+    Y = np.concatenate([s.positions for s in sc.species]).astype(float)
+    p = np.tile([0.0, 0.0, 1.0], (model.N, 1))
+    p[:2] = np.array([[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]])
+    field = model.random_flow(3)
+    V1, W1 = model.velocities(Y, p, 0.0, background=field)
+    model.S[:] = 0.0
+    model.S_prev = model.Sc = model.Sc_prev = None
+    cut, model._noise_cut = model._noise_cut, None
+    e._bg_fcm = False  # no background grid: every average on the fine grid
+    V0, W0 = model.velocities(Y, p, 0.0, background=field)
+    tol = 2 * SUPPORT_SAFETY * sc.solver.tolerance
+    assert rel(V1, V0) < tol, rel(V1, V0)
+    assert rel(W1[:2], W0[:2]) < tol, rel(W1[:2], W0[:2])
+    if kT > 0:
+        e._bg_fcm = b
+        e.set_positions(Y)
+        Vd = e.velocities_with_cut(field, cut[1])
+        Vf = e.average(field, needM=np.zeros(model.N, bool))[0]
+        assert rel(Vd[:2], Vf[:2]) < tol, rel(Vd[:2], Vf[:2])
+        assert np.array_equal(Vd[2:], Vf[2:])
+        model2 = Model(sc)
+        step = INTEGRATORS["drifter-corrector"]
+        step(model2, Y, p, 0, sc.time.dt)
+        e2 = model2.engine
+        e2.counts.clear()
+        e2.background_grid().counts.clear()
+        step(model2, Y, p, 1, sc.time.dt)
+        assert e2.counts["gather"] == 2 + model2.cg_iterations
+        assert e2.background_grid().counts["gather"] >= 2

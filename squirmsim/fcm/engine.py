@@ -34,6 +34,8 @@ STRESSLET_BASIS = np.array(
 
 
 CG_TOLERANCE_FACTOR = 10.0
+# The coarse solves that predict the warm start stop at this fraction of the CG tolerance
+PREDICTOR_CG_FACTOR = 0.1
 
 
 def to_five(T: np.ndarray) -> np.ndarray:
@@ -227,14 +229,43 @@ class FCM:
         self.counts["spread"] += 1
         return out
 
-    def _flow(self, F=None, G=None, S=None, H=None):
-        """Velocity field of the given forcing in the solver's own buffer (overwritten by the next)."""
+    def _flow(self, F=None, G=None, S=None, H=None, cut=False):
+        """Velocity field of the given forcing in the solver's own buffer (overwritten by the next).
+
+        cut: also the same flow on `background_grid` (its modes there), returned second, in
+        a buffer of its own overwritten by the next cut flow.
+        """
         self.spread(F, G, S, H, out=self.stokes.real)
         t0 = time.perf_counter()
-        u = self.stokes.solve_in_place()
+        if not cut:
+            u = self.stokes.solve_in_place()
+        else:
+            u = self.stokes.solve_in_place(on_spectrum=self._cut_flow_spectrum)
+            self._bg_flow[3]()
         self.timers["fft"] += time.perf_counter() - t0
         self.counts["fft"] += 1
-        return u
+        return (u, self._bg_flow[0]) if cut else u
+
+    def _cut_flow_spectrum(self, spec):
+        kernels.truncate_spectrum(spec, self._bg_flow[1], int(self._bg_fcm.stokes.grid[2]), self._bg_factor)
+
+    def _average_cut(self, u, ucut, background=None, background_cut=None):
+        """`average` of u (+ background), the rigid particles' V and M from the same flow on
+        `background_grid` (ucut + background_cut; ucut is overwritten with their sum).
+
+        A rigid particle's averages see a flow only through its own Δ and Θ, whose transforms
+        are below a hundredth of the CG tolerance beyond that grid's modes: the averages
+        differ from the fine gather's by the supports' truncation (~1e-5 relative, at the
+        tolerance 1e-4), and its wide supports are summed over ~20x fewer points.
+        """
+        rigid = self.rigid
+        V, M = self.average(u, needV=self.needV & ~rigid, needM=self.needM & ~rigid, background=background)
+        if background_cut is not None:
+            kernels.axpy(ucut, 1.0, background_cut)
+        b = self._bg_fcm
+        b.set_positions(self.positions[rigid])
+        V[rigid], M[rigid] = b.average(ucut)
+        return V, M
 
     def flow(self, F=None, G=None, S=None, H=None, out=None):
         """Velocity field (3, nx, ny, nz) of the given forcing: a new array, or written into `out`."""
@@ -276,7 +307,16 @@ class FCM:
 
     # --- mobility problem -------------------------------------------------------------
     def solve(
-        self, F=None, G=None, H=None, K=None, S0=None, background=None, predict_background=False, F_change=None
+        self,
+        F=None,
+        G=None,
+        H=None,
+        K=None,
+        S0=None,
+        background=None,
+        predict_background=False,
+        F_change=None,
+        background_cut=None,
     ) -> Solution:
         """Velocities of rigid and free particles.
 
@@ -292,6 +332,8 @@ class FCM:
         added to S0, so that a warm start that predicts the rest (e.g. extrapolated from
         previous steps) usually meets the fine residual at once: one fine solve. That
         response is returned as Solution.S_background. The fine residual still decides.
+        background_cut: the background on `background_grid` (`cut_to_background_grid`),
+        whose strain then stands for the fine gather's in that prediction.
         F_change (two-grid solves): forces the warm start does not account for (e.g. the
         barrier forces' departure from their extrapolation); their strain at the rigid
         particles is computed on the coarse grid (every particle's force on a Gaussian
@@ -306,11 +348,20 @@ class FCM:
         coarse_it = 0
         d = self.self_strain[rigid][:, None] if nr else None
         if nr and predict_background and background is not None and self.coarse is not None:
-            _, Mb = self.average(background, needV=np.zeros(self.N, bool), needM=rigid)
-            rb = to_five(Mb[rigid])
+            if background_cut is None:
+                _, Mb = self.average(background, needV=np.zeros(self.N, bool), needM=rigid)
+                rb = to_five(Mb[rigid])
+            else:  # a gather over ~20x fewer points than the fine grid's supports
+                b = self.background_grid()
+                b.set_positions(self.positions[rigid])
+                rb = to_five(b.average(background_cut, needV=np.zeros(b.N, bool))[1])
             self.coarse.set_positions(self.positions[rigid])
             xb, _, k = _pcg(
-                self._coarse_apply, rb, d, 0.1 * self.cg_tolerance * float(np.linalg.norm(rb)), self.cg_max_iterations
+                self._coarse_apply,
+                rb,
+                d,
+                PREDICTOR_CG_FACTOR * self.cg_tolerance * float(np.linalg.norm(rb)),
+                self.cg_max_iterations,
             )
             coarse_it += k
             Sbg = np.zeros((self.N, 3, 3))
@@ -327,15 +378,25 @@ class FCM:
             )
             coarse_it += k
             S[rigid] += from_five(xf)
-        u = self._flow(F, G, S if nr else None, H)
-        self._last = (u, background)
         if nr == 0:
+            u = self._flow(F, G, None, H)
+            self._last = (u, background)
             V, M = self.average(u, background=background)
             return Solution(V, rotation_from_gradient(M), _sym(M), S)
+        # the rigid particles' averages from the flow's modes on the background grid
+        route = self.background_grid() is not None and (background is None or background_cut is not None)
+        if route:
+            u, ucut = self._flow(F, G, S, H, cut=True)
+        else:
+            u = self._flow(F, G, S, H)
+        self._last = (u, background)
 
         Kr = np.zeros((nr, 5)) if K is None else to_five(np.asarray(K, float)[rigid])
         # one gather for everything: when the warm start already meets the residual it is final
-        V, M = self.average(u, background=background)
+        if route:
+            V, M = self._average_cut(u, ucut, background, background_cut)
+        else:
+            V, M = self.average(u, background=background)
         # B = -(map S -> E) is SPD; solve B x = E_now - K for the correction x.
         r = to_five(M[rigid]) - Kr
         s = to_five(S[rigid])
@@ -375,8 +436,12 @@ class FCM:
                     x, _, k = _pcg(self._coarse_apply, r, d, 0.1 * target, self.cg_max_iterations)
                     coarse_it += k
                     Sp[rigid] = from_five(x)
-                    ux = self._flow(S=Sp)
-                    dV, dM = self.average(ux)
+                    if route:
+                        ux, uxcut = self._flow(S=Sp, cut=True)
+                        dV, dM = self._average_cut(ux, uxcut)
+                    else:
+                        ux = self._flow(S=Sp)
+                        dV, dM = self.average(ux)
                     V += dV
                     M += dM
                     kernels.axpy(utot, 1.0, ux)
@@ -429,10 +494,76 @@ class FCM:
             r -= to_five(np.asarray(K, float)[rigid])
         d = self.self_strain[rigid][:, None]
         scale = float(np.linalg.norm(r + d * to_five(S[rigid])))
-        x, _, k = _pcg(self._coarse_apply, r, d, 0.1 * self.cg_tolerance * scale, self.cg_max_iterations)
+        x, _, k = _pcg(self._coarse_apply, r, d, PREDICTOR_CG_FACTOR * self.cg_tolerance * scale, self.cg_max_iterations)
         self.counts["coarse_rigidity_it"] += k
         S[rigid] += from_five(x)
         return S
+
+    def background_grid(self):
+        """The rigid particles on the coarsest grid that keeps their Θ-strain of any flow:
+        the one whose Nyquist wavenumber k_N has Θ's transform exp(-k_N² σ_Θ² / 2) at most
+        a hundredth of the CG tolerance (the modes it drops then move that strain by about
+        as much, measured on the random flow). None without a coarse grid or when that grid
+        is not coarser than the fine one. Built once (plans included) on the first call.
+        """
+        if self.coarse is None:
+            return None
+        if getattr(self, "_bg_fcm", None) is None:
+            sT = float(self.sigT[self.rigid].min())
+            kN = math.sqrt(2.0 * math.log(1.0 / (0.01 * self.cg_tolerance))) / sT
+            grid = accuracy.auto_grid(self.box, math.pi / kN)
+            if any(g >= n for g, n in zip(grid, self.stokes.grid)):
+                self._bg_fcm = False
+            else:
+                st = self.stokes
+                self._bg_fcm = FCM(
+                    self.box,
+                    grid,
+                    self.eta,
+                    self.radii[self.rigid],
+                    rigid=np.ones(int(self.rigid.sum()), bool),
+                    tolerance=self.tolerance,
+                    threads=st.threads,
+                    planning=st.planning,
+                    two_grid=False,
+                    precision=st.precision,
+                )
+                self._bg_buffers = self._bg_fcm.stokes.make_buffers()  # the background's cut
+                self._bg_flow = self._bg_fcm.stokes.make_buffers()  # the solver flow's cut
+                # spectra hold the coefficients times 1/(N x inverse_scale) of their own grid
+                bs = self._bg_fcm.stokes
+                nf = float(np.prod(st.grid)) * st.inverse_scale
+                self._bg_factor = float(np.prod(bs.grid)) * bs.inverse_scale / nf
+        return self._bg_fcm or None
+
+    def cut_to_background_grid(self, spec) -> np.ndarray | None:
+        """The flow whose fine spectrum is `spec`, on `background_grid` (its modes there,
+        3 small inverse transforms), in a buffer owned here and overwritten by the next
+        call; None without that grid. The solve's `background_cut`.
+        """
+        b = self.background_grid()
+        if b is None:
+            return None
+        real, bspec, _, backward = self._bg_buffers
+        kernels.truncate_spectrum(spec, bspec, int(b.stokes.grid[2]), self._bg_factor)
+        backward()
+        return real
+
+    def velocities_with_cut(self, u, cut) -> np.ndarray:
+        """V = ∫ u Δ at every particle, the rigid particles' from `cut` (u on `background_grid`).
+
+        Their Δ is wider than their Θ, so the modes that grid drops move it by less than
+        exp(-k_N² σ_Δ² / 2) ~ 1e-8 of it (for the CG tolerance 1e-3), and their wide
+        supports are gathered on ~20x fewer points. What differs from the fine gather is
+        the supports' truncation at the tolerance (1.5e-5 of V measured on the half-box
+        2.2 % scene for tolerance 1e-4; tests/test_speed.py).
+        """
+        b = self.background_grid()
+        rigid = self.rigid
+        V, _ = self.average(u, needV=~rigid, needM=np.zeros(self.N, bool))
+        b.set_positions(self.positions[rigid])
+        V[rigid] = b.average(cut, needV=np.ones(b.N, bool), needM=np.zeros(b.N, bool))[0]
+        return V
 
     def _coarse_forces(self):
         """The coarse grid with every particle, for F_change.
@@ -507,6 +638,8 @@ class FCM:
             total += self.stokes.real.nbytes  # the corrections' flow buffer
         if self.coarse is not None:
             total += self.coarse.memory_bytes()
+        if getattr(self, "_bg_fcm", None):
+            total += self._bg_fcm.memory_bytes() + sum(a.nbytes for a in self._bg_buffers[:2])
         return int(total)
 
 

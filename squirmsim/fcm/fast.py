@@ -400,7 +400,16 @@ class FastFCM:
         return V, M
 
     def solve(
-        self, F=None, G=None, H=None, K=None, S0=None, background=None, predict_background=False, F_change=None
+        self,
+        F=None,
+        G=None,
+        H=None,
+        K=None,
+        S0=None,
+        background=None,
+        predict_background=False,
+        F_change=None,
+        background_cut=None,  # no coarse grid here: unused
     ) -> Solution:
         N, nl, ns = self.N, self.il.size, self.isml.size
         il, isml = self.il, self.isml

@@ -165,6 +165,34 @@ def project_stokes(fh, kx, ky, kz, green):
 
 
 @njit(cache=True, parallel=True)
+def truncate_spectrum(fine, coarse, cz, factor):
+    """coarse = factor x the modes of `fine` (r2c layout) that the coarse grid holds.
+
+    Modes are matched by wavenumber; the coarse grid's Nyquist modes are zeroed (their
+    partners are not on it), which keeps the k_z = 0 plane Hermitian.
+    """
+    nx, ny = fine.shape[1], fine.shape[2]
+    cx, cy, czh = coarse.shape[1], coarse.shape[2], coarse.shape[3]
+    nyq_z = czh - 1 if cz % 2 == 0 else -1
+    for ip in prange(cx):
+        i = np.int64(ip)  # prange's index is unsigned: i - cx would be a float
+        ki = i if i < (cx + 1) // 2 else i - cx
+        nyq_x = cx % 2 == 0 and i == cx // 2
+        fi = ki % nx
+        for j in range(cy):
+            kj = j if j < (cy + 1) // 2 else j - cy
+            nyq_y = cy % 2 == 0 and j == cy // 2
+            fj = kj % ny
+            for l in range(czh):
+                if nyq_x or nyq_y or l == nyq_z:
+                    for c in range(3):
+                        coarse[c, i, j, l] = 0.0
+                else:
+                    for c in range(3):
+                        coarse[c, i, j, l] = factor * fine[c, fi, fj, l]
+
+
+@njit(cache=True, parallel=True)
 def axpy(y, alpha, x):
     """y += alpha x over a whole grid field, in parallel (memory-bound)."""
     yf = y.reshape(-1)

@@ -10,7 +10,7 @@ Two ways to plan, both giving bit-identical output for any thread count:
 * "estimate": one FFTW_ESTIMATE 3-D plan per component (deterministic, portable, slow:
   ~2-4x a measured plan at 192^3);
 * "measure": each 3-D transform is cut into a fixed number of slabs (set by the grid
-  alone), a 2-D transform over (y, z) per x-slab then a 1-D transform along x per
+  alone: `slab_count`), a 2-D transform over (y, z) per x-slab then a 1-D transform along x per
   y-slab, every slab by its own single-threaded FFTW_MEASURE plan, the slabs run by a
   pool of `threads` workers. A slab's arithmetic does not depend on which worker runs
   it or how many there are, so the bits do not depend on the thread count; the plans
@@ -36,6 +36,15 @@ PLANNING = ("estimate", "measure")
 PRECISION = ("double", "single")
 # Slabs per transform: enough to balance 2-16 workers, few enough that a slab stays long.
 SLABS = 8
+# Grids up to this many points are one slab per component (the pool still runs the three
+# components): their transforms are so short that dispatching 8 slabs cost ~1.8x the
+# work at 54^3 (2 workers, float32: 2.3 ms against 1.3 ms a 3-component transform).
+SMALL_GRID_POINTS = 2**19
+
+
+def slab_count(shape) -> int:
+    """Slabs per transform of a grid: set by the grid alone, so bits never follow threads."""
+    return 1 if int(np.prod(shape)) <= SMALL_GRID_POINTS else SLABS
 
 
 def wavenumbers(L: float, n: int, real_axis: bool = False) -> np.ndarray:
@@ -67,8 +76,9 @@ class SlabTransforms:
 
     def __init__(self, real, spec, threads):
         flags = ("FFTW_MEASURE",)
-        xs = _bounds(real.shape[1], SLABS)
-        ys = _bounds(real.shape[2], SLABS)
+        slabs = slab_count(real.shape[1:])
+        xs = _bounds(real.shape[1], slabs)
+        ys = _bounds(real.shape[2], slabs)
         f1, f2, b1, b2 = [], [], [], []
         for c in range(real.shape[0]):
             for a, b in xs:
@@ -209,10 +219,13 @@ class SpectralStokes:
         """Inverse transform of self.spec into self.real, times `inverse_scale` short of normalised."""
         self._bwd()
 
-    def solve_in_place(self):
-        """self.real holds the force density on entry and the velocity on return."""
+    def solve_in_place(self, on_spectrum=None):
+        """self.real holds the force density on entry and the velocity on return;
+        on_spectrum(spec) sees the velocity's spectrum before the inverse transform."""
         self.forward()
         kernels.project_stokes(self.spec, self.kx, self.ky, self.kz, self._green_solve)
+        if on_spectrum is not None:
+            on_spectrum(self.spec)
         self.backward()
         return self.real
 
