@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .fcm import accuracy
-from .fcm.engine import FCM
+from .fcm.engine import FCM, from_five
 from .fcm.noise import RandomFlow
 from .physics import squirmers
 from .physics.steric import Barrier, ContactSubsteps, default_strength
@@ -290,14 +290,26 @@ class Model:
             self.engine.rest()
         else:
             self.engine.set_positions(Y)
+            cut = self._noise_cut
+            cut = cut[1] if cut is not None and background is not None and background is cut[0] else None
             Sc = None
+            S_jacobi = None  # the random flow's rigid response, its self term alone
             if self.coarse_predictor:
                 # warm start = the coarse grid's solution now + the fine-coarse difference,
                 # extrapolated (it follows the configuration smoothly; S alone does not)
                 Sc_guess = (
                     None if self.Sc is None else (self.Sc if self.Sc_prev is None else 2.0 * self.Sc - self.Sc_prev)
                 )
-                Sc = self.engine.coarse_rigidity(F=F, G=G, H=H, K=K, S0=Sc_guess)
+                rb = None
+                if cut is not None:
+                    # the step's random flow joins the same coarse CG (one CG, not two); its
+                    # response, unpredictable from step to step, is kept out of the history
+                    # by its self-term estimate (the self term is ~95 % of it at 2.2 %)
+                    rb = self.engine.background_strain(cut)
+                    S_jacobi = np.zeros((N, 3, 3))
+                    S_jacobi[self.rigid] = from_five(rb / self.engine.self_strain[self.rigid][:, None])
+                    Sc_guess = S_jacobi if Sc_guess is None else Sc_guess + S_jacobi
+                Sc = self.engine.coarse_rigidity(F=F, G=G, H=H, K=K, S0=Sc_guess, background_strain=rb)
             if Sc is not None and self.Sc is None:
                 S0 = Sc
             elif Sc is not None and self.Sc_prev is None:
@@ -316,8 +328,6 @@ class Model:
                 F_change = F - (2.0 * self.F_prev - self.F_prev2)
             elif self.F_prev is not None:
                 F_change = F - self.F_prev
-            cut = self._noise_cut
-            cut = cut[1] if cut is not None and background is not None and background is cut[0] else None
             sol = self.engine.solve(
                 F=F,
                 G=G,
@@ -325,16 +335,18 @@ class Model:
                 K=K,
                 S0=S0,
                 background=background,
-                predict_background=True,
+                predict_background=S_jacobi is None,
                 F_change=F_change,
                 background_cut=cut,
             )
             if Sc is not None:
                 self.Sc_prev = self.Sc
-                self.Sc = Sc
+                self.Sc = Sc if S_jacobi is None else Sc - S_jacobi
             self.F_prev2, self.F_prev = self.F_prev, F
             self.S_prev = self.S
             base = sol.S if sol.S_refined is None else sol.S_refined
+            if S_jacobi is not None:
+                base = base - S_jacobi  # differences S - Sc (all the warm start uses) unchanged
             self.S = base if sol.S_background is None else base - sol.S_background
             self.cg_iterations = sol.iterations
             self.cg_residual = sol.residual

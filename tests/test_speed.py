@@ -172,7 +172,7 @@ def test_rigidity_predictor_skips_fine_corrections():
     assert sum(corrections[2:]) <= 3, corrections
 
 
-def _predictor_run(coarse_predictor, steps=10):
+def _predictor_run(coarse_predictor, steps=10, cut=True):
     sq = dict(
         name="squirmer",
         radius=5.0,
@@ -196,6 +196,8 @@ def _predictor_run(coarse_predictor, steps=10):
     )
     model = Model(sc)
     model.coarse_predictor = coarse_predictor
+    if not cut:  # no background grid: the random flow's strain gathered on the fine grid, its own CG
+        model.noise.on_spectrum = None
     Y0 = np.concatenate([s.positions for s in sc.species]).astype(float)
     p = np.tile([0.0, 0.0, 1.0], (model.N, 1))
     p[:2] = np.array(sq["orientations"])
@@ -378,3 +380,19 @@ def test_background_grid_averages_match_the_fine_gathers(kT):
         step(model2, Y, p, 1, sc.time.dt)
         assert e2.counts["gather"] == 2 + model2.cg_iterations
         assert e2.background_grid().counts["gather"] >= 2
+
+
+def test_random_flow_joins_the_coarse_predictor_cg():
+    """With the random flow cut to the background grid, its rigid response is solved in the
+    coarse predictor's CG (not a CG of its own): fewer coarse-grid solves a step, still no
+    fine correction, the warm residual a fraction of the target, and displacements that
+    agree with the separate solve's to the tolerance (10 Brownian drifter-corrector steps)."""
+    w1, d1, m1 = _predictor_run(True)
+    w0, d0, m0 = _predictor_run(True, cut=False)
+    assert m1.engine.background_grid() is not None and m1._noise_cut is not None
+    assert m1.fine_corrections == 0 and m0.fine_corrections == 0
+    assert w1[0] <= w0[0] * (1 + 1e-6)  # the first step has no fine-coarse history in either (~0.96 here)
+    assert np.max(w1[1:]) < 0.5, w1
+    n1, n0 = m1.engine.coarse.counts["fft"], m0.engine.coarse.counts["fft"]
+    assert n1 < 0.8 * n0, (n1, n0)
+    assert np.abs(d1 - d0).max() < 1e-3 * np.abs(d0).max()

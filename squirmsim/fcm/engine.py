@@ -352,9 +352,7 @@ class FCM:
                 _, Mb = self.average(background, needV=np.zeros(self.N, bool), needM=rigid)
                 rb = to_five(Mb[rigid])
             else:  # a gather over ~20x fewer points than the fine grid's supports
-                b = self.background_grid()
-                b.set_positions(self.positions[rigid])
-                rb = to_five(b.average(background_cut, needV=np.zeros(b.N, bool))[1])
+                rb = self.background_strain(background_cut)
             self.coarse.set_positions(self.positions[rigid])
             xb, _, k = _pcg(
                 self._coarse_apply,
@@ -463,9 +461,13 @@ class FCM:
         Sr[rigid] += from_five(xr)
         return Solution(V, rotation_from_gradient(M), _sym(M), S, it, res, coarse_it, Sbg, warm, Sr)
 
-    def coarse_rigidity(self, F=None, G=None, H=None, K=None, S0=None) -> np.ndarray | None:
-        """Rigidity stresslets of the current configuration solved on the coarse grid alone
-        (no background flow), CG warm-started at S0; None without a coarse grid.
+    def coarse_rigidity(
+        self, F=None, G=None, H=None, K=None, S0=None, background_strain=None
+    ) -> np.ndarray | None:
+        """Rigidity stresslets of the current configuration solved on the coarse grid alone,
+        CG warm-started at S0; None without a coarse grid. background_strain (nr, 5): a
+        background flow's strain at the rigid particles (`background_strain`), whose rigid
+        response is then solved in the same CG.
 
         The fine solution differs from it by what the coarse grid misses, which follows the
         configuration smoothly: predicting S as this plus the extrapolated difference tracks
@@ -492,6 +494,8 @@ class FCM:
         r += to_five(Mc)
         if K is not None:
             r -= to_five(np.asarray(K, float)[rigid])
+        if background_strain is not None:
+            r += background_strain
         d = self.self_strain[rigid][:, None]
         scale = float(np.linalg.norm(r + d * to_five(S[rigid])))
         x, _, k = _pcg(self._coarse_apply, r, d, PREDICTOR_CG_FACTOR * self.cg_tolerance * scale, self.cg_max_iterations)
@@ -535,6 +539,12 @@ class FCM:
                 nf = float(np.prod(st.grid)) * st.inverse_scale
                 self._bg_factor = float(np.prod(bs.grid)) * bs.inverse_scale / nf
         return self._bg_fcm or None
+
+    def background_strain(self, cut) -> np.ndarray:
+        """Θ-strain (nr, 5) at the rigid particles of a flow on `background_grid` (a cut)."""
+        b = self.background_grid()
+        b.set_positions(self.positions[self.rigid])
+        return to_five(b.average(cut, needV=np.zeros(b.N, bool))[1])
 
     def cut_to_background_grid(self, spec) -> np.ndarray | None:
         """The flow whose fine spectrum is `spec`, on `background_grid` (its modes there,
