@@ -301,15 +301,17 @@ class Model:
                     None if self.Sc is None else (self.Sc if self.Sc_prev is None else 2.0 * self.Sc - self.Sc_prev)
                 )
                 rb = None
-                if cut is not None:
+                if background is not None and self.rigid.any():
                     # the step's random flow joins the same coarse CG (one CG, not two); its
                     # response, unpredictable from step to step, is kept out of the history
                     # by its self-term estimate (the self term is ~95 % of it at 2.2 %)
-                    rb = self.engine.background_strain(cut)
+                    rb = self.engine.rigid_strain(background, cut)
                     S_jacobi = np.zeros((N, 3, 3))
                     S_jacobi[self.rigid] = from_five(rb / self.engine.self_strain[self.rigid][:, None])
                     Sc_guess = S_jacobi if Sc_guess is None else Sc_guess + S_jacobi
                 Sc = self.engine.coarse_rigidity(F=F, G=G, H=H, K=K, S0=Sc_guess, background_strain=rb)
+                if Sc is None:
+                    S_jacobi = None
             if Sc is not None and self.Sc is None:
                 S0 = Sc
             elif Sc is not None and self.Sc_prev is None:

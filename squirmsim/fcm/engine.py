@@ -540,6 +540,13 @@ class FCM:
                 self._bg_factor = float(np.prod(bs.grid)) * bs.inverse_scale / nf
         return self._bg_fcm or None
 
+    def rigid_strain(self, u, cut=None) -> np.ndarray:
+        """Θ-strain (nr, 5) at the rigid particles of a flow u, from its cut to
+        `background_grid` when given (`cut_to_background_grid`), else from u itself."""
+        if cut is not None:
+            return self.background_strain(cut)
+        return to_five(self.average(u, needV=np.zeros(self.N, bool), needM=self.rigid)[1][self.rigid])
+
     def background_strain(self, cut) -> np.ndarray:
         """Θ-strain (nr, 5) at the rigid particles of a flow on `background_grid` (a cut)."""
         b = self.background_grid()

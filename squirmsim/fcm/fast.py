@@ -32,7 +32,7 @@ from numba import njit, prange
 
 from .. import rng
 from . import accuracy, kernels
-from .engine import FCM, Solution, _sym, rotation_from_gradient
+from .engine import FCM, Solution, _sym, rotation_from_gradient, to_five
 from .fast_pairs import cutoff, pair_corrections
 from .noise import RandomFlow
 
@@ -92,9 +92,33 @@ def _filter(spec, filt):
 
 
 class _Coarse(FCM):
-    """The large particles' FCM; slots of small particles spread only while forced."""
+    """The large particles' FCM; slots of small particles spread only while forced.
+
+    While `spectrum_sum` is set, the spectra of the solve's flows (its first flow and each
+    rigidity correction) are summed there before their inverse transforms: the small
+    particles' filters then need no forward transform of the flow.
+    """
 
     active = None
+    spectrum_sum = None
+    _summed = 0
+
+    def _flow(self, F=None, G=None, S=None, H=None, cut=False):
+        if self.spectrum_sum is None:
+            return super()._flow(F, G, S, H, cut)
+        self.spread(F, G, S, H, out=self.stokes.real)
+        t0 = time.perf_counter()
+        u = self.stokes.solve_in_place(on_spectrum=self._add_spectrum)
+        self.timers["fft"] += time.perf_counter() - t0
+        self.counts["fft"] += 1
+        return u
+
+    def _add_spectrum(self, spec):
+        if self._summed == 0:
+            np.copyto(self.spectrum_sum, spec)
+        else:
+            self.spectrum_sum += spec
+        self._summed += 1
 
     def set_positions(self, Y):
         super().set_positions(Y)
@@ -106,7 +130,7 @@ class _Coarse(FCM):
 class _SmallGroup:
     """Small particles of one width: spectral filter ĝ_s/ĝ_τ and a τ-Gaussian average."""
 
-    def __init__(self, index, sigma, box, grid, eta, tau, tolerance, threads, planning, green):
+    def __init__(self, index, sigma, box, grid, eta, tau, tolerance, threads, planning, green, precision="double"):
         self.index = index
         self.sigma = float(sigma)
         self.fcm = FCM(
@@ -118,6 +142,7 @@ class _SmallGroup:
             threads=threads,
             planning=planning,
             two_grid="off",
+            precision=precision,
         )
         st = self.fcm.stokes
         kk = st.kx[:, None, None] ** 2 + st.ky[None, :, None] ** 2 + st.kz[None, None, :] ** 2
@@ -146,6 +171,16 @@ class _SmallGroup:
         if self.noise_real is None:
             self.noise_real = np.empty_like(st.real)
         np.copyto(self.noise_real, st.real)
+
+    def evaluate_spectrum(self, spec, plus_noise=False):
+        """V of a flow given by its spectrum (3 inverse FFTs), plus the filtered random flow."""
+        st = self.fcm.stokes
+        np.copyto(st.spec, spec)
+        _filter(st.spec, self.filt)
+        st.backward()
+        if plus_noise:
+            kernels.axpy(st.real, 1.0, self.noise_real)
+        return self.fcm.average(st.real, needM=self._noM)[0]
 
     def evaluate_noise(self):
         return self.fcm.average(self.noise_real, needM=self._noM)[0]
@@ -190,6 +225,7 @@ class FastFCM:
         cg_max_iterations=200,
         grid=None,
         wisdom=None,
+        precision="double",
     ):
         self.radii = np.asarray(radii, float)
         N = self.N = self.radii.size
@@ -226,6 +262,7 @@ class FastFCM:
             cg_max_iterations=cg_max_iterations,
             two_grid="on",
             wisdom=wisdom,
+            precision=precision,
         )
         # (two_grid "on": the rigidity CG on a grid resolving Θ alone, one correction on this
         # grid per pass; halves the fast step on phi_2.2 with its 4 -> 1 fine solves)
@@ -248,7 +285,7 @@ class FastFCM:
         for s in np.unique(sig_small):
             idx = np.flatnonzero(sig_small == s)
             self.groups.append(
-                _SmallGroup(idx, s, box, self.grid, self.eta, self.tau, tolerance, threads, planning, green)
+                _SmallGroup(idx, s, box, self.grid, self.eta, self.tau, tolerance, threads, planning, green, precision)
             )
         # pair cut-off: worst (source width, target width) combination, both envelopes
         eps = PAIR_SAFETY * self.tolerance
@@ -276,6 +313,11 @@ class FastFCM:
             )
         self.noise = None
         self.positions = None
+        self._slots_cache = None
+        self.rigid = np.zeros(N, bool)
+        self.rigid[self.il] = self.coarse.rigid[:nl]
+        self.self_strain = np.zeros(N)
+        self.self_strain[self.il] = self.coarse.self_strain[:nl]
 
     # --- facts ---------------------------------------------------------------------
     @property
@@ -292,11 +334,6 @@ class FastFCM:
 
     def rest(self):
         self.coarse.rest()
-
-    def coarse_rigidity(self, F=None, G=None, H=None, K=None, S0=None):
-        """None: the Model's coarse-grid predictor is not applied here (its warm start stays the
-        extrapolation of S; the fast grid is coarse already, and the fine residual decides)."""
-        return None
 
     def wisdom(self) -> tuple:
         return self.coarse.wisdom()
@@ -399,19 +436,14 @@ class FastFCM:
         self._add_noise(V, u)
         return V, M
 
-    def solve(
-        self,
-        F=None,
-        G=None,
-        H=None,
-        K=None,
-        S0=None,
-        background=None,
-        predict_background=False,
-        F_change=None,
-        background_cut=None,  # no coarse grid here: unused
-    ) -> Solution:
-        N, nl, ns = self.N, self.il.size, self.isml.size
+    def _slots(self, F, G, H, K):
+        """The grid engine's forcing and rigid targets for this configuration, with the pair
+        corrections of the forced small particles: (Fc, Gc, Hc, Kc, Vcorr, Mcorr, forced).
+        Kept for the same positions and forcing, so the predictor and the solve share them."""
+        key = (self.positions.tobytes(),) + tuple(None if a is None else np.asarray(a, float).tobytes() for a in (F, G, H, K))
+        if self._slots_cache is not None and self._slots_cache[0] == key:
+            return self._slots_cache[1]
+        N, nl = self.N, self.il.size
         il, isml = self.il, self.isml
         F = np.zeros((N, 3)) if F is None else np.asarray(F, float)
         Fs = F[isml]
@@ -455,10 +487,62 @@ class FastFCM:
         if K is not None:
             Kc[:nl] = np.asarray(K, float)[il]
         Kc[:nl] -= _sym(Mcorr[il])
-        S0c = None
-        if S0 is not None:
-            S0c = np.zeros((Nc, 3, 3))
-            S0c[:nl] = np.asarray(S0, float)[il]
+        out = (Fc, Gc, Hc, Kc, Vcorr, Mcorr, forced)
+        self._slots_cache = (key, out)
+        return out
+
+    def _to_slots(self, A):
+        """An (N, 3, 3) array of the particles in the grid engine's slots (large ones only)."""
+        if A is None:
+            return None
+        out = np.zeros((self.coarse.N, 3, 3))
+        out[: self.il.size] = np.asarray(A, float)[self.il]
+        return out
+
+    def _from_slots(self, a):
+        if a is None:
+            return None
+        out = np.zeros((self.N, 3, 3))
+        out[self.il] = a[: self.il.size]
+        return out
+
+    def rigid_strain(self, u, cut=None) -> np.ndarray:
+        """Θ-strain (nr, 5) of a flow on the grid at the rigid (large) particles."""
+        self._place_coarse(np.zeros(self.isml.size, bool))
+        c = self.coarse
+        M = c.average(u, needV=np.zeros(c.N, bool), needM=c.rigid)[1]
+        return to_five(M[c.rigid])
+
+    def coarse_rigidity(self, F=None, G=None, H=None, K=None, S0=None, background_strain=None):
+        """The grid engine's coarse-grid rigidity solve (its rigidity grid resolves Θ alone),
+        with the forced small particles' spreading and pair terms as in `solve`."""
+        if self.coarse.coarse is None or not self.coarse.rigid.any():
+            return None
+        Fc, Gc, Hc, Kc, _, _, forced = self._slots(F, G, H, K)
+        self._place_coarse(forced)
+        S = self.coarse.coarse_rigidity(
+            F=Fc, G=Gc, H=Hc, K=Kc, S0=self._to_slots(S0), background_strain=background_strain
+        )
+        return self._from_slots(S)
+
+    def solve(
+        self,
+        F=None,
+        G=None,
+        H=None,
+        K=None,
+        S0=None,
+        background=None,
+        predict_background=False,
+        F_change=None,
+        background_cut=None,  # no background grid here: unused
+    ) -> Solution:
+        N, nl = self.N, self.il.size
+        il, isml = self.il, self.isml
+        ns = isml.size
+        Fc, Gc, Hc, Kc, Vcorr, Mcorr, forced = self._slots(F, G, H, K)
+        Nc = self.coarse.N
+        S0c = self._to_slots(S0)
         Fcc = None
         if F_change is not None:  # the predictor's force change, in the grid engine's slots
             F_change = np.asarray(F_change, float)
@@ -466,9 +550,24 @@ class FastFCM:
             Fcc[:nl] = F_change[il]
             Fcc[nl:] = F_change[isml]
         self._place_coarse(forced)
-        sol = self.coarse.solve(
-            F=Fc, G=Gc, H=Hc, K=Kc, S0=S0c, background=background, predict_background=predict_background, F_change=Fcc
-        )
+        c = self.coarse
+        if ns:
+            if c.spectrum_sum is None:
+                c.spectrum_sum = np.empty_like(c.stokes.spec)
+            c._summed = 0
+        try:
+            sol = c.solve(
+                F=Fc,
+                G=Gc,
+                H=Hc,
+                K=Kc,
+                S0=S0c,
+                background=background,
+                predict_background=predict_background,
+                F_change=Fcc,
+            )
+        finally:
+            summed, spec_sum, c.spectrum_sum = c._summed, c.spectrum_sum, None
         V = np.zeros((N, 3))
         Om = np.zeros((N, 3))
         E = np.zeros((N, 3, 3))
@@ -479,17 +578,19 @@ class FastFCM:
         E[il] = sol.E[:nl] + _sym(Mcorr[il])
         S[il] = sol.S[:nl]
         if ns:
-            V[isml] = self._small_velocities(self.coarse.last_flow)
+            noise = self.noise is not None and background is self.noise.field
+            if summed and (background is None or noise):
+                t0 = time.perf_counter()
+                for g in self.groups:
+                    V[isml[g.index]] = g.evaluate_spectrum(spec_sum, plus_noise=noise)
+                self.timers["small_eval"] += time.perf_counter() - t0
+            else:
+                V[isml] = self._small_velocities(c.last_flow)
+            c.spectrum_sum = spec_sum  # kept for the next solve
         V += Vcorr
         self._add_noise(V, background)
 
-        def full(a):
-            if a is None:
-                return None
-            out = np.zeros((N, 3, 3))
-            out[il] = a[:nl]
-            return out
-
+        full = self._from_slots
         return Solution(
             V,
             Om,
@@ -557,6 +658,7 @@ def make_fast_engine(scene, model, wisdom=None):
             planning=scene.solver.fft_planning,
             cg_max_iterations=scene.solver.cg_max_iterations,
             wisdom=wisdom,
+            precision=getattr(scene.solver, "precision", "double"),
         )
     except ValueError as e:
         raise SceneError("solver.method", str(e)) from None
