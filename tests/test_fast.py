@@ -412,3 +412,22 @@ def test_brownian_fast_needs_a_cubic_box():
     with pytest.raises(SceneError, match="cubic box"):
         Model(parse_scene(text))
     Model(parse_scene(text.replace("kT = 0.001", "kT = 0.0")))  # deterministic: any box
+
+
+def test_predictor_sees_forced_small_particles():
+    """Forced tracers, three in contact with the squirmers, Brownian, drifter-corrector: the
+    coarse predictor includes the small slots' potential dipoles (not only their forces), so
+    the warm start meets the CG target with no rigidity correction on the fast grid. Without
+    the dipoles the warm residual of the half-box paper scene was 1.5-8x the target in every
+    step with a forced tracer (a correction in 138 of 300 steps); now 0 of 200."""
+    sc = scene_pair(kT=1e-3, extra_tracers=5)["fast"]
+    model = Model(sc, threads=1)
+    Y = np.concatenate([s.positions for s in sc.species])
+    p = np.tile([0.0, 0.0, 1.0], (len(Y), 1))
+    p[1] = [1, 0, 0]
+    warm = []
+    for n in range(6):
+        Y, p, _ = steppers.drifter_corrector(model, Y, p, n, sc.time.dt)
+        warm.append(model.warm_residual / model.engine.cg_tolerance)
+    assert model.fine_corrections == 0, warm
+    assert max(warm[1:]) < 0.5, warm

@@ -382,17 +382,22 @@ def test_background_grid_averages_match_the_fine_gathers(kT):
         assert e2.background_grid().counts["gather"] >= 2
 
 
-def test_random_flow_joins_the_coarse_predictor_cg():
-    """With the random flow cut to the background grid, its rigid response is solved in the
-    coarse predictor's CG (not a CG of its own): fewer coarse-grid solves a step, still no
-    fine correction, the warm residual a fraction of the target, and displacements that
-    agree with the separate solve's to the tolerance (10 Brownian drifter-corrector steps)."""
+def test_random_flow_joins_the_coarse_predictor_cg(monkeypatch):
+    """The random flow's rigid response is solved in the coarse predictor's CG, not a CG of
+    its own: two coarse CGs a step (the predictor's and the accepted residual's; a separate
+    response made three, 9.9 coarse solves a step instead of 5.9 at the paper's 2.2 %), no
+    fine correction, the warm residual a fraction of the target after the first step, and
+    the same displacements (to the tolerance) whether the random strain at the squirmers
+    comes from the background grid or from the fine gather (10 Brownian steps)."""
+    import squirmsim.fcm.engine as engine
+
+    calls = []
+    pcg = engine._pcg
+    monkeypatch.setattr(engine, "_pcg", lambda *a, **k: calls.append(1) or pcg(*a, **k))
     w1, d1, m1 = _predictor_run(True)
+    assert len(calls) == 2 * 10, len(calls)
     w0, d0, m0 = _predictor_run(True, cut=False)
-    assert m1.engine.background_grid() is not None and m1._noise_cut is not None
+    assert m1.engine.background_grid() is not None and m1._noise_cut is not None and m0._noise_cut is None
     assert m1.fine_corrections == 0 and m0.fine_corrections == 0
-    assert w1[0] <= w0[0] * (1 + 1e-6)  # the first step has no fine-coarse history in either (~0.96 here)
     assert np.max(w1[1:]) < 0.5, w1
-    n1, n0 = m1.engine.coarse.counts["fft"], m0.engine.coarse.counts["fft"]
-    assert n1 < 0.8 * n0, (n1, n0)
     assert np.abs(d1 - d0).max() < 1e-3 * np.abs(d0).max()

@@ -482,10 +482,13 @@ class FCM:
         S = np.zeros((self.N, 3, 3)) if S0 is None else np.array(S0, float)
         S[~rigid] = 0.0
         r = np.zeros((nr, 5))
-        if F is not None and np.any(F != 0):
+        # the non-rigid particles' forcing: forces, and potential dipoles (the fast method's
+        # forced small particles carry one, on ∇²Θ of their Δ's width)
+        Hn = None if H is None else np.where(rigid[:, None], 0.0, np.asarray(H, float))
+        if (F is not None and np.any(F != 0)) or (Hn is not None and np.any(Hn != 0)):
             ca = self._coarse_forces()
             ca.set_positions(self.positions)
-            _, Mf = ca.average(ca._flow(F=F), needV=np.zeros(self.N, bool), needM=rigid)
+            _, Mf = ca.average(ca._flow(F=F, H=Hn), needV=np.zeros(self.N, bool), needM=rigid)
             r += to_five(Mf[rigid])
         c.set_positions(self.positions[rigid])
         Gr = None if G is None else np.asarray(G, float)[rigid]
@@ -585,7 +588,8 @@ class FCM:
     def _coarse_forces(self):
         """The coarse grid with every particle, for F_change.
 
-        Exact widths on a coarse grid: the strain at rigid particle m of a force on j is a
+        Exact widths on a coarse grid: the strain at rigid particle m of a force (or a
+        potential dipole of the same width) on j is a
         Gaussian smoothing of the point-force strain with variance sT_m^2 + sD_j^2, however
         it is split between the spread and the gather. Splitting it as s'^2 (gather) +
         sT^2 + sD_j^2 - s'^2 (spread), with s'^2 = (sT^2 + sD_min^2) / 2, keeps every width
@@ -612,6 +616,9 @@ class FCM:
             )
             ca.sigT = ca.sigT.copy()
             ca.sigT[self.rigid] = math.sqrt(sp2)
+            # a non-rigid particle's dipole on ∇²Θ has its Δ's width (sigT = sigD there, as
+            # for the fast method's small slots), split as its force is
+            ca.sigT[~self.rigid] = ca.sigD[~self.rigid]
             self._coarse_all = ca
         return self._coarse_all
 
