@@ -501,7 +501,8 @@ class FCM:
             r += background_strain
         d = self.self_strain[rigid][:, None]
         scale = float(np.linalg.norm(r + d * to_five(S[rigid])))
-        x, _, k = _pcg(self._coarse_apply, r, d, PREDICTOR_CG_FACTOR * self.cg_tolerance * scale, self.cg_max_iterations)
+        target = PREDICTOR_CG_FACTOR * self.cg_tolerance * scale
+        x, _, k = _pcg(self._coarse_apply, r, d, target, self.cg_max_iterations)
         self.counts["coarse_rigidity_it"] += k
         S[rigid] += from_five(x)
         return S

@@ -440,7 +440,8 @@ class FastFCM:
         """The grid engine's forcing and rigid targets for this configuration, with the pair
         corrections of the forced small particles: (Fc, Gc, Hc, Kc, Vcorr, Mcorr, forced).
         Kept for the same positions and forcing, so the predictor and the solve share them."""
-        key = (self.positions.tobytes(),) + tuple(None if a is None else np.asarray(a, float).tobytes() for a in (F, G, H, K))
+        arrays = (F, G, H, K)
+        key = (self.positions.tobytes(),) + tuple(None if a is None else np.asarray(a, float).tobytes() for a in arrays)
         if self._slots_cache is not None and self._slots_cache[0] == key:
             return self._slots_cache[1]
         N, nl = self.N, self.il.size
