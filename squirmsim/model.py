@@ -173,6 +173,16 @@ class Model:
         # the barrier is sub-stepped within each step (stable at any dt, steric.ContactSubsteps)
         self.contacts = ContactSubsteps(self.barrier, self.eta) if self.barrier is not None else None
         self._F_barrier = np.zeros((N, 3))  # barrier forces at the last evaluation point
+        # The solve's barrier force is the one the barrier exerted over the previous step (the
+        # sub-steps' average; zero before the first), not its value at the evaluation point:
+        # the drifter's midpoint has no barrier in it, so a pair pushed together (a squirmer
+        # swimming into a tracer) sits deeper in the barrier there than it ever gets, and the
+        # far field of that force kicked every neighbour each step. Measured at the half-box
+        # 10 % scene, tracers' MSD/(6 Δt) at 0.12 s: 45.9, 21.1, 10.0 um^2/s for dt = 1e-3,
+        # 5e-4, 2.5e-4 with the evaluation-point force; 8.0, 7.6, 8.2 with this one
+        # (tests/test_barrier.py). "point": the force at the evaluation point (for comparison).
+        self._F_barrier_mean = np.zeros((N, 3))
+        self.barrier_force = "mean"
 
         if scene.solver.method == "fast":
             from .fcm.fast import make_fast_engine  # the engine is the only difference
@@ -264,8 +274,13 @@ class Model:
         N = self.N
         F = self.F_ext.copy()
         if self.barrier is not None:
-            self._F_barrier[:] = 0.0
-            self.barrier.forces(Y, out=self._F_barrier)
+            if self.barrier_force == "mean" and self.contacts is not None:
+                # the force the barrier exerted over the last step (sub-steps' average), not
+                # its value at this evaluation point: see __init__
+                self._F_barrier[:] = self._F_barrier_mean
+            else:
+                self._F_barrier[:] = 0.0
+                self.barrier.forces(Y, out=self._F_barrier)
             F += self._F_barrier
         G = H = K = None
         if self.beat is not None:
@@ -369,7 +384,9 @@ class Model:
         second value is the velocity that moved the particles (V except for sub-stepped pairs)."""
         if self.contacts is None:
             return Y + dt * V, V
-        return self.contacts.advance(Y, V, dt, self._F_barrier)
+        out = self.contacts.advance(Y, V, dt, self._F_barrier)
+        self._F_barrier_mean = self.contacts.mean_force
+        return out
 
     def flow_field(self, out=None):
         """The total flow of the last evaluation (a new array, or written into `out`)."""
@@ -383,6 +400,7 @@ class Model:
             "F_prev2": self.F_prev2,
             "Sc": self.Sc,
             "Sc_prev": self.Sc_prev,
+            "F_barrier_mean": self._F_barrier_mean if np.any(self._F_barrier_mean) else None,
         }
         return {k: v for k, v in d.items() if v is not None}
 
@@ -390,6 +408,8 @@ class Model:
         for k in ("S_prev", "F_prev", "F_prev2", "Sc", "Sc_prev"):
             v = state.get(k)
             setattr(self, k, None if v is None else np.asarray(v, float))
+        v = state.get("F_barrier_mean")
+        self._F_barrier_mean = np.zeros((self.N, 3)) if v is None else np.array(v, float)
 
     def wisdom(self) -> tuple:
         """FFTW wisdom of the measured plans (empty with fft_planning = "estimate")."""

@@ -19,9 +19,10 @@ from squirmsim.physics.steric import (
     Overlap,
     contact_relaxation_rate,
 )
+from tests.test_brownian import ETA as tb_ETA
 from tests.test_brownian import scene
 
-ETA = 1.0e-3
+ETA = tb_ETA  # the viscosity the scene helper writes (kT and rates below must use it)
 
 
 def run_scene(sc, steps):
@@ -172,3 +173,35 @@ def test_paper_scenes_validate_without_stability_warning(path):
         return
     line = _stiffness(sc, b)
     assert "sub-stepped" in line and "unstable" not in line and "marginal" not in line, line
+
+
+def _tracer_diffusivity(dt, mode, T=0.2):
+    """Tracers' MSD / (6 T) over T in the half-box paper scene at 10 % (fast method)."""
+    from squirmsim.simulation import Simulation
+
+    ov = [
+        "domain.box=57.5",
+        "species.tracer.count=157",
+        'solver.method="fast"',
+        'solver.fft_planning="estimate"',
+        f"time.dt={dt}",
+    ]
+    sim = Simulation(Path(__file__).resolve().parents[1] / "configs" / "paper" / "phi_10.toml", overrides=ov)
+    sim.model.barrier_force = mode
+    it = sim.model.slices["tracer"]
+    Y0 = sim.positions()[it].copy()
+    sim.step(int(round(T / dt)))
+    return float(np.mean(np.sum((sim.positions()[it] - Y0) ** 2, axis=1)) / (6 * T))
+
+
+def test_contact_rich_suspension_converged_in_dt():
+    """Half-box 10 % scene (36 squirmers, 157 Brownian tracers, many contacts), 0.2 s: the
+    tracers' diffusivity at dt = 2e-3 within 25 % of dt = 5e-4. The solve carries the force
+    the barrier exerted over the last step; with its value at the drifter's midpoint (where
+    the pairs sit deeper in the barrier than they ever get) the neighbours' kicks grew with
+    dt: 98.7 against 24.0 um^2/s here (8.8 against 8.6 now, and 7.34 against 7.30 for
+    seed 2; D0 = 0.34). The two time steps draw different noise: the 25 % is sampling room."""
+    fine = _tracer_diffusivity(5e-4, "mean")
+    coarse = _tracer_diffusivity(2e-3, "mean")
+    assert abs(coarse - fine) < 0.25 * fine, (coarse, fine)
+    assert _tracer_diffusivity(2e-3, "point") > 2 * fine  # the evaluation-point force fails it

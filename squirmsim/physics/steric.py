@@ -167,12 +167,14 @@ def _advance(Y, V, dt, F0, radii, box, I, J, fref, a_ref, rng_factor, mob, kcont
     """Y + ∫ [V + mob (F_b(Y(t)) - F0)] dt by explicit midpoint sub-steps sized by the stiffness.
 
     Only particles in a listed pair move by sub-steps; the rest move by dt V exactly.
-    Returns (new positions, sub-steps taken, smallest r / (a_i + a_j) met).
+    Returns (new positions, sub-steps taken, smallest r / (a_i + a_j) met, the barrier
+    forces averaged over the step (midpoint rule of the sub-steps)).
     """
     N = Y.shape[0]
     out = Y + dt * V
+    Fmean = np.zeros((N, 3))
     if I.size == 0:
-        return out, 0, np.inf
+        return out, 0, np.inf, Fmean
     inpair = np.zeros(N, np.bool_)
     for k in range(I.size):
         inpair[I[k]] = True
@@ -200,13 +202,14 @@ def _advance(Y, V, dt, F0, radii, box, I, J, fref, a_ref, rng_factor, mob, kcont
         for p in idx:
             for a in range(3):
                 X[p, a] += h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
+                Fmean[p, a] += (h / dt) * F[p, a]
         t += h
         n += 1
     for p in idx:
         for a in range(3):
             out[p, a] = X[p, a]
     _, w = _substep_forces(X, radii, box, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
-    return out, n, min(worst, w)
+    return out, n, min(worst, w), Fmean
 
 
 def _contact_stiffness(radii, I, J, strength, a_ref, range_factor):
@@ -236,6 +239,7 @@ class ContactSubsteps:
         self.mob = 1.0 / (6.0 * math.pi * float(viscosity) * barrier.radii)
         self.max_substeps = int(max_substeps)
         self.substeps = 0  # of the last advance
+        self.mean_force = None  # barrier forces averaged over the last advance's step
 
     def advance(self, Y, V, dt, F0):
         """(new positions, the velocity that moved them); raises Overlap below the stop distance."""
@@ -252,7 +256,7 @@ class ContactSubsteps:
             keep = np.sqrt((dd * dd).sum(axis=1)) < b.range * s + 2.0 * vmax * dt + 0.05 * b.radii.min()
             I, J = I[keep], J[keep]
         k = _contact_stiffness(b.radii, I, J, b.strength, b.a_ref, b.range)
-        out, n, worst = _advance(
+        out, n, worst, self.mean_force = _advance(
             Y,
             V,
             float(dt),
