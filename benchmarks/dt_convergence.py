@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 HALF = ["domain.box=57.5", "domain.grid=96", "species.tracer.count=157"]
 
 
-def run_one(dt, duration, work, threads):
+def run_one(dt, duration, work, threads, scene="phi_2.2", extra=()):
     out = work / f"dt_{dt:g}.h5"
     every = int(round(0.02 / dt))
     sets = HALF + [
@@ -36,10 +36,11 @@ def run_one(dt, duration, work, threads):
         f"solver.threads={threads}",
         'solver.fft_planning="measure"',
         'solver.precision="single"',
+        *extra,
     ]
     wall = None
     if not out.exists():
-        cmd = [sys.executable, "-m", "squirmsim.cli", "run", str(ROOT / "configs/paper/phi_2.2.toml"), "-o", str(out)]
+        cmd = [sys.executable, "-m", "squirmsim.cli", "run", str(ROOT / f"configs/paper/{scene}.toml"), "-o", str(out)]
         for s in sets:
             cmd += ["--set", s]
         t0 = time.perf_counter()
@@ -85,13 +86,16 @@ def main():
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--work", default="runs/dt_convergence")
+    ap.add_argument("--scene", default="phi_2.2", help="a configs/paper stem, at half the box edge")
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="more overrides (e.g. the method)")
     a = ap.parse_args()
     work = Path(a.work)
     work.mkdir(parents=True, exist_ok=True)
     print(
         f"# nice -n 5 python benchmarks/dt_convergence.py --dts {a.dts} --duration {a.duration:g} --threads {a.threads}"
+        f" --scene {a.scene}" + "".join(f" --set '{x}'" for x in a.sets)
     )
-    print("# half-box phi_2.2 (L = 57.5, 96^3, 8 squirmers, 157 tracers), seed 1, frames every 0.02 s")
+    print(f"# half-box {a.scene} (L = 57.5, 96^3, 157 tracers), seed 1, frames every 0.02 s")
     print(
         f"{'dt':>8} {'D_eff':>8} {'±SE':>7} {'tail_exp':>8} {'±SE':>6} {'kurt(0.12)':>10} {'±SE':>6} "
         f"{'wall_s':>7} {'sim_s/h':>8}"
@@ -99,7 +103,7 @@ def main():
     rows = []
     for dt in (float(x) for x in a.dts.split(",")):
         try:
-            summ, ana, wall = run_one(dt, a.duration, work, a.threads)
+            summ, ana, wall = run_one(dt, a.duration, work, a.threads, a.scene, a.sets)
         except subprocess.CalledProcessError as e:
             print(f"{dt:8.1e} failed: {e}", flush=True)
             continue
