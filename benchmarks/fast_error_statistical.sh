@@ -8,7 +8,7 @@ out=${1:-runs/fast_stat}
 mkdir -p "$out"
 SEEDS=${SEEDS:-"1 2 3"}
 SCENES=${SCENES:-"phi_2.2 phi_10"}
-common="--set domain.box=57.5 --set domain.grid=96 --set species.tracer.count=157 --set time.duration=1.0 --set solver.threads=2"
+common="--set domain.box=57.5 --set domain.grid=96 --set species.tracer.count=157 --set time.duration=1.0 --set solver.threads=2 --set time.dt=1e-3 --set output.every=10"
 # seed-major for each method, so that a cut-short sweep still has every scene
 for method in ${METHODS:-fast fcm}; do
   for seed in $SEEDS; do

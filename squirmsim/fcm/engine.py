@@ -461,9 +461,7 @@ class FCM:
         Sr[rigid] += from_five(xr)
         return Solution(V, rotation_from_gradient(M), _sym(M), S, it, res, coarse_it, Sbg, warm, Sr)
 
-    def coarse_rigidity(
-        self, F=None, G=None, H=None, K=None, S0=None, background_strain=None
-    ) -> np.ndarray | None:
+    def coarse_rigidity(self, F=None, G=None, H=None, K=None, S0=None, background_strain=None) -> np.ndarray | None:
         """Rigidity stresslets of the current configuration solved on the coarse grid alone,
         CG warm-started at S0; None without a coarse grid. background_strain (nr, 5): a
         background flow's strain at the rigid particles (`background_strain`), whose rigid
