@@ -172,18 +172,21 @@ def test_rigidity_predictor_skips_fine_corrections():
     assert sum(corrections[2:]) <= 3, corrections
 
 
+PAIR_SQUIRMERS = dict(  # two Brownian squirmers ~13 um apart in a box of 30 (the predictor tests)
+    name="squirmer",
+    radius=5.0,
+    count=2,
+    positions=[[8.0, 8.0, 8.0], [20.0, 19.0, 18.5]],
+    orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]],
+    swim_speed=100.0,
+    beta=0.5,
+    flow=True,
+    rigid=True,
+)
+
+
 def _predictor_run(coarse_predictor, steps=10, cut=True):
-    sq = dict(
-        name="squirmer",
-        radius=5.0,
-        count=2,
-        positions=[[8.0, 8.0, 8.0], [20.0, 19.0, 18.5]],
-        orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]],
-        swim_speed=100.0,
-        beta=0.5,
-        flow=True,
-        rigid=True,
-    )
+    sq = dict(PAIR_SQUIRMERS)
     tr = dict(
         name="tracer",
         radius=1.0,
@@ -310,17 +313,7 @@ def test_fast_run_bit_identical_for_1_and_2_threads_and_after_resume(tmp_path):
 
 
 def _squirmers_and_tracers(kT):
-    sq = dict(
-        name="squirmer",
-        radius=5.0,
-        count=2,
-        positions=[[8.0, 8.0, 8.0], [20.0, 19.0, 18.5]],
-        orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]],
-        swim_speed=100.0,
-        beta=0.5,
-        flow=True,
-        rigid=True,
-    )
+    sq = dict(PAIR_SQUIRMERS)
     tr = dict(
         name="tracer",
         radius=1.0,
