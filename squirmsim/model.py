@@ -215,7 +215,8 @@ class Model:
                 self.noise.on_spectrum = self._cut_noise
         self._noise_cut = None  # (the random flow's field, the same flow on the background grid)
         # Rigidity stresslets of the last two solves, less their response to the random flow
-        # (drawn afresh each step, so unpredictable; solved on the coarse grid in each step):
+        # (drawn afresh each step, so unpredictable; with the coarse predictor its self-term
+        # estimate is what is taken out, otherwise its coarse-grid solve):
         # what is left follows the configuration smoothly, and its linear extrapolation
         # (solves are equally spaced in time for every stepper) is the warm start. Both
         # are checkpointed, so a resumed run predicts exactly as the uninterrupted one.
