@@ -8,7 +8,9 @@
 # swimming or rigid species; the full model for phi_0 (no large species: nothing for
 # "fast" to set its grid by) and as the spot checks at 2.2 % and 10 % (runs/.../fcm_*).
 # Two passes, seed 1 of every scene first, then seeds 2-3: a sweep cut short still covers
-# every scene. Idempotent (rerun to resume: complete runs are skipped, interrupted ones
+# every scene. The second pass runs seeds 2 and 3 side by side (--workers 2, one thread
+# each: two 1-thread runs get more steps out of 2 cores than one 2-thread run). WORKERS
+# and THREADS override that; SCENES / FCM_SCENES pick subsets. Idempotent (rerun to resume: complete runs are skipped, interrupted ones
 # resume bitwise from their checkpoints). Then: sh configs/paper/paper_size_report.sh DIR.
 set -eu
 out=${1:-runs/paper_size}
@@ -17,10 +19,13 @@ mkdir -p "$out"
 fast_scenes=${SCENES:-"phi_2.2 phi_0.4 phi_0.8 phi_1.6 phi_5 phi_10 phi_15 case_i_passive_2.2 case_ii_noflow_2.2 steady_beta_0.12_2.2 chlamy_beta_0.12_2.2 chlamy_beta_0.5_2.2"}
 fcm_scenes=${FCM_SCENES:-"phi_0 phi_2.2 phi_10"}
 for seeds in 1 ${SEEDS:-3}; do
+    workers=${WORKERS:-$([ "$seeds" = 1 ] && echo 1 || echo 2)}
+    par="--workers $workers"
+    [ -n "${THREADS:-}" ] && par="$par --threads $THREADS"
     for s in $fast_scenes; do
-        squirmsim sweep "$here/$s.toml" --seeds "$seeds" -o "$out/fast_$s" --set 'solver.method="fast"' || true
+        squirmsim sweep "$here/$s.toml" --seeds "$seeds" -o "$out/fast_$s" $par --set 'solver.method="fast"' || true
     done
     for s in $fcm_scenes; do
-        squirmsim sweep "$here/$s.toml" --seeds "$seeds" -o "$out/fcm_$s" || true
+        squirmsim sweep "$here/$s.toml" --seeds "$seeds" -o "$out/fcm_$s" $par || true
     done
 done
