@@ -1,0 +1,128 @@
+"""configs/paper/paper_size_report.py on a tiny sweep-like folder (issue 11, the report).
+
+Synthetic trajectories (no simulation): three <method>_<scene> sweep folders, one with a
+run still going and one with nothing complete. The report's JSON must follow the issue's
+schema, carry the D_eff, errors and seed counts `squirmsim analyze` gives for the same
+complete files, read the sizes from the files, leave incomplete runs out, and not redo an
+analysis whose inputs have not changed.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from squirmsim.analysis.cli import analyze
+from squirmsim.analysis.sweep import fit_dilute_law
+
+from .test_analysis_synth import brownian, swimmers, write_trajectory
+
+REPO = Path(__file__).resolve().parents[1]
+DT, FRAMES, L, TRACERS = 0.01, 210, 20.0, 60  # 2.09 s: the report's longest lag (2 s) fits
+D0, ALPHA = 0.34, 81.3
+ONE = 4 / 3 * math.pi / L**3  # phi_v of one swimmer of radius 1
+
+
+def _load_report():
+    spec = importlib.util.spec_from_file_location("paper_size_report", REPO / "configs/paper/paper_size_report.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _run_file(path, rng, n_swimmers):
+    species = {}
+    if n_swimmers:
+        x, p = swimmers(rng, n_swimmers, FRAMES, 1.0, DT, L)
+        species["squirmer"] = {"unwrapped": x, "radius": 1.0, "swim_speed": 1.0, "beta": 0.5, "orientation": p}
+    d = D0 + ALPHA * n_swimmers * ONE
+    species["tracer"] = {"unwrapped": brownian(rng, TRACERS, FRAMES, d, DT, L), "radius": 0.2}
+    write_trajectory(path, species, L, DT)
+
+
+def _sweep(root, name, n_swimmers, statuses, rng):
+    """A `squirmsim sweep`-like folder: seed-<i>.h5 per run (none for a queued one), sweep.json."""
+    folder = root / name
+    folder.mkdir()
+    runs = []
+    for seed, status in enumerate(statuses, start=1):
+        if status != "queued":
+            _run_file(folder / f"seed-{seed}.h5", rng, n_swimmers)
+        runs.append({"name": f"seed-{seed}", "values": {}, "seed": seed, "path": f"seed-{seed}.h5",
+                     "status": status, "wall_s": 1.0, "error": None})
+    (folder / "sweep.json").write_text(json.dumps({"scene": f"{name}.toml", "vary": {}, "runs": runs}))
+    return [str(folder / f"seed-{i}.h5") for i, s in enumerate(statuses, start=1) if s == "done"]
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    root = tmp_path_factory.mktemp("paper_size")
+    rng = np.random.default_rng(21)
+    done = {
+        ("fcm", "phi_0"): _sweep(root, "fcm_phi_0", 0, ["done"], rng),  # one seed: tracer-block errors
+        ("fast", "phi_0.4"): _sweep(root, "fast_phi_0.4", 8, ["done", "done"], rng),
+        ("fast", "phi_2.2"): _sweep(root, "fast_phi_2.2", 40, ["done", "running", "done"], rng),
+    }
+    _sweep(root, "fast_phi_5", 96, ["queued"], rng)  # nothing complete: no entry
+    docs = root / "docs"
+    mod = _load_report()
+    assert mod.main([str(root), str(docs), "--no-figures"]) == 0
+    return mod, root, docs, done
+
+
+def test_json_schema_and_numbers_match_squirmsim_analyze(report, tmp_path):
+    mod, root, docs, done = report
+    doc = json.loads((docs / "paper_size.json").read_text())
+    assert set(doc) == {"alpha", "alpha_err", "scenes"}
+    schema = {"scene", "box", "tracers", "squirmers", "method", "seeds", "duration", "D_eff", "D_eff_err"}
+    got = {(e["method"], e["scene"]): e for e in doc["scenes"]}
+    assert set(got) == set(done)  # fast_phi_5 (queued only) left out
+    for key, files in done.items():
+        e = got[key]
+        assert schema <= set(e)
+        n_sw = {"phi_0": 0, "phi_0.4": 8, "phi_2.2": 40}[key[1]]
+        assert (e["box"], e["tracers"], e["squirmers"]) == (L, TRACERS, n_sw)
+        assert e["duration"] == pytest.approx((FRAMES - 1) * DT)
+        assert e["seeds"] == len(files) and e["seed_ids"] == [int(Path(f).stem[5:]) for f in files]
+        # the same numbers as `squirmsim analyze msd` on the complete files
+        out = tmp_path / f"{key[0]}_{key[1]}"
+        args = ["msd", *files, "--species", "tracer", "-o", str(out), "--no-figures"]
+        r = CliRunner().invoke(analyze, args + (["--errors", "seeds"] if len(files) > 1 else []))
+        assert r.exit_code == 0, r.output
+        msd = json.loads((out / "summary.json").read_text())["msd"]
+        assert e["D_eff"] == pytest.approx(msd["d_eff"], rel=1e-12)
+        assert e["D_eff_err"] == pytest.approx(msd["d_eff_se"], rel=1e-12)
+        assert e["errors"] == ("seeds" if len(files) > 1 else "tracer blocks")
+        assert math.isfinite(e["kurtosis_0.12"]) and math.isfinite(e["kurtosis_0.12_err"])
+    # the running seed-3 of phi_2.2 is not in its analysis
+    inputs = json.loads((root / "analysis/fast_phi_2.2/summary.json").read_text())["inputs"]
+    assert inputs["files"] == done[("fast", "phi_2.2")] and inputs["errors"] == "seeds"
+    # alpha: the weighted dilute fit over the three scenes, near the synthetic truth
+    pts = [got[k] for k in (("fcm", "phi_0"), ("fast", "phi_0.4"), ("fast", "phi_2.2"))]
+    law = fit_dilute_law([p["phi_v"] for p in pts], [p["D_eff"] for p in pts], [p["D_eff_err"] for p in pts], 0.022)
+    assert doc["alpha"] == pytest.approx(law.alpha, rel=1e-12) and doc["alpha_err"] == pytest.approx(law.alpha_se)
+    assert abs(doc["alpha"] - ALPHA) < 4 * doc["alpha_err"]
+    tables = (docs / "paper_size_tables.md").read_text()
+    assert "fast_phi_2.2 (seed-2)" in tables and "fast_phi_5 (seed-1)" in tables
+    assert "| phi_2.2 | fast | 2 |" in tables
+
+
+def test_rerun_skips_analyses_that_are_up_to_date(report):
+    mod, root, docs, _ = report
+    marker = root / "analysis/fast_phi_0.4" / mod.MARKER
+    before = marker.stat().st_mtime_ns
+    assert mod.main([str(root), str(docs), "--no-figures"]) == 0
+    assert marker.stat().st_mtime_ns == before
+    seed = root / "fast_phi_0.4/seed-1.h5"  # an input newer than the analysis: redone
+    os.utime(seed, ns=(before + 10**9, before + 10**9))
+    assert mod.main([str(root), str(docs), "--no-figures"]) == 0
+    assert marker.stat().st_mtime_ns > before
