@@ -70,7 +70,8 @@ def report(tmp_path_factory):
     done = {
         ("fcm", "phi_0"): _sweep(root, "fcm_phi_0", 0, ["done"], rng),  # one seed: tracer-block errors
         ("fast", "phi_0.4"): _sweep(root, "fast_phi_0.4", 8, ["done", "done"], rng),
-        ("fast", "phi_2.2"): _sweep(root, "fast_phi_2.2", 40, ["done", "running", "done"], rng),
+        # 43 swimmers: phi_v = 2.25 %, over 2.2 %, as 64 squirmers at "2.2 %" are (2.2034 %)
+        ("fast", "phi_2.2"): _sweep(root, "fast_phi_2.2", 43, ["done", "running", "done"], rng),
     }
     _sweep(root, "fast_phi_5", 96, ["queued"], rng)  # nothing complete: no entry
     docs = root / "docs"
@@ -89,7 +90,7 @@ def test_json_schema_and_numbers_match_squirmsim_analyze(report, tmp_path):
     for key, files in done.items():
         e = got[key]
         assert schema <= set(e)
-        n_sw = {"phi_0": 0, "phi_0.4": 8, "phi_2.2": 40}[key[1]]
+        n_sw = {"phi_0": 0, "phi_0.4": 8, "phi_2.2": 43}[key[1]]
         assert (e["box"], e["tracers"], e["squirmers"]) == (L, TRACERS, n_sw)
         assert e["duration"] == pytest.approx((FRAMES - 1) * DT)
         assert e["seeds"] == len(files) and e["seed_ids"] == [int(Path(f).stem[5:]) for f in files]
@@ -106,14 +107,16 @@ def test_json_schema_and_numbers_match_squirmsim_analyze(report, tmp_path):
     # the running seed-3 of phi_2.2 is not in its analysis
     inputs = json.loads((root / "analysis/fast_phi_2.2/summary.json").read_text())["inputs"]
     assert inputs["files"] == done[("fast", "phi_2.2")] and inputs["errors"] == "seeds"
-    # alpha: the weighted dilute fit over the three scenes, near the synthetic truth
+    # alpha: the weighted dilute fit over the three scenes (phi_2.2 chosen by its nominal
+    # phi_v), near the synthetic truth
     pts = [got[k] for k in (("fcm", "phi_0"), ("fast", "phi_0.4"), ("fast", "phi_2.2"))]
-    law = fit_dilute_law([p["phi_v"] for p in pts], [p["D_eff"] for p in pts], [p["D_eff_err"] for p in pts], 0.022)
+    law = fit_dilute_law([p["phi_v"] for p in pts], [p["D_eff"] for p in pts], [p["D_eff_err"] for p in pts], 1.0)
+    assert law.n_scenes == 3 and pts[2]["phi_v"] > 0.022
     assert doc["alpha"] == pytest.approx(law.alpha, rel=1e-12) and doc["alpha_err"] == pytest.approx(law.alpha_se)
     assert abs(doc["alpha"] - ALPHA) < 4 * doc["alpha_err"]
     tables = (docs / "paper_size_tables.md").read_text()
     assert "fast_phi_2.2 (seed-2)" in tables and "fast_phi_5 (seed-1)" in tables
-    assert "| phi_2.2 | fast | 2 |" in tables
+    assert "| phi_2.2 | fast | 2 |" in tables and "| 3: fcm phi_0, fast phi_0.4, fast phi_2.2 |" in tables
 
 
 def test_rerun_skips_analyses_that_are_up_to_date(report):

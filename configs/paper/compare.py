@@ -2,7 +2,8 @@
 
     python configs/paper/compare.py OUT.png LAG DIR [DIR ...]   # displacement PDFs at LAG (s), log scale
     e.g. python configs/paper/compare.py docs/reproduction/cases_0p12.png 0.12 \
-             runs/reduced/analysis/case_i_passive_2.2 runs/reduced/analysis/case_ii_noflow_2.2 runs/reduced/analysis/phi_2.2
+             runs/reduced/analysis/case_i_passive_2.2 runs/reduced/analysis/case_ii_noflow_2.2 \
+             runs/reduced/analysis/phi_2.2
 
 Reads pdf_lag_<lag>.csv written by `squirmsim analyze pdf|all`; each curve is labelled by its folder.
 """
@@ -21,7 +22,7 @@ def read(path):
     with open(path) as f:
         rows = [r for r in csv.reader(line for line in f if not line.startswith("#"))]
     head, body = rows[0], rows[1:]
-    cols = {h: [float(r[i]) for r in body] for i, h in enumerate(head)}
+    cols = {h: [float(r[i]) if r[i] else float("nan") for r in body] for i, h in enumerate(head)}  # empty: no value
     return cols
 
 

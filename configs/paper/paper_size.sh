@@ -11,7 +11,7 @@
 # every scene. The second pass runs seeds 2 and 3 side by side (--workers 2, one thread
 # each: two 1-thread runs get more steps out of 2 cores than one 2-thread run). WORKERS
 # and THREADS override that; SCENES / FCM_SCENES pick subsets. Idempotent (rerun to resume: complete runs are skipped, interrupted ones
-# resume bitwise from their checkpoints). Then: sh configs/paper/paper_size_report.sh DIR.
+# resume bitwise from their checkpoints). Then: python configs/paper/paper_size_report.py DIR docs/reproduction.
 set -eu
 out=${1:-runs/paper_size}
 here=$(dirname "$0")

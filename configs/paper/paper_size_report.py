@@ -78,6 +78,7 @@ class Scene:
     kurtosis: dict | None = None  # at KURTOSIS_LAG: {"kurtosis", "kurtosis_se"}
     facts: dict | None = None  # read from the files: box, tracers, squirmers, duration
     out: Path | None = None  # its analysis folder
+    kurtosis_max_lag: float | None = None  # the longest lag of kurtosis.csv
 
     @property
     def key(self) -> str:
@@ -186,6 +187,7 @@ def analyze_scene(sc: Scene, analysis_root: Path, lags=LAGS, figures=True) -> No
     if not run_analysis(out, args, sc.files):
         return
     sc.summary = json.loads((out / "summary.json").read_text())
+    sc.kurtosis_max_lag = round(max(read_csv(out / "kurtosis.csv")["lag"]), 9)
     kout = out / f"kurtosis_{tag(KURTOSIS_LAG)}"
     kargs = ["kurtosis", *sc.files, *common, "--lags", f"{KURTOSIS_LAG:g}", "--no-figures", "-o", str(kout)]
     if run_analysis(kout, kargs, sc.files):
@@ -230,6 +232,7 @@ def scene_entry(sc: Scene) -> dict:
         "gaussian_time": k.get("gaussian_time"),
         "gaussian_time_status": k.get("gaussian_time_status"),
         "reference_gaussian_time": k.get("reference_gaussian_time"),
+        "kurtosis_max_lag": sc.kurtosis_max_lag,
     }
 
 
@@ -243,13 +246,25 @@ def phi_points(entries: dict) -> list[dict]:
     return out
 
 
+def nominal_phi(scene: str) -> float:
+    """phi_X -> X / 100: the scene's nominal phi_v. Whole swimmers make the measured one a
+    little off it (64 squirmers at "2.2 %" are 2.2034 %), so the dilute range is chosen by it."""
+    return float(scene.removeprefix("phi_")) / 100
+
+
+def dilute_points(points: list[dict], phi_max: float) -> list[dict]:
+    return [p for p in points if nominal_phi(p["scene"]) <= phi_max * (1 + 1e-9)]
+
+
 def dilute_fit(points: list[dict], phi_max: float):
+    """`squirmsim analyze sweep`'s weighted fit over the scenes of nominal phi_v <= phi_max."""
+    use = dilute_points(points, phi_max)
     try:
         return fit_dilute_law(
-            [p["phi_v"] for p in points],
-            [p["D_eff"] for p in points],
-            [p["D_eff_err"] if p["D_eff_err"] is not None else math.nan for p in points],
-            phi_max,
+            [p["phi_v"] for p in use],
+            [p["D_eff"] for p in use],
+            [p["D_eff_err"] if p["D_eff_err"] is not None else math.nan for p in use],
+            max([p["phi_v"] for p in use], default=phi_max),
         )
     except AnalysisError as exc:
         print(f"report: no dilute fit: {exc}", file=sys.stderr)
@@ -307,7 +322,8 @@ def write_tables(path: Path, entries: dict, law, scenes: list[Scene], phi_max: f
     ]
     for e in entries.values():
         gt = e["gaussian_time"]
-        gts = f"{gt:.2f}" if gt is not None else {"not reached": "> 2 (not reached)"}.get(
+        longest = f"> {e['kurtosis_max_lag']:g} (not reached)" if e["kurtosis_max_lag"] else "not reached"
+        gts = f"{gt:.2f}" if gt is not None else {"not reached": longest}.get(
             e["gaussian_time_status"], e["gaussian_time_status"] or "–")
         ref = e["reference_gaussian_time"]
         lines.append(
@@ -321,13 +337,14 @@ def write_tables(path: Path, entries: dict, law, scenes: list[Scene], phi_max: f
         lines += ["", "Runs not complete, left out: " + "; ".join(left) + "."]
     lep = reference.load()["leptos2009_dilute_law"]
     lines += ["", f"Dilute law D_eff = D0 + α φ_v, weighted fit over φ_v ≤ {100 * phi_max:g} % "
-              f"(D0 fitted; phi_* scenes, fast, and fcm phi_0):", ""]
+              f"(nominal; D0 fitted; the phi_* scenes, fast, and fcm phi_0):", ""]
     if law:
+        used = ", ".join(f"{p['method']} {p['scene']}" for p in dilute_points(phi_points(entries), phi_max))
         lines += [
             "| α (µm²/s) | D0 (µm²/s) | scenes | χ²/dof | Leptos et al. α |",
             "|---|---|---|---|---|",
-            f"| {_pm(law.alpha, _finite(law.alpha_se), '.1f')} | {_pm(law.d0, _finite(law.d0_se))} | {law.n_scenes} "
-            f"| {law.chi2_per_dof:.2f} | {lep['alpha']} |",
+            f"| {_pm(law.alpha, _finite(law.alpha_se), '.1f')} | {_pm(law.d0, _finite(law.d0_se))} "
+            f"| {law.n_scenes}: {used} | {law.chi2_per_dof:.2f} | {lep['alpha']} |",
         ]
     else:
         lines.append("(too few dilute scenes complete for the fit)")
@@ -442,11 +459,17 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law) -> list[str]:
     se = np.array([p["D_eff_err"] if p["D_eff_err"] is not None else 0.0 for p in pts])
 
     def deff_panel(ax, top):
-        use = phi <= top * (1 + 1e-9)
+        use = np.array([nominal_phi(p["scene"]) <= top * (1 + 1e-9) for p in pts], dtype=bool)
         for m, mk in (("fast", "ko"), ("fcm", "bs")):
             sel = use & np.array([p["method"] == m for p in pts])
             if sel.any():
                 ax.errorbar(100 * phi[sel], d[sel], yerr=se[sel], fmt=mk, capsize=3, ms=4, label=f"this work ({m})")
+        spots = [entries[("fcm", n)] for n in ALL_PHI if ("fcm", n) in entries and ("fast", n) in entries]
+        spots = [e for e in spots if nominal_phi(e["scene"]) <= top * (1 + 1e-9)]
+        if spots:
+            ax.errorbar([100 * e["phi_v"] for e in spots], [e["D_eff"] for e in spots],
+                        yerr=[e["D_eff_err"] or 0.0 for e in spots], fmt="bs", mfc="none", capsize=3, ms=6,
+                        label="full model (fcm) spot checks")
         xs = np.linspace(0, top, 50)
         ax.plot(100 * xs, lep["D0"] + lep["alpha"] * xs, "m--", lw=1, label=f"Leptos et al.: α = {lep['alpha']} µm²/s")
         if law:
@@ -485,11 +508,12 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law) -> list[str]:
         if k.get("reference_gaussian_time"):
             ax.axvline(k["reference_gaussian_time"], ls="--", lw=0.8, color=line.get_color())
     ax.axhline(0.1, color="grey", lw=0.8)
-    ax.set_yscale("symlog", linthresh=0.1)
+    ax.set_yscale("log")  # kappa <= 0 (phi_v = 0, noise) falls off the bottom
+    ax.set_ylim(bottom=0.03)
     ax.set_xlabel("Δt (s)")
     ax.set_ylabel("excess kurtosis of Δx")
-    ax.text(0.02, 0.02, "dashed: Thiffeault's Gaussianity times; ▼: |κ| < 0.1 here", transform=ax.transAxes,
-            fontsize=7)
+    ax.text(0.02, 0.02, "dashed: Thiffeault's Gaussianity times; ▼: |κ| < 0.1 here (grey line)",
+            transform=ax.transAxes, fontsize=7)
     finish(fig, [ax], "fig5_kurtosis.png", "Fig. 5: kurtosis against Δt")
 
     # Fig 6: the three cases at 0.12 s
@@ -518,7 +542,7 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law) -> list[str]:
 
     # Fig 9a: D_eff over all phi_v, with the dilute slope
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
-    deff_panel(ax, max(0.15, float(phi.max()) if len(phi) else 0.15))
+    deff_panel(ax, 0.15)
     finish(fig, [ax], "fig9a_deff_phi.png", "Fig. 9a: D_eff against φ_v")
 
     # Fig 9b: swimmer MSD
@@ -539,8 +563,9 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law) -> list[str]:
     # Fig 10: g(r, theta), swimming direction up, mirrored
     found = [s for s in (pick(n) for n in GR_SCENES) if s and (s.out / "pair_distribution.csv").is_file()]
     if found:
-        fig, axes = plt.subplots(1, len(found), figsize=(3.4 * len(found), 3.6), squeeze=False)
-        for ax, s in zip(axes[0], found):
+        fig, axes = plt.subplots(1, len(found), figsize=(3.3 * len(found) + 0.8, 3.4), squeeze=False,
+                                 sharey=True, layout="constrained")
+        for i, (ax, s) in enumerate(zip(axes[0], found)):
             c = read_csv(s.out / "pair_distribution.csv")
             r, th, g = (np.asarray(c[k]) for k in ("r", "theta", "g"))
             rc, tc = np.unique(r), np.unique(th)
@@ -550,14 +575,16 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law) -> list[str]:
             te = np.concatenate([tc - dt / 2, [tc[-1] + dt / 2]])
             keep = re[:-1] < 30.0
             R, T = np.meshgrid(re[: keep.sum() + 1], te, indexing="ij")
-            Gm = np.ma.masked_where(G[keep] == 0, G[keep])
+            inside = (re[1 : keep.sum() + 1] <= s.summary["gr"]["exclusion_radius"])[:, None]
+            Gm = np.ma.masked_where(inside & (G[keep] == 0), G[keep])  # no tracer there by construction
             for sign in (1, -1):
                 mesh = ax.pcolormesh(sign * R * np.sin(T), R * np.cos(T), Gm, cmap="viridis", vmin=0, vmax=2,
                                      shading="flat")
             ax.set_aspect("equal")
             ax.set_title(label(s), fontsize=8)
-            ax.set_xlabel("x (µm)")
-            ax.set_ylabel("along p (µm)")
+            ax.set_xlabel("across p (µm)")
+            if i == 0:
+                ax.set_ylabel("along p (µm)")
         fig.colorbar(mesh, ax=list(axes[0]), shrink=0.8, label="g(r, θ)")
         fig.suptitle("Fig. 10: squirmer–tracer g(r, θ), swimming direction up", fontsize=9)
         fig.savefig(fig_dir / "fig10_gr.png", dpi=90)

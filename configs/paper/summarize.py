@@ -42,14 +42,16 @@ def main():
         rows.append((f.parent.name, 100 * phi, m["d_eff"], m["d_eff_se"], alpha, m["tau"], exp(t12), exp(t30),
                      sw.get("msd_slope_median_second_half"), sw.get("polar_order_mean"),
                      d.get("kurtosis", {}).get("gaussian_time")))
-    print("| scene | φ_v % | D_eff (µm²/s) | (D_eff − D0)/φ_v | τ (s) | tail exponent 0.12 s | 0.3 s | swimmer MSD slope | polar order | Gaussian after (s) |")
+    print("| scene | φ_v % | D_eff (µm²/s) | (D_eff − D0)/φ_v | τ (s) | tail exponent 0.12 s | 0.3 s "
+          "| swimmer MSD slope | polar order | Gaussian after (s) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         sl = "–" if r[8] is None else f"{r[8]:.2f}"
         po = "–" if r[9] is None else f"{r[9]:.2f}"
         gt = "–" if r[10] is None else f"{r[10]:.2f}"
         al = "–" if r[1] == 0 else f"{r[4]:.0f}"
-        print(f"| {r[0]} | {r[1]:.2f} | {r[2]:.3f} ± {r[3]:.3f} | {al} | {r[5]:.3f} | {r[6]} | {r[7]} | {sl} | {po} | {gt} |")
+        print(f"| {r[0]} | {r[1]:.2f} | {r[2]:.3f} ± {r[3]:.3f} | {al} | {r[5]:.3f} | {r[6]} | {r[7]} "
+              f"| {sl} | {po} | {gt} |")
 
 
 if __name__ == "__main__":
