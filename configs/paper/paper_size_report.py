@@ -360,7 +360,7 @@ def write_tables(path: Path, entries: dict, law, scenes: list[Scene], phi_max: f
 
 
 # ---------------------------------------------------------------- figures
-def make_figures(fig_dir: Path, scenes: dict, entries: dict, law) -> list[str]:
+def make_figures(fig_dir: Path, scenes: dict, entries: dict, law, phi_max: float = 0.022) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -474,7 +474,7 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law) -> list[str]:
         ax.plot(100 * xs, lep["D0"] + lep["alpha"] * xs, "m--", lw=1, label=f"Leptos et al.: α = {lep['alpha']} µm²/s")
         if law:
             ax.plot(100 * xs, law.d0 + law.alpha * xs, "k-", lw=1,
-                    label=f"dilute fit (φ_v ≤ {100 * law.phi_max:g} %): α = {law.alpha:.1f} ± {law.alpha_se:.1f}")
+                    label=f"dilute fit (φ_v ≤ {100 * phi_max:g} %): α = {law.alpha:.1f} ± {law.alpha_se:.1f}")
         ax.set_xlabel("φ_v (%)")
         ax.set_ylabel("D_eff (µm²/s)")
 
@@ -512,9 +512,8 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law) -> list[str]:
     ax.set_ylim(bottom=0.03)
     ax.set_xlabel("Δt (s)")
     ax.set_ylabel("excess kurtosis of Δx")
-    ax.text(0.02, 0.02, "dashed: Thiffeault's Gaussianity times; ▼: |κ| < 0.1 here (grey line)",
-            transform=ax.transAxes, fontsize=7)
-    finish(fig, [ax], "fig5_kurtosis.png", "Fig. 5: kurtosis against Δt")
+    finish(fig, [ax], "fig5_kurtosis.png", "Fig. 5: kurtosis against Δt; dashed: Thiffeault's Gaussianity times,\n"
+           "▼: |κ| < 0.1 (grey line) here")
 
     # Fig 6: the three cases at 0.12 s
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
@@ -546,19 +545,23 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law) -> list[str]:
     finish(fig, [ax], "fig9a_deff_phi.png", "Fig. 9a: D_eff against φ_v")
 
     # Fig 9b: swimmer MSD
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    fig, (ax, a2) = plt.subplots(1, 2, figsize=(9, 3.8))
     for n in ALL_PHI[1:]:
         s = pick(n)
         if s and (s.out / "swimmer_msd.csv").is_file():
             c = read_csv(s.out / "swimmer_msd.csv")
-            lag, msd = np.asarray(c["lag"]), np.asarray(c["msd"])
+            lag, msd, slope = (np.asarray(c[k]) for k in ("lag", "msd", "local_slope"))
             ok = lag > 0
             ax.loglog(lag[ok], msd[ok], "-", lw=1.2, label=label(s))
+            a2.semilogx(lag[ok], slope[ok], "-", lw=1.2)
     t = np.geomspace(0.01, 4, 10)
     ax.loglog(t, (100 * t) ** 2 / 3, "k--", lw=0.8, label="(U Δt)²/3, U = 100 µm/s (ballistic)")
     ax.set_xlabel("Δt (s)")
-    ax.set_ylabel("swimmer ⟨Δx²⟩ (µm²)")
-    finish(fig, [ax], "fig9b_swimmer_msd.png", "Fig. 9b: squirmer MSD")
+    ax.set_ylabel("swimmer ⟨Δx²⟩ per direction (µm²)")
+    a2.axhline(2, color="k", ls="--", lw=0.8)
+    a2.set_xlabel("Δt (s)")
+    a2.set_ylabel("local slope d ln⟨Δx²⟩ / d ln Δt")
+    finish(fig, [ax, a2], "fig9b_swimmer_msd.png", "Fig. 9b: squirmer MSD and its local slope (2: ballistic)")
 
     # Fig 10: g(r, theta), swimming direction up, mirrored
     found = [s for s in (pick(n) for n in GR_SCENES) if s and (s.out / "pair_distribution.csv").is_file()]
@@ -620,7 +623,7 @@ def main(argv=None) -> int:
         str(x) for x in (argv if argv is not None else sys.argv[1:]))
     write_tables(a.docs / "paper_size_tables.md", entries, law, scenes, a.phi_max, command)
     made = [] if a.no_figures else make_figures(a.docs / "paper_size", {(s.method, s.scene): s for s in scenes},
-                                                entries, law)
+                                                entries, law, a.phi_max)
     if law:
         print(f"alpha = {law.alpha:.2f} ± {law.alpha_se:.2f} um^2/s over {law.n_scenes} scenes "
               f"(Leptos et al.: {reference.load()['leptos2009_dilute_law']['alpha']})")
