@@ -73,6 +73,7 @@ def report(tmp_path_factory):
         # 43 swimmers: phi_v = 2.25 %, over 2.2 %, as 64 squirmers at "2.2 %" are (2.2034 %)
         ("fast", "phi_2.2"): _sweep(root, "fast_phi_2.2", 43, ["done", "running", "done"], rng),
     }
+    done[("fcm", "phi_2.2")] = _sweep(root, "fcm_phi_2.2", 43, ["done"], rng)  # a spot check, not in the fit
     _sweep(root, "fast_phi_5", 96, ["queued"], rng)  # nothing complete: no entry
     docs = root / "docs"
     mod = _load_report()
@@ -116,6 +117,11 @@ def test_json_schema_and_numbers_match_squirmsim_analyze(report, tmp_path):
     assert abs(doc["alpha"] - ALPHA) < 4 * doc["alpha_err"]
     tables = (docs / "paper_size_tables.md").read_text()
     assert "fast_phi_2.2 (seed-2)" in tables and "fast_phi_5 (seed-1)" in tables
+    a, b = got[("fcm", "phi_2.2")], got[("fast", "phi_2.2")]
+    z = (a["D_eff"] - b["D_eff"]) / math.hypot(a["D_eff_err"], b["D_eff_err"])
+    pm = [f"{e['D_eff']:.3f} ± {e['D_eff_err']:.3f}" for e in (a, b)]
+    row = f"| phi_2.2 | D_eff (µm²/s) | {pm[0]} | {pm[1]} "
+    assert row in tables and f"| {z:+.1f} |" in tables  # the spot check, fcm against fast
     assert "| phi_2.2 | fast | 2 |" in tables and "| 3: fcm phi_0, fast phi_0.4, fast phi_2.2 |" in tables
 
 
