@@ -176,7 +176,7 @@ def run_analysis(out: Path, args: list[str], files: list[str]) -> bool:
 
 
 def analyze_scene(sc: Scene, analysis_root: Path, lags=LAGS, figures=True) -> None:
-    out = analysis_root / sc.key
+    out = sc.out = analysis_root / sc.key
     species = tracer_species(sc.files[0])
     common = ["--species", species] + (["--errors", "seeds"] if len(sc.files) >= 2 else [])
     print(f"{sc.key}: {len(sc.files)} seed(s)" + (f", left out (not complete): {', '.join(sc.left_out)}"
@@ -613,8 +613,11 @@ def main(argv=None) -> int:
         if not sc.files:
             print(f"{sc.key}: no complete run yet" + (f" ({', '.join(sc.left_out)})" if sc.left_out else ""))
             continue
-        sc.out = a.runs / "analysis" / sc.key
-        analyze_scene(sc, a.runs / "analysis", lags, figures=not a.no_figures)
+        try:
+            analyze_scene(sc, a.runs / "analysis", lags, figures=not a.no_figures)
+        except (AnalysisError, OSError, KeyError, ValueError) as exc:  # one scene's trouble leaves the others
+            print(f"report: {sc.key} left out: {exc}", file=sys.stderr)
+            continue
         if sc.summary is not None and sc.facts is not None:
             entries[(sc.method, sc.scene)] = scene_entry(sc)
     law = dilute_fit(phi_points(entries), a.phi_max)
