@@ -431,3 +431,50 @@ def test_predictor_sees_forced_small_particles():
         warm.append(model.warm_residual / model.engine.cg_tolerance)
     assert model.fine_corrections == 0, warm
     assert max(warm[1:]) < 0.5, warm
+
+
+def test_coarse_predictor_one_flow_for_forces_and_modes(monkeypatch):
+    """The fast engine's coarse predictor spreads the forced small slots, the squirming modes
+    and the warm start's stresslets in one coarse flow (its forces' grid has the coarse
+    grid's own Gaussians at the rigid particles): the CG's right-hand side, hence S, is the
+    two-flow one to rounding, for one coarse solve fewer. A width or a slot mixed up in the
+    merged flow moves S by far more than 1e-9 of its scale."""
+    from squirmsim.fcm import engine
+    from squirmsim.physics import squirmers
+
+    sc = scene_pair(kT=0.0, extra_tracers=5)["fast"]
+    model = Model(sc, threads=1)
+    Y = np.concatenate([s.positions for s in sc.species])
+    p = np.tile([0.0, 0.0, 1.0], (len(Y), 1))
+    p[1] = [1, 0, 0]
+    e = model.engine
+    e.set_positions(Y)
+    assert e.coarse._coarse_forces_is_coarse()
+    rng = np.random.default_rng(4)
+    F = np.zeros((model.N, 3))
+    small = np.flatnonzero(~model.rigid)
+    F[small[::2]] = rng.normal(size=(small[::2].size, 3))  # forced small particles (slots on)
+    F[model.rigid] = rng.normal(size=(int(model.rigid.sum()), 3))
+
+    U, B1, B2 = model.beat.modes(0.0)
+    H = np.zeros((model.N, 3))
+    G = np.zeros((model.N, 3, 3))
+    K = np.zeros((model.N, 3, 3))
+    H[model.sq], G[model.sq], _, K[model.sq] = squirmers.squirming_modes(
+        model.radii[model.sq], B1, B2, p[model.sq], model.eta
+    )
+    S0 = np.zeros((model.N, 3, 3))
+    S0[model.rigid] = 1e-3 * rng.normal(size=(int(model.rigid.sum()), 3, 3))
+    S0 = 0.5 * (S0 + np.swapaxes(S0, 1, 2))
+    counts = {}
+    out = {}
+    for merged in (True, False):
+        monkeypatch.setattr(engine.FCM, "_coarse_forces_is_coarse", lambda self, m=merged: m)
+        e._slots_cache = None
+        ca = e.coarse._coarse_forces()
+        before = ca.counts["fft"] + e.coarse.coarse.counts["fft"]
+        out[merged] = e.coarse_rigidity(F=F, G=G, H=H, K=K, S0=S0)
+        counts[merged] = ca.counts["fft"] + e.coarse.coarse.counts["fft"] - before
+    scale = np.abs(out[False]).max()
+    assert np.abs(out[True] - out[False]).max() <= 1e-9 * scale
+    assert counts[True] == counts[False] - 1

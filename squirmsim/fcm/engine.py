@@ -483,16 +483,25 @@ class FCM:
         # the non-rigid particles' forcing: forces, and potential dipoles (the fast method's
         # forced small particles carry one, on ∇²Θ of their Δ's width)
         Hn = None if H is None else np.where(rigid[:, None], 0.0, np.asarray(H, float))
+        ca = None
         if (F is not None and np.any(F != 0)) or (Hn is not None and np.any(Hn != 0)):
             ca = self._coarse_forces()
             ca.set_positions(self.positions)
-            _, Mf = ca.average(ca._flow(F=F, H=Hn), needV=np.zeros(self.N, bool), needM=rigid)
-            r += to_five(Mf[rigid])
         c.set_positions(self.positions[rigid])
-        Gr = None if G is None else np.asarray(G, float)[rigid]
-        Hr = None if H is None else np.asarray(H, float)[rigid]
-        _, Mc = c.average(c._flow(G=Gr, S=S[rigid], H=Hr), needV=np.zeros(c.N, bool))
-        r += to_five(Mc)
+        if ca is not None and self._coarse_forces_is_coarse():
+            # every term in one flow: the forces' grid has the coarse grid's own Gaussians at
+            # the rigid particles (the fast method's grid engine, whose narrowest width is Θ's)
+            Gr = None if G is None else np.where(rigid[:, None, None], np.asarray(G, float), 0.0)
+            _, Mc = ca.average(ca._flow(F=F, G=Gr, S=S, H=H), needV=np.zeros(self.N, bool), needM=rigid)
+            r += to_five(Mc[rigid])
+        else:
+            if ca is not None:
+                _, Mf = ca.average(ca._flow(F=F, H=Hn), needV=np.zeros(self.N, bool), needM=rigid)
+                r += to_five(Mf[rigid])
+            Gr = None if G is None else np.asarray(G, float)[rigid]
+            Hr = None if H is None else np.asarray(H, float)[rigid]
+            _, Mc = c.average(c._flow(G=Gr, S=S[rigid], H=Hr), needV=np.zeros(c.N, bool))
+            r += to_five(Mc)
         if K is not None:
             r -= to_five(np.asarray(K, float)[rigid])
         if background_strain is not None:
@@ -620,6 +629,16 @@ class FCM:
             ca.sigT[~self.rigid] = ca.sigD[~self.rigid]
             self._coarse_all = ca
         return self._coarse_all
+
+    def _coarse_forces_is_coarse(self) -> bool:
+        """The forces' grid spreads and gathers the rigid particles' terms as the coarse grid does."""
+        ca, c = self._coarse_forces(), self.coarse
+        rigid = self.rigid
+        return bool(
+            np.allclose(ca.sigD[rigid], c.sigD, rtol=1e-12, atol=0.0)
+            and np.allclose(ca.sigT[rigid], c.sigT, rtol=1e-12, atol=0.0)
+            and np.array_equal(ca.m[rigid], c.m)
+        )
 
     def _coarse_apply(self, p):
         c = self.coarse

@@ -123,8 +123,13 @@ class _Coarse(FCM):
     def set_positions(self, Y):
         super().set_positions(Y)
         if self.active is not None:
-            ptr, part, offs = kernels.plane_lists(self._start[self.active], self.m[self.active], self.stokes.grid[0])
-            self._planes = (ptr, self.active[part], offs)
+            self.set_active(self.active)
+
+    def set_active(self, active):
+        """Spread only these slots from now on (the tables of the configuration are kept)."""
+        self.active = active
+        ptr, part, offs = kernels.plane_lists(self._start[active], self.m[active], self.stokes.grid[0])
+        self._planes = (ptr, active[part], offs)
 
 
 class _SmallGroup:
@@ -388,14 +393,18 @@ class FastFCM:
         self._coarse_active = None
 
     def _place_coarse(self, forced):
-        """Tables on the grid; the plane lists hold the large particles and the forced small ones."""
+        """Tables on the grid (once per configuration); the plane lists hold the large
+        particles and the forced small ones."""
         nl = self.il.size
         active = np.concatenate([np.arange(nl), nl + np.flatnonzero(forced)])
         key = active.tobytes()
         if self._coarse_active == key:
             return
-        self.coarse.active = active
-        self.coarse.set_positions(np.concatenate([self.positions[self.il], self.positions[self.isml]]))
+        if self._coarse_active is None:
+            self.coarse.active = active
+            self.coarse.set_positions(np.concatenate([self.positions[self.il], self.positions[self.isml]]))
+        else:  # same configuration, other forced particles: new plane lists only
+            self.coarse.set_active(active)
         self._coarse_active = key
 
     def _small_velocities(self, u):
