@@ -5,9 +5,11 @@
 Both models are built from the same scene (solver.method = fcm | fast), 2 threads.
 Agreement: deterministic velocities (kT = 0 solve, no random flow) at the scene's
 initial state with every tenth tracer moved into barrier contact with a squirmer, so
-forced tracers, contacts and rigid squirmers are all exercised. Timing: medians of
-drifter-corrector steps of each model, and of 9 float64 FFTW_MEASURE r2c transforms of
-the paper grid (the floor the issue states), all in this process.
+forced tracers, contacts and rigid squirmers are all exercised. Timing: each
+model's drifter-corrector steps and the floor the issue states (9 float64 FFTW_MEASURE
+r2c transforms of the paper grid) are timed alternately in this process, so that a load
+change on a shared machine moves both; the ratio reported is the median of the per-round
+ratios (step / the floor measured next to it), with the medians of each.
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ def median_time(fn, repeat):
     return float(np.median(ts)), ts
 
 
-def fft_floor(grid, threads, repeat):
+def fft_floor(grid, threads):
+    """A callable running the floor: 9 float64 r2c transforms of `grid` (planned, warmed)."""
     a = pyfftw.empty_aligned(grid, dtype="float64")
     b = pyfftw.empty_aligned(grid[:2] + (grid[2] // 2 + 1,), dtype="complex128")
     plan = pyfftw.FFTW(a, b, axes=(0, 1, 2), threads=threads, flags=("FFTW_MEASURE",))
@@ -43,7 +46,7 @@ def fft_floor(grid, threads, repeat):
             plan()
 
     nine()
-    return median_time(nine, repeat)[0]
+    return nine
 
 
 def contact_state(scene, model, Y):
@@ -110,20 +113,30 @@ def main():
         )
         werr = np.abs(Wf - Wr)[fast.swims].max() / max(np.abs(Wr[fast.swims]).max(), 1e-300)
         print(f"swimmer rotation, max|dW|/max|W|: {werr:.3e}")
-    nfft = fft_floor(tuple(scenes["fcm"].domain.grid or (192,) * 3), a.threads, a.repeat)
-    print(f"9 x r2c FFTW_MEASURE {tuple(scenes['fcm'].domain.grid or (192,) * 3)}: {nfft:.4f} s (median of {a.repeat})")
-    res = {}
-    for m, sim in sims.items():
+    grid = tuple(scenes["fcm"].domain.grid or (192,) * 3)
+    nine = fft_floor(grid, a.threads)
+    for sim in sims.values():
         sim.set_state(0, Y, p)
-
-        def step(sim=sim):
-            sim.step(1)
-
-        step()  # compile / warm
-        res[m], ts = median_time(step, a.repeat if m != "fcm" else max(2, a.repeat // 2))
-        print(f"{m:12s} step (drifter-corrector): median {res[m]:.4f} s  runs {[round(x, 4) for x in ts]}")
+        sim.step(1)  # compile / warm
+    # rounds: the floor, then one step of each model (the full model every other round)
+    floor, steps = [], {m: [] for m in sims}
+    ratios = {m: [] for m in sims}
+    for r in range(a.repeat):
+        floor.append(median_time(nine, 1)[0])
+        for m, sim in sims.items():
+            if m == "fcm" and r % 2:
+                continue
+            t = median_time(lambda sim=sim: sim.step(1), 1)[0]
+            steps[m].append(t)
+            ratios[m].append(t / floor[-1])
+    nfft = float(np.median(floor))
+    print(f"9 x r2c FFTW_MEASURE {grid}: median {nfft:.4f} s  runs {[round(x, 4) for x in floor]}")
+    res = {}
+    for m in sims:
+        res[m] = float(np.median(steps[m]))
+        print(f"{m:12s} step (drifter-corrector): median {res[m]:.4f} s  runs {[round(x, 4) for x in steps[m]]}")
     for m in ("fast", "fast-measure"):
-        print(f"{m} step / 9 FFTs: {res[m] / nfft:.3f}")
+        print(f"{m} step / 9 FFTs: {float(np.median(ratios[m])):.3f} (median of per-round ratios)")
         if "fcm" in res:
             print(f"fcm step / {m} step: {res['fcm'] / res[m]:.1f}")
     tm = dict(e.timers)
