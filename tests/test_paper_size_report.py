@@ -77,7 +77,7 @@ def report(tmp_path_factory):
     _sweep(root, "fast_phi_5", 96, ["queued"], rng)  # nothing complete: no entry
     docs = root / "docs"
     mod = _load_report()
-    assert mod.main([str(root), str(docs), "--no-figures"]) == 0
+    assert mod.main([str(root), str(docs), "--no-figures", "--skip", "0"]) == 0
     return mod, root, docs, done
 
 
@@ -129,9 +129,9 @@ def test_rerun_skips_analyses_that_are_up_to_date(report):
     mod, root, docs, _ = report
     marker = root / "analysis/fast_phi_0.4" / mod.MARKER
     before = marker.stat().st_mtime_ns
-    assert mod.main([str(root), str(docs), "--no-figures"]) == 0
+    assert mod.main([str(root), str(docs), "--no-figures", "--skip", "0"]) == 0
     assert marker.stat().st_mtime_ns == before
     seed = root / "fast_phi_0.4/seed-1.h5"  # an input newer than the analysis: redone
     os.utime(seed, ns=(before + 10**9, before + 10**9))
-    assert mod.main([str(root), str(docs), "--no-figures"]) == 0
+    assert mod.main([str(root), str(docs), "--no-figures", "--skip", "0"]) == 0
     assert marker.stat().st_mtime_ns > before

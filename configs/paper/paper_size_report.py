@@ -175,10 +175,12 @@ def run_analysis(out: Path, args: list[str], files: list[str]) -> bool:
     return ok
 
 
-def analyze_scene(sc: Scene, analysis_root: Path, lags=LAGS, figures=True) -> None:
+def analyze_scene(sc: Scene, analysis_root: Path, lags=LAGS, figures=True, skip=0.0) -> None:
     out = sc.out = analysis_root / sc.key
     species = tracer_species(sc.files[0])
     common = ["--species", species] + (["--errors", "seeds"] if len(sc.files) >= 2 else [])
+    if skip > 0:
+        common += ["--skip", f"{skip:g}"]
     print(f"{sc.key}: {len(sc.files)} seed(s)" + (f", left out (not complete): {', '.join(sc.left_out)}"
                                                   if sc.left_out else ""))
     args = ["all", *sc.files, *common, "--lags", ",".join(f"{x:g}" for x in lags), "-o", str(out)]
@@ -309,10 +311,13 @@ def spot_checks(entries: dict) -> list[tuple]:
     return rows
 
 
-def write_tables(path: Path, entries: dict, law, scenes: list[Scene], phi_max: float, command: str) -> None:
+def write_tables(
+    path: Path, entries: dict, law, scenes: list[Scene], phi_max: float, command: str, skip: float = 0.0
+) -> None:
     lines = [
         "<!-- written by configs/paper/paper_size_report.py; do not edit by hand -->",
         f"Made by `{command}` from the runs complete at {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+        f"Every analysis leaves out the first {skip:g} s of each run (burn-in from the uniform start).",
         "Errors: across seeds where a scene has 2 or more, else from 8 tracer blocks of the one run",
         "(which leave out what the tracers of one run share: the swimmers' configuration).",
         "",
@@ -604,6 +609,14 @@ def main(argv=None) -> int:
     ap.add_argument("--lags", default=",".join(f"{x:g}" for x in LAGS), help="PDF/tail lags (s)")
     ap.add_argument("--phi-max", type=float, default=0.022, help="largest phi_v of the dilute fit (fraction)")
     ap.add_argument("--no-figures", action="store_true", help="analyses' tables, JSON and markdown only")
+    ap.add_argument(
+        "--skip",
+        type=float,
+        default=0.5,
+        help="burn-in (s) left out of every analysis: the runs start from uniform positions and "
+        "orientations, and the tracers' arrangement around the swimmers (g(r, θ)) forms over a few "
+        "tenths of a second",
+    )
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     lags = tuple(float(x) for x in a.lags.split(","))
@@ -614,7 +627,7 @@ def main(argv=None) -> int:
             print(f"{sc.key}: no complete run yet" + (f" ({', '.join(sc.left_out)})" if sc.left_out else ""))
             continue
         try:
-            analyze_scene(sc, a.runs / "analysis", lags, figures=not a.no_figures)
+            analyze_scene(sc, a.runs / "analysis", lags, figures=not a.no_figures, skip=a.skip)
         except (AnalysisError, OSError, KeyError, ValueError) as exc:  # one scene's trouble leaves the others
             print(f"report: {sc.key} left out: {exc}", file=sys.stderr)
             continue
@@ -624,7 +637,7 @@ def main(argv=None) -> int:
     write_json(a.docs / "paper_size.json", entries, law)
     command = "python configs/paper/paper_size_report.py " + " ".join(
         str(x) for x in (argv if argv is not None else sys.argv[1:]))
-    write_tables(a.docs / "paper_size_tables.md", entries, law, scenes, a.phi_max, command)
+    write_tables(a.docs / "paper_size_tables.md", entries, law, scenes, a.phi_max, command, a.skip)
     made = [] if a.no_figures else make_figures(a.docs / "paper_size", {(s.method, s.scene): s for s in scenes},
                                                 entries, law, a.phi_max)
     if law:
