@@ -84,7 +84,7 @@ def report(tmp_path_factory):
 def test_json_schema_and_numbers_match_squirmsim_analyze(report, tmp_path):
     mod, root, docs, done = report
     doc = json.loads((docs / "paper_size.json").read_text())
-    assert set(doc) == {"alpha", "alpha_err", "scenes"}
+    assert set(doc) == {"alpha", "alpha_err", "scenes", "dilute_fit"}  # the schema, and the fit behind alpha
     schema = {"scene", "box", "tracers", "squirmers", "method", "seeds", "duration", "D_eff", "D_eff_err"}
     got = {(e["method"], e["scene"]): e for e in doc["scenes"]}
     assert set(got) == set(done)  # fast_phi_5 (queued only) left out
@@ -113,7 +113,10 @@ def test_json_schema_and_numbers_match_squirmsim_analyze(report, tmp_path):
     pts = [got[k] for k in (("fcm", "phi_0"), ("fast", "phi_0.4"), ("fast", "phi_2.2"))]
     law = fit_dilute_law([p["phi_v"] for p in pts], [p["D_eff"] for p in pts], [p["D_eff_err"] for p in pts], 1.0)
     assert law.n_scenes == 3 and pts[2]["phi_v"] > 0.022
-    assert doc["alpha"] == pytest.approx(law.alpha, rel=1e-12) and doc["alpha_err"] == pytest.approx(law.alpha_se)
+    birge = max(1.0, math.sqrt(law.chi2_per_dof))  # the error scaled by the scatter where it exceeds the bars
+    assert doc["alpha"] == pytest.approx(law.alpha, rel=1e-12)
+    assert doc["alpha_err"] == pytest.approx(law.alpha_se * birge)
+    assert doc["dilute_fit"]["chi2_per_dof"] == pytest.approx(law.chi2_per_dof)
     assert abs(doc["alpha"] - ALPHA) < 4 * doc["alpha_err"]
     tables = (docs / "paper_size_tables.md").read_text()
     assert "fast_phi_2.2 (seed-2)" in tables and "fast_phi_5 (seed-1)" in tables

@@ -273,10 +273,18 @@ def dilute_fit(points: list[dict], phi_max: float):
         return None
 
 
+def alpha_err(law) -> float:
+    """The fit's alpha error, scaled up by sqrt(chi^2/dof) where the points scatter more than
+    their errors say (single-seed scenes' block errors leave out the swimmers' configuration)."""
+    chi2 = law.chi2_per_dof
+    return law.alpha_se * (math.sqrt(chi2) if math.isfinite(chi2) and chi2 > 1 else 1.0)
+
+
 def write_json(path: Path, entries: dict, law) -> dict:
     doc = {
         "alpha": law.alpha if law else None,
-        "alpha_err": _finite(law.alpha_se) if law else None,
+        "alpha_err": _finite(alpha_err(law)) if law else None,
+        "dilute_fit": law.to_dict() if law else None,  # its alpha_se before the scatter's scaling
         "scenes": list(entries.values()),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -342,13 +350,14 @@ def write_tables(
         lines += ["", "Runs not complete, left out: " + "; ".join(left) + "."]
     lep = reference.load()["leptos2009_dilute_law"]
     lines += ["", f"Dilute law D_eff = D0 + α φ_v, weighted fit over φ_v ≤ {100 * phi_max:g} % "
-              f"(nominal; D0 fitted; the phi_* scenes, fast, and fcm phi_0):", ""]
+              "(nominal; D0 fitted; the phi_* scenes, fast, and fcm phi_0; the error on α is scaled by "
+              "√(χ²/dof) where that exceeds 1):", ""]
     if law:
         used = ", ".join(f"{p['method']} {p['scene']}" for p in dilute_points(phi_points(entries), phi_max))
         lines += [
             "| α (µm²/s) | D0 (µm²/s) | scenes | χ²/dof | Leptos et al. α |",
             "|---|---|---|---|---|",
-            f"| {_pm(law.alpha, _finite(law.alpha_se), '.1f')} | {_pm(law.d0, _finite(law.d0_se))} "
+            f"| {_pm(law.alpha, _finite(alpha_err(law)), '.1f')} | {_pm(law.d0, _finite(law.d0_se))} "
             f"| {law.n_scenes}: {used} | {law.chi2_per_dof:.2f} | {lep['alpha']} |",
         ]
     else:
@@ -479,7 +488,7 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law, phi_max: float
         ax.plot(100 * xs, lep["D0"] + lep["alpha"] * xs, "m--", lw=1, label=f"Leptos et al.: α = {lep['alpha']} µm²/s")
         if law:
             ax.plot(100 * xs, law.d0 + law.alpha * xs, "k-", lw=1,
-                    label=f"dilute fit (φ_v ≤ {100 * phi_max:g} %): α = {law.alpha:.1f} ± {law.alpha_se:.1f}")
+                    label=f"dilute fit (φ_v ≤ {100 * phi_max:g} %): α = {law.alpha:.1f} ± {alpha_err(law):.1f}")
         ax.set_xlabel("φ_v (%)")
         ax.set_ylabel("D_eff (µm²/s)")
 
@@ -641,7 +650,7 @@ def main(argv=None) -> int:
     made = [] if a.no_figures else make_figures(a.docs / "paper_size", {(s.method, s.scene): s for s in scenes},
                                                 entries, law, a.phi_max)
     if law:
-        print(f"alpha = {law.alpha:.2f} ± {law.alpha_se:.2f} um^2/s over {law.n_scenes} scenes "
+        print(f"alpha = {law.alpha:.2f} ± {alpha_err(law):.2f} um^2/s over {law.n_scenes} scenes "
               f"(Leptos et al.: {reference.load()['leptos2009_dilute_law']['alpha']})")
     print(f"report: {len(entries)} scene(s) -> {a.docs / 'paper_size.json'}, {a.docs / 'paper_size_tables.md'}"
           + (f", {len(made)} figures in {a.docs / 'paper_size'}" if made else "")
