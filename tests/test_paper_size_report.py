@@ -9,6 +9,7 @@ analysis whose inputs have not changed.
 
 from __future__ import annotations
 
+import csv
 import importlib.util
 import json
 import math
@@ -102,6 +103,12 @@ def test_json_schema_and_numbers_match_squirmsim_analyze(report, tmp_path):
         assert r.exit_code == 0, r.output
         msd = json.loads((out / "summary.json").read_text())["msd"]
         assert e["D_eff"] == pytest.approx(msd["d_eff"], rel=1e-12)
+        # <Δx²>/(2Δt) at 0.3 s from the same analysis' MSD table; Brownian tracers: near d
+        rows = [r for r in csv.DictReader(x for x in open(out / "msd.csv") if not x.startswith("#"))]
+        at = next(r for r in rows if abs(float(r["lag"]) - 0.3) < 1e-6)
+        assert e["msd_over_2dt"]["0.3"]["value"] == pytest.approx(float(at["msd"]) / 0.6, rel=1e-12)
+        d = D0 + ALPHA * n_sw * ONE
+        assert abs(e["msd_over_2dt"]["0.3"]["value"] - d) < 0.15 * d
         assert e["D_eff_err"] == pytest.approx(msd["d_eff_se"], rel=1e-12)
         assert e["errors"] == ("seeds" if len(files) > 1 else "tracer blocks")
         assert math.isfinite(e["kurtosis_0.12"]) and math.isfinite(e["kurtosis_0.12_err"])

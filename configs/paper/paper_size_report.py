@@ -209,6 +209,22 @@ def tail_at(summary: dict, lag: float):
     return (p["exponent"], p["se_jackknife"]) if p else (None, None)
 
 
+MSD_LAGS = (0.12, 0.3, 2.0)  # where <Δx²>/(2Δt) is reported beside the fitted D_eff
+
+
+def msd_rates(out: Path) -> dict:
+    """<Δx²>/(2Δt) and its error at MSD_LAGS, from the analysis' msd.csv. The fit form
+    2 D_eff Δt [1 - exp(-Δt/τ)] rises monotonically to D_eff; these say where the data do not."""
+    c = read_csv(out / "msd.csv")
+    res = {}
+    for lag in MSD_LAGS:
+        i = min(range(len(c["lag"])), key=lambda j: abs(c["lag"][j] - lag))
+        if abs(c["lag"][i] - lag) > 1e-6 or c["lag"][i] <= 0:
+            continue
+        res[f"{lag:g}"] = (c["msd"][i] / (2 * lag), _finite(c["msd_se"][i] / (2 * lag)))
+    return res
+
+
 def scene_entry(sc: Scene) -> dict:
     s, m, k = sc.summary, sc.summary["msd"], sc.summary.get("kurtosis", {})
     nu, nu_se = tail_at(s, 0.12)
@@ -226,6 +242,7 @@ def scene_entry(sc: Scene) -> dict:
         "errors": s["inputs"]["errors"],
         "phi_v": s["inputs"]["phi_v"],
         "tau": m["tau"],
+        "fit_max_lag": m["fit_max_lag"],
         "msd_trusted": m["trusted"],
         "tail_exponent_0.12": _finite(nu),
         "tail_exponent_0.12_err": _finite(nu_se),
@@ -235,6 +252,7 @@ def scene_entry(sc: Scene) -> dict:
         "gaussian_time_status": k.get("gaussian_time_status"),
         "reference_gaussian_time": k.get("reference_gaussian_time"),
         "kurtosis_max_lag": sc.kurtosis_max_lag,
+        "msd_over_2dt": {k: {"value": v, "err": e} for k, (v, e) in msd_rates(sc.out).items()},
     }
 
 
@@ -362,6 +380,15 @@ def write_tables(
         ]
     else:
         lines.append("(too few dilute scenes complete for the fit)")
+    lines += ["", "D_eff (the MSD fit up to the lag given) beside ⟨Δx²⟩/(2Δt) at fixed lags, µm²/s; the fit's "
+              "form rises to D_eff, the data peak near 0.3 s and fall after it:", "",
+              "| scene | method | D_eff (fit to) | " + " | ".join(f"⟨Δx²⟩/(2Δt) at {x:g} s" for x in MSD_LAGS) + " |",
+              "|---|---|---|" + "---|" * len(MSD_LAGS)]
+    for e in entries.values():
+        r = e.get("msd_over_2dt", {})
+        cells = [_pm(r[f"{x:g}"]["value"], r[f"{x:g}"]["err"]) if f"{x:g}" in r else "–" for x in MSD_LAGS]
+        lines.append(f"| {e['scene']} | {e['method']} | {_pm(e['D_eff'], e['D_eff_err'])} ({e['fit_max_lag']:.2f} s) | "
+                     + " | ".join(cells) + " |")
     rows = spot_checks(entries)
     lines += ["", "Spot checks, full model (fcm) against the fast method; z = difference / combined standard error:",
               ""]
