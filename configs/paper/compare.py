@@ -1,7 +1,7 @@
 """Overlay one statistic from several analysed scenes (the paper's multi-curve figures).
 
     python configs/paper/compare.py OUT.png LAG DIR [DIR ...]   # displacement PDFs at LAG (s), log scale
-    e.g. python configs/paper/compare.py docs/reproduction/cases_0p12.png 0.12 \
+    e.g. python configs/paper/compare.py runs/cases_0p12.png 0.12 \
              runs/reduced/analysis/case_i_passive_2.2 runs/reduced/analysis/case_ii_noflow_2.2 \
              runs/reduced/analysis/phi_2.2
 
