@@ -401,6 +401,15 @@ def write_tables(
 
 
 # ---------------------------------------------------------------- figures
+def positive_density(path: Path, xkey: str):
+    """(columns, x, density, density > 0) of a PDF or tail table, for log axes."""
+    import numpy as np
+
+    c = read_csv(path)
+    x, y = np.asarray(c[xkey]), np.asarray(c["density"])
+    return c, x, y, y > 0
+
+
 def make_figures(fig_dir: Path, scenes: dict, entries: dict, law, phi_max: float = 0.022) -> list[str]:
     import matplotlib
 
@@ -431,9 +440,7 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law, phi_max: float
         f = sc.out / f"pdf_lag_{tag(lag)}.csv"
         if not f.is_file():
             return
-        c = read_csv(f)
-        x, y = np.asarray(c["x"]), np.asarray(c["density"])
-        ok = y > 0
+        c, x, y, ok = positive_density(f, "x")
         (line,) = ax.semilogy(x[ok], y[ok], style, lw=1.2, label=text)
         if gauss:
             g = np.asarray(c["gaussian_same_variance"])
@@ -477,9 +484,7 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law, phi_max: float
             f = sc.out / f"tails_lag_{tag(lag)}.csv"
             if not f.is_file():
                 continue
-            c = read_csv(f)
-            x, y = np.asarray(c["absx"]), np.asarray(c["density"])
-            ok = y > 0
+            c, x, y, ok = positive_density(f, "absx")
             (line,) = ax.loglog(x[ok], y[ok], "o", ms=3, label=f"Δt = {lag:g} s")
             e = lag_entry(sc.summary["tails"]["lags"], lag)
             p = e and e.get("power_law")
