@@ -126,21 +126,24 @@ def test_random_flow_does_not_touch_the_solver_buffers():
     assert e.flow(F=F0[:1], out=out) is out
 
 
+PAIR_SQUIRMERS = dict(  # two Brownian squirmers ~13 um apart in a box of 30 (the predictor tests)
+    name="squirmer",
+    radius=5.0,
+    count=2,
+    positions=[[8.0, 8.0, 8.0], [20.0, 19.0, 18.5]],
+    orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]],
+    swim_speed=100.0,
+    beta=0.5,
+    flow=True,
+    rigid=True,
+)
+
+
 def test_rigidity_predictor_skips_fine_corrections():
     """Brownian squirmers (rigid, two-grid) with tracers: from the third step on, the warm
     start (extrapolated stresslets + the coarse response to the step's random flow) meets
     the fine residual in most steps; every step still ends below the CG target."""
-    sq = dict(
-        name="squirmer",
-        radius=5.0,
-        count=2,
-        positions=[[8.0, 8.0, 8.0], [20.0, 20.0, 21.0]],
-        orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]],
-        swim_speed=100.0,
-        beta=0.5,
-        flow=True,
-        rigid=True,
-    )
+    sq = dict(PAIR_SQUIRMERS, positions=[[8.0, 8.0, 8.0], [20.0, 20.0, 21.0]])
     tr = dict(
         name="tracer",
         radius=1.0,
@@ -170,19 +173,6 @@ def test_rigidity_predictor_skips_fine_corrections():
         corrections.append(model.fine_corrections - k)
         assert model.cg_residual <= model.engine.cg_tolerance
     assert sum(corrections[2:]) <= 3, corrections
-
-
-PAIR_SQUIRMERS = dict(  # two Brownian squirmers ~13 um apart in a box of 30 (the predictor tests)
-    name="squirmer",
-    radius=5.0,
-    count=2,
-    positions=[[8.0, 8.0, 8.0], [20.0, 19.0, 18.5]],
-    orientations=[[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]],
-    swim_speed=100.0,
-    beta=0.5,
-    flow=True,
-    rigid=True,
-)
 
 
 def _predictor_run(coarse_predictor, steps=10, cut=True):
