@@ -79,19 +79,36 @@ def support_halfwidth(sigma: float, h: float, tolerance: float) -> int:
     return max(1, math.ceil(r / h - 0.5))
 
 
-def _is_fast_size(n: int) -> bool:
-    for p in (2, 3, 5, 7):
+def _is_fast_size(n: int, primes=(2, 3, 5, 7)) -> bool:
+    for p in primes:
         while n % p == 0:
             n //= p
     return n == 1
 
 
-def next_fast_size(n: int) -> int:
-    """Smallest even n' >= n with only factors 2, 3, 5, 7 (FFTW is fastest there)."""
+def next_fast_size(n: int, primes=(2, 3, 5, 7)) -> int:
+    """Smallest even n' >= n with only factors in `primes` (FFTW is fastest there)."""
     n = max(n, 8)
-    while n % 2 or not _is_fast_size(n):
+    while n % 2 or not _is_fast_size(n, primes):
         n += 1
     return n
+
+
+# Single-precision r2c transforms measured here (1 thread, FFTW_MEASURE), ns a point:
+# 54³ 3.2, 56³ 2.6, 64³ 1.8, 70³ 3.5, 72³ 2.3, 75³ 4.5, 80³ 2.2. Sizes of factors 2 and 3
+# alone are the cheapest a point; a few more points than a size with 5 or 7 still pay.
+SMOOTH_SIZE_SLACK = 1.1
+
+
+def smooth_grid(box, h_max: float) -> tuple[int, int, int]:
+    """Like auto_grid, preferring sizes of factors 2 and 3 (at most SMOOTH_SIZE_SLACK more
+    points an axis): 72 rather than 70 for the paper box's fast grid, ~30 % less a transform."""
+    out = []
+    for L in box:
+        n = math.ceil(L / h_max - 1e-9)
+        fast, smooth = next_fast_size(n), next_fast_size(n, (2, 3))
+        out.append(smooth if smooth <= SMOOTH_SIZE_SLACK * fast else fast)
+    return tuple(out)
 
 
 # Squirming modes (G on grad Delta, H on lap Theta) and Theta-averaged rotation carry one

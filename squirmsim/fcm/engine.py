@@ -36,6 +36,9 @@ STRESSLET_BASIS = np.array(
 CG_TOLERANCE_FACTOR = 10.0
 # The coarse solves that predict the warm start stop at this fraction of the CG tolerance
 PREDICTOR_CG_FACTOR = 0.1
+# Rigid particles up to this many get the dense rigidity map (use_dense_rigidity): its
+# build grows like n² (~2 us a pair on 2 threads), a coarse-grid product costs ~6 ms.
+DENSE_MAX_RIGID = 150
 
 
 def to_five(T: np.ndarray) -> np.ndarray:
@@ -131,6 +134,7 @@ class FCM:
         self.positions = None
         self._items = None
         self.coarse = self._make_coarse(planning, threads, two_grid, precision)
+        self.dense_rigidity = None  # use_dense_rigidity: the coarse map as a matrix
         # wall time per stage (s), for `validate` and the benchmarks; a few perf_counter calls a solve
         self.timers = defaultdict(float)
         self.counts = defaultdict(int)
@@ -353,7 +357,7 @@ class FCM:
                 rb = to_five(Mb[rigid])
             else:  # a gather over ~20x fewer points than the fine grid's supports
                 rb = self.background_strain(background_cut)
-            self.coarse.set_positions(self.positions[rigid])
+            self._place_rigidity_map()
             xb, _, k = _pcg(
                 self._coarse_apply,
                 rb,
@@ -370,7 +374,7 @@ class FCM:
             ca.set_positions(self.positions)
             _, Mf = ca.average(ca._flow(F=F_change), needV=np.zeros(self.N, bool), needM=rigid)
             rf = to_five(Mf[rigid])
-            self.coarse.set_positions(self.positions[rigid])
+            self._place_rigidity_map()
             xf, _, k = _pcg(
                 self._coarse_apply, rf, d, 0.1 * self.cg_tolerance * float(np.linalg.norm(rf)), self.cg_max_iterations
             )
@@ -429,7 +433,7 @@ class FCM:
                 # solve per correction; the fine residual decides convergence, as without it.
                 # Each correction's flow is gathered at every particle at once (the averages are
                 # linear in u): no second gather of the total flow.
-                self.coarse.set_positions(self.positions[rigid])
+                self._place_rigidity_map()
                 while float(np.linalg.norm(r)) > target and it < self.cg_max_iterations:
                     x, _, k = _pcg(self._coarse_apply, r, d, 0.1 * target, self.cg_max_iterations)
                     coarse_it += k
@@ -452,7 +456,7 @@ class FCM:
         # from one step to the next (measured: the warm residual then grows by ~0.15 target
         # per step); the residual's own solution, on the coarse grid, removes it.
         if self.coarse is not None and float(np.linalg.norm(r)) > 0:
-            self.coarse.set_positions(self.positions[rigid])
+            self._place_rigidity_map()
             xr, _, k = _pcg(self._coarse_apply, r, d, 0.1 * target, self.cg_max_iterations)
             coarse_it += k
         else:
@@ -487,7 +491,7 @@ class FCM:
         if (F is not None and np.any(F != 0)) or (Hn is not None and np.any(Hn != 0)):
             ca = self._coarse_forces()
             ca.set_positions(self.positions)
-        c.set_positions(self.positions[rigid])
+        self._place_rigidity_map()
         if ca is not None and self._coarse_forces_is_coarse():
             # every term in one flow: the forces' grid has the coarse grid's own Gaussians at
             # the rigid particles (the fast method's grid engine, whose narrowest width is Θ's)
@@ -500,6 +504,7 @@ class FCM:
                 r += to_five(Mf[rigid])
             Gr = None if G is None else np.asarray(G, float)[rigid]
             Hr = None if H is None else np.asarray(H, float)[rigid]
+            c.set_positions(self.positions[rigid])
             _, Mc = c.average(c._flow(G=Gr, S=S[rigid], H=Hr), needV=np.zeros(c.N, bool))
             r += to_five(Mc)
         if K is not None:
@@ -640,7 +645,34 @@ class FCM:
             and np.array_equal(ca.m[rigid], c.m)
         )
 
+    def use_dense_rigidity(self, max_rigid=None) -> bool:
+        """Apply the coarse rigidity map as a dense matrix (fcm.dense_rigidity) instead of a
+        coarse-grid solve per CG product, where the rigid particles are of one radius and at
+        most max_rigid (default DENSE_MAX_RIGID) of them. True when it is in use."""
+        from .dense_rigidity import DenseRigidity
+
+        max_rigid = DENSE_MAX_RIGID if max_rigid is None else int(max_rigid)
+        a = self.radii[self.rigid]
+        if self.coarse is None or a.size == 0 or a.size > max_rigid or np.ptp(a) > 1e-12 * a.max():
+            self.dense_rigidity = None
+            return False
+        self.dense_rigidity = DenseRigidity(
+            self.box, float(self.coarse.sigT[0]), float(self.coarse.self_strain[0]), self.eta, STRESSLET_BASIS
+        )
+        return True
+
+    def _place_rigidity_map(self):
+        """The rigid particles' current positions for the coarse rigidity map."""
+        if self.dense_rigidity is not None:
+            t0 = time.perf_counter()
+            self.dense_rigidity.set_positions(self.positions[self.rigid])
+            self.timers["dense_rigidity"] += time.perf_counter() - t0
+        else:
+            self.coarse.set_positions(self.positions[self.rigid])
+
     def _coarse_apply(self, p):
+        if self.dense_rigidity is not None:
+            return self.dense_rigidity.apply(p), None
         c = self.coarse
         M = c.average(c._flow(S=from_five(p)), needV=np.zeros(c.N, bool))[1]
         return -to_five(M), None
@@ -682,6 +714,8 @@ class FCM:
             total += self.coarse.memory_bytes()
         if getattr(self, "_bg_fcm", None):
             total += self._bg_fcm.memory_bytes() + sum(a.nbytes for a in self._bg_buffers[:2])
+        if self.dense_rigidity is not None:
+            total += self.dense_rigidity.memory_bytes()
         return int(total)
 
 

@@ -250,7 +250,7 @@ class FastFCM:
         env = large_envelopes(self.radii[self.il], rigid[self.il], rotation[self.il], squirms[self.il])
         h, self.Sigma = fast_spacing(env, self.tolerance)
         box = np.broadcast_to(np.asarray(box, float), (3,)).copy()
-        self.grid = tuple(grid) if grid is not None else accuracy.auto_grid(box, h)
+        self.grid = tuple(grid) if grid is not None else accuracy.smooth_grid(box, h)
         self.sigD = accuracy.sigma_delta(self.radii)
         self.sigT = accuracy.sigma_theta(self.radii)
         radii_c = np.concatenate([self.radii[self.il], np.full(ns, self.Sigma * math.sqrt(math.pi))])
@@ -271,6 +271,10 @@ class FastFCM:
         )
         # (two_grid "on": the rigidity CG on a grid resolving Θ alone, one correction on this
         # grid per pass; halves the fast step on phi_2.2 with its 4 -> 1 fine solves)
+        # The CG's products as a dense matrix where the large particles are few and alike:
+        # the periodic Θ-Θ map to ~1e-6, against 5e-5 for the Θ grid's solves, which cost
+        # ~6 ms each (tests/test_dense_rigidity.py).
+        self.dense_rigidity = self.coarse.use_dense_rigidity()
         # small slots: force on Δ_Σ, potential dipole -c F on ∇²Θ_Σ (same width)
         self.coarse.sigT[nl:] = self.Sigma
         self.coarse.needV[nl:] = False

@@ -161,16 +161,63 @@ def _pair_corrections(Y, box, I, J, src, q_of, F, sig_src, c_src, sig2_grid, sig
             )
 
 
+@njit(cache=True)
+def _source_corrections(Y, box, rc, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M):
+    """The corrections from each forced small particle to every target within rc, found by
+    a direct search over the targets (few sources: cheaper than a cell list of everyone)."""
+    C = np.zeros((3, 3))
+    Cp = np.zeros((3, 3))
+    Cm = np.zeros((3, 3))
+    rc2 = rc * rc
+    for q in range(src.size):
+        i = src[q]
+        _add_correction(Y, box, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm)
+        for j in range(Y.shape[0]):
+            if j == i:
+                continue
+            x0 = _min_image(Y[j, 0] - Y[i, 0], box[0])
+            x1 = _min_image(Y[j, 1] - Y[i, 1], box[1])
+            x2 = _min_image(Y[j, 2] - Y[i, 2], box[2])
+            if x0 * x0 + x1 * x1 + x2 * x2 < rc2:
+                _add_correction(
+                    Y, box, j, i, q, False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+                )
+
+
+# Sources x targets below this: the direct search (~1 ns a pair) beats the cell list of all
+# particles within the ~18 um cut-off (~1.5 ms for the paper scene's 1319).
+DIRECT_SEARCH_PAIRS = 500_000
+
+
 def pair_corrections(Y, box, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, rc, eta, V, M):
     """V[j] += Σ_i C_ij F_i (self term included) and M[j] += ∇C_ij F_i where needM[j].
 
     src: particle indices of the forced small particles, F (ns, 3) their forces,
     sig_src their true σ_Δ, c_src their dipole coefficients, sig2_grid = Σ². The pairs
-    closer than rc come from the package's one cell list (physics.neighbours), kept
+    closer than rc: a direct search from each source where sources x particles are few
+    (DIRECT_SEARCH_PAIRS), else the package's one cell list (physics.neighbours), kept
     where a forced small particle is one of the two.
     """
     Y = np.ascontiguousarray(Y, float)
     box = np.asarray(box, float)
+    if len(src) * Y.shape[0] <= DIRECT_SEARCH_PAIRS:
+        _source_corrections(
+            Y,
+            box,
+            float(rc),
+            np.asarray(src, np.int64),
+            np.ascontiguousarray(F, float),
+            np.asarray(sig_src, float),
+            np.asarray(c_src, float),
+            float(sig2_grid),
+            np.asarray(sigD, float),
+            np.asarray(sigT, float),
+            np.asarray(needM, np.bool_),
+            float(eta),
+            V,
+            M,
+        )
+        return
     I, J = pairs_within(Y, box, rc)
     q_of = np.full(Y.shape[0], -1, np.int64)
     q_of[src] = np.arange(src.size)

@@ -79,6 +79,8 @@ def spread_idx(out, ptr, part, offs, idx, m, tabD, tabT, dist, sigD, sigT, F, G,
     for ix in prange(nx):
         for e in range(ptr[ix], ptr[ix + 1]):
             p = part[e]
+            if not (useD[p] or useG[p] or useT[p]):
+                continue  # nothing to spread (e.g. an unforced tracer): its zeros change no sum
             jx = offs[e]
             dx = dist[p, 0, jx]
             gDx = tabD[p, 0, jx]

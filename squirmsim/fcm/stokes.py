@@ -25,8 +25,6 @@ far below any tolerance the Gaussians' supports are chosen for (>= 1e-5).
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
 import pyfftw
 
@@ -36,15 +34,18 @@ PLANNING = ("estimate", "measure")
 PRECISION = ("double", "single")
 # Slabs per transform: enough to balance 2-16 workers, few enough that a slab stays long.
 SLABS = 8
-# Grids up to this many points are one slab per component (the pool still runs the three
-# components): their transforms are so short that dispatching 8 slabs cost ~1.8x the
-# work at 54^3 (2 workers, float32: 2.3 ms against 1.3 ms a 3-component transform).
+# Grids up to this many points get two slabs per component: their transforms are so short
+# that dispatching 8 slabs cost ~1.8x the work at 54^3 (2 workers, float32: 2.3 ms against
+# 1.3 ms a 3-component transform), and one slab a component leaves one of two workers idle
+# a third of the time (forward + backward, float32, 2 workers: 54³ 2.75 -> 2.45 ms,
+# 72³ 4.55 -> 4.0 ms with two).
 SMALL_GRID_POINTS = 2**19
+SMALL_GRID_SLABS = 2
 
 
 def slab_count(shape) -> int:
     """Slabs per transform of a grid: set by the grid alone, so bits never follow threads."""
-    return 1 if int(np.prod(shape)) <= SMALL_GRID_POINTS else SLABS
+    return SMALL_GRID_SLABS if int(np.prod(shape)) <= SMALL_GRID_POINTS else SLABS
 
 
 def wavenumbers(L: float, n: int, real_axis: bool = False) -> np.ndarray:
@@ -107,19 +108,20 @@ class SlabTransforms:
         # measuring overwrote the arrays
         real[...] = 0.0
         spec[...] = 0.0
-        self._stages_fwd = (f1, f2)
-        self._stages_bwd = (b2, b1)
         self.threads = int(threads)
-        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        # each stage's slabs dealt out once to the workers (the caller's thread is worker 0)
+        n = max(1, min(self.threads, max(len(f1), len(f2))))
+        self._stages_fwd = tuple(_deal(st, n) for st in (f1, f2))
+        self._stages_bwd = tuple(_deal(st, n) for st in (b2, b1))
+        self._pool = _StaticPool(n) if n > 1 else None
 
     def _run(self, stages):
-        for plans in stages:
+        for groups in stages:
             if self._pool is None:
-                for p in plans:
+                for p in groups[0]:
                     p.execute()
             else:
-                for _ in self._pool.map(_execute, plans):
-                    pass
+                self._pool.run(groups)
 
     def forward(self):
         self._run(self._stages_fwd)
@@ -129,12 +131,66 @@ class SlabTransforms:
 
     def close(self):
         if self._pool is not None:
-            self._pool.shutdown(wait=False)
+            self._pool.close()
             self._pool = None
 
 
-def _execute(plan):
-    plan.execute()
+def _deal(plans, n):
+    """The plans of a stage in n groups of (nearly) equal size, in order."""
+    return tuple(tuple(plans[g::n]) for g in range(n))
+
+
+class _StaticPool:
+    """Worker threads that each run a fixed group of a stage's plans; the caller runs group 0.
+
+    One hand-off a stage instead of one future a slab: at the fast method's 72³ grid a
+    3-component transform is ~2 ms and a future ~30 us (12 slabs a transform). Which
+    thread runs a plan never changes its arithmetic, so bits do not follow threads. The
+    workers hold no reference to the pool: when it is collected they are told to stop.
+    """
+
+    def __init__(self, n):
+        import threading
+
+        self._go = [threading.Semaphore(0) for _ in range(n - 1)]
+        self._done = threading.Semaphore(0)
+        self._box = [None]  # the stage being run, shared with the workers
+        for g in range(1, n):
+            args = (self._go[g - 1], self._done, self._box, g)
+            threading.Thread(target=_pool_worker, args=args, daemon=True).start()
+
+    def run(self, groups):
+        self._box[0] = groups
+        for s in self._go:
+            s.release()
+        try:
+            for p in groups[0]:
+                p.execute()
+        finally:
+            for _ in self._go:
+                self._done.acquire()
+
+    def close(self):
+        self._box[0] = None
+        for s in self._go:
+            s.release()
+        self._go = []
+
+    def __del__(self):
+        self.close()
+
+
+def _pool_worker(go, done, box, g):
+    while True:
+        go.acquire()
+        groups = box[0]
+        if groups is None:
+            return
+        try:
+            for p in groups[g]:
+                p.execute()
+        finally:
+            done.release()
 
 
 class SpectralStokes:
