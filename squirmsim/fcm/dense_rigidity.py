@@ -69,21 +69,28 @@ def strain_coefficients(r, w, eta):
     return P, dP / (2.0 * r) + Q, dQ / r
 
 
+# The remainder's table keeps every TABLE_STRIDE-th node of the kernel's grid (spacing
+# w/1.8 there) where that spacing stays below a thirtieth of the box. Paper box, 64
+# particles: pair blocks within 1.2e-6 of the full table's at stride 2 (the fine grid's own
+# map is ~1e-7 from the full table, the 54³ grid's 5e-5); in a box 20 wide (w ~ 1) stride 2
+# would give 2.7e-5, so it keeps stride 1. A table 16x smaller (float32 too), whose reads
+# no longer dominate the build in a step (4 -> ~1.5 ms).
+TABLE_STRIDE = 2
+
 # (k, l) of the 15 independent entries of a symmetric 5x5 block
 _PAIRS = np.array([(k, m) for k in range(5) for m in range(k, 5)], np.int64)
 
 
 @njit(cache=True)
-def free_block(x0, x1, x2, w, eta, basis, out):
-    """out (5, 5): the unbounded map of stresslet component m to strain component k at x.
+def free_block(x0, x1, x2, w, eta, basis, out, b, q):
+    """out (5, 5): the unbounded map of stresslet component m to strain component k at x
+    (b (5, 3) and q (5,) scratch).
 
     With b_k = B_k x and q_k = xᵀ B_k x (orthonormal traceless basis), the projection of
     E(B_m) onto B_k is c0 δ_km + 2 c1 b_k·b_m + c2 q_k q_m.
     """
     r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     c0, c1, c2 = strain_coefficients(r, w, eta)
-    b = np.empty((5, 3))
-    q = np.empty(5)
     for k in range(5):
         for a in range(3):
             b[k, a] = basis[k, a, 0] * x0 + basis[k, a, 1] * x1 + basis[k, a, 2] * x2
@@ -137,6 +144,8 @@ def _remainder_table(Kper, h, i0, w, d, eta, basis, pairs, out):
     n = Kper.shape[1:]
     for ix in prange(nt[0]):
         blk = np.zeros((5, 5))
+        b = np.empty((5, 3))
+        q5 = np.empty(5)
         for iy in range(nt[1]):
             for iz in range(nt[2]):
                 x0 = (ix - i0[0]) * h[0]
@@ -144,7 +153,7 @@ def _remainder_table(Kper, h, i0, w, d, eta, basis, pairs, out):
                 x2 = (iz - i0[2]) * h[2]
                 r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
                 if r > 1e-9 * w:
-                    free_block(x0, x1, x2, w, eta, basis, blk)
+                    free_block(x0, x1, x2, w, eta, basis, blk, b, q5)
                 else:  # the unbounded map's r -> 0 limit: minus the self-strain
                     for k in range(5):
                         for m in range(5):
@@ -164,6 +173,51 @@ def _lagrange4(f, wts):
     wts[3] = (f + 1.0) * f * (f - 1.0) / 6.0
 
 
+_PAIR_CHUNK = 64
+
+
+@njit(cache=True, inline="always")
+def _pair_block(Y, box, w, eta, basis, pairs, table, h, i0, out, n, e, blk, rem, wx, wy, wz, b, q5):
+    """Blocks (i, j) and (j, i) of pair e of the upper triangle."""
+    # row i of the upper triangle holds pairs [i n - i(i+1)/2, ...)
+    i = int((2 * n - 1 - math.sqrt((2 * n - 1) ** 2 - 8 * e)) // 2)
+    while i > 0 and i * n - i * (i + 1) // 2 > e:
+        i -= 1
+    while (i + 1) * n - (i + 1) * (i + 2) // 2 <= e:
+        i += 1
+    j = e - (i * n - i * (i + 1) // 2) + i + 1
+    for q in range(15):
+        rem[q] = 0.0
+    x0 = _min_image(Y[i, 0] - Y[j, 0], box[0])
+    x1 = _min_image(Y[i, 1] - Y[j, 1], box[1])
+    x2 = _min_image(Y[i, 2] - Y[j, 2], box[2])
+    free_block(x0, x1, x2, w, eta, basis, blk, b, q5)
+    t0 = x0 / h[0] + i0[0]
+    t1 = x1 / h[1] + i0[1]
+    t2 = x2 / h[2] + i0[2]
+    a0 = int(math.floor(t0))
+    a1 = int(math.floor(t1))
+    a2 = int(math.floor(t2))
+    _lagrange4(t0 - a0, wx)
+    _lagrange4(t1 - a1, wy)
+    _lagrange4(t2 - a2, wz)
+    for p in range(4):
+        for s in range(4):
+            wps = wx[p] * wy[s]
+            for t in range(4):
+                c = wps * wz[t]
+                for q in range(15):
+                    rem[q] += c * table[a0 - 1 + p, a1 - 1 + s, a2 - 1 + t, q]
+    for q in range(15):
+        k = pairs[q, 0]
+        m = pairs[q, 1]
+        v = -(blk[k, m] + rem[q])
+        out[5 * i + k, 5 * j + m] = v
+        out[5 * i + m, 5 * j + k] = v
+        out[5 * j + k, 5 * i + m] = v
+        out[5 * j + m, 5 * i + k] = v
+
+
 @njit(cache=True, parallel=True)
 def _fill(Y, box, w, d, eta, basis, pairs, table, h, i0, out):
     n = Y.shape[0]
@@ -178,47 +232,17 @@ def _fill(Y, box, w, d, eta, basis, pairs, table, h, i0, out):
             out[5 * i + m, 5 * i + k] = v
     # pair blocks, parallel over the flat list of pairs i < j (balanced between threads)
     npair = n * (n - 1) // 2
-    for e in prange(npair):
-        # row i of the upper triangle holds pairs [i n - i(i+1)/2, ...)
-        i = int((2 * n - 1 - math.sqrt((2 * n - 1) ** 2 - 8 * e)) // 2)
-        while i > 0 and i * n - i * (i + 1) // 2 > e:
-            i -= 1
-        while (i + 1) * n - (i + 1) * (i + 2) // 2 <= e:
-            i += 1
-        j = e - (i * n - i * (i + 1) // 2) + i + 1
-        blk = np.empty((5, 5))
-        rem = np.zeros(15)
+    nchunk = (npair + _PAIR_CHUNK - 1) // _PAIR_CHUNK
+    for ch in prange(nchunk):
+        blk = np.empty((5, 5))  # scratch once a chunk of pairs
+        rem = np.empty(15)
         wx = np.empty(4)
         wy = np.empty(4)
         wz = np.empty(4)
-        x0 = _min_image(Y[i, 0] - Y[j, 0], box[0])
-        x1 = _min_image(Y[i, 1] - Y[j, 1], box[1])
-        x2 = _min_image(Y[i, 2] - Y[j, 2], box[2])
-        free_block(x0, x1, x2, w, eta, basis, blk)
-        t0 = x0 / h[0] + i0[0]
-        t1 = x1 / h[1] + i0[1]
-        t2 = x2 / h[2] + i0[2]
-        a0 = int(math.floor(t0))
-        a1 = int(math.floor(t1))
-        a2 = int(math.floor(t2))
-        _lagrange4(t0 - a0, wx)
-        _lagrange4(t1 - a1, wy)
-        _lagrange4(t2 - a2, wz)
-        for p in range(4):
-            for s in range(4):
-                wps = wx[p] * wy[s]
-                for t in range(4):
-                    c = wps * wz[t]
-                    for q in range(15):
-                        rem[q] += c * table[a0 - 1 + p, a1 - 1 + s, a2 - 1 + t, q]
-        for q in range(15):
-            k = pairs[q, 0]
-            m = pairs[q, 1]
-            v = -(blk[k, m] + rem[q])
-            out[5 * i + k, 5 * j + m] = v
-            out[5 * i + m, 5 * j + k] = v
-            out[5 * j + k, 5 * i + m] = v
-            out[5 * j + m, 5 * i + k] = v
+        b = np.empty((5, 3))
+        q5 = np.empty(5)
+        for e in range(ch * _PAIR_CHUNK, min(npair, (ch + 1) * _PAIR_CHUNK)):
+            _pair_block(Y, box, w, eta, basis, pairs, table, h, i0, out, n, e, blk, rem, wx, wy, wz, b, q5)
 
 
 class DenseRigidity:
@@ -231,7 +255,7 @@ class DenseRigidity:
     matrix-vector product.
     """
 
-    def __init__(self, box, sigma_theta, self_strain, eta, basis, spacing_factor=1.8):
+    def __init__(self, box, sigma_theta, self_strain, eta, basis, spacing_factor=1.8, stride=None):
         self.box = np.asarray(box, float)
         self.w = math.sqrt(2.0) * float(sigma_theta)
         self.d = float(self_strain)
@@ -242,10 +266,22 @@ class DenseRigidity:
         grid = [g + (g % 2 == 0) for g in grid]  # odd: no Nyquist mode to drop
         self.h = self.box / np.asarray(grid, float)
         Kper = periodic_blocks(self.box, grid, self.w, self.eta, self.basis)
-        self.i0 = np.array([int(math.ceil(0.5 * L / h)) + 2 for L, h in zip(self.box, self.h)], np.int64)
+        # the coarser table only where its spacing stays below a thirtieth of the box
+        s = (
+            stride
+            if stride is not None
+            else int(max(1, min(TABLE_STRIDE, math.floor(float(self.box.min()) / 30.0 / float(self.h.max())))))
+        )
+        self.stride = s
+        self.i0 = np.array([int(math.ceil(0.5 * L / h)) + 2 * s for L, h in zip(self.box, self.h)], np.int64)
         nt = tuple(int(2 * i + 1) for i in self.i0)
-        self.table = np.empty(nt + (15,))
-        _remainder_table(Kper, self.h, self.i0, self.w, self.d, self.eta, self.basis, _PAIRS, self.table)
+        table = np.empty(nt + (15,))
+        _remainder_table(Kper, self.h, self.i0, self.w, self.d, self.eta, self.basis, _PAIRS, table)
+        # every s-th node from x = 0 (the remainder varies on the box's scale, not the
+        # kernel's), in single precision: a table that stays in cache for the pair loop
+        self.table = np.ascontiguousarray(table[tuple(slice(int(i) % s, None, s) for i in self.i0)], np.float32)
+        self.i0 = self.i0 // s
+        self.h = self.h * s
         self.matrix = None
         self._key = None
 

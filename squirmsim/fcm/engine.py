@@ -135,6 +135,9 @@ class FCM:
         self._items = None
         self.coarse = self._make_coarse(planning, threads, two_grid, precision)
         self.dense_rigidity = None  # use_dense_rigidity: the coarse map as a matrix
+        # averages by particle (kernels.gather_moments) rather than by plane item: for a few
+        # large particles among many left out (the fast method's grid engine)
+        self.gather_by_particle = False
         # wall time per stage (s), for `validate` and the benchmarks; a few perf_counter calls a solve
         self.timers = defaultdict(float)
         self.counts = defaultdict(int)
@@ -286,6 +289,27 @@ class FCM:
         t0 = time.perf_counter()
         V = np.zeros((self.N, 3))
         M = np.zeros((self.N, 3, 3))
+        if self.gather_by_particle:
+            kernels.gather_moments(
+                u,
+                u if background is None else background,
+                background is not None,
+                np.flatnonzero(np.asarray(needV, bool) | np.asarray(needM, bool)),
+                self._idx,
+                self.m,
+                self._tabD,
+                self._tabT,
+                self._dist,
+                self.sigT,
+                np.asarray(needM, np.bool_),
+                self.stokes.cell_volume,
+                V,
+                M,
+            )
+            V[~np.asarray(needV, bool)] = 0.0
+            self.timers["gather"] += time.perf_counter() - t0
+            self.counts["gather"] += 1
+            return V, M
         ip, jx = self._items
         kernels.gather_planes(
             u,
@@ -308,6 +332,25 @@ class FCM:
         self.timers["gather"] += time.perf_counter() - t0
         self.counts["gather"] += 1
         return V, M
+
+    def average_velocity(self, u, background=None):
+        """V = ∫ u Δ of every particle (of u + background if given), no M: one particle per
+        thread-iteration (kernels.gather_velocity), for many small supports."""
+        t0 = time.perf_counter()
+        V = np.empty((self.N, 3))
+        kernels.gather_velocity(
+            u,
+            u if background is None else background,
+            background is not None,
+            self._idx,
+            self.m,
+            self._tabD,
+            self.stokes.cell_volume,
+            V,
+        )
+        self.timers["gather"] += time.perf_counter() - t0
+        self.counts["gather"] += 1
+        return V
 
     # --- mobility problem -------------------------------------------------------------
     def solve(

@@ -155,7 +155,6 @@ class _SmallGroup:
         # forward-backward pair, which unnormalised (measured) plans leave N times too large
         self.filt = np.where(green > 0, np.exp(-0.5 * kk * (self.sigma**2 - tau**2)), 0.0)
         self.filt_roundtrip = self.filt * st.inverse_scale
-        self._noM = np.zeros(index.size, bool)
 
         self.noise_real = None  # the step's random flow, filtered (kept for the drifter)
 
@@ -165,7 +164,7 @@ class _SmallGroup:
         st.forward()
         _filter(st.spec, self.filt_roundtrip)
         st.backward()
-        return self.fcm.average(st.real, needM=self._noM)[0]
+        return self.fcm.average_velocity(st.real)
 
     def filter_spectrum(self, spec):
         """Keep the filtered real-space field of a flow given by its spectrum (3 inverse FFTs, no forward)."""
@@ -183,12 +182,10 @@ class _SmallGroup:
         np.copyto(st.spec, spec)
         _filter(st.spec, self.filt)
         st.backward()
-        if plus_noise:
-            kernels.axpy(st.real, 1.0, self.noise_real)
-        return self.fcm.average(st.real, needM=self._noM)[0]
+        return self.fcm.average_velocity(st.real, self.noise_real if plus_noise else None)
 
     def evaluate_noise(self):
-        return self.fcm.average(self.noise_real, needM=self._noM)[0]
+        return self.fcm.average_velocity(self.noise_real)
 
 
 class FastRandomFlow(RandomFlow):
@@ -275,6 +272,9 @@ class FastFCM:
         # the periodic Θ-Θ map to ~1e-6, against 5e-5 for the Θ grid's solves, which cost
         # ~6 ms each (tests/test_dense_rigidity.py).
         self.dense_rigidity = self.coarse.use_dense_rigidity()
+        # its averages are the large particles' alone (17³ supports on the paper's 72³):
+        # by particle, 1.5 -> 1.1 ms (V and M) and 1.1 -> 0.6 ms (V) measured
+        self.coarse.gather_by_particle = True
         # small slots: force on Δ_Σ, potential dipole -c F on ∇²Θ_Σ (same width)
         self.coarse.sigT[nl:] = self.Sigma
         self.coarse.needV[nl:] = False

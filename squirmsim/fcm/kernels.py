@@ -337,8 +337,9 @@ def _gather_item(
     x0,
     x1,
     x2,
+    row,
 ):
-    """Sums of one plane item of gather_planes into part[k] (scratch arrays from the caller)."""
+    """Sums of one plane item of gather_planes into part[row] (scratch arrays from the caller)."""
     p = items_p[k]
     nV = needV[p]
     nM = needM[p]
@@ -405,7 +406,7 @@ def _gather_item(
             acc[4 + 3 * c] += gT * line[3 + c] * dy
             acc[5 + 3 * c] += gT * line[6 + c]
     for c in range(12):
-        part[k, c] = acc[c]
+        part[row, c] = acc[c]
 
 
 @njit(cache=True, parallel=True)
@@ -415,7 +416,25 @@ def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT,
     idx from index_tables. M_ij = Σ u_i d_j Θ / sT^2: per z-line the sums of u Θ and
     u dz Θ, times dx and dy (constant on the line) outside the line.
     """
-    n = items_p.size
+    # the items of the particles that need a value (a particle's items are contiguous)
+    N = V.shape[0]
+    n_all = items_p.size
+    first = np.zeros(N + 1, np.int64)
+    for k in range(n_all):
+        first[items_p[k] + 1] += 1
+    for p in range(N):
+        first[p + 1] += first[p]
+    n = 0
+    for p in range(N):
+        if needV[p] or needM[p]:
+            n += first[p + 1] - first[p]
+    sel = np.empty(n, np.int64)
+    n = 0
+    for p in range(N):
+        if needV[p] or needM[p]:
+            for k in range(first[p], first[p + 1]):
+                sel[n] = k
+                n += 1
     part = np.zeros((n, 12))
     wmax = 1
     for p in range(m.shape[0]):
@@ -432,12 +451,12 @@ def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT,
         x0 = np.empty(wmax, b.dtype)
         x1 = np.empty(wmax, b.dtype)
         x2 = np.empty(wmax, b.dtype)
-        for k in range(kb * _GATHER_BLOCK, min(n, (kb + 1) * _GATHER_BLOCK)):
+        for ks in range(kb * _GATHER_BLOCK, min(n, (kb + 1) * _GATHER_BLOCK)):
             _gather_item(
                 u,
                 b,
                 useb,
-                k,
+                sel[ks],
                 items_p,
                 items_jx,
                 idx,
@@ -457,19 +476,162 @@ def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT,
                 x0,
                 x1,
                 x2,
+                ks,
             )
-    # the items of a particle are contiguous: sum them in order, one particle per thread
-    N = V.shape[0]
-    first = np.zeros(N + 1, np.int64)
-    for k in range(n):
-        first[items_p[k] + 1] += 1
+    # sum each particle's items in order, one particle per thread (rows of part follow sel)
+    rows = np.zeros(N + 1, np.int64)
     for p in range(N):
-        first[p + 1] += first[p]
+        rows[p + 1] = rows[p] + (first[p + 1] - first[p] if (needV[p] or needM[p]) else 0)
     for p in prange(N):
         acc = np.zeros(12)
-        for k in range(first[p], first[p + 1]):
+        for k in range(rows[p], rows[p + 1]):
             for c in range(12):
                 acc[c] += part[k, c]
+        for c in range(3):
+            V[p, c] = acc[c] * dV
+        for a in range(3):
+            for c in range(3):
+                M[p, a, c] = acc[3 + 3 * a + c] * dV
+
+
+@njit(cache=True, parallel=True)
+def gather_velocity(u, b, useb, idx, m, tabD, dV, V):
+    """V_p = ∫ (u [+ b]) Δ_p for every particle, parallel over particles.
+
+    For many small supports (the fast method's tracers: 9³ points each) a particle per
+    thread-iteration beats gather_planes' plane items, whose per-line overhead dominates
+    9-point lines (measured 3.7 -> ~1 ms for the paper scene's 1255 tracers on 72³). Each
+    particle's sum is in a fixed order, so the bits do not depend on the thread count.
+    """
+    N = V.shape[0]
+    for p in prange(N):
+        wx = 2 * m[p, 0] + 1
+        wy = 2 * m[p, 1] + 1
+        wz = 2 * m[p, 2] + 1
+        v0 = 0.0
+        v1 = 0.0
+        v2 = 0.0
+        for jx in range(wx):
+            ix = idx[p, 0, jx]
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for jy in range(wy):
+                iy = idx[p, 1, jy]
+                l0 = 0.0
+                l1 = 0.0
+                l2 = 0.0
+                for jz in range(wz):
+                    iz = idx[p, 2, jz]
+                    g = tabD[p, 2, jz]
+                    a0 = np.float64(u[0, ix, iy, iz])
+                    a1 = np.float64(u[1, ix, iy, iz])
+                    a2 = np.float64(u[2, ix, iy, iz])
+                    if useb:
+                        a0 += b[0, ix, iy, iz]
+                        a1 += b[1, ix, iy, iz]
+                        a2 += b[2, ix, iy, iz]
+                    l0 += g * a0
+                    l1 += g * a1
+                    l2 += g * a2
+                gy = tabD[p, 1, jy]
+                s0 += gy * l0
+                s1 += gy * l1
+                s2 += gy * l2
+            gx = tabD[p, 0, jx]
+            v0 += gx * s0
+            v1 += gx * s1
+            v2 += gx * s2
+        V[p, 0] = v0 * dV
+        V[p, 1] = v1 * dV
+        V[p, 2] = v2 * dV
+
+
+@njit(cache=True, parallel=True)
+def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needM, dV, V, M):
+    """V_p = ∫ (u [+ b]) Δ_p and, where needM[p], M_p,ij = ∫ ∂_j u_i Θ_p, for the particles
+    `sel`, parallel over them (a fixed order inside each: bits independent of threads).
+
+    For a few large supports that all need a value (the fast method's squirmers, 17³
+    points each on 72³): no plane items, no scratch for the particles left out.
+    """
+    for e in prange(sel.size):
+        p = sel[e]
+        nM = needM[p]
+        iT2 = 1.0 / sigT[p] ** 2
+        wx = 2 * m[p, 0] + 1
+        wy = 2 * m[p, 1] + 1
+        wz = 2 * m[p, 2] + 1
+        acc = np.zeros(12)
+        ya = np.zeros(9)
+        for jx in range(wx):
+            ix = idx[p, 0, jx]
+            for c in range(9):
+                ya[c] = 0.0
+            y0 = 0.0
+            y1 = 0.0
+            y2 = 0.0
+            for jy in range(wy):
+                iy = idx[p, 1, jy]
+                l0 = 0.0
+                l1 = 0.0
+                l2 = 0.0
+                t0 = 0.0
+                t1 = 0.0
+                t2 = 0.0
+                z0 = 0.0
+                z1 = 0.0
+                z2 = 0.0
+                for jz in range(wz):
+                    iz = idx[p, 2, jz]
+                    a0 = np.float64(u[0, ix, iy, iz])
+                    a1 = np.float64(u[1, ix, iy, iz])
+                    a2 = np.float64(u[2, ix, iy, iz])
+                    if useb:
+                        a0 += b[0, ix, iy, iz]
+                        a1 += b[1, ix, iy, iz]
+                        a2 += b[2, ix, iy, iz]
+                    g = tabD[p, 2, jz]
+                    l0 += g * a0
+                    l1 += g * a1
+                    l2 += g * a2
+                    if nM:
+                        w = tabT[p, 2, jz]
+                        wd = w * dist[p, 2, jz]
+                        t0 += w * a0
+                        t1 += w * a1
+                        t2 += w * a2
+                        z0 += wd * a0
+                        z1 += wd * a1
+                        z2 += wd * a2
+                gy = tabD[p, 1, jy]
+                y0 += gy * l0
+                y1 += gy * l1
+                y2 += gy * l2
+                if nM:
+                    ty = tabT[p, 1, jy]
+                    dy = dist[p, 1, jy]
+                    # (u_i Θ) summed over the line, times Θy and Θy dy; (u_i Θ dz) times Θy
+                    ya[0] += ty * t0
+                    ya[1] += ty * t1
+                    ya[2] += ty * t2
+                    ya[3] += ty * dy * t0
+                    ya[4] += ty * dy * t1
+                    ya[5] += ty * dy * t2
+                    ya[6] += ty * z0
+                    ya[7] += ty * z1
+                    ya[8] += ty * z2
+            gx = tabD[p, 0, jx]
+            acc[0] += gx * y0
+            acc[1] += gx * y1
+            acc[2] += gx * y2
+            if nM:
+                tx = tabT[p, 0, jx] * iT2
+                dx = dist[p, 0, jx]
+                for c in range(3):
+                    acc[3 + 3 * c] += tx * dx * ya[c]
+                    acc[4 + 3 * c] += tx * ya[3 + c]
+                    acc[5 + 3 * c] += tx * ya[6 + c]
         for c in range(3):
             V[p, c] = acc[c] * dV
         for a in range(3):
