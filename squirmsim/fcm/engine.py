@@ -133,6 +133,8 @@ class FCM:
         self.self_strain = 3.0 / (20.0 * math.pi * self.eta * self.radii**3)
         self.positions = None
         self._items = None
+        self._active = None  # set_positions(active=): the particles with tables
+        self._by_plane = None
         self.coarse = self._make_coarse(planning, threads, two_grid, precision)
         self.dense_rigidity = None  # use_dense_rigidity: the coarse map as a matrix
         # averages by particle (kernels.gather_moments) rather than by plane item: for a few
@@ -174,29 +176,63 @@ class FCM:
         )
 
     # --- configuration -------------------------------------------------------------
-    def set_positions(self, Y):
+    def set_positions(self, Y, active=None):
+        """Place the particles. active (indices): only these get tables and spread or are
+        averaged until the next call (the others' forcing must be zero and they must not be
+        asked for averages); default all."""
         t0 = time.perf_counter()
         Y = np.mod(np.asarray(Y, float), self.box)
         if Y.shape != (self.N, 3):  # the kernels index without bounds checks
             raise ValueError(f"positions must have shape ({self.N}, 3), not {Y.shape}")
+        self.positions = Y
+        self._by_plane = None  # average_velocity's visiting order, made on its first call
+        self._active = None if active is None else np.zeros(self.N, bool)
+        sel = np.arange(self.N) if active is None else np.asarray(active, np.int64)
+        self._tables_for(sel)
+        if self._items is None:  # set by the supports alone
+            self._items = kernels.plane_items(self.m, self.N)
+        self.timers["tables"] += time.perf_counter() - t0
+
+    def _tables_for(self, sel):
+        """Tables of the particles sel at the current positions, and the plane lists of the
+        particles with tables."""
+        grid = np.asarray(self.stokes.grid, np.int64)
         kernels.gaussian_tables(
-            Y,
+            self.positions,
             self.sigD,
             self.sigT,
             self.m,
             self.h,
-            np.asarray(self.stokes.grid, np.int64),
+            grid,
             self._tabD,
             self._tabT,
             self._dist,
             self._start,
+            sel,
         )
-        self._planes = kernels.plane_lists(self._start, self.m, self.stokes.grid[0])
-        kernels.index_tables(self._start, self.m, np.asarray(self.stokes.grid, np.int64), self._idx)
-        if self._items is None:  # set by the supports alone
-            self._items = kernels.plane_items(self.m, self.N)
-        self.positions = Y
-        self.timers["tables"] += time.perf_counter() - t0
+        kernels.index_tables(self._start, self.m, grid, self._idx, sel)
+        if self._active is None:
+            self._planes = kernels.plane_lists(self._start, self.m, self.stokes.grid[0])
+            return
+        self._active[sel] = True
+        act = np.flatnonzero(self._active)
+        ptr, part, offs = kernels.plane_lists(self._start[act], self.m[act], self.stokes.grid[0])
+        self._planes = (ptr, act[part], offs)
+
+    def activate(self, active):
+        """Give tables to these particles too (same positions): they may spread and be averaged."""
+        if self._active is None:
+            return
+        new = np.asarray(active, np.int64)
+        new = new[~self._active[new]]
+        if new.size:
+            t0 = time.perf_counter()
+            self._tables_for(new)
+            self.timers["tables"] += time.perf_counter() - t0
+
+    def _check_active(self, need):
+        if self._active is not None and np.any(need & ~self._active):
+            raise ValueError("averages asked of particles placed without tables (set_positions active=)")
 
     # --- the three stages of a solve ---------------------------------------------
     def spread(self, F=None, G=None, S=None, H=None, out=None):
@@ -208,6 +244,7 @@ class FCM:
         useD = np.any(F != 0, axis=1)
         useG = np.any(G.reshape(-1, 9) != 0, axis=1)
         useT = np.any(S.reshape(-1, 9) != 0, axis=1) | np.any(H != 0, axis=1)
+        self._check_active(useD | useG | useT)
         out = np.empty(self.stokes.real.shape, self.stokes.real_dtype) if out is None else out
         t0 = time.perf_counter()
         kernels.zero(out)
@@ -286,6 +323,7 @@ class FCM:
         """(V, M): V = ∫ u Δ and M_ij = ∫ ∂_j u_i Θ at each particle (of u + background if given)."""
         needV = self.needV if needV is None else needV
         needM = self.needM if needM is None else needM
+        self._check_active(np.asarray(needV, bool) | np.asarray(needM, bool))
         t0 = time.perf_counter()
         V = np.zeros((self.N, 3))
         M = np.zeros((self.N, 3, 3))
@@ -336,12 +374,16 @@ class FCM:
     def average_velocity(self, u, background=None):
         """V = ∫ u Δ of every particle (of u + background if given), no M: one particle per
         thread-iteration (kernels.gather_velocity), for many small supports."""
+        self._check_active(np.ones(self.N, bool))
         t0 = time.perf_counter()
         V = np.empty((self.N, 3))
+        if self._by_plane is None:
+            self._by_plane = np.argsort(self._start[:, 0] * self.stokes.grid[1] + self._start[:, 1], kind="stable")
         kernels.gather_velocity(
             u,
             u if background is None else background,
             background is not None,
+            self._by_plane,
             self._idx,
             self.m,
             self._tabD,
@@ -414,7 +456,7 @@ class FCM:
             S += Sbg
         if nr and F_change is not None and self.coarse is not None and np.any(F_change != 0):
             ca = self._coarse_forces()
-            ca.set_positions(self.positions)
+            ca.set_positions(self.positions, active=np.flatnonzero(rigid | np.any(F_change != 0, axis=1)))
             _, Mf = ca.average(ca._flow(F=F_change), needV=np.zeros(self.N, bool), needM=rigid)
             rf = to_five(Mf[rigid])
             self._place_rigidity_map()
@@ -533,7 +575,12 @@ class FCM:
         ca = None
         if (F is not None and np.any(F != 0)) or (Hn is not None and np.any(Hn != 0)):
             ca = self._coarse_forces()
-            ca.set_positions(self.positions)
+            # tables for the particles it spreads or averages: the rigid ones and the forced
+            act = rigid.copy()
+            for X in (F, H):
+                if X is not None:
+                    act |= np.any(np.asarray(X, float) != 0, axis=1)
+            ca.set_positions(self.positions, active=np.flatnonzero(act))
         self._place_rigidity_map()
         if ca is not None and self._coarse_forces_is_coarse():
             # every term in one flow: the forces' grid has the coarse grid's own Gaussians at

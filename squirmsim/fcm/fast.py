@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit, prange
 
 from .. import rng
-from . import accuracy, kernels
+from . import accuracy
 from .engine import FCM, Solution, _sym, rotation_from_gradient, to_five
 from .fast_pairs import cutoff, pair_corrections
 from .noise import RandomFlow
@@ -120,16 +120,13 @@ class _Coarse(FCM):
             self.spectrum_sum += spec
         self._summed += 1
 
-    def set_positions(self, Y):
-        super().set_positions(Y)
-        if self.active is not None:
-            self.set_active(self.active)
+    def set_positions(self, Y, active=None):
+        super().set_positions(Y, active=self.active if active is None else active)
 
     def set_active(self, active):
-        """Spread only these slots from now on (the tables of the configuration are kept)."""
+        """These slots get tables too (same configuration): they may spread from now on."""
         self.active = active
-        ptr, part, offs = kernels.plane_lists(self._start[active], self.m[active], self.stokes.grid[0])
-        self._planes = (ptr, active[part], offs)
+        self.activate(active)
 
 
 class _SmallGroup:
@@ -397,8 +394,8 @@ class FastFCM:
         self._coarse_active = None
 
     def _place_coarse(self, forced):
-        """Tables on the grid (once per configuration); the plane lists hold the large
-        particles and the forced small ones."""
+        """Tables on the grid for the large particles and the forced small ones, once per
+        configuration (small ones forced later in it get theirs then)."""
         nl = self.il.size
         active = np.concatenate([np.arange(nl), nl + np.flatnonzero(forced)])
         key = active.tobytes()
@@ -407,7 +404,7 @@ class FastFCM:
         if self._coarse_active is None:
             self.coarse.active = active
             self.coarse.set_positions(np.concatenate([self.positions[self.il], self.positions[self.isml]]))
-        else:  # same configuration, other forced particles: new plane lists only
+        else:  # same configuration, other forced particles: their tables, new plane lists
             self.coarse.set_active(active)
         self._coarse_active = key
 

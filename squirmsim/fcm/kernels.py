@@ -27,14 +27,15 @@ from numba import njit, prange
 
 
 @njit(cache=True, parallel=True)
-def gaussian_tables(Y, sigD, sigT, m, h, n, tabD, tabT, dist, start):
-    """1-D tables per particle and axis: normalised Gaussians and signed distances.
+def gaussian_tables(Y, sigD, sigT, m, h, n, tabD, tabT, dist, start, sel):
+    """1-D tables per particle and axis: normalised Gaussians and signed distances, for the
+    particles `sel` (the others' rows are left as they are).
 
     tabD[p, a, j] = (2 pi sD^2)^(-1/2) exp(-d^2 / 2 sD^2) at node start[p, a] + j,
     d = dist[p, a, j] = (start + j) h_a - Y_a (unwrapped, so images are exact).
     """
-    N = Y.shape[0]
-    for p in prange(N):
+    for e in prange(sel.size):
+        p = sel[e]
         cD = 1.0 / math.sqrt(2.0 * math.pi * sigD[p] ** 2)
         cT = 1.0 / math.sqrt(2.0 * math.pi * sigT[p] ** 2)
         for a in range(3):
@@ -233,10 +234,11 @@ def plane_items(m, N):
 
 
 @njit(cache=True, parallel=True)
-def index_tables(start, m, n, idx):
-    """idx[p, a, j] = (start[p, a] + j) mod n[a]: grid indices of the supports (no modulo in hot loops)."""
-    N = start.shape[0]
-    for p in prange(N):
+def index_tables(start, m, n, idx, sel):
+    """idx[p, a, j] = (start[p, a] + j) mod n[a] for p in sel: grid indices of the supports
+    (no modulo in hot loops)."""
+    for e in prange(sel.size):
+        p = sel[e]
         for a in range(3):
             for j in range(2 * m[p, a] + 1):
                 idx[p, a, j] = (start[p, a] + j) % n[a]
@@ -495,16 +497,18 @@ def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT,
 
 
 @njit(cache=True, parallel=True)
-def gather_velocity(u, b, useb, idx, m, tabD, dV, V):
+def gather_velocity(u, b, useb, order, idx, m, tabD, dV, V):
     """V_p = ∫ (u [+ b]) Δ_p for every particle, parallel over particles.
 
     For many small supports (the fast method's tracers: 9³ points each) a particle per
     thread-iteration beats gather_planes' plane items, whose per-line overhead dominates
-    9-point lines (measured 3.7 -> ~1 ms for the paper scene's 1255 tracers on 72³). Each
-    particle's sum is in a fixed order, so the bits do not depend on the thread count.
+    9-point lines (measured 3.6 -> 1.6 ms for the paper scene's 1255 tracers on 72³). The
+    particles are visited in `order` (by their supports' first x-plane: neighbours share
+    the grid's cache lines); each one's sum is in a fixed order, so the bits do not depend
+    on the thread count or on `order`.
     """
-    N = V.shape[0]
-    for p in prange(N):
+    for e in prange(order.size):
+        p = order[e]
         wx = 2 * m[p, 0] + 1
         wy = 2 * m[p, 1] + 1
         wz = 2 * m[p, 2] + 1
