@@ -91,34 +91,44 @@ def _filter(spec, filt):
                     spec[c, i, j, l] *= filt[i, j, l]
 
 
+@njit(cache=True, parallel=True)
+def _filter_into(dst, src, filt, add):
+    """dst (+)= filt src: a spectrum filtered into another buffer, no copy first."""
+    for c in range(3):
+        for i in prange(src.shape[1]):
+            for j in range(src.shape[2]):
+                for l in range(src.shape[3]):
+                    if add:
+                        dst[c, i, j, l] += filt[i, j, l] * src[c, i, j, l]
+                    else:
+                        dst[c, i, j, l] = filt[i, j, l] * src[c, i, j, l]
+
+
 class _Coarse(FCM):
     """The large particles' FCM; slots of small particles spread only while forced.
 
-    While `spectrum_sum` is set, the spectra of the solve's flows (its first flow and each
-    rigidity correction) are summed there before their inverse transforms: the small
-    particles' filters then need no forward transform of the flow.
+    While `on_flow_spectrum` is set, it sees the spectrum of each of the solve's flows (its
+    first flow, then each rigidity correction: first=True once) before the inverse
+    transform: the small particles' filters then need no forward transform of the flow.
     """
 
     active = None
-    spectrum_sum = None
-    _summed = 0
+    on_flow_spectrum = None
+    _flows = 0
 
     def _flow(self, F=None, G=None, S=None, H=None, cut=False):
-        if self.spectrum_sum is None:
+        if self.on_flow_spectrum is None:
             return super()._flow(F, G, S, H, cut)
         self.spread(F, G, S, H, out=self.stokes.real)
         t0 = time.perf_counter()
-        u = self.stokes.solve_in_place(on_spectrum=self._add_spectrum)
+        u = self.stokes.solve_in_place(on_spectrum=self._see_spectrum)
         self.timers["fft"] += time.perf_counter() - t0
         self.counts["fft"] += 1
         return u
 
-    def _add_spectrum(self, spec):
-        if self._summed == 0:
-            np.copyto(self.spectrum_sum, spec)
-        else:
-            self.spectrum_sum += spec
-        self._summed += 1
+    def _see_spectrum(self, spec):
+        self.on_flow_spectrum(spec, self._flows == 0)
+        self._flows += 1
 
     def set_positions(self, Y, active=None):
         super().set_positions(Y, active=self.active if active is None else active)
@@ -152,8 +162,9 @@ class _SmallGroup:
         # forward-backward pair, which unnormalised (measured) plans leave N times too large
         self.filt = np.where(green > 0, np.exp(-0.5 * kk * (self.sigma**2 - tau**2)), 0.0)
         self.filt_roundtrip = self.filt * st.inverse_scale
-
-        self.noise_real = None  # the step's random flow, filtered (kept for the drifter)
+        # the step's random flow, filtered (kept for the drifter and the corrector), in
+        # buffers of its own so that the solve's flows can be filtered meanwhile
+        self.noise_real, self._noise_spec, _, self._noise_backward = st.make_buffers()
 
     def evaluate(self, u):
         st = self.fcm.stokes
@@ -164,20 +175,17 @@ class _SmallGroup:
         return self.fcm.average_velocity(st.real)
 
     def filter_spectrum(self, spec):
-        """Keep the filtered real-space field of a flow given by its spectrum (3 inverse FFTs, no forward)."""
-        st = self.fcm.stokes
-        np.copyto(st.spec, spec)
-        _filter(st.spec, self.filt)
-        st.backward()
-        if self.noise_real is None:
-            self.noise_real = np.empty_like(st.real)
-        np.copyto(self.noise_real, st.real)
+        """Filter a flow given by its spectrum (the random flow's) into noise_real (3 inverse FFTs)."""
+        _filter_into(self._noise_spec, spec, self.filt, False)
+        self._noise_backward()
 
-    def evaluate_spectrum(self, spec, plus_noise=False):
-        """V of a flow given by its spectrum (3 inverse FFTs), plus the filtered random flow."""
+    def add_spectrum(self, spec, first):
+        """Filter a solve's flow, given by its spectrum, into this group's spectrum (summed)."""
+        _filter_into(self.fcm.stokes.spec, spec, self.filt, not first)
+
+    def evaluate_summed(self, plus_noise=False):
+        """V of the summed filtered flows (3 inverse FFTs), plus the filtered random flow."""
         st = self.fcm.stokes
-        np.copyto(st.spec, spec)
-        _filter(st.spec, self.filt)
         st.backward()
         return self.fcm.average_velocity(st.real, self.noise_real if plus_noise else None)
 
@@ -349,8 +357,7 @@ class FastFCM:
         total = self.coarse.memory_bytes()
         for g in self.groups:
             total += g.fcm.memory_bytes() + g.filt.nbytes + g.filt_roundtrip.nbytes
-            if g.noise_real is not None:
-                total += g.noise_real.nbytes
+            total += g.noise_real.nbytes + g._noise_spec.nbytes
         return int(total)
 
     def grid_self_mobility(self, sigma):
@@ -373,6 +380,12 @@ class FastFCM:
         std = np.sqrt(2.0 * kT * np.maximum(mu - m, 0.0) / dt)
         self.noise = FastRandomFlow(self.stokes, kT, dt, seed, std, on_spectrum=self._noise_spectrum)
         return self.noise
+
+    def _add_flow_spectrum(self, spec, first):
+        t0 = time.perf_counter()
+        for g in self.groups:
+            g.add_spectrum(spec, first)
+        self.timers["small_eval"] += time.perf_counter() - t0
 
     def _noise_spectrum(self, spec):
         t0 = time.perf_counter()
@@ -563,9 +576,8 @@ class FastFCM:
         self._place_coarse(forced)
         c = self.coarse
         if ns:
-            if c.spectrum_sum is None:
-                c.spectrum_sum = np.empty_like(c.stokes.spec)
-            c._summed = 0
+            c._flows = 0
+            c.on_flow_spectrum = self._add_flow_spectrum
         try:
             sol = c.solve(
                 F=Fc,
@@ -578,7 +590,7 @@ class FastFCM:
                 F_change=Fcc,
             )
         finally:
-            summed, spec_sum, c.spectrum_sum = c._summed, c.spectrum_sum, None
+            flows, c.on_flow_spectrum = c._flows, None
         V = np.zeros((N, 3))
         Om = np.zeros((N, 3))
         E = np.zeros((N, 3, 3))
@@ -590,14 +602,13 @@ class FastFCM:
         S[il] = sol.S[:nl]
         if ns:
             noise = self.noise is not None and background is self.noise.field
-            if summed and (background is None or noise):
+            if flows and (background is None or noise):
                 t0 = time.perf_counter()
                 for g in self.groups:
-                    V[isml[g.index]] = g.evaluate_spectrum(spec_sum, plus_noise=noise)
+                    V[isml[g.index]] = g.evaluate_summed(plus_noise=noise)
                 self.timers["small_eval"] += time.perf_counter() - t0
             else:
                 V[isml] = self._small_velocities(c.last_flow)
-            c.spectrum_sum = spec_sum  # kept for the next solve
         V += Vcorr
         self._add_noise(V, background)
 
