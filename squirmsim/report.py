@@ -175,6 +175,16 @@ def _fast_method(scene, model) -> list[str]:
         f"tau = {e.tau:.4g}); forces spread with Sigma = {e.Sigma:.4g} + potential dipole, "
         f"pair corrections within {e.pair_cutoff:.4g}"
     )
+    nr = int(e.coarse.rigid.sum())
+    if nr:
+        how = (
+            f"a dense {5 * nr}x{5 * nr} matrix (periodic Theta-Theta kernel)"
+            if e.coarse.dense_rigidity is not None
+            else f"solves on the {'x'.join(map(str, e.coarse.coarse.stokes.grid))} Theta grid"
+            if e.coarse.coarse is not None
+            else "solves on the grid"
+        )
+        L.append(f"  rigidity CG products: {how}")
     if model.noise is not None:
         mu, m = e.small_mobility
         share = ", ".join(sorted({f"{float(x):.3f}" for x in m / mu}))

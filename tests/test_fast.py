@@ -398,6 +398,7 @@ def test_validate_names_species_grids_and_approximation(tmp_path):
     assert "set by the large species sq" in out and "spectrally coupled: tr" in out
     assert "grids each species alone would need" in out and "tr 70x70x70" in out
     assert "approximation: small particles' Brownian increments" in out
+    assert "rigidity CG products: a dense 10x10 matrix" in out
 
 
 def test_brownian_fast_needs_a_cubic_box():
