@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import accuracy, kernels
+from .dense_rigidity import DenseRigidity
 from .stokes import SpectralStokes
 
 # Orthonormal basis (Frobenius) of symmetric traceless 3x3 matrices: in these five
@@ -37,7 +38,7 @@ CG_TOLERANCE_FACTOR = 10.0
 # The coarse solves that predict the warm start stop at this fraction of the CG tolerance
 PREDICTOR_CG_FACTOR = 0.1
 # Rigid particles up to this many get the dense rigidity map (use_dense_rigidity): its
-# build grows like n² (~2 us a pair on 2 threads), a coarse-grid product costs ~6 ms.
+# build grows like n² (~1-2 us a pair on 2 threads), a coarse-grid product costs ~6 ms.
 DENSE_MAX_RIGID = 150
 
 
@@ -739,8 +740,6 @@ class FCM:
         """Apply the coarse rigidity map as a dense matrix (fcm.dense_rigidity) instead of a
         coarse-grid solve per CG product, where the rigid particles are of one radius and at
         most max_rigid (default DENSE_MAX_RIGID) of them. True when it is in use."""
-        from .dense_rigidity import DenseRigidity
-
         max_rigid = DENSE_MAX_RIGID if max_rigid is None else int(max_rigid)
         a = self.radii[self.rigid]
         if self.coarse is None or a.size == 0 or a.size > max_rigid or np.ptp(a) > 1e-12 * a.max():
