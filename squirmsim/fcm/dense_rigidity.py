@@ -1,25 +1,26 @@
 """The rigidity map of the large particles as a dense matrix: stresslet -> Θ-strain.
 
-The coarse rigidity solves (the warm start's predictor and the corrections of the
-two-grid solve) need B = -(map S -> E) on the rigid particles' Θ envelopes only. On a
-grid each product costs a solve; between two Gaussians of variances σ_i², σ_j² FCM's
-map is a closed form of the combined width w² = σ_i² + σ_j² (the unbounded pair mobility
-M(x; w) = A(r) I + B(r) x xᵀ of fcm.fast_pairs, differentiated twice): with n rigid
-particles it is a 5n × 5n matrix built once per configuration and applied for ~25 n²
-flops.
+The coarse rigidity solves (the warm start's predictor, the accepted residual's
+refinement and the corrections of the two-grid solve) need B = -(map S -> E) on the
+rigid particles' Θ envelopes only. On a grid each product costs a solve. Between two
+Gaussians of variances σ_i², σ_j², FCM's map depends only on w² = σ_i² + σ_j² and the
+separation: with n rigid particles it is a 5n × 5n matrix, built once per configuration
+and applied for ~25 n² flops.
 
-For a symmetric traceless S at j the flow near i is u = P(r) S x + Q(r) x (xᵀ S x),
-x = Y_i - Y_j, P = A'/r + B, Q = B'/r (the trace of S drops out), and its strain is
+Unbounded part, in closed form: for a symmetric traceless S at j the flow near i is
+u = P(r) S x + Q(r) x (xᵀ S x), x = Y_i - Y_j, P = A'/r + B, Q = B'/r, with
+M(x; w) = A(r) I + B(r) x xᵀ the unbounded pair mobility (fast_pairs.mobility_coefficients;
+the trace of S drops out), and its strain, averaged with Θ_i, is
 
-    E = P S + (P'/(2r) + Q) (x (Sx)ᵀ + (Sx) xᵀ) + (Q'/r) (xᵀ S x) x xᵀ  (+ a multiple of I),
+    E = P S + (P'/(2r) + Q) (x (Sx)ᵀ + (Sx) xᵀ) + (Q'/r) (xᵀ S x) x xᵀ  (+ a multiple of I).
 
-averaged with Θ_i. The self block is the exact self-strain of the engine.
+Periodic part: the remainder K_per - K_unbounded (the images, and the band limit of the
+spectrum) is smooth on the box's scale; it is tabulated once from the periodic kernel's
+spectrum and interpolated at the minimum-image separation. The self block is the
+unbounded self-strain plus the remainder at 0 (the particle's own images).
 
-What it leaves out: the periodic images beyond the minimum image (the stresslet-strain
-kernel decays like r⁻³, so they weigh ~(σ/L)³) and the grid's own discretisation. A
-predictor corrected by the extrapolated fine-minus-predictor difference (model.py) and
-checked by the fine residual is insensitive to both: tests/test_dense_rigidity.py
-measures the matrix against the grid's map.
+Measured (tests/test_dense_rigidity.py): the lattice oracle's assembled map to 1e-6, the
+fine grid's own map to 1e-7 in the paper box, where the Θ grid's solves were at 5e-5.
 """
 
 from __future__ import annotations
@@ -30,21 +31,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..physics.neighbours import _min_image
-
-_SQ2 = math.sqrt(2.0)
-_SQPI = math.sqrt(math.pi)
-
-
-@njit(cache=True)
-def _ab(r, w, eta):
-    """A(r), B(r) of the unbounded FCM pair mobility M = A I + B x xᵀ (combined width w)."""
-    z = r / (_SQ2 * w)
-    e = math.erf(z)
-    g = math.exp(-0.5 * r * r / (w * w))
-    w2r2 = w * w / (r * r)
-    A = ((1.0 + w2r2) * e - (_SQ2 * w / (r * _SQPI)) * g) / (8.0 * math.pi * eta * r)
-    B = ((1.0 - 3.0 * w2r2) * e + (3.0 * _SQ2 * w / (r * _SQPI)) * g) / (8.0 * math.pi * eta * r**3)
-    return A, B
+from .fast_pairs import mobility_coefficients
 
 
 @njit(cache=True)
@@ -55,9 +42,9 @@ def strain_coefficients(r, w, eta):
     truncation and rounding both ~1e-8 relative.
     """
     h = 1e-4 * r
-    Am, Bm = _ab(r - h, w, eta)
-    A0, B0 = _ab(r, w, eta)
-    Ap, Bp = _ab(r + h, w, eta)
+    Am, Bm = mobility_coefficients(r - h, w, eta)
+    A0, B0 = mobility_coefficients(r, w, eta)
+    Ap, Bp = mobility_coefficients(r + h, w, eta)
     A1 = (Ap - Am) / (2.0 * h)
     A2 = (Ap - 2.0 * A0 + Am) / (h * h)
     B1 = (Bp - Bm) / (2.0 * h)

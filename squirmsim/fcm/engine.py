@@ -324,31 +324,15 @@ class FCM:
         """(V, M): V = ∫ u Δ and M_ij = ∫ ∂_j u_i Θ at each particle (of u + background if given)."""
         needV = self.needV if needV is None else needV
         needM = self.needM if needM is None else needM
-        self._check_active(np.asarray(needV, bool) | np.asarray(needM, bool))
+        need = np.asarray(needV, bool) | np.asarray(needM, bool)
+        self._check_active(need)
+        if self.gather_by_particle:
+            V, M = self._gather_by_particle(u, background, np.flatnonzero(need), needM)
+            V[~np.asarray(needV, bool)] = 0.0
+            return V, M
         t0 = time.perf_counter()
         V = np.zeros((self.N, 3))
         M = np.zeros((self.N, 3, 3))
-        if self.gather_by_particle:
-            kernels.gather_moments(
-                u,
-                u if background is None else background,
-                background is not None,
-                np.flatnonzero(np.asarray(needV, bool) | np.asarray(needM, bool)),
-                self._idx,
-                self.m,
-                self._tabD,
-                self._tabT,
-                self._dist,
-                self.sigT,
-                np.asarray(needM, np.bool_),
-                self.stokes.cell_volume,
-                V,
-                M,
-            )
-            V[~np.asarray(needV, bool)] = 0.0
-            self.timers["gather"] += time.perf_counter() - t0
-            self.counts["gather"] += 1
-            return V, M
         ip, jx = self._items
         kernels.gather_planes(
             u,
@@ -373,27 +357,37 @@ class FCM:
         return V, M
 
     def average_velocity(self, u, background=None):
-        """V = ∫ u Δ of every particle (of u + background if given), no M: one particle per
-        thread-iteration (kernels.gather_velocity), for many small supports."""
+        """V = ∫ u Δ of every particle (of u + background if given), no M: by particle in
+        the order of their supports' first plane (kernels.gather_moments), for many small
+        supports."""
         self._check_active(np.ones(self.N, bool))
-        t0 = time.perf_counter()
-        V = np.empty((self.N, 3))
         if self._by_plane is None:
             self._by_plane = np.argsort(self._start[:, 0] * self.stokes.grid[1] + self._start[:, 1], kind="stable")
-        kernels.gather_velocity(
+        return self._gather_by_particle(u, background, self._by_plane, np.zeros(self.N, bool))[0]
+
+    def _gather_by_particle(self, u, background, sel, needM):
+        t0 = time.perf_counter()
+        V = np.zeros((self.N, 3))
+        M = np.zeros((self.N, 3, 3))
+        kernels.gather_moments(
             u,
             u if background is None else background,
             background is not None,
-            self._by_plane,
+            sel,
             self._idx,
             self.m,
             self._tabD,
+            self._tabT,
+            self._dist,
+            self.sigT,
+            np.asarray(needM, np.bool_),
             self.stokes.cell_volume,
             V,
+            M,
         )
         self.timers["gather"] += time.perf_counter() - t0
         self.counts["gather"] += 1
-        return V
+        return V, M
 
     # --- mobility problem -------------------------------------------------------------
     def solve(

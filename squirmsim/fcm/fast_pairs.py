@@ -32,14 +32,21 @@ _SQPI = math.sqrt(math.pi)
 
 
 @njit(cache=True)
-def _add_mobility(x0, x1, x2, r, w, eta, s, C):
-    """C += s M(x; w) (unbounded FCM pair mobility of combined width w, r > 0)."""
+def mobility_coefficients(r, w, eta):
+    """A(r), B(r) of the unbounded FCM pair mobility M(x; w) = A I + B x xᵀ (combined width w, r > 0)."""
     z = r / (_SQ2 * w)
     e = math.erf(z)
     g = math.exp(-0.5 * r * r / (w * w))
     w2r2 = w * w / (r * r)
     A = ((1.0 + w2r2) * e - (_SQ2 * w / (r * _SQPI)) * g) / (8.0 * math.pi * eta * r)
     B = ((1.0 - 3.0 * w2r2) * e + (3.0 * _SQ2 * w / (r * _SQPI)) * g) / (8.0 * math.pi * eta * r**3)
+    return A, B
+
+
+@njit(cache=True)
+def _add_mobility(x0, x1, x2, r, w, eta, s, C):
+    """C += s M(x; w) (unbounded FCM pair mobility of combined width w, r > 0)."""
+    A, B = mobility_coefficients(r, w, eta)
     x = (x0, x1, x2)
     for i in range(3):
         C[i, i] += s * A
@@ -200,35 +207,8 @@ def pair_corrections(Y, box, src, F, sig_src, c_src, sig2_grid, sigD, sigT, need
     """
     Y = np.ascontiguousarray(Y, float)
     box = np.asarray(box, float)
-    if len(src) * Y.shape[0] <= DIRECT_SEARCH_PAIRS:
-        _source_corrections(
-            Y,
-            box,
-            float(rc),
-            np.asarray(src, np.int64),
-            np.ascontiguousarray(F, float),
-            np.asarray(sig_src, float),
-            np.asarray(c_src, float),
-            float(sig2_grid),
-            np.asarray(sigD, float),
-            np.asarray(sigT, float),
-            np.asarray(needM, np.bool_),
-            float(eta),
-            V,
-            M,
-        )
-        return
-    I, J = pairs_within(Y, box, rc)
-    q_of = np.full(Y.shape[0], -1, np.int64)
-    q_of[src] = np.arange(src.size)
-    keep = (q_of[I] >= 0) | (q_of[J] >= 0)
-    _pair_corrections(
-        Y,
-        box,
-        np.ascontiguousarray(I[keep]),
-        np.ascontiguousarray(J[keep]),
-        np.asarray(src, np.int64),
-        q_of,
+    src = np.asarray(src, np.int64)
+    terms = (
         np.ascontiguousarray(F, float),
         np.asarray(sig_src, float),
         np.asarray(c_src, float),
@@ -240,3 +220,11 @@ def pair_corrections(Y, box, src, F, sig_src, c_src, sig2_grid, sigD, sigT, need
         V,
         M,
     )
+    if len(src) * Y.shape[0] <= DIRECT_SEARCH_PAIRS:
+        _source_corrections(Y, box, float(rc), src, *terms)
+        return
+    I, J = pairs_within(Y, box, rc)
+    q_of = np.full(Y.shape[0], -1, np.int64)
+    q_of[src] = np.arange(src.size)
+    keep = (q_of[I] >= 0) | (q_of[J] >= 0)
+    _pair_corrections(Y, box, np.ascontiguousarray(I[keep]), np.ascontiguousarray(J[keep]), src, q_of, *terms)
