@@ -2,7 +2,8 @@
 # Every speed figure of the README, in one go, on an otherwise idle machine:
 #   PYTHONPATH=. sh benchmarks/speed_suite.sh benchmarks/results
 # paper_steps: one process per scene (peak memory is per process); fast_speed: the fast
-# method against the full model and the floor, at 2.2 %, 15 % and 2.2 % with 12 550 tracers.
+# method against the full model and the floor, at 2.2 %, 15 % and 2.2 % with 12 550 tracers;
+# fast_kernels: where the fast step goes and its kernel choices.
 set -eu
 out=${1:-benchmarks/results}
 scenes=${SCENES:-"phi_0 phi_0.4 phi_0.8 phi_1.6 phi_2.2 phi_5 phi_10 phi_15 case_i_passive_2.2 case_ii_noflow_2.2 steady_beta_0.12_2.2 chlamy_beta_0.12_2.2 chlamy_beta_0.5_2.2"}
@@ -24,3 +25,5 @@ for args in "configs/paper/phi_2.2.toml --repeat 7:phi_2.2" "configs/paper/phi_1
     { echo "# PYTHONPATH=. python benchmarks/fast_speed.py $a   ($(date -u); load $(cut -d' ' -f1-3 /proc/loadavg))";
       python benchmarks/fast_speed.py $a; echo "# load after: $(cut -d' ' -f1-3 /proc/loadavg)"; } > "$out/fast_speed_$tag.txt"
 done
+{ echo "# PYTHONPATH=. python benchmarks/fast_kernels.py   ($(date -u); load $(cut -d' ' -f1-3 /proc/loadavg))";
+  python benchmarks/fast_kernels.py; } > "$out/fast_kernels.txt"

@@ -384,3 +384,51 @@ def test_random_flow_joins_the_coarse_predictor_cg(monkeypatch):
     assert m1.fine_corrections == 0 and m0.fine_corrections == 0
     assert np.max(w1[1:]) < 0.5, w1
     assert np.abs(d1 - d0).max() < 1e-3 * np.abs(d0).max()
+
+
+@pytest.mark.parametrize("precision", ["double", "single"])
+def test_gathers_by_particle_match_the_plane_items(precision):
+    """kernels.gather_moments (the fast method's gathers) against gather_planes, an
+    independent loop structure over the same tables: V and M of a mix of particles, with
+    and without a background, to 1e-12 of their largest values; V of everyone in plane
+    order (average_velocity) likewise. A wrong moment term (e.g. dx for dy) misses by O(1)."""
+    e = FCM([L] * 3, (40, 40, 40), ETA, RADII, rigid=[True, False, True, False], tolerance=1e-4, precision=precision)
+    e.set_positions(Y0)
+    rng = np.random.default_rng(4)
+    u = rng.normal(size=e.stokes.real.shape).astype(e.stokes.real_dtype)
+    b = rng.normal(size=e.stokes.real.shape).astype(e.stokes.real_dtype)
+    needV = np.array([True, False, True, True])
+    needM = np.array([True, True, False, True])
+    for bg in (None, b):
+        ref = e.average(u, needV=needV, needM=needM, background=bg)
+        e.gather_by_particle = True
+        got = e.average(u, needV=needV, needM=needM, background=bg)
+        e.gather_by_particle = False
+        for x, y in zip(got, ref):
+            assert rel(x, y) < 1e-12
+        assert not got[0][1].any() and not got[1][2].any()  # left out as asked
+        V = e.average_velocity(u, background=bg)
+        assert rel(V, e.average(u, needV=np.ones(4, bool), needM=np.zeros(4, bool), background=bg)[0]) < 1e-12
+
+
+def test_tables_of_the_active_particles_only():
+    """set_positions(active=): the spread and the averages of the active particles equal the
+    full tables' bit for bit; spreading or averaging one without tables is refused until
+    activate() gives it its tables."""
+    full = FCM([L] * 3, (40, 40, 40), ETA, RADII, rigid=[True, False, True, False], tolerance=1e-4)
+    part = FCM([L] * 3, (40, 40, 40), ETA, RADII, rigid=[True, False, True, False], tolerance=1e-4)
+    full.set_positions(Y0)
+    part.set_positions(Y0, active=[0, 2])
+    F = F0.copy()
+    F[[1, 3]] = 0.0
+    uf = full.flow(F=F)
+    assert np.array_equal(part.flow(F=F), uf)
+    only = np.array([True, False, True, False])
+    for x, y in zip(part.average(uf, needV=only, needM=only), full.average(uf, needV=only, needM=only)):
+        assert np.array_equal(x, y)
+    with pytest.raises(ValueError, match="without tables"):
+        part.flow(F=F0)
+    with pytest.raises(ValueError, match="without tables"):
+        part.average(uf)
+    part.activate([1, 3])
+    assert np.array_equal(part.flow(F=F0), full.flow(F=F0))

@@ -95,7 +95,8 @@ def next_fast_size(n: int, primes=(2, 3, 5, 7)) -> int:
 
 
 # Single-precision r2c transforms measured here (1 thread, FFTW_MEASURE), ns a point:
-# 54³ 3.2, 56³ 2.6, 64³ 1.8, 70³ 3.5, 72³ 2.3, 75³ 4.5, 80³ 2.2. Sizes of factors 2 and 3
+# 54³ 3.2, 56³ 2.6, 64³ 1.8, 70³ 3.6, 72³ 2.3-2.7, 75³ 4.5-4.7, 80³ 2.4
+# (benchmarks/fast_kernels.py, benchmarks/results/fast_kernels.txt). Sizes of factors 2 and 3
 # alone are the cheapest a point; a few more points than a size with 5 or 7 still pay.
 SMOOTH_SIZE_SLACK = 1.1
 
@@ -103,12 +104,8 @@ SMOOTH_SIZE_SLACK = 1.1
 def smooth_grid(box, h_max: float) -> tuple[int, int, int]:
     """Like auto_grid, preferring sizes of factors 2 and 3 (at most SMOOTH_SIZE_SLACK more
     points an axis): 72 rather than 70 for the paper box's fast grid, ~30 % less a transform."""
-    out = []
-    for L in box:
-        n = math.ceil(L / h_max - 1e-9)
-        fast, smooth = next_fast_size(n), next_fast_size(n, (2, 3))
-        out.append(smooth if smooth <= SMOOTH_SIZE_SLACK * fast else fast)
-    return tuple(out)
+    fast, smooth = auto_grid(box, h_max), auto_grid(box, h_max, primes=(2, 3))
+    return tuple(s if s <= SMOOTH_SIZE_SLACK * f else f for f, s in zip(fast, smooth))
 
 
 # Squirming modes (G on grad Delta, H on lap Theta) and Theta-averaged rotation carry one
@@ -123,9 +120,9 @@ def max_spacing(envelopes, tolerance: float) -> float:
     return min(sig / min_sigma_over_h(tolerance / (DERIVATIVE_ERROR_FACTOR if der else 1.0)) for sig, der in envelopes)
 
 
-def auto_grid(box, h_max: float) -> tuple[int, int, int]:
-    """Coarsest FFT-friendly grid with spacing at most h_max."""
-    return tuple(next_fast_size(math.ceil(L / h_max - 1e-9)) for L in box)
+def auto_grid(box, h_max: float, primes=(2, 3, 5, 7)) -> tuple[int, int, int]:
+    """Coarsest FFT-friendly grid (sizes of factors in `primes`) with spacing at most h_max."""
+    return tuple(next_fast_size(math.ceil(L / h_max - 1e-9), primes) for L in box)
 
 
 def grid_problem(box, grid, h_max: float, tolerance: float) -> str | None:

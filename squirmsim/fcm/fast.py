@@ -278,7 +278,7 @@ class FastFCM:
         # ~6 ms each (tests/test_dense_rigidity.py).
         self.dense_rigidity = self.coarse.use_dense_rigidity()
         # its averages are the large particles' alone (17³ supports on the paper's 72³):
-        # by particle, 1.5 -> 1.1 ms (V and M) and 1.1 -> 0.6 ms (V) measured
+        # by particle: ~25 % less than by plane item (benchmarks/fast_kernels.py)
         self.coarse.gather_by_particle = True
         # small slots: force on Δ_Σ, potential dipole -c F on ∇²Θ_Σ (same width)
         self.coarse.sigT[nl:] = self.Sigma

@@ -503,9 +503,10 @@ def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needM, dV, V
     independent of the thread count and of `sel`'s order).
 
     Against gather_planes' plane items: no scratch for the particles left out (the fast
-    method's squirmers, 17³ points each on 72³: 1.5 -> 0.9 ms for V and M), and no per-line
-    overhead on small supports (its 1255 tracers, 9³ points each: 3.6 -> 1.6 ms for V,
-    visited by their supports' first plane so that neighbours share cache lines).
+    method's squirmers, 17³ points each on 72³: ~25 % less for V and M), and no per-line
+    overhead on small supports (its 1255 tracers, 9³ points each: about half for V,
+    visited by their supports' first plane so that neighbours share cache lines); caches
+    flushed before each, benchmarks/fast_kernels.py.
     """
     for e in prange(sel.size):
         p = sel[e]

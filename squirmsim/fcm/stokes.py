@@ -25,6 +25,8 @@ far below any tolerance the Gaussians' supports are chosen for (>= 1e-5).
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pyfftw
 
@@ -37,8 +39,9 @@ SLABS = 8
 # Grids up to this many points get two slabs per component: their transforms are so short
 # that dispatching 8 slabs cost ~1.8x the work at 54^3 (2 workers, float32: 2.3 ms against
 # 1.3 ms a 3-component transform), and one slab a component leaves one of two workers idle
-# a third of the time (forward + backward, float32, 2 workers: 54³ 2.75 -> 2.45 ms,
-# 72³ 4.55 -> 4.0 ms with two).
+# a third of the time. Forward + backward, float32, 2 workers, interleaved: the fastest
+# of 300 rounds 2.4 -> 2.1-2.2 ms (54³) and 4.2 -> 3.6-4.4 ms (72³) with two, the medians
+# 0-12 % lower or up to 9 % higher from run to run (benchmarks/fast_kernels.py).
 SMALL_GRID_POINTS = 2**19
 SMALL_GRID_SLABS = 2
 
@@ -150,8 +153,6 @@ class _StaticPool:
     """
 
     def __init__(self, n):
-        import threading
-
         self._go = [threading.Semaphore(0) for _ in range(n - 1)]
         self._done = threading.Semaphore(0)
         self._box = [None]  # the stage being run, shared with the workers

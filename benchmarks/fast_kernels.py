@@ -1,0 +1,190 @@
+"""Where the fast step goes, and the kernel choices behind it, in one process.
+
+    PYTHONPATH=. python benchmarks/fast_kernels.py [scene] [--steps 40]
+
+1. The step, every FFT and Numba kernel call timed by wrapping it (ms a step, by kernel
+   and grid), after a few warm steps: the breakdown in docs/fast_method.md.
+2. The gathers: gather_planes (plane items) against gather_moments (by particle) for the
+   tracers (V, plane order) and the large particles (V and M), caches flushed before each.
+3. r2c float32 transforms of one component, 1 thread, FFTW_MEASURE: ns a point by size
+   (why the fast grid takes sizes of factors 2 and 3).
+4. Slab transforms of 3 components on 2 workers, forward + backward, 1 or 2 slabs a
+   component (why small grids get two).
+Medians of repeated calls; a shared machine moves them by ~20 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import time
+
+import numpy as np
+import pyfftw
+
+from squirmsim.fcm import dense_rigidity, fast, kernels, noise, stokes
+from squirmsim.physics import neighbours
+from squirmsim.scene import load_scene
+from squirmsim.simulation import Simulation
+
+_FLUSH = np.ones(40_000_000)
+
+
+def median_ms(fn, n=20, flush=False):
+    fn()
+    ts = []
+    for _ in range(n):
+        if flush:
+            _FLUSH.sum()
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(ts))
+
+
+def wrap(T, C, mod, name, key):
+    f = getattr(mod, name)
+
+    def g(*a, **k):
+        t0 = time.perf_counter()
+        r = f(*a, **k)
+        kk = (name,) + key(*a)
+        T[kk] += time.perf_counter() - t0
+        C[kk] += 1
+        return r
+
+    setattr(mod, name, g)
+
+
+def install_timers():
+    """Wrap every kernel and slab transform (before the engines are built: they bind the
+    transforms' methods). Returns the (time, count) tallies, keyed by kernel and grid."""
+    T, C = collections.defaultdict(float), collections.Counter()
+    for mod, name, key in (
+        (kernels, "gather_planes", lambda *a: (a[0].shape[1],)),
+        (kernels, "gather_moments", lambda *a: (a[0].shape[1], a[3].size)),
+        (kernels, "spread_idx", lambda *a: (a[0].shape[1],)),
+        (kernels, "project_stokes", lambda *a: (a[0].shape[1],)),
+        (kernels, "gaussian_tables", lambda *a: ()),
+        (kernels, "index_tables", lambda *a: ()),
+        (kernels, "plane_lists", lambda *a: ()),
+        (dense_rigidity, "_fill", lambda *a: (a[0].shape[0],)),
+        (noise, "draw_colour", lambda *a: (a[0].shape[1],)),
+        (fast, "_filter_into", lambda *a: (a[0].shape[1],)),
+        (fast, "_filter", lambda *a: (a[0].shape[1],)),
+        (neighbours, "_grid_pairs_within", lambda *a: ()),
+    ):
+        wrap(T, C, mod, name, key)
+
+    def timed(f, name):
+        def g(self):
+            t0 = time.perf_counter()
+            f(self)
+            kk = (name, self._stages_fwd[0][0][0].input_shape[1])  # the grid's edge
+            T[kk] += time.perf_counter() - t0
+            C[kk] += 1
+
+        return g
+
+    stokes.SlabTransforms.forward = timed(stokes.SlabTransforms.forward, "forward")
+    stokes.SlabTransforms.backward = timed(stokes.SlabTransforms.backward, "backward")
+    return T, C
+
+
+def step_profile(sim, steps, T, C):
+    sim.step(3)
+    T.clear()
+    C.clear()
+    t0 = time.perf_counter()
+    sim.step(steps)
+    total = (time.perf_counter() - t0) / steps
+    print(f"step {1e3 * total:.1f} ms ({steps} steps, every call below wrapped)")
+    acc = 0.0
+    for k in sorted(T, key=lambda k: -T[k]):
+        acc += T[k]
+        print(f"  {str(k):34s} {C[k] / steps:5.1f} a step  {1e3 * T[k] / steps:6.2f} ms a step")
+    print(f"  accounted {1e3 * acc / steps:.1f} ms a step; the rest is Python and small NumPy work")
+
+
+def gathers(sim):
+    e = sim.model.engine
+    c, g = e.coarse, e.groups[0].fcm
+    u = np.random.default_rng(0).random(c.stokes.real.shape).astype(c.stokes.real_dtype)
+    noM = np.zeros(g.N, bool)
+    c_V = np.zeros(c.N, bool)
+    c_V[: e.il.size] = True
+    for name, fcm, needV, needM in (("tracers, V", g, np.ones(g.N, bool), noM), ("large, V+M", c, c_V, c_V)):
+        plane = fcm.gather_by_particle
+        fcm.gather_by_particle = False
+        t_planes = median_ms(lambda: fcm.average(u, needV=needV, needM=needM), flush=True)
+        if fcm is g:
+            t_part = median_ms(lambda: g.average_velocity(u), flush=True)
+        else:
+            fcm.gather_by_particle = True
+            t_part = median_ms(lambda: fcm.average(u, needV=needV, needM=needM), flush=True)
+        fcm.gather_by_particle = plane
+        print(f"  {name:12s} gather_planes {t_planes:.2f} ms   gather_moments {t_part:.2f} ms  (caches flushed)")
+
+
+def transform_sizes():
+    for n in (54, 56, 60, 64, 70, 72, 75, 80):
+        a = pyfftw.empty_aligned((n, n, n), "float32")
+        b = pyfftw.empty_aligned((n, n, n // 2 + 1), "complex64")
+        plan = pyfftw.FFTW(a, b, axes=(0, 1, 2), threads=1, flags=("FFTW_MEASURE",))
+        a[...] = np.random.default_rng(1).random(a.shape)
+        t = median_ms(plan, n=40)
+        print(f"  {n}³: {t:.2f} ms, {1e6 * t / n**3:.2f} ns a point")
+
+
+def slabs(rounds=300):
+    """Both slab counts of both grids, interleaved round by round (a load change moves all)."""
+    tr = {}
+    before = stokes.slab_count
+    for n in (54, 72):
+        for count in (1, 2):
+            stokes.slab_count = lambda shape, k=count: k
+            try:
+                real = pyfftw.empty_aligned((3, n, n, n), "float32")
+                spec = pyfftw.empty_aligned((3, n, n, n // 2 + 1), "complex64")
+                tr[n, count] = stokes.SlabTransforms(real, spec, 2)
+            finally:
+                stokes.slab_count = before
+            real[...] = np.random.default_rng(2).random(real.shape)
+    ts = {k: [] for k in tr}
+    for _ in range(rounds):
+        for k, t in tr.items():
+            t0 = time.perf_counter()
+            t.forward()
+            t.backward()
+            ts[k].append(1e3 * (time.perf_counter() - t0))
+    for n in (54, 72):
+        a, b = (np.array(ts[n, c]) for c in (1, 2))
+        print(
+            f"  {n}³: 1 slab {np.median(a):.2f} ms (min {a.min():.2f}), 2 slabs {np.median(b):.2f} ms "
+            f"(min {b.min():.2f}) (forward + backward, 3 components, {rounds} rounds interleaved)"
+        )
+    for t in tr.values():
+        t.close()
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("scene", nargs="?", default="configs/paper/phi_2.2.toml")
+    ap.add_argument("--steps", type=int, default=40)
+    a = ap.parse_args()
+    over = ["output.path=/tmp/fast_kernels.h5", 'solver.method="fast"', 'solver.fft_planning="measure"']
+    T, C = install_timers()
+    sim = Simulation(load_scene(a.scene, over), threads=2)
+    print(f"# {a.scene}, fast grid {sim.model.engine.grid}, 2 threads")
+    print("1. the step")
+    step_profile(sim, a.steps, T, C)
+    print("2. gathers")
+    gathers(sim)
+    print("3. r2c float32, one component, 1 thread")
+    transform_sizes()
+    print("4. slab transforms, 2 workers")
+    slabs()
+
+
+if __name__ == "__main__":
+    main()
