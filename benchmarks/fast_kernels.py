@@ -22,8 +22,7 @@ import time
 import numpy as np
 import pyfftw
 
-from squirmsim.fcm import dense_rigidity, fast, kernels, noise, stokes
-from squirmsim.physics import neighbours
+from squirmsim.fcm import dense_rigidity, fast, kernels, neighbours, noise, stokes
 from squirmsim.scene import load_scene
 from squirmsim.simulation import Simulation
 

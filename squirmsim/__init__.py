@@ -13,13 +13,13 @@ import os as _os
 __version__ = "0.1.0"  # the one place the version is written (pyproject reads it)
 
 # Numba's OpenMP layer spins idle threads by default; next to FFTW's own threads on a
-# few cores that made every small parallel kernel cost ~15 ms (measured: the quickstart
-# ran 13x slower). Passive waiting must be set before libgomp loads, so it is the one
+# few cores that made every small parallel kernel slow by an order of magnitude
+# (README, "Reproducibility"). Passive waiting must be set before libgomp loads, so it is the one
 # thing importing squirmsim changes; a value already set (by the user) is kept.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 _API = {
-    "Simulation": "simulation",
+    "Simulation": "api",
     "load_scene": "simulation",
     "RunError": "simulation",
     "RunResult": "run",

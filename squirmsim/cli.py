@@ -119,6 +119,7 @@ def _execute(scene, path=None, overwrite=False, resume=False, resume_cmd=False):
     from .run import EXIT_INTERRUPTED, RunError, run
     from .scene_types import SceneError
 
+    _announce_compile(scene, path, overwrite, resume)
     first = {"n": None}
 
     def progress(n, steps, info):
@@ -167,7 +168,43 @@ def _execute(scene, path=None, overwrite=False, resume=False, resume_cmd=False):
     )
 
 
+def _on_terminal() -> bool:
+    return sys.stderr.isatty()
+
+
+def _announce_compile(scene, path=None, overwrite=False, resume=False):
+    """Say so before the first step when Numba will compile the kernels (a cold cache:
+    ~1 min on a first run, which looks like a hang otherwise). On a terminal, as the
+    progress bar (a log's stderr stays the status lines and errors it always was), and
+    not before a run that will be refused: bad input stays one line."""
+    from pathlib import Path
+
+    from . import preflight
+    from .report import compile_note
+    from .scene_types import SceneError
+
+    if not _on_terminal() or (Path(path or scene.output.path).exists() and not (overwrite or resume)):
+        return
+    try:
+        preflight.check(scene)
+    except SceneError:
+        return
+    note = compile_note()
+    if note:
+        click.echo(f"squirmsim: {note}", err=True)
+
+
 _BEFORE_RUN: dict = {}
+
+RUN_EPILOG = """\b
+Exit status:
+  0   done
+  2   bad input (one line naming the key or file; nothing written or overwritten)
+  3   a run that had to stop (particles overlapping, non-finite values, the disk full):
+      the frames so far are kept
+  75  stopped by SIGTERM/SIGINT after writing a checkpoint: continue with
+      `squirmsim resume FILE`
+"""
 
 
 def _no_checkpoint_reason(path) -> str:
@@ -188,16 +225,23 @@ def _frames_before(path) -> None:
         pass
 
 
-@main.command("run")
+@main.command("run", epilog=RUN_EPILOG)
 @click.argument("scene", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", help="Trajectory file (overrides output.path).")
-@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="Override a scene key, e.g. time.steps=100.")
+@click.option(
+    "-o",
+    "--output",
+    metavar="FILE",
+    help="Trajectory file. Default: the scene's output.path, else SCENE's name with .h5 (in the current directory).",
+)
+@click.option(
+    "--set", "sets", multiple=True, metavar="KEY=VALUE", help="Override a scene key, e.g. time.steps=100 (repeatable)."
+)
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run from its checkpoint.")
 def run_cmd(scene, output, sets, overwrite, resume):
     """Run SCENE (a TOML scene file) and write an H5MD trajectory."""
     if resume and overwrite:
-        _fail("--resume: --resume continues the output and --overwrite replaces it: give one of them")
+        _fail("--resume continues the output and --overwrite replaces it: give one of them")
     sc = _load(scene, sets, output)
     if resume:
         _frames_before(output or sc.output.path)
@@ -216,11 +260,15 @@ def resume_cmd(traj):
 
     if not Path(traj).is_file():
         _fail(f"{traj}: no such trajectory")
+    from .io.h5md import NotReadable
+
     try:
         text, steps = read_for_resume(traj)
     except SceneError as e:  # a live run holds it
         _fail(_in_resume_terms(e, traj))
-    except (OSError, KeyError, ValueError) as e:  # not HDF5, or not a squirmsim trajectory
+    except NotReadable as e:  # not HDF5, not a squirmsim trajectory, or damaged: it says which
+        _fail(str(e))
+    except (OSError, KeyError, ValueError) as e:
         _fail(f"{traj}: cannot read trajectory ({e})")
     try:
         sc = parse_scene(text, source=traj, base_dir=Path(traj).parent)
@@ -232,14 +280,28 @@ def resume_cmd(traj):
 
 @main.command("validate")
 @click.argument("scene", type=click.Path(dir_okay=False))
-@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE")
-@click.option("--timing/--no-timing", default=True, help="Measure one step to estimate the cost.")
+@click.option(
+    "--set",
+    "sets",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help='Override a scene key as `run --set` does, e.g. solver.method="fast" (repeatable).',
+)
+@click.option(
+    "--timing/--no-timing",
+    default=True,
+    help="Take a few steps of the scene to measure the cost per step and the peak memory (default: on).",
+)
 def validate_cmd(scene, sets, timing):
-    """Check SCENE and report what it resolves to and what a step costs."""
+    """Check SCENE and report what it resolves to, what it needs and what a step costs.
+
+    Writes nothing. Exit status 0, or 2 with one line naming the bad key."""
     from .report import describe
     from .scene_types import SceneError
 
     sc = _load(scene, sets)
+    if timing:
+        _announce_compile(sc, overwrite=True)
     try:
         click.echo(describe(sc, timing=timing))
     except SceneError as e:
@@ -252,13 +314,16 @@ def info_cmd(traj):
     """What a trajectory file holds, whether its run is complete, and how to resume it."""
     from pathlib import Path
 
+    from .io.h5md import NotReadable
     from .report import trajectory_info
 
     if not Path(traj).is_file():
         _fail(f"{traj}: no such trajectory")
     try:
         click.echo(trajectory_info(traj))
-    except (OSError, KeyError, ValueError) as e:  # not HDF5, or not a squirmsim trajectory
+    except NotReadable as e:  # not HDF5, not a squirmsim trajectory, or damaged: it says which
+        _fail(str(e))
+    except (OSError, KeyError, ValueError) as e:
         from .io.h5md import is_open_for_write
 
         try:
@@ -299,7 +364,7 @@ _mount_analysis()
 
 
 def _mount_sweep():
-    from .sweep_cli import sweep_cmd
+    from .sweep.cli import sweep_cmd
 
     main.add_command(sweep_cmd, "sweep")
 

@@ -1,8 +1,11 @@
 """The physics of one scene as arrays: what moves the particles, and nothing it does not need.
 
-Builds the FCM engine, the barrier, the squirming modes and the random flow from a
-resolved Scene, and answers the stepper's questions (integrate.protocol.SteppableModel).
-Numba's thread count is not set here: `Simulation` sets it while it steps (threads_scope).
+Builds the FCM engine (from plain parameters: fcm knows no Scene), the barrier, the
+squirming modes and the random flow from a resolved Scene, and answers the stepper's
+questions (integrate.protocol.SteppableModel). The rigidity CG's warm start is the
+engine-independent `fcm.predictor.RigidityPredictor`. Scene problems the engines
+refuse (ValueError) are reported here as SceneError. Numba's thread count is not set
+here: `Simulation` sets it while it steps (threads_scope).
 """
 
 from __future__ import annotations
@@ -16,8 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .fcm import accuracy
-from .fcm.engine import FCM, from_five
-from .fcm.noise import RandomFlow
+from .fcm.engine import FCM
+from .fcm.predictor import RigidityPredictor
+from .fcm.protocol import EngineOptions, MobilityEngine, background_grid_of
 from .physics import squirmers
 from .physics.steric import Barrier, ContactSubsteps, default_strength
 from .scene_types import Scene, SceneError
@@ -94,6 +98,77 @@ def phases_of(sp) -> np.ndarray:
     return np.asarray(sp.phases, float)
 
 
+def engine_options(scene: Scene, threads: int) -> EngineOptions:
+    """The scene's `[solver]` options as the engines take them."""
+    sol = scene.solver
+    return EngineOptions(
+        tolerance=sol.tolerance,
+        threads=threads,
+        planning=sol.fft_planning,
+        cg_max_iterations=sol.cg_max_iterations,
+        precision=getattr(sol, "precision", "double"),
+    )
+
+
+def make_engine(scene: Scene, radii, rigid, swims, squirms, threads: int, wisdom=None) -> MobilityEngine:
+    """The scene's engine (solver.method), from plain arrays and options; SceneError where
+    the fast method cannot apply."""
+    opts = engine_options(scene, threads).kwargs()
+    box = np.asarray(scene.domain.box, float)
+    if scene.solver.method != "fast":
+        grid = resolve_grid(scene)
+        return FCM(
+            box,
+            grid,
+            scene.viscosity,
+            radii,
+            rigid=rigid,
+            rotation=swims,
+            two_grid=scene.solver.two_grid,
+            wisdom=wisdom,
+            **opts,
+        )
+    from .fcm.fast import FastFCM, check_fast  # the engine is the only difference
+
+    try:
+        check_fast([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0], scene.thermal.kT, box)
+        return FastFCM(
+            box,
+            scene.viscosity,
+            radii,
+            rigid | swims,
+            rigid=rigid,
+            rotation=swims,
+            squirms=squirms,
+            wisdom=wisdom,
+            **opts,
+        )
+    except ValueError as e:
+        raise SceneError("solver.method", str(e)) from None
+
+
+def make_beat(species) -> squirmers.Beat | None:
+    """The swimmers' beat (their modes at time t), None without swimmers."""
+    U, beta, period, Ush, Bsh, ph, kinds = [], [], [], [], [], [], []
+    for s in species:
+        if not s.swims:
+            continue
+        n = s.count
+        U += [s.swim_speed] * n
+        beta += [s.beta] * n
+        g = s.gait
+        period += [g.period if g.kind != "steady" else 0.0] * n
+        shape_u = None if g.kind == "steady" else (g.U.mean, tuple(g.U.sin), tuple(g.U.cos))
+        shape_b = None if g.kind == "steady" else (g.B2.mean, tuple(g.B2.sin), tuple(g.B2.cos))
+        Ush += [shape_u] * n
+        Bsh += [shape_b] * n
+        kinds += [g.kind] * n
+        ph.append(phases_of(s))
+    if not U:
+        return None
+    return squirmers.Beat(U, beta, period, Ush, Bsh, np.concatenate(ph), kinds)
+
+
 def make_barrier(scene: Scene):
     """The scene's steric barrier (None when off or with a single particle)."""
     st = scene.steric
@@ -124,14 +199,70 @@ class Physics:
     time_dependent: bool
 
 
+BARRIER_FORCES = ("mean", "point")
+
+
 class Model:
-    def __init__(self, scene: Scene, threads: int | None = None, wisdom=None):
+    """The scene's physics (see the module doc).
+
+    barrier_force: the barrier force the solve carries: "mean", the force the barrier
+    exerted over the previous step (the sub-steps' average; zero before the first), or
+    "point", its value at the evaluation point (for comparison). The drifter's midpoint
+    has no barrier in it, so a pair pushed together (a squirmer swimming into a tracer)
+    sits deeper in the barrier there than it ever gets, and the far field of that force
+    kicked every neighbour each step. Measured at the half-box 10 % scene, tracers'
+    MSD/(6 Δt) at 0.12 s: 45.9, 21.1, 10.0 um^2/s for dt = 1e-3, 5e-4, 2.5e-4 with "point";
+    8.0, 7.6, 8.2 with "mean" (tests/test_barrier.py).
+    coarse_predictor: the rigidity warm start from the coarse map's solve of each
+    configuration (fcm.predictor.RigidityPredictor); False: extrapolation alone.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        threads: int | None = None,
+        wisdom=None,
+        *,
+        barrier_force: str = "mean",
+        coarse_predictor: bool = True,
+    ):
+        if barrier_force not in BARRIER_FORCES:
+            raise ValueError(f"barrier_force must be one of {BARRIER_FORCES}, not {barrier_force!r}")
         self.scene = scene
         # resolved, not set: Simulation runs its steps in threads_scope(self.threads)
         self.threads = resolve_threads(scene.solver.threads if threads is None else threads)
-        sp_list = [s for s in scene.species]
-        self.radii = np.concatenate([np.full(s.count, s.radius) for s in sp_list]) if sp_list else np.zeros(0)
-        N = self.N = self.radii.size
+        self._particle_arrays(scene)
+        self.beat = make_beat(scene.species)
+        self.barrier = make_barrier(scene)
+        # the barrier is sub-stepped within each step (stable at any dt, steric.ContactSubsteps)
+        self.contacts = ContactSubsteps(self.barrier, self.eta) if self.barrier is not None else None
+        self._barrier_force = barrier_force
+        self._F_barrier = np.zeros((self.N, 3))  # barrier forces at the last evaluation point
+        self._F_barrier_mean = np.zeros((self.N, 3))  # their sub-steps' average over the last step
+        self.engine = make_engine(scene, self.radii, self.rigid, self.swims, self.squirms, self.threads, wisdom)
+        self.grid = self.engine.grid
+        self.noise = self.engine.random_flow(self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
+        self._noise_cut = None  # (the random flow's field, the same flow on the background grid)
+        if self.noise is not None and background_grid_of(self.engine) is not None:
+            # the step's random flow cut to a grid that keeps the squirmers' strain of it,
+            # for the warm start's background strain (one fine gather fewer a step)
+            self.noise.on_spectrum = self._cut_noise
+        self.predictor = RigidityPredictor(self.N, self.rigid, coarse=coarse_predictor)
+        self.cg_iterations = 0
+        self.cg_residual = 0.0
+        self.warm_residual = 0.0  # of the last solve's warm start, against cg_tolerance
+        self.solves = 0
+        self.fine_corrections = 0  # fine rigidity corrections over the run (0 = predictor always met it)
+
+    def _particle_arrays(self, scene: Scene) -> None:
+        """Per-particle arrays in species order, and each species' slice."""
+        sp_list = list(scene.species)
+
+        def per_particle(value):
+            return np.concatenate([np.full(s.count, value(s)) for s in sp_list]) if sp_list else np.zeros(0)
+
+        self.radii = per_particle(lambda s: s.radius)
+        self.N = self.radii.size
         self.slices = {}
         i0 = 0
         for s in sp_list:
@@ -144,95 +275,27 @@ class Model:
         self.squirms = np.concatenate([np.full(s.count, s.squirms) for s in sp_list])
         self.F_ext = np.concatenate([np.tile(np.asarray(s.force, float), (s.count, 1)) for s in sp_list])
         self.kT = scene.thermal.kT
-        self.grid = resolve_grid(scene) if scene.solver.method == "fcm" else None  # fast: its engine's
-
-        sw = np.flatnonzero(self.swims)
-        self.sw = sw
+        self.sw = np.flatnonzero(self.swims)
         self.sq = np.flatnonzero(self.squirms)
-        if sw.size:
-            U, beta, period, Ush, Bsh, ph, kinds = [], [], [], [], [], [], []
-            for s in sp_list:
-                if not s.swims:
-                    continue
-                n = s.count
-                U += [s.swim_speed] * n
-                beta += [s.beta] * n
-                g = s.gait
-                period += [g.period if g.kind != "steady" else 0.0] * n
-                shape_u = None if g.kind == "steady" else (g.U.mean, tuple(g.U.sin), tuple(g.U.cos))
-                shape_b = None if g.kind == "steady" else (g.B2.mean, tuple(g.B2.sin), tuple(g.B2.cos))
-                Ush += [shape_u] * n
-                Bsh += [shape_b] * n
-                kinds += [g.kind] * n
-                ph.append(phases_of(s))
-            self.beat = squirmers.Beat(U, beta, period, Ush, Bsh, np.concatenate(ph), kinds)
-        else:
-            self.beat = None
 
-        self.barrier = make_barrier(scene)
-        # the barrier is sub-stepped within each step (stable at any dt, steric.ContactSubsteps)
-        self.contacts = ContactSubsteps(self.barrier, self.eta) if self.barrier is not None else None
-        self._F_barrier = np.zeros((N, 3))  # barrier forces at the last evaluation point
-        # The solve's barrier force is the one the barrier exerted over the previous step (the
-        # sub-steps' average; zero before the first), not its value at the evaluation point:
-        # the drifter's midpoint has no barrier in it, so a pair pushed together (a squirmer
-        # swimming into a tracer) sits deeper in the barrier there than it ever gets, and the
-        # far field of that force kicked every neighbour each step. Measured at the half-box
-        # 10 % scene, tracers' MSD/(6 Δt) at 0.12 s: 45.9, 21.1, 10.0 um^2/s for dt = 1e-3,
-        # 5e-4, 2.5e-4 with the evaluation-point force; 8.0, 7.6, 8.2 with this one
-        # (tests/test_barrier.py). "point": the force at the evaluation point (for comparison).
-        self._F_barrier_mean = np.zeros((N, 3))
-        self.barrier_force = "mean"
+    @property
+    def S(self) -> np.ndarray:
+        """The rigidity warm start's last stresslets (N, 3, 3), kept with a checkpoint."""
+        return self.predictor.S
 
-        if scene.solver.method == "fast":
-            from .fcm.fast import make_fast_engine  # the engine is the only difference
+    @S.setter
+    def S(self, value) -> None:
+        self.predictor.S = value
 
-            self.engine = make_fast_engine(scene, self, wisdom)
-            self.grid = self.engine.grid
-            self.noise = self.engine.random_flow(self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
-        else:
-            self.engine = FCM(
-                self.box,
-                self.grid,
-                self.eta,
-                self.radii,
-                rigid=self.rigid,
-                rotation=self.swims,
-                tolerance=scene.solver.tolerance,
-                threads=self.threads,
-                planning=scene.solver.fft_planning,
-                two_grid=scene.solver.two_grid,
-                cg_max_iterations=scene.solver.cg_max_iterations,
-                precision=getattr(scene.solver, "precision", "double"),
-                wisdom=wisdom,
-            )
-            self.noise = (
-                RandomFlow(self.engine.stokes, self.kT, scene.time.dt, scene.time.seed) if self.kT > 0 else None
-            )
-            if self.noise is not None and self.engine.background_grid() is not None:
-                # the step's random flow cut to a grid that keeps the squirmers' strain of it,
-                # for the warm start's background strain (one fine gather fewer a step)
-                self.noise.on_spectrum = self._cut_noise
-        self._noise_cut = None  # (the random flow's field, the same flow on the background grid)
-        # Rigidity stresslets of the last two solves, less their response to the random flow
-        # (drawn afresh each step, so unpredictable; with the coarse predictor its self-term
-        # estimate is what is taken out, otherwise its coarse-grid solve):
-        # what is left follows the configuration smoothly, and its linear extrapolation
-        # (solves are equally spaced in time for every stepper) is the warm start. Both
-        # are checkpointed, so a resumed run predicts exactly as the uninterrupted one.
-        self.S = np.zeros((N, 3, 3))
-        self.S_prev = None  # None: one point of history, no extrapolation yet
-        self.F_prev = self.F_prev2 = None  # forces of the last two solves (for F_change)
-        self.Sc = self.Sc_prev = None  # coarse-grid stresslets of the last two solves (coarse predictor)
-        # predict the warm start from the coarse grid's solve of this configuration (measured at
-        # the paper's 2.2 % scene: warm residual 0.1-0.2 of the CG target instead of 1-3, so no
-        # fine correction; benchmarks/results/paper_steps_after.txt); False: extrapolation alone
-        self.coarse_predictor = True
-        self.cg_iterations = 0
-        self.cg_residual = 0.0
-        self.warm_residual = 0.0  # of the last solve's warm start, against cg_tolerance
-        self.solves = 0
-        self.fine_corrections = 0  # fine rigidity corrections over the run (0 = predictor always met it)
+    @property
+    def coarse_predictor(self) -> bool:
+        """The constructor's coarse_predictor (the predictor's mode)."""
+        return self.predictor.coarse
+
+    @property
+    def barrier_force(self) -> str:
+        """The constructor's barrier_force ("mean" or "point")."""
+        return self._barrier_force
 
     @property
     def physics(self) -> Physics:
@@ -259,113 +322,65 @@ class Model:
     def _cut_noise(self, spec):
         self._noise_cut = (self.noise.field, self.engine.cut_to_background_grid(spec))
 
+    def _cut_of(self, field):
+        """The random flow's cut to the background grid, when field is that flow."""
+        cut = self._noise_cut
+        return cut[1] if cut is not None and field is not None and field is cut[0] else None
+
     def noise_velocity(self, Y: np.ndarray, field: np.ndarray | None) -> np.ndarray:
         if field is None:
             return np.zeros((self.N, 3))
         self.engine.set_positions(Y)
-        cut = self._noise_cut
-        if cut is not None and field is cut[0]:
-            return self.engine.velocities_with_cut(field, cut[1])
+        cut = self._cut_of(field)
+        if cut is not None:
+            return self.engine.velocities_with_cut(field, cut)
         V, _ = self.engine.average(field, needM=np.zeros(self.N, bool))
         return V
 
-    def velocities(
-        self, Y: np.ndarray, p: np.ndarray, t: float, background: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        N = self.N
+    def _forces(self, Y: np.ndarray) -> np.ndarray:
+        """External forces plus the barrier's (see barrier_force)."""
         F = self.F_ext.copy()
         if self.barrier is not None:
-            if self.barrier_force == "mean" and self.contacts is not None:
-                # the force the barrier exerted over the last step (sub-steps' average), not
-                # its value at this evaluation point: see __init__
+            if self._barrier_force == "mean" and self.contacts is not None:
                 self._F_barrier[:] = self._F_barrier_mean
             else:
                 self._F_barrier[:] = 0.0
                 self.barrier.forces(Y, out=self._F_barrier)
             F += self._F_barrier
-        G = H = K = None
-        if self.beat is not None:
-            U, B1, B2 = self.beat.modes(t)
-        if self.sq.size:
-            # modes of squirmers only (flow = true); swimmers with flow = false just translate
-            iq = np.searchsorted(self.sw, self.sq)
-            Hq, Gq, Vself, Kq = squirmers.squirming_modes(self.radii[self.sq], B1[iq], B2[iq], p[self.sq], self.eta)
-            G = np.zeros((N, 3, 3))
-            H = np.zeros((N, 3))
-            K = np.zeros((N, 3, 3))
-            G[self.sq], H[self.sq], K[self.sq] = Gq, Hq, Kq
+        return F
+
+    def _squirming(self, modes, p: np.ndarray):
+        """(G, H, K, Vself) of the squirmers (flow = true; swimmers with flow = false just
+        translate), None for each without squirmers."""
+        if not self.sq.size:
+            return None, None, None, None
+        _, B1, B2 = modes
+        iq = np.searchsorted(self.sw, self.sq)
+        Hq, Gq, Vself, Kq = squirmers.squirming_modes(self.radii[self.sq], B1[iq], B2[iq], p[self.sq], self.eta)
+        N = self.N
+        G = np.zeros((N, 3, 3))
+        H = np.zeros((N, 3))
+        K = np.zeros((N, 3, 3))
+        G[self.sq], H[self.sq], K[self.sq] = Gq, Hq, Kq
+        return G, H, K, Vself
+
+    def velocities(
+        self, Y: np.ndarray, p: np.ndarray, t: float, background: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        N = self.N
+        F = self._forces(Y)
+        modes = self.beat.modes(t) if self.beat is not None else None
+        G, H, K, Vself = self._squirming(modes, p)
         if background is None and G is None and not np.any(F):
             # nothing drives the fluid: no solve, and the warm start stays valid (S = 0 here)
             V = np.zeros((N, 3))
             W = np.zeros((N, 3))
-            self.S[:] = 0.0
-            self.S_prev = None
-            self.F_prev = self.F_prev2 = None
-            self.Sc = self.Sc_prev = None
+            self.predictor.reset()
             self.cg_iterations = 0
             self.engine.rest()
         else:
             self.engine.set_positions(Y)
-            cut = self._noise_cut
-            cut = cut[1] if cut is not None and background is not None and background is cut[0] else None
-            Sc = None
-            S_jacobi = None  # the random flow's rigid response, its self term alone
-            if self.coarse_predictor:
-                # warm start = the coarse grid's solution now + the fine-coarse difference,
-                # extrapolated (it follows the configuration smoothly; S alone does not)
-                Sc_guess = (
-                    None if self.Sc is None else (self.Sc if self.Sc_prev is None else 2.0 * self.Sc - self.Sc_prev)
-                )
-                rb = None
-                if background is not None and self.rigid.any():
-                    # the step's random flow joins the same coarse CG (one CG, not two); its
-                    # response, unpredictable from step to step, is kept out of the history
-                    # by its self-term estimate (the self term is ~95 % of it at 2.2 %)
-                    rb = self.engine.rigid_strain(background, cut)
-                    S_jacobi = np.zeros((N, 3, 3))
-                    S_jacobi[self.rigid] = from_five(rb / self.engine.self_strain[self.rigid][:, None])
-                    Sc_guess = S_jacobi if Sc_guess is None else Sc_guess + S_jacobi
-                Sc = self.engine.coarse_rigidity(F=F, G=G, H=H, K=K, S0=Sc_guess, background_strain=rb)
-                if Sc is None:
-                    S_jacobi = None
-            if Sc is not None and self.Sc is None:
-                S0 = Sc
-            elif Sc is not None and self.Sc_prev is None:
-                S0 = self.S + (Sc - self.Sc)
-            elif Sc is not None:
-                S0 = 2.0 * self.S - self.S_prev + (Sc - (2.0 * self.Sc - self.Sc_prev))
-            else:
-                S0 = self.S if self.S_prev is None else 2.0 * self.S - self.S_prev
-            # forces changing faster than linearly (the barrier's): their rigid response is
-            # predicted on the coarse grid, so that a contact does not cost a fine correction
-            # (not needed with the coarse predictor, whose solution saw this step's forces)
-            F_change = None
-            if Sc is not None:
-                F_change = None
-            elif self.S_prev is not None and self.F_prev is not None and self.F_prev2 is not None:
-                F_change = F - (2.0 * self.F_prev - self.F_prev2)
-            elif self.F_prev is not None:
-                F_change = F - self.F_prev
-            sol = self.engine.solve(
-                F=F,
-                G=G,
-                H=H,
-                K=K,
-                S0=S0,
-                background=background,
-                predict_background=S_jacobi is None,
-                F_change=F_change,
-                background_cut=cut,
-            )
-            if Sc is not None:
-                self.Sc_prev = self.Sc
-                self.Sc = Sc if S_jacobi is None else Sc - S_jacobi
-            self.F_prev2, self.F_prev = self.F_prev, F
-            self.S_prev = self.S
-            base = sol.S if sol.S_refined is None else sol.S_refined
-            if S_jacobi is not None:
-                base = base - S_jacobi  # differences S - Sc (all the warm start uses) unchanged
-            self.S = base if sol.S_background is None else base - sol.S_background
+            sol = self.predictor.solve(self.engine, F, G, H, K, background, self._cut_of(background))
             self.cg_iterations = sol.iterations
             self.cg_residual = sol.residual
             self.warm_residual = sol.warm_residual
@@ -373,7 +388,7 @@ class Model:
             self.fine_corrections += sol.iterations
             V, W = sol.V, sol.Omega
         if self.beat is not None:
-            V[self.sw] += U[:, None] * p[self.sw]
+            V[self.sw] += modes[0][:, None] * p[self.sw]
             if self.sq.size:
                 V[self.sq] -= Vself
         W[~self.swims] = 0.0
@@ -395,20 +410,14 @@ class Model:
 
     # --- what a checkpoint keeps beyond positions and S ------------------------------------
     def predictor_state(self) -> dict:
-        d = {
-            "S_prev": self.S_prev,
-            "F_prev": self.F_prev,
-            "F_prev2": self.F_prev2,
-            "Sc": self.Sc,
-            "Sc_prev": self.Sc_prev,
-            "F_barrier_mean": self._F_barrier_mean if np.any(self._F_barrier_mean) else None,
-        }
-        return {k: v for k, v in d.items() if v is not None}
+        """The warm start's history (RigidityPredictor.state) and the barrier's mean force."""
+        d = self.predictor.state()
+        if np.any(self._F_barrier_mean):
+            d["F_barrier_mean"] = self._F_barrier_mean
+        return d
 
     def restore_predictor(self, state: dict) -> None:
-        for k in ("S_prev", "F_prev", "F_prev2", "Sc", "Sc_prev"):
-            v = state.get(k)
-            setattr(self, k, None if v is None else np.asarray(v, float))
+        self.predictor.restore(state)
         v = state.get("F_barrier_mean")
         self._F_barrier_mean = np.zeros((self.N, 3)) if v is None else np.array(v, float)
 

@@ -37,8 +37,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .physics.neighbours import CellGrid, _min_image
-from .physics.periodic import min_image
+from .fcm.neighbours import CellGrid, _min_image
+from .fcm.periodic import min_image
 from .scene_types import SceneError
 
 POSITIONS, ORIENTATIONS, PHASES = 1, 2, 3

@@ -71,13 +71,46 @@ def _fmt(n: float) -> str:
         n /= 1024
 
 
-def check_memory(scene: Scene, grid=None) -> int:
-    """The bytes the scene needs; SceneError when this machine cannot hold them."""
+# The fast method's engine: the large particles' FCM on its own grid plus, per group of
+# small particles of one radius, an FCM on the same grid, its spectral filters and its
+# filtered random flow: a few times the fast grid's buffers (Model.memory_bytes against
+# buffer_bytes; tests/test_preflight.py holds the estimate to the engine's).
+FAST_GROUP_FACTOR = 1.5
+
+
+def fast_grid(scene: Scene):
+    """(grid, number of small-particle groups) of the fast method (fcm/fast.py: the grid
+    resolves the large species' envelopes alone), or None when no species is large."""
+    from .fcm.fast import fast_spacing
+    from .model import envelopes
+
+    sp = [s for s in scene.species if s.count > 0]
+    large = {s.name for s in sp if s.rigid or s.swims}
+    env = [(sg, d) for n, _, sg, d in envelopes(scene) if n in large]
+    if not env:
+        return None
+    h, _ = fast_spacing(env, scene.solver.tolerance)
+    groups = len({s.radius for s in sp if s.name not in large})
+    return accuracy.smooth_grid(scene.domain.box, h), groups
+
+
+def memory_needed(scene: Scene, grid=None) -> tuple[int, tuple[int, int, int]]:
+    """(bytes of the engine's buffers and tables, the grid they are for), before allocating."""
+    if grid is None and scene.solver.method == "fast":
+        fast = fast_grid(scene)
+        if fast is not None:
+            grid, groups = fast
+            return int(buffer_bytes(scene, grid) * (1 + FAST_GROUP_FACTOR * groups)), grid
     if grid is None:
         from .model import resolve_grid  # grid arithmetic only: nothing is allocated
 
         grid = resolve_grid(scene)
-    need = buffer_bytes(scene, grid)
+    return buffer_bytes(scene, grid), grid
+
+
+def check_memory(scene: Scene, grid=None) -> int:
+    """The bytes the scene needs; SceneError when this machine cannot hold them."""
+    need, grid = memory_needed(scene, grid)
     avail, total = available_memory()
     if need > avail:
         key = "domain.grid" if scene.domain.grid is not None else "solver.tolerance"

@@ -19,11 +19,77 @@ def _fmt_bytes(n):
         n /= 1024
 
 
+def rss_bytes() -> int:
+    """This process's resident memory now (/proc/self/statm; elsewhere its peak so far)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):  # pragma: no cover - not Linux
+        return peak_rss_bytes()
+
+
+def peak_rss_bytes() -> int:
+    """This process's peak resident memory so far (getrusage: KiB on Linux, bytes on macOS)."""
+    import resource
+    import sys
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(peak) * (1 if sys.platform == "darwin" else 1024)
+
+
+def kernels_to_compile() -> tuple[int, int]:
+    """(squirmsim's cached Numba kernels without a compiled version in Numba's on-disk cache, all of them).
+
+    Reads the cache's index files (they carry the source's timestamp: an edited module's
+    kernels count as uncached). Kernels only ever called from other kernels are compiled
+    into their callers and never cached on their own (about a quarter), so a warm cache
+    is not (0, n); a cold one (first run after installing or updating, or a new
+    NUMBA_CACHE_DIR) is (n, n). (0, 0) when this Numba's cache cannot be read."""
+    import sys
+
+    from . import model  # noqa: F401 - imports the engines and their kernels
+    from .fcm import fast  # noqa: F401
+
+    try:
+        from numba.core.dispatcher import Dispatcher
+    except ImportError:  # pragma: no cover - a Numba without it: say nothing
+        return 0, 0
+    cold = total = 0
+    for name, mod in list(sys.modules.items()):
+        if not (name == "squirmsim" or name.startswith("squirmsim.")) or mod is None:
+            continue
+        for obj in list(vars(mod).values()):
+            cache = getattr(obj, "_cache", None) if isinstance(obj, Dispatcher) else None
+            if cache is None or type(cache).__name__ != "FunctionCache":
+                continue
+            total += 1
+            try:
+                cold += not cache._cache_file._load_index()
+            except Exception:  # a private API changed: count it as not cached
+                cold += 1
+    return cold, total
+
+
+def compile_note() -> str | None:
+    """A line to print before the first step when Numba's cache is cold, else None."""
+    try:
+        cold, total = kernels_to_compile()
+    except Exception:  # pragma: no cover - never let a note stop a run
+        return None
+    if total and cold > total / 2:
+        return (
+            "compiling the kernels (Numba's cache is empty or out of date: the first run after installing or "
+            "updating squirmsim, ~1 min once; later runs load them from the cache in about a second)"
+        )
+    return None
+
+
 def describe(scene: Scene, timing: bool = True) -> str:
     from . import preflight
     from .simulation import Simulation
 
     preflight.check(scene)  # before the model allocates anything
+    base = rss_bytes()  # the interpreter, numpy, Numba, FFTW, h5py: there before any buffer
     sim = Simulation(scene)
     integ, model = sim.integrator, sim.model
     box = model.box
@@ -41,14 +107,13 @@ def describe(scene: Scene, timing: bool = True) -> str:
         )
     )
     lu = f" {scene.units.length}" if scene.units.length else ""
+    how = " (fast method: its own)" if scene.solver.method == "fast" else " (auto)" if scene.domain.grid is None else ""
     L.append(
-        f"box        {' x '.join(f'{x:g}' for x in box)}{lu}   grid {' x '.join(map(str, grid))}"
-        f"{' (auto)' if scene.domain.grid is None else ''}   h = {' , '.join(f'{x:.4g}' for x in h)}{lu}"
+        f"box        {' x '.join(f'{x:g}' for x in box)}{lu}   grid {' x '.join(map(str, grid))}{how}"
+        f"   h = {' , '.join(f'{x:.4g}' for x in h)}{lu}"
     )
-    from .model import envelopes
-
-    h_max = accuracy.max_spacing([(s, d) for _, _, s, d in envelopes(scene)], tol)
-    L.append(f"tolerance  {tol:g} (needs h <= {h_max:.4g}{lu})   threads {model.threads}")
+    h_max, by = _spacing_needed(scene)
+    L.append(f"tolerance  {tol:g} ({by}needs h <= {h_max:.4g}{lu})   threads {model.threads}")
     phi_all = sum(s.count * 4 / 3 * math.pi * s.radius**3 for s in scene.species) / V
     L.append(
         f"species    {sum(s.count for s in scene.species)} particles, phi = {100 * phi_all:.3f} % in all"
@@ -117,10 +182,41 @@ def describe(scene: Scene, timing: bool = True) -> str:
         f"{', fields every ' + str(scene.output.fields_every) if scene.output.fields_every else ', no fields'}"
         f", checkpoint every {scene.output.checkpoint_every}"
     )
-    L.append(f"memory     ~{_fmt_bytes(model.memory_bytes())} (grid buffers and Gaussian tables)")
+    buffers = model.memory_bytes()
     if timing:
-        L.append(_timing(sim))
+        cost = _timing(sim)
+        L.append(
+            f"memory     ~{_fmt_bytes(peak_rss_bytes())} peak, measured over the timed steps (this process: "
+            f"{_fmt_bytes(buffers)} grid buffers and Gaussian tables, the rest Python, Numba's kernels, "
+            f"FFTW plans and scratch)"
+        )
+        L.append(cost)
+    else:
+        L.append(
+            f"memory     ~{_fmt_bytes(base + buffers)} ({_fmt_bytes(buffers)} grid buffers and Gaussian tables "
+            f"+ {_fmt_bytes(base)} for Python, Numba and the libraries; a run's scratch comes on top: "
+            f"validate without --no-timing measures the peak)"
+        )
     return "\n".join(L)
+
+
+def _spacing_needed(scene: Scene) -> tuple[float, str]:
+    """(largest grid spacing meeting the tolerance for the method in use, what sets it).
+
+    The full model resolves every particle's Gaussians; the fast method only the large
+    species' (rigid or swimming), with one Gaussian factor (fcm.fast.fast_spacing)."""
+    from .model import envelopes
+
+    tol = scene.solver.tolerance
+    env = envelopes(scene)
+    if scene.solver.method == "fast":
+        from .fcm.fast import classify, fast_spacing
+
+        large, _ = classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
+        big = [(sg, d) for n, _, sg, d in env if n in large]
+        if big:
+            return fast_spacing(big, tol)[0], f"fast method, set by {', '.join(large)}: "
+    return accuracy.max_spacing([(sg, d) for _, _, sg, d in env], tol), ""
 
 
 def _frames_written(steps: int, every: int) -> int:
@@ -210,19 +306,46 @@ def _stiffness(scene, barrier) -> str:
     return stability_line(pairs, barrier, scene.viscosity, scene.time.dt, scene.units.per("time"))
 
 
-def _timing(sim) -> str:
-    """Measured, not modelled: one step of the real scene (after a warm-up evaluation)."""
-    scene, model = sim.scene, sim.model
+WARMUP_STEPS = 2  # the first: JIT (or Numba's cache), FFTW plans, tables; the second: the predictors' history
+TIMED_STEPS = 5
+TIMED_BUDGET_S = 5.0  # stop timing after this many seconds (at least one step)
+
+
+def step_cost(sim, steps: int = TIMED_STEPS, budget_s: float = TIMED_BUDGET_S) -> tuple[float, float, int]:
+    """(first step's seconds, median seconds per step after WARMUP_STEPS, steps timed).
+
+    Measured, not modelled: the real scene's steps, as a run takes them. The first two
+    steps carry one-time work (compilation or loading of the kernels, FFT planning, the
+    rigidity predictors' first history), which made a single timed second step 2-3x a
+    run's step (issue 20); the median of the next few is a run's steady step."""
     with sim.threads():
-        sim.step()  # JIT, FFTW and CG warm start, as in a run
         t0 = time.perf_counter()
         sim.step()
-        dt = time.perf_counter() - t0
+        first = time.perf_counter() - t0
+        for _ in range(WARMUP_STEPS - 1):
+            sim.step()
+        times: list[float] = []
+        start = time.perf_counter()
+        while len(times) < max(1, steps) and (not times or time.perf_counter() - start < budget_s):
+            t0 = time.perf_counter()
+            sim.step()
+            times.append(time.perf_counter() - t0)
+    return first, float(np.median(times)), len(times)
+
+
+def _timing(sim) -> str:
+    scene, model = sim.scene, sim.model
+    first, dt, n = step_cost(sim)
     total = dt * scene.time.steps
     return (
-        f"cost       {dt:.3g} s per step measured (CG iterations {model.cg_iterations}); "
-        f"whole run ~{total / 60:.1f} min on {model.threads} thread(s)"
+        f"cost       {dt:.3g} s per step measured (median of {n} steps after {WARMUP_STEPS} warm-up steps; "
+        f"CG iterations {model.cg_iterations}); whole run ~{_minutes(total)} on {model.threads} thread(s), "
+        f"plus the first step's one-time work (here {first:.3g} s: more while Numba compiles, on a first run)"
     )
+
+
+def _minutes(s: float) -> str:
+    return f"{s / 60:.1f} min" if s >= 60 else f"{s:.0f} s"
 
 
 def trajectory_info(path) -> str:
@@ -235,6 +358,7 @@ def trajectory_info(path) -> str:
     with open_trajectory(path, recover=True) as t:
         s = t.summary()
         text = t.scene_toml
+    resolved = s.get("resolved", {})  # what "auto" resolved to (files of older versions: none)
     units = Units.from_scene_text(text)
     tu = f" {units.time}" if units.time else ""
     lu = f" {units.length}" if units.length else ""
@@ -243,10 +367,17 @@ def trajectory_info(path) -> str:
     try:
         d = tomli.loads(text)
         steps_total = int(d["time"]["steps"])
+        given = d["time"].get("integrator")
+        integ = resolved.get("integrator", given)
         L.append(
             f"scene      seed {d['time'].get('seed')}, dt {d['time']['dt']}{tu}, {steps_total} steps, "
-            f"integrator {d['time'].get('integrator')}"
+            f"integrator {integ}{' (auto)' if given == 'auto' and integ != given else ''}"
         )
+        grid = d.get("domain", {}).get("grid")
+        if "grid" in resolved:
+            grid = "x".join(map(str, resolved["grid"])) + (" (auto)" if grid == "auto" else "")
+        method = resolved.get("method", d.get("solver", {}).get("method", "fcm"))
+        L.append(f"method     {method}, grid {grid}")
     except Exception:  # a foreign or damaged parameter block: report what is there
         L.append("scene      (stored scene unreadable)")
     for sp in s["species"]:
@@ -259,6 +390,9 @@ def trajectory_info(path) -> str:
     got = "no frames yet" if last is None else f"frames up to step {last}"
     if steps_total:
         got += f" of {steps_total}" + (f" ({100 * last / steps_total:.0f} %)" if last is not None else "")
+    from .run import WriterLock
+
+    alive = WriterLock.held(path) if s.get("open_for_write") else False
     if steps_total is not None and last is not None and last >= steps_total:
         L.append(f"status     complete: {got}")
     elif os.path.exists(ck):
@@ -268,16 +402,21 @@ def trajectory_info(path) -> str:
             at = f"checkpoint at step {checkpoint.read(ck)['step']}"
         except (OSError, KeyError, ValueError):
             at = f"checkpoint {ck} unreadable"
-        L.append(f"status     incomplete: {got}, {at}; continue with `squirmsim resume {path}`")
+        if alive:  # nothing to resume while it runs
+            L.append(f"status     running: {got}, last {at} (if it is killed, `squirmsim resume {path}` goes on there)")
+        else:
+            L.append(f"status     incomplete: {got}, {at}; continue with `squirmsim resume {path}`")
+    elif alive:
+        L.append(
+            f"status     running: {got}, no checkpoint yet (if it is killed before its first one, "
+            f"`squirmsim resume {path}` starts it over)"
+        )
     else:
         L.append(
             f"status     incomplete: {got}, no checkpoint (killed before the first one, or "
             f"stopped by an error); `squirmsim resume {path}` reruns it from step 0"
         )
     if s.get("open_for_write"):
-        from .run import WriterLock
-
-        alive = WriterLock.held(path)
         L.append(
             "writer     "
             + (

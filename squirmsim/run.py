@@ -72,14 +72,33 @@ def _scene_key(text: str) -> dict:
     return d
 
 
-class _Signals:
-    """SIGTERM/SIGINT set a flag; the loop checkpoints at the next step boundary and stops."""
+_RUNNING: dict = {}  # id -> _Signals of the runs going on in this process
 
-    def __init__(self):
+
+def request_stop(path=None) -> int:
+    """Stop the runs going on in this process (the one writing ``path``, or all) as a
+    SIGTERM would: a checkpoint at the next step boundary, then `RunResult.interrupted`.
+    Callable from any thread: a run outside the main thread (a sweep's Dask worker) has no
+    signal handler. Returns how many runs were told."""
+    told = 0
+    for sig in list(_RUNNING.values()):
+        if path is None or (sig.path is not None and os.path.abspath(sig.path) == os.path.abspath(path)):
+            sig.caught = signal.SIGTERM if sig.caught is None else sig.caught
+            told += 1
+    return told
+
+
+class _Signals:
+    """SIGTERM/SIGINT (or `request_stop`) set a flag; the loop checkpoints at the next step
+    boundary and stops."""
+
+    def __init__(self, path=None):
         self.caught = None
+        self.path = path
         self._old = {}
 
     def __enter__(self):
+        _RUNNING[id(self)] = self
         for s in (signal.SIGTERM, signal.SIGINT):
             try:
                 self._old[s] = signal.signal(s, self._handle)
@@ -91,6 +110,7 @@ class _Signals:
         self.caught = signum
 
     def __exit__(self, *exc):
+        _RUNNING.pop(id(self), None)
         for s, h in self._old.items():
             signal.signal(s, h)
 
@@ -101,8 +121,12 @@ def _resume_state(out: Path, cpath: str, resolved: str, scene: Scene, locked: bo
     scene's, so the result is the same). Reads only: nothing is changed on refusal."""
     if not out.exists():
         raise SceneError("resume", f"{out} does not exist: nothing to resume")
+    from .io.h5md import NotReadable
+
     try:
         stored, stored_steps = read_for_resume(out, locked)
+    except NotReadable as e:
+        raise SceneError("resume", str(e)) from None
     except (OSError, KeyError, ValueError) as e:
         raise SceneError(
             "resume", f"{out} is not a readable squirmsim trajectory ({e}); start again with overwrite=True"
@@ -162,12 +186,14 @@ def read_for_resume(path, locked: bool = False) -> tuple[str, np.ndarray]:
     does), so such a mark is cleared (``h5clear -s``) and the file read again, unless a
     live run holds the file's `WriterLock` (``locked``: the caller holds it itself).
     """
-    from .io.h5md import clear_open_flags, is_open_for_write, open_trajectory
+    from .io.h5md import NotReadable, clear_open_flags, is_open_for_write, open_trajectory
 
     for attempt in (0, 1):
         try:
             with open_trajectory(path) as t:
                 return t.scene_toml, np.asarray(t.steps(), dtype=np.int64)
+        except NotReadable:  # damaged or foreign: nothing to clear, the file stays as it is
+            raise
         except OSError:
             if attempt or not is_open_for_write(path):
                 raise
@@ -379,7 +405,7 @@ def run_simulation(
 def _execute(make: Callable[[], Simulation], target: _Target, progress: Progress | None) -> RunResult:
     # From here a SIGTERM/SIGINT only sets a flag: setup (which may rewrite the file on
     # resume) is never cut short; the loop writes a checkpoint and stops.
-    with _Signals() as sig:
+    with _Signals(target.out) as sig:
         sim = make()
         with sim.threads():
             writer = _open_writer(sim, target)
@@ -431,10 +457,33 @@ def _open_writer(sim: Simulation, target: _Target) -> TrajectoryWriter:
         target.locks,
         box=sim.model.box,
         species=[SpeciesInfo.from_scene(s) for s in scene.species],
-        scene_toml=target.resolved,
+        scene_toml=stored_scene(target.resolved, sim),
         field_shape=sim.model.grid if fevery else None,
         field_stride=scene.output.fields_stride,
+        parameters=resolved_parameters(sim),
     )
+
+
+def resolved_parameters(sim: Simulation) -> dict:
+    """What a run's "auto" settings resolved to: stored as /parameters attributes."""
+    return {
+        "integrator": sim.integrator,
+        "method": sim.scene.solver.method,
+        "grid": np.asarray(sim.model.grid, dtype=np.int64),
+    }
+
+
+def stored_scene(resolved: str, sim: Simulation) -> str:
+    """The resolved scene as stored in /parameters/scene: its keys as the scene gave them
+    (``"auto"`` stays, so the stored scene still equals the scene file for resume and sweeps)
+    and, in a comment under the header, what "auto" resolved to in this run."""
+    r = resolved_parameters(sim)
+    note = (
+        f"# resolved by this run: integrator {r['integrator']}, method {r['method']}, "
+        f"grid {' x '.join(map(str, r['grid'].tolist()))}\n"
+    )
+    head, sep, rest = resolved.partition("\n")
+    return f"{head}{sep}{note}{rest}" if head.startswith("#") else note + resolved
 
 
 class _Checkpoints:

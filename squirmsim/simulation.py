@@ -16,16 +16,13 @@ import os
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from .integrate import INTEGRATORS, Stepper, choose_integrator
 from .model import Model, threads_scope
 from .scene_types import Scene, SceneError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .run import RunResult
 
 SceneLike = Scene | Mapping[str, Any] | str | os.PathLike
 Observer = Callable[["Simulation"], None]
@@ -305,28 +302,3 @@ class Simulation:
             if sl.start <= i < sl.stop:
                 return f"{s.name}[{i - sl.start}]"
         return f"particle {i}"
-
-    # --- the CLI's run ---------------------------------------------------------------
-    def run(
-        self,
-        path: str | os.PathLike | None = None,
-        *,
-        overwrite: bool = False,
-        resume: bool = False,
-        progress: Callable[[int, int, dict], None] | None = None,
-    ) -> RunResult:
-        """Run the scene's `time.steps` from step 0 (or, with ``resume``, from the
-        checkpoint of ``path``) writing the H5MD trajectory, fields and checkpoints exactly
-        as ``squirmsim run`` does; SIGTERM/SIGINT write a checkpoint and stop
-        (``result.interrupted``). ``path`` defaults to the scene's `output.path`.
-
-        Refuses (`SceneError`) an existing file unless ``overwrite`` or ``resume``.
-        """
-        from . import run as _run
-
-        if self._step != 0:
-            raise RuntimeError(
-                "run() starts from the scene's initial state; this simulation has been "
-                "stepped already (make a new Simulation)"
-            )
-        return _run.run_simulation(self, path=path, overwrite=overwrite, resume=resume, progress=progress)

@@ -16,16 +16,16 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from squirmsim.analysis.concentration import fit_dilute_law, group_by_phi, sweep
 from squirmsim.analysis.diffusion import fit_langevin, fit_msd, langevin_msd
 from squirmsim.analysis.kurtosis import kurtosis_vs_lag
 from squirmsim.analysis.msd import local_slope, msd_fft, scene_msd
 from squirmsim.analysis.pair import pair_distribution
 from squirmsim.analysis.pdf import displacement_pdfs
 from squirmsim.analysis.polar import pooled_polar_order
+from squirmsim.analysis.pool import SeedPool
 from squirmsim.analysis.progress import Progress
 from squirmsim.analysis.read import AnalysisError, TrajectoryFile, lags_to_frames, swimmer_volume_fraction
-from squirmsim.analysis.scene import SeedPool
-from squirmsim.analysis.sweep import fit_dilute_law, group_by_phi, sweep
 from squirmsim.analysis.tails import fit_mixture, fit_power_law_tail
 
 from .test_analysis_synth import brownian, swimmers, write_trajectory

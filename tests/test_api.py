@@ -213,8 +213,9 @@ def test_one_integrator_registry_and_the_model_protocol():
     assert all(isinstance(f, Stepper) for f in INTEGRATORS.values())
 
 
-def test_docs_api_example_runs(tmp_path, monkeypatch):
-    """The sweep in docs/api.md, executed as written (it asserts its own result)."""
+def test_docs_api_example_runs(tmp_path, monkeypatch, capsys):
+    """The sweep in docs/api.md, executed as written (it asserts its own result); it
+    prints plain numbers (NumPy 2 shows a NumPy scalar in a list as np.float64(...))."""
     text = (ROOT / "docs" / "api.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, re.S)
     example = next(b for b in blocks if "speed[force]" in b)
@@ -223,6 +224,8 @@ def test_docs_api_example_runs(tmp_path, monkeypatch):
     exec(compile(example, "docs/api.md", "exec"), ns)
     assert sorted(ns["speed"]) == [0.5, 1.0, 2.0] and ns["speed"][1.0] > 0
     assert all((tmp_path / f"settle_{f}.h5").is_file() for f in (0.5, 1.0, 2.0))
+    printed = capsys.readouterr().out
+    assert "lowest bead at steps 10, 20: [" in printed and "np." not in printed, printed
 
 
 def test_one_version_source_and_typed_marker():

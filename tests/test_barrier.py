@@ -74,6 +74,7 @@ def passing(dt, T=0.16):
     return Y[1] - np.array([11.5, 10.0, 14.0]), worst, model
 
 
+@pytest.mark.slow
 def test_squirmer_passing_tracer_converged_at_dt_2e3():
     """Impact parameter 1.5 um: the squirmer (a = 5) runs into the tracer (a = 1), pushes it
     aside through the barrier (r down to 1.03 (a_i + a_j)) and passes it. The tracer's
@@ -187,13 +188,14 @@ def _tracer_diffusivity(dt, mode, T=0.2):
         f"time.dt={dt}",
     ]
     sim = Simulation(Path(__file__).resolve().parents[1] / "configs" / "paper" / "phi_10.toml", overrides=ov)
-    sim.model.barrier_force = mode
+    sim.model = Model(sim.scene, barrier_force=mode)
     it = sim.model.slices["tracer"]
     Y0 = sim.positions()[it].copy()
     sim.step(int(round(T / dt)))
     return float(np.mean(np.sum((sim.positions()[it] - Y0) ** 2, axis=1)) / (6 * T))
 
 
+@pytest.mark.slow
 def test_contact_rich_suspension_converged_in_dt():
     """Half-box 10 % scene (36 squirmers, 157 Brownian tracers, many contacts), 0.2 s: the
     tracers' diffusivity at dt = 2e-3 within 25 % of dt = 5e-4. The solve carries the force

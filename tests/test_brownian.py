@@ -311,6 +311,7 @@ def test_fdt_free_normalisation(fdt_free):
     assert stats.kstest(W.ravel(), "norm").pvalue > 1e-3
 
 
+@pytest.mark.slow
 def test_fdt_rigid_shape(fdt_rigid):
     """Rigid spheres (stresslets solved in the random flow, Ẽ_n = 0): <Ṽ Ṽ^T> is
     proportional to the rigid mobility M_VF - M_VS M_ES^-1 M_EF of the same engine.
@@ -334,6 +335,7 @@ def test_fdt_rigid_shape(fdt_rigid):
     assert Tf > q, Tf
 
 
+@pytest.mark.slow
 def test_fdt_rigid_normalisation(fdt_rigid):
     """Rigid version of test_fdt_free_normalisation (27000 whitened values, SE 0.86 %;
     a 5 % error fails at 5.8 sigma, bound 4 SE)."""
@@ -460,6 +462,7 @@ def real_vs_fourier():
     return M, XR, XF
 
 
+@pytest.mark.slow
 def test_real_space_stress_gives_the_mobility(real_vs_fourier):
     """The real-space fluctuating stress (written in this test) gives <Ṽ Ṽ^T> = (2kT/dt) M
     for the engine's mobility: validates model.md §5's stress variances and the grid
@@ -475,6 +478,7 @@ def test_real_space_stress_gives_the_mobility(real_vs_fourier):
     assert stats.kstest(W.ravel(), "norm").pvalue > 1e-3
 
 
+@pytest.mark.slow
 def test_fourier_draw_equals_real_space_stress(real_vs_fourier):
     """Same velocity covariance from the Fourier-space draw (noise.py) and the real-space
     stress: two-sample z-scores of the 21 distinct entries below 4.5, and equal whitened
@@ -497,6 +501,7 @@ def test_fourier_draw_equals_real_space_stress(real_vs_fourier):
 # ------------------------------------------------------------ 4. isolated sphere: D = kT mu
 
 
+@pytest.mark.slow
 def test_isolated_sphere_diffusion():
     """One Brownian sphere through Model + drifter_corrector: D = kT mu, mu the periodic
     self-mobility (1 - 2.837297 a/L + 4 (a/L)^3)/(6 pi eta a) of model.md §2.
@@ -585,6 +590,7 @@ def test_rotational_mobility_reference():
 L_ROT = 5.0
 
 
+@pytest.mark.slow
 def test_rotational_fdt():
     """<Ω̃ Ω̃^T> dt/(2kT) = mu_r I for one sphere (grid 12, sigma_Theta/h = 1.09), and
     Ω̃ uncorrelated with Ṽ. 20000 draws x 3 components: SE of mu_r 0.58 %; bound 4 SE
@@ -631,6 +637,7 @@ def test_rotational_fdt_shape():
     assert np.abs(C[~np.eye(6, dtype=bool)]).max() < 4.5 / math.sqrt(n)
 
 
+@pytest.mark.slow
 def test_orientation_autocorrelation():
     """A squirmer with flow = false and a negligible swim speed, kT > 0, through Model +
     drifter_corrector: <p(t)·p(0)> decays as exp(-2 D_r t), D_r = kT mu_r.
@@ -866,6 +873,7 @@ def _axial(x):
     return (x[..., 3:] - x[..., :3]) @ X_HAT
 
 
+@pytest.mark.slow
 def test_drifter_corrector_gives_thermal_drift(drift_samples):
     """The key test: mean one-step displacement of the drifter-corrector = dt kT ∇·M.
 
@@ -888,6 +896,7 @@ def test_drifter_corrector_gives_thermal_drift(drift_samples):
     assert np.all(np.abs(m - d) < 3 * se), (m - d) / se
 
 
+@pytest.mark.slow
 def test_euler_maruyama_misses_the_drift(drift_samples):
     """Euler-Maruyama at the same configuration and fields: its mean displacement is zero
     (linear in the noise: the twelve-field average cancels to the CG tolerance, < 1 % of

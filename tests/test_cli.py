@@ -29,6 +29,8 @@ from squirmsim.fcm import accuracy
 from squirmsim.io.h5md import open_trajectory
 from squirmsim.scene import load_scene
 
+from .conftest import scene_text
+
 try:
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover
@@ -75,43 +77,7 @@ checkpoint_every = 0
 tolerance = 1e-2
 """
 
-SQUIRMERS = """\
-[domain]
-box = 12.0
-grid = 24
-
-[fluid]
-viscosity = 1.0
-
-[thermal]
-kT = 0.01
-
-[[species]]
-name = "squirmer"
-radius = 1.0
-count = 4
-swim_speed = 1.0
-beta = -1.0
-rigid = true
-
-[[species]]
-name = "tracer"
-radius = 0.8
-count = 6
-rigid = false
-
-[time]
-dt = 0.05
-steps = 40
-
-[output]
-path = "sq.h5"
-every = 5
-checkpoint_every = 7
-
-[solver]
-tolerance = 1e-2
-"""
+SQUIRMERS = scene_text(kT=0.01, beta=-1.0, gait=None, seed=None, integrator=None, fields_every=None, path="sq.h5")
 
 
 def invoke(*args):
@@ -590,3 +556,127 @@ def test_output_path_problems(tmp_path, monkeypatch, args, key, what):
     line = one_line(r.stderr)
     assert line.startswith(f"squirmsim: error: {key}") and what in line, line
     assert listing(tmp_path) == ["folder", "sed.toml"] and listing(tmp_path / "folder") == []
+
+
+def test_import_beside_clone(tmp_path):
+    """Issue 20 (6): from the folder holding the clone, `import squirmsim` is the package.
+
+    A folder named `squirmsim` in the working directory (here a link to this clone) is a
+    namespace package to Python's path search; an import hook that runs after that search
+    (setuptools' default editable install) lost to it. pyproject's explicit package-dir
+    makes the editable install a path entry, whose regular package wins. Fails on an
+    environment installed before that change: reinstall with `pip install -e .`.
+    """
+    (tmp_path / "squirmsim").symlink_to(REPO, target_is_directory=True)
+    code = "import squirmsim; print(squirmsim.__file__); squirmsim.Simulation"
+    p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, f"reinstall with `pip install -e .`?\n{p.stderr}"
+    assert Path(p.stdout.strip()).resolve() == (REPO / "squirmsim" / "__init__.py").resolve()
+
+
+# ----------------------------------------------------------------------------- issue 20: messages and help
+
+
+def test_analyze_output_that_is_a_file_fails_first(tmp_path):
+    """Issue 20 (10): `analyze -o FILE` (an existing file, or a path under one) is refused
+    before anything is read or printed: one line, exit 2, the file untouched."""
+    from squirmsim.analysis.cli import analyze
+
+    from .test_analysis_cli import _scene
+
+    traj = _scene(tmp_path / "t.h5", 0, frames=40)
+    (tmp_path / "notes.txt").write_text("mine")
+    note = tmp_path / "notes.txt"
+    for out, what in ((note, "exists and is not a folder"), (note / "a", "is inside")):
+        for cmd in ("all", "msd", "gr", "tails"):
+            r = CliRunner().invoke(analyze, [cmd, traj, "-o", str(out)])
+            assert r.exit_code == 2 and r.stdout == "", (cmd, r.output)
+            assert r.stderr.count("\n") == 1 and r.stderr.startswith(f"squirmsim: error: -o {out}: {what}"), r.stderr
+    assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+def test_group_without_a_command_prints_a_short_usage():
+    """Issue 20 (10): `squirmsim analyze` (and `squirmsim`) alone: usage, the command names
+    and where the help is, on stderr, exit 2; not the whole help as an error."""
+    for args, cmds in ((["analyze"], "all, gr, kurtosis, msd, pdf"), ([], "analyze, info, resume, run")):
+        r = run_process(args, REPO)
+        assert r.returncode == 2 and r.stdout == ""
+        lines = r.stderr.splitlines()
+        assert lines[0].startswith("Usage: squirmsim") and len(lines) == 3, r.stderr
+        assert cmds in lines[1] and "--help" in lines[2] and "error" not in r.stderr
+
+
+def test_help_names_every_option_its_units_default_path_and_exit_statuses():
+    """Issue 20 (10): every option of run, validate and analyze has help text; lengths and
+    times say they are in the files' units; `run --help` gives the default output and the
+    exit statuses of the README."""
+    import click
+
+    from squirmsim.analysis.cli import analyze
+
+    commands = [("run", cli_module.main.commands["run"]), ("validate", cli_module.main.commands["validate"])]
+    commands += [(f"analyze {n}", c) for n, c in analyze.commands.items()]
+    for name, cmd in commands:
+        for p in cmd.params:
+            if isinstance(p, click.Option):
+                assert p.help, (name, p.opts)
+    units = {"--r-max": "length unit", "--max-lag": "time unit", "--fit-max-lag": "time unit", "--D0": "length²/time"}
+    for name, cmd in analyze.commands.items():
+        for p in cmd.params:
+            for opt, unit in units.items():
+                if opt in p.opts:
+                    assert unit in p.help, (name, opt, p.help)
+    r = CliRunner().invoke(cli_module.main, ["run", "--help"])
+    text = " ".join(r.stdout.split())
+    assert "Default: the scene's output.path" in text
+    for status in ("0 done", "2 bad input", "3 a run that had to stop", "75 stopped by SIGTERM/SIGINT"):
+        assert status in text, status
+
+
+def test_compile_note_only_on_a_cold_numba_cache(tmp_path):
+    """Issue 20 (7): with an empty NUMBA_CACHE_DIR (a first run) every kernel is uncached and
+    the note is printed; in this warm environment (the suite has compiled them) no note.
+    Read from the cache's index files only: nothing is compiled here."""
+    code = "from squirmsim import report; c, n = report.kernels_to_compile(); print(c, n, report.compile_note())"
+    cold = subprocess.run(
+        [sys.executable, "-c", code],
+        env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    c, n, note = cold.stdout.split(" ", 2)
+    assert cold.returncode == 0 and int(n) > 20 and c == n and "compiling the kernels" in note, cold.stdout
+
+
+def test_pair_colour_scale_is_from_the_data_and_clipping_is_said():
+    """Issue 20 (11): g(r, θ)'s colour scale tops at the 99th percentile of the bins shown
+    (not a fixed 2), and the figure says when colours are clipped."""
+    from squirmsim.analysis.figures import pair_colour_scale
+
+    g = np.r_[np.linspace(0.2, 3.0, 995), np.full(5, 8.0)]  # a wake, and a few crowded bins at contact
+    vmax, gmax = pair_colour_scale(g)
+    assert vmax == pytest.approx(np.percentile(g, 99)) and gmax == 8.0 and vmax < gmax
+    assert pair_colour_scale(np.r_[np.ones(100), 4.0 * np.ones(50), np.nan])[0] == 4.0  # a wake above 2 shows
+    assert pair_colour_scale(np.ones(10)) == (1.5, 1.0)
+
+
+def test_compile_note_is_printed_once_before_the_first_step(tmp_path, monkeypatch, capsys):
+    """Issue 20 (7): on a terminal, a cold cache's note comes before the run starts (once),
+    and never in front of a refusal (bad input stays one line) nor off a terminal."""
+    from squirmsim import report
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sed.toml").write_text(SEDIMENTATION)
+    sc = load_scene(tmp_path / "sed.toml")
+    monkeypatch.setattr(report, "compile_note", lambda: "compiling the kernels (test)")
+    monkeypatch.setattr(cli_module, "_on_terminal", lambda: True)
+    cli_module._announce_compile(sc)
+    assert capsys.readouterr().err == "squirmsim: compiling the kernels (test)\n"
+    (tmp_path / "sed.h5").write_text("")  # run would refuse it: no note
+    cli_module._announce_compile(sc)
+    bad = load_scene(tmp_path / "sed.toml", ["time.dt=10"])  # refused by preflight: no note
+    cli_module._announce_compile(bad, overwrite=True)
+    monkeypatch.setattr(cli_module, "_on_terminal", lambda: False)
+    cli_module._announce_compile(sc, overwrite=True)
+    assert capsys.readouterr().err == ""

@@ -121,3 +121,33 @@ def test_model_md_cites_its_literature():
         "Salmon et al. 2011",
     ):
         assert text.count(ref) >= 2, ref  # cited in the text and listed under Literature
+
+
+def test_every_test_a_document_cites_exists():
+    """docs/*.md and the README cite tests as `tests/FILE.py::NAME` (NAME may end in `*`, a
+    prefix, or carry a parametrisation): each file and test function must exist, so that a
+    renamed or removed test cannot leave a document vouching for nothing."""
+    cited = set()
+    for doc in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        text = doc.read_text()
+        for m in re.finditer(r"`tests/(\w+)\.py((?:::\w+\*?(?:\[[^\]`]*\])?)?)`", text):
+            cited.add((doc.name, m.group(1), m.group(2)))
+        # a row may go on with further `::name` of the same file
+        for m in re.finditer(r"`tests/(\w+)\.py::[^`]+`((?:, `::\w+\*?`)+)", text):
+            for name in re.findall(r"`(::\w+\*?)`", m.group(2)):
+                cited.add((doc.name, m.group(1), name))
+    assert cited
+    missing = []
+    for doc, module, name in sorted(cited):
+        path = ROOT / "tests" / f"{module}.py"
+        if not path.exists():
+            missing.append(f"{doc}: tests/{module}.py")
+            continue
+        if not name:
+            continue
+        func = re.sub(r"\[.*$", "", name[2:])
+        defs = re.findall(r"^def (test\w*)", path.read_text(), re.M)
+        ok = any(d.startswith(func[:-1]) for d in defs) if func.endswith("*") else func in defs
+        if not ok:
+            missing.append(f"{doc}: tests/{module}.py{name}")
+    assert not missing, missing

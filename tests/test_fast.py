@@ -47,7 +47,8 @@ def test_correction_continuous_at_contact_and_decays():
     fast_pairs.correction(1e-3, 2e-3, -1e-3, w1, w2, c, ETA, C1)
     assert np.abs(C1 - C0).max() < 1e-5 * abs(C0[0, 0])
 
-    # self term of fast-method.md: A0(w1) - A0(w2) - (Σ² - σ²) sqrt(2π)/(12 π² η w2³)
+    # self term (docs/fast_method.md, "Pair corrections and the self term"):
+    # A0(w1) - A0(w2) - (Σ² - σ²) sqrt(2π)/(12 π² η w2³)
     def a0(w):
         return 1.0 / (3.0 * math.sqrt(2.0 * math.pi) * math.pi * ETA * w)
 
@@ -79,9 +80,8 @@ def oracle():
 
 def fast_solve(grid=None, pair_cutoff=None):
     large = R_OR > 1
-    e = FastFCM((L_OR,) * 3, ETA, R_OR, large, rigid=large, rotation=large, squirms=large, tolerance=TOL, grid=grid)
-    if pair_cutoff is not None:
-        e.pair_cutoff = pair_cutoff
+    kw = dict(rigid=large, rotation=large, squirms=large, tolerance=TOL, grid=grid, pair_cutoff=pair_cutoff)
+    e = FastFCM((L_OR,) * 3, ETA, R_OR, large, **kw)
     modes = lattice.squirmer_modes(R_OR[:2], U_OR[:2], B_OR[:2] * 1.5 * U_OR[:2], P_OR[:2], ETA)
     G = np.zeros((6, 3, 3))
     H = np.zeros((6, 3))
@@ -94,6 +94,7 @@ def fast_solve(grid=None, pair_cutoff=None):
     return e, sol, V
 
 
+@pytest.mark.slow
 def test_fast_matches_oracle(oracle):
     """Every velocity within the tolerance of the continuum FCM (measured 6e-6 at 1e-4),
     swimmer rotation as the full engine gets it (measured 2.4e-4 of max|Ω|; the full
@@ -241,6 +242,7 @@ def brownian_samples():
     return e, M, X * math.sqrt(0.5)  # sqrt(dt / 2kT): covariance must be the mobility
 
 
+@pytest.mark.slow
 def test_large_particles_fdt(brownian_samples):
     """Large particles on the fast grid: <ṼṼᵀ> dt/2kT = the same engine's mobility (the
     normalisation checks of test_brownian on the large block; power as stated there:

@@ -17,6 +17,7 @@ import sys
 
 import h5py
 import numpy as np
+import pytest
 
 from squirmsim import run as R
 from squirmsim.io.h5md import TrajectoryWriter, is_open_for_write, open_trajectory
@@ -90,6 +91,7 @@ def _cli(args, cwd, limit=None):
     )
 
 
+@pytest.mark.slow
 def test_disk_full_stops_with_one_line_keeps_frames_and_resume_finishes(tmp_path):
     ref_dir, work = tmp_path / "ref", tmp_path / "work"
     for d in (ref_dir, work):

@@ -154,6 +154,7 @@ def test_hard_case_near_contact_gap_001():
     assert rel(sol.V, ref) <= TOL
 
 
+@pytest.mark.slow
 def test_hard_case_size_ratio_10():
     L = 24.0
     radii = [5.0, 0.5]

@@ -1,4 +1,4 @@
-"""The one cell list and the one minimum image (squirmsim.physics.neighbours, .periodic),
+"""The one cell list and the one minimum image (squirmsim.fcm.neighbours, .periodic),
 against brute force over all pairs and all 27 images."""
 
 import itertools
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from squirmsim import placement
-from squirmsim.physics.neighbours import CellGrid, cell_counts, pairs_within
-from squirmsim.physics.periodic import min_image
+from squirmsim.fcm.neighbours import CellGrid, cell_counts, pairs_within
+from squirmsim.fcm.periodic import min_image
 
 
 def brute_pairs(Y, box, cutoff):

@@ -22,7 +22,7 @@ import pytest
 from click.testing import CliRunner
 
 from squirmsim.analysis.cli import analyze
-from squirmsim.analysis.sweep import fit_dilute_law
+from squirmsim.analysis.concentration import fit_dilute_law
 
 from .test_analysis_synth import brownian, swimmers, write_trajectory
 
@@ -58,8 +58,17 @@ def _sweep(root, name, n_swimmers, statuses, rng):
     for seed, status in enumerate(statuses, start=1):
         if status != "queued":
             _run_file(folder / f"seed-{seed}.h5", rng, n_swimmers)
-        runs.append({"name": f"seed-{seed}", "values": {}, "seed": seed, "path": f"seed-{seed}.h5",
-                     "status": status, "wall_s": 1.0, "error": None})
+        runs.append(
+            {
+                "name": f"seed-{seed}",
+                "values": {},
+                "seed": seed,
+                "path": f"seed-{seed}.h5",
+                "status": status,
+                "wall_s": 1.0,
+                "error": None,
+            }
+        )
     (folder / "sweep.json").write_text(json.dumps({"scene": f"{name}.toml", "vary": {}, "runs": runs}))
     return [str(folder / f"seed-{i}.h5") for i, s in enumerate(statuses, start=1) if s == "done"]
 

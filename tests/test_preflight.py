@@ -9,7 +9,9 @@ would not; a seed outside the 64-bit Philox key is refused. One line, exit 2, no
 from __future__ import annotations
 
 import math
+import re
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -194,3 +196,86 @@ def test_every_command_shares_the_error_format(tmp_path):
         assert "Usage:" not in r.output
     r = _invoke("--help")
     assert r.exit_code == 0 and "Usage:" in r.stdout
+
+
+def test_validate_cost_and_memory_follow_a_run():
+    """Issue 20 (8): validate's cost per step and memory are what a run's steps take.
+
+    The old cost was one timed second step, which still carries one-time work (2-3x a
+    run's step on the paper scenes' fast method); the memory was the grid buffers alone
+    (16 MiB of a 260 MiB process for the quick start). Here the quick-start scene (the
+    fast method), short: validate's median step against the median of 20 steps of a
+    second simulation after the same warm-up, within 1.5x either way (medians of ~35 ms
+    steps, as load on the 2 shared cores moves both; up to 3 pairs if a burst of load
+    spoils one); the memory estimate (the process before the model + its buffers)
+    against the resident memory after stepping, within 1.5x.
+    """
+    from squirmsim import report
+    from squirmsim.simulation import Simulation
+
+    quick = Path(__file__).resolve().parents[1] / "configs" / "quickstart.toml"
+    sets = ["time.steps=40", 'output.path="unused.h5"']
+    base = report.rss_bytes()
+    sim = Simulation(quick, overrides=sets)
+    estimate = base + sim.model.memory_bytes()
+    _, predicted, n = report.step_cost(sim)
+    assert n == report.TIMED_STEPS
+    resident = report.rss_bytes()
+    assert estimate / 1.5 < resident < 1.5 * estimate, f"estimate {estimate}, resident after steps {resident}"
+
+    def run_steps():
+        other = Simulation(quick, overrides=sets)
+        times = []
+        with other.threads():
+            other.step(report.WARMUP_STEPS)
+            for _ in range(20):
+                t0 = time.perf_counter()
+                other.step()
+                times.append(time.perf_counter() - t0)
+        return float(np.median(times))
+
+    tries = []
+    for _ in range(3):  # a burst of load on the shared cores can spoil one pair: up to 3 pairs
+        measured = run_steps()
+        tries.append((predicted, measured))
+        if 1 / 1.5 < predicted / measured < 1.5:
+            break
+        _, predicted, _ = report.step_cost(Simulation(quick, overrides=sets))
+    assert 1 / 1.5 < predicted / measured < 1.5, f"(validate's median step, a run's median step): {tries}"
+
+
+def test_validate_states_the_fast_methods_own_grid_criterion(tmp_path):
+    """Issue 20 (10): on the fast method validate's 'needs h <=' is the fast grid's, which
+    its h meets (it printed the full model's 0.6073 beside h = 1.597)."""
+    quick = Path(__file__).resolve().parents[1] / "configs" / "quickstart.toml"
+    r = _invoke("validate", quick, "--no-timing")
+    assert r.exit_code == 0, r.output
+    h = float(re.search(r"h = ([\d.]+)", r.stdout).group(1))
+    need = re.search(r"tolerance .*\((fast method, set by squirmer: )needs h <= ([\d.]+)", r.stdout)
+    assert need and h <= float(need.group(2)), r.stdout
+    r = _invoke("validate", quick, "--no-timing", "--set", 'solver.method="fcm"')
+    need = re.search(r"tolerance +[\d.e-]+ \(needs h <= ([\d.]+)", r.stdout)
+    h = float(re.search(r"h = ([\d.]+)", r.stdout).group(1))
+    assert need and h <= float(need.group(1)), r.stdout
+
+
+def test_fast_method_memory_is_its_own_grids():
+    """Issue 20 (8): the preflight sum for `solver.method = "fast"` is for the fast grid (the
+    large species' alone), not the full model's: within 25 % of the engine's own
+    memory_bytes, and a scene of tiny tracers, whose full-model grid no machine holds,
+    is not refused for it."""
+    from squirmsim.model import Model
+    from squirmsim.scene import load_scene
+
+    quick = Path(__file__).resolve().parents[1] / "configs" / "quickstart.toml"
+    sc = load_scene(quick)
+    need, grid = preflight.memory_needed(sc)
+    m = Model(sc)
+    assert grid == m.engine.grid
+    assert 1 / 1.25 < need / m.memory_bytes() < 1.25, (need, m.memory_bytes())
+    tiny = load_scene(quick, ["species.tracer.radius=0.02"])
+    assert preflight.buffer_bytes(tiny, preflight.memory_needed(tiny, None)[1]) < 2**30
+    full = load_scene(quick, ["species.tracer.radius=0.02", 'solver.method="fcm"'])
+    with pytest.raises(Exception, match="of memory"):
+        preflight.check_memory(full)
+    preflight.check_memory(tiny)  # the fast grid fits

@@ -68,6 +68,7 @@ def test_self_mobility_periodic(L_over_a):
 # --------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_pair_mobility_image_decay():
     a, eta = 1.0, 1.0
     x = np.array([1.0, 2.0, -1.5])
@@ -289,6 +290,7 @@ def test_isolated_squirmer_swims_at_backflow_speed(beta):
 
 
 @pytest.mark.parametrize("beta,seed", [(3.0, 2), (-2.0, 5)])
+@pytest.mark.slow
 def test_blake_far_field(beta, seed):
     """Oracle flow of one squirmer (modes only, no rigidity) vs Blake at r = 6a..8a.
 

@@ -30,105 +30,16 @@ from squirmsim.io import checkpoint as ckpt
 from squirmsim.io.h5md import clear_open_flags, is_open_for_write, open_trajectory
 from squirmsim.scene import load_scene, scene_to_toml
 
-REPO = Path(__file__).resolve().parents[1]
-
-# Time-dependent gait with random beat phases: a resumed `squirmsim resume` re-parses the
-# stored scene, so the phases must regenerate from the seed exactly.
-GAIT = "{ period = 1.0, U = { mean = 1.0, sin = [0.5], cos = [0.0] }, B2 = { mean = 1.0, sin = [0.0], cos = [0.5] } }"
-
-
-def scene_text(*, kT=0.0, steps=40, every=5, checkpoint_every=7, fields_every=10, integrator="auto", gait='"steady"'):
-    return f"""\
-[domain]
-box = 12.0
-grid = 24
-
-[fluid]
-viscosity = 1.0
-
-[thermal]
-kT = {kT!r}
-
-[[species]]
-name = "squirmer"
-radius = 1.0
-count = 4
-swim_speed = 1.0
-beta = 1.0
-rigid = true
-gait = {gait}
-phase = "random"
-
-[[species]]
-name = "tracer"
-radius = 0.8
-count = 6
-rigid = false
-
-[time]
-dt = 0.05
-steps = {steps}
-seed = 3
-integrator = "{integrator}"
-
-[output]
-path = "run.h5"
-every = {every}
-checkpoint_every = {checkpoint_every}
-fields_every = {fields_every}
-fields_stride = 2
-
-[solver]
-tolerance = 1e-2
-"""
-
-
-def write_scene(folder: Path, text: str) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    p = folder / "scene.toml"
-    p.write_text(text)
-    return p
-
-
-# ----------------------------------------------------------------------------- comparison
-
-
-def contents(path) -> dict:
-    """Every dataset (hard links included, by each of their paths) and every attribute."""
-    out = {}
-    with h5py.File(path, "r") as f:
-
-        def walk(g, prefix):
-            for k, v in sorted(g.attrs.items()):
-                out[f"{prefix}@{k}"] = np.asarray(v)
-            for key, obj in g.items():
-                name = f"{prefix}/{key}"
-                if isinstance(obj, h5py.Group):
-                    walk(obj, name)
-                else:
-                    out[name] = np.asarray(obj[()])
-                    for k, v in sorted(obj.attrs.items()):
-                        out[f"{name}@{k}"] = np.asarray(v)
-
-        walk(f, "")
-    return out
-
-
-def assert_same_file(got, want):
-    a, b = contents(got), contents(want)
-    assert sorted(a) == sorted(b), set(a) ^ set(b)
-    assert any(k.startswith("/particles/") for k in a) and any(k.startswith("/parameters") for k in a)
-    bad = [k for k in a if a[k].dtype != b[k].dtype or a[k].shape != b[k].shape or a[k].tobytes() != b[k].tobytes()]
-    assert not bad, f"differ: {bad[:8]}"
-
-
-def assert_clean_finish(path):
-    """Closed cleanly (plain h5py opens it) and nothing of the run is left beside it."""
-    path = Path(path)
-    assert not is_open_for_write(path)
-    h5py.File(path, "r").close()
-    left = sorted(p.name for p in path.parent.iterdir() if p.name.startswith(path.name) and p != path)
-    assert left == [], left
+from .conftest import (  # noqa: F401 - REPO, GAIT and the file helpers are re-exported to test_faults
+    GAIT,
+    REPO,
+    assert_clean_finish,
+    assert_same_file,
+    cli,
+    env,
+    scene_text,
+    write_scene,
+)
 
 
 def frames_prefix_equal(path, ref_path):
@@ -191,7 +102,8 @@ def references(tmp_path_factory):
 STEPS = [1, 3, 5, 7, 8, 14, 39, 40]
 
 
-@pytest.mark.parametrize("name", list(SCENES))
+# the daily suite keeps one scene (rigid squirmers: the predictor's history is checkpointed)
+@pytest.mark.parametrize("name", [n if n == "squirmers" else pytest.param(n, marks=pytest.mark.slow) for n in SCENES])
 def test_signal_interrupt_then_resume_is_bit_identical(tmp_path, references, name):
     sc, ref = references[name]
     out = tmp_path / "run.h5"
@@ -291,14 +203,6 @@ def test_resume_refuses_mismatched_or_finished_files(tmp_path, references):
 # ----------------------------------------------------------------------------- processes
 
 
-def cli(*args):
-    return [sys.executable, "-m", "squirmsim.cli", *map(str, args)]
-
-
-def env():
-    return dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-
-
 def launch(args, cwd):
     return subprocess.Popen(cli(*args), cwd=cwd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -376,6 +280,7 @@ def crash_reference(tmp_path_factory):
     return text, root / "run.h5", res.steps_done / res.wall_s
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_moments_then_resume(tmp_path, crash_reference):
     text, ref, rate = crash_reference
     work = tmp_path / "run"
@@ -464,6 +369,16 @@ def signal_reference(tmp_path_factory):
     return text, root / "run.h5"
 
 
+def has_a_frame(path) -> bool:
+    """The live file's first frame is committed (an SWMR read, polled every 50 ms)."""
+    time.sleep(0.05)
+    try:
+        with open_trajectory(path) as t:
+            return t.n_frames() >= 1
+    except (OSError, KeyError):  # not yet readable as a trajectory
+        return False
+
+
 def live_file_is_guarded(folder):
     """While a run writes run.h5: readers follow it, nobody resumes or overwrites it."""
     cwd = os.getcwd()
@@ -482,6 +397,7 @@ def live_file_is_guarded(folder):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.slow
 def test_signal_writes_checkpoint_and_exits_75(tmp_path, signal_reference, sig):
     text, ref = signal_reference
     write_scene(tmp_path, text)
@@ -490,7 +406,9 @@ def test_signal_writes_checkpoint_and_exits_75(tmp_path, signal_reference, sig):
     try:
         # the file appears (atomically) once the run's signal handling is in place
         assert wait_for(out.exists, proc), proc.communicate()[1]
-        time.sleep(0.2)
+        # then for its first frame, read as a reader would (SWMR): a fixed sleep was too short
+        # on a loaded machine
+        assert wait_for(lambda: has_a_frame(out), proc), proc.communicate()[1]
         live_file_is_guarded(tmp_path)
         assert proc.poll() is None, "the run ended before the signal: make it longer"
         proc.send_signal(sig)
@@ -537,6 +455,7 @@ def one_line(text):
     return lines[0]
 
 
+@pytest.mark.slow
 def test_cli_refusals(tmp_path, signal_reference, monkeypatch):
     """Existing output without --overwrite; --resume with a different scene; resume of a
     finished run: one line, exit 2, files untouched."""
@@ -592,6 +511,7 @@ time.sleep(60)
 """
 
 
+@pytest.mark.slow
 def test_killed_while_file_open_outside_swmr(tmp_path, signal_reference, monkeypatch):
     """A writer killed while it held the file outside SWMR mode leaves a mark that no reader
     accepts: `info` says so in one line, `resume` clears it (the writer is dead) and ends

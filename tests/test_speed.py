@@ -187,8 +187,7 @@ def _predictor_run(coarse_predictor, steps=10, cut=True):
     sc = scene(
         30.0, [sq, tr], kT=6 * math.pi * ETA * 0.34, dt=5e-4, steps=1, tolerance=1e-3, seed=5, steric=dict(enabled=True)
     )
-    model = Model(sc)
-    model.coarse_predictor = coarse_predictor
+    model = Model(sc, coarse_predictor=coarse_predictor)
     if not cut:  # no background grid: the random flow's strain gathered on the fine grid, its own CG
         model.noise.on_spectrum = None
     Y0 = np.concatenate([s.positions for s in sc.species]).astype(float)
@@ -340,7 +339,7 @@ def test_background_grid_averages_match_the_fine_gathers(kT):
     field = model.random_flow(3)
     V1, W1 = model.velocities(Y, p, 0.0, background=field)
     model.S[:] = 0.0
-    model.S_prev = model.Sc = model.Sc_prev = None
+    model.predictor.restore({})  # no history: S_prev, Sc, Sc_prev (and F_prev) unset
     cut, model._noise_cut = model._noise_cut, None
     e._bg_fcm = False  # no background grid: every average on the fine grid
     V0, W0 = model.velocities(Y, p, 0.0, background=field)
@@ -394,6 +393,9 @@ def test_gathers_by_particle_match_the_plane_items(precision):
     order (average_velocity) likewise. A wrong moment term (e.g. dx for dy) misses by O(1)."""
     e = FCM([L] * 3, (40, 40, 40), ETA, RADII, rigid=[True, False, True, False], tolerance=1e-4, precision=precision)
     e.set_positions(Y0)
+    kw = dict(rigid=[True, False, True, False], tolerance=1e-4, precision=precision, gather_by_particle=True)
+    by_particle = FCM([L] * 3, (40, 40, 40), ETA, RADII, **kw)
+    by_particle.set_positions(Y0)
     rng = np.random.default_rng(4)
     u = rng.normal(size=e.stokes.real.shape).astype(e.stokes.real_dtype)
     b = rng.normal(size=e.stokes.real.shape).astype(e.stokes.real_dtype)
@@ -401,9 +403,7 @@ def test_gathers_by_particle_match_the_plane_items(precision):
     needM = np.array([True, True, False, True])
     for bg in (None, b):
         ref = e.average(u, needV=needV, needM=needM, background=bg)
-        e.gather_by_particle = True
-        got = e.average(u, needV=needV, needM=needM, background=bg)
-        e.gather_by_particle = False
+        got = by_particle.average(u, needV=needV, needM=needM, background=bg)
         for x, y in zip(got, ref):
             assert rel(x, y) < 1e-12
         assert not got[0][1].any() and not got[1][2].any()  # left out as asked

@@ -338,6 +338,7 @@ def test_crossing_the_boundary_keeps_velocity():
         assert np.abs(V[0] - ref).max() <= TOL * U
 
 
+@pytest.mark.slow
 def test_head_on_collision_and_pinned_tracer():
     L = 16.0
     Y = np.array([[5.0, 8.0, 8.0], [11.0, 8.0, 8.0], [8.0, 8.0, 8.0]])
@@ -369,6 +370,7 @@ def test_head_on_collision_and_pinned_tracer():
     assert rmin < 1.1  # and it was needed
 
 
+@pytest.mark.slow
 def test_strong_squirmers_dense_suspension_stays_stable():
     """beta = +-5 at phi = 15 %: no blow-up, CG converges every step (iterations printed)."""
     L, a = 8.0, 1.0

@@ -30,56 +30,31 @@ from squirmsim import sweep as S
 from squirmsim.analysis.cli import analyze
 from squirmsim.analysis.diffusion import fit_msd
 from squirmsim.analysis.msd import scene_msd
+from squirmsim.analysis.pool import SeedPool
 from squirmsim.analysis.read import AnalysisError, TrajectoryFile
-from squirmsim.analysis.scene import SeedPool
 from squirmsim.cli import main
 from squirmsim.io import checkpoint as ckpt
+from squirmsim.sweep import driver
 
+from .conftest import assert_same_file, env, scene_text
 from .test_analysis_synth import brownian, swimmers, write_trajectory
-from .test_resume import assert_same_file, env, scene_text
 
 REPO = Path(__file__).resolve().parents[1]
 
 # Two squirmers swimming head-on (contact near step 40) and six random tracers: with the
 # default barrier they stop each other; with steric.strength = 1e-9 they overlap at step 45
 # (r < 0.7 (a_i + a_j)) and the run stops with RunError: a failure every rerun reproduces.
-HEADON = """\
-[domain]
-box = 12.0
-grid = 24
-
-[fluid]
-viscosity = 1.0
-
-[[species]]
-name = "squirmer"
-radius = 1.0
-count = 2
-positions = [[3.0, 6.0, 6.0], [9.0, 6.0, 6.0]]
-orientations = [[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]
-swim_speed = 1.0
-beta = 1.0
-rigid = true
-
-[[species]]
-name = "tracer"
-radius = 0.8
-count = 6
-rigid = false
-
-[time]
-dt = 0.05
-steps = 60
-seed = 3
-
-[output]
-path = "run.h5"
-every = 5
-checkpoint_every = 7
-
-[solver]
-tolerance = 1e-2
-"""
+HEADON = scene_text(
+    kT=None,
+    count=2,
+    squirmer_extra=(
+        "positions = [[3.0, 6.0, 6.0], [9.0, 6.0, 6.0]]\norientations = [[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]\n"
+    ),
+    gait=None,
+    integrator=None,
+    fields_every=None,
+    steps=60,
+)
 
 
 def cli(*args):
@@ -160,6 +135,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path):
 # ----------------------------------------------------------------------------- local cluster
 
 
+@pytest.mark.slow
 def test_local_cluster_sweep_failures_threads_and_rerun(tmp_path):
     scene = tmp_path / "headon.toml"
     scene.write_text(HEADON)
@@ -227,7 +203,7 @@ def test_local_cluster_sweep_failures_threads_and_rerun(tmp_path):
 
 def test_progress_counts_and_eta(monkeypatch):
     clock = [1000.0]
-    monkeypatch.setattr(S.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(driver.time, "monotonic", lambda: clock[0])
     lines = []
     prog = S.Progress(total=10, done=2, failed=1, echo=lines.append)  # 3 settled before this invocation
     assert "ETA --:--" in prog.line(4)  # no run finished yet: no rate
@@ -247,7 +223,7 @@ def test_python_api_in_process_cluster_with_heartbeat(tmp_path):
 
     scene = tmp_path / "scene.toml"
     scene.write_text(scene_text(steps=30, every=5, checkpoint_every=10, fields_every=0))
-    prep = S.prepare(scene, [], 1, tmp_path / "sw")
+    prep = S.prepare(scene, [], 3, tmp_path / "sw")
     lines = []
     # threads in this process, in-process transport (no socket at all)
     with (
@@ -255,9 +231,19 @@ def test_python_api_in_process_cluster_with_heartbeat(tmp_path):
         Client(cluster) as client,
     ):
         res = S.run_sweep(prep, client, threads=1, echo=lines.append, heartbeat_s=0.05)
-    assert res.ok and [r["status"] for r in res.record["runs"]] == ["done"]
-    assert any(line.startswith("sweep: 0/1 runs done, 1 in progress") for line in lines), lines
+    assert res.ok and [r["status"] for r in res.record["runs"]] == ["done"] * 3
+    # one worker thread: one run in progress, the others queued (not "3 in progress")
+    assert any(line.startswith("sweep: 0/3 runs done, 1 in progress, 2 queued") for line in lines), lines
+    assert not any("3 in progress" in line or "2 in progress" in line for line in lines), lines
     assert runs_by_name(tmp_path / "sw")["seed-3"]["attempts"][0]["steps_done"] == 30
+
+
+def test_record_times_without_datetime_utc(monkeypatch):
+    """Python 3.10 has no datetime.UTC: the record's times do not need it."""
+    import datetime
+
+    monkeypatch.delattr(datetime, "UTC", raising=False)
+    assert S.utc_now().endswith("+00:00")
 
 
 # ----------------------------------------------------------------------------- SIGKILL and restart
@@ -274,6 +260,7 @@ def _wait_for(cond, timeout, what, proc=None):
     pytest.fail(f"timed out waiting for {what}")
 
 
+@pytest.mark.slow
 def test_sigkill_then_restart_resumes_every_run_bit_identically(tmp_path):
     """Two short runs finish, two long ones are mid-run with checkpoints: the whole sweep
     (driver, scheduler, workers) is killed with SIGKILL; the same command started again
@@ -322,6 +309,7 @@ def test_sigkill_then_restart_resumes_every_run_bit_identically(tmp_path):
     assert left == sorted([f"{s}.h5" for s in runs] + ["sweep.json"]), left
 
 
+@pytest.mark.slow
 def test_task_waits_for_a_live_writer_then_resumes_and_never_overwrites_another_scene(tmp_path):
     """A killed sweep's orphan (or a second sweep) still writing a file: the task waits for
     its lock to go, then resumes from the checkpoint. A complete file of another scene is
@@ -369,6 +357,7 @@ def test_task_waits_for_a_live_writer_then_resumes_and_never_overwrites_another_
 # ----------------------------------------------------------------------------- an existing scheduler
 
 
+@pytest.mark.slow
 def test_existing_scheduler_and_worker_on_loopback(tmp_path):
     """A scheduler and one worker started here, 127.0.0.1 only, stopped at the end."""
     scene = tmp_path / "scene.toml"
@@ -616,3 +605,247 @@ def test_analyze_sweep_dir_pools_seeds_and_fits_each_family(tmp_path):
     assert "species.squirmer.count" in header[1] and "n_seeds" in header[1]
     r = CliRunner().invoke(analyze, ["sweep", str(tmp_path / "an"), "-o", str(out)])
     assert r.exit_code == 2 and "sweep.json" in r.output
+
+
+# ----------------------------------------------------------------------------- issue 20
+
+SETTLE = """\
+[domain]
+box = 10.0
+grid = 16
+
+[fluid]
+viscosity = 1.0
+
+[[species]]
+name = "bead"
+radius = 1.0
+count = 4
+force = [0.0, 0.0, {force}]
+rigid = false
+
+[steric]
+enabled = false
+
+[time]
+dt = 0.05
+steps = 60
+seed = 1
+
+[output]
+path = "settle.h5"
+every = 2
+
+[solver]
+tolerance = 1e-2
+"""
+
+
+def test_analyze_sweep_carries_the_trust_verdict_of_analyze_msd(tmp_path):
+    """Deterministic (kT = 0) settling spheres: `analyze msd` says NOT TRUSTED (ballistic,
+    drift); `analyze sweep` on the same files, as a sweep folder and as files, says the
+    same: a trusted column and the warnings in sweep.csv and summary.json, on screen, and
+    no dilute fit made of such points."""
+    from squirmsim.scene import load_scene
+
+    folder = tmp_path / "sw"
+    folder.mkdir()
+    runs = []
+    for force in ("-1.0", "-2.0"):
+        scene = tmp_path / f"settle{force}.toml"
+        scene.write_text(SETTLE.format(force=force))
+        for seed in (1, 2):
+            name = f"force-{force}_seed-{seed}"
+            R.run(load_scene(scene, [f"time.seed={seed}"]), path=folder / f"{name}.h5")
+            runs.append({"name": name, "values": {"force": float(force)}, "seed": seed, "path": f"{name}.h5"})
+            runs[-1]["status"] = "done"
+    (folder / "sweep.json").write_text(json.dumps({"vary": {"force": ["-1.0", "-2.0"]}, "runs": runs}))
+    files = [str(folder / r["path"]) for r in runs[:2]]
+    msd = CliRunner().invoke(analyze, ["msd", *files, "-o", str(tmp_path / "m"), "--no-figures"])
+    assert msd.exit_code == 0 and "NOT TRUSTED" in msd.output, msd.output
+    want = json.loads((tmp_path / "m" / "summary.json").read_text())["msd"]["warnings"]
+    assert len(want) >= 2 and not json.loads((tmp_path / "m" / "summary.json").read_text())["msd"]["trusted"]
+
+    for args in ([str(folder)], files):
+        out = tmp_path / f"an{len(args)}"
+        r = CliRunner().invoke(analyze, ["sweep", *args, "-o", str(out)], catch_exceptions=False)
+        assert r.exit_code == 0, r.output
+        assert "NOT TRUSTED" in r.output and all(f"warning: {w}" in r.output for w in want), r.output
+        scenes = json.loads((out / "summary.json").read_text())["sweep"]["scenes"]
+        assert scenes and all(s["trusted"] is False and s["warnings"] for s in scenes)
+        assert scenes[0]["warnings"] == want  # the same files, the same verdict
+        lines = [ln for ln in (out / "sweep.csv").read_text().splitlines() if not ln.startswith("#")]
+        header = lines[0].split(",")
+        assert "trusted" in header and "warnings" in header
+        assert all(",False," in ln for ln in lines[1:]) and "ballistic" in lines[1]
+        assert (out / "deff_vs_phi.png").is_file() or len(args) == 1  # the folder: no phi family, no figure
+    # the files: one phi_v (no swimmers), untrusted: no dilute fit, and the reason says why
+    assert "not trusted, left out: phi_v = 0" in r.output
+
+
+def test_dilute_fit_leaves_out_untrusted_scenes_and_says_so(tmp_path):
+    """Synthetic tracers at four phi_v on the law, and one scene whose tracers drift (D_eff
+    meaningless): the fit is the one of the four trusted scenes, and names the one left out."""
+    from squirmsim.analysis.concentration import fit_dilute_law, sweep
+
+    rng = np.random.default_rng(3)
+    one = 4 / 3 * math.pi / 20.0**3
+    files = []
+    for n in (0, 10, 20, 40, 30):
+        files.append(tmp_path / f"n{n}.h5")
+        x = brownian(rng, 60, 200, 0.34 + 81.3 * n * one, DT, 20.0)
+        if n == 30:  # a settling drift: the MSD is drift, not diffusion
+            x = x + 40.0 * DT * np.arange(200)[:, None, None] * np.array([0.0, 0.0, 1.0])
+        xs, p = swimmers(rng, n, 200, 1.0, DT, 20.0) if n else (None, None)
+        species = {"squirmer": {"unwrapped": xs, "radius": 1.0, "swim_speed": 1.0, "beta": 0.5, "orientation": p}}
+        write_trajectory(files[-1], {**(species if n else {}), "tracer": {"unwrapped": x, "radius": 0.2}}, 20.0, DT)
+    points, law = sweep(files, "tracer", phi_max=0.022)
+    bad = [p for p in points if not p.trusted]
+    assert [round(p.phi_v / one) for p in bad] == [30] and any("drift" in w for w in bad[0].problems)
+    assert law.n_scenes == 4 and law.phi_untrusted_left_out == [bad[0].phi_v]
+    assert abs(law.alpha - 81.3) < 3 * law.alpha_se
+    assert bad[0].fit.d_eff > 10 * (0.34 + 81.3 * bad[0].phi_v)  # what it would have put in the fit
+    every = fit_dilute_law([p.phi_v for p in points], [p.fit.d_eff for p in points], [p.fit.d_eff_se for p in points])
+    assert every.n_scenes == 5 and not every.phi_untrusted_left_out  # without the verdict: all five
+    r = CliRunner().invoke(analyze, ["sweep", *map(str, files), "-o", str(tmp_path / "an")], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    assert f"dilute fit: warning: left out the scenes not trusted: phi_v = {bad[0].phi_v:.6g}" in r.output
+
+
+def test_phi_max_allows_for_integer_swimmer_counts(tmp_path):
+    """volume_fraction = 0.022 in a box of 19.5 gives 39 swimmers, phi_v = 0.02203 (as the
+    shipped 2.2 % scene's 64 give 0.02203): --phi-max 0.022 includes it; a scene beyond it
+    is left out by name."""
+    from squirmsim.analysis.concentration import dilute_selection, fit_dilute_law, sweep
+
+    L = 19.5
+    one = 4 / 3 * math.pi / L**3
+    assert round(0.022 / one) == 39 and 39 * one > 0.022
+    rng = np.random.default_rng(6)
+    files = []
+    for n in (0, 10, 20, 39, 60):
+        files.append(tmp_path / f"n{n}.h5")
+        x = brownian(rng, 60, 200, 0.34 + 81.3 * n * one, DT, L)
+        xs, p = swimmers(rng, max(n, 1), 200, 1.0, DT, L)
+        sw = {
+            "squirmer": {"unwrapped": xs[:, :n], "radius": 1.0, "swim_speed": 1.0, "beta": 0.5, "orientation": p[:, :n]}
+        }
+        write_trajectory(files[-1], {**(sw if n else {}), "tracer": {"unwrapped": x, "radius": 0.2}}, L, DT)
+    points, law = sweep(files, "tracer", phi_max=0.022)
+    assert [p.n_swimmers for p in points] == [0, 10, 20, 39, 60]
+    assert law.n_scenes == 4 and law.phi_above_max == [pytest.approx(60 * one)]
+    assert dilute_selection([0.02203], 0.022, [64]) and not dilute_selection([0.02203], 0.022)  # counts decide
+    assert not dilute_selection([0.0224], 0.022, [64])  # more than half a swimmer over
+    with pytest.raises(AnalysisError, match=r"above it, left out: phi_v = 0\.0338"):
+        fit_dilute_law([0.01, 60 * one], [1.0, 2.0], [0.1, 0.1], 0.022, n_swimmers=[20, 60])
+    r = CliRunner().invoke(analyze, ["sweep", *map(str, files), "-o", str(tmp_path / "an")], catch_exceptions=False)
+    assert r.exit_code == 0 and f"left out: phi_v = {60 * one:.6g}" in r.output, r.output
+
+
+def test_rerun_with_an_output_setting_dropped_continues_and_another_scene_is_refused_first(tmp_path):
+    """A sweep of 2 values x 2 seeds made with --set output.checkpoint_every=5, one run of
+    it interrupted: the command without that --set resumes the interrupted run as it was
+    written (bit-identical to an uninterrupted run) and runs the others; with the --set
+    back, everything is skipped (no cluster). A physics key changed: one line, exit 2,
+    naming the key and the file, before anything is written (sweep.json as it was)."""
+    from distributed import Client, LocalCluster
+
+    from squirmsim.scene import load_scene
+
+    from .test_resume import Interrupt
+
+    scene = tmp_path / "scene.toml"
+    scene.write_text(scene_text(steps=20, every=5, checkpoint_every=7, fields_every=0))
+    out = tmp_path / "sw"
+    varies, sets = [("time.steps", ["20", "30"])], ["output.checkpoint_every=5"]
+    prep = S.prepare(scene, varies, 2, out, sets)
+    out.mkdir()
+    first = prep.specs[-1]  # steps-30_seed-4, interrupted at step 12 (checkpoint of step 10 or 12)
+    sc = load_scene(scene, [*sets, *first.overrides, f"time.seed={first.seed}", "solver.threads=1"])
+    R.run(sc, path=first.path, progress=Interrupt(12))
+    assert os.path.exists(first.path + ".ckpt")
+
+    lines = []
+    prep = S.prepare(scene, varies, 2, out, [])  # the same command without the --set
+    with (
+        LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
+        res = S.run_sweep(prep, client, threads=1, echo=lines.append)
+    assert res.ok, lines
+    runs = runs_by_name(out)
+    assert runs[first.name]["attempts"][0]["start_step"] in (10, 12)  # resumed, not redone
+    ref = tmp_path / "ref.h5"
+    assert_same_file(first.path, R.run(sc, path=ref).path)  # the run as it was started: checkpoint_every = 5
+    with TrajectoryFile(out / prep.specs[0].file) as t:
+        assert "checkpoint_every = 7" in t.scene_text()  # new runs: the command's settings
+
+    def no_cluster():
+        raise AssertionError("a complete sweep needs no cluster")
+
+    before = (out / "sweep.json").read_bytes()
+    mtimes = {p.name: p.stat().st_mtime_ns for p in out.glob("*.h5")}
+    for again in (sets, []):
+        res = S.run_sweep(S.prepare(scene, varies, 2, out, again), no_cluster, echo=lines.append)
+        assert res.ok and res.record["done"] == 4, lines
+        assert "4 complete, 0 to run" in lines[-2]
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.h5")} == mtimes
+
+    before = (out / "sweep.json").read_bytes()
+    r = CliRunner().invoke(
+        main,
+        ["sweep", str(scene), "--vary", "time.steps=20,30", "--seeds", "2", "-o", str(out)]
+        + ["--set", "species.squirmer.beta=2.0"],
+    )
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "species.squirmer.beta = 1.0 there, 2.0 in this sweep" in r.stderr
+    assert str(out / prep.specs[0].file) in r.stderr
+    assert (out / "sweep.json").read_bytes() == before
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.h5")} == mtimes
+
+
+@pytest.mark.parametrize("how", ["SIGTERM to the driver", "SIGINT to the process group"])
+@pytest.mark.slow
+def test_signal_stops_the_sweep_with_checkpoints_and_the_same_command_finishes_it(tmp_path, how):
+    """SIGTERM to the driver alone (a cancelled Slurm job's driver) or SIGINT to the whole
+    process group (Ctrl-C; the workers ignore it, the driver stops them): the running run
+    writes a checkpoint and stops, the one line says so and how to continue, exit status
+    75, no traceback, no leaked semaphores; the same command then finishes the sweep, the
+    stopped run resumed from that checkpoint, every file bit-identical to a direct run."""
+    scene = tmp_path / "scene.toml"
+    scene.write_text(scene_text(steps=40, every=5, checkpoint_every=5, fields_every=0))
+    out = tmp_path / "sw"
+    args = cli("sweep", scene, "--vary", "time.steps=20,400", "--seeds", 1, "--workers", 1, "-o", out)
+    proc = subprocess.Popen(
+        args, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    long_run = out / "steps-400_seed-3.h5"
+    try:
+        _wait_for(lambda: (out / f"{long_run.name}.ckpt").exists(), 240, "a checkpoint of the long run", proc)
+        if how.startswith("SIGTERM"):
+            os.kill(proc.pid, signal.SIGTERM)
+        else:
+            os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+    sig = how.split()[0]
+    assert proc.returncode == 75, err
+    assert "Traceback" not in err and "leaked" not in err, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"sweep: stopped by {sig}: 1/2 runs done, 1 stopped with a checkpoint, 0 not started")
+    assert "run the same command again to continue" in last
+    entry = runs_by_name(out)["steps-400_seed-3"]
+    assert entry["status"] == "interrupted"
+    stopped_at = ckpt.read(str(long_run) + ".ckpt")["step"]
+    assert 0 < stopped_at < 400 and entry["attempts"][-1]["step"] == stopped_at  # stopped with its checkpoint
+
+    r = subprocess.run(args, check=False, env=env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "1 complete, 1 to run" in r.stderr and f"(resumed at step {stopped_at})" in r.stderr
+    threads = max(1, S.host_cores())
+    spec = next(s for s in S.plan([("time.steps", ["20", "400"])], [3], out) if s.file == long_run.name)
+    assert_same_file(long_run, reference(scene, [], spec, threads, tmp_path / "ref.h5"))
+    assert sorted(p.name for p in out.iterdir()) == ["steps-20_seed-3.h5", "steps-400_seed-3.h5", "sweep.json"]

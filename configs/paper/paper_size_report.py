@@ -41,7 +41,7 @@ from summarize import lag_entry  # noqa: E402
 from squirmsim.analysis import reference  # noqa: E402
 from squirmsim.analysis.cli import analyze  # noqa: E402
 from squirmsim.analysis.read import AnalysisError, TrajectoryFile, default_tracer_species  # noqa: E402
-from squirmsim.analysis.sweep import fit_dilute_law, group_runs, read_sweep_dir  # noqa: E402
+from squirmsim.analysis.concentration import fit_dilute_law, group_runs, read_sweep_dir  # noqa: E402
 
 LAGS = (0.06, 0.12, 0.3, 2.0)
 KURTOSIS_LAG = 0.12

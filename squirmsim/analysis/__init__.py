@@ -17,6 +17,9 @@ Modules, one idea each:
 - reference: published values (squirmsim/data/reference.json)
 - figures, report, progress, optimize: plotting, CSV/summary.json, progress line, numerics
 - tasks: each analysis as one call (compute, write, summarise); cli: the click group
+- vacf: velocity autocorrelation, discrete Green–Kubo; transport: drift per run, D(Δt),
+  MSD line fit in a window; rescaled: rescaled PDFs and their distance to the unit Gaussian;
+  transport_tasks, transport_figures, transport_cli, cliopts: their tables, figures, commands
 
 Only numpy, h5py, matplotlib and click are used (no scipy).
 """

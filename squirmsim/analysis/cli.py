@@ -15,202 +15,30 @@ from __future__ import annotations
 
 import functools
 import math
-import shutil
-import warnings
-from dataclasses import dataclass
 from pathlib import Path
 
 import click
-import numpy as np
 
-from ..clierrors import OneLineErrors
-from . import tasks
+from . import tasks, transport_cli
+from .cliopts import (  # the pieces every subcommand shares
+    AnalyzeGroup,
+    _errors_as_one_line,
+    _out_dir,
+    _parse_floats,
+    _pm,
+    _scene_and_lags,
+    _species,
+    _swimmers,
+    _warn,
+    lag_option,
+    traj_args,
+    until_option,
+)
 from .diffusion import fit_msd
 from .kurtosis import peak_text
 from .msd import scene_msd
-from .read import AnalysisError, TrajectoryFile, default_swimmer_species, default_tracer_species
-from .report import merge_summary
-from .scene import SeedPool
-
-
-class AnalyzeError(click.ClickException):
-    """One-line error, exit status 2 (bad input, like a usage error)."""
-
-    exit_code = 2
-
-    def show(self, file=None):  # the format of every squirmsim error
-        click.echo(f"squirmsim: error: {self.format_message()}", err=True)
-
-
-class AnalyzeGroup(OneLineErrors):
-    """`analyze FILE ...` is `analyze all FILE ...`."""
-
-    def parse_args(self, ctx, args):
-        if args and args[0] not in self.commands and not args[0].startswith("-"):
-            args = ["all", *args]
-        return super().parse_args(ctx, args)
-
-
-def _errors_as_one_line(f):
-    @functools.wraps(f)
-    def wrapper(*args, **kwargs):
-        out = Path(kwargs.get("out") or "analysis")
-        existed = out.exists()
-        _NOTES.clear()
-        try:
-            with warnings.catch_warnings(), np.errstate(all="ignore"):
-                # NaN and empty slices are turned into messages, not printed as warnings
-                warnings.simplefilter("ignore", RuntimeWarning)
-                result = f(*args, **kwargs)
-            for note in _NOTES:  # after success only: a failure prints its one line alone
-                click.echo(note, err=True)
-            return result
-        except AnalysisError as exc:
-            _remove_if_new(out, existed)
-            raise AnalyzeError(str(exc)) from None
-        except BaseException:
-            _remove_if_new(out, existed)
-            raise
-
-    return wrapper
-
-
-def _remove_if_new(out: Path, existed: bool):
-    if not existed and out.is_dir():
-        shutil.rmtree(out, ignore_errors=True)
-
-
-def _warn(what: str, lines):
-    for line in lines:
-        click.echo(f"{what}: warning: {line}", err=True)
-
-
-def _species(traj, species):
-    """--species, or the obvious one (said on screen), or an error naming the choices."""
-    if species:
-        return species
-    with TrajectoryFile(traj[0]) as t:
-        name, why = default_tracer_species(t)
-    _NOTES.append(f"species: {name} ({why}; choose another with --species)")
-    return name
-
-
-_NOTES: list[str] = []
-
-
-def _pm(x, se, units, kind):
-    u = units.of(kind)
-    err = f" ± {se:.2g}" if math.isfinite(se) else " (no error estimate)"
-    return f"{x:.6g}{err}" + (f" {u}" if u else " (scene units)")
-
-
-def _parse_floats(text: str | None, what: str):
-    if text is None:
-        return None
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise AnalysisError(f"{what}: expected comma-separated numbers, got {text!r}") from None
-    if not values or any(not math.isfinite(v) or v <= 0 for v in values):
-        raise AnalysisError(f"{what}: expected positive numbers, got {text!r}")
-    return values
-
-
-def _out_dir(path: str) -> Path:
-    out = Path(path)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise AnalysisError(f"cannot create output directory {out}: {exc.strerror}") from None
-    return out
-
-
-def _swimmers(paths, name):
-    if name:
-        return name
-    with TrajectoryFile(paths[0]) as t:
-        return default_swimmer_species(t)
-
-
-@dataclass(frozen=True)
-class Pooling:
-    """How files are read and pooled: burn-in skipped, errors across tracer blocks or seeds."""
-
-    skip: float = 0.0
-    seed_errors: bool = False
-
-    def scene(self, traj, species, blocks) -> SeedPool:
-        return SeedPool(traj, species, blocks, self.skip, self.seed_errors)
-
-
-def pooling_options(f):
-    """--skip and --errors, handed to the command as one `pool` argument."""
-
-    @functools.wraps(f)
-    def wrapper(*args, skip, errors, **kwargs):
-        return f(*args, pool=Pooling(skip, errors == "seeds"), **kwargs)
-
-    wrapper = click.option(
-        "--errors",
-        type=click.Choice(["blocks", "seeds"]),
-        default="blocks",
-        show_default=True,
-        help="Standard errors from tracer blocks of every file, or across seeds "
-        "(one block per file; needs >= 2 files).",
-    )(wrapper)
-    return click.option(
-        "--skip",
-        type=click.FloatRange(min=0),
-        default=0.0,
-        show_default=True,
-        help="Discard frames before this time (burn-in), in the files' time unit.",
-    )(wrapper)
-
-
-# Shared options ------------------------------------------------------------------
-def traj_args(f, dir_okay=False):
-    f = pooling_options(f)
-    f = click.argument("traj", nargs=-1, required=True, type=click.Path(dir_okay=dir_okay))(f)
-    f = click.option(
-        "-o",
-        "--out",
-        "out",
-        default="analysis",
-        show_default=True,
-        help="Output directory (created; summary.json in it is merged).",
-    )(f)
-    f = click.option(
-        "--species", default=None, help="Tracer species (default: the only species, or the only passive one)."
-    )(f)
-    f = click.option(
-        "--blocks",
-        default=8,
-        show_default=True,
-        type=click.IntRange(1),
-        help="Tracer blocks per file for standard errors.",
-    )(f)
-    f = click.option("--no-figures", is_flag=True, help="Write tables and summary only.")(f)
-    return f
-
-
-def lag_option(f):
-    return click.option(
-        "--lags",
-        default=None,
-        help="Comma-separated time lags (multiples of the frame interval). "
-        "Default: 3 log-spaced lags up to a quarter of the run.",
-    )(f)
-
-
-def _scene_and_lags(traj, species, blocks, lags, pool=None):
-    scene = (pool or Pooling()).scene(traj, _species(traj, species), blocks)
-    try:
-        values = _parse_floats(lags, "--lags")
-        ks = tasks.default_pdf_frame_lags(scene.min_frames) if values is None else scene.frame_lags(values)
-    except Exception:
-        scene.close()
-        raise
-    return scene, ks
+from .read import AnalysisError, TrajectoryFile
+from .tables import merge_summary
 
 
 @click.group("analyze", cls=AnalyzeGroup)
@@ -222,7 +50,14 @@ def analyze():
 @traj_args
 @lag_option
 @click.option("--deff", type=float, default=None, help="D_eff for the rescaled PDF (default: MSD fit).")
-@click.option("--bins-per-std", default=8.0, show_default=True, type=click.FloatRange(min=1))
+@click.option(
+    "--bins-per-std",
+    default=8.0,
+    show_default=True,
+    type=click.FloatRange(min=1),
+    help="Histogram bins per standard deviation of each lag's displacements.",
+)
+@until_option
 @_errors_as_one_line
 def pdf_cmd(traj, out, species, blocks, no_figures, lags, deff, bins_per_std, pool):
     """Displacement PDFs P(Δx, Δt), linear, log and rescaled."""
@@ -266,6 +101,7 @@ def pdf_cmd(traj, out, species, blocks, no_figures, lags, deff, bins_per_std, po
     type=click.IntRange(1),
     help="Ignore tail bins with fewer displacements.",
 )
+@until_option
 @_errors_as_one_line
 def tails_cmd(traj, out, species, blocks, no_figures, lags, from_std, min_count, pool):
     """Power-law tail exponent and the Gaussian + exponential (Leptos) fit."""
@@ -282,18 +118,66 @@ def tails_cmd(traj, out, species, blocks, no_figures, lags, from_std, min_count,
 
 @analyze.command("msd")
 @traj_args
-@click.option("--max-lag", type=float, default=None, help="Longest lag in the table (default: all).")
-@click.option("--fit-max-lag", type=float, default=None, help="Longest lag fitted (default: a quarter).")
+@click.option(
+    "--max-lag", type=float, default=None, help="Longest lag in the table, in the files' time unit (default: all)."
+)
+@click.option(
+    "--fit-max-lag",
+    type=float,
+    default=None,
+    help="Longest lag fitted, in the files' time unit (default: a quarter of the run).",
+)
+@click.option(
+    "--fit-min-lag",
+    type=click.FloatRange(min=0),
+    default=None,
+    help="Also fit a straight line <Δx²> = a + 2 D Δt from this lag to --fit-max-lag, in the files' "
+    "time unit: the long-time D, with its block error (default: no line fit).",
+)
+@click.option(
+    "--remove-drift",
+    is_flag=True,
+    help="Remove each file's own mean tracer drift (x - v t, v in the files' length/time) before the MSD.",
+)
+@click.option(
+    "--reference-D",
+    "reference_d",
+    default=None,
+    help="A reference diffusivity drawn on the D(Δt) = <Δx²>/(2Δt) figure, in the files' length²/time, "
+    "or 'leptos' for Leptos et al. 2009's D0 + 81.3 φ_v µm²/s at the files' φ_v.",
+)
+@click.option(
+    "--reference-label", default=None, help="Legend label of --reference-D (default: 'reference' or Leptos's)."
+)
+@until_option
 @_errors_as_one_line
-def msd_cmd(traj, out, species, blocks, no_figures, max_lag, fit_max_lag, pool):
-    """MSD per direction and pooled (FFT), fit 2 D_eff Δt [1 - exp(-Δt/τ)], local slope."""
+def msd_cmd(
+    traj,
+    out,
+    species,
+    blocks,
+    no_figures,
+    max_lag,
+    fit_max_lag,
+    fit_min_lag,
+    remove_drift,
+    reference_d,
+    reference_label,
+    pool,
+):
+    """MSD per direction and pooled (FFT), fit 2 D_eff Δt [1 - exp(-Δt/τ)], local slope;
+    D(Δt) = <Δx²>/(2Δt) against lag, each file's drift, an optional line fit in a window."""
     with pool.scene(traj, _species(traj, species), blocks) as scene:
         _warn("inputs", tasks.input_notes(scene))
+        reference = transport_cli.reference_value(reference_d, reference_label, scene.phi_v())
         out = _out_dir(out)
-        _, fit, problems = tasks.run_msd(scene, out, max_lag, fit_max_lag, figures_on=not no_figures)
+        fit, problems, drifts, slope = transport_cli.msd_all(
+            scene, out, max_lag, fit_max_lag, fit_min_lag, remove_drift, reference, not no_figures
+        )
         merge_summary(out, "inputs", tasks.inputs_section(scene))
         units = scene.units
     _echo_msd("msd", fit, problems, units)
+    transport_cli.echo_msd_transport("msd", drifts, slope, remove_drift, units)
 
 
 @analyze.command("kurtosis")
@@ -306,6 +190,7 @@ def msd_cmd(traj, out, species, blocks, no_figures, max_lag, fit_max_lag, pool):
     type=click.FloatRange(min=0, min_open=True),
     help="Gaussian once |excess kurtosis| falls below this.",
 )
+@until_option
 @_errors_as_one_line
 def kurtosis_cmd(traj, out, species, blocks, no_figures, lags, threshold, pool):
     """Excess kurtosis of Δx against Δt; first lag with |kurtosis| below a threshold."""
@@ -323,9 +208,17 @@ def kurtosis_cmd(traj, out, species, blocks, no_figures, lags, threshold, pool):
 @analyze.command("gr")
 @traj_args
 @click.option("--swimmers", default=None, help="Swimming species (default: the only one).")
-@click.option("--r-max", type=float, default=None, help="Largest r (default: half the box edge).")
-@click.option("--n-r", default=40, show_default=True, type=click.IntRange(1))
-@click.option("--n-theta", default=36, show_default=True, type=click.IntRange(1))
+@click.option(
+    "--r-max", type=float, default=None, help="Largest r, in the files' length unit (default: half the box edge)."
+)
+@click.option("--n-r", default=40, show_default=True, type=click.IntRange(1), help="Radial bins up to --r-max.")
+@click.option(
+    "--n-theta",
+    default=36,
+    show_default=True,
+    type=click.IntRange(1),
+    help="Polar-angle bins over 0-180° from the swimming direction.",
+)
 @click.option(
     "--max-frames", default=200, show_default=True, type=click.IntRange(1), help="Frames used, evenly strided."
 )
@@ -378,13 +271,19 @@ def swimmers_cmd(traj, out, species, blocks, no_figures, swimmers, pool):
     type=click.FloatRange(min=0, min_open=True),
     help="Largest phi_v (fraction) in the dilute linear fit.",
 )
-@click.option("--D0", "d0", type=float, default=None, help="Fix D0 instead of fitting it.")
-@click.option("--fit-max-lag", type=float, default=None, help="Longest lag of each MSD fit.")
+@click.option(
+    "--D0",
+    "d0",
+    type=float,
+    default=None,
+    help="Fix D0 (the tracers' diffusivity without swimmers, in the files' length²/time) instead of fitting it.",
+)
+@click.option("--fit-max-lag", type=float, default=None, help="Longest lag of each MSD fit, in the files' time unit.")
 @_errors_as_one_line
-def sweep_cmd(traj, out, species, blocks, no_figures, phi_max, d0, fit_max_lag, pool):
+def analyze_sweep_cmd(traj, out, species, blocks, no_figures, phi_max, d0, fit_max_lag, pool):
     """D_eff against phi_v over several scenes (files of equal phi_v are pooled), or over
     the runs of a `squirmsim sweep` folder (TRAJ = DIR: runs of equal values pooled)."""
-    from .sweep import is_sweep_dir, read_sweep_dir
+    from .concentration import is_sweep_dir, read_sweep_dir
 
     if any(Path(t).is_dir() for t in traj):
         if len(traj) != 1 or not is_sweep_dir(traj[0]):
@@ -397,7 +296,7 @@ def sweep_cmd(traj, out, species, blocks, no_figures, phi_max, d0, fit_max_lag, 
             done = [r["file"] for r in runs if r["status"] == "done" and Path(r["file"]).is_file()]
             species = _species(done[:1], None) if done else "tracer"
         out = _out_dir(out)
-        points, fits, missing = tasks.run_sweep_dir(
+        points, fits, missing = tasks.analyze_sweep_dir(
             traj[0],
             out,
             species,
@@ -418,6 +317,10 @@ def sweep_cmd(traj, out, species, blocks, no_figures, phi_max, d0, fit_max_lag, 
         fitted = [law for _, _, law in fits if law is not None]
         with TrajectoryFile(points[0].files[0]) as t:
             units = t.units
+        _echo_sweep_points(points, units)
+        for fixed, fam, law in fits:
+            where = ", ".join(f"{k}={v}" for k, v in fixed.items())
+            _echo_dilute(law, fam, phi_max, d0, f"dilute fit{' (' + where + ')' if where else ''}")
         click.echo(
             f"sweep: {len(points)} scene(s) from {traj[0]}"
             + "".join(f", alpha = {_pm(law.alpha, law.alpha_se, units, 'diffusivity')}" for law in fitted)
@@ -425,7 +328,7 @@ def sweep_cmd(traj, out, species, blocks, no_figures, phi_max, d0, fit_max_lag, 
         return
     species = _species(traj, species)
     out = _out_dir(out)
-    points, law = tasks.run_sweep(
+    points, law = tasks.analyze_sweep_files(
         list(traj),
         out,
         species,
@@ -437,12 +340,43 @@ def sweep_cmd(traj, out, species, blocks, no_figures, phi_max, d0, fit_max_lag, 
         skip=pool.skip,
         seed_errors=pool.seed_errors,
     )
+    with TrajectoryFile(traj[0]) as t:
+        units = t.units
+    _echo_sweep_points(points, units)
+    _echo_dilute(law, points, phi_max, d0, "dilute fit")
     if law is None:
-        click.echo(f"sweep: {len(points)} scene(s); too few with phi_v <= {phi_max:g} for the dilute fit", err=True)
+        click.echo(f"sweep: {len(points)} scene(s); no dilute fit", err=True)
     else:
-        with TrajectoryFile(traj[0]) as t:
-            units = t.units
         click.echo(f"sweep: {len(points)} scene(s), alpha = {_pm(law.alpha, law.alpha_se, units, 'diffusivity')}")
+
+
+def _echo_sweep_points(points, units):
+    """Each scene's D_eff with the verdict of `analyze msd` on its files."""
+    for p in points:
+        values = getattr(p, "values", None)
+        name = ", ".join(f"{k}={v}" for k, v in values.items()) if values else f"phi_v = {p.phi_v:.6g}"
+        click.echo(
+            f"sweep: {name}: D_eff = {_pm(p.fit.d_eff, p.fit.d_eff_se, units, 'diffusivity')}"
+            + ("  (NOT TRUSTED, see the warnings)" if p.problems else "")
+        )
+        _warn(f"sweep: {name}", p.problems)
+
+
+def _echo_dilute(law, points, phi_max, d0, what):
+    from .concentration import dilute_fit_problem
+
+    if law is None:
+        click.echo(f"sweep: {what}: none: {dilute_fit_problem(points, phi_max, d0)}", err=True)
+        return
+    if law.phi_untrusted_left_out:
+        left = ", ".join(f"{v:.6g}" for v in law.phi_untrusted_left_out)
+        _warn(f"sweep: {what}", [f"left out the scenes not trusted: phi_v = {left}"])
+    if law.phi_above_max:
+        click.echo(
+            f"sweep: {what}: scenes above --phi-max {phi_max:g} left out: phi_v = "
+            + ", ".join(f"{v:.6g}" for v in law.phi_above_max),
+            err=True,
+        )
 
 
 @analyze.command("all")
@@ -455,7 +389,13 @@ def sweep_cmd(traj, out, species, blocks, no_figures, phi_max, d0, fit_max_lag, 
     type=click.FloatRange(min=0, min_open=True),
     help="Kurtosis threshold for Gaussianity.",
 )
-@click.option("--from-std", default=3.0, show_default=True, type=click.FloatRange(min=0, min_open=True))
+@click.option(
+    "--from-std",
+    default=3.0,
+    show_default=True,
+    type=click.FloatRange(min=0, min_open=True),
+    help="Fit the tails' power law beyond this many standard deviations.",
+)
 @click.option("--swimmers", default=None, help="Swimming species (default: the only one, if any).")
 @_errors_as_one_line
 def all_cmd(traj, out, species, blocks, no_figures, lags, threshold, from_std, swimmers, pool):
@@ -536,6 +476,9 @@ def _echo_kurtosis(res, threshold, units):
         ],
     )
 
+
+for _cmd in transport_cli.COMMANDS:  # `analyze vacf` and `analyze rescaled`
+    analyze.add_command(_cmd)
 
 main = analyze
 

@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
+from .pool import SeedPool
 from .progress import Progress
-from .scene import SeedPool
 
 DEFAULT_BUDGET = 2**22  # float64 values per window (32 MiB; peak use is ~3x: differences, powers)
 

@@ -279,13 +279,25 @@ def plot_polar_order(times, order, se, out_dir, n_swimmers=None, units=NO_UNITS)
         ax.fill_between(times, order - se, order + se, color="0.8")
     if n_swimmers:
         ax.axhline(1 / math.sqrt(n_swimmers), color="0.5", ls=":", label=r"random: $N_p^{-1/2}$")
-    ax.legend(fontsize=7, loc="lower right")
+    # above the axes: the curve can be anywhere in 0..1 (inside, "lower right" covered its end)
+    ax.legend(fontsize=7, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=2, frameon=False, borderaxespad=0.2)
     if n_swimmers == 1:
         _warn(ax, ["one swimmer: its polar order is 1 at every time (no information)"], y=0.12)
     ax.set_ylim(0, 1.08)  # order 1 (one swimmer, or aligned) stays off the frame
     ax.set_xlabel(units.label("t", "time"))
     ax.set_ylabel(r"$|\sum p| / N_p$")
     return save(fig, out_dir, "polar_order")
+
+
+def pair_colour_scale(values) -> tuple[float, float]:
+    """(top of g(r, θ)'s colour scale, largest g): the 99th percentile of the bins shown,
+    so that a few crowded bins at contact do not wash out the wake (at least 1.5, for g = 1
+    to sit inside the scale); the largest g tells the label whether colours are clipped."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return 2.0, 0.0
+    return max(1.5, float(np.percentile(v, 99))), float(v.max())
 
 
 def plot_pair(pair, out_dir, units=NO_UNITS) -> list[str]:
@@ -298,7 +310,8 @@ def plot_pair(pair, out_dir, units=NO_UNITS) -> list[str]:
     # Bins inside the excluded volume hold no tracer by construction: leave them blank.
     inside = (pair.r_edges[1:] <= pair.exclusion_radius)[:, None] & (pair.counts == 0)
     g = np.ma.masked_where(inside | ~np.isfinite(pair.g), pair.g)
-    vmax = max(2.0, float(np.nanpercentile(pair.g, 99))) if np.any(np.isfinite(pair.g)) else 2.0
+    vmax, gmax = pair_colour_scale(g.compressed())
+    clipped = gmax > vmax
     for sign in (1, -1):
         mesh = ax.pcolormesh(
             sign * pair.theta_edges, pair.r_edges, g, cmap="viridis", vmin=0, vmax=vmax, shading="flat"
@@ -320,7 +333,8 @@ def plot_pair(pair, out_dir, units=NO_UNITS) -> list[str]:
     ax.text(
         math.radians(112.5), 1.13 * pair.r_edges[-1], units.label("r", "length"), fontsize=8, ha="center", va="center"
     )
-    fig.colorbar(mesh, ax=ax, shrink=0.8, label="g(r, θ)")
+    label = f"g(r, θ)   (colours clipped at {vmax:.3g}, 99th pct.; max {gmax:.3g})" if clipped else "g(r, θ)"
+    fig.colorbar(mesh, ax=ax, shrink=0.8, label=label, extend="max" if clipped else "neither")
     ax.set_title("squirmer–tracer g(r, θ); swimming direction up", fontsize=9)
     return save(fig, out_dir, "pair_distribution")
 
@@ -331,11 +345,26 @@ def plot_sweep(points, law, out_dir, units=NO_UNITS) -> list[str]:
     phi = np.array([p.phi_v for p in points])
     d = np.array([p.fit.d_eff for p in points])
     se = np.array([p.fit.d_eff_se for p in points])
-    ax.errorbar(100 * phi, d, yerr=np.nan_to_num(se), fmt="ko", capsize=3, label="simulations")
+    bad = np.array([bool(getattr(p, "problems", None)) for p in points], dtype=bool)  # D_eff not trusted
+    ok = ~bad
+    ax.errorbar(100 * phi[ok], d[ok], yerr=np.nan_to_num(se[ok]), fmt="ko", capsize=3, label="simulations")
+    if bad.any():
+        ax.errorbar(
+            100 * phi[bad],
+            d[bad],
+            yerr=np.nan_to_num(se[bad]),
+            fmt="o",
+            mfc="none",
+            color="tab:red",
+            capsize=3,
+            label="not trusted (left out of the fit)",
+        )
+        at = ", ".join(f"{100 * v:.3g} %" for v in phi[bad])
+        _warn(ax, [f"D_eff not trusted at φ_v = {at} (see sweep.csv's warnings): not a diffusivity there"])
     top = max(phi.max() if len(phi) else 0.0, 0.022)
     if law is not None:
         # the law is fitted (and claimed) up to phi_max only, and drawn no further than its data
-        used = phi[phi <= law.phi_max * (1 + 1e-9)]
+        used = np.asarray(getattr(law, "phi_used", None) or phi[phi <= law.phi_max * (1 + 1e-9)])
         x = np.linspace(0, float(used.max()) if used.size else law.phi_max, 50)
         ax.plot(
             100 * x,

@@ -13,7 +13,7 @@ import numpy as np
 
 from .blocks import jackknife
 from .displacements import DEFAULT_BUDGET, Moments, central_moments, iter_displacements
-from .scene import SeedPool
+from .pool import SeedPool
 
 
 def default_frame_lags(n_frames: int, n_lags: int = 30, max_fraction: float = 0.5) -> np.ndarray:

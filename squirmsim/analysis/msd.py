@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .displacements import DEFAULT_BUDGET
+from .pool import SeedPool
 from .progress import Progress
-from .scene import SeedPool
 
 
 def msd_fft(x: np.ndarray) -> np.ndarray:
@@ -65,8 +65,11 @@ class MSDResult:
         return np.column_stack([self.block_sums.mean(axis=2), self.block_counts])
 
 
-def scene_msd(scene: SeedPool, max_frame_lag: int | None = None, budget: int = DEFAULT_BUDGET) -> MSDResult:
-    """MSD of every particle of every file, summed per block; lags up to max_frame_lag."""
+def scene_msd(
+    scene: SeedPool, max_frame_lag: int | None = None, budget: int = DEFAULT_BUDGET, drifts=None
+) -> MSDResult:
+    """MSD of every particle of every file, summed per block; lags up to max_frame_lag.
+    ``drifts``: one (3,) velocity per file, removed from its positions first (x - v t)."""
     kmax = scene.min_frames - 1 if max_frame_lag is None else min(int(max_frame_lag), scene.min_frames - 1)
     sums = np.zeros((scene.n_blocks, kmax + 1, 3))
     counts = np.zeros(scene.n_blocks)
@@ -78,6 +81,8 @@ def scene_msd(scene: SeedPool, max_frame_lag: int | None = None, budget: int = D
             for p0 in range(0, N, batch):
                 parts = slice(p0, min(p0 + batch, N))
                 x = traj.unwrapped(scene.species, slice(None), parts)  # (T, b, 3)
+                if drifts is not None:
+                    x = x - (np.arange(T) * scene.frame_dt)[:, None, None] * np.asarray(drifts[fi], float)
                 m = msd_fft(x)[: kmax + 1]  # (K, b, 3)
                 blocks = scene.block_ids[fi][parts]
                 for b in np.unique(blocks):
@@ -94,4 +99,34 @@ def local_slope(lags: np.ndarray, msd: np.ndarray) -> np.ndarray:
     ok = (lags > 0) & (msd > 0)
     if ok.sum() >= 2:
         out[ok] = np.gradient(np.log(msd[ok]), np.log(lags[ok]))
+    return out
+
+
+def mean_drift(scene: SeedPool) -> np.ndarray:
+    """(3,) mean velocity of the species over the run (first to last frame), pooled over files."""
+    total, n = np.zeros(3), 0
+    for traj, frames in zip(scene.trajs, scene.n_frames):
+        if frames < 2:
+            continue
+        first = traj.unwrapped(scene.species, slice(0, 1))[0]
+        last = traj.unwrapped(scene.species, slice(frames - 1, frames))[0]
+        total += (last - first).sum(axis=0) / ((frames - 1) * scene.frame_dt)
+        n += len(first)
+    return total / max(n, 1)
+
+
+def msd_problems(scene: SeedPool, full, fit, drift_removed: bool = False) -> list[str]:
+    """Why the fit's D_eff should not be trusted, in words (empty when it can be).
+    ``drift_removed``: each file's mean drift was taken out of the MSD (no drift check)."""
+    slope = local_slope(full.lags, full.pooled)
+    k = int(round(fit.fit_max_lag / scene.frame_dt))
+    out = fit.problems(float(slope[k]) if 0 < k < len(slope) else None)
+    v = mean_drift(scene)
+    T = fit.fit_max_lag
+    if not drift_removed and 0 < k < len(full.pooled) and float(v @ v) * T**2 / 3 > 0.5 * full.pooled[k]:
+        u = scene.units.of("velocity")
+        out.append(
+            f"a mean drift ({', '.join(f'{x:.3g}' for x in v)}){' ' + u if u else ''} makes most "
+            f"of the MSD: D_eff is not a diffusivity here"
+        )
     return out

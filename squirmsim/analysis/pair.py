@@ -42,11 +42,6 @@ class PairDistribution:
         """Poisson error (successive frames are correlated: a lower bound)."""
         return np.sqrt(self.counts) / self.expected
 
-    @property
-    def g_r(self) -> np.ndarray:
-        """Angle-averaged g(r)."""
-        return self.counts.sum(axis=1) / self.expected.sum(axis=1)
-
 
 def bin_volumes(r_edges, theta_edges) -> np.ndarray:
     shell = (2 * math.pi / 3) * np.diff(r_edges**3)

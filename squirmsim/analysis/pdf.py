@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .displacements import DEFAULT_BUDGET, Bins, Histograms, Moments, central_moments, iter_displacements
-from .scene import SeedPool
+from .pool import SeedPool
 
 
 @dataclass

@@ -50,6 +50,8 @@ def _open(path: str) -> h5md.Trajectory:
         raise AnalysisError(f"{path}: no such file")
     try:
         return h5md.open_trajectory(path, recover=True)
+    except h5md.NotReadable as exc:  # not HDF5, not a squirmsim trajectory, or damaged: it says which
+        raise AnalysisError(str(exc)) from None
     except (OSError, KeyError, ValueError) as exc:
         try:
             marked = h5md.is_open_for_write(path)
@@ -70,13 +72,18 @@ class TrajectoryFile:
 
     ``skip`` (time units) discards a burn-in: frames at times before ``skip`` are not
     seen by any accessor below (times, n_frames and frame indices start after it).
+    ``until`` (time units, None: the end) likewise drops the frames after it, so that
+    e.g. the two halves of a run can be compared.
     """
 
-    def __init__(self, path, skip: float = 0.0):
+    def __init__(self, path, skip: float = 0.0, until: float | None = None):
         self.path = os.fspath(path)
         if not (math.isfinite(skip) and skip >= 0):
             raise AnalysisError(f"--skip: expected a time >= 0, got {skip!r}")
+        if until is not None and not (math.isfinite(until) and until > skip):
+            raise AnalysisError(f"--until: expected a time after --skip ({skip:g}), got {until!r}")
         self.skip = float(skip)
+        self.until = None if until is None else float(until)
         self._t = _open(self.path)
         self._f = self._t._f
         self._info: dict[str, SpeciesInfo] = {}
@@ -84,7 +91,21 @@ class TrajectoryFile:
         self.units = Units.from_scene_text(self._t.scene_toml)
         self.dropped = 0  # off-cadence last frames left out
         self._frames = self._even_frames()
+        self._frames = self._last_kept()
         self._first = self._first_kept()
+
+    def _last_kept(self) -> int:
+        """Number of frames up to and including the last at time <= until."""
+        n = self._frames
+        if self.until is None or n == 0:
+            return n
+        t = np.asarray(self._t.times(), dtype=np.float64)[:n]
+        tol = 1e-9 * max(self.until, float(np.median(np.diff(t))) if n > 1 else 1.0)
+        last = int(np.searchsorted(t, self.until + tol, side="right"))
+        if last == 0:
+            self.close()
+            raise AnalysisError(f"{self.path}: --until {self.until:g} leaves no frames (the first is at time {t[0]:g})")
+        return last
 
     def _even_frames(self) -> int:
         n = self._t.n_frames()
@@ -108,16 +129,12 @@ class TrajectoryFile:
         if first >= n:
             self.close()
             raise AnalysisError(
-                f"{self.path}: --skip {self.skip:g} leaves no frames (the last frame is at time {t[-1]:g})"
+                f"{self.path}: --skip {self.skip:g} leaves no frames (the last frame"
+                f"{' kept by --until' if self.until is not None else ''} is at time {t[-1]:g})"
                 if n
                 else f"{self.path}: no frames"
             )
         return first
-
-    def first_frame(self, species: str) -> int:
-        """Index in the file of the first frame kept."""
-        self._check(species)
-        return self._first
 
     # -- context manager -------------------------------------------------------
     def close(self):

@@ -12,16 +12,16 @@ from pathlib import Path
 import numpy as np
 
 from . import figures, reference
+from .concentration import sweep, sweep_dir
 from .diffusion import fit_msd, langevin_msd
 from .kurtosis import default_frame_lags, kurtosis_vs_lag
-from .msd import local_slope, scene_msd
+from .msd import local_slope, msd_problems, scene_msd
 from .pair import pair_distribution
 from .pdf import displacement_pdfs, gaussian_density
 from .polar import pooled_polar_order
+from .pool import SeedPool
 from .read import AnalysisError, TrajectoryFile
-from .report import merge_summary, write_csv
-from .scene import SeedPool
-from .sweep import sweep, sweep_dir
+from .tables import merge_summary, write_csv
 from .tails import fit_mixture, fit_power_law_tail, tail_fit_problem
 
 
@@ -40,6 +40,7 @@ def inputs_section(scene: SeedPool) -> dict:
         "phi_v": scene.phi_v(),
         "n_blocks": scene.n_blocks,
         "skip": scene.skip,
+        "until": getattr(scene, "until", None),
         "errors": "seeds" if scene.seed_errors else "tracer blocks",
         "units": {"length": scene.units.length, "time": scene.units.time},
         "off_cadence_frames_left_out": scene.dropped,
@@ -59,39 +60,12 @@ def input_notes(scene: SeedPool) -> list[str]:
     return out
 
 
-def mean_drift(scene: SeedPool) -> np.ndarray:
-    """(3,) mean velocity of the species over the run (first to last frame), pooled over files."""
-    total, n = np.zeros(3), 0
-    for traj, frames in zip(scene.trajs, scene.n_frames):
-        if frames < 2:
-            continue
-        first = traj.unwrapped(scene.species, slice(0, 1))[0]
-        last = traj.unwrapped(scene.species, slice(frames - 1, frames))[0]
-        total += (last - first).sum(axis=0) / ((frames - 1) * scene.frame_dt)
-        n += len(first)
-    return total / max(n, 1)
-
-
 # ---------------------------------------------------------------- MSD
-def msd_problems(scene: SeedPool, full, fit) -> list[str]:
-    """Why the fit's D_eff should not be trusted, in words (empty when it can be)."""
-    slope = local_slope(full.lags, full.pooled)
-    k = int(round(fit.fit_max_lag / scene.frame_dt))
-    out = fit.problems(float(slope[k]) if 0 < k < len(slope) else None)
-    v = mean_drift(scene)
-    T = fit.fit_max_lag
-    if 0 < k < len(full.pooled) and float(v @ v) * T**2 / 3 > 0.5 * full.pooled[k]:
-        u = scene.units.of("velocity")
-        out.append(
-            f"a mean drift ({', '.join(f'{x:.3g}' for x in v)}){' ' + u if u else ''} makes most "
-            f"of the MSD: D_eff is not a diffusivity here"
-        )
-    return out
-
-
-def run_msd(scene: SeedPool, out: Path, max_lag=None, fit_max_lag=None, figures_on=True, full=None):
+def run_msd(
+    scene: SeedPool, out: Path, max_lag=None, fit_max_lag=None, figures_on=True, full=None, drift_removed=False
+):
     """(msd, fit, problems); not enough data for a fit is an AnalysisError (nothing written).
-    ``full``: the scene's MSD if already computed."""
+    ``full``: the scene's MSD if already computed (``drift_removed``: with each file's drift taken out)."""
     full = scene_msd(scene) if full is None else full
     fit = fit_msd(full, fit_max_lag)  # fitted range independent of the table's
     if not fit.finite:
@@ -100,7 +74,7 @@ def run_msd(scene: SeedPool, out: Path, max_lag=None, fit_max_lag=None, figures_
             f"{scene.min_frames} frames (the fit needs lags up to a quarter of the run; "
             f"at least 9 frames)"
         )
-    problems = msd_problems(scene, full, fit)
+    problems = msd_problems(scene, full, fit, drift_removed)
     msd = full if max_lag is None else full.truncated(int(round(max_lag / scene.frame_dt)))
     slope = local_slope(msd.lags, msd.pooled)
     n_blocks = len(msd.block_counts)
@@ -119,7 +93,8 @@ def run_msd(scene: SeedPool, out: Path, max_lag=None, fit_max_lag=None, figures_
             "local_slope": slope,
             "fit": langevin_msd(msd.lags, fit.d_eff, fit.tau),
         },
-        "msd = <dx^2> per direction averaged over x, y, z; msd_se from tracer blocks",
+        "msd = <dx^2> per direction averaged over x, y, z; msd_se from tracer blocks"
+        + ("; each file's mean drift removed (x - v t)" if drift_removed else ""),
     )
     files = ["msd.csv"]
     if figures_on:
@@ -338,7 +313,20 @@ def run_swimmers(paths, out: Path, swimmers: str, blocks_per_file=8, figures_on=
 
 
 # ---------------------------------------------------------------- sweep
-def run_sweep(
+_TRUST_NOTE = (
+    "trusted = False: D_eff is not a diffusivity here (the reasons in warnings, separated by |, as analyze msd "
+    "gives them); the dilute fit leaves such scenes out"
+)
+
+
+def _trust_columns(points) -> dict:
+    return {
+        "trusted": [p.trusted for p in points],
+        "warnings": [" | ".join(p.problems) for p in points],
+    }
+
+
+def analyze_sweep_files(
     paths,
     out: Path,
     species="tracer",
@@ -360,7 +348,9 @@ def run_sweep(
             "d_eff_se": [p.fit.d_eff_se for p in points],
             "tau": [p.fit.tau for p in points],
             "tau_se": [p.fit.tau_se for p in points],
+            **_trust_columns(points),
         },
+        _TRUST_NOTE,
     )
     files = ["sweep.csv"]
     if figures_on:
@@ -385,7 +375,7 @@ def run_sweep(
     return points, law
 
 
-def run_sweep_dir(
+def analyze_sweep_dir(
     folder,
     out: Path,
     species="tracer",
@@ -412,6 +402,7 @@ def run_sweep_dir(
             "d_eff_se": [p.fit.d_eff_se for p in points],
             "tau": [p.fit.tau for p in points],
             "tau_se": [p.fit.tau_se for p in points],
+            **_trust_columns(points),
         }
     )
     write_csv(
@@ -419,7 +410,9 @@ def run_sweep_dir(
         cols,
         f"runs of {folder}: seeds pooled; errors from "
         + ("seeds" if seed_errors else "tracer blocks")
-        + (f"; frames before {skip:g} skipped" if skip else ""),
+        + (f"; frames before {skip:g} skipped" if skip else "")
+        + "; "
+        + _TRUST_NOTE,
     )
     files = ["sweep.csv"]
     if figures_on and len(fits) == 1:

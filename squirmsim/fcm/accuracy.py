@@ -94,10 +94,9 @@ def next_fast_size(n: int, primes=(2, 3, 5, 7)) -> int:
     return n
 
 
-# Single-precision r2c transforms measured here (1 thread, FFTW_MEASURE), ns a point:
-# 54³ 3.2, 56³ 2.6, 64³ 1.8, 70³ 3.6, 72³ 2.3-2.7, 75³ 4.5-4.7, 80³ 2.4
-# (benchmarks/fast_kernels.py, benchmarks/results/fast_kernels.txt). Sizes of factors 2 and 3
-# alone are the cheapest a point; a few more points than a size with 5 or 7 still pay.
+# Single-precision r2c transforms cost least a point at sizes of factors 2 and 3 alone; a
+# few more points than a size with 5 or 7 still pay (the cost by size:
+# benchmarks/fast_kernels.py, benchmarks/results/fast_kernels.txt).
 SMOOTH_SIZE_SLACK = 1.1
 
 

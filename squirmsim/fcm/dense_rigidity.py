@@ -30,8 +30,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..physics.neighbours import _min_image
 from .fast_pairs import mobility_coefficients
+from .neighbours import _min_image
 
 
 @njit(cache=True)
@@ -57,11 +57,11 @@ def strain_coefficients(r, w, eta):
 
 
 # The remainder's table keeps every TABLE_STRIDE-th node of the kernel's grid (spacing
-# w/1.8 there) where that spacing stays below a thirtieth of the box. Paper box, 64
-# particles: pair blocks within 1.2e-6 of the full table's at stride 2 (the fine grid's own
-# map is ~1e-7 from the full table, the 54³ grid's 5e-5); in a box 20 wide (w ~ 1) stride 2
-# would give 2.7e-5, so it keeps stride 1. A table 16x smaller (float32 too), whose reads
-# no longer dominate the build in a step (4 -> ~1.5 ms).
+# w/1.8 there) where that spacing stays below a thirtieth of the box: in the paper box
+# the pair blocks stay within the fine grid's own map error of the full table's, in a
+# small box (w ~ L/20) they would not, so it keeps stride 1 there
+# (tests/test_dense_rigidity.py holds both). A table 16x smaller (float32 too), whose reads
+# no longer dominate the map's build (docs/fast_method.md, "Speed").
 TABLE_STRIDE = 2
 
 # (k, l) of the 15 independent entries of a symmetric 5x5 block

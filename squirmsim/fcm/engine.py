@@ -4,7 +4,9 @@ Plan / set positions / execute, like FINUFFT or libMobility: the grid, FFT plans
 support widths are fixed at construction; `set_positions` builds the Gaussian tables
 of one configuration; `solve` returns the velocities of the flow driven by the given
 forces, squirming modes and rigidity stresslets (plus an optional background flow,
-e.g. the random flow of fluctuating hydrodynamics).
+e.g. the random flow of fluctuating hydrodynamics). What the Model asks of it is
+written down in `fcm.protocol.MobilityEngine`; the warm start of the rigidity CG is
+`fcm.predictor.RigidityPredictor`'s.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 
 from . import accuracy, kernels
 from .dense_rigidity import DenseRigidity
+from .noise import RandomFlow
 from .stokes import SpectralStokes
 
 # Orthonormal basis (Frobenius) of symmetric traceless 3x3 matrices: in these five
@@ -38,7 +41,7 @@ CG_TOLERANCE_FACTOR = 10.0
 # The coarse solves that predict the warm start stop at this fraction of the CG tolerance
 PREDICTOR_CG_FACTOR = 0.1
 # Rigid particles up to this many get the dense rigidity map (use_dense_rigidity): its
-# build grows like n² (~1-2 us a pair on 2 threads), a coarse-grid product costs ~6 ms.
+# build grows like n², a coarse-grid product does not (docs/fast_method.md, "Speed").
 DENSE_MAX_RIGID = 150
 
 
@@ -66,7 +69,6 @@ class Solution:
     iterations: int = 0  # fine-grid CG iterations (or two-grid corrections)
     residual: float = 0.0  # relative strain residual reached on the fine grid
     coarse_iterations: int = 0  # CG iterations on the coarse grid (two-grid solves only)
-    S_background: np.ndarray | None = None  # the part of S predicted for the background's strain
     warm_residual: float = 0.0  # relative strain residual of the warm start (before any correction)
     S_refined: np.ndarray | None = None  # S plus the coarse (or Jacobi) solve of the residual left:
     # not applied to the flow; a better base than S for predicting the next solve's S
@@ -77,6 +79,12 @@ class FCM:
 
     rigid[n]: particle n's rigidity stresslet is solved (E_n = K_n).
     rotation[n]: Ω_n is wanted (swimmers' orientations); implies Θ-averaging.
+    velocity[n]: V_n is wanted (default all; the fast method's small slots are not).
+    sigma_theta: the Θ widths, default accuracy.sigma_theta(radii) (the fast method's small
+    slots and the forces' coarse grid put other widths there).
+    gather_by_particle: averages by particle (kernels.gather_moments) rather than by
+    plane item: for a few large particles among many left out (the fast method's grid
+    engine); both give the same numbers to rounding (tests/test_engine_contract.py).
     """
 
     def __init__(
@@ -95,11 +103,15 @@ class FCM:
         two_grid="auto",
         precision="double",
         wisdom=None,
+        velocity=None,
+        sigma_theta=None,
+        gather_by_particle=False,
     ):
         self.stokes = SpectralStokes(
             box, grid, viscosity, threads=threads, planning=planning, precision=precision, wisdom=wisdom
         )
         self.box = self.stokes.box
+        self.grid = self.stokes.grid
         self.h = self.stokes.h
         self.eta = float(viscosity)
         self.tolerance = float(tolerance)
@@ -113,21 +125,10 @@ class FCM:
         self.rigid = np.zeros(N, bool) if rigid is None else np.asarray(rigid, bool)
         rot = np.zeros(N, bool) if rotation is None else np.asarray(rotation, bool)
         self.needM = self.rigid | rot
-        self.needV = np.ones(N, bool)
+        self.needV = np.ones(N, bool) if velocity is None else np.array(velocity, bool)
         self.sigD = accuracy.sigma_delta(self.radii)
-        self.sigT = accuracy.sigma_theta(self.radii)
-        # Δ is the wider envelope, so its support covers Θ's terms too.
-        self.m = np.array(
-            [[accuracy.support_halfwidth(s, h, tolerance) for h in self.h] for s in self.sigD], dtype=np.int64
-        ).reshape(N, 3)
-        w = 2 * int(self.m.max(initial=1)) + 1
-        self._tabD = np.zeros((N, 3, w))
-        self._tabT = np.zeros((N, 3, w))
-        self._dist = np.zeros((N, 3, w))
-        self._start = np.zeros((N, 3), np.int64)
-        self._idx = np.zeros((N, 3, w), np.int64)
-        self._zero3 = np.zeros((N, 3))
-        self._zero33 = np.zeros((N, 3, 3))
+        self.sigT = accuracy.sigma_theta(self.radii) if sigma_theta is None else np.array(sigma_theta, float)
+        self._allocate_tables()
         self._u = None  # total flow buffer, allocated when a fine rigidity correction needs it
         self._last = None  # (flow buffer, background) of the last solve
         # Self-term of the rigidity map: E = -3 S / (20 pi eta a^3) (σ_Θ is chosen for it).
@@ -138,12 +139,38 @@ class FCM:
         self._by_plane = None
         self.coarse = self._make_coarse(planning, threads, two_grid, precision)
         self.dense_rigidity = None  # use_dense_rigidity: the coarse map as a matrix
-        # averages by particle (kernels.gather_moments) rather than by plane item: for a few
-        # large particles among many left out (the fast method's grid engine)
-        self.gather_by_particle = False
+        self.gather_by_particle = bool(gather_by_particle)
+        # sees the spectrum of each flow before its inverse transform (the fast method's
+        # small particles filter it there), when set
+        self.on_flow_spectrum = None
         # wall time per stage (s), for `validate` and the benchmarks; a few perf_counter calls a solve
         self.timers = defaultdict(float)
         self.counts = defaultdict(int)
+
+    def _allocate_tables(self):
+        """The Gaussian tables' buffers, sized by the supports (Δ is the wider envelope, so
+        its support covers Θ's terms too)."""
+        N = self.N
+        self.m = np.array(
+            [[accuracy.support_halfwidth(s, h, self.tolerance) for h in self.h] for s in self.sigD], dtype=np.int64
+        ).reshape(N, 3)
+        w = 2 * int(self.m.max(initial=1)) + 1
+        self._tabD = np.zeros((N, 3, w))
+        self._tabT = np.zeros((N, 3, w))
+        self._dist = np.zeros((N, 3, w))
+        self._start = np.zeros((N, 3), np.int64)
+        self._idx = np.zeros((N, 3, w), np.int64)
+        self._zero3 = np.zeros((N, 3))
+        self._zero33 = np.zeros((N, 3, 3))
+
+    @property
+    def two_grid(self) -> bool:
+        """The rigidity CG has a coarse map (grid or dense matrix): `rigid_response` applies."""
+        return self.coarse is not None
+
+    def random_flow(self, kT, dt, seed):
+        """The step's random flow on this engine's grid (fcm.noise.RandomFlow)."""
+        return RandomFlow(self.stokes, kT, dt, seed)
 
     def _make_coarse(self, planning, threads, two_grid, precision):
         """A grid for the rigidity iterations alone, when the rigid particles are large.
@@ -283,7 +310,7 @@ class FCM:
         self.spread(F, G, S, H, out=self.stokes.real)
         t0 = time.perf_counter()
         if not cut:
-            u = self.stokes.solve_in_place()
+            u = self.stokes.solve_in_place(on_spectrum=self.on_flow_spectrum)
         else:
             u = self.stokes.solve_in_place(on_spectrum=self._cut_flow_spectrum)
             self._bg_flow[3]()
@@ -292,6 +319,8 @@ class FCM:
         return (u, self._bg_flow[0]) if cut else u
 
     def _cut_flow_spectrum(self, spec):
+        if self.on_flow_spectrum is not None:
+            self.on_flow_spectrum(spec)
         kernels.truncate_spectrum(spec, self._bg_flow[1], int(self._bg_fcm.stokes.grid[2]), self._bg_factor)
 
     def _average_cut(self, u, ucut, background=None, background_cut=None):
@@ -390,18 +419,7 @@ class FCM:
         return V, M
 
     # --- mobility problem -------------------------------------------------------------
-    def solve(
-        self,
-        F=None,
-        G=None,
-        H=None,
-        K=None,
-        S0=None,
-        background=None,
-        predict_background=False,
-        F_change=None,
-        background_cut=None,
-    ) -> Solution:
+    def solve(self, F=None, G=None, H=None, K=None, S0=None, background=None, background_cut=None) -> Solution:
         """Velocities of rigid and free particles.
 
         F (N,3) forces; G (N,3,3) and H (N,3) squirming modes; K (N,3,3) the strain each
@@ -411,55 +429,13 @@ class FCM:
         on the five independent components; the flow of each CG direction is accumulated so
         that the final velocities need no extra solve.
 
-        predict_background (two-grid solves): the background's strain at the rigid
-        particles is gathered first and its rigid response solved on the coarse grid and
-        added to S0, so that a warm start that predicts the rest (e.g. extrapolated from
-        previous steps) usually meets the fine residual at once: one fine solve. That
-        response is returned as Solution.S_background. The fine residual still decides.
-        background_cut: the background on `background_grid` (`cut_to_background_grid`),
-        whose strain then stands for the fine gather's in that prediction.
-        F_change (two-grid solves): forces the warm start does not account for (e.g. the
-        barrier forces' departure from their extrapolation); their strain at the rigid
-        particles is computed on the coarse grid (every particle's force on a Gaussian
-        the coarse grid resolves: an approximation, good enough for a warm start) and its
-        rigid response added to S0 (not to S_background).
+        background_cut: the background on `background_grid` (`cut_to_background_grid`):
+        the rigid particles' averages are then taken from the flow's modes on that grid.
         """
         rigid = self.rigid
         nr = int(rigid.sum())
         S = np.zeros((self.N, 3, 3)) if S0 is None or nr == 0 else np.array(S0, float)
         S[~rigid] = 0.0
-        Sbg = None
-        coarse_it = 0
-        d = self.self_strain[rigid][:, None] if nr else None
-        if nr and predict_background and background is not None and self.coarse is not None:
-            if background_cut is None:
-                _, Mb = self.average(background, needV=np.zeros(self.N, bool), needM=rigid)
-                rb = to_five(Mb[rigid])
-            else:  # a gather over ~20x fewer points than the fine grid's supports
-                rb = self.background_strain(background_cut)
-            self._place_rigidity_map()
-            xb, _, k = _pcg(
-                self._coarse_apply,
-                rb,
-                d,
-                PREDICTOR_CG_FACTOR * self.cg_tolerance * float(np.linalg.norm(rb)),
-                self.cg_max_iterations,
-            )
-            coarse_it += k
-            Sbg = np.zeros((self.N, 3, 3))
-            Sbg[rigid] = from_five(xb)
-            S += Sbg
-        if nr and F_change is not None and self.coarse is not None and np.any(F_change != 0):
-            ca = self._coarse_forces()
-            ca.set_positions(self.positions, active=np.flatnonzero(rigid | np.any(F_change != 0, axis=1)))
-            _, Mf = ca.average(ca._flow(F=F_change), needV=np.zeros(self.N, bool), needM=rigid)
-            rf = to_five(Mf[rigid])
-            self._place_rigidity_map()
-            xf, _, k = _pcg(
-                self._coarse_apply, rf, d, 0.1 * self.cg_tolerance * float(np.linalg.norm(rf)), self.cg_max_iterations
-            )
-            coarse_it += k
-            S[rigid] += from_five(xf)
         if nr == 0:
             u = self._flow(F, G, None, H)
             self._last = (u, background)
@@ -472,78 +448,122 @@ class FCM:
         else:
             u = self._flow(F, G, S, H)
         self._last = (u, background)
-
-        Kr = np.zeros((nr, 5)) if K is None else to_five(np.asarray(K, float)[rigid])
         # one gather for everything: when the warm start already meets the residual it is final
         if route:
             V, M = self._average_cut(u, ucut, background, background_cut)
         else:
             V, M = self.average(u, background=background)
+        Kr = np.zeros((nr, 5)) if K is None else to_five(np.asarray(K, float)[rigid])
         # B = -(map S -> E) is SPD; solve B x = E_now - K for the correction x.
         r = to_five(M[rigid]) - Kr
         s = to_five(S[rigid])
-        scale = float(np.linalg.norm(r + d * s))
+        scale = float(np.linalg.norm(r + self.self_strain[rigid][:, None] * s))
         target = self.cg_tolerance * scale
         warm = float(np.linalg.norm(r)) / scale if scale > 0 else 0.0
-        it = 0
+        it = coarse_it = 0
         if float(np.linalg.norm(r)) > target:
             if self._u is None:
                 self._u = np.empty_like(u)
             utot = self._u
             np.copyto(utot, u)
             self._last = (utot, background)
-            Sp = np.zeros((self.N, 3, 3))
-            onlyM = np.zeros(self.N, bool)
-
-            def fine_flow(p):
-                Sp[rigid] = from_five(p)
-                up = self._flow(S=Sp)
-                _, Mp = self.average(up, needV=onlyM, needM=rigid)
-                return -to_five(Mp[rigid]), up
-
             if self.coarse is None:
-                x, r, it = _pcg(
-                    fine_flow, r, d, target, self.cg_max_iterations, lambda alpha, up: kernels.axpy(utot, alpha, up)
-                )
-                s += x
-                S[rigid] = from_five(s)
-                V, M = self.average(utot, background=background)
+                V, M, r, it = self._fine_cg(utot, r, s, S, target, background)
             else:
-                # Two grids: CG on the coarse grid that resolves the rigid particles, one fine
-                # solve per correction; the fine residual decides convergence, as without it.
-                # Each correction's flow is gathered at every particle at once (the averages are
-                # linear in u): no second gather of the total flow.
-                self._place_rigidity_map()
-                while float(np.linalg.norm(r)) > target and it < self.cg_max_iterations:
-                    x, _, k = _pcg(self._coarse_apply, r, d, 0.1 * target, self.cg_max_iterations)
-                    coarse_it += k
-                    Sp[rigid] = from_five(x)
-                    if route:
-                        ux, uxcut = self._flow(S=Sp, cut=True)
-                        dV, dM = self._average_cut(ux, uxcut)
-                    else:
-                        ux = self._flow(S=Sp)
-                        dV, dM = self.average(ux)
-                    V += dV
-                    M += dM
-                    kernels.axpy(utot, 1.0, ux)
-                    s += x
-                    r = r - (-to_five(dM[rigid]))
-                    it += 1
-                S[rigid] = from_five(s)
+                r, it, coarse_it = self._two_grid_cg(utot, r, s, S, target, V, M, route)
         res = float(np.linalg.norm(r)) / scale if scale > 0 else 0.0
-        # An accepted residual (<= target) left in S would accumulate in an extrapolation
-        # from one step to the next (measured: the warm residual then grows by ~0.15 target
-        # per step); the residual's own solution, on the coarse grid, removes it.
-        if self.coarse is not None and float(np.linalg.norm(r)) > 0:
-            self._place_rigidity_map()
-            xr, _, k = _pcg(self._coarse_apply, r, d, 0.1 * target, self.cg_max_iterations)
+        Sr, k = self._refined(S, r, target)
+        return Solution(V, rotation_from_gradient(M), _sym(M), S, it, res, coarse_it + k, warm, Sr)
+
+    def _fine_cg(self, utot, r, s, S, target, background):
+        """CG on the fine grid alone: (V, M, residual, iterations); s and S updated, the
+        directions' flows accumulated into utot."""
+        rigid = self.rigid
+        Sp = np.zeros((self.N, 3, 3))
+        onlyM = np.zeros(self.N, bool)
+
+        def fine_flow(p):
+            Sp[rigid] = from_five(p)
+            up = self._flow(S=Sp)
+            _, Mp = self.average(up, needV=onlyM, needM=rigid)
+            return -to_five(Mp[rigid]), up
+
+        d = self.self_strain[rigid][:, None]
+        x, r, it = _pcg(
+            fine_flow, r, d, target, self.cg_max_iterations, lambda alpha, up: kernels.axpy(utot, alpha, up)
+        )
+        s += x
+        S[rigid] = from_five(s)
+        V, M = self.average(utot, background=background)
+        return V, M, r, it
+
+    def _two_grid_cg(self, utot, r, s, S, target, V, M, route):
+        """Two grids: CG on the coarse grid that resolves the rigid particles, one fine
+        solve per correction; the fine residual decides convergence, as without it. Each
+        correction's flow is gathered at every particle at once (the averages are linear in
+        u): no second gather of the total flow. V, M, s, S and utot updated in place;
+        (residual, fine corrections, coarse iterations)."""
+        rigid = self.rigid
+        Sp = np.zeros((self.N, 3, 3))
+        it = coarse_it = 0
+        self._place_rigidity_map()
+        while float(np.linalg.norm(r)) > target and it < self.cg_max_iterations:
+            x, k = self._coarse_cg(r, 0.1 * target)
             coarse_it += k
+            Sp[rigid] = from_five(x)
+            if route:
+                ux, uxcut = self._flow(S=Sp, cut=True)
+                dV, dM = self._average_cut(ux, uxcut)
+            else:
+                ux = self._flow(S=Sp)
+                dV, dM = self.average(ux)
+            V += dV
+            M += dM
+            kernels.axpy(utot, 1.0, ux)
+            s += x
+            r = r - (-to_five(dM[rigid]))
+            it += 1
+        S[rigid] = from_five(s)
+        return r, it, coarse_it
+
+    def _refined(self, S, r, target):
+        """S plus the solution of the accepted residual r (coarse grid, else Jacobi), and
+        the coarse iterations: a better base than S for the next solve's warm start.
+
+        An accepted residual (<= target) left in S would accumulate in an extrapolation
+        from one step to the next (measured: the warm residual then grows by ~0.15 target
+        per step); the residual's own solution, on the coarse grid, removes it.
+        """
+        k = 0
+        if self.coarse is not None and float(np.linalg.norm(r)) > 0:
+            xr, k = self.rigid_response(r, 0.1 * target)
         else:
-            xr = r / d
+            xr = r / self.self_strain[self.rigid][:, None]
         Sr = S.copy()
-        Sr[rigid] += from_five(xr)
-        return Solution(V, rotation_from_gradient(M), _sym(M), S, it, res, coarse_it, Sbg, warm, Sr)
+        Sr[self.rigid] += from_five(xr)
+        return Sr, k
+
+    def rigid_response(self, r, target):
+        """(x, iterations): the stresslets x (nr, 5) whose strain at the rigid particles is
+        -r under the coarse rigidity map (B x = r, B = -(map S -> E)), by Jacobi-preconditioned
+        CG until |r - B x| <= target. Needs a coarse map (`two_grid`)."""
+        self._place_rigidity_map()
+        return self._coarse_cg(r, target)
+
+    def _coarse_cg(self, r, target):
+        """`rigid_response` on the rigidity map as last placed."""
+        x, _, k = _pcg(self._coarse_apply, r, self.self_strain[self.rigid][:, None], target, self.cg_max_iterations)
+        return x, k
+
+    def force_strain(self, F) -> np.ndarray:
+        """Θ-strain (nr, 5) at the rigid particles of the forces F (N, 3) alone, on the coarse
+        forces' grid (`_coarse_forces`: every particle's force on a Gaussian the coarse grid
+        resolves; ~1 %, an approximation good enough for a warm start). Needs `two_grid`."""
+        rigid = self.rigid
+        ca = self._coarse_forces()
+        ca.set_positions(self.positions, active=np.flatnonzero(rigid | np.any(F != 0, axis=1)))
+        _, Mf = ca.average(ca._flow(F=F), needV=np.zeros(self.N, bool), needM=rigid)
+        return to_five(Mf[rigid])
 
     def coarse_rigidity(self, F=None, G=None, H=None, K=None, S0=None, background_strain=None) -> np.ndarray | None:
         """Rigidity stresslets of the current configuration solved on the coarse grid alone,
@@ -559,11 +579,27 @@ class FCM:
         rigid = self.rigid
         if self.coarse is None or not rigid.any():
             return None
-        c = self.coarse
-        nr = int(rigid.sum())
         S = np.zeros((self.N, 3, 3)) if S0 is None else np.array(S0, float)
         S[~rigid] = 0.0
-        r = np.zeros((nr, 5))
+        r = self._coarse_strain(F, G, H, S)
+        if K is not None:
+            r -= to_five(np.asarray(K, float)[rigid])
+        if background_strain is not None:
+            r += background_strain
+        d = self.self_strain[rigid][:, None]
+        scale = float(np.linalg.norm(r + d * to_five(S[rigid])))
+        target = PREDICTOR_CG_FACTOR * self.cg_tolerance * scale
+        x, _, k = _pcg(self._coarse_apply, r, d, target, self.cg_max_iterations)
+        self.counts["coarse_rigidity_it"] += k
+        S[rigid] += from_five(x)
+        return S
+
+    def _coarse_strain(self, F, G, H, S):
+        """Θ-strain (nr, 5) at the rigid particles of the forcing and stresslets S, on the
+        coarse grid (the rigidity map placed for this configuration on the way)."""
+        rigid = self.rigid
+        c = self.coarse
+        r = np.zeros((int(rigid.sum()), 5))
         # the non-rigid particles' forcing: forces, and potential dipoles (the fast method's
         # forced small particles carry one, on ∇²Θ of their Δ's width)
         Hn = None if H is None else np.where(rigid[:, None], 0.0, np.asarray(H, float))
@@ -592,17 +628,7 @@ class FCM:
             c.set_positions(self.positions[rigid])
             _, Mc = c.average(c._flow(G=Gr, S=S[rigid], H=Hr), needV=np.zeros(c.N, bool))
             r += to_five(Mc)
-        if K is not None:
-            r -= to_five(np.asarray(K, float)[rigid])
-        if background_strain is not None:
-            r += background_strain
-        d = self.self_strain[rigid][:, None]
-        scale = float(np.linalg.norm(r + d * to_five(S[rigid])))
-        target = PREDICTOR_CG_FACTOR * self.cg_tolerance * scale
-        x, _, k = _pcg(self._coarse_apply, r, d, target, self.cg_max_iterations)
-        self.counts["coarse_rigidity_it"] += k
-        S[rigid] += from_five(x)
-        return S
+        return r
 
     def background_grid(self):
         """The rigid particles on the coarsest grid that keeps their Θ-strain of any flow:
@@ -700,6 +726,10 @@ class FCM:
             sp2 = 0.5 * (sT**2 + float(self.sigD.min()) ** 2)
             spread = np.sqrt(sT**2 + self.sigD**2 - sp2)
             radii = spread / accuracy.SIGMA_DELTA_OVER_A
+            # Θ of a rigid particle: s'; a non-rigid particle's dipole on ∇²Θ has its Δ's
+            # width (sigT = sigD there, as for the fast method's small slots), split as its
+            # force is
+            sigma_theta = np.where(self.rigid, math.sqrt(sp2), accuracy.sigma_delta(radii))
             ca = FCM(
                 self.box,
                 c.stokes.grid,
@@ -711,12 +741,8 @@ class FCM:
                 planning=c.stokes.planning,
                 two_grid=False,
                 precision=c.stokes.precision,
+                sigma_theta=sigma_theta,
             )
-            ca.sigT = ca.sigT.copy()
-            ca.sigT[self.rigid] = math.sqrt(sp2)
-            # a non-rigid particle's dipole on ∇²Θ has its Δ's width (sigT = sigD there, as
-            # for the fast method's small slots), split as its force is
-            ca.sigT[~self.rigid] = ca.sigD[~self.rigid]
             self._coarse_all = ca
         return self._coarse_all
 

@@ -1,7 +1,7 @@
 """The fast method: one grid set by the large particles, small particles coupled spectrally.
 
-Same interface as fcm.engine.FCM (set_positions / solve / average, Solution), so the
-Model and the steppers do not know which engine they drive.
+Same contract as fcm.engine.FCM (fcm.protocol.MobilityEngine: set_positions / solve /
+average, Solution), so the Model and the steppers do not know which engine they drive.
 
 * Large particles (rigid or swimming) live on a grid that resolves their envelopes; the
   rigidity CG involves them alone.
@@ -32,8 +32,8 @@ from numba import njit, prange
 
 from .. import rng
 from . import accuracy
-from .engine import FCM, Solution, _sym, rotation_from_gradient, to_five
-from .fast_pairs import cutoff, pair_corrections
+from .engine import DENSE_MAX_RIGID, FCM, Solution, _sym, rotation_from_gradient, to_five
+from .fast_pairs import DIRECT_SEARCH_PAIRS, cutoff, pair_corrections
 from .noise import RandomFlow
 
 # Evaluating the grid's flow at a small particle weights its band edge by ĝ_s ~ 1 rather
@@ -104,41 +104,6 @@ def _filter_into(dst, src, filt, add):
                         dst[c, i, j, l] = filt[i, j, l] * src[c, i, j, l]
 
 
-class _Coarse(FCM):
-    """The large particles' FCM; slots of small particles spread only while forced.
-
-    While `on_flow_spectrum` is set, it sees the spectrum of each of the solve's flows (its
-    first flow, then each rigidity correction: first=True once) before the inverse
-    transform: the small particles' filters then need no forward transform of the flow.
-    """
-
-    active = None
-    on_flow_spectrum = None
-    _flows = 0
-
-    def _flow(self, F=None, G=None, S=None, H=None, cut=False):
-        if self.on_flow_spectrum is None:
-            return super()._flow(F, G, S, H, cut)
-        self.spread(F, G, S, H, out=self.stokes.real)
-        t0 = time.perf_counter()
-        u = self.stokes.solve_in_place(on_spectrum=self._see_spectrum)
-        self.timers["fft"] += time.perf_counter() - t0
-        self.counts["fft"] += 1
-        return u
-
-    def _see_spectrum(self, spec):
-        self.on_flow_spectrum(spec, self._flows == 0)
-        self._flows += 1
-
-    def set_positions(self, Y, active=None):
-        super().set_positions(Y, active=self.active if active is None else active)
-
-    def set_active(self, active):
-        """These slots get tables too (same configuration): they may spread from now on."""
-        self.active = active
-        self.activate(active)
-
-
 class _SmallGroup:
     """Small particles of one width: spectral filter ĝ_s/ĝ_τ and a τ-Gaussian average."""
 
@@ -192,6 +157,10 @@ class _SmallGroup:
     def evaluate_noise(self):
         return self.fcm.average_velocity(self.noise_real)
 
+    def memory_bytes(self) -> int:
+        total = self.fcm.memory_bytes() + self.filt.nbytes + self.filt_roundtrip.nbytes
+        return int(total + self.noise_real.nbytes + self._noise_spec.nbytes)
+
 
 class FastRandomFlow(RandomFlow):
     """The grid's random flow plus the small particles' independent increments of the step."""
@@ -214,6 +183,11 @@ class FastFCM:
 
     large[n]: particle n is resolved by the grid (rigid or swimming); the others must be
     non-rigid and need no rotation. grid: default the coarsest meeting the tolerance.
+    Implements fcm.protocol.MobilityEngine. Thresholds that select a code path (the
+    tests put a small scene on either side): direct_search_pairs (fast_pairs: direct
+    search against a cell list for the pair corrections), dense_max_rigid (the dense
+    rigidity map up to this many rigid particles, engine.DENSE_MAX_RIGID); pair_cutoff
+    overrides the computed cut-off of the pair corrections.
     """
 
     def __init__(
@@ -233,13 +207,16 @@ class FastFCM:
         grid=None,
         wisdom=None,
         precision="double",
+        pair_cutoff=None,
+        direct_search_pairs=DIRECT_SEARCH_PAIRS,
+        dense_max_rigid=DENSE_MAX_RIGID,
     ):
         self.radii = np.asarray(radii, float)
         N = self.N = self.radii.size
         self.large = np.asarray(large, bool)
-        rigid = np.zeros(N, bool) if rigid is None else np.asarray(rigid, bool)
-        rotation = np.zeros(N, bool) if rotation is None else np.asarray(rotation, bool)
-        squirms = np.zeros(N, bool) if squirms is None else np.asarray(squirms, bool)
+        rigid, rotation, squirms = (
+            np.zeros(N, bool) if x is None else np.asarray(x, bool) for x in (rigid, rotation, squirms)
+        )
         if not self.large.any():
             raise ValueError("the fast method needs at least one large particle")
         if np.any((rigid | rotation) & ~self.large):
@@ -248,95 +225,101 @@ class FastFCM:
         self.tolerance = float(tolerance)
         self.il = np.flatnonzero(self.large)
         self.isml = np.flatnonzero(~self.large)
-        nl, ns = self.il.size, self.isml.size
         env = large_envelopes(self.radii[self.il], rigid[self.il], rotation[self.il], squirms[self.il])
         h, self.Sigma = fast_spacing(env, self.tolerance)
         box = np.broadcast_to(np.asarray(box, float), (3,)).copy()
         self.grid = tuple(grid) if grid is not None else accuracy.smooth_grid(box, h)
         self.sigD = accuracy.sigma_delta(self.radii)
         self.sigT = accuracy.sigma_theta(self.radii)
-        radii_c = np.concatenate([self.radii[self.il], np.full(ns, self.Sigma * math.sqrt(math.pi))])
-        self.coarse = _Coarse(
+        self.coarse = self._grid_engine(box, rigid, rotation, threads, planning, cg_max_iterations, wisdom, precision)
+        # (two_grid "on": the rigidity CG on a grid resolving Θ alone, one correction on this
+        # grid per pass; halves the fast step on phi_2.2 with its 4 -> 1 fine solves)
+        # The CG's products as a dense matrix where the large particles are few and alike:
+        # the periodic Θ-Θ map to ~1e-6, against 5e-5 for the Θ grid's solves
+        # (tests/test_dense_rigidity.py), at a fraction of their cost.
+        self.dense_rigidity = self.coarse.use_dense_rigidity(max_rigid=dense_max_rigid)
+        self._share_grid_engine()
+        self.csmall = 0.5 * (self.Sigma**2 - self.sigD[self.isml] ** 2)
+        self.tau = evaluation_width(self.Sigma)
+        self.groups = self._small_groups(box, threads, planning, precision)
+        self.pair_cutoff = self._pair_cutoff() if pair_cutoff is None else float(pair_cutoff)
+        self.direct_search_pairs = int(direct_search_pairs)
+        self.noise = None
+        self.positions = None
+        self._slots_cache = None
+        self._coarse_active = None
+        self._flows = 0  # the solve's flows seen so far (the first one starts the small sums)
+
+    def _grid_engine(self, box, rigid, rotation, threads, planning, cg_max_iterations, wisdom, precision):
+        """The large particles' FCM, then one slot per small particle that spreads only
+        while forced: its force on Δ_Σ, its potential dipole -c F on ∇²Θ_Σ (same width),
+        no velocity asked of it (the small particles' come spectrally)."""
+        nl, ns = self.il.size, self.isml.size
+        radii = np.concatenate([self.radii[self.il], np.full(ns, self.Sigma * math.sqrt(math.pi))])
+        return FCM(
             box,
             self.grid,
             self.eta,
-            radii_c,
+            radii,
             rigid=np.concatenate([rigid[self.il], np.zeros(ns, bool)]),
             rotation=np.concatenate([rotation[self.il], np.zeros(ns, bool)]),
-            tolerance=tolerance,
+            tolerance=self.tolerance,
             threads=threads,
             planning=planning,
             cg_max_iterations=cg_max_iterations,
             two_grid="on",
             wisdom=wisdom,
             precision=precision,
+            velocity=np.arange(nl + ns) < nl,
+            sigma_theta=np.concatenate([accuracy.sigma_theta(radii[:nl]), np.full(ns, self.Sigma)]),
+            # its averages are the large particles' alone (17³ supports on the paper's 72³):
+            # by particle: cheaper than by plane item for few large supports (benchmarks/fast_kernels.py)
+            gather_by_particle=True,
         )
-        # (two_grid "on": the rigidity CG on a grid resolving Θ alone, one correction on this
-        # grid per pass; halves the fast step on phi_2.2 with its 4 -> 1 fine solves)
-        # The CG's products as a dense matrix where the large particles are few and alike:
-        # the periodic Θ-Θ map to ~1e-6, against 5e-5 for the Θ grid's solves, which cost
-        # ~6 ms each (tests/test_dense_rigidity.py).
-        self.dense_rigidity = self.coarse.use_dense_rigidity()
-        # its averages are the large particles' alone (17³ supports on the paper's 72³):
-        # by particle: ~25 % less than by plane item (benchmarks/fast_kernels.py)
-        self.coarse.gather_by_particle = True
-        # small slots: force on Δ_Σ, potential dipole -c F on ∇²Θ_Σ (same width)
-        self.coarse.sigT[nl:] = self.Sigma
-        self.coarse.needV[nl:] = False
-        self.stokes = self.coarse.stokes
-        self.box = self.coarse.box
-        self.h = self.coarse.h
-        self.cg_tolerance = self.coarse.cg_tolerance
-        self.timers = self.coarse.timers
-        self.counts = self.coarse.counts
+
+    def _share_grid_engine(self):
+        """The grid engine's grid, timers and per-particle facts, in particle order."""
+        c, N, nl = self.coarse, self.N, self.il.size
+        self.stokes, self.box, self.h, self.cg_tolerance = c.stokes, c.box, c.h, c.cg_tolerance
+        self.timers, self.counts = c.timers, c.counts
         self.needM = np.zeros(N, bool)
-        self.needM[self.il] = self.coarse.needM[:nl]
-        self.csmall = 0.5 * (self.Sigma**2 - self.sigD[self.isml] ** 2)
-        self.tau = evaluation_width(self.Sigma)
-        green = self.stokes.green
-        self.groups = []
+        self.needM[self.il] = c.needM[:nl]
+        self.rigid = np.zeros(N, bool)
+        self.rigid[self.il] = c.rigid[:nl]
+        self.self_strain = np.zeros(N)
+        self.self_strain[self.il] = c.self_strain[:nl]
+
+    def _small_groups(self, box, threads, planning, precision):
+        """One _SmallGroup per width of the small particles."""
         sig_small = self.sigD[self.isml]
-        for s in np.unique(sig_small):
-            idx = np.flatnonzero(sig_small == s)
-            self.groups.append(
-                _SmallGroup(idx, s, box, self.grid, self.eta, self.tau, tolerance, threads, planning, green, precision)
-            )
-        # pair cut-off: worst (source width, target width) combination, both envelopes
+        opts = (self.tolerance, threads, planning, self.stokes.green, precision)
+        return [
+            _SmallGroup(np.flatnonzero(sig_small == s), s, box, self.grid, self.eta, self.tau, *opts)
+            for s in np.unique(sig_small)
+        ]
+
+    def _pair_cutoff(self):
+        """The pair corrections' cut-off: the worst (source width, target width) combination,
+        both envelopes, where the tail falls below PAIR_SAFETY of the tolerance."""
         eps = PAIR_SAFETY * self.tolerance
         tw = set(np.round(self.sigD, 12)) | set(np.round(self.sigT[self.needM], 12))
         rc = 0.0
-        for si in set(np.round(sig_small, 12)):
+        for si in set(np.round(self.sigD[self.isml], 12)):
             c = 0.5 * (self.Sigma**2 - si**2)
             for sj in tw:
-                rc = max(
-                    rc,
-                    cutoff(
-                        math.sqrt(si**2 + sj**2),
-                        math.sqrt(self.Sigma**2 + sj**2),
-                        c,
-                        self.eta,
-                        eps,
-                        0.5 * float(self.box.min()),
-                    ),
-                )
-        self.pair_cutoff = rc
-        if ns and rc >= 0.5 * float(self.box.min()) * (1 - 1e-9):
+                w1, w2 = math.sqrt(si**2 + sj**2), math.sqrt(self.Sigma**2 + sj**2)
+                rc = max(rc, cutoff(w1, w2, c, self.eta, eps, 0.5 * float(self.box.min())))
+        if self.isml.size and rc >= 0.5 * float(self.box.min()) * (1 - 1e-9):
             raise ValueError(
                 f"box edge {self.box.min():g} is too small for the fast method's pair "
                 f"corrections (cut-off {rc:.3g} must be below half the box)"
             )
-        self.noise = None
-        self.positions = None
-        self._slots_cache = None
-        self.rigid = np.zeros(N, bool)
-        self.rigid[self.il] = self.coarse.rigid[:nl]
-        self.self_strain = np.zeros(N)
-        self.self_strain[self.il] = self.coarse.self_strain[:nl]
+        return rc
 
     # --- facts ---------------------------------------------------------------------
     @property
-    def _tabD(self):
-        return self.coarse._tabD
+    def two_grid(self) -> bool:
+        return self.coarse.two_grid
 
     @property
     def last_flow(self):
@@ -354,11 +337,7 @@ class FastFCM:
 
     def memory_bytes(self) -> int:
         """The grid's engine plus each small-particle group's filter grid and tables."""
-        total = self.coarse.memory_bytes()
-        for g in self.groups:
-            total += g.fcm.memory_bytes() + g.filt.nbytes + g.filt_roundtrip.nbytes
-            total += g.noise_real.nbytes + g._noise_spec.nbytes
-        return int(total)
+        return int(self.coarse.memory_bytes() + sum(g.memory_bytes() for g in self.groups))
 
     def grid_self_mobility(self, sigma):
         """m_s: the self-mobility (1/V) Σ_grid ĝ_s² (2/3)/(η k²) the grid's flow carries for width σ."""
@@ -381,11 +360,14 @@ class FastFCM:
         self.noise = FastRandomFlow(self.stokes, kT, dt, seed, std, on_spectrum=self._noise_spectrum)
         return self.noise
 
-    def _add_flow_spectrum(self, spec, first):
+    def _see_flow_spectrum(self, spec):
+        """The grid engine's hook (its on_flow_spectrum during a solve): each flow's spectrum
+        filtered into the small groups' sums, the first one starting them."""
         t0 = time.perf_counter()
         for g in self.groups:
-            g.add_spectrum(spec, first)
+            g.add_spectrum(spec, self._flows == 0)
         self.timers["small_eval"] += time.perf_counter() - t0
+        self._flows += 1
 
     def _noise_spectrum(self, spec):
         t0 = time.perf_counter()
@@ -415,10 +397,11 @@ class FastFCM:
         if self._coarse_active == key:
             return
         if self._coarse_active is None:
-            self.coarse.active = active
-            self.coarse.set_positions(np.concatenate([self.positions[self.il], self.positions[self.isml]]))
+            self.coarse.set_positions(
+                np.concatenate([self.positions[self.il], self.positions[self.isml]]), active=active
+            )
         else:  # same configuration, other forced particles: their tables, new plane lists
-            self.coarse.set_active(active)
+            self.coarse.activate(active)
         self._coarse_active = key
 
     def _small_velocities(self, u):
@@ -433,8 +416,8 @@ class FastFCM:
         if self.noise is not None and background is self.noise.field:
             V[self.isml] += self.noise.small
 
-    # --- the engine interface ---------------------------------------------------------
-    def average(self, u, needV=None, needM=None):
+    # --- the engine interface (fcm.protocol.MobilityEngine) ------------------------------
+    def average(self, u, needM=None):
         """(V, M) of a flow alone (no forcing): large particles on the grid, small spectrally."""
         needM = self.needM if needM is None else np.asarray(needM, bool)
         self._place_coarse(np.zeros(self.isml.size, bool))
@@ -467,34 +450,44 @@ class FastFCM:
         key = (self.positions.tobytes(),) + tuple(None if a is None else np.asarray(a, float).tobytes() for a in arrays)
         if self._slots_cache is not None and self._slots_cache[0] == key:
             return self._slots_cache[1]
-        N, nl = self.N, self.il.size
-        il, isml = self.il, self.isml
+        N, nl, Nc = self.N, self.il.size, self.coarse.N
         F = np.zeros((N, 3)) if F is None else np.asarray(F, float)
-        Fs = F[isml]
+        Fs = F[self.isml]
         forced = np.any(Fs != 0, axis=1)
-        Nc = self.coarse.N
         Fc = np.zeros((Nc, 3))
         Hc = np.zeros((Nc, 3))
-        Fc[:nl] = F[il]
+        Fc[:nl] = F[self.il]
         Fc[nl:] = Fs
         Hc[nl:] = -self.csmall[:, None] * Fs
         if H is not None:
-            Hc[:nl] = np.asarray(H, float)[il]
+            Hc[:nl] = np.asarray(H, float)[self.il]
         Gc = None
         if G is not None:
             Gc = np.zeros((Nc, 3, 3))
-            Gc[:nl] = np.asarray(G, float)[il]
-        Vcorr = np.zeros((N, 3))
-        Mcorr = np.zeros((N, 3, 3))
+            Gc[:nl] = np.asarray(G, float)[self.il]
+        Vcorr, Mcorr = self._pair_terms(Fs, forced)
+        # rigid targets: the grid must supply the strain K minus what the pair terms add
+        Kc = np.zeros((Nc, 3, 3))
+        if K is not None:
+            Kc[:nl] = np.asarray(K, float)[self.il]
+        Kc[:nl] -= _sym(Mcorr[self.il])
+        out = (Fc, Gc, Hc, Kc, Vcorr, Mcorr, forced)
+        self._slots_cache = (key, out)
+        return out
+
+    def _pair_terms(self, Fs, forced):
+        """(Vcorr, Mcorr) of the forced small particles' pair corrections (fcm.fast_pairs)."""
+        Vcorr = np.zeros((self.N, 3))
+        Mcorr = np.zeros((self.N, 3, 3))
         if forced.any():
             t0 = time.perf_counter()
             q = np.flatnonzero(forced)
             pair_corrections(
                 self.positions,
                 self.box,
-                isml[q],
+                self.isml[q],
                 np.ascontiguousarray(Fs[q]),
-                self.sigD[isml[q]],
+                self.sigD[self.isml[q]],
                 self.csmall[q],
                 self.Sigma**2,
                 self.sigD,
@@ -504,16 +497,10 @@ class FastFCM:
                 self.eta,
                 Vcorr,
                 Mcorr,
+                direct_search_pairs=self.direct_search_pairs,
             )
             self.timers["pairs"] += time.perf_counter() - t0
-        # rigid targets: the grid must supply the strain K minus what the pair terms add
-        Kc = np.zeros((Nc, 3, 3))
-        if K is not None:
-            Kc[:nl] = np.asarray(K, float)[il]
-        Kc[:nl] -= _sym(Mcorr[il])
-        out = (Fc, Gc, Hc, Kc, Vcorr, Mcorr, forced)
-        self._slots_cache = (key, out)
-        return out
+        return Vcorr, Mcorr
 
     def _to_slots(self, A):
         """An (N, 3, 3) array of the particles in the grid engine's slots (large ones only)."""
@@ -530,17 +517,32 @@ class FastFCM:
         out[self.il] = a[: self.il.size]
         return out
 
-    def rigid_strain(self, u, cut=None) -> np.ndarray:
+    def rigid_strain(self, u) -> np.ndarray:
         """Θ-strain (nr, 5) of a flow on the grid at the rigid (large) particles."""
         self._place_coarse(np.zeros(self.isml.size, bool))
         c = self.coarse
         M = c.average(u, needV=np.zeros(c.N, bool), needM=c.rigid)[1]
         return to_five(M[c.rigid])
 
+    def rigid_response(self, r, target):
+        """The grid engine's `rigid_response` (its rigid particles are the rigid ones here, in order)."""
+        return self.coarse.rigid_response(r, target)
+
+    def force_strain(self, F) -> np.ndarray:
+        """The grid engine's `force_strain` of the forces F (N, 3), every particle in its slot."""
+        F = np.asarray(F, float)
+        nl = self.il.size
+        Fc = np.zeros((self.coarse.N, 3))
+        Fc[:nl] = F[self.il]
+        Fc[nl:] = F[self.isml]
+        if self._coarse_active is None:  # the grid engine's positions for this configuration
+            self._place_coarse(np.zeros(self.isml.size, bool))
+        return self.coarse.force_strain(Fc)
+
     def coarse_rigidity(self, F=None, G=None, H=None, K=None, S0=None, background_strain=None):
         """The grid engine's coarse-grid rigidity solve (its rigidity grid resolves Θ alone),
         with the forced small particles' spreading and pair terms as in `solve`."""
-        if self.coarse.coarse is None or not self.coarse.rigid.any():
+        if not self.coarse.two_grid or not self.coarse.rigid.any():
             return None
         Fc, Gc, Hc, Kc, _, _, forced = self._slots(F, G, H, K)
         self._place_coarse(forced)
@@ -549,48 +551,25 @@ class FastFCM:
         )
         return self._from_slots(S)
 
-    def solve(
-        self,
-        F=None,
-        G=None,
-        H=None,
-        K=None,
-        S0=None,
-        background=None,
-        predict_background=False,
-        F_change=None,
-        background_cut=None,  # no background grid here: unused
-    ) -> Solution:
-        N, nl = self.N, self.il.size
-        il, isml = self.il, self.isml
-        ns = isml.size
+    def solve(self, F=None, G=None, H=None, K=None, S0=None, background=None) -> Solution:
+        """The grid engine's solve of the large particles and the forced small slots, the
+        small particles' velocities from each of its flows' spectra, the pair terms added."""
         Fc, Gc, Hc, Kc, Vcorr, Mcorr, forced = self._slots(F, G, H, K)
-        Nc = self.coarse.N
-        S0c = self._to_slots(S0)
-        Fcc = None
-        if F_change is not None:  # the predictor's force change, in the grid engine's slots
-            F_change = np.asarray(F_change, float)
-            Fcc = np.zeros((Nc, 3))
-            Fcc[:nl] = F_change[il]
-            Fcc[nl:] = F_change[isml]
         self._place_coarse(forced)
         c = self.coarse
-        if ns:
-            c._flows = 0
-            c.on_flow_spectrum = self._add_flow_spectrum
+        self._flows = 0
+        if self.isml.size:
+            c.on_flow_spectrum = self._see_flow_spectrum
         try:
-            sol = c.solve(
-                F=Fc,
-                G=Gc,
-                H=Hc,
-                K=Kc,
-                S0=S0c,
-                background=background,
-                predict_background=predict_background,
-                F_change=Fcc,
-            )
+            sol = c.solve(F=Fc, G=Gc, H=Hc, K=Kc, S0=self._to_slots(S0), background=background)
         finally:
-            flows, c.on_flow_spectrum = c._flows, None
+            c.on_flow_spectrum = None
+        return self._assemble(sol, Vcorr, Mcorr, background)
+
+    def _assemble(self, sol, Vcorr, Mcorr, background) -> Solution:
+        """The grid engine's solution in particle order, the small particles' velocities added."""
+        N, nl = self.N, self.il.size
+        il, isml = self.il, self.isml
         V = np.zeros((N, 3))
         Om = np.zeros((N, 3))
         E = np.zeros((N, 3, 3))
@@ -600,19 +579,17 @@ class FastFCM:
         Om[il] = sol.Omega[:nl] + np.where(rot[:, None], rotation_from_gradient(Mcorr[il]), 0.0)
         E[il] = sol.E[:nl] + _sym(Mcorr[il])
         S[il] = sol.S[:nl]
-        if ns:
+        if isml.size:
             noise = self.noise is not None and background is self.noise.field
-            if flows and (background is None or noise):
+            if self._flows and (background is None or noise):
                 t0 = time.perf_counter()
                 for g in self.groups:
                     V[isml[g.index]] = g.evaluate_summed(plus_noise=noise)
                 self.timers["small_eval"] += time.perf_counter() - t0
             else:
-                V[isml] = self._small_velocities(c.last_flow)
+                V[isml] = self._small_velocities(self.coarse.last_flow)
         V += Vcorr
         self._add_noise(V, background)
-
-        full = self._from_slots
         return Solution(
             V,
             Om,
@@ -621,9 +598,8 @@ class FastFCM:
             sol.iterations,
             sol.residual,
             sol.coarse_iterations,
-            S_background=full(sol.S_background),
             warm_residual=sol.warm_residual,
-            S_refined=full(sol.S_refined),
+            S_refined=self._from_slots(sol.S_refined),
         )
 
 
@@ -655,32 +631,13 @@ def classify(species):
     return [s[0] for s in lg], [s[0] for s in species if not (s[2] or s[3])]
 
 
-def make_fast_engine(scene, model, wisdom=None):
-    """The Model's hook: FastFCM from a resolved scene (a one-line SceneError where it cannot apply)."""
-    from ..scene_types import SceneError
-
-    try:
-        classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
-        if scene.thermal.kT > 0 and np.ptp(model.box) > 1e-12 * model.box.max():
-            raise ValueError(
-                '"fast" with Brownian motion needs a cubic box (the small particles\' exact '
-                "periodic self-mobility, model.md §2, is the cube's)"
-            )
-        large = model.rigid | model.swims
-        return FastFCM(
-            model.box,
-            model.eta,
-            model.radii,
-            large,
-            rigid=model.rigid,
-            rotation=model.swims,
-            squirms=model.squirms,
-            tolerance=scene.solver.tolerance,
-            threads=model.threads,
-            planning=scene.solver.fft_planning,
-            cg_max_iterations=scene.solver.cg_max_iterations,
-            wisdom=wisdom,
-            precision=getattr(scene.solver, "precision", "double"),
+def check_fast(large_species, kT, box):
+    """ValueError where the fast method cannot apply: `classify`'s refusals, and Brownian
+    motion in a box that is not a cube. large_species: [(name, radius, rigid, swims)]."""
+    classify(large_species)
+    box = np.asarray(box, float)
+    if kT > 0 and np.ptp(box) > 1e-12 * box.max():
+        raise ValueError(
+            '"fast" with Brownian motion needs a cubic box (the small particles\' exact '
+            "periodic self-mobility, model.md §2, is the cube's)"
         )
-    except ValueError as e:
-        raise SceneError("solver.method", str(e)) from None

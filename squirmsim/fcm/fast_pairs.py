@@ -25,7 +25,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..physics.neighbours import _min_image, pairs_within
+from .neighbours import _min_image, pairs_within
 
 _SQ2 = math.sqrt(2.0)
 _SQPI = math.sqrt(math.pi)
@@ -117,6 +117,8 @@ def cutoff(w1, w2, c, eta, eps, r_max):
     return float(last + 0.02 * w2)
 
 
+# The kernels below take every array as an argument (Numba compiles no closures over
+# them, and a struct of arrays would cost a jitclass): hence their long argument lists.
 @njit(cache=True)
 def _add_correction(Y, box, j, i, q, self_term, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm):
     """Target j's velocity (and strain-rotation moments) from forced small particle i = src[q]."""
@@ -191,19 +193,23 @@ def _source_corrections(Y, box, rc, src, F, sig_src, c_src, sig2_grid, sigD, sig
                 )
 
 
-# Sources x targets below this: the direct search (~1 ns a pair) beats the cell list of all
-# particles within the ~18 um cut-off (~1.5 ms for the paper scene's 1319).
+# Sources x targets below this: the direct search beats building the cell list of all
+# particles within the cut-off (benchmarks/fast_kernels.py; both paths are held equal by
+# tests/test_engine_contract.py).
 DIRECT_SEARCH_PAIRS = 500_000
 
 
-def pair_corrections(Y, box, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, rc, eta, V, M):
+def pair_corrections(
+    Y, box, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, rc, eta, V, M, direct_search_pairs=DIRECT_SEARCH_PAIRS
+):
     """V[j] += Σ_i C_ij F_i (self term included) and M[j] += ∇C_ij F_i where needM[j].
 
     src: particle indices of the forced small particles, F (ns, 3) their forces,
     sig_src their true σ_Δ, c_src their dipole coefficients, sig2_grid = Σ². The pairs
     closer than rc: a direct search from each source where sources x particles are few
-    (DIRECT_SEARCH_PAIRS), else the package's one cell list (physics.neighbours), kept
-    where a forced small particle is one of the two.
+    (direct_search_pairs, default DIRECT_SEARCH_PAIRS), else the package's one cell list
+    (fcm.neighbours), kept where a forced small particle is one of the two. Both give the
+    same sums to rounding (the pairs are visited in another order).
     """
     Y = np.ascontiguousarray(Y, float)
     box = np.asarray(box, float)
@@ -220,7 +226,7 @@ def pair_corrections(Y, box, src, F, sig_src, c_src, sig2_grid, sigD, sigT, need
         V,
         M,
     )
-    if len(src) * Y.shape[0] <= DIRECT_SEARCH_PAIRS:
+    if len(src) * Y.shape[0] <= direct_search_pairs:
         _source_corrections(Y, box, float(rc), src, *terms)
         return
     I, J = pairs_within(Y, box, rc)

@@ -16,6 +16,12 @@ index order, so every grid value is summed in the same order whatever the thread
 results are bit-identical for any number of threads. Gathering is parallel over blocks of
 (particle, x-plane) items of the supports, balanced between threads.
 A support wider than the box wraps onto itself, which sums the periodic images exactly.
+
+Long kernels and long argument lists are Numba's constraint, not a design: a compiled
+kernel takes every table as an array argument (no closures over them, no objects
+without a jitclass), and a parallel loop's body stays in one function for Numba to
+compile it as one (spread_idx, _gather_item, gather_planes, gather_moments are the
+ones over 60 lines).
 """
 
 from __future__ import annotations
@@ -245,70 +251,70 @@ def index_tables(start, m, n, idx, sel):
 
 
 @njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
-def _line(u0s, u1s, u2s, b0s, b1s, b2s, useb, tz, sz, dz, nV, nM, acc):
+def _line(u0s, u1s, u2s, b0s, b1s, b2s, useb, tz, sz, dz, nV, nM, line_out):
     """One z-line of a support (contiguous slices): sums of u Δz, u Θz, u dz Θz.
 
     Reassociated (SIMD); the order is fixed by the compiled code, not by the threads.
     Called with literal flags, so each combination compiles to its own branch-free loop.
     """
-    v0 = 0.0
-    v1 = 0.0
-    v2 = 0.0
-    a0 = 0.0
-    a1 = 0.0
-    a2 = 0.0
-    c0 = 0.0
-    c1 = 0.0
-    c2 = 0.0
-    for jz in range(tz.size):
-        u0 = np.float64(u0s[jz])
-        u1 = np.float64(u1s[jz])
-        u2 = np.float64(u2s[jz])
+    lv0 = 0.0
+    lv1 = 0.0
+    lv2 = 0.0
+    la0 = 0.0
+    la1 = 0.0
+    la2 = 0.0
+    lc0 = 0.0
+    lc1 = 0.0
+    lc2 = 0.0
+    for ljz in range(tz.size):
+        lu0 = np.float64(u0s[ljz])
+        lu1 = np.float64(u1s[ljz])
+        lu2 = np.float64(u2s[ljz])
         if useb:
-            u0 += b0s[jz]
-            u1 += b1s[jz]
-            u2 += b2s[jz]
+            lu0 += b0s[ljz]
+            lu1 += b1s[ljz]
+            lu2 += b2s[ljz]
         if nV:
-            g = tz[jz]
-            v0 += g * u0
-            v1 += g * u1
-            v2 += g * u2
+            lg = tz[ljz]
+            lv0 += lg * lu0
+            lv1 += lg * lu1
+            lv2 += lg * lu2
         if nM:
-            w = sz[jz]
-            wz = w * dz[jz]
-            a0 += u0 * w
-            a1 += u1 * w
-            a2 += u2 * w
-            c0 += u0 * wz
-            c1 += u1 * wz
-            c2 += u2 * wz
-    acc[0] = v0
-    acc[1] = v1
-    acc[2] = v2
-    acc[3] = a0
-    acc[4] = a1
-    acc[5] = a2
-    acc[6] = c0
-    acc[7] = c1
-    acc[8] = c2
+            lw = sz[ljz]
+            lwz = lw * dz[ljz]
+            la0 += lu0 * lw
+            la1 += lu1 * lw
+            la2 += lu2 * lw
+            lc0 += lu0 * lwz
+            lc1 += lu1 * lwz
+            lc2 += lu2 * lwz
+    line_out[0] = lv0
+    line_out[1] = lv1
+    line_out[2] = lv2
+    line_out[3] = la0
+    line_out[4] = la1
+    line_out[5] = la2
+    line_out[6] = lc0
+    line_out[7] = lc1
+    line_out[8] = lc2
 
 
 @njit(cache=True, inline="always")
-def _line_any(u0s, u1s, u2s, b0s, b1s, b2s, useb, tz, sz, dz, nV, nM, acc):
+def _line_any(u0s, u1s, u2s, b0s, b1s, b2s, useb, tz, sz, dz, nV, nM, line_out):
     if useb:
         if nV and nM:
-            _line(u0s, u1s, u2s, b0s, b1s, b2s, True, tz, sz, dz, True, True, acc)
+            _line(u0s, u1s, u2s, b0s, b1s, b2s, True, tz, sz, dz, True, True, line_out)
         elif nV:
-            _line(u0s, u1s, u2s, b0s, b1s, b2s, True, tz, sz, dz, True, False, acc)
+            _line(u0s, u1s, u2s, b0s, b1s, b2s, True, tz, sz, dz, True, False, line_out)
         else:
-            _line(u0s, u1s, u2s, b0s, b1s, b2s, True, tz, sz, dz, False, True, acc)
+            _line(u0s, u1s, u2s, b0s, b1s, b2s, True, tz, sz, dz, False, True, line_out)
     else:
         if nV and nM:
-            _line(u0s, u1s, u2s, b0s, b1s, b2s, False, tz, sz, dz, True, True, acc)
+            _line(u0s, u1s, u2s, b0s, b1s, b2s, False, tz, sz, dz, True, True, line_out)
         elif nV:
-            _line(u0s, u1s, u2s, b0s, b1s, b2s, False, tz, sz, dz, True, False, acc)
+            _line(u0s, u1s, u2s, b0s, b1s, b2s, False, tz, sz, dz, True, False, line_out)
         else:
-            _line(u0s, u1s, u2s, b0s, b1s, b2s, False, tz, sz, dz, False, True, acc)
+            _line(u0s, u1s, u2s, b0s, b1s, b2s, False, tz, sz, dz, False, True, line_out)
 
 
 _GATHER_BLOCK = 8
@@ -441,8 +447,8 @@ def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT,
     wmax = 1
     for p in range(m.shape[0]):
         wmax = max(wmax, 2 * m[p, 2] + 1)
-    # Blocks of items: scratch arrays are made once a block, not once an item (measured ~12 %
-    # of a gather at the paper's grid). Each item's sums are as before, so the bits are too.
+    # Blocks of items: scratch arrays are made once a block, not once an item (a tenth of
+    # a gather at the paper's grid: docs/performance.md). Each item's sums are as before, so the bits are too.
     nblk = (n + _GATHER_BLOCK - 1) // _GATHER_BLOCK
     for kb in prange(nblk):
         acc = np.zeros(12)

@@ -59,6 +59,8 @@ def _unit(x):
     return _SQRT3 * ((2.0 * np.float64(x) + 1.0) * _U16 - 1.0)
 
 
+# One kernel (62 lines) for the Philox blocks and the colouring of a z-line: Numba fuses
+# and parallelises the loops of one function only (the length is its constraint).
 @njit(cache=True, parallel=True)
 def draw_colour(spec, seed, step, stream, kx, ky, kz, green, amp):
     """spec = the step's coloured random spectrum, a function of (seed, step, stream) only.

@@ -37,11 +37,9 @@ PRECISION = ("double", "single")
 # Slabs per transform: enough to balance 2-16 workers, few enough that a slab stays long.
 SLABS = 8
 # Grids up to this many points get two slabs per component: their transforms are so short
-# that dispatching 8 slabs cost ~1.8x the work at 54^3 (2 workers, float32: 2.3 ms against
-# 1.3 ms a 3-component transform), and one slab a component leaves one of two workers idle
-# a third of the time. Forward + backward, float32, 2 workers, interleaved: the fastest
-# of 300 rounds 2.4 -> 2.1-2.2 ms (54³) and 4.2 -> 3.6-4.4 ms (72³) with two, the medians
-# 0-12 % lower or up to 9 % higher from run to run (benchmarks/fast_kernels.py).
+# that dispatching 8 slabs costs more than the work, and one slab a component leaves one
+# of two workers idle part of the time. Two slabs give the faster minimum; their medians
+# are within noise of one slab's (benchmarks/fast_kernels.py, docs/fast_method.md "Speed").
 SMALL_GRID_POINTS = 2**19
 SMALL_GRID_SLABS = 2
 
@@ -256,7 +254,8 @@ class SpectralStokes:
             t = SlabTransforms(real, spec, self.threads)
             return real, spec, t.forward, t.backward
         # One 3-D plan per component: FFTW_ESTIMATE picks faster plans for a contiguous
-        # 3-D array than for the batched 4-D one (measured ~25 % at 192^3 on 2 cores).
+        # 3-D array than for the batched 4-D one (measured when the engine was written;
+        # the measured-plan path above is the one the paper scenes use).
         fl = ("FFTW_ESTIMATE", "FFTW_DESTROY_INPUT")
         fwd = [pyfftw.FFTW(real[c], spec[c], axes=(0, 1, 2), threads=self.threads, flags=fl) for c in range(3)]
         bwd = [

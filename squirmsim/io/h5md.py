@@ -11,8 +11,17 @@ minimum length and drop a trailing step of -1 (``Trajectory`` does, and so does
 
 HDF5 marks a file open in SWMR mode as "open for writing" in its superblock, and after a
 crash that mark stays: plain ``h5py.File(path, "r")`` (and so MDAnalysis) refuses the file,
-SWMR read (``swmr=True``, which ``open_trajectory`` falls back to) works, and
+SWMR read (``swmr=True``, which ``open_h5`` uses for a file so marked) works, and
 ``clear_open_flags`` removes the mark as ``h5clear -s`` does.
+
+Damaged files. `open_h5` is the package's one way to open a file for reading (the reader,
+``info``, ``analyze``, ``resume``). A SWMR reader retries a metadata block whose checksum
+fails, sleeping 1 ns, 2 ns, 4 ns, ... between tries, 100 tries by default: on a file cut
+short (an interrupted copy, a full disk) the block past the end reads as zeros forever and
+the reader sleeps for ~2^100 ns, inside one C call that Ctrl-C cannot interrupt. So a file
+closed cleanly is opened without SWMR (HDF5 then refuses a short file at once and tries a
+bad checksum once), SWMR readers get 24 tries (~17 ms of sleeping), and anything that is not
+a readable trajectory raises `NotReadable`, whose text is the one line to show.
 
 Details of the layout that the architecture document leaves open or that MDAnalysis forces:
 
@@ -78,6 +87,12 @@ class SpeciesInfo:
         """From a ``squirmsim.scene_types.Species``."""
         attrs = dict(swim_speed=sp.swim_speed, beta=sp.beta, rigid=sp.rigid, flow=sp.flow)
         return cls(sp.name, sp.count, sp.radius, sp.swims, attrs)
+
+
+class NotReadable(OSError):
+    """Not a readable squirmsim trajectory: not an HDF5 file, another program's HDF5 file,
+    or a damaged one (cut short, zeroed). ``str()`` is one line naming the file, the
+    problem and what to do."""
 
 
 class WriteFailed(OSError):
@@ -204,7 +219,7 @@ def _read_species(f: h5py.File) -> list[SpeciesInfo]:
 
 
 def _read_box(f: h5py.File) -> np.ndarray:
-    if "box" in f["parameters"].attrs:
+    if "parameters" in f and "box" in f["parameters"].attrs:
         return np.asarray(f["parameters"].attrs["box"], dtype=np.float64)
     edges = _species_groups(f)[0][1]["box/edges"]  # H5MD files of other writers
     return np.asarray(edges[()] if isinstance(edges, h5py.Dataset) else edges["value"][0], float)
@@ -300,6 +315,8 @@ class TrajectoryWriter:
     reopen is not covered by the crash guarantee), so declare the known ones here.
     ``field_shape`` is the full simulation grid (nx, ny, nz); ``grid_spacing`` defaults to
     box / field_shape; grid point (i, j, k) lies at ``grid_origin + (i, j, k) * spacing``.
+    ``parameters``: more attributes of /parameters (squirmsim's runs: what "auto" resolved
+    to, `squirmsim.run.resolved_parameters`).
     """
 
     def __init__(
@@ -317,6 +334,7 @@ class TrajectoryWriter:
         observables=(),
         mode: str = "x",
         swmr: bool = True,
+        parameters: dict | None = None,
     ):
         if mode not in ("w", "x"):
             raise ValueError(f"mode must be 'w' or 'x', got {mode!r}")
@@ -328,7 +346,17 @@ class TrajectoryWriter:
         f = h5py.File(path, mode, libver="latest")
         try:
             _create_layout(
-                f, box, species, scene_toml, author, field_shape, field_stride, grid_spacing, grid_origin, observables
+                f,
+                box,
+                species,
+                scene_toml,
+                author,
+                field_shape,
+                field_stride,
+                grid_spacing,
+                grid_origin,
+                observables,
+                parameters,
             )
             f.flush()
         except BaseException:
@@ -546,7 +574,7 @@ def _reason(e: OSError) -> str:
 
 
 def _create_layout(
-    f, box, species, scene_toml, author, field_shape, field_stride, grid_spacing, grid_origin, observables
+    f, box, species, scene_toml, author, field_shape, field_stride, grid_spacing, grid_origin, observables, parameters
 ) -> None:
     h = f.create_group("h5md")
     h.attrs["version"] = np.array([1, 1], dtype=np.int32)
@@ -555,6 +583,8 @@ def _create_layout(
     c.attrs["name"], c.attrs["version"] = "squirmsim", __version__
     p = f.create_group("parameters")
     p.attrs["squirmsim_version"], p.attrs["box"] = __version__, box
+    for k, v in (parameters or {}).items():  # what the run resolved (integrator, method, grid)
+        p.attrs[k] = v
     p.create_dataset("scene", data=scene_toml, dtype=h5py.string_dtype("utf-8"))
     # MDAnalysis reads the first group of /particles: the all-particles view, or the species
     parts = f.create_group("particles", track_order=True)
@@ -705,12 +735,190 @@ def estimate_size(
 # ----------------------------------------------------------------------------- reader
 
 
-def _open_read(path) -> h5py.File:
+_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+SWMR_READ_ATTEMPTS = 24  # tries of a metadata block that fails its checksum (HDF5: 100)
+_LIB: list = []
+
+
+def _hdf5_library():
+    """ctypes handle of the HDF5 library h5py itself loaded (None where it cannot be found):
+    h5py does not expose H5Pset_metadata_read_attempts."""
+    if not _LIB:
+        import ctypes
+
+        lib = None
+        try:
+            with open("/proc/self/maps") as fh:  # libhdf5.so.N, libhdf5_serial.so.N, h5py's bundled copy
+                names = {ln.split()[-1] for ln in fh if "/libhdf5" in ln}
+            paths = sorted(
+                p
+                for p in names
+                if ".so" in (n := os.path.basename(p))
+                and n.startswith("libhdf5")
+                and not any(x in n for x in ("_hl", "cpp", "fortran"))
+            )
+            if paths:
+                lib = ctypes.CDLL(paths[0])
+                lib.H5Pset_metadata_read_attempts.argtypes = [ctypes.c_int64, ctypes.c_uint]
+                lib.H5Pset_metadata_read_attempts.restype = ctypes.c_int
+        except (OSError, AttributeError):
+            lib = None
+        _LIB.append(lib)
+    return _LIB[0]
+
+
+def _open_swmr(path, attempts: int = SWMR_READ_ATTEMPTS) -> h5py.File:
+    """SWMR read with a bounded number of metadata read attempts."""
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    lib = _hdf5_library()
+    if lib is not None:
+        lib.H5Pset_metadata_read_attempts(fapl.id, attempts)
+    flags = h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ
+    return h5py.File(h5py.h5f.open(os.fsencode(path), flags, fapl=fapl))
+
+
+def _end_address(sb: bytes) -> int | None:
+    """The end-of-file address a version-2/3 superblock records (None for older ones)."""
+    if len(sb) <= 12:
+        return None
+    o = sb[9]
+    return struct.unpack_from({4: "<I", 8: "<Q"}[o], sb, 12 + 2 * o)[0]
+
+
+def _frames_within(path, size: int) -> tuple[int, int] | None:
+    """(frames whose every chunk lies within the first ``size`` bytes, frames recorded) of
+    a file cut short; None where its index cannot be read either."""
+    try:
+        f = _open_swmr(path, attempts=1)
+    except Exception:
+        return None
+    try:
+        with f:
+            within, recorded = None, None
+            for g in _particle_series(f):
+                n = min(g[k].shape[0] for k in ("step", "time", "value"))
+                recorded = n if recorded is None else min(recorded, n)
+                for k in ("step", "time", "value"):
+                    ds = g[k]
+                    rows = ds.chunks[0]
+                    for c in range(math.ceil(n / rows)):
+                        info = ds.id.get_chunk_info_by_coord((c * rows,) + (0,) * (ds.ndim - 1))
+                        if info.byte_offset is None or info.byte_offset + info.size > size:
+                            n = c * rows
+                            break
+                within = n if within is None else min(within, n)
+            return (within, recorded) if within is not None else None
+    except Exception:
+        return None
+
+
+_WHAT_TO_DO = "copy it again from its source, or run it again (`squirmsim run SCENE -o {path} --overwrite`)"
+
+
+def _damaged(path, why: str, frames: str = "") -> NotReadable:
+    return NotReadable(f"{path}: damaged ({why}){frames}; {_WHAT_TO_DO.format(path=path)}")
+
+
+def _cut_short(path, size: int, end: int) -> str:
+    return f"cut short: {size} of its {end} bytes, as an interrupted copy or a full disk leaves it"
+
+
+def _short_of(path) -> tuple[int, int] | None:
+    """(size, recorded end) of a file shorter than the end its superblock records, else None."""
+    try:
+        size, end = os.path.getsize(path), _end_address(_superblock(path)[0])
+    except (OSError, struct.error):
+        return None
+    return (size, end) if end is not None and size < end else None
+
+
+def is_cut_short(path) -> bool:
+    """Shorter than its superblock's recorded end: an interrupted copy, a full disk. (For a
+    file its writer closed this is damage; a run killed by a full disk leaves one too, whose
+    committed frames stay readable and which `TrajectoryWriter.open_append` repairs.)"""
+    return _short_of(path) is not None
+
+
+def _unreadable(path) -> NotReadable:
+    """A file HDF5 opened but could not read: cut short (a copy of a live file), or not."""
+    short = _short_of(path)
+    return _damaged(path, _cut_short(path, *short) if short else "HDF5 cannot read its metadata")
+
+
+def open_h5(path) -> h5py.File:
+    """The one way squirmsim opens an HDF5 file for reading (see "Damaged files" above).
+
+    Checked before HDF5 sees the file: that it is a non-empty HDF5 file and, when its writer
+    closed it, no shorter than the end its superblock records. A file marked open for
+    writing (a live run, or a killed one) is opened in SWMR mode, with bounded retries; an
+    OSError of that open (a writer killed outside SWMR mode) is left to the caller, who may
+    clear the mark. Everything else that fails raises `NotReadable`.
+    """
+    path = os.fspath(path)
+    try:
+        size = os.path.getsize(path)
+        with open(path, "rb") as fh:
+            head = fh.read(len(_SIGNATURE))
+    except OSError as e:
+        raise NotReadable(f"{path}: {e.strerror or e}") from None
+    if size == 0:
+        raise NotReadable(f"{path}: not an HDF5 file (it is empty)")
+    if head != _SIGNATURE:
+        raise NotReadable(f"{path}: not an HDF5 file")
+    try:
+        sb, checksum = _superblock(path)
+    except (OSError, struct.error):
+        raise _damaged(path, "its superblock is cut short") from None
+    end = _end_address(sb)
+    if end is not None and _lookup3(sb) != checksum:
+        raise _damaged(path, "its superblock fails its checksum")
+    if end is not None and sb[11] != 0:  # marked open for writing: a live run, or a killed one
+        return _open_swmr(path)
+    if end is not None and size < end:
+        got = _frames_within(path, size)
+        frames = "; its frame index was in the part that is lost"
+        if got is not None:
+            within, recorded = got
+            frames = f"; {within} of its {recorded} frames are readable" if within else "; no frame is readable"
+        raise _damaged(path, _cut_short(path, size, end), frames)
     try:
         return h5py.File(path, "r")
-    except OSError:
-        # marked open for writing (live or killed SWMR writer): SWMR read still works
-        return h5py.File(path, "r", swmr=True)
+    except OSError as e:
+        if "lock" in str(e).lower():
+            msg = f"{path}: locked by another program that is writing it; try again when it is done"
+            raise NotReadable(msg) from None
+        raise _damaged(path, "HDF5 cannot read its metadata") from None
+
+
+def _check_layout(f: h5py.File, path) -> None:
+    """A squirmsim (H5MD) trajectory, or `NotReadable` saying what is missing."""
+    for group in ("h5md", "particles"):
+        if not isinstance(f.get(group), h5py.Group):
+            if is_cut_short(path):  # the lookup failed on the damage: not another program's file
+                raise _unreadable(path)
+            raise NotReadable(f"{path}: not a squirmsim trajectory (no /{group} group)")
+    if not any("position" in g for _, g in _species_groups(f)):
+        raise NotReadable(f"{path}: not a squirmsim trajectory (no particle positions under /particles)")
+
+
+def _check_steps(f: h5py.File, path, frames: int) -> None:
+    """Steps and times of complete frames must increase: a zeroed or garbled index (a
+    damaged disk block, a zero-filled tail) is refused, not read as data."""
+    for name, g in _species_groups(f):
+        steps, times = g["position/step"][:frames], g["position/time"][:frames]
+        bad = ~((np.diff(steps) > 0) & (np.diff(times) > 0))
+        if frames and (steps[0] < 0 or not np.isfinite(times[0])):
+            bad = np.r_[True, bad]
+        elif bad.any():
+            bad = np.r_[False, bad]
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise _damaged(
+                path,
+                f"species {name}: the step and time index of its frames is zeroed or garbled from frame {k} of "
+                f"{frames}",
+                f"; at most {k} frame{'s are' if k > 1 else ' is'} readable" if k else "",
+            )
 
 
 def _read_rows(ds: h5py.Dataset, frames, n: int) -> np.ndarray:
@@ -753,14 +961,26 @@ class Trajectory:
 
     def __init__(self, path):
         self.path = os.fspath(path)
-        self._f = _open_read(self.path)
-        f = self._f
-        self.species = _read_species(f)
-        self._by_name = {s.name: s for s in self.species}
-        self.box = _read_box(f)
-        scene = f["parameters/scene"][()] if "parameters/scene" in f else ""
-        self.scene_toml = scene.decode() if isinstance(scene, bytes) else str(scene)
-        self._frames = min((_series_len(g) for g in _particle_series(f)), default=0)
+        self._f = f = open_h5(self.path)
+        try:
+            _check_layout(f, self.path)
+            self.species = _read_species(f)
+            self._by_name = {s.name: s for s in self.species}
+            self.box = _read_box(f)
+            scene = f["parameters/scene"][()] if "parameters/scene" in f else ""
+            self.scene_toml = scene.decode() if isinstance(scene, bytes) else str(scene)
+            # /parameters attrs: squirmsim_version, box and what the run resolved "auto" to
+            # (integrator, method, grid; files of older versions lack those)
+            self.parameters = {k: _attr(v) for k, v in f["parameters"].attrs.items()} if "parameters" in f else {}
+            self._frames = min((_series_len(g) for g in _particle_series(f)), default=0)
+            _check_steps(f, self.path, self._frames)
+        except BaseException as e:
+            f.close()
+            if isinstance(e, KeyError):  # another writer's H5MD file without squirmsim's attributes
+                raise NotReadable(f"{self.path}: not a squirmsim trajectory (missing {e})") from None
+            if isinstance(e, OSError) and not isinstance(e, NotReadable):  # a block fails its checksum
+                raise _unreadable(self.path) from None
+            raise
 
     # -- frames
 
@@ -868,7 +1088,8 @@ class Trajectory:
             "path": self.path,
             "file_size": os.path.getsize(self.path),
             "open_for_write": is_open_for_write(self.path),  # running, or killed
-            "squirmsim_version": _attr(self._f["parameters"].attrs.get("squirmsim_version")),
+            "squirmsim_version": self.parameters.get("squirmsim_version"),
+            "resolved": {k: self.parameters[k] for k in ("integrator", "method", "grid") if k in self.parameters},
             "box": self.box.tolist(),
             "species": [
                 dict(
@@ -922,9 +1143,13 @@ def open_trajectory(path, recover: bool = False) -> Trajectory:
     it (`squirmsim.io.lock`); the committed frames are then read as from any killed run."""
     try:
         return Trajectory(path)
-    except OSError:
+    except NotReadable:
+        raise
+    except OSError:  # marked open and no SWMR open accepts it (see `open_h5`)
         if not recover or not is_open_for_write(path):
             raise
+        if is_cut_short(path):  # a damaged copy: clearing the mark would pad it, so leave it
+            raise _unreadable(path) from None
         from .lock import writer_alive
 
         if writer_alive(path) is not False:

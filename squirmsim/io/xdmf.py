@@ -25,7 +25,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from squirmsim.io.h5md import open_trajectory
+from squirmsim.io.h5md import open_h5, open_trajectory
 
 _PERMUTED = (2, 1, 0)  # ParaView X, Y, Z <- squirmsim component z, y, x
 _AXES_NOTE = "ParaView axes (X, Y, Z) are squirmsim axes (z, y, x); vectors permuted alike"
@@ -165,7 +165,7 @@ def check_xdmf(xdmf_path) -> list[str]:
                 if not sep or not file.exists():
                     problems.append(f"{ref}: no such file")
                     continue
-                f = files.setdefault(file, h5py.File(file, "r", swmr=True))
+                f = files[file] if file in files else files.setdefault(file, open_h5(file))
                 if "/" + path not in f or not isinstance(f["/" + path], h5py.Dataset):
                     problems.append(f"{ref}: no such dataset")
                     continue

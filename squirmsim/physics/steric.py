@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .neighbours import _min_image, pairs_within
+from ..fcm.neighbours import _min_image, pairs_within
 
 
 class Overlap(RuntimeError):
@@ -163,6 +163,35 @@ def _substep_forces(Y, radii, box, I, J, fref, a_ref, rng_factor, mob, F, kconta
 
 
 @njit(cache=True)
+def _entry_time(X, V, F, F0, mob, radii, box, I, J, rng_factor):
+    """The earliest time at which a listed pair still beyond the stiffness band (r at or
+    past (range + 0.05)(a_i + a_j), so rate 0 in `_substep_forces`) reaches the barrier's
+    range at its present closing speed; inf if none closes. A sub-step no longer than this
+    ends with such a pair at the range, where its contact rate sizes the next one: without
+    it a fast pair got one sub-step of the whole dt, whose midpoint landed in the barrier."""
+    t_min = np.inf
+    d = np.empty(3)
+    for k in range(I.size):
+        i = I[k]
+        j = J[k]
+        r2 = 0.0
+        for a in range(3):
+            d[a] = _min_image(X[i, a] - X[j, a], box[a])
+            r2 += d[a] * d[a]
+        s = radii[i] + radii[j]
+        r = math.sqrt(r2)
+        if r < (rng_factor + 0.05) * s:
+            continue
+        closing = 0.0
+        for a in range(3):
+            w = (V[i, a] + mob[i] * (F[i, a] - F0[i, a])) - (V[j, a] + mob[j] * (F[j, a] - F0[j, a]))
+            closing -= w * d[a] / r
+        if closing > 0.0:
+            t_min = min(t_min, (r - rng_factor * s) / closing)
+    return t_min
+
+
+@njit(cache=True)
 def _advance(Y, V, dt, F0, radii, box, I, J, fref, a_ref, rng_factor, mob, kcontact, max_substeps):
     """Y + ∫ [V + mob (F_b(Y(t)) - F0)] dt by explicit midpoint sub-steps sized by the stiffness.
 
@@ -194,6 +223,7 @@ def _advance(Y, V, dt, F0, radii, box, I, J, fref, a_ref, rng_factor, mob, kcont
             h = SUBSTEP_RATE / rate
             if t + h > dt:
                 h = dt - t
+        h = min(h, _entry_time(X, V, F, F0, mob, radii, box, I, J, rng_factor))
         for p in idx:
             for a in range(3):
                 Xm[p, a] = X[p, a] + 0.5 * h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
@@ -282,13 +312,6 @@ class ContactSubsteps:
             idx = np.union1d(I, J)
             moved[idx] = (out[idx] - Y[idx]) / dt
         return out, moved
-
-    def substeps_at_contact(self, dt: float) -> int:
-        """Sub-steps a step of dt takes with the stiffest pair of species at contact."""
-        b = self.barrier
-        r = np.unique(b.radii)
-        worst = max(contact_relaxation_rate(x, y, b.a_ref, b.strength, b.range, self.eta) for x in r for y in r)
-        return max(1, math.ceil(dt * worst / SUBSTEP_RATE))
 
 
 def _worst_pair(Y, radii, box, I, J):

@@ -2,8 +2,9 @@
 
 `CellGrid` bins particles (added all at once or one by one, as random placement does) in
 cells of edge >= reach, so any pair closer than reach lies in the same or adjacent
-cells; `pairs_within` lists those pairs from it for the steric barrier. Separations
-use the one minimum-image convention of `squirmsim.physics.periodic`.
+cells; `pairs_within` lists those pairs from it (the steric barrier, the fast method's pair
+corrections). Separations use the one minimum-image convention of `fcm.periodic`.
+Geometry that fcm uses: physics (the barrier) and placement import it from here.
 """
 
 from __future__ import annotations

@@ -6,7 +6,8 @@ blocks (different tracers or different seeds), so block-to-block spread gives
 honest standard errors even though displacements from overlapping time origins
 are correlated. ``seed_errors`` makes each file one block: the errors are then the
 spread across seeds (independent runs), which also carries what tracers of one run
-share (the same swimmers); ``skip`` drops each file's frames before that time (burn-in).
+share (the same swimmers); ``skip`` drops each file's frames before that time (burn-in),
+``until`` those after that time (e.g. to compare a run's halves).
 """
 
 from __future__ import annotations
@@ -17,7 +18,15 @@ from .read import AnalysisError, TrajectoryFile, lags_to_frames, swimmer_volume_
 
 
 class SeedPool:
-    def __init__(self, paths, species: str, blocks_per_file: int = 8, skip: float = 0.0, seed_errors: bool = False):
+    def __init__(
+        self,
+        paths,
+        species: str,
+        blocks_per_file: int = 8,
+        skip: float = 0.0,
+        seed_errors: bool = False,
+        until: float | None = None,
+    ):
         if not paths:
             raise AnalysisError("no trajectory files given")
         self.paths = [str(p) for p in paths]
@@ -28,12 +37,13 @@ class SeedPool:
             )
         self.species = species
         self.skip = float(skip)
+        self.until = None if until is None else float(until)
         self.seed_errors = bool(seed_errors)
         blocks_per_file = 1 if seed_errors else blocks_per_file
         self.trajs: list[TrajectoryFile] = []
         try:
             for p in self.paths:
-                self.trajs.append(TrajectoryFile(p, skip))
+                self.trajs.append(TrajectoryFile(p, skip, until))
             self.infos = [t.info(species) for t in self.trajs]
             self.frame_dt = self.trajs[0].frame_interval(species)
             for t in self.trajs[1:]:

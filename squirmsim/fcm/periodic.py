@@ -1,5 +1,8 @@
-"""The periodic minimum image, the one definition every layer uses (NumPy only, so the
-analysis layer can import it without Numba; squirmsim.physics.neighbours compiles it)."""
+"""The periodic minimum image, the one definition every layer uses (NumPy only;
+squirmsim.fcm.neighbours compiles it for the kernels).
+
+Geometry, not physics: it lives with the engine (fcm) that needs it, and the physics
+layer and placement import it from here, so fcm imports nothing of physics."""
 
 from __future__ import annotations
 

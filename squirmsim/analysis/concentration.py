@@ -3,7 +3,16 @@
 Files with the same swimmer volume fraction (count, radius, box of the swimming
 species) are taken as seeds of one scene and pooled. The dilute law
 D_eff - D0 = alpha phi_v is fitted by weighted least squares (weights 1/se²) on
-scenes with phi_v <= phi_max; D0 is fitted with it unless given.
+scenes with phi_v <= phi_max; D0 is fitted with it unless given. A scene's phi_v comes
+from integer swimmer counts (a scene stating volume_fraction = 0.022 holds 64 squirmers,
+phi_v = 0.02203), so it is taken as <= phi_max when it is within the half swimmer that
+rounding a count from phi_max can add: phi_v <= phi_max (1 + 1 / (2 N_swimmers)).
+
+Every scene's D_eff carries the trust verdict of `analyze msd` (`msd.msd_problems`:
+ballistic or not-yet-diffusive fit, drift-dominated MSD, no or a large standard error):
+``trusted`` and ``warnings``. The dilute fit leaves untrusted scenes out and lists them
+(``phi_untrusted_left_out``): one ballistic point (D_eff of 10^4 where the law gives 1)
+would decide alpha alone.
 
 A `squirmsim sweep` folder (its sweep.json) is read by `sweep_dir`: runs with the same
 values are seeds of one scene, pooled; the dilute law is fitted within each family of
@@ -14,15 +23,38 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .diffusion import DiffusionFit, fit_msd
-from .msd import scene_msd
+from .msd import msd_problems, scene_msd
+from .pool import SeedPool
 from .read import AnalysisError, TrajectoryFile, swimmer_volume_fraction
-from .scene import SeedPool
+
+
+def n_swimmers(path) -> int:
+    """Particles of the swimming species of a file (what phi_v counts)."""
+    with TrajectoryFile(path) as t:
+        return sum(t.info(s).count for s in t.species if t.info(s).swimming)
+
+
+def scene_fit(scene: SeedPool, max_lag: float | None = None) -> tuple[DiffusionFit, list[str]]:
+    """(the MSD fit of a pooled scene, why its D_eff is not to be trusted): the verdict of
+    `analyze msd` on the same files."""
+    full = scene_msd(scene)
+    fit = fit_msd(full, max_lag)
+    if not fit.finite:
+        return fit, [
+            f"not enough data for the MSD fit ({scene.min_frames} frames; the fit needs lags "
+            "up to a quarter of the run, at least 9 frames)"
+        ]
+    return fit, msd_problems(scene, full, fit)
+
+
+def _phis(values) -> str:
+    return ", ".join(f"{v:.6g}" for v in values)
 
 
 def group_by_phi(paths, decimals: int = 9) -> list[tuple[float, list[str]]]:
@@ -35,14 +67,35 @@ def group_by_phi(paths, decimals: int = 9) -> list[tuple[float, list[str]]]:
     return sorted(groups.items())
 
 
+class _Trusted:
+    """A point's D_eff with `analyze msd`'s verdict: `problems`, why it is not to be trusted."""
+
+    problems: list
+
+    @property
+    def trusted(self) -> bool:
+        return not self.problems
+
+    def verdict(self) -> dict:
+        return {"trusted": self.trusted, "warnings": list(self.problems)}
+
+
 @dataclass
-class ScenePoint:
+class ScenePoint(_Trusted):
     phi_v: float
     files: list
     fit: DiffusionFit
+    n_swimmers: int = 0
+    problems: list = field(default_factory=list)  # why D_eff is not trusted (empty: trusted)
 
     def to_dict(self):
-        return {"phi_v": self.phi_v, "files": self.files, **self.fit.to_dict()}
+        return {
+            "phi_v": self.phi_v,
+            "n_swimmers": self.n_swimmers,
+            "files": self.files,
+            **self.fit.to_dict(),
+            **self.verdict(),
+        }
 
 
 @dataclass
@@ -55,19 +108,41 @@ class DiluteFit:
     phi_max: float
     n_scenes: int
     chi2_per_dof: float
+    phi_used: list = field(default_factory=list)
+    phi_above_max: list = field(default_factory=list)  # scenes beyond phi_max, left out
+    phi_untrusted_left_out: list = field(default_factory=list)  # dilute scenes whose D_eff is not trusted
 
     def to_dict(self):
         return asdict(self)
 
 
-def fit_dilute_law(phi, d_eff, d_se, phi_max: float = 0.022, d0: float | None = None) -> DiluteFit:
+def dilute_selection(phi, phi_max: float, n_swimmers=None) -> np.ndarray:
+    """Which scenes are within phi_max: phi_v <= phi_max (1 + 1 / (2 N_swimmers)), the half
+    swimmer that rounding a count from a volume fraction can add (no tolerance without counts)."""
+    phi = np.asarray(phi, dtype=float)
+    n = np.zeros(len(phi)) if n_swimmers is None else np.asarray(n_swimmers, dtype=float)
+    tol = np.where(n > 0, 0.5 / np.maximum(n, 1.0), 0.0)
+    return phi <= phi_max * (1 + tol) * (1 + 1e-9)
+
+
+def fit_dilute_law(
+    phi, d_eff, d_se, phi_max: float = 0.022, d0: float | None = None, *, n_swimmers=None, trusted=None
+) -> DiluteFit:
+    """The weighted dilute fit over the scenes within phi_max (`dilute_selection`) whose
+    D_eff is trusted (``trusted``: one bool per scene, default all)."""
     phi, d_eff, d_se = (np.asarray(a, dtype=float) for a in (phi, d_eff, d_se))
-    use = (phi <= phi_max * (1 + 1e-9)) & np.isfinite(d_eff)
+    dilute = dilute_selection(phi, phi_max, n_swimmers)
+    ok = np.ones(len(phi), bool) if trusted is None else np.asarray(trusted, dtype=bool)
+    use = dilute & ok & np.isfinite(d_eff)
+    above, untrusted = phi[~dilute].tolist(), phi[dilute & ~ok].tolist()
     need = 1 if d0 is not None else 2
     if use.sum() < need:
         raise AnalysisError(
-            f"the dilute fit needs at least {need} scene(s) with phi_v <= {phi_max:g} "
-            f"(got {int(use.sum())}); pass --D0 or more scenes"
+            f"the dilute fit needs at least {need} trusted scene(s) with phi_v <= {phi_max:g} "
+            f"(got {int(use.sum())}"
+            + (f"; above it, left out: phi_v = {_phis(above)}" if above else "")
+            + (f"; not trusted, left out: phi_v = {_phis(untrusted)}" if untrusted else "")
+            + "); pass --D0, a larger --phi-max or more scenes"
         )
     x, y = phi[use], d_eff[use]
     se = d_se[use]
@@ -100,7 +175,31 @@ def fit_dilute_law(phi, d_eff, d_se, phi_max: float = 0.022, d0: float | None = 
         phi_max=phi_max,
         n_scenes=int(use.sum()),
         chi2_per_dof=chi2,
+        phi_used=x.tolist(),
+        phi_above_max=above,
+        phi_untrusted_left_out=untrusted,
     )
+
+
+def _fit_points(points, phi_max, d0) -> DiluteFit:
+    return fit_dilute_law(
+        [p.phi_v for p in points],
+        [p.fit.d_eff for p in points],
+        [p.fit.d_eff_se for p in points],
+        phi_max,
+        d0,
+        n_swimmers=[p.n_swimmers for p in points],
+        trusted=[p.trusted for p in points],
+    )
+
+
+def dilute_fit_problem(points, phi_max: float = 0.022, d0: float | None = None) -> str | None:
+    """Why the points give no dilute fit, in words (None when they give one)."""
+    try:
+        _fit_points(points, phi_max, d0)
+    except AnalysisError as exc:
+        return str(exc)
+    return None
 
 
 def sweep(
@@ -117,12 +216,11 @@ def sweep(
     points = []
     for phi, files in group_by_phi(paths):
         with SeedPool(files, species, blocks_per_file, skip, seed_errors) as scene:
-            points.append(ScenePoint(phi_v=phi, files=files, fit=fit_msd(scene_msd(scene), max_lag)))
+            fit, problems = scene_fit(scene, max_lag)
+        points.append(ScenePoint(phi, files, fit, n_swimmers(files[0]), problems))
     try:
-        law = fit_dilute_law(
-            [p.phi_v for p in points], [p.fit.d_eff for p in points], [p.fit.d_eff_se for p in points], phi_max, d0
-        )
-    except AnalysisError:
+        law = _fit_points(points, phi_max, d0)
+    except AnalysisError:  # the reason: dilute_fit_problem
         law = None
     return points, law
 
@@ -173,20 +271,24 @@ def group_runs(runs) -> tuple[list[tuple[dict, list[str], list]], list[dict]]:
 
 
 @dataclass
-class GroupPoint:
+class GroupPoint(_Trusted):
     values: dict
     phi_v: float
     files: list
     seeds: list
     fit: DiffusionFit
+    n_swimmers: int = 0
+    problems: list = field(default_factory=list)  # why D_eff is not trusted (empty: trusted)
 
     def to_dict(self):
         return {
             "values": self.values,
             "phi_v": self.phi_v,
+            "n_swimmers": self.n_swimmers,
             "seeds": self.seeds,
             "files": self.files,
             **self.fit.to_dict(),
+            **self.verdict(),
         }
 
 
@@ -226,14 +328,14 @@ def sweep_dir(
     points = []
     for values, files, seeds in groups:
         with SeedPool(files, species, blocks_per_file, skip, seed_errors) as scene:
-            points.append(GroupPoint(values, scene.phi_v(), files, seeds, fit_msd(scene_msd(scene), max_lag)))
+            fit, problems = scene_fit(scene, max_lag)
+            phi = scene.phi_v()
+        points.append(GroupPoint(values, phi, files, seeds, fit, n_swimmers(files[0]), problems))
     fits = []
     for fixed, fam in phi_families(points):
         try:
-            law = fit_dilute_law(
-                [p.phi_v for p in fam], [p.fit.d_eff for p in fam], [p.fit.d_eff_se for p in fam], phi_max, d0
-            )
-        except AnalysisError:
+            law = _fit_points(fam, phi_max, d0)
+        except AnalysisError:  # the reason: dilute_fit_problem
             law = None
         fits.append((fixed, fam, law))
     return points, fits, record, missing

@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import os
+import signal
 
-from .sweep_task import host_cores, host_of
-
-
-class SweepError(ValueError):
-    """Bad sweep input: one line naming the option or run."""
+from .hosts import host_cores
+from .plan import SweepError
 
 
 def quiet_workers() -> None:
@@ -27,15 +25,29 @@ def local_cluster(workers: int):
     from distributed import LocalCluster
 
     quiet_workers()
-    return LocalCluster(
-        n_workers=workers,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        scheduler_port=0,
-        dashboard_address=None,
-        silence_logs=logging.ERROR,
-    )
+    # The worker processes ignore SIGINT and SIGTERM (a Ctrl-C reaches the whole process
+    # group, a cancelled Slurm job every process of it): the driver stops their runs with a
+    # checkpoint each (`task.stop_runs`), then closes them. Ignored signals are
+    # inherited by the processes started meanwhile.
+    ignored = {}
+    try:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                ignored[s] = signal.signal(s, signal.SIG_IGN)
+            except ValueError:  # not the main thread: the workers keep the default
+                pass
+        return LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            scheduler_port=0,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        )
+    finally:
+        for s, h in ignored.items():
+            signal.signal(s, h)
 
 
 def slurm_cluster(jobs: int, **overrides):
@@ -71,15 +83,6 @@ def slurm_threads_per_run(cluster) -> int | None:
         return max(1, int(job.worker_cores) // int(job.worker_processes))
     except (AttributeError, TypeError, ValueError):
         return None  # then each worker counts the runs sharing its host
-
-
-def slots_by_host(client) -> dict:
-    """Runs that can execute at once per host: the sum of its workers' threads."""
-    slots: dict = {}
-    for addr, w in client.scheduler_info(n_workers=-1)["workers"].items():
-        host = host_of(addr)
-        slots[host] = slots.get(host, 0) + int(w.get("nthreads", 1))
-    return slots
 
 
 def check_cluster_options(workers: int | None, scheduler: str | None, slurm: int | None) -> None:

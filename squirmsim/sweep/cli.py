@@ -1,4 +1,4 @@
-"""`squirmsim sweep`: the click layer over squirmsim.sweep (mounted by squirmsim.cli)."""
+"""`squirmsim sweep`: the click layer over the sweep driver (mounted by squirmsim.cli)."""
 
 from __future__ import annotations
 
@@ -50,17 +50,15 @@ def sweep_cmd(scene, varies, seeds, out_dir, sets, workers, threads, scheduler, 
 
     Idempotent: run the same command again to skip complete runs, resume interrupted ones
     from their checkpoints and retry failed ones. Exit status 0 when every run is done, 3
-    when some failed (each is listed with its error), 2 on bad input.
+    when some failed (each is listed with its error), 2 on bad input, 75 stopped by
+    SIGTERM or SIGINT (Ctrl-C): the runs going on wrote a checkpoint each, every run can
+    be resumed by the same command.
     """
-    from .sweep import (
-        SweepError,
-        check_cluster_options,
-        echo_err,
-        main_client,
-        parse_vary,
-        prepare,
-        run_sweep,
-    )
+    import signal
+
+    from .clusters import check_cluster_options, main_client
+    from .driver import SweepStopped, echo_err, prepare, run_sweep, stop_on_sigterm
+    from .plan import SweepError, parse_vary
 
     def fail(msg, status=2):
         click.echo(f"squirmsim: error: {msg}", err=True)
@@ -72,6 +70,7 @@ def sweep_cmd(scene, varies, seeds, out_dir, sets, workers, threads, scheduler, 
         held["client"], held["cluster"], per_run = main_client(workers, scheduler, slurm_jobs)
         return held["client"], per_run
 
+    old_term = stop_on_sigterm()
     try:
         check_cluster_options(workers, scheduler, slurm_jobs)
         parsed = [parse_vary(v) for v in varies]
@@ -79,11 +78,21 @@ def sweep_cmd(scene, varies, seeds, out_dir, sets, workers, threads, scheduler, 
         res = run_sweep(prep, connect, threads=threads, echo=echo_err)
     except SweepError as e:
         fail(str(e))
-    except KeyboardInterrupt:
-        fail(f"interrupted; run the same command again to continue the sweep in {out_dir}", 130)
+    except (KeyboardInterrupt, SweepStopped) as e:  # before any run was started
+        what = getattr(e, "signame", "SIGINT")
+        fail(f"stopped by {what} before any run started; run the same command again to start the sweep", 75)
     finally:
+        old_int = signal.signal(signal.SIGINT, signal.SIG_IGN)  # closing the cluster is not cut short
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         for what in ("client", "cluster"):
             if held.get(what) is not None:
-                held[what].close()
+                try:
+                    held[what].close()
+                except Exception:  # noqa: BLE001 - workers gone already: nothing left to close
+                    pass
+        signal.signal(signal.SIGTERM, old_term)
+        signal.signal(signal.SIGINT, old_int)
+    if res.stopped:
+        sys.exit(75)
     if not res.ok:
         sys.exit(3)
