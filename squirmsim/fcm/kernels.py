@@ -417,6 +417,33 @@ def _gather_item(
         part[row, c] = acc[c]
 
 
+@njit(cache=True)
+def _selected_items(first, needV, needM):
+    """The plane items (indices into items_p) of the particles that need a value, in order."""
+    N = first.size - 1
+    count = 0
+    for p in range(N):
+        if needV[p] or needM[p]:
+            count += first[p + 1] - first[p]
+    sel = np.empty(count, np.int64)
+    k_out = 0
+    for p in range(N):
+        if needV[p] or needM[p]:
+            for k in range(first[p], first[p + 1]):
+                sel[k_out] = k
+                k_out += 1
+    return sel
+
+
+@njit(cache=True)
+def _widest_z_support(m):
+    """The longest z-line of any support (at least 1): the gathers' scratch length."""
+    wmax = 1
+    for p in range(m.shape[0]):
+        wmax = max(wmax, 2 * m[p, 2] + 1)
+    return wmax
+
+
 @njit(cache=True, parallel=True)
 def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT, needV, needM, dV, V, M):
     """`gather` (of u, or of u + b when useb) parallel over plane items (see plane_items).
@@ -432,21 +459,13 @@ def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT,
         first[items_p[k] + 1] += 1
     for p in range(N):
         first[p + 1] += first[p]
-    n = 0
-    for p in range(N):
-        if needV[p] or needM[p]:
-            n += first[p + 1] - first[p]
-    sel = np.empty(n, np.int64)
-    n = 0
-    for p in range(N):
-        if needV[p] or needM[p]:
-            for k in range(first[p], first[p + 1]):
-                sel[n] = k
-                n += 1
+    # one definition each of what the prange body reads: with a name re-bound in loops
+    # before it (n, wmax), the parfor read a stale binding on Python 3.10 (w0 too short,
+    # written past its end: heap corruption; tests/test_api.py crashed there)
+    sel = _selected_items(first, needV, needM)
+    n = sel.size
     part = np.zeros((n, 12))
-    wmax = 1
-    for p in range(m.shape[0]):
-        wmax = max(wmax, 2 * m[p, 2] + 1)
+    wmax = _widest_z_support(m)
     # Blocks of items: scratch arrays are made once a block, not once an item (a tenth of
     # a gather at the paper's grid: docs/performance.md). Each item's sums are as before, so the bits are too.
     nblk = (n + _GATHER_BLOCK - 1) // _GATHER_BLOCK
@@ -491,15 +510,15 @@ def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT,
     for p in range(N):
         rows[p + 1] = rows[p] + (first[p + 1] - first[p] if (needV[p] or needM[p]) else 0)
     for p in prange(N):
-        acc = np.zeros(12)
+        total = np.zeros(12)
         for k in range(rows[p], rows[p + 1]):
             for c in range(12):
-                acc[c] += part[k, c]
+                total[c] += part[k, c]
         for c in range(3):
-            V[p, c] = acc[c] * dV
+            V[p, c] = total[c] * dV
         for a in range(3):
             for c in range(3):
-                M[p, a, c] = acc[3 + 3 * a + c] * dV
+                M[p, a, c] = total[3 + 3 * a + c] * dV
 
 
 @njit(cache=True, parallel=True)

@@ -6,7 +6,7 @@ import os
 import signal
 
 from .hosts import host_cores
-from .plan import SweepError
+from .plan import WAIT_TIMEOUT, SweepError
 
 
 def quiet_workers() -> None:
@@ -104,11 +104,11 @@ def main_client(workers: int | None, scheduler: str | None, slurm: int | None, c
     if scheduler:
         try:
             client = Client(scheduler, timeout=connect_timeout)
-        except (OSError, TimeoutError) as e:
+        except (OSError, *WAIT_TIMEOUT) as e:
             raise SweepError(f"--scheduler {scheduler}: cannot connect ({e})") from None
         try:
             client.wait_for_workers(1, timeout=connect_timeout)
-        except TimeoutError:
+        except WAIT_TIMEOUT:
             client.close()
             raise SweepError(f"--scheduler {scheduler}: no worker joined within {connect_timeout:.0f} s") from None
         return client, None, None

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .hosts import slots_by_host
-from .plan import SweepError, load_run_scene, plan
+from .plan import WAIT_TIMEOUT, SweepError, load_run_scene, plan
 from .record import ATTEMPT_KEYS, SWEEP_JSON, read_record, summarise, utc_now, write_record
 from .task import execute_run, file_state, stop_runs
 
@@ -252,7 +252,7 @@ def run_sweep(
             while pending:
                 try:
                     done, pending = wait(pending, timeout=heartbeat_s, return_when="FIRST_COMPLETED")
-                except TimeoutError:  # nothing finished for a while: say where the sweep is
+                except WAIT_TIMEOUT:  # nothing finished for a while: say where the sweep is
                     echo(f"sweep: {prog.line(*_running(client, pending, futures))}")
                     continue
                 settle(done)
@@ -319,7 +319,7 @@ def _stop(client, sweep_id, futures, pending, settle, signame, wait_s, echo):
         while pending and time.monotonic() < end:
             try:
                 done, pending = wait(pending, timeout=max(0.1, end - time.monotonic()), return_when="FIRST_COMPLETED")
-            except TimeoutError:
+            except WAIT_TIMEOUT:
                 break
             settle(done)
     except (KeyboardInterrupt, SweepStopped):  # a second signal: do not wait any longer

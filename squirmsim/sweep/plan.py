@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import itertools
 import json
@@ -10,6 +11,10 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+
+# What distributed raises when a wait runs out: asyncio's TimeoutError, the builtin one
+# from Python 3.11 on but a class of its own on 3.10
+WAIT_TIMEOUT = (TimeoutError, asyncio.TimeoutError)
 
 
 class SweepError(ValueError):
