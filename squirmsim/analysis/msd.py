@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .displacements import DEFAULT_BUDGET
-from .pool import SeedPool
+from .pool import SeedPool, add_by_block
 from .progress import Progress
 
 
@@ -84,11 +84,7 @@ def scene_msd(
                 if drifts is not None:
                     x = x - (np.arange(T) * scene.frame_dt)[:, None, None] * np.asarray(drifts[fi], float)
                 m = msd_fft(x)[: kmax + 1]  # (K, b, 3)
-                blocks = scene.block_ids[fi][parts]
-                for b in np.unique(blocks):
-                    sel = blocks == b
-                    sums[b] += m[:, sel, :].sum(axis=1)
-                    counts[b] += sel.sum()
+                add_by_block(sums, counts, m, scene.block_ids[fi][parts])
                 progress.advance(parts.stop - parts.start)
     return MSDResult(lags=np.arange(kmax + 1) * scene.frame_dt, block_sums=sums, block_counts=counts)
 

@@ -104,3 +104,12 @@ class SeedPool:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def add_by_block(sums: np.ndarray, counts: np.ndarray, values: np.ndarray, blocks: np.ndarray) -> None:
+    """Add the per-tracer values (K, n, 3) of n tracers into their blocks' sums (n_blocks, K, 3)
+    and tracer counts: the accumulation every lag statistic (MSD, VACF) shares."""
+    for b in np.unique(blocks):
+        sel = blocks == b
+        sums[b] += values[:, sel, :].sum(axis=1)
+        counts[b] += sel.sum()

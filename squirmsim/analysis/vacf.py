@@ -27,7 +27,7 @@ import numpy as np
 
 from .blocks import jackknife
 from .displacements import DEFAULT_BUDGET
-from .pool import SeedPool
+from .pool import SeedPool, add_by_block
 from .progress import Progress
 
 
@@ -116,11 +116,7 @@ def scene_vacf(
                 if drifts is not None:
                     v = v - np.asarray(drifts[fi], float)
                 c = vacf_fft(v)[: kmax + 1]
-                blocks = scene.block_ids[fi][parts]
-                for b in np.unique(blocks):
-                    sel = blocks == b
-                    sums[b] += c[:, sel, :].sum(axis=1)
-                    counts[b] += sel.sum()
+                add_by_block(sums, counts, c, scene.block_ids[fi][parts])
                 progress.advance(parts.stop - parts.start)
     return VACFResult(
         lags=np.arange(kmax + 1) * scene.frame_dt, frame_dt=scene.frame_dt, block_sums=sums, block_counts=counts
