@@ -183,7 +183,7 @@ def make_barrier(scene: Scene):
         if st.strength is not None
         else default_strength(radii, speeds, forces, scene.viscosity, scene.thermal.kT)
     )
-    return Barrier(radii, np.asarray(scene.domain.box, float), strength, st.range, st.overlap_stop)
+    return Barrier(radii, np.asarray(scene.domain.box, float), strength, st.range, st.overlap_stop, st.scaling)
 
 
 @dataclass

@@ -90,7 +90,7 @@ _KEYS = {
     ),
     "gait": ("period", "U", "B2"),
     "series": ("mean", "sin", "cos"),
-    "steric": ("enabled", "strength", "range", "overlap_stop"),
+    "steric": ("enabled", "strength", "range", "overlap_stop", "scaling"),
     "time": ("dt", "steps", "duration", "seed", "integrator"),
     "output": ("path", "every", "fields_every", "fields_stride", "checkpoint_every"),
     "solver": ("tolerance", "threads", "cg_max_iterations", "fft_planning", "two_grid", "precision", "method"),
@@ -490,6 +490,7 @@ def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
         strength=None if strength == "auto" else _number(strength, st.key("strength"), gt=0),
         range=st.number("range", 1.1, gt=1),
         overlap_stop=st.number("overlap_stop", 0.7, gt=0, lt=1),
+        scaling=st.choice("scaling", "largest", ("largest", "pair")),
     )
 
     tt = _sub(top, "time", "time")
@@ -754,6 +755,7 @@ def scene_to_toml(scene: Scene) -> str:
             "strength": "auto" if scene.steric.strength is None else scene.steric.strength,
             "range": scene.steric.range,
             "overlap_stop": scene.steric.overlap_stop,
+            "scaling": scene.steric.scaling,
         },
         "time": {
             "dt": scene.time.dt,

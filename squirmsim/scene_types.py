@@ -113,6 +113,7 @@ class Steric:
     strength: float | None = None  # F_ref; None = automatic (see physics.steric)
     range: float = 1.1  # R_ref / (a_i + a_j)
     overlap_stop: float = 0.7  # stop when r < overlap_stop (a_i + a_j)
+    scaling: str = "largest"  # s_ij = min(a_i, a_j) / a_largest, or / max(a_i, a_j) per pair ("pair")
 
 
 @dataclass

@@ -207,3 +207,46 @@ def test_contact_rich_suspension_converged_in_dt():
     coarse = _tracer_diffusivity(2e-3, "mean")
     assert abs(coarse - fine) < 0.25 * fine, (coarse, fine)
     assert _tracer_diffusivity(2e-3, "point") > 2 * fine  # the evaluation-point force fails it
+
+
+def _law(r, ai, aj, fref, scale, rng=1.1):
+    """|F| of the barrier law (model.md §4) at distance r, written out independently."""
+    s = ai + aj
+    R = rng * s
+    return fref * scale * ((R * R - r * r) / (R * R - s * s)) ** 4 * r / s
+
+
+def test_barrier_scaling_pair_changes_only_small_pairs():
+    # two tracers in contact range, a tracer near a squirmer: "largest" scales both by
+    # a_min / a_largest = 1/5, "pair" by a_min / max(a_i, a_j): 1 for the tracers, 1/5 for
+    # the squirmer-tracer pair (Delmotte's a_min/a_max both ways)
+    box = np.full(3, 100.0)
+    radii = np.array([1.0, 1.0, 5.0, 1.0])
+    Y = np.array([[10.0, 10, 10], [12.1, 10, 10], [50.0, 50, 50], [50.0, 50, 56.3]])
+    fref = 37.7
+    F_largest = Barrier(radii, box, fref).forces(Y)
+    F_pair = Barrier(radii, box, fref, scaling="pair").forces(Y)
+    tt = _law(2.1, 1, 1, fref, 1.0)
+    st = _law(6.3, 5, 1, fref, 0.2)
+    assert np.allclose(F_pair[0], [-tt, 0, 0], rtol=1e-12)
+    assert np.allclose(F_largest[0], [-tt / 5, 0, 0], rtol=1e-12)
+    assert np.allclose(F_pair[3], [0, 0, st], rtol=1e-12)
+    assert np.allclose(F_largest[3], F_pair[3], rtol=1e-12)
+    # the sub-stepper's contact stiffness follows the same scaling
+    k_pair = contact_relaxation_rate(1.0, 1.0, 0.0, fref, 1.1, ETA)
+    k_largest = contact_relaxation_rate(1.0, 1.0, 5.0, fref, 1.1, ETA)
+    assert k_pair == pytest.approx(5 * k_largest, rel=1e-12)
+    with pytest.raises(ValueError, match="scaling"):
+        Barrier(radii, box, fref, scaling="min")
+
+
+def test_scene_steric_scaling_key():
+    from squirmsim.scene import SceneError, load_scene, parse_scene, scene_to_toml
+
+    qs = Path(__file__).parent.parent / "configs" / "quickstart.toml"
+    assert load_scene(qs).steric.scaling == "largest"
+    sc = load_scene(qs, ['steric.scaling="pair"'])
+    assert sc.steric.scaling == "pair"
+    assert parse_scene(scene_to_toml(sc)).steric.scaling == "pair"  # stored with the run
+    with pytest.raises(SceneError, match=r"steric\.scaling"):
+        load_scene(qs, ['steric.scaling="most"'])

@@ -2,11 +2,14 @@
 
     F_ij = F_ref s_ij [ (R² - r²) / (R² - (a_i+a_j)²) ]⁴ x_ij / (a_i + a_j),   r < R = range (a_i + a_j)
 
-with s_ij = min(a_i, a_j) / a_ref, a_ref the largest radius in the scene: Delmotte's
-a_min/a_max for every pair that includes a largest particle (squirmer-squirmer and
-squirmer-tracer in the paper), and, for two small particles, a barrier that scales
-with their size as their drag does; the paper's 37.7 pN between two 1 um tracers would
-relax a contact at 7e4/s, far beyond any explicit step. A pair closer than
+with s_ij = min(a_i, a_j) / a_ref, a_ref the largest radius in the scene (scaling
+"largest", the default): Delmotte's a_min/a_max for every pair that includes a largest
+particle (squirmer-squirmer and squirmer-tracer in the paper), and, for two small
+particles, a barrier that scales with their size as their drag does; the paper's 37.7 pN
+between two 1 um tracers would relax a contact at 7e4/s, far beyond any explicit step.
+Scaling "pair" reads a_min/a_max per pair, s_ij = min(a_i, a_j) / max(a_i, a_j): the
+other reading of the paper's rule, which differs only for pairs of small particles (1
+for two tracers, against 1/5); a_ref = 0 stands for it in the kernels. A pair closer than
 overlap_stop (a_i + a_j) means the step or the barrier is wrong: `Overlap` is raised
 naming the pair, and the caller keeps what it has written.
 """
@@ -45,6 +48,12 @@ def default_strength(radii, swim_speeds, forces, viscosity, kT):
     return f if f > 0 else 6.0 * math.pi * viscosity * float(radii.max())
 
 
+@njit(cache=True, inline="always")
+def _scale(a_i, a_j, a_ref):
+    """s_ij: min(a_i, a_j) / a_ref, or min / max per pair where a_ref is 0 (scaling "pair")."""
+    return min(a_i, a_j) / (a_ref if a_ref > 0.0 else max(a_i, a_j))
+
+
 @njit(cache=True)
 def _barrier(Y, radii, box, I, J, fref, a_ref, rng_factor, F):
     worst = np.inf
@@ -67,7 +76,7 @@ def _barrier(Y, radii, box, I, J, fref, a_ref, rng_factor, F):
         R = rng_factor * s
         if r2 >= R * R:
             continue
-        scale = min(radii[i], radii[j]) / a_ref
+        scale = _scale(radii[i], radii[j], a_ref)
         q = (R * R - r2) / (R * R - s * s)
         mag = fref * scale * q * q * q * q / s
         for a in range(3):
@@ -76,15 +85,21 @@ def _barrier(Y, radii, box, I, J, fref, a_ref, rng_factor, F):
     return worst, wi, wj
 
 
+SCALINGS = ("largest", "pair")
+
+
 class Barrier:
-    def __init__(self, radii, box, strength, range_factor=1.1, overlap_stop=0.7):
+    def __init__(self, radii, box, strength, range_factor=1.1, overlap_stop=0.7, scaling="largest"):
         self.radii = np.asarray(radii, float)
         self.box = np.asarray(box, float)
         self.strength = float(strength)
         self.range = float(range_factor)
         self.overlap_stop = float(overlap_stop)
-        self.a_ref = float(self.radii.max())
-        self.cutoff = self.range * 2.0 * self.a_ref
+        if scaling not in SCALINGS:
+            raise ValueError(f"barrier scaling must be one of {', '.join(SCALINGS)}, not {scaling!r}")
+        self.scaling = scaling
+        self.a_ref = float(self.radii.max()) if scaling == "largest" else 0.0
+        self.cutoff = self.range * 2.0 * float(self.radii.max())
 
     def forces(self, Y, out=None):
         """Barrier forces (N, 3); raises Overlap below the stop distance."""
@@ -107,7 +122,7 @@ def contact_relaxation_rate(a_i, a_j, a_ref, strength, range_factor, viscosity):
     """
     s = a_i + a_j
     R = range_factor * s
-    k = strength * (min(a_i, a_j) / a_ref) * (8.0 * s / (R * R - s * s) - 1.0 / s)
+    k = strength * (min(a_i, a_j) / (a_ref if a_ref > 0 else max(a_i, a_j))) * (8.0 * s / (R * R - s * s) - 1.0 / s)
     mobility = (1.0 / a_i + 1.0 / a_j) / (6.0 * math.pi * viscosity)
     return k * mobility
 
@@ -131,7 +146,7 @@ def _pair_force(Y, radii, box, i, j, fref, a_ref, rng_factor, d):
         for a in range(3):
             d[a] = 0.0
         return ratio, 0.0
-    scale = min(radii[i], radii[j]) / a_ref
+    scale = _scale(radii[i], radii[j], a_ref)
     q = (R * R - r2) / (R * R - s * s)
     mag = fref * scale * q * q * q * q / s
     # stiffness |dF/dr| (the derivative of mag * r): for the sub-step size
@@ -245,7 +260,8 @@ def _advance(Y, V, dt, F0, radii, box, I, J, fref, a_ref, rng_factor, mob, kcont
 def _contact_stiffness(radii, I, J, strength, a_ref, range_factor):
     s = radii[I] + radii[J]
     R = range_factor * s
-    return strength * (np.minimum(radii[I], radii[J]) / a_ref) * (8.0 * s / (R * R - s * s) - 1.0 / s)
+    ref = a_ref if a_ref > 0 else np.maximum(radii[I], radii[J])
+    return strength * (np.minimum(radii[I], radii[J]) / ref) * (8.0 * s / (R * R - s * s) - 1.0 / s)
 
 
 class ContactSubsteps:
