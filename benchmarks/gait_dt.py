@@ -1,6 +1,6 @@
 """What time step the chlamydomonas gait (beat period T = 0.0189 s) needs.
 
-    python benchmarks/gait_dt.py > benchmarks/results/gait_dt.txt
+    python benchmarks/gait_dt.py [--integrator midpoint|drifter-corrector] > benchmarks/results/gait_dt.txt
 
 A chlamydomonas squirmer (a = 5, mean U = 49.5 um/s, the paper's gait, mean beta 0.5)
 with five tracers (a = 1) around it, no Brownian motion, explicit midpoint; the
@@ -9,6 +9,8 @@ displacements after 0.096 s (5.08 beats, a multiple of every dt) at dt = 2.5e-4,
 tracers' displacements. The tracers sit 1.5-4 radii from the squirmer's surface, where its oscillating flow is
 strongest; solver tolerance 1e-2 (the error here is the time step's, the same grid for all).
 """
+
+import argparse
 
 import numpy as np
 
@@ -19,7 +21,7 @@ T = 0.0189
 TRACERS = [[20.0, 20.0, 31.5], [27.0, 20.0, 20.0], [20.0, 12.0, 24.0], [14.0, 26.0, 16.0], [25.0, 25.0, 27.0]]
 
 
-def scene(dt):
+def scene(dt, integrator="midpoint", gait="chlamydomonas"):
     pos = ", ".join(f"[{x}, {y}, {z}]" for x, y, z in TRACERS)
     return parse_scene(f"""
 [domain]
@@ -38,7 +40,7 @@ orientations = [[0.0, 0.0, 1.0]]
 swim_speed = 49.54
 beta = 0.5
 flow = true
-gait = "chlamydomonas"
+gait = "{gait}"
 phase = "synchronous"
 rigid = true
 [[species]]
@@ -51,7 +53,7 @@ rigid = false
 dt = {dt!r}
 steps = {int(round(0.096 / dt))}
 seed = 1
-integrator = "midpoint"
+integrator = "{integrator}"
 [output]
 path = "unused.h5"
 checkpoint_every = 0
@@ -60,19 +62,27 @@ tolerance = 1e-2
 """)
 
 
-def displacements(dt):
-    sim = Simulation(scene(dt))  # the scene places the particles and orients the squirmer along z
+def displacements(dt, integrator, gait):
+    sim = Simulation(scene(dt, integrator, gait))  # the scene places the particles and orients the squirmer along z
     Y0 = sim.positions()
     sim.step(sim.scene.time.steps)
     return sim.positions() - Y0, sim.scene.time.steps
 
 
 def main():
-    print("# python benchmarks/gait_dt.py  (0.096 s = 5.08 beats of T = 0.0189 s; reference dt = 1.25e-4)")
-    ref, _ = displacements(1.25e-4)
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--integrator", default="midpoint", choices=("midpoint", "drifter-corrector", "euler"))
+    ap.add_argument("--gait", default="chlamydomonas", choices=("chlamydomonas", "steady"))
+    a = ap.parse_args()
+    integrator, gait = a.integrator, a.gait
+    print(
+        f"# python benchmarks/gait_dt.py --integrator {integrator} --gait {gait}  (0.096 s = 5.08 beats of "
+        "T = 0.0189 s; reference dt = 1.25e-4; the modes averaged over each evaluation's time span)"
+    )
+    ref, _ = displacements(1.25e-4, integrator, gait)
     print(f"{'dt':>8} {'T/dt':>6} {'steps':>6} {'squirmer_err':>12} {'tracer_err_max':>14} {'tracer_err_rms':>14}")
     for dt in (2.5e-4, 5e-4, 1e-3, 2e-3):
-        d, n = displacements(dt)
+        d, n = displacements(dt, integrator, gait)
         es = np.linalg.norm(d[0] - ref[0]) / np.linalg.norm(ref[0])
         et = np.linalg.norm(d[1:] - ref[1:], axis=1) / np.linalg.norm(ref[1:], axis=1)
         print(f"{dt:8.2e} {T / dt:6.1f} {n:6d} {es:12.2e} {et.max():14.2e} {np.sqrt((et**2).mean()):14.2e}", flush=True)

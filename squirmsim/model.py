@@ -310,10 +310,10 @@ class Model:
         )
 
     # --- the stepper's interface (integrate.protocol.SteppableModel) -----------------
-    def swim_velocity(self, p: np.ndarray, t: float) -> np.ndarray:
+    def swim_velocity(self, p: np.ndarray, t: float, span: float = 0.0) -> np.ndarray:
         V = np.zeros((self.N, 3))
         if self.beat is not None:
-            V[self.sw] = self.beat.speed(t)[:, None] * p[self.sw]
+            V[self.sw] = self.beat.speed(t, span)[:, None] * p[self.sw]
         return V
 
     def random_flow(self, step: int) -> np.ndarray | None:
@@ -365,11 +365,11 @@ class Model:
         return G, H, K, Vself
 
     def velocities(
-        self, Y: np.ndarray, p: np.ndarray, t: float, background: np.ndarray | None = None
+        self, Y: np.ndarray, p: np.ndarray, t: float, background: np.ndarray | None = None, span: float = 0.0
     ) -> tuple[np.ndarray, np.ndarray]:
         N = self.N
         F = self._forces(Y)
-        modes = self.beat.modes(t) if self.beat is not None else None
+        modes = self.beat.modes(t, span) if self.beat is not None else None
         G, H, K, Vself = self._squirming(modes, p)
         if background is None and G is None and not np.any(F):
             # nothing drives the fluid: no solve, and the warm start stays valid (S = 0 here)

@@ -315,6 +315,58 @@ def test_time_dependent_squirmer_advances_one_mean_speed_per_beat():
     assert np.abs(disp - ref).max() <= TOL * U * T
 
 
+def test_beat_window_means_are_the_quadrature_of_the_series():
+    """modes(t, span) is the mean of modes over [t - span/2, t + span/2]: against a dense
+    trapezoid rule of the point values (error ~1e-9 here); span = T gives the beat means."""
+    U, beta, T = 2.0, 0.7, 1.0
+    U_shape, B2_shape = (3.0, (1.0, 0.4), (0.5,)), (0.8, (0.3, 0.2), (0.1,))
+    beat = squirmers.Beat([U], [beta], [T], [U_shape], [B2_shape], [0.4], ["fourier"])
+    for t, span in ((0.13, 0.1), (0.6, 0.37), (0.25, 0.9), (0.4, T)):
+        ts = np.linspace(t - span / 2, t + span / 2, 20001)
+        pts = np.array([np.array(beat.modes(x))[:, 0] for x in ts])
+        w = np.full(ts.size, 1.0)
+        w[0] = w[-1] = 0.5
+        quad = (w[:, None] * pts).sum(axis=0) / w.sum()
+        np.testing.assert_allclose(np.array(beat.modes(t, span))[:, 0], quad, rtol=1e-8, atol=1e-10)
+    Um, B1m, B2m = (x[0] for x in beat.modes(0.3, T))
+    assert Um == pytest.approx(U, rel=1e-13) and B2m / B1m == pytest.approx(beta, rel=1e-13)
+    assert beat.modes(0.3, 0.0)[0][0] == beat.speed(0.3)[0]  # span 0: the point value
+
+
+@pytest.mark.parametrize("stepper", ["euler", "midpoint", "drifter_corrector"])
+def test_each_step_moves_a_beating_squirmer_by_the_beat_integral(stepper):
+    """One step of a third of a beat, started mid-beat: the swimmer moves by the exact
+    integral of U over the step (times the periodic box's self-mobility factor), whatever
+    the stepper. Point values of U would be off by tens of percent here (a degree-2 beat
+    sampled at 1 or 2 points in a third of its period)."""
+    a, L, T = 1.0, 10.0, 1.0
+    p = unit([0.2, 0.5, -0.84])
+    Y = np.array([[5.0, 5.0, 5.0]])
+    sc = scene(L, [dict(name="sq", radius=a, positions=Y, orientations=p[None], swim_speed=1.0, beta=0.5)])
+    from squirmsim.scene_types import FourierSeries, Gait
+
+    U_t, B2_t = FourierSeries(1.0, (2.0, 0.3), (-0.5, 0.1)), FourierSeries(0.4, (1.0,), (0.5,))
+    sc.species[0].gait = Gait("fourier", T, U_t, B2_t)
+    sc.species[0].phases = np.zeros(1)
+    m = Model(sc)
+    dt, n = T / 3, 1  # the step [T/3, 2T/3]
+    t0, t1 = n * dt, (n + 1) * dt
+
+    def antiderivative(t):  # of U(t) = 1 + 2 sin wt + 0.3 sin 2wt - 0.5 cos wt + 0.1 cos 2wt
+        w = 2 * math.pi / T
+        return (
+            t
+            - 2 * math.cos(w * t) / w
+            - 0.3 * math.cos(2 * w * t) / (2 * w)
+            - 0.5 * math.sin(w * t) / w
+            + (0.1 * math.sin(2 * w * t) / (2 * w))
+        )
+
+    ref = (antiderivative(t1) - antiderivative(t0)) * (1 - 4 * math.pi / 3 * (a / L) ** 3) * p
+    Yn, _, _ = getattr(steppers, stepper)(m, Y.copy(), p[None].copy(), n, dt)
+    assert np.abs(Yn[0] - Y[0] - ref).max() <= TOL * np.linalg.norm(ref)
+
+
 def test_orientation_stays_unit_over_a_million_steps():
     rng = np.random.default_rng(0)
     p = unit(rng.standard_normal((1, 3)))

@@ -93,9 +93,10 @@ def window_fit(files, until) -> dict:
     return {"value": _f(fit.d_eff), "err": _f(fit.d_eff_se), "fit_max_lag": fit.fit_max_lag}
 
 
-def late_slopes(files) -> dict:
+def late_slopes(files, drift_removed=False) -> dict:
     with pool(files) as p:
-        msd = scene_msd(p, int(round(max(b for _, b in LATE_WINDOWS) / p.frame_dt)))
+        v = [d.velocity for d in file_drifts(p)] if drift_removed else None
+        msd = scene_msd(p, int(round(max(b for _, b in LATE_WINDOWS) / p.frame_dt)), drifts=v)
     out = {}
     for a, b in LATE_WINDOWS:
         if b > msd.lags[-1] + 1e-9:
@@ -105,12 +106,40 @@ def late_slopes(files) -> dict:
     return out
 
 
+def swimmer_flux(path, skip=SKIP) -> dict | None:
+    """φ_v U ⟨p⟩ over the run after the burn-in (⟨p⟩ the swimmers' mean orientation, averaged
+    over frames): the swimmers' volume flux. With û(0) = 0 the box's mean velocity is zero,
+    so the fluid, and the tracers in it, flow back against it: the tracer drift
+    expected of a finite suspension whose orientations do not cancel (|⟨p⟩| ~ N^-1/2)."""
+    with TrajectoryFile(path, skip) as t:
+        sw = [s for s in t.species if t.info(s).swimming]
+        if not sw:
+            return None
+        info = t.info(sw[0])
+        p = t.orientation(sw[0]).mean(axis=(0, 1))
+        phi = info.count * 4.0 / 3.0 * math.pi * info.radius**3 / info.volume
+        return {
+            "phi_v": phi,
+            "swim_speed": float(info.swim_speed),
+            "mean_orientation": p.tolist(),
+            "flux": (phi * float(info.swim_speed) * p).tolist(),
+            "polar_order": float(np.linalg.norm(p)),
+        }
+
+
 def drifts(files) -> list[dict]:
     with pool(files) as p:
-        return [
-            {"file": Path(d.path).name, "velocity": d.velocity.tolist(), "velocity_se": d.velocity_se.tolist()}
-            for d in file_drifts(p)
-        ]
+        out = []
+        for path, d in zip(files, file_drifts(p)):
+            e = {"file": Path(d.path).name, "velocity": d.velocity.tolist(), "velocity_se": d.velocity_se.tolist()}
+            flux = swimmer_flux(path)
+            if flux is not None:
+                e["swimmer_flux"] = flux
+                q = np.asarray(flux["flux"])
+                # the backflow's share: v = -c q, c by least squares over x, y, z
+                e["backflow_factor"] = float(-(d.velocity @ q) / (q @ q)) if q @ q > 0 else None
+            out.append(e)
+        return out
 
 
 def vacf_summary(files, max_lag=3.0) -> dict:
@@ -150,9 +179,10 @@ def analyse_group(files, seeds, values, long=False) -> dict:
         e["d_long_drift_removed"] = d_at(files, LONG_LAGS, drifts=True)
         e["late_slopes"] = late_slopes(files)
         half = 0.5 * (SKIP + fa["duration"])
-        e["halves"] = {
-            "first": {"from": SKIP, "to": half, "d": d_at(files, (0.3, 2.0, 5.0), SKIP, half)},
-            "second": {"from": half, "to": fa["duration"], "d": d_at(files, (0.3, 2.0, 5.0), half)},
+        e["late_slopes_drift_removed"] = late_slopes(files, drift_removed=True)
+        e["halves"] = {  # each half's own drift removed (it may change as the polar order does)
+            "first": {"from": SKIP, "to": half, "d": d_at(files, (0.3, 2.0, 5.0), SKIP, half, drifts=True)},
+            "second": {"from": half, "to": fa["duration"], "d": d_at(files, (0.3, 2.0, 5.0), half, drifts=True)},
         }
     e["burn_in"] = {f"{s:g}": d_at(files, (0.3, 2.0), s, until) for s in BURN_INS}
     e["drifts"] = drifts(files)
@@ -221,14 +251,14 @@ def tables(res: dict) -> str:
         for st, g in longs:
             for key, tag in (("d_long", ""), ("d_long_drift_removed", " drift removed")):
                 d = g[key]
-                sl = g["late_slopes"] if key == "d_long" else {}
+                sl = g["late_slopes"] if key == "d_long" else g.get("late_slopes_drift_removed", {})
                 lines.append(
                     f"| {st}{tag} | {g['duration']:g} | {_pm(d.get('0.3'))} | {_pm(d.get('2'))} | {_pm(d.get('5'))} | "
                     f"{_pm(d.get('10'))} | {_pm(sl.get('2-5'))} | {_pm(sl.get('5-10'))} |"
                 )
         lines += [
             "",
-            "Halves of the long runs (⟨Δx²⟩/(2Δt)):",
+            "Halves of the long runs (⟨Δx²⟩/(2Δt), each half's drift removed):",
             "",
             "| runs | half | 0.3 s | 2 s | 5 s |",
             "|---|---|---|---|---|",
@@ -254,16 +284,21 @@ def tables(res: dict) -> str:
                 lines.append(f"| {_label(stage, g)} | {sk} | {_pm(d.get('0.3'))} | {_pm(d.get('2'))} |")
     lines += [
         "",
-        "Each run's mean tracer drift (µm/s, x y z, ± from 8 tracer groups):",
+        "Each run's mean tracer drift v (µm/s, x y z, ± from 8 tracer groups), the swimmers' volume flux"
+        " q = φ_v U ⟨p⟩ (µm/s) and c in v = -c q (least squares over x, y, z):",
         "",
-        "| runs | file | drift |",
-        "|---|---|---|",
+        "| runs | file | drift v | flux q | polar order | c |",
+        "|---|---|---|---|---|---|",
     ]
     for stage, s in res.items():
         for g in s["groups"]:
             for dr in g["drifts"]:
                 v = " ".join(f"{a:+.3f}±{b:.3f}" for a, b in zip(dr["velocity"], dr["velocity_se"]))
-                lines.append(f"| {_label(stage, g)} | {dr['file']} | {v} |")
+                fl = dr.get("swimmer_flux")
+                q = " ".join(f"{a:+.3f}" for a in fl["flux"]) if fl else "–"
+                po = f"{fl['polar_order']:.3f}" if fl else "–"
+                c = f"{dr['backflow_factor']:.2f}" if dr.get("backflow_factor") is not None else "–"
+                lines.append(f"| {_label(stage, g)} | {dr['file']} | {v} | {q} | {po} | {c} |")
     lines += [
         "",
         "Velocity autocorrelation C(τ) = ⟨v(t)·v(t+τ)⟩ of frame velocities (µm²/s²), after the lag-0 "
@@ -371,6 +406,7 @@ def paper_size_keys(res: dict) -> dict:
             b = brief(st, g, "d_long")
             b["msd_over_2dt_drift_removed"] = g["d_long_drift_removed"]
             b["long_time_slope"] = g["late_slopes"]
+            b["long_time_slope_drift_removed"] = g["late_slopes_drift_removed"]
             long.append(b)
     return {"box_size_check": box, "long_time": long}
 

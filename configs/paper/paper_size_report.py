@@ -614,6 +614,9 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law, phi_max: float
     if found:
         fig, axes = plt.subplots(1, len(found), figsize=(3.3 * len(found) + 0.8, 3.4), squeeze=False,
                                  sharey=True, layout="constrained")
+        # one colour scale for every panel, up to the largest g shown (a scale clipped at 2
+        # hid the front shell the text describes); the colour bar marks g = 1 (uniform)
+        gmax = max(gr_peak(s) for s in found)
         for i, (ax, s) in enumerate(zip(axes[0], found)):
             c = read_csv(s.out / "pair_distribution.csv")
             r, th, g = (np.asarray(c[k]) for k in ("r", "theta", "g"))
@@ -627,19 +630,27 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law, phi_max: float
             inside = (re[1 : keep.sum() + 1] <= s.summary["gr"]["exclusion_radius"])[:, None]
             Gm = np.ma.masked_where(inside & (G[keep] == 0), G[keep])  # no tracer there by construction
             for sign in (1, -1):
-                mesh = ax.pcolormesh(sign * R * np.sin(T), R * np.cos(T), Gm, cmap="viridis", vmin=0, vmax=2,
+                mesh = ax.pcolormesh(sign * R * np.sin(T), R * np.cos(T), Gm, cmap="viridis", vmin=0, vmax=gmax,
                                      shading="flat")
             ax.set_aspect("equal")
             ax.set_title(label(s), fontsize=8)
             ax.set_xlabel("across p (µm)")
             if i == 0:
                 ax.set_ylabel("along p (µm)")
-        fig.colorbar(mesh, ax=list(axes[0]), shrink=0.8, label="g(r, θ)")
+        bar = fig.colorbar(mesh, ax=list(axes[0]), shrink=0.8, label=f"g(r, θ) (0 … {gmax:.2g})")
+        bar.ax.axhline(1.0, color="w", lw=1)
         fig.suptitle("Fig. 10: squirmer–tracer g(r, θ), swimming direction up", fontsize=9)
         fig.savefig(fig_dir / "fig10_gr.png", dpi=90)
         plt.close(fig)
         made.append("fig10_gr.png")
     return made
+
+
+def gr_peak(s) -> float:
+    """The largest g(r, θ) of a scene within the 30 µm the figure shows."""
+    c = read_csv(s.out / "pair_distribution.csv")
+    r, g = np.asarray(c["r"]), np.asarray(c["g"])
+    return float(np.max(g[r < 30.0], initial=1.0))
 
 
 # ---------------------------------------------------------------- main

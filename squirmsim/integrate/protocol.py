@@ -1,8 +1,11 @@
 """What a stepper may ask of a model, written down (`squirmsim.model.Model` is one).
 
 Arrays: ``Y`` unwrapped positions and ``p`` unit orientations, both (N, 3); ``t`` the
-time of the evaluation; a random flow is whatever `random_flow` returns (a grid field
-for `Model`), handed back unchanged to `velocities` and `noise_velocity`.
+time of the evaluation and ``span`` the width of the window around it over which the
+swimmers' time-dependent modes are averaged (0: their values at t; a step's own width:
+the beat integrated exactly within the step at frozen configuration); a random flow is
+whatever `random_flow` returns (a grid field for `Model`), handed back unchanged to
+`velocities` and `noise_velocity`.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import numpy as np
 @runtime_checkable
 class SteppableModel(Protocol):
     def velocities(
-        self, Y: np.ndarray, p: np.ndarray, t: float, background: Any | None = None
+        self, Y: np.ndarray, p: np.ndarray, t: float, background: Any | None = None, span: float = 0.0
     ) -> tuple[np.ndarray, np.ndarray]:
         """(V, Omega), each (N, 3): the full deterministic solve at (Y, p, t), plus the
         flow ``background`` (the step's random flow) when given, swimming included."""
@@ -29,8 +32,8 @@ class SteppableModel(Protocol):
         """(N, 3): the Δ-average of the flow ``field`` alone (no forces, no stresslets)."""
         ...
 
-    def swim_velocity(self, p: np.ndarray, t: float) -> np.ndarray:
-        """(N, 3): U(t) p for swimmers, zero for passive particles."""
+    def swim_velocity(self, p: np.ndarray, t: float, span: float = 0.0) -> np.ndarray:
+        """(N, 3): U(t) p (U averaged over the span around t) for swimmers, zero for passive particles."""
         ...
 
 

@@ -8,6 +8,12 @@ velocity that moved the particles, (Y_new - Y)/dt, for the trajectory file.
 A model may also offer advance(Y, V, dt) -> Y_new for the position update by the last
 evaluation's V (the full model sub-steps the steric barrier there, so that its stiffness
 does not limit dt); without it the update is Y + dt V.
+
+Every evaluation asks for the swimmers' modes averaged over the time it stands for (the
+whole step, or its first half for a predictor): a beat of period T sampled at points
+would carry a relative error ~ (k ω dt)²/24 in harmonic k (3.7 % in the tracers at
+dt = 2e-3, 9 steps a beat), its exact step mean none at frozen configuration
+(benchmarks/results/gait_dt.txt). Steady gaits are unchanged.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ def _advance(model, Y, V, dt):
 
 def euler(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
     t = step * dt
-    V, W = model.velocities(Y, p, t)
+    V, W = model.velocities(Y, p, t + 0.5 * dt, span=dt)
     Yn, Vm = _advance(model, Y, V, dt)
     return Yn, rotate(p, dt * W), Vm
 
@@ -36,10 +42,10 @@ def euler(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: fl
 def midpoint(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
     """Explicit midpoint (RK2): second order, two solves a step."""
     t = step * dt
-    V1, W1 = model.velocities(Y, p, t)
+    V1, W1 = model.velocities(Y, p, t + 0.25 * dt, span=0.5 * dt)
     Ym = _advance(model, Y, V1, 0.5 * dt)[0]
     pm = rotate(p, 0.5 * dt * W1)
-    V, W = model.velocities(Ym, pm, t + 0.5 * dt)
+    V, W = model.velocities(Ym, pm, t + 0.5 * dt, span=dt)
     Yn, Vm = _advance(model, Y, V, dt)
     return Yn, rotate(p, dt * W), Vm
 
@@ -48,7 +54,7 @@ def euler_maruyama(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: in
     """Euler with the random flow: misses the thermal drift kT ∇·M (kept for comparison)."""
     t = step * dt
     field = model.random_flow(step)
-    V, W = model.velocities(Y, p, t, background=field)
+    V, W = model.velocities(Y, p, t + 0.5 * dt, background=field, span=dt)
     Yn, Vm = _advance(model, Y, V, dt)
     return Yn, rotate(p, dt * W), Vm
 
@@ -62,9 +68,9 @@ def drifter_corrector(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step:
     """
     t = step * dt
     field = model.random_flow(step)
-    V0 = model.noise_velocity(Y, field) + model.swim_velocity(p, t)
+    V0 = model.noise_velocity(Y, field) + model.swim_velocity(p, t + 0.25 * dt, span=0.5 * dt)
     Ym = Y + 0.5 * dt * V0
-    V, W = model.velocities(Ym, p, t + 0.5 * dt, background=field)
+    V, W = model.velocities(Ym, p, t + 0.5 * dt, background=field, span=dt)
     Yn, Vm = _advance(model, Y, V, dt)
     return Yn, rotate(p, dt * W), Vm
 

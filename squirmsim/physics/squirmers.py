@@ -138,20 +138,26 @@ class Beat:
     def time_dependent(self):
         return bool(np.any(~self.steady))
 
-    def _eval(self, c, t):
+    def _eval(self, c, t, span=0.0):
+        """The series at t, or its mean over [t - span/2, t + span/2]: harmonic k times
+        sinc(k ω span / 2), exactly (the mean of sin(k ω t' + φ) over the window)."""
         out = c[:, 0].copy()
         if self.harmonics == 0:
             return out
         w = np.where(self.steady, 0.0, 2.0 * math.pi / np.where(self.steady, 1.0, self.period))
         for k in range(self.harmonics):
             arg = (k + 1) * (w * t + self.phase)
-            out += c[:, 1 + 2 * k] * np.sin(arg) + c[:, 2 + 2 * k] * np.cos(arg)
+            damp = np.sinc((k + 1) * w * span / (2.0 * math.pi))  # numpy's sinc(x) = sin(πx)/(πx)
+            out += damp * (c[:, 1 + 2 * k] * np.sin(arg) + c[:, 2 + 2 * k] * np.cos(arg))
         return out
 
-    def speed(self, t):
-        return self._eval(self.u_c, t)
+    def speed(self, t, span=0.0):
+        """U at time t, or its mean over the window of width span centred on t."""
+        return self._eval(self.u_c, t, span)
 
-    def modes(self, t):
-        """(U, B1, B2) at time t."""
-        U = self.speed(t)
-        return U, 1.5 * U, self._eval(self.b_c, t)
+    def modes(self, t, span=0.0):
+        """(U, B1, B2) at time t, or their means over the window of width span centred on t:
+        the flow and the swimming are linear in them, so a step that uses the means moves
+        the particles by the beat's exact integral over the step, at frozen configuration."""
+        U = self.speed(t, span)
+        return U, 1.5 * U, self._eval(self.b_c, t, span)
