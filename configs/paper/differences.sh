@@ -16,11 +16,12 @@
 #   barrier_10   10 %, L = 115 um, 4 s, 1 seed each: range 1.05, 1.2; strength x0.25 ... x4
 #                of "auto" (37.70 pN here: 4 * 6 pi eta a_sw U); per-pair scaling
 #   box230_10    10 %, L = 230 um (2 320 squirmers, 10 040 tracers), 2 s, 1 seed
+#   fcm_15       15 %, L = 115 um, 4 s, 1 seed, the full model (192^3): the spot check at 15 %
 set -eu
 out=${1:-runs/differences}
 here=$(dirname "$0")
 mkdir -p "$out"
-stages=${STAGES:-"long_2.2 box230_2.2 long_10 barrier_10 box230_10"}
+stages=${STAGES:-"long_2.2 box230_2.2 barrier_10 fcm_15 long_10 box230_10"}
 par="--workers ${WORKERS:-1}"
 [ -n "${THREADS:-}" ] && par="$par --threads $THREADS"
 fast='solver.method="fast"'
@@ -47,6 +48,8 @@ for stage in $stages; do
     box230_10)
         squirmsim sweep "$here/phi_10.toml" --seeds "${SEEDS:-1}" -o "$out/box230_10" $par \
             --set "$fast" $big --set time.duration=2.0 || true ;;
+    fcm_15)
+        squirmsim sweep "$here/phi_15.toml" --seeds "${SEEDS:-1}" -o "$out/fcm_15" $par || true ;;
     *)
         echo "differences.sh: unknown stage $stage" >&2
         exit 2 ;;
