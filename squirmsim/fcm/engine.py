@@ -21,6 +21,7 @@ import numpy as np
 from . import accuracy, kernels
 from .dense_rigidity import DenseRigidity
 from .noise import RandomFlow
+from .split_rigidity import SplitRigidity
 from .stokes import SpectralStokes
 
 # Orthonormal basis (Frobenius) of symmetric traceless 3x3 matrices: in these five
@@ -43,6 +44,11 @@ PREDICTOR_CG_FACTOR = 0.1
 # Rigid particles up to this many get the dense rigidity map (use_dense_rigidity): its
 # build grows like n², a coarse-grid product does not (docs/fast_method.md, "Speed").
 DENSE_MAX_RIGID = 150
+# The split map's far grid and near cut-off at this fraction of the CG tolerance: its products
+# then agree with the dense map to ~1e-3 (the far grid's (1 + k²ξ²/2) lifts its band-edge
+# error), enough for the predictor and the coarse corrections, which the fine residual
+# checks: no fine CG iteration more a step at 2.2 % (L = 230) and 10 % (L = 115), measured.
+SPLIT_TOLERANCE_FACTOR = 0.01
 
 
 def to_five(T: np.ndarray) -> np.ndarray:
@@ -756,18 +762,48 @@ class FCM:
             and np.array_equal(ca.m[rigid], c.m)
         )
 
-    def use_dense_rigidity(self, max_rigid=None) -> bool:
-        """Apply the coarse rigidity map as a dense matrix (fcm.dense_rigidity) instead of a
-        coarse-grid solve per CG product, where the rigid particles are of one radius and at
-        most max_rigid (default DENSE_MAX_RIGID) of them. True when it is in use."""
+    def use_dense_rigidity(self, max_rigid=None, split=True) -> bool:
+        """Apply the coarse rigidity map as a dense matrix (fcm.dense_rigidity) where the
+        rigid particles are of one radius and at most max_rigid (default DENSE_MAX_RIGID) of
+        them; beyond that, split (fcm.split_rigidity: near pairs in closed form, the rest on
+        a grid of wide Gaussians) where `split` and the box allows it; else the coarse Θ
+        grid's solve per CG product. True when a matrix or the split map is in use."""
         max_rigid = DENSE_MAX_RIGID if max_rigid is None else int(max_rigid)
         a = self.radii[self.rigid]
-        if self.coarse is None or a.size == 0 or a.size > max_rigid or np.ptp(a) > 1e-12 * a.max():
-            self.dense_rigidity = None
+        self.dense_rigidity = None
+        if self.coarse is None or a.size == 0 or np.ptp(a) > 1e-12 * a.max():
             return False
-        self.dense_rigidity = DenseRigidity(
-            self.box, float(self.coarse.sigT[0]), float(self.coarse.self_strain[0]), self.eta, STRESSLET_BASIS
-        )
+        sig, d = float(self.coarse.sigT[0]), float(self.coarse.self_strain[0])
+        if a.size <= max_rigid:
+            self.dense_rigidity = DenseRigidity(self.box, sig, d, self.eta, STRESSLET_BASIS)
+            return True
+        if not split:
+            return False
+        c = self.coarse.stokes
+        tol, radius = SPLIT_TOLERANCE_FACTOR * self.cg_tolerance, float(a[0])
+
+        def make_far(n, grid, sigma):
+            return FCM(
+                self.box,
+                grid,
+                self.eta,
+                np.full(n, radius),
+                rigid=np.ones(n, bool),
+                tolerance=tol,
+                threads=c.threads,
+                planning=c.planning,
+                two_grid=False,
+                precision=c.precision,
+                sigma_theta=np.full(n, sigma),
+            )
+
+        try:
+            m = SplitRigidity(self.box, sig, d, self.eta, STRESSLET_BASIS, tol, make_far)
+        except ValueError:  # a box too small for the near part's cut-off: the Θ grid's solves
+            return False
+        if any(gs >= gc for gs, gc in zip(m.grid, c.grid)):
+            return False  # no coarser than the Θ grid: nothing gained
+        self.dense_rigidity = m
         return True
 
     def _place_rigidity_map(self):

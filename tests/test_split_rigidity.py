@@ -1,0 +1,116 @@
+"""The split rigidity map (fcm/split_rigidity.py) against the dense map, and in an engine.
+
+Reference: `DenseRigidity`, which matches the lattice oracle to 1e-6
+(tests/test_dense_rigidity.py). The split map is a preconditioner and predictor whose
+products the fine residual checks, so its tolerance is ~1e-3; a split without the far
+grid's (1 + k²ξ²/2) factor, or without the near part's ∇² term, misses by more than 1e-2,
+which the ablations below assert, so the agreement is not an accident of loose bounds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from squirmsim.fcm import accuracy
+from squirmsim.fcm.dense_rigidity import DenseRigidity
+from squirmsim.fcm.engine import FCM, STRESSLET_BASIS
+from squirmsim.fcm.fast import FastFCM
+from squirmsim.fcm.split_rigidity import SplitRigidity
+
+L, A, ETA = 115.0, 5.0, 1e-3  # the paper's box and squirmers
+D_SELF = 3.0 / (20.0 * math.pi * ETA * A**3)
+
+
+def configuration(n=120, seed=1):
+    Y = np.random.default_rng(seed).uniform(0.0, L, (n, 3))
+    Y[1] = Y[0] + [10.6, 0.0, 0.0]  # a pair just past contact
+    Y[2] = [0.3, 50.0, 50.0]
+    Y[3] = [114.0, 52.0, 49.0]  # a near pair across the boundary
+    return Y
+
+
+def maps(Y, tolerance):
+    box = np.full(3, L)
+    sig = accuracy.sigma_theta(A)
+    D = DenseRigidity(box, sig, D_SELF, ETA, STRESSLET_BASIS)
+    D.set_positions(Y)
+
+    def make_far(n, grid, sigma):
+        r = np.full(n, A)
+        return FCM(
+            box, grid, ETA, r, rigid=np.ones(n, bool), tolerance=tolerance, two_grid=False, sigma_theta=r * 0 + sigma
+        )
+
+    S = SplitRigidity(box, sig, D_SELF, ETA, STRESSLET_BASIS, tolerance, make_far)
+    S.set_positions(Y)
+    return D, S
+
+
+def rel(a, b):
+    return float(np.abs(a - b).max() / np.abs(b).max())
+
+
+@pytest.mark.parametrize("tolerance, bound", [(2e-5, 1e-3), (2e-6, 3e-4)])
+def test_split_map_matches_the_dense_map(tolerance, bound):
+    """Products on random stresslets within `bound` of the dense map's (measured 5.5e-4 and
+    1.8e-4), converging with the tolerance; every pair block symmetric, as B is."""
+    Y = configuration()
+    D, S = maps(Y, tolerance)
+    p = np.random.default_rng(2).normal(size=(len(Y), 5))
+    assert rel(S.apply(p), D.apply(p)) < bound
+    e = np.zeros((len(Y), 5))
+    cols = []
+    for k in range(10):  # the first two particles' columns of B: symmetric like the dense B's
+        e[...] = 0.0
+        e[k // 5, k % 5] = 1.0
+        cols.append(S.apply(e)[:2].ravel())
+    B = np.array(cols).T
+    assert np.allclose(B, B.T, atol=2 * bound * D_SELF)
+    assert S.grid[0] < 54  # coarser than the Θ grid of this box (54³): the point of it
+
+
+def test_split_map_ablations_miss():
+    """Without the far grid's (1 + k²ξ²/2) factor, or with the near part's ∇² term left out,
+    the map misses by more than 1e-2."""
+    Y = configuration()
+    D, S = maps(Y, 2e-5)
+    p = np.random.default_rng(3).normal(size=(len(Y), 5))
+    ref = D.apply(p)
+    st = S.far.stokes
+    kk = st.kx[:, None, None] ** 2 + st.ky[None, :, None] ** 2 + st.kz[None, None, :] ** 2
+    factor = 1.0 + 0.5 * S.xi2 * kk
+    st._green_solve = st._green_solve / factor
+    assert rel(S.apply(p), ref) > 1e-2
+    st._green_solve = st._green_solve * factor
+    S.xi2, S._key = 0.0, None  # the near blocks without the ∇² term (ξ² only there)
+    S.set_positions(Y + 1e-12)
+    assert rel(S.apply(p), ref) > 1e-2
+
+
+def test_fast_engine_splits_beyond_the_dense_limit():
+    """A fast engine with more rigid particles than dense_max_rigid uses the split map and
+    solves to the same velocities and stresslets as with the dense map (the CG tolerance)."""
+    rng = np.random.default_rng(4)
+    nl, ns = 40, 60
+    box = np.full(3, 115.0)
+    Y = np.concatenate([configuration(nl, seed=5), rng.uniform(0, 115.0, (ns, 3))])
+    radii = np.concatenate([np.full(nl, A), np.full(ns, 1.0)])
+    large = radii > 2.0
+    F = np.zeros((nl + ns, 3))
+    F[nl : nl + 10] = rng.normal(size=(10, 3)) * 0.05  # forced tracers: pair terms, forced slots
+    kw = dict(rigid=large, rotation=large, tolerance=2e-4)
+    dense = FastFCM(box, ETA, radii, large, dense_max_rigid=1000, **kw)
+    split = FastFCM(box, ETA, radii, large, dense_max_rigid=10, **kw)
+    assert isinstance(dense.coarse.dense_rigidity, DenseRigidity)
+    assert isinstance(split.coarse.dense_rigidity, SplitRigidity)
+    out = []
+    for e in (dense, split):
+        e.set_positions(Y)
+        sol = e.solve(F=F)
+        assert sol.residual <= e.cg_tolerance
+        out.append(sol)
+    assert rel(out[1].V, out[0].V) <= 2e-4
+    assert rel(out[1].S, out[0].S) <= 2e-3
