@@ -849,3 +849,19 @@ def test_signal_stops_the_sweep_with_checkpoints_and_the_same_command_finishes_i
     spec = next(s for s in S.plan([("time.steps", ["20", "400"])], [3], out) if s.file == long_run.name)
     assert_same_file(long_run, reference(scene, [], spec, threads, tmp_path / "ref.h5"))
     assert sorted(p.name for p in out.iterdir()) == ["steps-20_seed-3.h5", "steps-400_seed-3.h5", "sweep.json"]
+
+
+def test_a_key_added_since_a_run_at_its_default_is_no_difference():
+    """A file written before steric.scaling existed (its stored scene lacks the key) resumes
+    under a sweep of the same scene: the stored scene is read as this version writes it, so a
+    key at its default is no difference; a real change (steric.range) still is."""
+    from squirmsim.scene import parse_scene, scene_to_toml
+    from squirmsim.sweep.task import scene_differences
+
+    sc = parse_scene(scene_text())
+    stored = scene_to_toml(sc)
+    old = "\n".join(line for line in stored.splitlines() if not line.strip().startswith("scaling"))
+    assert "scaling" not in old and "scaling" in stored
+    assert scene_differences(old, sc) == []
+    other = parse_scene(scene_text(), overrides=["steric.range=1.2"])
+    assert [d[0] for d in scene_differences(old, other)] == ["steric.range"]

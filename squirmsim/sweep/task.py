@@ -60,8 +60,12 @@ def scene_differences(stored_text: str, scene) -> list[tuple[str, object, object
     (`OUTPUT_ONLY`, output.every: `file_state` decides those); keys in the file's order."""
     import tomli
 
-    from ..scene import scene_to_toml
+    from ..scene import SceneError, parse_scene, scene_to_toml
 
+    try:  # the stored scene as this version writes it: a key added since, at its default, is no difference
+        stored_text = scene_to_toml(parse_scene(stored_text))
+    except (SceneError, ValueError):  # not readable as a scene now: its text as it is
+        pass
     a, b = _flat(tomli.loads(stored_text)), _flat(tomli.loads(scene_to_toml(scene)))
     skip = set(NOT_COMPARED) | set(OUTPUT_ONLY) | {"output.every"}
     keys = [k for k in a if k not in skip] + [k for k in b if k not in a and k not in skip]
