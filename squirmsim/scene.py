@@ -732,6 +732,16 @@ def _fill_random(scene: Scene, uses_fraction: dict[str, bool]) -> None:
 # ---------------------------------------------------------------------------- write back
 
 
+def as_written_now(text: str) -> str:
+    """A stored resolved scene as this version writes it: keys added since it was stored
+    come at their defaults, so comparing two scenes compares what fixes the results, not
+    the version that wrote them. The text unchanged where it no longer parses."""
+    try:
+        return scene_to_toml(parse_scene(text))
+    except (SceneError, ValueError):
+        return text
+
+
 def scene_to_toml(scene: Scene) -> str:
     """The resolved scene as TOML: every default explicit, counts/steps/kT/seed
     resolved, given positions and orientations inlined; random ones stay "random"

@@ -865,3 +865,5 @@ def test_a_key_added_since_a_run_at_its_default_is_no_difference():
     assert scene_differences(old, sc) == []
     other = parse_scene(scene_text(), overrides=["steric.range=1.2"])
     assert [d[0] for d in scene_differences(old, other)] == ["steric.range"]
+    # and `resume` of such a file (run compares the same way)
+    assert R._same_scene(old, stored) and not R._same_scene(old, scene_to_toml(other))

@@ -24,16 +24,6 @@ OUTPUT_ONLY = ("output.checkpoint_every",)
 NOT_COMPARED = ("solver.threads", "output.path")
 
 
-def _scene_key(text: str) -> dict:
-    """What fixes a run's results (threads and the output path do not): as `run` compares."""
-    import tomli
-
-    d = tomli.loads(text)
-    d.get("solver", {}).pop("threads", None)
-    d.get("output", {}).pop("path", None)
-    return d
-
-
 def _flat(d: dict) -> dict:
     """{"a.b.c": value} of a resolved scene; species by name (as --set addresses them)."""
     out = {}
@@ -60,13 +50,10 @@ def scene_differences(stored_text: str, scene) -> list[tuple[str, object, object
     (`OUTPUT_ONLY`, output.every: `file_state` decides those); keys in the file's order."""
     import tomli
 
-    from ..scene import SceneError, parse_scene, scene_to_toml
+    from ..scene import as_written_now, scene_to_toml
 
-    try:  # the stored scene as this version writes it: a key added since, at its default, is no difference
-        stored_text = scene_to_toml(parse_scene(stored_text))
-    except (SceneError, ValueError):  # not readable as a scene now: its text as it is
-        pass
-    a, b = _flat(tomli.loads(stored_text)), _flat(tomli.loads(scene_to_toml(scene)))
+    # the stored scene as this version writes it: a key added since, at its default, is no difference
+    a, b = _flat(tomli.loads(as_written_now(stored_text))), _flat(tomli.loads(scene_to_toml(scene)))
     skip = set(NOT_COMPARED) | set(OUTPUT_ONLY) | {"output.every"}
     keys = [k for k in a if k not in skip] + [k for k in b if k not in a and k not in skip]
     return [(k, a.get(k, "(not set)"), b.get(k, "(not set)")) for k in keys if a.get(k, None) != b.get(k, None)]
