@@ -13,15 +13,17 @@
 #   long_2.2     2.2 %, L = 115 um, 20 s, 3 seeds      (lags to 10 s; burn-in, halves, drift)
 #   box230_2.2   2.2 %, L = 230 um (512 squirmers, 10 040 tracers), 4 s, 3 seeds
 #   long_10      10 %, L = 115 um, 20 s, 2 seeds
-#   barrier_10   10 %, L = 115 um, 4 s, 1 seed each: range 1.05, 1.2; strength x0.25 ... x4
-#                of "auto" (37.70 pN here: 4 * 6 pi eta a_sw U); per-pair scaling
+#   barrier_10   10 %, L = 115 um, 2 s (BARRIER_DURATION), 1 seed each, the same seed: range
+#                1.05, 1.1, 1.2; strength x0.25, x0.5, x2, x4 of "auto" (37.70 pN here:
+#                4 * 6 pi eta a_sw U); per-pair scaling. Same initial state and noise: the
+#                differences are the barrier's, not the seeds'.
 #   box230_10    10 %, L = 230 um (2 320 squirmers, 10 040 tracers), 2 s, 1 seed
 #   fcm_15       15 %, L = 115 um, 4 s, 1 seed, the full model (192^3): the spot check at 15 %
 set -eu
 out=${1:-runs/differences}
 here=$(dirname "$0")
 mkdir -p "$out"
-stages=${STAGES:-"long_2.2 box230_2.2 barrier_10 fcm_15 long_10 box230_10"}
+stages=${STAGES:-"long_2.2 box230_2.2 barrier_10 long_10 fcm_15 box230_10"}
 par="--workers ${WORKERS:-1}"
 [ -n "${THREADS:-}" ] && par="$par --threads $THREADS"
 fast='solver.method="fast"'
@@ -39,12 +41,13 @@ for stage in $stages; do
         squirmsim sweep "$here/phi_10.toml" --seeds "${SEEDS:-2}" -o "$out/long_10" $par \
             --set "$fast" --set time.duration=20.0 || true ;;
     barrier_10)
+        bd="--set time.duration=${BARRIER_DURATION:-2.0}"
         squirmsim sweep "$here/phi_10.toml" --seeds "${SEEDS:-1}" -o "$out/barrier_range_10" $par \
-            --set "$fast" --vary steric.range=1.05,1.1,1.2 || true
+            --set "$fast" $bd --vary steric.range=1.05,1.1,1.2 || true
         squirmsim sweep "$here/phi_10.toml" --seeds "${SEEDS:-1}" -o "$out/barrier_strength_10" $par \
-            --set "$fast" --vary steric.strength=9.425,18.85,75.40,150.8 || true
+            --set "$fast" $bd --vary steric.strength=9.425,18.85,75.40,150.8 || true
         squirmsim sweep "$here/phi_10.toml" --seeds "${SEEDS:-1}" -o "$out/barrier_scaling_10" $par \
-            --set "$fast" --set 'steric.scaling="pair"' || true ;;
+            --set "$fast" $bd --set 'steric.scaling="pair"' || true ;;
     box230_10)
         squirmsim sweep "$here/phi_10.toml" --seeds "${SEEDS:-1}" -o "$out/box230_10" $par \
             --set "$fast" $big --set time.duration=2.0 || true ;;
