@@ -86,6 +86,16 @@ def d_at(files, lags, skip=SKIP, until=None, drifts=False) -> dict:
     return out
 
 
+def d_curve(files, skip=SKIP, until=None, drifts=False, max_lag=10.0, points=60) -> dict:
+    """⟨Δx²⟩/(2Δt) on ~`points` log-spaced frame lags up to max_lag, for the figure."""
+    with pool(files, skip, until) as p:
+        top = min(int(round(max_lag / p.frame_dt)), p.min_frames - 1)
+        v = [d.velocity for d in file_drifts(p)] if drifts else None
+        t, d, se = d_of_lag(scene_msd(p, top, drifts=v))
+    idx = np.unique(np.geomspace(1, top, points).astype(int))
+    return {"lags": t[idx].tolist(), "value": d[idx].tolist(), "err": se[idx].tolist()}
+
+
 def window_fit(files, until) -> dict:
     """The paper-size study's D_eff: the Langevin fit of the MSD to 0.875 s, 0.5 .. until s."""
     with pool(files, SKIP, until) as p:
@@ -173,10 +183,13 @@ def analyse_group(files, seeds, values, long=False) -> dict:
     e = {**fa, "values": values, "seeds": seeds, "errors": "seeds" if len(files) >= 2 else "tracer blocks"}
     e["window"] = {"skip": SKIP, "until": until}
     e["d_window"] = d_at(files, SHORT_LAGS, SKIP, until)
+    e["curve_window"] = d_curve(files, SKIP, until, max_lag=0.5 * (until - SKIP))
     e["d_eff_window_fit"] = window_fit(files, until)
     if long or fa["duration"] > WINDOW + 1e-6:
         e["d_long"] = d_at(files, LONG_LAGS)
         e["d_long_drift_removed"] = d_at(files, LONG_LAGS, drifts=True)
+        e["curve_long"] = d_curve(files)
+        e["curve_long_drift_removed"] = d_curve(files, drifts=True)
         e["late_slopes"] = late_slopes(files)
         half = 0.5 * (SKIP + fa["duration"])
         e["late_slopes_drift_removed"] = late_slopes(files, drift_removed=True)
@@ -326,42 +339,45 @@ def figures(res: dict, fig_dir: Path) -> list[str]:
 
     fig_dir.mkdir(parents=True, exist_ok=True)
     made = []
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    colours = {"long_2.2": "C0", "box230_2.2": "C1", "long_10": "C2", "box230_10": "C3"}
-    for stage, colour in colours.items():
-        for g in res.get(stage, {}).get("groups", []):
-            key = "d_long" if "d_long" in g else "d_window"
-            lags = sorted(float(k) for k in g[key])
-            y = [g[key][f"{x:g}"]["value"] for x in lags]
-            e = [g[key][f"{x:g}"]["err"] or 0.0 for x in lags]
-            ax.errorbar(
-                lags,
-                y,
-                yerr=e,
-                marker="o",
-                color=colour,
-                capsize=3,
-                label=f"{stage}: L = {g['box']:g} µm, {len(g['seeds'])} seed(s), {g['duration']:g} s",
+    fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.4), layout="constrained")
+    panels = ((axes[0], 0.022, ("long_2.2", "box230_2.2")), (axes[1], 0.10, ("long_10", "box230_10")))
+    colours = {"long_2.2": "C0", "box230_2.2": "C1", "long_10": "C0", "box230_10": "C1"}
+    for ax, phi, stages in panels:
+        for stage in stages:
+            for g in res.get(stage, {}).get("groups", []):
+                lab = f"L = {g['box']:g} µm, {len(g['seeds'])} seed(s)"
+                for key, ls, tag in (
+                    ("curve_window", "-", f"0.5–{g['window']['until']:g} s"),
+                    ("curve_long", "--", f"0.5–{g['duration']:g} s"),
+                    ("curve_long_drift_removed", ":", f"0.5–{g['duration']:g} s, drift removed"),
+                ):
+                    if key not in g:
+                        continue
+                    c = g[key]
+                    x, y, e = (np.asarray(c[k]) for k in ("lags", "value", "err"))
+                    ax.plot(x, y, ls, color=colours[stage], label=f"{lab}, {tag}")
+                    ax.fill_between(x, y - e, y + e, color=colours[stage], alpha=0.2, lw=0)
+        if phi < 0.05:
+            ax.axhline(
+                reference.leptos_line(phi),
+                color="k",
+                ls="-.",
+                lw=1,
+                label="Leptos et al.: D0 + 81.3 φ_v (their D0 0.28)",
             )
-    for phi, ls in ((0.022, "--"), (0.10, ":")):
-        ax.axhline(
-            reference.leptos_line(phi),
-            color="k",
-            ls=ls,
-            lw=1,
-            label=f"Leptos et al. D0 + 81.3 φ_v at {100 * phi:g} %" + (" (extrapolated)" if phi > 0.022 else ""),
-        )
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("Δt (s)")
-    ax.set_ylabel("⟨Δx²⟩/(2Δt) (µm²/s)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
+        else:
+            ax.axhline(22 * 0.34, color="k", ls="-.", lw=1, label="the paper's D_eff/D0 = 22 (10 %), D0 = 0.34")
+        ax.set_xscale("log")
+        ax.set_xlabel("Δt (s)")
+        ax.set_ylabel("⟨Δx²⟩/(2Δt) (µm²/s)")
+        ax.set_title(f"φ_v = {100 * phi:g} %", fontsize=9)
+        ax.legend(fontsize=6)
     fig.savefig(fig_dir / "d_of_lag.png", dpi=120)
     plt.close(fig)
     made.append("d_of_lag.png")
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for stage, colour in colours.items():
+    vcol = {"long_2.2": "C0", "box230_2.2": "C1", "long_10": "C2", "box230_10": "C3"}
+    for stage, colour in vcol.items():
         for g in res.get(stage, {}).get("groups", []):
             v = g["vacf"]
             lags = np.asarray(v["lags"])
