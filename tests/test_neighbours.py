@@ -73,3 +73,47 @@ def test_tiny_reach_does_not_overflow_the_cell_count():
 
 def test_placement_uses_the_same_cell_list():
     assert placement.CellGrid is CellGrid
+
+
+@pytest.mark.parametrize("box, cutoff", [(30.0, 4.0), (10.0, 4.0)])  # cells, and the all-pairs path (< 3 cells)
+def test_neighbours_of_sources_match_brute_force(box, cutoff):
+    """Each source's neighbours within the cut-off, minimum image, itself excluded: the same
+    sets as a brute-force search, in a fixed order (a second call gives the same arrays)."""
+    from squirmsim.fcm.neighbours import neighbours_of
+
+    rng = np.random.default_rng(7)
+    Y = rng.uniform(-box, 2 * box, (400, 3))  # unwrapped: outside the box too
+    L = np.full(3, box)
+    src = np.array([3, 0, 250, 399, 17])
+    start, J = neighbours_of(src, Y, L, cutoff)
+    d = Y[src][:, None, :] - Y[None, :, :]
+    d -= L * np.round(d / L)
+    r = np.sqrt((d**2).sum(-1))
+    for q, i in enumerate(src):
+        want = set(np.flatnonzero(r[q] < cutoff)) - {i}
+        got = J[start[q] : start[q + 1]]
+        assert len(got) == len(set(got)) and set(got) == want
+    s2, J2 = neighbours_of(src, Y, L, cutoff)
+    assert np.array_equal(s2, start) and np.array_equal(J2, J)
+
+
+@pytest.mark.parametrize("box", [40.0, 9.0])  # cells, and the all-pairs path
+def test_pairs_within_radii_is_the_filtered_list(box):
+    """The pairs closer than factor (a_i + a_j) + margin, in `pairs_within`'s order: the same
+    arrays as listing every pair within the largest reach and filtering."""
+    from squirmsim.fcm.neighbours import pairs_within_radii
+    from squirmsim.fcm.periodic import min_image
+
+    rng = np.random.default_rng(8)
+    n = 300 if box > 10 else 60
+    Y = rng.uniform(0, box, (n, 3))
+    radii = np.where(rng.random(n) < 0.1, 1.5, 0.3)
+    L = np.full(3, box)
+    margin = 0.2
+    reach = 1.1 * 2 * radii.max() + margin
+    I0, J0 = pairs_within(Y, L, reach)
+    d = min_image(Y[I0] - Y[J0], L)
+    keep = np.sqrt((d * d).sum(axis=1)) < 1.1 * (radii[I0] + radii[J0]) + margin
+    I, J = pairs_within_radii(Y, L, radii, 1.1, margin)
+    assert np.array_equal(I, I0[keep]) and np.array_equal(J, J0[keep])
+    assert 0 < I.size < I0.size  # the filter keeps some and drops some: the test has teeth

@@ -25,7 +25,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .neighbours import _min_image, pairs_within
+from .neighbours import _min_image, neighbours_of
 
 _SQ2 = math.sqrt(2.0)
 _SQPI = math.sqrt(math.pi)
@@ -150,23 +150,19 @@ def _add_correction(Y, box, j, i, q, self_term, F, sig_src, c_src, sig2_grid, si
 
 
 @njit(cache=True)
-def _pair_corrections(Y, box, I, J, src, q_of, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M):
+def _listed_corrections(Y, box, src, start, J, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M):
+    """The corrections from each forced small particle src[q] to its listed neighbours
+    J[start[q]:start[q + 1]] (fcm.neighbours.neighbours_of), self term first, in the
+    list's order whatever the thread count."""
     C = np.zeros((3, 3))
     Cp = np.zeros((3, 3))
     Cm = np.zeros((3, 3))
-    for q in range(src.size):  # the exact self term of each forced small particle
+    for q in range(src.size):
         i = src[q]
         _add_correction(Y, box, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm)
-    for k in range(I.size):  # pairs in the pair list's order, whatever the thread count
-        i = I[k]
-        j = J[k]
-        if q_of[i] >= 0:
+        for k in range(start[q], start[q + 1]):
             _add_correction(
-                Y, box, j, i, q_of[i], False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
-            )
-        if q_of[j] >= 0:
-            _add_correction(
-                Y, box, i, j, q_of[j], False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+                Y, box, J[k], i, q, False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
             )
 
 
@@ -193,9 +189,9 @@ def _source_corrections(Y, box, rc, src, F, sig_src, c_src, sig2_grid, sigD, sig
                 )
 
 
-# Sources x targets below this: the direct search beats building the cell list of all
-# particles within the cut-off (benchmarks/fast_kernels.py; both paths are held equal by
-# tests/test_engine_contract.py).
+# Sources x targets below this: the direct search beats binning every particle in cells and
+# searching the sources' neighbourhoods (benchmarks/fast_kernels.py; both paths are held
+# equal by tests/test_engine_contract.py).
 DIRECT_SEARCH_PAIRS = 500_000
 
 
@@ -207,9 +203,10 @@ def pair_corrections(
     src: particle indices of the forced small particles, F (ns, 3) their forces,
     sig_src their true σ_Δ, c_src their dipole coefficients, sig2_grid = Σ². The pairs
     closer than rc: a direct search from each source where sources x particles are few
-    (direct_search_pairs, default DIRECT_SEARCH_PAIRS), else the package's one cell list
-    (fcm.neighbours), kept where a forced small particle is one of the two. Both give the
-    same sums to rounding (the pairs are visited in another order).
+    (direct_search_pairs, default DIRECT_SEARCH_PAIRS), else the sources' neighbourhoods in
+    the package's one cell list (fcm.neighbours.neighbours_of: O(N) binning, then only the
+    cells around the sources; listing every pair of particles within rc, as before, cost
+    ~84 ms a call with 12 550 tracers). Both give the same sums to rounding.
     """
     Y = np.ascontiguousarray(Y, float)
     box = np.asarray(box, float)
@@ -229,8 +226,5 @@ def pair_corrections(
     if len(src) * Y.shape[0] <= direct_search_pairs:
         _source_corrections(Y, box, float(rc), src, *terms)
         return
-    I, J = pairs_within(Y, box, rc)
-    q_of = np.full(Y.shape[0], -1, np.int64)
-    q_of[src] = np.arange(src.size)
-    keep = (q_of[I] >= 0) | (q_of[J] >= 0)
-    _pair_corrections(Y, box, np.ascontiguousarray(I[keep]), np.ascontiguousarray(J[keep]), src, q_of, *terms)
+    start, J = neighbours_of(src, Y, box, rc)
+    _listed_corrections(Y, box, src, start, J, *terms)

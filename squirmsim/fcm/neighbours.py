@@ -132,3 +132,121 @@ def _grid_pairs_within(Y, box, cutoff, home, table, fill, nc):
                                 out_i.append(i)
                                 out_j.append(j)
     return np.array(out_i, np.int64), np.array(out_j, np.int64)
+
+
+def neighbours_of(sources, Y, box, cutoff):
+    """(start, J): for each source i = sources[q], the particles j != i closer than cutoff
+    (minimum image) are J[start[q]:start[q + 1]], in a deterministic order (the 27 cells
+    around i in turn, j ascending within a cell). O(N) to bin plus the sources'
+    neighbourhoods: the search the fast method's pair corrections need, whose sources (the
+    forced small particles) are few among many."""
+    Y = np.ascontiguousarray(Y, float)
+    box = np.asarray(box, float)
+    sources = np.ascontiguousarray(sources, np.int64)
+    N = Y.shape[0]
+    n = cell_counts(box, cutoff, N)
+    if np.any(n < 3):
+        return _all_neighbours_of(sources, Y, box, cutoff)
+    grid = CellGrid(box, cutoff, N)
+    x = Y - box * np.floor(Y / box)
+    grid.add(np.arange(N), x)
+    home = grid._flat(grid._cell(x[sources])) if sources.size else np.zeros(0, np.int64)
+    return _grid_neighbours_of(sources, Y, box, cutoff, np.asarray(home, np.int64), grid.table, grid.fill, grid.n)
+
+
+@njit(cache=True)
+def _all_neighbours_of(sources, Y, box, cutoff):
+    start = np.zeros(sources.size + 1, np.int64)
+    out = []
+    for q in range(sources.size):
+        i = sources[q]
+        for j in range(Y.shape[0]):
+            if j == i:
+                continue
+            r2 = 0.0
+            for a in range(3):
+                d = _min_image(Y[i, a] - Y[j, a], box[a])
+                r2 += d * d
+            if r2 < cutoff * cutoff:
+                out.append(j)
+        start[q + 1] = len(out)
+    return start, np.array(out, np.int64)
+
+
+@njit(cache=True)
+def _grid_neighbours_of(sources, Y, box, cutoff, home, table, fill, nc):
+    start = np.zeros(sources.size + 1, np.int64)
+    out = []
+    for q in range(sources.size):
+        i = sources[q]
+        c = home[q]
+        cz = c % nc[2]
+        cy = (c // nc[2]) % nc[1]
+        cx = c // (nc[1] * nc[2])
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                for oz in range(-1, 2):
+                    cc = (((cx + ox) % nc[0]) * nc[1] + (cy + oy) % nc[1]) * nc[2] + (cz + oz) % nc[2]
+                    for s in range(fill[cc]):
+                        j = table[cc, s]
+                        if j == i:
+                            continue
+                        r2 = 0.0
+                        for a in range(3):
+                            d = _min_image(Y[i, a] - Y[j, a], box[a])
+                            r2 += d * d
+                        if r2 < cutoff * cutoff:
+                            out.append(j)
+        start[q + 1] = len(out)
+    return start, np.array(out, np.int64)
+
+
+def pairs_within_radii(Y, box, radii, factor, margin=0.0):
+    """(i, j), i < j, with minimum-image distance < factor (a_i + a_j) + margin: the pairs in
+    reach of a barrier that scales with the pair's radii, in `pairs_within`'s order (the
+    same pairs as filtering its list at the largest reach, without listing the rest: with
+    12 550 tracers that list held ~0.5 M pairs of tracers far out of each other's reach)."""
+    Y = np.ascontiguousarray(Y, float)
+    box = np.asarray(box, float)
+    radii = np.ascontiguousarray(radii, float)
+    N = Y.shape[0]
+    reach = float(factor) * 2.0 * float(radii.max(initial=0.0)) + float(margin)
+    n = cell_counts(box, reach, N)
+    if np.any(n < 3):
+        I, J = _all_pairs_within(Y, box, reach)
+        d = min_image(Y[I] - Y[J], box)
+        keep = np.sqrt((d * d).sum(axis=1)) < factor * (radii[I] + radii[J]) + margin
+        return I[keep], J[keep]
+    grid = CellGrid(box, reach, N)
+    x = Y - box * np.floor(Y / box)
+    grid.add(np.arange(N), x)
+    home = grid._flat(grid._cell(x))
+    return _grid_pairs_within_radii(Y, box, radii, float(factor), float(margin), home, grid.table, grid.fill, grid.n)
+
+
+@njit(cache=True)
+def _grid_pairs_within_radii(Y, box, radii, factor, margin, home, table, fill, nc):
+    N = Y.shape[0]
+    out_i = []
+    out_j = []
+    for i in range(N):
+        c = home[i]
+        cz = c % nc[2]
+        cy = (c // nc[2]) % nc[1]
+        cx = c // (nc[1] * nc[2])
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                for oz in range(-1, 2):
+                    cc = (((cx + ox) % nc[0]) * nc[1] + (cy + oy) % nc[1]) * nc[2] + (cz + oz) % nc[2]
+                    for s in range(fill[cc]):
+                        j = table[cc, s]
+                        if j > i:
+                            r2 = 0.0
+                            for a in range(3):
+                                d = _min_image(Y[i, a] - Y[j, a], box[a])
+                                r2 += d * d
+                            rc = factor * (radii[i] + radii[j]) + margin
+                            if r2 < rc * rc:
+                                out_i.append(i)
+                                out_j.append(j)
+    return np.array(out_i, np.int64), np.array(out_j, np.int64)

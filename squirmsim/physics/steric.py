@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..fcm.neighbours import _min_image, pairs_within
+from ..fcm.neighbours import _min_image, pairs_within_radii
 
 
 class Overlap(RuntimeError):
@@ -104,7 +104,7 @@ class Barrier:
     def forces(self, Y, out=None):
         """Barrier forces (N, 3); raises Overlap below the stop distance."""
         F = np.zeros((len(self.radii), 3)) if out is None else out
-        I, J = pairs_within(np.ascontiguousarray(Y, float), self.box, self.cutoff)
+        I, J = pairs_within_radii(np.ascontiguousarray(Y, float), self.box, self.radii, self.range)
         worst, i, j = _barrier(Y, self.radii, self.box, I, J, self.strength, self.a_ref, self.range, F)
         if worst < self.overlap_stop:
             raise Overlap(i, j, worst)
@@ -293,14 +293,8 @@ class ContactSubsteps:
         Y = np.ascontiguousarray(Y, float)
         V = np.ascontiguousarray(V, float)
         vmax = float(np.abs(V).max(initial=0.0))
-        cutoff = b.cutoff + 2.0 * vmax * dt + 0.05 * b.radii.min()
-        I, J = pairs_within(Y, b.box, cutoff)
-        if I.size:
-            s = b.radii[I] + b.radii[J]
-            dd = Y[I] - Y[J]
-            dd -= b.box * np.floor(dd / b.box + 0.5)
-            keep = np.sqrt((dd * dd).sum(axis=1)) < b.range * s + 2.0 * vmax * dt + 0.05 * b.radii.min()
-            I, J = I[keep], J[keep]
+        # every pair that can come within the barrier's range during the step
+        I, J = pairs_within_radii(Y, b.box, b.radii, b.range, 2.0 * vmax * dt + 0.05 * b.radii.min())
         k = _contact_stiffness(b.radii, I, J, b.strength, b.a_ref, b.range)
         out, n, worst, self.mean_force = _advance(
             Y,
