@@ -19,6 +19,7 @@
 #                differences are the barrier's, not the seeds'.
 #   box230_10    10 %, L = 230 um (2 320 squirmers, 10 040 tracers), 2 s, 1 seed
 #   fcm_15       15 %, L = 115 um, 4 s, 1 seed, the full model (192^3): the spot check at 15 %
+#   barrier_2.2  2.2 %, L = 115 um, 4 s, 1 seed: range 1.1 and 1.2 (the largest effect at 10 %)
 set -eu
 out=${1:-runs/differences}
 here=$(dirname "$0")
@@ -51,6 +52,9 @@ for stage in $stages; do
     box230_10)
         squirmsim sweep "$here/phi_10.toml" --seeds "${SEEDS:-1}" -o "$out/box230_10" $par \
             --set "$fast" $big --set time.duration=2.0 || true ;;
+    barrier_2.2)
+        squirmsim sweep "$here/phi_2.2.toml" --seeds "${SEEDS:-1}" -o "$out/barrier_range_2.2" $par \
+            --set "$fast" --vary steric.range=1.1,1.2 || true ;;
     fcm_15)
         squirmsim sweep "$here/phi_15.toml" --seeds "${SEEDS:-1}" -o "$out/fcm_15" $par || true ;;
     *)

@@ -48,6 +48,7 @@ STAGES = (
     "barrier_range_10",
     "barrier_strength_10",
     "barrier_scaling_10",
+    "barrier_range_2.2",
 )
 
 
