@@ -71,7 +71,8 @@ def install_timers():
         (noise, "draw_colour", lambda *a: (a[0].shape[1],)),
         (fast, "_filter_into", lambda *a: (a[0].shape[1],)),
         (fast, "_filter", lambda *a: (a[0].shape[1],)),
-        (neighbours, "_grid_pairs_within", lambda *a: ()),
+        (neighbours, "_grid_pairs_within_radii", lambda *a: ()),
+        (neighbours, "_grid_neighbours_of", lambda *a: ()),
     ):
         wrap(T, C, mod, name, key)
 

@@ -236,14 +236,26 @@ def _label(stage, g):
     return f"{stage}" + (f" ({vals})" if vals else "")
 
 
+def _head(caption: str, *columns: str) -> list[str]:
+    """A table's caption, header and separator lines."""
+    return ["", caption, "", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+
+
 def tables(res: dict) -> str:
     lines = ["# Differences study: tables", "", "Made by `python configs/paper/differences_report.py RUNS DOCS`.", ""]
-    lines += [
+    lines += _head(
         "⟨Δx²⟩/(2Δt) (µm²/s) in the paper-size study's window (0.5–4 s), and its D_eff fit to 0.875 s:",
-        "",
-        "| runs | L (µm) | squirmers | tracers | seeds | D_eff fit | 0.12 s | 0.3 s | 1 s | 2 s |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
+        "runs",
+        "L (µm)",
+        "squirmers",
+        "tracers",
+        "seeds",
+        "D_eff fit",
+        "0.12 s",
+        "0.3 s",
+        "1 s",
+        "2 s",
+    )
     for stage, s in res.items():
         for g in s["groups"]:
             d = g["d_window"]
@@ -254,14 +266,18 @@ def tables(res: dict) -> str:
             )
     longs = [(st, g) for st, s in res.items() for g in s["groups"] if "d_long" in g]
     if longs:
-        lines += [
-            "",
+        lines += _head(
             "Long runs: ⟨Δx²⟩/(2Δt) over the whole run after 0.5 s, with each run's drift removed below it,"
             " and the MSD's straight-line slope D over late lag windows:",
-            "",
-            "| runs | duration (s) | 0.3 s | 2 s | 5 s | 10 s | slope 2–5 s | slope 5–10 s |",
-            "|---|---|---|---|---|---|---|---|",
-        ]
+            "runs",
+            "duration (s)",
+            "0.3 s",
+            "2 s",
+            "5 s",
+            "10 s",
+            "slope 2–5 s",
+            "slope 5–10 s",
+        )
         for st, g in longs:
             for key, tag in (("d_long", ""), ("d_long_drift_removed", " drift removed")):
                 d = g[key]
@@ -270,13 +286,14 @@ def tables(res: dict) -> str:
                     f"| {st}{tag} | {g['duration']:g} | {_pm(d.get('0.3'))} | {_pm(d.get('2'))} | {_pm(d.get('5'))} | "
                     f"{_pm(d.get('10'))} | {_pm(sl.get('2-5'))} | {_pm(sl.get('5-10'))} |"
                 )
-        lines += [
-            "",
+        lines += _head(
             "Halves of the long runs (⟨Δx²⟩/(2Δt), each half's drift removed):",
-            "",
-            "| runs | half | 0.3 s | 2 s | 5 s |",
-            "|---|---|---|---|---|",
-        ]
+            "runs",
+            "half",
+            "0.3 s",
+            "2 s",
+            "5 s",
+        )
         for st, g in longs:
             for h in ("first", "second"):
                 hh = g["halves"][h]
@@ -285,25 +302,27 @@ def tables(res: dict) -> str:
                     f"| {st} | {hh['from']:g}–{hh['to']:g} s | {_pm(d.get('0.3'))} | {_pm(d.get('2'))} | "
                     f"{_pm(d.get('5'))} |"
                 )
-    lines += [
-        "",
+    lines += _head(
         "Burn-in (⟨Δx²⟩/(2Δt) in the window skip–4 s):",
-        "",
-        "| runs | skip (s) | 0.3 s | 2 s |",
-        "|---|---|---|---|",
-    ]
+        "runs",
+        "skip (s)",
+        "0.3 s",
+        "2 s",
+    )
     for stage, s in res.items():
         for g in s["groups"]:
             for sk, d in g["burn_in"].items():
                 lines.append(f"| {_label(stage, g)} | {sk} | {_pm(d.get('0.3'))} | {_pm(d.get('2'))} |")
-    lines += [
-        "",
+    lines += _head(
         "Each run's mean tracer drift v (µm/s, x y z, ± from 8 tracer groups), the swimmers' volume flux"
         " q = φ_v U ⟨p⟩ (µm/s) and c in v = -c q (least squares over x, y, z):",
-        "",
-        "| runs | file | drift v | flux q | polar order | c |",
-        "|---|---|---|---|---|---|",
-    ]
+        "runs",
+        "file",
+        "drift v",
+        "flux q",
+        "polar order",
+        "c",
+    )
     for stage, s in res.items():
         for g in s["groups"]:
             for dr in g["drifts"]:
@@ -313,14 +332,15 @@ def tables(res: dict) -> str:
                 po = f"{fl['polar_order']:.3f}" if fl else "–"
                 c = f"{dr['backflow_factor']:.2f}" if dr.get("backflow_factor") is not None else "–"
                 lines.append(f"| {_label(stage, g)} | {dr['file']} | {v} | {q} | {po} | {c} |")
-    lines += [
-        "",
+    lines += _head(
         "Velocity autocorrelation C(τ) = ⟨v(t)·v(t+τ)⟩ of frame velocities (µm²/s²), after the lag-0 "
         "Brownian spike, and D(τ) = (1/3)∫₀^τ C:",
-        "",
-        "| runs | C first < 0 at (s) | least C (lag) | peak of D(τ) (lag) | D(2 s) |",
-        "|---|---|---|---|---|",
-    ]
+        "runs",
+        "C first < 0 at (s)",
+        "least C (lag)",
+        "peak of D(τ) (lag)",
+        "D(2 s)",
+    )
     for stage, s in res.items():
         for g in s["groups"]:
             v = g["vacf"]

@@ -83,11 +83,37 @@ def pairs_within(Y, box, cutoff):
     n = cell_counts(box, cutoff, N)
     if np.any(n < 3):
         return _all_pairs_within(Y, box, cutoff)
-    grid = CellGrid(box, cutoff, N)
+    # the radii kernel with no radii: every pair closer than the margin, the cut-off
+    return _grid_pairs(Y, box, cutoff, np.zeros(N), 0.0, cutoff)
+
+
+@njit(cache=True, inline="always")
+def _dist2(Y, box, i, j):
+    """Squared minimum-image distance of particles i and j."""
+    r2 = 0.0
+    for a in range(3):
+        d = _min_image(Y[i, a] - Y[j, a], box[a])
+        r2 += d * d
+    return r2
+
+
+@njit(cache=True, inline="always")
+def _adjacent(c, ox, oy, oz, nc):
+    """The flat index of the cell (ox, oy, oz) away from flat cell c, periodic."""
+    cz = c % nc[2]
+    cy = (c // nc[2]) % nc[1]
+    cx = c // (nc[1] * nc[2])
+    return (((cx + ox) % nc[0]) * nc[1] + (cy + oy) % nc[1]) * nc[2] + (cz + oz) % nc[2]
+
+
+def _grid_pairs(Y, box, reach, radii, factor, margin):
+    """Bin Y in cells of edge >= reach and list the pairs closer than factor (a_i + a_j) + margin."""
+    N = Y.shape[0]
+    grid = CellGrid(box, reach, N)
     x = Y - box * np.floor(Y / box)
     grid.add(np.arange(N), x)
     home = grid._flat(grid._cell(x))
-    return _grid_pairs_within(Y, box, cutoff, home, grid.table, grid.fill, grid.n)
+    return _grid_pairs_within_radii(Y, box, radii, float(factor), float(margin), home, grid.table, grid.fill, grid.n)
 
 
 @njit(cache=True)
@@ -97,40 +123,10 @@ def _all_pairs_within(Y, box, cutoff):
     out_j = []
     for i in range(N):
         for j in range(i + 1, N):
-            r2 = 0.0
-            for a in range(3):
-                d = _min_image(Y[i, a] - Y[j, a], box[a])
-                r2 += d * d
+            r2 = _dist2(Y, box, i, j)
             if r2 < cutoff * cutoff:
                 out_i.append(i)
                 out_j.append(j)
-    return np.array(out_i, np.int64), np.array(out_j, np.int64)
-
-
-@njit(cache=True)
-def _grid_pairs_within(Y, box, cutoff, home, table, fill, nc):
-    N = Y.shape[0]
-    out_i = []
-    out_j = []
-    for i in range(N):
-        c = home[i]
-        cz = c % nc[2]
-        cy = (c // nc[2]) % nc[1]
-        cx = c // (nc[1] * nc[2])
-        for ox in range(-1, 2):
-            for oy in range(-1, 2):
-                for oz in range(-1, 2):
-                    cc = (((cx + ox) % nc[0]) * nc[1] + (cy + oy) % nc[1]) * nc[2] + (cz + oz) % nc[2]
-                    for s in range(fill[cc]):
-                        j = table[cc, s]
-                        if j > i:
-                            r2 = 0.0
-                            for a in range(3):
-                                d = _min_image(Y[i, a] - Y[j, a], box[a])
-                                r2 += d * d
-                            if r2 < cutoff * cutoff:
-                                out_i.append(i)
-                                out_j.append(j)
     return np.array(out_i, np.int64), np.array(out_j, np.int64)
 
 
@@ -163,10 +159,7 @@ def _all_neighbours_of(sources, Y, box, cutoff):
         for j in range(Y.shape[0]):
             if j == i:
                 continue
-            r2 = 0.0
-            for a in range(3):
-                d = _min_image(Y[i, a] - Y[j, a], box[a])
-                r2 += d * d
+            r2 = _dist2(Y, box, i, j)
             if r2 < cutoff * cutoff:
                 out.append(j)
         start[q + 1] = len(out)
@@ -179,22 +172,15 @@ def _grid_neighbours_of(sources, Y, box, cutoff, home, table, fill, nc):
     out = []
     for q in range(sources.size):
         i = sources[q]
-        c = home[q]
-        cz = c % nc[2]
-        cy = (c // nc[2]) % nc[1]
-        cx = c // (nc[1] * nc[2])
         for ox in range(-1, 2):
             for oy in range(-1, 2):
                 for oz in range(-1, 2):
-                    cc = (((cx + ox) % nc[0]) * nc[1] + (cy + oy) % nc[1]) * nc[2] + (cz + oz) % nc[2]
+                    cc = _adjacent(home[q], ox, oy, oz, nc)
                     for s in range(fill[cc]):
                         j = table[cc, s]
                         if j == i:
                             continue
-                        r2 = 0.0
-                        for a in range(3):
-                            d = _min_image(Y[i, a] - Y[j, a], box[a])
-                            r2 += d * d
+                        r2 = _dist2(Y, box, i, j)
                         if r2 < cutoff * cutoff:
                             out.append(j)
         start[q + 1] = len(out)
@@ -217,11 +203,7 @@ def pairs_within_radii(Y, box, radii, factor, margin=0.0):
         d = min_image(Y[I] - Y[J], box)
         keep = np.sqrt((d * d).sum(axis=1)) < factor * (radii[I] + radii[J]) + margin
         return I[keep], J[keep]
-    grid = CellGrid(box, reach, N)
-    x = Y - box * np.floor(Y / box)
-    grid.add(np.arange(N), x)
-    home = grid._flat(grid._cell(x))
-    return _grid_pairs_within_radii(Y, box, radii, float(factor), float(margin), home, grid.table, grid.fill, grid.n)
+    return _grid_pairs(Y, box, reach, radii, factor, margin)
 
 
 @njit(cache=True)
@@ -230,21 +212,14 @@ def _grid_pairs_within_radii(Y, box, radii, factor, margin, home, table, fill, n
     out_i = []
     out_j = []
     for i in range(N):
-        c = home[i]
-        cz = c % nc[2]
-        cy = (c // nc[2]) % nc[1]
-        cx = c // (nc[1] * nc[2])
         for ox in range(-1, 2):
             for oy in range(-1, 2):
                 for oz in range(-1, 2):
-                    cc = (((cx + ox) % nc[0]) * nc[1] + (cy + oy) % nc[1]) * nc[2] + (cz + oz) % nc[2]
+                    cc = _adjacent(home[i], ox, oy, oz, nc)
                     for s in range(fill[cc]):
                         j = table[cc, s]
                         if j > i:
-                            r2 = 0.0
-                            for a in range(3):
-                                d = _min_image(Y[i, a] - Y[j, a], box[a])
-                                r2 += d * d
+                            r2 = _dist2(Y, box, i, j)
                             rc = factor * (radii[i] + radii[j]) + margin
                             if r2 < rc * rc:
                                 out_i.append(i)
