@@ -169,14 +169,16 @@ def load_scene(path, overrides: Iterable[str] = ()) -> Scene:
     return parse_scene(text, source=str(path), base_dir=path.parent, overrides=overrides)
 
 
-def parse_scene(text: str, source: str = "", base_dir=".", overrides: Iterable[str] = ()) -> Scene:
-    """Resolve a scene from TOML text. overrides: "key.path=value" strings (--set)."""
+def parse_scene(text: str, source: str = "", base_dir=".", overrides: Iterable[str] = (), place: bool = True) -> Scene:
+    """Resolve a scene from TOML text. overrides: "key.path=value" strings (--set).
+    place=False leaves what the file left random undrawn (positions None): for reading a
+    scene as written, not for running it."""
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SceneError(source or "scene", f"invalid TOML: {e}") from None
     _apply_overrides(raw, overrides)
-    scene = _resolve(raw, source, Path(base_dir))
+    scene = _resolve(raw, source, Path(base_dir), place)
     scene.text = text
     return scene
 
@@ -462,7 +464,7 @@ def _series(gait: _Table, k: str) -> FourierSeries:
 # ---------------------------------------------------------------------------- resolve
 
 
-def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
+def _resolve(raw: dict, source: str, base_dir: Path, place: bool = True) -> Scene:
     top = _Table(raw, "", "")
 
     dom = _sub(top, "domain", "domain")
@@ -556,7 +558,8 @@ def _resolve(raw: dict, source: str, base_dir: Path) -> Scene:
         units=Units(*names),
         notes=notes,
     )
-    _fill_random(scene, uses_fraction)
+    if place:
+        _fill_random(scene, uses_fraction)
     return scene
 
 
@@ -736,8 +739,8 @@ def as_written_now(text: str) -> str:
     """A stored resolved scene as this version writes it: keys added since it was stored
     come at their defaults, so comparing two scenes compares what fixes the results, not
     the version that wrote them. The text unchanged where it no longer parses."""
-    try:
-        return scene_to_toml(parse_scene(text))
+    try:  # random positions stay "random" when written: no need to draw them
+        return scene_to_toml(parse_scene(text, place=False))
     except (SceneError, ValueError):
         return text
 

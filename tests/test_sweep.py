@@ -863,6 +863,9 @@ def test_a_key_added_since_a_run_at_its_default_is_no_difference():
     old = "\n".join(line for line in stored.splitlines() if not line.strip().startswith("scaling"))
     assert "scaling" not in old and "scaling" in stored
     assert scene_differences(old, sc) == []
+    from squirmsim.scene import as_written_now
+
+    assert as_written_now(old) == stored  # the key restored at its default, nothing drawn again
     other = parse_scene(scene_text(), overrides=["steric.range=1.2"])
     assert [d[0] for d in scene_differences(old, other)] == ["steric.range"]
     # and `resume` of such a file (run compares the same way)

@@ -11,9 +11,9 @@ does not limit dt); without it the update is Y + dt V.
 
 Every evaluation asks for the swimmers' modes averaged over the time it stands for (the
 whole step, or its first half for a predictor): a beat of period T sampled at points
-would carry a relative error ~ (k ω dt)²/24 in harmonic k (3.7 % in the tracers at
-dt = 2e-3, 9 steps a beat), its exact step mean none at frozen configuration
-(benchmarks/results/gait_dt.txt). Steady gaits are unchanged.
+would carry a relative error ~ (k ω dt)²/24 in harmonic k (with explicit midpoint, 1.3 %
+in the tracers' displacements at dt = 2e-3, 9 steps a beat, against 0.10 % with the
+means; benchmarks/results/gait_dt.txt). Steady gaits are unchanged.
 """
 
 from __future__ import annotations
