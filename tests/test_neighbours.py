@@ -116,4 +116,9 @@ def test_pairs_within_radii_is_the_filtered_list(box):
     keep = np.sqrt((d * d).sum(axis=1)) < 1.1 * (radii[I0] + radii[J0]) + margin
     I, J = pairs_within_radii(Y, L, radii, 1.1, margin)
     assert np.array_equal(I, I0[keep]) and np.array_equal(J, J0[keep])
+    # and the set against a brute force over every pair (independent of the cell list)
+    d = min_image(Y[:, None, :] - Y[None, :, :], L)
+    close = np.sqrt((d * d).sum(-1)) < 1.1 * (radii[:, None] + radii[None, :]) + margin
+    want = {(i, j) for i, j in zip(*np.nonzero(np.triu(close, 1)))}
+    assert set(zip(I.tolist(), J.tolist())) == want
     assert 0 < I.size < I0.size  # the filter keeps some and drops some: the test has teeth
