@@ -115,6 +115,8 @@ def make_engine(scene: Scene, radii, rigid, swims, squirms, threads: int, wisdom
     the fast method cannot apply."""
     opts = engine_options(scene, threads).kwargs()
     box = np.asarray(scene.domain.box, float)
+    if scene.domain.film:
+        return film_engine(scene, radii, rigid, swims, squirms, opts, wisdom)
     if scene.solver.method != "fast":
         grid = resolve_grid(scene)
         return FCM(
@@ -147,6 +149,68 @@ def make_engine(scene: Scene, radii, rigid, swims, squirms, threads: int, wisdom
         raise SceneError("solver.method", str(e)) from None
 
 
+def film_engine(scene: Scene, radii, rigid, swims, squirms, opts: dict, wisdom=None) -> MobilityEngine:
+    """The film's engine (fcm.walls.MirrorWalls) around the scene's method on the doubled
+    box: the film's grid (nx, ny, nz) is the doubled box's (nx, ny, 2 nz), so both walls
+    are grid planes."""
+    from .fcm.walls import MirrorWalls
+
+    box = np.asarray(scene.domain.box, float)
+    if scene.solver.method != "fast":
+        nx, ny, nz = resolve_grid(scene)
+
+        def make_inner(box2, radii2, rigid2, rotation2, _squirms2, velocity):
+            return FCM(
+                box2,
+                (nx, ny, 2 * nz),
+                scene.viscosity,
+                radii2,
+                rigid=rigid2,
+                rotation=rotation2,
+                two_grid=scene.solver.two_grid,
+                wisdom=wisdom,
+                velocity=velocity,
+                **opts,
+            )
+
+        return MirrorWalls(box, radii, make_inner, rigid=rigid, rotation=swims, squirms=squirms)
+    from .fcm.fast import FastFCM, classify, fast_spacing, large_envelopes
+
+    if scene.thermal.kT > 0:
+        raise SceneError(
+            "solver.method",
+            '"fast" between walls has no Brownian motion: its small particles carry the periodic '
+            "cube's self-mobility, not the film's; use method = \"fcm\" (or kT = 0)",
+        )
+    try:
+        classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
+    except ValueError as e:
+        raise SceneError("solver.method", str(e)) from None
+    large = rigid | swims
+    env = large_envelopes(radii[large], rigid[large], swims[large], squirms[large])
+    h, _ = fast_spacing(env, scene.solver.tolerance)
+    nx, ny, nz = accuracy.smooth_grid(box, h)
+
+    def make_fast(box2, radii2, rigid2, rotation2, squirms2, _velocity):
+        return FastFCM(
+            box2,
+            scene.viscosity,
+            radii2,
+            rigid2 | rotation2,
+            rigid=rigid2,
+            rotation=rotation2,
+            squirms=squirms2,
+            grid=(nx, ny, 2 * nz),
+            wisdom=wisdom,
+            **opts,
+        )
+
+    try:
+        return MirrorWalls(box, radii, make_fast, rigid=rigid, rotation=swims, squirms=squirms)
+    except ValueError as e:
+        raise SceneError("solver.method", str(e)) from None
+
+
 def make_beat(species) -> squirmers.Beat | None:
     """The swimmers' beat (their modes at time t), None without swimmers."""
     U, beta, period, Ush, Bsh, ph, kinds = [], [], [], [], [], [], []
@@ -174,7 +238,7 @@ def make_barrier(scene: Scene):
     st = scene.steric
     sp_list = list(scene.species)
     radii = np.concatenate([np.full(s.count, s.radius) for s in sp_list]) if sp_list else np.zeros(0)
-    if not st.enabled or radii.size < 2:
+    if not st.enabled or (radii.size < 2 and not scene.domain.film):
         return None
     speeds = np.concatenate([np.full(s.count, s.swim_speed) for s in sp_list])
     forces = np.concatenate([np.tile(np.asarray(s.force, float), (s.count, 1)) for s in sp_list])
@@ -183,7 +247,8 @@ def make_barrier(scene: Scene):
         if st.strength is not None
         else default_strength(radii, speeds, forces, scene.viscosity, scene.thermal.kT)
     )
-    return Barrier(radii, np.asarray(scene.domain.box, float), strength, st.range, st.overlap_stop, st.scaling)
+    box = np.asarray(scene.domain.box, float)
+    return Barrier(radii, box, strength, st.range, st.overlap_stop, st.scaling, walls=scene.domain.film)
 
 
 @dataclass
@@ -405,8 +470,23 @@ class Model:
         return out
 
     def flow_field(self, out=None):
-        """The total flow of the last evaluation (a new array, or written into `out`)."""
+        """The total flow of the last evaluation (a new array, or written into `out`); in a
+        film its planes z = 0 ... Lz (`field_shape`), both walls included."""
+        if self.scene.domain.film:
+            from .fcm.walls import film_field
+
+            return np.ascontiguousarray(film_field(self.engine.last_flow_into()))
         return self.engine.last_flow_into(out)
+
+    @property
+    def field_shape(self) -> tuple:
+        """The points of `flow_field` per axis: the grid's, plus the wall plane z = Lz in a film."""
+        nx, ny, nz = self.grid
+        return (nx, ny, nz + 1) if self.scene.domain.film else tuple(self.grid)
+
+    @property
+    def field_spacing(self) -> np.ndarray:
+        return self.box / np.asarray(self.grid, float)
 
     # --- what a checkpoint keeps beyond positions and S ------------------------------------
     def predictor_state(self) -> dict:

@@ -76,8 +76,12 @@ def random_positions(
     max_attempts: int = 20_000,
     fixed_positions=None,
     fixed_radii=None,
+    walls: bool = False,
 ) -> np.ndarray:
     """Random non-overlapping centres in the periodic box [0, L)^3.
+
+    walls: the planes z = 0 and z = Lz are walls (a film): each centre is drawn clear of
+    both by gap times its own radius, and no pair is matched across them.
 
     box: edge or (Lx, Ly, Lz). radii_per_particle: (N,) radii to place.
     fixed_positions / fixed_radii: particles that are already there (kept, avoided).
@@ -107,6 +111,14 @@ def random_positions(
     # Rows 0..nf-1: fixed particles; then the placed ones in placement order.
     pos = np.zeros((nf + n, 3))
     rad = np.zeros(nf + n)
+    film = box.copy()
+    if walls:  # a search box twice the film's height: no minimum image across a wall
+        thin = radii[2.0 * gap * radii >= box[2]]
+        if thin.size:
+            raise PackingError(
+                None, f"a film of height {box[2]:g} is too thin for radius {thin.max():g} clear of both walls"
+            )
+        box = box * np.array([1.0, 1.0, 2.0])
     pos[:nf], rad[:nf] = np.mod(fixed, box), fixed_r
     a_max = max(radii.max(), fixed_r.max(initial=0.0))
     grid = CellGrid(box, gap * 2.0 * a_max, nf + n)
@@ -116,12 +128,13 @@ def random_positions(
     out = np.empty((n, 3))
     factor = gap
     for placed, i in enumerate(np.argsort(-radii, kind="stable")):
-        x = _drop(radii[i], factor, grid, pos, rad, box, rng, max_attempts)
+        zlim = (gap * radii[i], film[2] - gap * radii[i]) if walls else None
+        x = _drop(radii[i], factor, grid, pos, rad, box, rng, max_attempts, zlim)
         if x is None and factor > 1.0:
             factor = 1.0  # jammed with the gap: pack at contact distance from here on
-            x = _drop(radii[i], factor, grid, pos, rad, box, rng, max_attempts)
+            x = _drop(radii[i], factor, grid, pos, rad, box, rng, max_attempts, zlim)
         if x is None:
-            phi_now = (4.0 / 3.0) * np.pi * (np.sum(rad[: nf + placed] ** 3)) / np.prod(box)
+            phi_now = (4.0 / 3.0) * np.pi * (np.sum(rad[: nf + placed] ** 3)) / np.prod(film)
             raise PackingError(
                 int(i),
                 f"cannot be packed: random placement jammed after {placed} of {n} particles "
@@ -134,12 +147,15 @@ def random_positions(
     return np.where(out >= box, 0.0, out)  # a draw of 0.99999... * L can round to L
 
 
-def _drop(a, factor, grid, pos, rad, box, rng, max_attempts):
-    """First of up to max_attempts uniform points free of overlaps, or None."""
+def _drop(a, factor, grid, pos, rad, box, rng, max_attempts, zlim=None):
+    """First of up to max_attempts uniform points free of overlaps, or None; zlim: the
+    range of z between walls."""
     tried, batch = 0, 8
     while tried < max_attempts:
         k = min(batch, max_attempts - tried)
         cand = rng.random((k, 3)) * box
+        if zlim is not None:
+            cand[:, 2] = zlim[0] + (cand[:, 2] / box[2]) * (zlim[1] - zlim[0])
         hit = _first_free(cand, a, factor, grid.table, grid.fill, grid.n, grid.offsets, pos, rad, box)
         if hit >= 0:
             return cand[hit]

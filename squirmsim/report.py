@@ -137,6 +137,12 @@ def describe(scene: Scene, timing: bool = True) -> str:
         f"on: {ph.rigid} rigid spheres, CG to {model.engine.cg_tolerance:g}" if ph.rigid else "off (no rigid particles)"
     )
     L.append(f"  rigidity      {rigidity}")
+    if scene.domain.film:
+        nx, ny, nz = grid
+        L.append(
+            f"  walls         stress-free at z = 0 and z = {box[2]:g}: mirror images, solved on the doubled "
+            f"box {box[0]:g} x {box[1]:g} x {2 * box[2]:g} (grid {nx}x{ny}x{2 * nz}); barrier at each wall"
+        )
     if ph.swimmers:
         sq = [s for s in scene.species if s.swims]
         desc = ", ".join(
@@ -156,7 +162,11 @@ def describe(scene: Scene, timing: bool = True) -> str:
             if scene.thermal.match_species
             else ""
         )
-        L.append(f"  brownian      on: kT = {scene.thermal.kT:.6g}{src}; periodic-box diffusivities {Ds}")
+        if scene.domain.film:  # the mobility depends on the height: no one D per species
+            Ds = "in a film D depends on the distance to the walls (docs/film.md)"
+        else:
+            Ds = f"periodic-box diffusivities {Ds}"
+        L.append(f"  brownian      on: kT = {scene.thermal.kT:.6g}{src}; {Ds}")
     else:
         L.append("  brownian      off (kT = 0)")
     if ph.steric:
@@ -246,7 +256,7 @@ def _fast_method(scene, model) -> list[str]:
     from .fcm.fast import classify
     from .model import envelopes
 
-    e = model.engine
+    e = getattr(model.engine, "inner", model.engine)  # a film's: the engine of its doubled box
     tol = scene.solver.tolerance
     large, small = classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
     env = envelopes(scene)

@@ -460,7 +460,8 @@ def _open_writer(sim: Simulation, target: _Target) -> TrajectoryWriter:
         box=sim.model.box,
         species=[SpeciesInfo.from_scene(s) for s in scene.species],
         scene_toml=stored_scene(target.resolved, sim),
-        field_shape=sim.model.grid if fevery else None,
+        field_shape=sim.model.field_shape if fevery else None,
+        grid_spacing=sim.model.field_spacing if fevery else None,
         field_stride=scene.output.fields_stride,
         parameters=resolved_parameters(sim),
     )

@@ -69,7 +69,7 @@ __all__ = ["load_scene", "parse_scene", "scene_to_toml", "CHLAMYDOMONAS", "Scene
 _KEYS = {
     "": ("domain", "fluid", "thermal", "species", "steric", "time", "output", "solver", "units"),
     "units": ("length", "time"),
-    "domain": ("box", "grid"),
+    "domain": ("box", "grid", "walls"),
     "fluid": ("viscosity",),
     "thermal": ("kT", "match_diffusivity"),
     "match_diffusivity": ("species", "D0"),
@@ -100,6 +100,7 @@ FFT_PLANNING = ("estimate", "measure")
 TWO_GRID = ("auto", "off")
 PRECISION = ("double", "single")
 METHODS = ("fcm", "fast")  # fast: grid set by the large particles (fcm/fast.py)
+WALLS = ("periodic", "stress-free")  # stress-free: a film between free-slip planes (fcm/walls.py)
 GAITS = ("steady", "chlamydomonas")
 _NAME = re.compile(r"[A-Za-z0-9_-]+")
 # A --set of one key of these pairs replaces the other one given in the file.
@@ -475,12 +476,12 @@ def _resolve(raw: dict, source: str, base_dir: Path, place: bool = True) -> Scen
         box = tuple(_number(x, f"domain.box[{i}]", gt=0) for i, x in enumerate(box_v))
     else:
         box = (_number(box_v, "domain.box", gt=0),) * 3
-    domain = Domain(box=box, grid=_grid(dom.get("grid", "auto")))
+    domain = Domain(box=box, grid=_grid(dom.get("grid", "auto")), walls=dom.choice("walls", "periodic", WALLS))
 
     viscosity = _sub(top, "fluid", "fluid").number("viscosity", gt=0)
 
     notes: list[str] = []
-    species, uses_fraction = _all_species(top.get("species", None), box, base_dir, notes)
+    species, uses_fraction = _all_species(top.get("species", None), domain, base_dir, notes)
     thermal = _thermal(_sub(top, "thermal", "thermal"), species, viscosity)
 
     st = _sub(top, "steric", "steric")
@@ -575,7 +576,7 @@ def _grid(v):
     raise SceneError("domain.grid", f'must be "auto", an integer or [nx, ny, nz], got {v!r}')
 
 
-def _all_species(entries, box, base_dir, notes) -> tuple[list[Species], dict[str, bool]]:
+def _all_species(entries, domain: Domain, base_dir, notes) -> tuple[list[Species], dict[str, bool]]:
     if entries is None or entries == []:
         raise SceneError("species", "at least one [[species]] table is required")
     if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
@@ -592,17 +593,22 @@ def _all_species(entries, box, base_dir, notes) -> tuple[list[Species], dict[str
         if name == "all":
             raise SceneError(f"species[{i}].name", "'all' is reserved (the output's all-particles group)")
         seen[name] = i
-        s, uses_fraction[name] = _species(_Table(data, f"species.{name}", "species"), box, base_dir, notes)
+        s, uses_fraction[name] = _species(_Table(data, f"species.{name}", "species"), domain, base_dir, notes)
         species.append(s)
-    _check_given_overlaps(species, box)
+    _check_given_overlaps(species, domain)
     return species, uses_fraction
 
 
-def _species(t: _Table, box, base_dir, notes) -> tuple[Species, bool]:
+def _species(t: _Table, domain: Domain, base_dir, notes) -> tuple[Species, bool]:
+    box = domain.box
     radius = t.number("radius", gt=0)
     positions, pos_src = _points(t.get("positions", "random"), t.key("positions"), base_dir)
     if positions is not None:
+        if domain.film:
+            _check_inside_film(positions, radius, box[2], t.key("positions"))
         wrapped = _wrap(positions, box)
+        if domain.film:  # z is not periodic between walls
+            wrapped[:, 2] = positions[:, 2]
         moved = np.flatnonzero(np.any(wrapped != positions, axis=1))
         if moved.size:
             i = int(moved[0])
@@ -660,12 +666,28 @@ def _species(t: _Table, box, base_dir, notes) -> tuple[Species, bool]:
     return s, "volume_fraction" in t
 
 
-def _check_given_overlaps(species: list[Species], box) -> None:
+def _check_inside_film(positions: np.ndarray, radius: float, Lz: float, key: str) -> None:
+    """A centre closer to a wall than its radius is across it (h < a)."""
+    h = np.minimum(positions[:, 2], Lz - positions[:, 2])
+    bad = np.flatnonzero(h < radius)
+    if bad.size:
+        i = int(bad[0])
+        raise SceneError(
+            key,
+            f"row {i} {_xyz(positions[i])} is across a wall: its centre is {h[i]:.6g} from the nearest "
+            f"(z = 0 or z = {Lz:g}), less than the radius {radius:g}",
+        )
+
+
+def _check_given_overlaps(species: list[Species], domain: Domain) -> None:
     given = [s for s in species if s.positions is not None]
     if not given:
         return
     x = np.concatenate([s.positions for s in given])
     r = np.concatenate([np.full(s.count, s.radius) for s in given])
+    box = domain.box
+    if domain.film:  # twice the height: no minimum image across a wall
+        box = (box[0], box[1], 2.0 * box[2])
     hit = placement.find_overlap(x, r, box)
     if hit is None:
         return
@@ -713,6 +735,7 @@ def _fill_random(scene: Scene, uses_fraction: dict[str, bool]) -> None:
                 gap=gap,
                 fixed_positions=np.concatenate([s.positions for s in fixed]) if fixed else None,
                 fixed_radii=np.concatenate([np.full(s.count, s.radius) for s in fixed]) if fixed else None,
+                walls=scene.domain.film,
             )
         except placement.PackingError as e:
             if e.index is None:  # refused up front: blame the bulkiest random species
@@ -759,6 +782,7 @@ def scene_to_toml(scene: Scene) -> str:
         "domain": {
             "box": box[0] if len(set(box)) == 1 else list(box),
             "grid": "auto" if scene.domain.grid is None else list(scene.domain.grid),
+            **({"walls": scene.domain.walls} if scene.domain.film else {}),
         },
         "fluid": {"viscosity": scene.viscosity},
         "thermal": thermal,

@@ -98,6 +98,11 @@ class Species:
 class Domain:
     box: tuple[float, float, float]
     grid: tuple[int, int, int] | None  # None = "auto"
+    walls: str = "periodic"  # "stress-free": free-slip planes z = 0 and z = Lz (a film)
+
+    @property
+    def film(self) -> bool:
+        return self.walls == "stress-free"
 
 
 @dataclass

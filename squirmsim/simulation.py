@@ -257,10 +257,13 @@ class Simulation:
         try:
             Yn, pn, V = self._stepper(self.model, self._Y, self._p, n, self.dt)
         except Overlap as e:
+            what = (
+                f"{self.particle_name(e.i)} is across the wall z = {e.wall} (h = {e.ratio:.3f} a"
+                if e.j < 0
+                else f"{self.particle_name(e.i)} and {self.particle_name(e.j)} overlap (r = {e.ratio:.3f} (a_i+a_j)"
+            )
             raise RunError(
-                f"step {n}: {self.particle_name(e.i)} and {self.particle_name(e.j)} "
-                f"overlap (r = {e.ratio:.3f} (a_i+a_j) < steric.overlap_stop): "
-                "reduce time.dt or raise steric.strength",
+                f"step {n}: {what} < steric.overlap_stop): reduce time.dt or raise steric.strength",
                 step=n,
             ) from None
         st = self.stats

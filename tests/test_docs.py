@@ -17,6 +17,7 @@ SECTIONS = {
     6: "Analysis definitions",
     7: "The paper's scenes",
     8: "Facts that shape a fast implementation",
+    9: "Films between stress-free walls",
 }
 
 # a word each citing comment uses, that the section it cites must contain (topic check)
@@ -62,7 +63,7 @@ def model_sections():
 
 def test_model_md_has_the_cited_sections():
     secs = model_sections()
-    assert sorted(secs) == list(range(1, 9))
+    assert sorted(secs) == list(range(1, 10))
     for n, title in SECTIONS.items():
         assert secs[n][0].startswith(title), (n, secs[n][0])
 
@@ -78,7 +79,7 @@ def test_every_citation_points_to_a_section_on_its_topic():
             for m in re.finditer(r"model\.md §(\d)(?:[-–](\d))?", line):
                 lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
                 cites += 1
-                assert 1 <= lo <= hi <= 8, (p, k + 1, line)
+                assert 1 <= lo <= hi <= 9, (p, k + 1, line)
                 context = " ".join(lines[max(0, k - 3) : k + 4])
                 if lo == hi and lo in TOPICS:
                     words = [w for w in TOPICS[lo] if w.lower() in context.lower()]
@@ -119,6 +120,8 @@ def test_model_md_cites_its_literature():
         "Thiffeault 2015",
         "Guasto et al. 2010",
         "Salmon et al. 2011",
+        "Lopez & Lauga 2014",
+        "Kurtuldu et al. 2011",
     ):
         assert text.count(ref) >= 2, ref  # cited in the text and listed under Literature
 

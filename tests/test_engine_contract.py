@@ -27,6 +27,7 @@ from squirmsim.fcm.engine import FCM
 from squirmsim.fcm.fast import FastFCM
 from squirmsim.fcm.predictor import RigidityPredictor
 from squirmsim.fcm.protocol import MobilityEngine
+from squirmsim.fcm.walls import MirrorWalls
 from tests.reference import lattice
 
 L = 20.0
@@ -52,11 +53,58 @@ def fast_engine(rigid=True, **kw):
     return FastFCM((L,) * 3, ETA, R, LARGE, rigid=LARGE & rigid, rotation=LARGE, tolerance=TOL, **kw)
 
 
-ENGINES = {"fcm": fcm_engine, "fast": fast_engine}
+def film_engine(periodic):
+    """The same scene as a film between stress-free walls z = 0 and z = L (fcm.walls): the
+    periodic engine on the doubled box, its grid doubled in z."""
+
+    def make(rigid=True, **kw):
+        grid = periodic(rigid=rigid, **kw).grid
+
+        def inner(box2, radii2, rigid2, rotation2, _squirms2, _velocity):
+            if periodic is fcm_engine:
+                kw.setdefault("two_grid", "on")
+                return FCM(
+                    box2,
+                    (grid[0], grid[1], 2 * grid[2]),
+                    ETA,
+                    radii2,
+                    rigid=rigid2,
+                    rotation=rotation2,
+                    tolerance=TOL,
+                    **kw,
+                )
+            return FastFCM(
+                box2,
+                ETA,
+                radii2,
+                radii2 > 1.5,
+                rigid=rigid2,
+                rotation=rotation2,
+                tolerance=TOL,
+                grid=(grid[0], grid[1], 2 * grid[2]),
+                **kw,
+            )
+
+        return MirrorWalls((L,) * 3, R, inner, rigid=LARGE & rigid, rotation=LARGE)
+
+    return make
+
+
+ENGINES = {
+    "fcm": fcm_engine,
+    "fast": fast_engine,
+    "fcm-walls": film_engine(fcm_engine),
+    "fast-walls": film_engine(fast_engine),
+}
 # stated tolerances, relative to max|V|: the lattice oracle (measured 5.2e-4 full, 4.4e-5
 # fast), the mobility's asymmetry (FCM spreads and gathers with one kernel: rounding;
 # the fast method evaluates small particles spectrally and adds pair terms: 4.7e-5)
 STATED = {"fcm": dict(oracle=TOL, symmetry=1e-12), "fast": dict(oracle=TOL, symmetry=TOL)}
+# a film's images are solved with their particles: the inner engine keeps the mirror symmetry
+# to rounding (fcm) or to ~1e-8 (fast: measured 4.7e-8), which a warm start from R S R of the
+# particles' S then shows
+STATED["fcm-walls"] = dict(STATED["fcm"], warm=1e-12)
+STATED["fast-walls"] = dict(STATED["fast"], warm=1e-6)
 
 
 def rel(a, b):
@@ -74,9 +122,30 @@ def placed(kind, rigid=True, **kw):
     return e
 
 
-@pytest.fixture(scope="module")
-def oracle():
-    return lattice.rigid_lattice(L, Y, R, LARGE, forces=F, eta=ETA)
+_ORACLES: dict = {}
+
+
+@pytest.fixture
+def oracle(kind):
+    """The lattice sum of the scene; for a film, of the particles and their mirror images
+    (x, y, -z) in the doubled box (L, L, 2L), each image forced by R F (R = diag(1, 1, -1))."""
+    film = kind.endswith("-walls")
+    if film not in _ORACLES:
+        if film:
+            Rm = np.array([1.0, 1.0, -1.0])
+            o = lattice.rigid_lattice(
+                (L, L, 2 * L),
+                np.vstack([Y, Y * Rm]),
+                np.concatenate([R, R]),
+                np.concatenate([LARGE, LARGE]),
+                forces=np.vstack([F, F * Rm]),
+                eta=ETA,
+            )
+            o = {k: o[k][:N] for k in ("V", "S")}
+        else:
+            o = lattice.rigid_lattice(L, Y, R, LARGE, forces=F, eta=ETA)
+        _ORACLES[film] = o
+    return _ORACLES[film]
 
 
 def test_shapes_and_protocol(kind):
@@ -140,7 +209,7 @@ def test_warm_start_same_answer(kind):
     e = placed(kind)
     cold = e.solve(F=F)
     warm = e.solve(F=F, S0=cold.S)
-    assert warm.iterations == 0 and rel(warm.V, cold.V) < 1e-12
+    assert warm.iterations == 0 and rel(warm.V, cold.V) < STATED[kind].get("warm", 1e-12)
     off = e.solve(F=F, S0=1.3 * cold.S)
     assert off.residual <= e.cg_tolerance and rel(off.V, cold.V) <= TOL
 

@@ -154,3 +154,18 @@ def test_rerun_skips_analyses_that_are_up_to_date(report):
     os.utime(seed, ns=(before + 10**9, before + 10**9))
     assert mod.main([str(root), str(docs), "--no-figures", "--skip", "0"]) == 0
     assert marker.stat().st_mtime_ns > before
+
+
+def test_fig10_colour_scale_reaches_the_largest_g_shown(tmp_path):
+    """gr_peak (Fig. 10's colour scale): the largest g within 30 µm of a scene's
+    pair_distribution.csv, not beyond; 1 where nothing is binned there. (It once named numpy
+    without importing it: the figure was never drawn by the tests.)"""
+    mod = _load_report()
+    (tmp_path / "pair_distribution.csv").write_text("r,theta,g\n5,0,1.5\n12,1,3.25\n31,0,9.0\n")
+
+    class Scene:
+        out = tmp_path
+
+    assert mod.gr_peak(Scene()) == 3.25
+    (tmp_path / "pair_distribution.csv").write_text("r,theta,g\n31,0,0.5\n")
+    assert mod.gr_peak(Scene()) == 1.0

@@ -35,6 +35,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # compare.py, summarize.py beside this file
 
 import click  # noqa: E402
+import numpy as np  # noqa: E402
 from compare import read as read_csv  # noqa: E402
 from summarize import lag_entry  # noqa: E402
 

@@ -19,6 +19,7 @@ import numpy as np
 from .displacements import DEFAULT_BUDGET
 from .pool import SeedPool, add_by_block
 from .progress import Progress
+from .read import diffusion_axes
 
 
 def msd_fft(x: np.ndarray) -> np.ndarray:
@@ -45,6 +46,7 @@ class MSDResult:
     lags: np.ndarray  # (K,) time lags, K = max frame lag + 1 (lag 0 included)
     block_sums: np.ndarray  # (blocks, K, 3): sum over particles of each one's MSD
     block_counts: np.ndarray  # (blocks,) particles per block
+    axes: tuple = (0, 1, 2)  # the directions pooled: x, y in a film (read.diffusion_axes)
 
     @property
     def per_direction(self) -> np.ndarray:
@@ -53,16 +55,16 @@ class MSDResult:
 
     @property
     def pooled(self) -> np.ndarray:
-        """(K,) <Δx²> per direction, averaged over x, y, z."""
-        return self.per_direction.mean(axis=1)
+        """(K,) <Δx²> per direction, averaged over the pooled directions (`axes`)."""
+        return self.per_direction[:, list(self.axes)].mean(axis=1)
 
     def truncated(self, max_frame_lag: int) -> MSDResult:
         k = max_frame_lag + 1
-        return MSDResult(self.lags[:k], self.block_sums[:, :k], self.block_counts)
+        return MSDResult(self.lags[:k], self.block_sums[:, :k], self.block_counts, self.axes)
 
     def block_pooled(self) -> np.ndarray:
         """(blocks, K+1): per-block additive data [sum of pooled MSD, count] for the jackknife."""
-        return np.column_stack([self.block_sums.mean(axis=2), self.block_counts])
+        return np.column_stack([self.block_sums[:, :, list(self.axes)].mean(axis=2), self.block_counts])
 
 
 def scene_msd(
@@ -86,7 +88,8 @@ def scene_msd(
                 m = msd_fft(x)[: kmax + 1]  # (K, b, 3)
                 add_by_block(sums, counts, m, scene.block_ids[fi][parts])
                 progress.advance(parts.stop - parts.start)
-    return MSDResult(lags=np.arange(kmax + 1) * scene.frame_dt, block_sums=sums, block_counts=counts)
+    axes = diffusion_axes(scene.trajs[0]) if scene.trajs else (0, 1, 2)
+    return MSDResult(lags=np.arange(kmax + 1) * scene.frame_dt, block_sums=sums, block_counts=counts, axes=axes)
 
 
 def local_slope(lags: np.ndarray, msd: np.ndarray) -> np.ndarray:

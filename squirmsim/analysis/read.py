@@ -16,6 +16,11 @@ import math
 import os
 from dataclasses import dataclass
 
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
 import numpy as np
 
 from ..io import h5md
@@ -235,6 +240,16 @@ class TrajectoryFile:
         if not self.info(species).has_orientation:
             raise AnalysisError(f"{self.path}: species {species!r} has no orientations (not a swimmer)")
         return np.asarray(self._block(species, "orientation", frames, particles), np.float64)
+
+
+def diffusion_axes(traj: TrajectoryFile) -> tuple[int, ...]:
+    """The directions a diffusivity pools: x, y, z; in a film (walls = "stress-free") x and
+    y only, the film's plane (across it the walls bound the displacement)."""
+    try:
+        walls = tomllib.loads(traj.scene_text()).get("domain", {}).get("walls", "periodic")
+    except (tomllib.TOMLDecodeError, AttributeError):
+        walls = "periodic"
+    return (0, 1) if walls == "stress-free" else (0, 1, 2)
 
 
 def swimmer_volume_fraction(traj: TrajectoryFile) -> float:

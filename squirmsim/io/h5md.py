@@ -595,7 +595,7 @@ def _create_layout(
         step, time = pos["step"], pos["time"]
         b = g.create_group("box")
         b.attrs["dimension"] = np.int32(3)
-        b.attrs["boundary"] = np.array([b"periodic"] * 3, dtype="S8")
+        b.attrs["boundary"] = np.array(_boundary(scene_toml), dtype="S8")
         _new_series(b.create_group("edges"), (3,), "f8", step, time)
         for el in ("image", "velocity") + (("orientation",) if s.swimming else ()):
             _new_series(g.create_group(el), (s.count, 3), _DTYPES[el], step, time)
@@ -632,6 +632,16 @@ def _create_layout(
         v.attrs["grid_spacing"] = np.asarray(h_grid, dtype=np.float64)
         v.attrs["grid_shape"] = np.asarray(shape, dtype=np.int64)
         v.attrs["origin"] = np.asarray(grid_origin, dtype=np.float64)
+
+
+def _boundary(scene_toml: str) -> list[bytes]:
+    """H5MD's box boundary per axis: "none" across a film (walls = "stress-free"), where
+    positions do not wrap."""
+    try:
+        walls = tomllib.loads(scene_toml).get("domain", {}).get("walls", "periodic")
+    except (tomllib.TOMLDecodeError, AttributeError):
+        walls = "periodic"
+    return [b"periodic", b"periodic", b"none" if walls == "stress-free" else b"periodic"]
 
 
 def _frame_interval(scene_toml: str) -> float | None:

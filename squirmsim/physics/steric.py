@@ -12,6 +12,12 @@ other reading of the paper's rule, which differs only for pairs of small particl
 for two tracers, against 1/5); a_ref = 0 stands for it in the kernels. A pair closer than
 overlap_stop (a_i + a_j) means the step or the barrier is wrong: `Overlap` is raised
 naming the pair, and the caller keeps what it has written.
+
+Between stress-free walls (a film of height Lz) each wall acts on a particle as its
+mirror image would: the pair law with a_j = a_i at r = 2h, h the centre's distance to
+the wall, so it acts below h = range a and stops the run below h = overlap_stop a. In
+the kernels such a contact is a pair (i, j) with j = WALL_LOW (z = 0) or WALL_HIGH
+(z = Lz); the image moves as the mirror of its particle.
 """
 
 from __future__ import annotations
@@ -23,11 +29,24 @@ from numba import njit
 
 from ..fcm.neighbours import _min_image, pairs_within_radii
 
+WALL_LOW, WALL_HIGH = -1, -2  # the partner index of a wall contact (z = 0, z = Lz)
+
 
 class Overlap(RuntimeError):
+    """j >= 0: a pair at r = ratio (a_i + a_j); j a wall (WALL_LOW, WALL_HIGH): particle i at
+    h = ratio a_i from it."""
+
     def __init__(self, i, j, ratio):
         self.i, self.j, self.ratio = int(i), int(j), float(ratio)
-        super().__init__(f"particles {i} and {j} overlap: r = {ratio:.3f} (a_i + a_j)")
+        if self.j < 0:
+            super().__init__(f"particle {i} is at h = {ratio:.3f} a from the wall z = {self.wall}")
+        else:
+            super().__init__(f"particles {i} and {j} overlap: r = {ratio:.3f} (a_i + a_j)")
+
+    @property
+    def wall(self) -> str:
+        """'0' or 'Lz' for a wall contact, '' for a pair."""
+        return {WALL_LOW: "0", WALL_HIGH: "Lz"}.get(self.j, "")
 
 
 def default_strength(radii, swim_speeds, forces, viscosity, kT):
@@ -54,44 +73,85 @@ def _scale(a_i, a_j, a_ref):
     return min(a_i, a_j) / (a_ref if a_ref > 0.0 else max(a_i, a_j))
 
 
-@njit(cache=True)
-def _barrier(Y, radii, box, I, J, fref, a_ref, rng_factor, F):
-    worst = np.inf
-    wi = -1
-    wj = -1
-    for k in range(I.size):
-        i = I[k]
-        j = J[k]
-        d = np.empty(3)
+@njit(cache=True, inline="always")
+def _partner(Y, radii, box, Lz, i, j, d):
+    """(r², a_j): d = Y_i - Y_j, minimum image; for a wall j, Y_j is i's mirror image in it."""
+    if j >= 0:
         r2 = 0.0
         for a in range(3):
             d[a] = _min_image(Y[i, a] - Y[j, a], box[a])
             r2 += d[a] * d[a]
-        s = radii[i] + radii[j]
-        r = math.sqrt(r2)
-        if r / s < worst:
-            worst = r / s
+        return r2, radii[j]
+    d[0] = 0.0
+    d[1] = 0.0
+    d[2] = 2.0 * Y[i, 2] if j == WALL_LOW else 2.0 * (Y[i, 2] - Lz)
+    return d[2] * d[2], radii[i]
+
+
+@njit(cache=True, inline="always")
+def _ratio(r2, d, j, s):
+    """r / (a_i + a_j); for a wall h / a signed, negative once the centre has crossed it (the
+    image law alone is even in h and would not see a crossing)."""
+    if j >= 0:
+        return math.sqrt(r2) / s
+    return (d[2] if j == WALL_LOW else -d[2]) / s
+
+
+@njit(cache=True)
+def _barrier(Y, radii, box, Lz, I, J, fref, a_ref, rng_factor, F):
+    worst = np.inf
+    wi = -1
+    wj = -1
+    d = np.empty(3)
+    for k in range(I.size):
+        i = I[k]
+        j = J[k]
+        r2, aj = _partner(Y, radii, box, Lz, i, j, d)
+        s = radii[i] + aj
+        ratio = _ratio(r2, d, j, s)
+        if ratio < worst:
+            worst = ratio
             wi = i
             wj = j
         R = rng_factor * s
         if r2 >= R * R:
             continue
-        scale = _scale(radii[i], radii[j], a_ref)
+        scale = _scale(radii[i], aj, a_ref)
         q = (R * R - r2) / (R * R - s * s)
         mag = fref * scale * q * q * q * q / s
         for a in range(3):
             F[i, a] += mag * d[a]
-            F[j, a] -= mag * d[a]
+            if j >= 0:
+                F[j, a] -= mag * d[a]
     return worst, wi, wj
 
 
 SCALINGS = ("largest", "pair")
 
 
+def wall_pairs(Y, radii, Lz, factor, margin=0.0):
+    """(I, J) of the wall contacts within reach, 2h < 2 factor a_i + margin (J = WALL_LOW or
+    WALL_HIGH), h the centre's distance to the wall."""
+    z = np.asarray(Y, float)[:, 2]
+    reach = factor * radii + 0.5 * margin
+    low = np.flatnonzero(z < reach)
+    high = np.flatnonzero(Lz - z < reach)
+    I = np.concatenate([low, high]).astype(np.int64)
+    J = np.concatenate([np.full(low.size, WALL_LOW), np.full(high.size, WALL_HIGH)]).astype(np.int64)
+    return I, J
+
+
 class Barrier:
-    def __init__(self, radii, box, strength, range_factor=1.1, overlap_stop=0.7, scaling="largest"):
+    """walls: the planes z = 0 and z = box[2] are stress-free walls (a film): the barrier
+    acts at each as the particle's mirror image, and no pair is matched across them."""
+
+    def __init__(self, radii, box, strength, range_factor=1.1, overlap_stop=0.7, scaling="largest", walls=False):
         self.radii = np.asarray(radii, float)
-        self.box = np.asarray(box, float)
+        box = np.asarray(box, float)
+        self.walls = bool(walls)
+        self.Lz = float(box[2]) if self.walls else 0.0
+        # the pair search's box: between walls twice the height, so no minimum image crosses one
+        self.box = box * np.array([1.0, 1.0, 2.0]) if self.walls else box
         self.strength = float(strength)
         self.range = float(range_factor)
         self.overlap_stop = float(overlap_stop)
@@ -104,11 +164,19 @@ class Barrier:
     def forces(self, Y, out=None):
         """Barrier forces (N, 3); raises Overlap below the stop distance."""
         F = np.zeros((len(self.radii), 3)) if out is None else out
-        I, J = pairs_within_radii(np.ascontiguousarray(Y, float), self.box, self.radii, self.range)
-        worst, i, j = _barrier(Y, self.radii, self.box, I, J, self.strength, self.a_ref, self.range, F)
+        I, J = self.candidates(np.ascontiguousarray(Y, float))
+        worst, i, j = _barrier(Y, self.radii, self.box, self.Lz, I, J, self.strength, self.a_ref, self.range, F)
         if worst < self.overlap_stop:
             raise Overlap(i, j, worst)
         return F
+
+    def candidates(self, Y, margin=0.0):
+        """(I, J): the pairs within factor (a_i + a_j) + margin, then the wall contacts."""
+        I, J = pairs_within_radii(Y, self.box, self.radii, self.range, margin)
+        if not self.walls:
+            return I, J
+        Iw, Jw = wall_pairs(Y, self.radii, self.Lz, self.range, margin)
+        return np.concatenate([I, Iw]), np.concatenate([J, Jw])
 
 
 def contact_relaxation_rate(a_i, a_j, a_ref, strength, range_factor, viscosity):
@@ -133,20 +201,17 @@ SUBSTEP_RATE = 0.5
 
 
 @njit(cache=True)
-def _pair_force(Y, radii, box, i, j, fref, a_ref, rng_factor, d):
+def _pair_force(Y, radii, box, Lz, i, j, fref, a_ref, rng_factor, d):
     """Barrier force on i from j (the law above) into d (3,), and r / (a_i + a_j)."""
-    r2 = 0.0
-    for a in range(3):
-        d[a] = _min_image(Y[i, a] - Y[j, a], box[a])
-        r2 += d[a] * d[a]
-    s = radii[i] + radii[j]
+    r2, aj = _partner(Y, radii, box, Lz, i, j, d)
+    s = radii[i] + aj
     R = rng_factor * s
-    ratio = math.sqrt(r2) / s
+    ratio = _ratio(r2, d, j, s)
     if r2 >= R * R:
         for a in range(3):
             d[a] = 0.0
         return ratio, 0.0
-    scale = _scale(radii[i], radii[j], a_ref)
+    scale = _scale(radii[i], aj, a_ref)
     q = (R * R - r2) / (R * R - s * s)
     mag = fref * scale * q * q * q * q / s
     # stiffness |dF/dr| (the derivative of mag * r): for the sub-step size
@@ -157,7 +222,7 @@ def _pair_force(Y, radii, box, i, j, fref, a_ref, rng_factor, d):
 
 
 @njit(cache=True)
-def _substep_forces(Y, radii, box, I, J, fref, a_ref, rng_factor, mob, F, kcontact):
+def _substep_forces(Y, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, F, kcontact):
     """Barrier forces of the listed pairs on Y, and the largest relaxation rate among them."""
     F[:] = 0.0
     d = np.empty(3)
@@ -166,19 +231,21 @@ def _substep_forces(Y, radii, box, I, J, fref, a_ref, rng_factor, mob, F, kconta
     for k in range(I.size):
         i = I[k]
         j = J[k]
-        ratio, stiff = _pair_force(Y, radii, box, i, j, fref, a_ref, rng_factor, d)
+        ratio, stiff = _pair_force(Y, radii, box, Lz, i, j, fref, a_ref, rng_factor, d)
         worst = min(worst, ratio)
         for a in range(3):
             F[i, a] += d[a]
-            F[j, a] -= d[a]
+            if j >= 0:
+                F[j, a] -= d[a]
         if ratio < rng_factor + 0.05:  # in range or about to be: at least the contact's rate
             stiff = max(stiff, kcontact[k])
-        rate = max(rate, stiff * (mob[i] + mob[j]))
+        # a wall's image closes at twice the particle's speed: the pair rate with mob_j = mob_i
+        rate = max(rate, stiff * (mob[i] + (mob[j] if j >= 0 else mob[i])))
     return rate, worst
 
 
 @njit(cache=True)
-def _entry_time(X, V, F, F0, mob, radii, box, I, J, rng_factor):
+def _entry_time(X, V, F, F0, mob, radii, box, Lz, I, J, rng_factor):
     """The earliest time at which a listed pair still beyond the stiffness band (r at or
     past (range + 0.05)(a_i + a_j), so rate 0 in `_substep_forces`) reaches the barrier's
     range at its present closing speed; inf if none closes. A sub-step no longer than this
@@ -189,17 +256,18 @@ def _entry_time(X, V, F, F0, mob, radii, box, I, J, rng_factor):
     for k in range(I.size):
         i = I[k]
         j = J[k]
-        r2 = 0.0
-        for a in range(3):
-            d[a] = _min_image(X[i, a] - X[j, a], box[a])
-            r2 += d[a] * d[a]
-        s = radii[i] + radii[j]
+        r2, aj = _partner(X, radii, box, Lz, i, j, d)
+        s = radii[i] + aj
         r = math.sqrt(r2)
         if r < (rng_factor + 0.05) * s:
             continue
         closing = 0.0
         for a in range(3):
-            w = (V[i, a] + mob[i] * (F[i, a] - F0[i, a])) - (V[j, a] + mob[j] * (F[j, a] - F0[j, a]))
+            wi = V[i, a] + mob[i] * (F[i, a] - F0[i, a])
+            if j >= 0:
+                w = wi - (V[j, a] + mob[j] * (F[j, a] - F0[j, a]))
+            else:  # the image moves as the mirror of its particle
+                w = 2.0 * wi if a == 2 else 0.0
             closing -= w * d[a] / r
         if closing > 0.0:
             t_min = min(t_min, (r - rng_factor * s) / closing)
@@ -207,7 +275,7 @@ def _entry_time(X, V, F, F0, mob, radii, box, I, J, rng_factor):
 
 
 @njit(cache=True)
-def _advance(Y, V, dt, F0, radii, box, I, J, fref, a_ref, rng_factor, mob, kcontact, max_substeps):
+def _advance(Y, V, dt, F0, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, kcontact, max_substeps):
     """Y + ∫ [V + mob (F_b(Y(t)) - F0)] dt by explicit midpoint sub-steps sized by the stiffness.
 
     Only particles in a listed pair move by sub-steps; the rest move by dt V exactly.
@@ -222,7 +290,8 @@ def _advance(Y, V, dt, F0, radii, box, I, J, fref, a_ref, rng_factor, mob, kcont
     inpair = np.zeros(N, np.bool_)
     for k in range(I.size):
         inpair[I[k]] = True
-        inpair[J[k]] = True
+        if J[k] >= 0:
+            inpair[J[k]] = True
     idx = np.flatnonzero(inpair)
     X = Y.copy()
     Xm = Y.copy()
@@ -231,18 +300,18 @@ def _advance(Y, V, dt, F0, radii, box, I, J, fref, a_ref, rng_factor, mob, kcont
     n = 0
     worst = np.inf
     while t < dt and n < max_substeps:
-        rate, w = _substep_forces(X, radii, box, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
+        rate, w = _substep_forces(X, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
         worst = min(worst, w)
         h = dt - t
         if rate * h > SUBSTEP_RATE:
             h = SUBSTEP_RATE / rate
             if t + h > dt:
                 h = dt - t
-        h = min(h, _entry_time(X, V, F, F0, mob, radii, box, I, J, rng_factor))
+        h = min(h, _entry_time(X, V, F, F0, mob, radii, box, Lz, I, J, rng_factor))
         for p in idx:
             for a in range(3):
                 Xm[p, a] = X[p, a] + 0.5 * h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
-        _, w = _substep_forces(Xm, radii, box, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
+        _, w = _substep_forces(Xm, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
         worst = min(worst, w)
         for p in idx:
             for a in range(3):
@@ -253,15 +322,16 @@ def _advance(Y, V, dt, F0, radii, box, I, J, fref, a_ref, rng_factor, mob, kcont
     for p in idx:
         for a in range(3):
             out[p, a] = X[p, a]
-    _, w = _substep_forces(X, radii, box, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
+    _, w = _substep_forces(X, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
     return out, n, min(worst, w), Fmean
 
 
 def _contact_stiffness(radii, I, J, strength, a_ref, range_factor):
-    s = radii[I] + radii[J]
+    aj = radii[np.where(J >= 0, J, I)]  # a wall's partner: the particle's image
+    s = radii[I] + aj
     R = range_factor * s
-    ref = a_ref if a_ref > 0 else np.maximum(radii[I], radii[J])
-    return strength * (np.minimum(radii[I], radii[J]) / ref) * (8.0 * s / (R * R - s * s) - 1.0 / s)
+    ref = a_ref if a_ref > 0 else np.maximum(radii[I], aj)
+    return strength * (np.minimum(radii[I], aj) / ref) * (8.0 * s / (R * R - s * s) - 1.0 / s)
 
 
 class ContactSubsteps:
@@ -294,7 +364,7 @@ class ContactSubsteps:
         V = np.ascontiguousarray(V, float)
         vmax = float(np.abs(V).max(initial=0.0))
         # every pair that can come within the barrier's range during the step
-        I, J = pairs_within_radii(Y, b.box, b.radii, b.range, 2.0 * vmax * dt + 0.05 * b.radii.min())
+        I, J = b.candidates(Y, 2.0 * vmax * dt + 0.05 * b.radii.min())
         k = _contact_stiffness(b.radii, I, J, b.strength, b.a_ref, b.range)
         out, n, worst, self.mean_force = _advance(
             Y,
@@ -303,6 +373,7 @@ class ContactSubsteps:
             np.ascontiguousarray(F0, float),
             b.radii,
             b.box,
+            b.Lz,
             I,
             J,
             b.strength,
@@ -314,24 +385,29 @@ class ContactSubsteps:
         )
         self.substeps = int(n)
         if worst < b.overlap_stop:
-            i, j = _worst_pair(out, b.radii, b.box, I, J)
+            i, j = _worst_pair(out, b.radii, b.box, b.Lz, I, J)
             raise Overlap(i, j, worst)
         moved = V
         if I.size:
             moved = V.copy()
-            idx = np.union1d(I, J)
+            idx = np.union1d(I, J[J >= 0])
             moved[idx] = (out[idx] - Y[idx]) / dt
         return out, moved
 
 
-def _worst_pair(Y, radii, box, I, J):
-    if I.size == 0:
-        return 0, 0
-    d = Y[I] - Y[J]
-    d -= box * np.floor(d / box + 0.5)
-    ratio = np.sqrt((d * d).sum(axis=1)) / (radii[I] + radii[J])
-    k = int(np.argmin(ratio))
-    return int(I[k]), int(J[k])
+@njit(cache=True)
+def _worst_pair(Y, radii, box, Lz, I, J):
+    """The listed pair (or wall contact) of least r / (a_i + a_j)."""
+    worst = np.inf
+    wi = 0
+    wj = 0
+    d = np.empty(3)
+    for k in range(I.size):
+        r2, aj = _partner(Y, radii, box, Lz, I[k], J[k], d)
+        ratio = _ratio(r2, d, J[k], radii[I[k]] + aj)
+        if ratio < worst:
+            worst, wi, wj = ratio, I[k], J[k]
+    return wi, wj
 
 
 def stability_line(pairs, barrier: Barrier, viscosity: float, dt: float, per_time: str = "/time") -> str:

@@ -1,0 +1,46 @@
+#!/bin/sh
+# The film study (issue 23; docs/film.md): squirmers and Brownian tracers between
+# stress-free walls, the paper's parameters, one `squirmsim sweep` per film height:
+#
+#   nice -n 19 sh configs/film/film.sh runs/film                  # every stage
+#   STAGES="passive 15" nice -n 19 sh configs/film/film.sh runs/film
+#
+# Idempotent (rerun the same command to resume: complete runs are skipped, interrupted
+# ones resume bitwise from their checkpoints). SEEDS (3), WORKERS (1), THREADS override.
+# Stages, cheapest and most telling first:
+#   passive   tracers alone at Lz = 15, 20, 30, 60 um (Lx = 115) and Lz = 15 at Lx = 230:
+#             D0 in the film plane against Lz and Lx/Lz
+#   15 20 30 60   squirmers at phi_v = 2.2, 5, 10 % in a film of that height (Lx = Ly =
+#             115 um), and 7 % at Lz = 15 (Kurtuldu's D_eff/D0 ~ 900 there)
+# Measured cost of a step (fcm, 2 threads, with other runs beside it): 0.46 s at Lz = 15
+# and 5 % (`squirmsim validate configs/film/film.toml`); the grid, hence the step, grows
+# like Lz. Then: squirmsim analyze msd/pdf on each folder (in-plane D_eff: x and y pooled).
+set -eu
+out=${1:-runs/film}
+here=$(dirname "$0")
+mkdir -p "$out"
+stages=${STAGES:-"passive 15 20 30 60"}
+par="--workers ${WORKERS:-1}"
+[ -n "${THREADS:-}" ] && par="$par --threads $THREADS"
+seeds=${SEEDS:-3}
+for stage in $stages; do
+    case $stage in
+    passive)
+        for lz in 15.0 20.0 30.0 60.0; do
+            squirmsim sweep "$here/passive.toml" --seeds "$seeds" -o "$out/passive_$lz" $par \
+                --set "domain.box=[115.0, 115.0, $lz]" || true
+        done
+        squirmsim sweep "$here/passive.toml" --seeds "$seeds" -o "$out/passive_15.0_wide" $par \
+            --set "domain.box=[230.0, 230.0, 15.0]" || true ;;
+    15)
+        squirmsim sweep "$here/film.toml" --seeds "$seeds" -o "$out/film_15.0" $par \
+            --vary species.squirmer.volume_fraction=0.022,0.05,0.07,0.10 || true ;;
+    20 | 30 | 60)
+        squirmsim sweep "$here/film.toml" --seeds "$seeds" -o "$out/film_$stage.0" $par \
+            --set "domain.box=[115.0, 115.0, $stage.0]" \
+            --vary species.squirmer.volume_fraction=0.022,0.05,0.10 || true ;;
+    *)
+        echo "film.sh: unknown stage $stage" >&2
+        exit 2 ;;
+    esac
+done

@@ -1,0 +1,558 @@
+"""A film between stress-free walls (squirmsim.fcm.walls), against independent references.
+
+* the lattice-sum oracle with each particle's mirror image (tests/reference/lattice.py on
+  the doubled box): one sphere from h = 1.2a to Lz/2, a pair of unequal radii, a
+  rectangular box (the contract tests run the same on rigid and free spheres, both
+  methods: tests/test_engine_contract.py);
+* the image term against the closed-form FCM pair mobility at separation 2h (model.md §2),
+  whose far field is μ∥/μ0 = 1 + 3a/(8h), μ⊥/μ0 = 1 - 3a/(4h);
+* free slip on the walls: u_z = 0 and a mirror-even u_x, u_y (so ∂u_x/∂z = ∂u_y/∂z = 0);
+* the FDT of the symmetrised random flow, and the drifter-corrector's thermal drift
+  kT ∂M_zz/∂z against finite differences of the deterministic mobility;
+* a squirmer's reorientation by its images, θ̇ = (3a²B2/16) sin θ cos θ (1/h³ + 1/(Lz-h)³)
+  (Lopez & Lauga 2014 for one free-slip wall, both walls added);
+* the fast method against the full model in a film.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from squirmsim.fcm import accuracy
+from squirmsim.fcm.engine import FCM
+from squirmsim.fcm.walls import MIRROR, MirrorWalls, doubled_box, film_field, mirror_positions, with_images
+from squirmsim.physics.squirmers import squirming_modes
+from tests.reference import lattice
+
+ETA = 1.0
+
+
+def film_fcm(box, radii, *, rigid=None, rotation=None, tol=1e-4, derivative=False):
+    """The full model in a film, on the grid the radii need (the film's grid doubled in z)."""
+    radii = np.asarray(radii, float)
+    env = [(accuracy.sigma_delta(a), derivative) for a in radii]
+    if rigid is not None:
+        env += [(accuracy.sigma_theta(a), derivative) for a in radii[np.asarray(rigid, bool)]]
+    g = accuracy.auto_grid(box, accuracy.max_spacing(env, tol))
+
+    def inner(box2, radii2, rigid2, rotation2, _squirms2, velocity):
+        return FCM(
+            box2,
+            (g[0], g[1], 2 * g[2]),
+            ETA,
+            radii2,
+            rigid=rigid2,
+            rotation=rotation2,
+            tolerance=tol,
+            velocity=velocity,
+        )
+
+    return MirrorWalls(box, radii, inner, rigid=rigid, rotation=rotation)
+
+
+def mirrored_oracle(box, Y, radii, F):
+    """V of the particles: the lattice sum of particles and images in the doubled box."""
+    radii = np.broadcast_to(np.asarray(radii, float), (len(Y),))
+    o = lattice.fcm_lattice(
+        doubled_box(box), mirror_positions(Y), with_images(radii, "flag"), forces=with_images(F, "vector"), eta=ETA
+    )
+    return o["V"][: len(Y)]
+
+
+def rel(a, b):
+    return float(np.abs(np.asarray(a) - np.asarray(b)).max() / np.abs(np.asarray(b)).max())
+
+
+@pytest.mark.parametrize("h", [1.2, 1.5, 2.0, 3.0, 5.0])
+def test_one_sphere_against_the_mirrored_lattice(h):
+    """h = 1.2a ... Lz/2 in a rectangular film (12 x 10 x 10): within the tolerance 1e-4
+    (measured <= 3e-5). Without the image the velocity near the wall misses by > 10 %."""
+    box = np.array([12.0, 10.0, 10.0])
+    Y = np.array([[3.1, 4.2, h]])
+    F = np.array([[0.3, -0.5, 0.7]])
+    e = film_fcm(box, [1.0])
+    e.set_positions(Y)
+    V = e.solve(F=F).V
+    want = mirrored_oracle(box, Y, 1.0, F)
+    assert rel(V, want) <= 1e-4, rel(V, want)
+    if h <= 2.0:
+        alone = lattice.fcm_lattice(doubled_box(box), Y, 1.0, forces=F, eta=ETA)["V"]
+        assert rel(alone, want) > 0.1
+
+
+def test_pair_of_unequal_radii_near_the_walls():
+    """Radii 1 and 2, one near each wall, in a 14 x 11 x 9 film: within 1e-4 of the oracle."""
+    box = np.array([14.0, 11.0, 9.0])
+    Y = np.array([[4.0, 5.0, 1.5], [6.5, 5.5, 6.6]])
+    F = np.array([[0.2, 0.1, -0.4], [-0.3, 0.5, 0.2]])
+    e = film_fcm(box, [1.0, 2.0])
+    e.set_positions(Y)
+    V = e.solve(F=F).V
+    assert rel(V, mirrored_oracle(box, Y, [1.0, 2.0], F)) <= 1e-4
+
+
+@pytest.mark.parametrize("h", [1.5, 2.0])
+def test_image_term_is_the_fcm_pair_mobility_at_twice_the_height(h):
+    """μ_wall - μ_self = the FCM pair mobility at 2h with the image's sign (+ along the wall,
+    - across it), in films L x L x L/2 (the doubled box a cube). The periodic images' share
+    is the lattice Green's function's regular part at 2h: its value at 0 (-2.837297/(6πηL),
+    for the pair as for the self term) is removed, its O((2h)²/L³) rest (measured 2e-5 at
+    L = 48, 8e-6 at 64: the L⁻³ law) by Richardson extrapolation from L = 48 and 64.
+    Tolerance 1e-4 μ0 (the engine's); the image term is 0.27-0.46 μ0. The far field
+    1 + 3a/(8h), 1 - 3a/(4h) is within 25 % of it here (its next order is (a/h)³)."""
+    a = 1.0
+    mu0 = 1.0 / (6 * np.pi * ETA * a)
+    M = lattice.pair_mobility_unbounded(np.array([0.0, 0.0, 2 * h]), a, ETA)
+    Ls = (48.0, 64.0)
+    left = []
+    for L in Ls:
+        e = film_fcm(np.array([L, L, L / 2]), [a])
+        e.set_positions(np.array([[20.0, 20.0, h]]))
+        mu_par = e.solve(F=np.array([[1.0, 0.0, 0.0]])).V[0, 0]
+        mu_perp = e.solve(F=np.array([[0.0, 0.0, 1.0]])).V[0, 2]
+        self_term = lattice.periodic_self_mobility(a, L, ETA)
+        regular = -2.837297 / (6 * np.pi * ETA * L)
+        image = np.array([mu_par - self_term - regular, mu_perp - self_term + regular])
+        left.append(image - np.array([M[0, 0], -M[2, 2]]))
+    w = np.array([L**3 for L in Ls])
+    extrapolated = (left[1] * w[1] - left[0] * w[0]) / (w[1] - w[0])
+    assert np.abs(extrapolated).max() <= 1e-4 * mu0, extrapolated / mu0
+    far = np.array([3 * a / (8 * h), -3 * a / (4 * h)])
+    assert np.all(np.abs((image - left[1]) / mu0 - far) <= 0.25 * np.abs(far))
+
+
+def test_the_flow_is_free_slip_on_both_walls():
+    """A forced sphere and a squirmer: on the doubled grid u_z vanishes on the planes z = 0
+    and z = Lz and u_x, u_y are mirror-even about both (∂/∂z = 0 there by any centred
+    difference), to rounding; the film's field (`film_field`) has both walls."""
+    box = np.array([16.0, 16.0, 8.0])
+    Y = np.array([[5.0, 5.0, 1.6], [10.0, 11.0, 4.5]])
+    p = np.array([[0.6, 0.0, 0.8]])
+    H, G, _, K = squirming_modes(np.array([1.5]), np.array([1.5]), np.array([0.75]), p, ETA)
+    e = film_fcm(box, [1.0, 1.5], rigid=[False, True], rotation=[False, True], tol=1e-3, derivative=True)
+    e.set_positions(Y)
+    Gf, Hf, Kf = np.zeros((2, 3, 3)), np.zeros((2, 3)), np.zeros((2, 3, 3))
+    Gf[1], Hf[1], Kf[1] = G[0], H[0], K[0]
+    e.solve(F=np.array([[0.3, 0.2, -0.5], [0, 0, 0]]), G=Gf, H=Hf, K=Kf)
+    u = e.last_flow_into()
+    n = u.shape[3]
+    scale = np.abs(u).max()
+    assert np.abs(u[2][:, :, 0]).max() <= 1e-12 * scale
+    assert np.abs(u[2][:, :, n // 2]).max() <= 1e-12 * scale
+    flip = (-np.arange(n)) % n
+    for c in (0, 1):
+        assert np.abs(u[c] - u[c][:, :, flip]).max() <= 1e-12 * scale
+    assert np.abs(u[2] + u[2][:, :, flip]).max() <= 1e-12 * scale
+    f = film_field(u)
+    assert f.shape[3] == n // 2 + 1 and np.abs(f[2][:, :, [0, -1]]).max() <= 1e-12 * scale
+    # not trivially: the tangential flow slips along the wall (measured 4 % of max |u|, which
+    # is the squirmer's surface flow)
+    assert np.abs(f[0][:, :, 0]).max() > 0.01 * scale
+
+
+def test_squirmer_turns_by_its_images():
+    """θ̇ = -Ω_y for p = (cos θ, 0, sin θ): within 5 % of (3a²B2/16) sin θ cos θ (1/h³ +
+    1/(Lz-h)³) at h = 3a and 6a (measured 1.0 % and 1.6 %: the next far-field order and the
+    lateral images), the sign B2's: a puller (B2 > 0) turns towards the wall's normal, a
+    pusher towards its plane."""
+    box = np.array([48.0, 48.0, 24.0])
+    th = np.radians(30.0)
+    p = np.array([[np.cos(th), 0.0, np.sin(th)]])
+    for B2 in (1.5, -1.5):
+        H, G, _, K = squirming_modes(np.array([1.0]), np.array([1.5]), np.array([B2]), p, ETA)
+        for h in (3.0, 6.0):
+            e = film_fcm(box, [1.0], rigid=[True], rotation=[True], derivative=True)
+            e.set_positions(np.array([[10.0, 10.0, h]]))
+            thdot = -e.solve(G=G, H=H, K=K).Omega[0, 1]
+            far = 3 * B2 / 16 * np.sin(th) * np.cos(th) * (1 / h**3 + 1 / (box[2] - h) ** 3)
+            assert np.sign(thdot) == np.sign(B2)
+            assert abs(thdot / far - 1) <= 0.05, (B2, h, thdot / far)
+
+
+def test_mirror_maps():
+    """R F, R S R (five coordinates too), the flags unchanged; images at (x, y, -z)."""
+    from squirmsim.fcm.engine import from_five, to_five
+
+    rng = np.random.default_rng(3)
+    S = rng.normal(size=(4, 3, 3))
+    S = 0.5 * (S + np.swapaxes(S, 1, 2))
+    S -= np.trace(S, axis1=1, axis2=2)[:, None, None] * np.eye(3) / 3
+    R = np.diag(MIRROR)
+    img = with_images(S, "tensor")[4:]
+    assert np.allclose(img, R @ S @ R)
+    assert np.allclose(from_five(with_images(to_five(S), "five")[4:]), img)
+    Y = rng.random((4, 3))
+    assert np.allclose(mirror_positions(Y)[4:], Y * [1, 1, -1])
+
+
+def _film_mobility(e, n):
+    """The 3n x 3n deterministic mobility of the placed engine, by unit forces."""
+    M = np.zeros((3 * n, 3 * n))
+    for j in range(3 * n):
+        f = np.zeros((n, 3))
+        f.flat[j] = 1.0
+        M[:, j] = e.solve(F=f).V.ravel()
+    return M
+
+
+def test_random_flow_meets_the_fdt_of_the_wall_bounded_mobility():
+    """Cov(V) of the symmetrised random flow = (2kT/dt) M_wall, for a sphere at h = 1.5a and
+    one mid-film (6 x 6 blocks, cross terms included), from 4000 draws: every entry within
+    4.5 standard errors (SE_ij² = (C_ii C_jj + C_ij²)/n; measured 2.4 at most). Power: the
+    doubled box's mobility without the image (an unsymmetrised flow's covariance) is >= 10
+    SE away in the near-wall sphere's M_zz (measured 18 SE; with the symmetrisation
+    removed this test fails at 13 SE); the flow at the wrong amplitude (x 2) misses every
+    diagonal entry by > 20 SE (measured 43)."""
+    box = np.array([10.0, 10.0, 6.0])
+    Y = np.array([[2.5, 2.5, 1.5], [7.5, 6.5, 3.0]])
+    e = film_fcm(box, [1.0, 1.0], tol=1e-3)
+    e.set_positions(Y)
+    kT, dt, n = 1.0, 1.0, 4000
+    M = _film_mobility(e, 2)
+    noise = e.random_flow(kT, dt, 5)
+    V = np.array([e.average(noise.draw(k), needM=np.zeros(2, bool))[0].ravel() for k in range(n)])
+    C = V.T @ V / n  # zero mean by construction (the draws are centred)
+    want = 2 * kT / dt * M
+    d = np.sqrt(np.diag(C))
+    se = np.sqrt((np.outer(d, d) ** 2 + C**2) / n)
+    assert np.all(np.abs(C - want) <= 4.5 * se), np.abs(C - want).max() / se.max()
+    # power: without the image the near-wall M_zz is the doubled box's self-mobility
+    F = np.zeros((4, 3))
+    F[0, 2] = 1.0
+    e.inner.set_positions(mirror_positions(Y))
+    unmirrored = 2 * kT / dt * e.inner.solve(F=F).V[0, 2]
+    assert abs(unmirrored - C[2, 2]) >= 10 * se[2, 2]
+    assert np.all(np.abs(2 * np.diag(want) - np.diag(C)) >= 20 * np.diag(se))
+
+
+FILM_TRACERS = """
+[domain]
+box = [16.0, 16.0, 8.0]
+walls = "stress-free"
+[fluid]
+viscosity = 1.0
+[thermal]
+kT = 1.0
+[[species]]
+name = "tracer"
+radius = 1.0
+rigid = false
+positions = [[3.0, 3.0, 1.5], [11.0, 3.0, 2.0], [3.0, 11.0, 2.5], [11.0, 11.0, 3.0]]
+[steric]
+enabled = false
+[time]
+dt = {dt}
+steps = 1
+[solver]
+tolerance = 1e-3
+"""
+
+
+@pytest.mark.parametrize(
+    "n, powered", [(3000, 2), pytest.param(12000, 4, marks=pytest.mark.slow)], ids=["3000", "12000"]
+)
+def test_drifter_corrector_carries_the_walls_thermal_drift(n, powered):
+    """The mean drifter-corrector step minus the Euler-Maruyama step of the same random flow
+    (whose mean is zero: a control variate that removes the step's O(√dt) noise) is
+    dt kT ∂M_zz/∂z, the drift kT ∇·M of a sphere at h = 1.5a, 2a, 2.5a, 3a, against central
+    differences of the deterministic wall mobility (±0.05a). Each sphere's mean within 4 SE
+    of kT ∂M_zz/∂z and of zero along the wall. Power: the drift (0.25, 0.15, 0.09, 0.05
+    μ0 kT/a) is >= 5 SE at the first `powered` heights (3000 steps: measured 12.7 and 7.5
+    SE at 1.5a and 2a; 12 000 steps: twice that, 5.0 SE at 3a)."""
+    from squirmsim.integrate.steppers import drifter_corrector, euler_maruyama
+    from squirmsim.model import Model
+    from squirmsim.scene import parse_scene
+
+    dt = 0.05
+    model = Model(parse_scene(FILM_TRACERS.format(dt=dt)), threads=1)
+    Y = np.array(model.scene.species[0].positions, float)
+    p = np.tile([0.0, 0.0, 1.0], (4, 1))  # passive: not turned
+    diff = np.empty((n, 4, 3))
+    for k in range(n):
+        Ydc = drifter_corrector(model, Y, p, k, dt)[0]
+        Yem = euler_maruyama(model, Y, p, k, dt)[0]
+        diff[k] = (Ydc - Yem) / (dt * model.kT)
+    mean = diff.mean(axis=0)
+    se = diff.std(axis=0, ddof=1) / np.sqrt(n)
+    # ∂M_zz/∂z of each sphere alone (the others' images are far: their share is < 1 % here)
+    e, delta = model.engine, 0.05
+    slope = np.empty(4)
+    for i in range(4):
+        mz = []
+        for s in (+1, -1):
+            Z = Y.copy()
+            Z[i, 2] += s * delta
+            e.set_positions(Z)
+            F = np.zeros((4, 3))
+            F[i, 2] = 1.0
+            mz.append(e.solve(F=F).V[i, 2])
+        slope[i] = (mz[0] - mz[1]) / (2 * delta)
+    assert np.all(np.abs(mean[:, 2] - slope) <= 4 * se[:, 2]), (mean[:, 2], slope, se[:, 2])
+    assert np.all(np.abs(mean[:, :2]) <= 4 * se[:, :2])
+    assert np.all(slope[:powered] >= 5 * se[:powered, 2]), slope / se[:, 2]
+
+
+FILM_EQUILIBRIUM = """
+[domain]
+box = [12.0, 12.0, 6.0]
+walls = "stress-free"
+[fluid]
+viscosity = 1.0
+[thermal]
+kT = 18.84955592153876  # 6 pi eta a: D0 = 1
+[[species]]
+name = "tracer"
+radius = 1.0
+rigid = false
+count = 6
+[time]
+dt = 0.02
+steps = 1
+seed = 3
+[solver]
+tolerance = 1e-3
+"""
+
+
+def _near_wall_share(stepper, steps=10000):
+    """Share of the time the tracers spend at h in [1.2a, 2a) of h in [1.2a, 3a) (above the
+    wall barrier, which acts below 1.1a), with its batch-means SE (20 blocks)."""
+    from squirmsim.model import Model
+    from squirmsim.scene import parse_scene
+
+    model = Model(parse_scene(FILM_EQUILIBRIUM), threads=1)
+    Y = np.array(model.scene.species[0].positions, float)
+    p = np.tile([0.0, 0.0, 1.0], (len(Y), 1))
+    Z = np.empty((steps, len(Y)))
+    for k in range(steps):
+        Y = stepper(model, Y, p, k, model.scene.time.dt)[0]
+        Z[k] = Y[:, 2]
+    h = np.minimum(Z, 6.0 - Z)
+    near = ((h >= 1.2) & (h < 2.0)).reshape(20, -1).sum(axis=1)
+    above = (h >= 1.2).reshape(20, -1).sum(axis=1)
+    share = near / above
+    return float(share.mean()), float(share.std(ddof=1) / np.sqrt(share.size))
+
+
+@pytest.mark.slow
+def test_brownian_spheres_between_walls_sample_the_uniform_density():
+    """Six Brownian spheres (D0 = 1, rms step 0.2a) in a film 12 x 12 x 6, 10 000 steps
+    (200 D0-times): above the wall barrier the Boltzmann density is uniform, a share 0.8/1.8
+    = 0.444 at h < 2a. The drifter-corrector meets it within 3 SE (measured 0.458, +1.0 SE);
+    Euler-Maruyama, which misses kT ∂M_zz/∂z, piles the spheres where they are slow, near
+    the walls: >= 3 SE above it (measured 0.509, +4.7 SE).
+
+    (In the barrier's zone, h < 1.1a, both pile up too: the step's random velocity is held
+    over the step while the barrier is sub-stepped, so a sphere pushed at the wall ends the
+    step where the barrier balances that velocity; docs/film.md.)"""
+    from squirmsim.integrate.steppers import drifter_corrector, euler_maruyama
+
+    uniform = 0.8 / 1.8
+    dc, se_dc = _near_wall_share(drifter_corrector)
+    em, se_em = _near_wall_share(euler_maruyama)
+    assert abs(dc - uniform) <= 3 * se_dc, (dc, se_dc)
+    assert em - uniform >= 3 * se_em, (em, se_em)
+
+
+# --- the walls in the barrier ----------------------------------------------------------
+def test_wall_barrier_is_the_pair_law_with_the_mirror_image():
+    """A sphere at height h feels F_ref (a/a_ref) q⁴ 2h/(2a) along the normal, q = (R² - 4h²)
+    / (R² - 4a²), R = 2.2a (the pair law with its image at 2h): from below h = 1.1a, at
+    both walls (pointing into the film), nothing beyond; no pair across a wall (the same
+    two spheres 1.05a from opposite walls, 2.1a apart through the periodic z of the box,
+    feel the walls alone)."""
+    from squirmsim.physics.steric import Barrier
+
+    Lz, a, fref = 8.0, 1.0, 10.0
+    b = Barrier([a, a, 5.0], [20.0, 20.0, Lz], fref, walls=True)  # a_ref = 5: scale a/5
+    Rr = 2.2 * a
+    for h in (1.02, 1.05, 1.09, 1.11, 3.0):
+        Y = np.array([[3.0, 3.0, h], [10.0, 10.0, Lz - h], [15.0, 15.0, 4.0]])
+        F = b.forces(Y)
+        q = max((Rr**2 - 4 * h * h) / (Rr**2 - 4 * a * a), 0.0)
+        want = fref * (a / 5.0) * q**4 * (2 * h) / (2 * a)
+        assert np.allclose(F[0], [0, 0, want], rtol=1e-12, atol=0)
+        assert np.allclose(F[1], [0, 0, -want], rtol=1e-12, atol=0)
+    Y = np.array([[3.0, 3.0, 1.05], [3.0, 3.0, Lz - 1.05], [15.0, 15.0, 4.0]])
+    F = b.forces(Y)
+    assert F[0, 2] > 0 and F[1, 2] < 0 and np.allclose(F[0, :2], 0) and np.allclose(F[0, 2], -F[1, 2])
+
+
+def test_wall_overlap_stop_and_substeps():
+    """`Overlap` below h = overlap_stop a names the wall, and so does a centre driven across
+    a wall that cannot hold it (the image law alone is even in h); a sphere driven at the
+    wall at 5 radii a step is held by the sub-stepped barrier at its force balance."""
+    from squirmsim.physics.steric import WALL_LOW, Barrier, ContactSubsteps, Overlap
+
+    b = Barrier([1.0, 1.0], [20.0, 20.0, 8.0], 5000.0, walls=True)
+    with pytest.raises(Overlap) as err:
+        b.forces(np.array([[3.0, 3.0, 0.69], [10.0, 10.0, 4.0]]))
+    assert err.value.j == WALL_LOW and "wall z = 0" in str(err.value)
+    Y = np.array([[3.0, 3.0, 1.3], [10.0, 10.0, 4.0]])
+    V = np.zeros((2, 3))
+    V[0, 2] = -5.0 / 0.1
+    out, _ = ContactSubsteps(b, ETA).advance(Y, V, 0.1, np.zeros((2, 3)))
+    mob = 1.0 / (6 * np.pi * ETA)
+    h = out[0, 2]
+    q = (2.2**2 - 4 * h * h) / (2.2**2 - 4)
+    assert 1.0 < h < 1.1 and abs(mob * 5000.0 * q**4 * h + V[0, 2]) <= 1e-3 * abs(V[0, 2])
+    weak = ContactSubsteps(Barrier([1.0, 1.0], [20.0, 20.0, 8.0], 10.0, walls=True), ETA)
+    with pytest.raises(Overlap) as err:
+        weak.advance(Y, 10 * V, 0.1, np.zeros((2, 3)))
+    assert err.value.j == WALL_LOW
+
+
+# --- the scene ---------------------------------------------------------------------------
+def _film_scene(extra_domain="", species=None, more=""):
+    species = species or '[[species]]\nname = "tracer"\nradius = 1.0\nrigid = false\ncount = 40\n'
+    return (
+        f'[domain]\nbox = [20.0, 20.0, 6.0]\nwalls = "stress-free"\n{extra_domain}'
+        f"[fluid]\nviscosity = 1.0\n{species}[time]\ndt = 0.01\nsteps = 2\n{more}"
+    )
+
+
+def test_scene_walls_key():
+    """walls = "stress-free" round-trips; random placement keeps each centre clear of both
+    walls by the barrier's range times its radius; a placed centre closer to a wall than
+    its radius is refused, naming the key; so is an unknown walls value."""
+    from squirmsim.scene import SceneError, parse_scene, scene_to_toml
+
+    sc = parse_scene(
+        _film_scene(
+            species='[[species]]\nname = "sq"\nradius = 2.0\ncount = 5\n'
+            '[[species]]\nname = "tracer"\nradius = 1.0\nrigid = false\ncount = 60\n'
+        )
+    )
+    assert sc.domain.film and sc.domain.walls == "stress-free"
+    for s in sc.species:
+        z = np.asarray(s.positions)[:, 2]
+        assert np.all(np.minimum(z, 6.0 - z) >= 1.1 * s.radius)
+    again = parse_scene(scene_to_toml(sc))
+    assert again.domain == sc.domain and 'walls = "stress-free"' in scene_to_toml(sc)
+    assert parse_scene(_film_scene().replace('walls = "stress-free"\n', "")).domain.walls == "periodic"
+    with pytest.raises(SceneError) as err:
+        parse_scene(_film_scene(species='[[species]]\nname = "t"\nradius = 1.0\npositions = [[5.0, 5.0, 0.9]]\n'))
+    assert err.value.key == "species.t.positions" and "across a wall" in str(err.value)
+    with pytest.raises(SceneError) as err:
+        parse_scene(_film_scene().replace('"stress-free"', '"no-slip"'))
+    assert err.value.key == "domain.walls"
+
+
+def test_fast_method_between_walls():
+    """At kT = 0 the fast method in a film gives the full model's velocities and rotations
+    (a squirmer 1.5 radii from the wall among tracers) within the tolerance 1e-3 of max|V|
+    (measured 1.0e-4, rotation 1.4e-5), as tests/test_fast.py checks in the box; with Brownian motion it is
+    refused, naming solver.method (its small particles' noise is the periodic cube's)."""
+    from squirmsim.model import Model
+    from squirmsim.scene import SceneError, parse_scene
+
+    species = (
+        '[[species]]\nname = "sq"\nradius = 3.0\nswim_speed = 1.0\nbeta = 0.5\n'
+        "positions = [[10.0, 10.0, 4.5]]\norientations = [[0.6, 0.0, -0.8]]\n"
+        '[[species]]\nname = "tracer"\nradius = 1.0\nrigid = false\n'
+        "positions = [[14.2, 10.0, 3.0], [10.0, 6.5, 1.5], [6.0, 10.0, 10.0], [15.0, 15.0, 1.3]]\n"
+    )
+    text = _film_scene(species=species).replace("[20.0, 20.0, 6.0]", "[32.0, 32.0, 12.0]")
+    out = {}
+    for method in ("fcm", "fast"):
+        sc = parse_scene(text + f'[solver]\nmethod = "{method}"\ntolerance = 1e-3\n')
+        m = Model(sc, threads=1)
+        Y = np.concatenate([s.positions for s in sc.species])
+        p = np.tile([0.0, 0.0, 1.0], (m.N, 1))
+        p[0] = sc.species[0].orientations[0]
+        out[method] = m.velocities(Y, p, 0.0)
+    V, W = out["fcm"]
+    assert rel(out["fast"][0], V) <= 1e-3 and np.abs(out["fast"][1] - W).max() <= 1e-3 * np.abs(V).max()
+    with pytest.raises(SceneError) as err:
+        Model(parse_scene(text + '[thermal]\nkT = 0.1\n[solver]\nmethod = "fast"\n'))
+    assert err.value.key == "solver.method"
+
+
+def test_film_diffusivity_pools_the_film_plane(tmp_path):
+    """In a film the MSD and D_eff pool x and y only: tracers diffusing with D in the plane
+    and held in z (bounded by the walls) give D (16 blocks, 3 SE ~ 3 %); pooling z too
+    would give 2D/3, 30 SE off. H5MD's box boundary across a film is "none"."""
+    from squirmsim.analysis.diffusion import fit_msd
+    from squirmsim.analysis.msd import scene_msd
+    from squirmsim.analysis.pool import SeedPool
+    from squirmsim.io import h5md
+    from tests.test_analysis_synth import brownian, write_trajectory
+
+    rng = np.random.default_rng(4)
+    d, dtf = 0.5, 0.01
+    u = brownian(rng, 300, 400, d, dtf, 10.0)
+    u[:, :, 2] = 3.0 + 0.1 * np.sin(np.arange(400))[:, None]  # held between the walls
+    scene = '[domain]\nbox = [10.0, 10.0, 6.0]\nwalls = "stress-free"\n'
+    path = tmp_path / "film.h5"
+    write_trajectory(path, {"tracer": {"unwrapped": u, "radius": 1.0}}, [10.0, 10.0, 6.0], dtf, scene=scene)
+    with SeedPool([path], "tracer", blocks_per_file=16) as pool:
+        msd = scene_msd(pool)
+    assert msd.axes == (0, 1)
+    fit = fit_msd(msd)
+    assert abs(fit.d_eff - d) < 3 * fit.d_eff_se and fit.d_eff_se < 0.02 * d
+    assert h5md._boundary(scene) == [b"periodic", b"periodic", b"none"]
+
+
+def test_film_run_end_to_end(tmp_path):
+    """`squirmsim run` of a film (a squirmer, Brownian tracers, the barrier): the stored
+    field has both walls' planes with u_z = 0 there (to float32 rounding of max |u|) and
+    slips along them; the box boundary across the film is "none"; positions stay inside;
+    `validate` names the walls."""
+    import subprocess
+
+    import h5py
+
+    from tests.conftest import cli, env
+
+    scene = tmp_path / "film.toml"
+    scene.write_text(
+        _film_scene(
+            species='[[species]]\nname = "sq"\nradius = 2.0\ncount = 2\nswim_speed = 1.0\nbeta = 0.5\n'
+            '[[species]]\nname = "tracer"\nradius = 1.0\nrigid = false\ncount = 30\n',
+            more='[thermal]\nkT = 0.05\n[output]\npath = "film.h5"\nevery = 1\nfields_every = 2\n'
+            "[solver]\ntolerance = 1e-3\n",
+        )
+    )
+    p = subprocess.run(cli("run", scene), cwd=tmp_path, env=env(), capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    with h5py.File(tmp_path / "film.h5") as f:
+        assert list(f["particles/tracer/box"].attrs["boundary"]) == [b"periodic", b"periodic", b"none"]
+        u = f["fields/velocity/value"][-1]
+        z = f["particles/tracer/position/value"][:, :, 2]
+    scale = np.abs(u).max()
+    assert scale > 0 and np.abs(u[2][:, :, [0, -1]]).max() <= 1e-6 * scale
+    assert np.abs(u[0][:, :, 0]).max() > 1e-3 * scale
+    assert z.min() > 1.0 and z.max() < 5.0
+    v = subprocess.run(cli("validate", scene), cwd=tmp_path, env=env(), capture_output=True, text=True, timeout=300)
+    assert v.returncode == 0 and "stress-free at z = 0 and z = 6" in v.stdout
+
+
+def test_film_run_interrupted_then_resumed_is_bit_identical(tmp_path):
+    """A Brownian film with squirmers (drifter-corrector, the wall barrier, fields),
+    interrupted by SIGTERM at step 7 and resumed, ends bit-identical to the uninterrupted
+    run; so does a rerun on 2 threads (the random flow is keyed on (seed, step, stream))."""
+    from squirmsim import run as R
+    from squirmsim.scene import load_scene
+    from tests.conftest import assert_same_file
+    from tests.test_resume import Interrupt
+
+    text = _film_scene(
+        species='[[species]]\nname = "sq"\nradius = 2.0\ncount = 2\nswim_speed = 1.0\nbeta = 0.5\n'
+        '[[species]]\nname = "tracer"\nradius = 1.0\nrigid = false\ncount = 12\n',
+        more="[thermal]\nkT = 0.05\n[output]\nevery = 2\nfields_every = 4\ncheckpoint_every = 5\n"
+        "[solver]\ntolerance = 1e-3\nthreads = 1\n",
+    ).replace("steps = 2", "steps = 12")
+    sc = tmp_path / "film.toml"
+    sc.write_text(text)
+    ref = tmp_path / "ref.h5"
+    R.run(load_scene(sc), path=ref)
+    out = tmp_path / "run.h5"
+    res = R.run(load_scene(sc), path=out, progress=Interrupt(7))
+    assert res.interrupted and res.step == 7
+    res2 = R.run(load_scene(sc), path=out, resume=True)
+    assert not res2.interrupted and res2.start_step == 7
+    assert_same_file(out, ref)
+    two = tmp_path / "two.h5"
+    R.run(load_scene(sc), path=two, threads=2)
+    assert_same_file(two, ref)
