@@ -176,12 +176,6 @@ def film_engine(scene: Scene, radii, rigid, swims, squirms, opts: dict, wisdom=N
         return MirrorWalls(box, radii, make_inner, rigid=rigid, rotation=swims, squirms=squirms)
     from .fcm.fast import FastFCM, classify, fast_spacing, large_envelopes
 
-    if scene.thermal.kT > 0:
-        raise SceneError(
-            "solver.method",
-            '"fast" between walls has no Brownian motion: its small particles carry the periodic '
-            "cube's self-mobility, not the film's; use method = \"fcm\" (or kT = 0)",
-        )
     try:
         classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
     except ValueError as e:

@@ -21,7 +21,8 @@ import pytest
 
 from squirmsim.fcm import accuracy
 from squirmsim.fcm.engine import FCM
-from squirmsim.fcm.walls import MIRROR, MirrorWalls, doubled_box, film_field, mirror_positions, with_images
+from squirmsim.fcm.mirror import MIRROR, doubled_box, mirror_positions, with_images
+from squirmsim.fcm.walls import MirrorWalls, film_field
 from squirmsim.physics.squirmers import squirming_modes
 from tests.reference import lattice
 
@@ -226,27 +227,53 @@ def test_random_flow_meets_the_fdt_of_the_wall_bounded_mobility():
     assert np.all(np.abs(2 * np.diag(want) - np.diag(C)) >= 20 * np.diag(se))
 
 
-FILM_TRACERS = """
-[domain]
-box = [16.0, 16.0, 8.0]
-walls = "stress-free"
-[fluid]
-viscosity = 1.0
-[thermal]
-kT = 1.0
-[[species]]
-name = "tracer"
-radius = 1.0
-rigid = false
-positions = [[3.0, 3.0, 1.5], [11.0, 3.0, 2.0], [3.0, 11.0, 2.5], [11.0, 11.0, 3.0]]
-[steric]
-enabled = false
-[time]
-dt = {dt}
-steps = 1
-[solver]
-tolerance = 1e-3
-"""
+def _dc_minus_em(model, n, idx):
+    """(mean, SE) over n steps from the scene's positions of (drifter-corrector step -
+    Euler-Maruyama step of the same random flow) / (dt kT), for the particles idx."""
+    from squirmsim.integrate.steppers import drifter_corrector, euler_maruyama
+
+    Y = np.concatenate([s.positions for s in model.scene.species]).astype(float)
+    p = np.tile([0.0, 0.0, 1.0], (model.N, 1))  # passive particles: not turned
+    dt = model.scene.time.dt
+    diff = np.empty((n, len(idx), 3))
+    for k in range(n):
+        step = drifter_corrector(model, Y, p, k, dt)[0] - euler_maruyama(model, Y, p, k, dt)[0]
+        diff[k] = step[idx] / (dt * model.kT)
+    return diff.mean(axis=0), diff.std(axis=0, ddof=1) / np.sqrt(n)
+
+
+def _mzz_slopes(engine, Y, idx, delta=0.05):
+    """∂M_zz/∂z of each particle of idx by central differences (±delta) of the engine's
+    deterministic mobility (its own force, the others at rest)."""
+    out = np.empty(len(idx))
+    for n, i in enumerate(idx):
+        mz = []
+        for s in (+1, -1):
+            Z = Y.copy()
+            Z[i, 2] += s * delta
+            engine.set_positions(Z)
+            F = np.zeros_like(Y)
+            F[i, 2] = 1.0
+            mz.append(engine.solve(F=F).V[i, 2])
+        out[n] = (mz[0] - mz[1]) / (2 * delta)
+    return out
+
+
+def _brownian_film(box, species, solver):
+    """A Brownian film scene (kT = 1, η = 1, no barrier) with its species and solver tables;
+    time.dt is left as {dt}."""
+    return (
+        f'[domain]\nbox = {box}\nwalls = "stress-free"\n[fluid]\nviscosity = 1.0\n[thermal]\nkT = 1.0\n'
+        f"{species}[steric]\nenabled = false\n[time]\ndt = {{dt}}\nsteps = 1\n[solver]\n{solver}"
+    )
+
+
+FILM_TRACERS = _brownian_film(
+    "[16.0, 16.0, 8.0]",
+    '[[species]]\nname = "tracer"\nradius = 1.0\nrigid = false\n'
+    "positions = [[3.0, 3.0, 1.5], [11.0, 3.0, 2.0], [3.0, 11.0, 2.5], [11.0, 11.0, 3.0]]\n",
+    "tolerance = 1e-3\n",
+)
 
 
 @pytest.mark.parametrize(
@@ -260,34 +287,15 @@ def test_drifter_corrector_carries_the_walls_thermal_drift(n, powered):
     of kT ∂M_zz/∂z and of zero along the wall. Power: the drift (0.25, 0.15, 0.09, 0.05
     μ0 kT/a) is >= 5 SE at the first `powered` heights (3000 steps: measured 12.7 and 7.5
     SE at 1.5a and 2a; 12 000 steps: twice that, 5.0 SE at 3a)."""
-    from squirmsim.integrate.steppers import drifter_corrector, euler_maruyama
     from squirmsim.model import Model
     from squirmsim.scene import parse_scene
 
-    dt = 0.05
-    model = Model(parse_scene(FILM_TRACERS.format(dt=dt)), threads=1)
-    Y = np.array(model.scene.species[0].positions, float)
-    p = np.tile([0.0, 0.0, 1.0], (4, 1))  # passive: not turned
-    diff = np.empty((n, 4, 3))
-    for k in range(n):
-        Ydc = drifter_corrector(model, Y, p, k, dt)[0]
-        Yem = euler_maruyama(model, Y, p, k, dt)[0]
-        diff[k] = (Ydc - Yem) / (dt * model.kT)
-    mean = diff.mean(axis=0)
-    se = diff.std(axis=0, ddof=1) / np.sqrt(n)
+    model = Model(parse_scene(FILM_TRACERS.format(dt=0.05)), threads=1)
+    idx = np.arange(4)
+    mean, se = _dc_minus_em(model, n, idx)
     # ∂M_zz/∂z of each sphere alone (the others' images are far: their share is < 1 % here)
-    e, delta = model.engine, 0.05
-    slope = np.empty(4)
-    for i in range(4):
-        mz = []
-        for s in (+1, -1):
-            Z = Y.copy()
-            Z[i, 2] += s * delta
-            e.set_positions(Z)
-            F = np.zeros((4, 3))
-            F[i, 2] = 1.0
-            mz.append(e.solve(F=F).V[i, 2])
-        slope[i] = (mz[0] - mz[1]) / (2 * delta)
+    Y = np.array(model.scene.species[0].positions, float)
+    slope = _mzz_slopes(model.engine, Y, idx)
     assert np.all(np.abs(mean[:, 2] - slope) <= 4 * se[:, 2]), (mean[:, 2], slope, se[:, 2])
     assert np.all(np.abs(mean[:, :2]) <= 4 * se[:, :2])
     assert np.all(slope[:powered] >= 5 * se[:powered, 2]), slope / se[:, 2]
@@ -442,8 +450,8 @@ def test_scene_walls_key():
 def test_fast_method_between_walls():
     """At kT = 0 the fast method in a film gives the full model's velocities and rotations
     (a squirmer 1.5 radii from the wall among tracers) within the tolerance 1e-3 of max|V|
-    (measured 1.0e-4, rotation 1.4e-5), as tests/test_fast.py checks in the box; with Brownian motion it is
-    refused, naming solver.method (its small particles' noise is the periodic cube's)."""
+    (measured 1.0e-4, rotation 1.4e-5), as tests/test_fast.py checks in the box; a film too
+    thin for its pair corrections is refused, naming solver.method."""
     from squirmsim.model import Model
     from squirmsim.scene import SceneError, parse_scene
 
@@ -464,9 +472,10 @@ def test_fast_method_between_walls():
         out[method] = m.velocities(Y, p, 0.0)
     V, W = out["fcm"]
     assert rel(out["fast"][0], V) <= 1e-3 and np.abs(out["fast"][1] - W).max() <= 1e-3 * np.abs(V).max()
-    with pytest.raises(SceneError) as err:
-        Model(parse_scene(text + '[thermal]\nkT = 0.1\n[solver]\nmethod = "fast"\n'))
-    assert err.value.key == "solver.method"
+    with pytest.raises(SceneError) as err:  # its pair corrections need the doubled box's half
+        thin = text.replace("[32.0, 32.0, 12.0]", "[32.0, 32.0, 8.0]").replace("[6.0, 10.0, 10.0]", "[6.0, 10.0, 5.0]")
+        Model(parse_scene(thin + '[solver]\nmethod = "fast"\n'))
+    assert err.value.key == "solver.method" and "too small" in str(err.value)
 
 
 def test_film_diffusivity_pools_the_film_plane(tmp_path):
@@ -556,3 +565,118 @@ def test_film_run_interrupted_then_resumed_is_bit_identical(tmp_path):
     two = tmp_path / "two.h5"
     R.run(load_scene(sc), path=two, threads=2)
     assert_same_file(two, ref)
+
+
+# --- the fast method's small particles in a film ------------------------------------------
+FAST_FILM = _brownian_film(
+    "[40.0, 40.0, 14.0]",
+    '[[species]]\nname = "big"\nradius = 3.0\npositions = [[30.0, 30.0, 7.0]]\n'
+    '[[species]]\nname = "tracer"\nradius = 1.0\nrigid = false\n'
+    "positions = [[5.0, 5.0, 1.3], [15.0, 5.0, 2.0], [5.0, 15.0, 3.0], [15.0, 15.0, 7.0]]\n",
+    'method = "fast"\ntolerance = 1e-3\n',
+)
+
+
+def _fast_film_model(dt=0.05):
+    from squirmsim.model import Model
+    from squirmsim.scene import parse_scene
+
+    return Model(parse_scene(FAST_FILM.format(dt=dt)), threads=1)
+
+
+def test_small_particles_remainder_completes_the_grid_to_the_exact_mobility():
+    """fcm.film_remainder: the part of a small particle's film mobility that the grid's modes
+    do not carry. Its self term plus the grid's modes (summed here directly) is the doubled
+    box's exact periodic FCM self-mobility, and its image term plus theirs the exact pair
+    mobility of the particle and its image at 2z ẑ (the lattice oracle), to 1e-9 μ0, at
+    h = 1.3a and 3.5a; in the cube it is the Hasimoto self-mobility less the grid's share
+    that fcm.fast draws (rel 1e-10)."""
+    from squirmsim.fcm.fast import FastFCM
+    from squirmsim.fcm.film_remainder import SmallRemainder
+
+    m = _fast_film_model()
+    e = m.engine
+    m.engine.random_flow(1.0, 0.05, 1)
+    box2, grid2 = e.inner.stokes.box, e.inner.stokes.grid
+    sig = float(e.inner.sigD[e._small[0]])
+    mu0 = 1.0 / (6 * np.pi * ETA)
+    # the grid's modes, summed here: (1/V) Σ e^{-k²σ²} G (I - k̂k̂) e^{ik·x} over |m_i| < n_i/2
+    ms = [np.arange(-((n - 1) // 2), (n - 1) // 2 + 1) for n in grid2]
+    kx, ky, kz = np.meshgrid(*[2 * np.pi * mm / L for mm, L in zip(ms, box2)], indexing="ij")
+    k2 = kx**2 + ky**2 + kz**2
+    k2[k2 == 0] = np.inf
+    g = np.exp(-k2 * sig**2) / (ETA * k2) / np.prod(box2)
+    proj = [1 - kx**2 / k2, 1 - ky**2 / k2, 1 - kz**2 / k2]
+    for z in (1.3, 3.5):
+        r, _ = e._remainder.diagonal(np.full(e._small.size, z))
+        grid_self = np.array([np.sum(g * p) for p in proj])
+        grid_image = np.array([np.sum(g * p * np.cos(2 * kz * z)) for p in proj])
+        M = lattice.mobility_lattice(box2, [[3.0, 4.0, z], [3.0, 4.0, -z]], [1.0, 1.0], eta=ETA)
+        exact_self, exact_image = np.diag(M[:3, :3]), np.diag(M[:3, 3:])
+        r_self = e._remainder.self_term()[0]
+        assert np.abs(r_self + grid_self - exact_self).max() <= 1e-9 * mu0
+        assert np.abs((r[0] - r_self) * MIRROR + grid_image - exact_image).max() <= 1e-9 * mu0
+    # the cube: fcm.fast's remainder
+    L, R = 20.0, np.array([2.0, 2.0, 1.0])
+    f = FastFCM((L,) * 3, ETA, R, R > 1.5, rigid=R > 1.5, tolerance=1e-3)
+    f.random_flow(1.0, 1.0, 1)
+    mu, mg = f.small_mobility
+    cube = SmallRemainder(f.stokes.box, f.stokes.grid, f.sigD[f.isml], ETA).self_term()
+    assert np.allclose(cube, (mu - mg)[:, None], rtol=1e-10, atol=0)
+
+
+def test_fast_method_random_velocities_meet_the_film_fdt():
+    """The fast method's small particles in a film: the symmetrised grid flow at their
+    Gaussian plus the height-dependent remainder have the covariance (2kT/dt) M of the full
+    model's wall mobility (each tracer's 3 x 3 block, h = 1.3a ... mid-film), 4000 draws,
+    every entry within 4.5 SE (measured 1.9 at most). Power: the unmirrored grid noise (the
+    doubled box's M_zz at h = 1.3a) is >= 10 SE away (measured 45); the remainder itself is ~1 % of μ0 on
+    this grid, below this test's power: the test above holds it to 1e-9."""
+    m = _fast_film_model()
+    e = m.engine
+    Y = np.concatenate([s.positions for s in m.scene.species])
+    e.set_positions(Y)
+    n, kT, dt = 4000, m.kT, m.scene.time.dt
+    V = np.array([e.average(m.noise.draw(k), needM=np.zeros(m.N, bool))[0][1:] for k in range(n)])
+    full = film_fcm(m.box, m.radii, tol=1e-3)
+    full.set_positions(Y)
+    worst = 0.0
+    for t in range(4):
+        C = V[:, t].T @ V[:, t] / n
+        Mt = np.zeros((3, 3))
+        for j in range(3):
+            F = np.zeros((m.N, 3))
+            F[1 + t, j] = 1.0
+            Mt[:, j] = full.solve(F=F).V[1 + t]
+        want = 2 * kT / dt * Mt
+        d = np.sqrt(np.diag(C))
+        se = np.sqrt((np.outer(d, d) ** 2 + C**2) / n)
+        worst = max(worst, float((np.abs(C - want) / se).max()))
+        if t == 0:
+            F = np.zeros((2 * m.N, 3))
+            F[1, 2] = 1.0
+            full.inner.set_positions(mirror_positions(Y))
+            unmirrored = 2 * kT / dt * full.inner.solve(F=F).V[1, 2]
+            full.set_positions(Y)
+            assert abs(unmirrored - C[2, 2]) >= 10 * se[2, 2]
+    assert worst <= 4.5, worst
+
+
+@pytest.mark.slow
+def test_fast_method_carries_the_films_thermal_drift():
+    """As test_drifter_corrector_carries_the_walls_thermal_drift, with the fast method: the
+    mean drifter-corrector step less the Euler-Maruyama step of the same noise is kT ∂M_zz/∂z
+    of the full model's wall mobility (central differences), within 4 SE at h = 1.3a, 2a, 3a
+    and zero mid-film and along the wall; the drift at 1.3a and 2a is >= 5 SE (3000 steps,
+    ~60 s). The remainder's own share of the drift, kT ∂r_zz/∂z, is ~1 % of it on this grid."""
+    from squirmsim.model import Model
+    from squirmsim.scene import parse_scene
+
+    m = _fast_film_model()
+    idx = np.arange(1, 5)
+    mean, se = _dc_minus_em(m, 3000, idx)
+    full = Model(parse_scene(FAST_FILM.format(dt=0.05).replace('method = "fast"', 'method = "fcm"')), threads=1)
+    slope = _mzz_slopes(full.engine, np.concatenate([s.positions for s in m.scene.species]), idx)
+    assert np.all(np.abs(mean[:, 2] - slope) <= 4 * se[:, 2]), (mean[:, 2], slope, se[:, 2])
+    assert np.all(np.abs(mean[:, :2]) <= 4 * se[:, :2])
+    assert np.all(slope[:2] >= 5 * se[:2, 2]), slope / se[:, 2]

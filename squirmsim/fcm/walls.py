@@ -18,9 +18,10 @@ The random flow (`MirroredFlow`) is the doubled domain's, symmetrised,
 ũ_s = (ũ + 𝓡ũ)/√2 with (𝓡u)(x, y, z) = R u(x, y, -z): its covariance is the doubled
 domain's times (1 + 𝓡), i.e. 2kT/dt times the wall-bounded mobility J G (1 + 𝓡) Jᵀ,
 so the FDT holds for the mobility `solve` applies (tests/test_walls.py). The fast
-method's small particles also draw independent increments sized by the periodic cube's
-self-mobility, not the film's: a scene refuses the fast method with Brownian motion
-between walls (model.film_engine).
+method's small particles draw, besides the grid's flow, an independent increment of the
+part of their mobility the grid does not carry: in a film that part depends on the
+height (fcm.film_remainder), so it is drawn here, at each evaluation's heights, with the
+thermal drift of its gradient.
 
 The doubled FFT was chosen over FFTW's real-to-real (DCT/DST) kinds on the half grid,
 measured: `benchmarks/film_transforms.py` (docs/film.md, "Speed").
@@ -34,44 +35,11 @@ from typing import Any
 
 import numpy as np
 
+from .. import rng
 from .engine import Solution
-
-MIRROR = np.array([1.0, 1.0, -1.0])  # R, as a vector of signs
-# R T R of a symmetric traceless T in engine.STRESSLET_BASIS coordinates: xz and yz flip
-MIRROR_FIVE = np.array([1.0, 1.0, 1.0, -1.0, -1.0])
-_TENSOR_SIGNS = np.outer(MIRROR, MIRROR)
-
-
-def doubled_box(box) -> np.ndarray:
-    """The periodic box whose mirror-symmetric flows are the film's: (Lx, Ly, 2 Lz)."""
-    b = np.broadcast_to(np.asarray(box, float), (3,)).copy()
-    b[2] *= 2.0
-    return b
-
-
-def mirror_positions(Y: np.ndarray) -> np.ndarray:
-    """(2N, 3): the particles then their images (x, y, -z)."""
-    Y = np.asarray(Y, float)
-    return np.concatenate([Y, Y * MIRROR])
-
-
-def with_images(A: np.ndarray | None, kind: str) -> np.ndarray | None:
-    """Per-particle array A and its images' after it: kind "vector" (R a), "tensor" (R T R),
-    "five" (R T R in five coordinates), "flag" (the same)."""
-    if A is None:
-        return None
-    A = np.asarray(A)
-    if kind == "vector":
-        image = A * MIRROR
-    elif kind == "tensor":
-        image = A * _TENSOR_SIGNS
-    elif kind == "five":
-        image = A * MIRROR_FIVE
-    elif kind == "flag":
-        image = A
-    else:
-        raise ValueError(f"unknown kind {kind!r}")
-    return np.concatenate([A, image])
+from .fast import STREAM_SMALL_NOISE
+from .film_remainder import SmallRemainder
+from .mirror import doubled_box, mirror_positions, with_images
 
 
 def symmetrise_spectrum(spec: np.ndarray) -> None:
@@ -96,8 +64,9 @@ class MirroredFlow:
     inner flow's own spectrum hook (the fast method filters its small particles' copies
     there), so every copy of the flow has the walls' symmetry."""
 
-    def __init__(self, inner):
+    def __init__(self, inner, on_draw=None):
         self.inner = inner
+        self.on_draw = on_draw  # called with the step after each draw (the small particles' increments)
         after = inner.on_spectrum
 
         def hook(spec):
@@ -116,7 +85,10 @@ class MirroredFlow:
         return self.inner.step
 
     def draw(self, step: int) -> np.ndarray:
-        return self.inner.draw(step)
+        field = self.inner.draw(step)
+        if self.on_draw is not None:
+            self.on_draw(int(step))
+        return field
 
     def memory_bytes(self) -> int:
         return int(self.inner.memory_bytes())
@@ -147,6 +119,12 @@ class MirrorWalls:
         self.timers = self.inner.timers
         self.counts = self.inner.counts
         self.noise = None
+        self.positions = None
+        # the fast method's spectrally coupled particles (theirs, not their images'): their
+        # Brownian remainder depends on the height (fcm.film_remainder), drawn here
+        isml = getattr(self.inner, "isml", None)
+        self._small = np.zeros(0, np.int64) if isml is None else np.asarray(isml)[np.asarray(isml) < N]
+        self._remainder = None
 
     # --- what the contract lists ---------------------------------------------------------
     @property
@@ -167,6 +145,7 @@ class MirrorWalls:
         Y = np.asarray(Y, float)
         if Y.shape != (self.N, 3):
             raise ValueError(f"positions must have shape ({self.N}, 3), not {Y.shape}")
+        self.positions = Y
         self.inner.set_positions(mirror_positions(Y))
 
     def solve(self, F=None, G=None, H=None, K=None, S0=None, background=None) -> Solution:
@@ -179,8 +158,15 @@ class MirrorWalls:
             background=background,
         )
         N = self.N
+        V = sol.V[:N]
+        if self._is_noise(background):
+            # the remainder at the corrector's point, and the other half of its drift (the
+            # midpoint gives (kT/2) ∂r_zz/∂z: `_small_increments`)
+            inc, drift = self._small_increments()
+            V[self._small] += inc
+            V[self._small, 2] += drift
         return Solution(
-            sol.V[:N],
+            V,
             sol.Omega[:N],
             sol.E[:N],
             sol.S[:N],
@@ -193,7 +179,26 @@ class MirrorWalls:
 
     def average(self, u, *, needM=None):
         V, M = self.inner.average(u, needM=with_images(needM, "flag"))
-        return V[: self.N], M[: self.N]
+        V = V[: self.N]
+        if self._is_noise(u):
+            V[self._small] += self._small_increments()[0]
+        return V, M[: self.N]
+
+    def _is_noise(self, u) -> bool:
+        return self._remainder is not None and u is not None and u is self.noise.field
+
+    def _small_increments(self):
+        """The small particles' independent increments of the step at their present heights,
+        sqrt(2 kT r(z)/dt) ξ (ξ drawn once a step, as the random flow), and (kT/2) ∂r_zz/∂z.
+        Evaluated at the drifter's start and again at the corrector's midpoint with the same
+        ξ, the increment's correlation with the drifter's supplies the other (kT/2) ∂r_zz/∂z
+        (Itô: E[√r(z + ½dt V₀) ξ] √(2kT/dt) = (kT/2) ∂r/∂z + O(dt))."""
+        r, dr = self._remainder.diagonal(self.positions[self._small, 2])
+        kT, dt = self._noise_kT_dt
+        return np.sqrt(2.0 * kT * r / dt) * self._xi, 0.5 * kT * dr
+
+    def _draw_small(self, step: int) -> None:
+        rng.fill_normal(self._xi, self._seed, step, STREAM_SMALL_NOISE)
 
     def rigid_strain(self, u) -> np.ndarray:
         return self._half_five(self.inner.rigid_strain(u))
@@ -221,7 +226,19 @@ class MirrorWalls:
         return self._half_five(self.inner.force_strain(with_images(F, "vector")))
 
     def random_flow(self, kT, dt, seed):
-        self.noise = MirroredFlow(self.inner.random_flow(kT, dt, seed))
+        inner = self.inner.random_flow(kT, dt, seed)
+        on_draw = None
+        if getattr(inner, "small_std", None) is not None:
+            # the fast method: the inner engine's increments are the periodic cube's; the film's
+            # depend on the height and are drawn here instead
+            inner.small_std[:] = 0.0
+            e = self.inner
+            self._remainder = SmallRemainder(e.stokes.box, e.stokes.grid, e.sigD[self._small], e.eta)
+            self._xi = np.zeros((self._small.size, 3))
+            self._noise_kT_dt = (float(kT), float(dt))
+            self._seed = int(seed)
+            on_draw = self._draw_small
+        self.noise = MirroredFlow(inner, on_draw)
         return self.noise
 
     def rest(self) -> None:
