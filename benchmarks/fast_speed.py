@@ -49,8 +49,12 @@ def fft_floor(grid, threads):
     return nine
 
 
+CONTACTS_MAX = 2000  # each placement checks every particle: O(N) each, so capped (125 500 tracers)
+
+
 def contact_state(scene, model, Y):
-    """Every tenth tracer put at 1.05 (a_s + a_t) from a squirmer: barrier forces on."""
+    """Every tenth tracer (at most CONTACTS_MAX) put at 1.05 (a_s + a_t) from a squirmer:
+    barrier forces on."""
     Y = Y.copy()
     sq = [s for s in scene.species if s.swims or s.rigid]
     tr = [s for s in scene.species if not (s.swims or s.rigid)]
@@ -60,7 +64,7 @@ def contact_state(scene, model, Y):
     itr = np.arange(model.slices[tr[0].name].start, model.slices[tr[0].name].stop)
     rng = np.random.default_rng(5)
     box = model.box
-    for k, i in enumerate(itr[::10]):
+    for k, i in enumerate(itr[::10][:CONTACTS_MAX]):
         j = isq[k % isq.size]
         for _ in range(100):
             d = rng.normal(size=3)
@@ -75,6 +79,32 @@ def contact_state(scene, model, Y):
     return Y
 
 
+def lattice_tracers(scene_path, n, path="/tmp/fast_speed_tracers.npy"):
+    """n tracer centres on the coarsest cubic lattice of the box that has n points clear of
+    the scene's squirmers (placed from its seed) by the barrier's range, a random subset of
+    them (seed 0); saved as .npy for species.tracer.positions."""
+    sc = load_scene(scene_path, ["species.tracer.count=1"])
+    box = np.asarray(sc.domain.box, float)
+    big = [s for s in sc.species if s.swims or s.rigid]
+    X = np.concatenate([s.positions for s in big])
+    reach = np.concatenate([np.full(s.count, 1.1 * (s.radius + 1.0)) for s in big])
+    m = int(np.ceil(n ** (1 / 3)))
+    while True:
+        g = (np.arange(m) + 0.5) / m
+        pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) * box
+        ok = np.ones(len(pts), bool)
+        for x, r in zip(X, reach):
+            d = pts - x
+            d -= box * np.round(d / box)
+            ok &= (d * d).sum(axis=1) > r * r
+        if ok.sum() >= n:
+            break
+        m += 1
+    pick = np.random.default_rng(0).choice(np.flatnonzero(ok), n, replace=False)
+    np.save(path, pts[pick])
+    return path
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("scene")
@@ -86,6 +116,10 @@ def main():
     over = ["output.path=/tmp/fast_speed.h5"]
     if a.tracers:
         over.append(f"species.tracer.count={a.tracers}")
+        if a.tracers * 4 / 3 * np.pi * 1.1**3 > 0.3 * np.prod(load_scene(a.scene).domain.box):
+            # too dense for random placement (125 500 tracers of 1 um in the paper's box are 37 %
+            # by volume): a lattice clear of the squirmers instead
+            over.append(f'species.tracer.positions="{lattice_tracers(a.scene, a.tracers)}"')
     scenes = {m: load_scene(a.scene, over + [f'solver.method="{m}"']) for m in ("fcm", "fast")}
     # the floor is timed with FFTW_MEASURE plans: the fast engine with the same planning too
     # (the scenes' default "estimate" is the bit-reproducible choice)
@@ -97,7 +131,8 @@ def main():
     print(f"scene {a.scene}  N = {fast.N}  threads {fast.threads}")
     print(f"fast grid {e.grid}  Sigma {e.Sigma:.4g}  tau {e.tau:.4g}  pair cut-off {e.pair_cutoff:.4g}")
     Y, p = initial_state(scenes["fast"], fast)
-    Yc = contact_state(scenes["fast"], fast, Y)
+    # tracers on a dense lattice have no room to be moved into contact: agreement at the start
+    Yc = Y if a.tracers and "species.tracer.positions" in " ".join(over) else contact_state(scenes["fast"], fast, Y)
     t = 0.0
     Vf, Wf = fast.velocities(Yc, p, t)
     if "fcm" in models:
