@@ -95,17 +95,19 @@ def fast_grid(scene: Scene):
 
 
 def memory_needed(scene: Scene, grid=None) -> tuple[int, tuple[int, int, int]]:
-    """(bytes of the engine's buffers and tables, the grid they are for), before allocating."""
+    """(bytes of the engine's buffers and tables, the grid they are for), before allocating.
+    A film's engine holds the doubled box (twice the points in z) and the particles' images."""
+    film = 2 if scene.domain.film else 1
     if grid is None and scene.solver.method == "fast":
         fast = fast_grid(scene)
         if fast is not None:
             grid, groups = fast
-            return int(buffer_bytes(scene, grid) * (1 + FAST_GROUP_FACTOR * groups)), grid
+            return int(film * buffer_bytes(scene, grid) * (1 + FAST_GROUP_FACTOR * groups)), grid
     if grid is None:
         from .model import resolve_grid  # grid arithmetic only: nothing is allocated
 
         grid = resolve_grid(scene)
-    return buffer_bytes(scene, grid), grid
+    return film * buffer_bytes(scene, grid), grid
 
 
 def check_memory(scene: Scene, grid=None) -> int:

@@ -680,3 +680,23 @@ def test_fast_method_carries_the_films_thermal_drift():
     assert np.all(np.abs(mean[:, 2] - slope) <= 4 * se[:, 2]), (mean[:, 2], slope, se[:, 2])
     assert np.all(np.abs(mean[:, :2]) <= 4 * se[:, :2])
     assert np.all(slope[:2] >= 5 * se[:2, 2]), slope / se[:, 2]
+
+
+def test_preflight_memory_counts_the_doubled_box():
+    """A film's engine holds the doubled box and the images: the preflight estimate is the
+    X
+        the box's estimate would be half of it."""
+    from squirmsim import preflight
+    from squirmsim.model import Model
+    from squirmsim.scene import parse_scene
+
+    sc = parse_scene(
+        _film_scene(
+            species='[[species]]\nname = "sq"\nradius = 2.0\ncount = 3\n'
+            '[[species]]\nname = "tracer"\nradius = 1.0\nrigid = false\ncount = 30\n',
+            more='[thermal]\nkT = 0.05\n[solver]\ntolerance = 1e-3\ntwo_grid = "off"\n',
+        )
+    )
+    need, _ = preflight.memory_needed(sc)
+    have = Model(sc, threads=1).memory_bytes()
+    assert abs(need / have - 1) <= 0.1, need / have
