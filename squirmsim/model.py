@@ -118,35 +118,46 @@ def make_engine(scene: Scene, radii, rigid, swims, squirms, threads: int, wisdom
     if scene.domain.film:
         return film_engine(scene, radii, rigid, swims, squirms, opts, wisdom)
     if scene.solver.method != "fast":
-        grid = resolve_grid(scene)
-        return FCM(
-            box,
-            grid,
-            scene.viscosity,
-            radii,
-            rigid=rigid,
-            rotation=swims,
-            two_grid=scene.solver.two_grid,
-            wisdom=wisdom,
-            **opts,
-        )
-    from .fcm.fast import FastFCM, check_fast  # the engine is the only difference
+        return _full_model(scene, opts, wisdom, box, resolve_grid(scene), radii, rigid, swims)
+    from .fcm.fast import check_fast  # the engine is the only difference
 
     try:
         check_fast([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0], scene.thermal.kT, box)
-        return FastFCM(
-            box,
-            scene.viscosity,
-            radii,
-            rigid | swims,
-            rigid=rigid,
-            rotation=swims,
-            squirms=squirms,
-            wisdom=wisdom,
-            **opts,
-        )
+        return _fast_model(scene, opts, wisdom, box, radii, rigid, swims, squirms)
     except ValueError as e:
         raise SceneError("solver.method", str(e)) from None
+
+
+def _full_model(scene: Scene, opts: dict, wisdom, box, grid, radii, rigid, rotation, velocity=None) -> FCM:
+    return FCM(
+        box,
+        grid,
+        scene.viscosity,
+        radii,
+        rigid=rigid,
+        rotation=rotation,
+        two_grid=scene.solver.two_grid,
+        wisdom=wisdom,
+        velocity=velocity,
+        **opts,
+    )
+
+
+def _fast_model(scene: Scene, opts: dict, wisdom, box, radii, rigid, rotation, squirms, grid=None):
+    from .fcm.fast import FastFCM
+
+    return FastFCM(
+        box,
+        scene.viscosity,
+        radii,
+        rigid | rotation,
+        rigid=rigid,
+        rotation=rotation,
+        squirms=squirms,
+        grid=grid,
+        wisdom=wisdom,
+        **opts,
+    )
 
 
 def film_engine(scene: Scene, radii, rigid, swims, squirms, opts: dict, wisdom=None) -> MobilityEngine:
@@ -160,21 +171,10 @@ def film_engine(scene: Scene, radii, rigid, swims, squirms, opts: dict, wisdom=N
         nx, ny, nz = resolve_grid(scene)
 
         def make_inner(box2, radii2, rigid2, rotation2, _squirms2, velocity):
-            return FCM(
-                box2,
-                (nx, ny, 2 * nz),
-                scene.viscosity,
-                radii2,
-                rigid=rigid2,
-                rotation=rotation2,
-                two_grid=scene.solver.two_grid,
-                wisdom=wisdom,
-                velocity=velocity,
-                **opts,
-            )
+            return _full_model(scene, opts, wisdom, box2, (nx, ny, 2 * nz), radii2, rigid2, rotation2, velocity)
 
         return MirrorWalls(box, radii, make_inner, rigid=rigid, rotation=swims, squirms=squirms)
-    from .fcm.fast import FastFCM, classify, fast_spacing, large_envelopes
+    from .fcm.fast import classify, fast_spacing, large_envelopes
 
     try:
         classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
@@ -186,18 +186,7 @@ def film_engine(scene: Scene, radii, rigid, swims, squirms, opts: dict, wisdom=N
     nx, ny, nz = accuracy.smooth_grid(box, h)
 
     def make_fast(box2, radii2, rigid2, rotation2, squirms2, _velocity):
-        return FastFCM(
-            box2,
-            scene.viscosity,
-            radii2,
-            rigid2 | rotation2,
-            rigid=rigid2,
-            rotation=rotation2,
-            squirms=squirms2,
-            grid=(nx, ny, 2 * nz),
-            wisdom=wisdom,
-            **opts,
-        )
+        return _fast_model(scene, opts, wisdom, box2, radii2, rigid2, rotation2, squirms2, (nx, ny, 2 * nz))
 
     try:
         return MirrorWalls(box, radii, make_fast, rigid=rigid, rotation=swims, squirms=squirms)

@@ -131,8 +131,43 @@ def describe(scene: Scene, timing: bool = True) -> str:
             line += f"  sigma_T/h = {sT / h.max():.2f}"
         line += f"  support {'x'.join(str(2 * k + 1) for k in m)}"
         L.append(line)
+    L += _physics_lines(scene, model)
+    L += _fast_method(scene, model)
+    steps = scene.time.steps
+    tu = f" {scene.units.time}" if scene.units.time else ""
+    L.append(
+        f"time       dt = {scene.time.dt:g}{tu}, {steps} steps (t = {steps * scene.time.dt:g}{tu}), "
+        f"integrator {integ}, seed {scene.time.seed}"
+    )
+    frames, size = output_estimate(scene, model.grid)
+    L.append(
+        f"output     {scene.output.path}: {frames} frames (~{_fmt_bytes(size)})"
+        f"{', fields every ' + str(scene.output.fields_every) if scene.output.fields_every else ', no fields'}"
+        f", checkpoint every {scene.output.checkpoint_every}"
+    )
+    buffers = model.memory_bytes()
+    if timing:
+        cost = _timing(sim)
+        L.append(
+            f"memory     ~{_fmt_bytes(peak_rss_bytes())} peak, measured over the timed steps (this process: "
+            f"{_fmt_bytes(buffers)} grid buffers and Gaussian tables, the rest Python, Numba's kernels, "
+            f"FFTW plans and scratch)"
+        )
+        L.append(cost)
+    else:
+        L.append(
+            f"memory     ~{_fmt_bytes(base + buffers)} ({_fmt_bytes(buffers)} grid buffers and Gaussian tables "
+            f"+ {_fmt_bytes(base)} for Python, Numba and the libraries; a run's scratch comes on top: "
+            f"validate without --no-timing measures the peak)"
+        )
+    return "\n".join(L)
+
+
+def _physics_lines(scene: Scene, model) -> list[str]:
+    """`validate`'s physics block: what the scene switches on, and how."""
     ph = model.physics
-    L.append("physics")
+    box, grid = model.box, model.grid
+    L = ["physics"]
     rigidity = (
         f"on: {ph.rigid} rigid spheres, CG to {model.engine.cg_tolerance:g}" if ph.rigid else "off (no rigid particles)"
     )
@@ -179,35 +214,7 @@ def describe(scene: Scene, timing: bool = True) -> str:
     else:
         L.append("  steric        off")
     L.append(f"  forces        {'on' if ph.forces else 'off'}")
-    L += _fast_method(scene, model)
-    steps = scene.time.steps
-    tu = f" {scene.units.time}" if scene.units.time else ""
-    L.append(
-        f"time       dt = {scene.time.dt:g}{tu}, {steps} steps (t = {steps * scene.time.dt:g}{tu}), "
-        f"integrator {integ}, seed {scene.time.seed}"
-    )
-    frames, size = output_estimate(scene, model.grid)
-    L.append(
-        f"output     {scene.output.path}: {frames} frames (~{_fmt_bytes(size)})"
-        f"{', fields every ' + str(scene.output.fields_every) if scene.output.fields_every else ', no fields'}"
-        f", checkpoint every {scene.output.checkpoint_every}"
-    )
-    buffers = model.memory_bytes()
-    if timing:
-        cost = _timing(sim)
-        L.append(
-            f"memory     ~{_fmt_bytes(peak_rss_bytes())} peak, measured over the timed steps (this process: "
-            f"{_fmt_bytes(buffers)} grid buffers and Gaussian tables, the rest Python, Numba's kernels, "
-            f"FFTW plans and scratch)"
-        )
-        L.append(cost)
-    else:
-        L.append(
-            f"memory     ~{_fmt_bytes(base + buffers)} ({_fmt_bytes(buffers)} grid buffers and Gaussian tables "
-            f"+ {_fmt_bytes(base)} for Python, Numba and the libraries; a run's scratch comes on top: "
-            f"validate without --no-timing measures the peak)"
-        )
-    return "\n".join(L)
+    return L
 
 
 def _spacing_needed(scene: Scene) -> tuple[float, str]:

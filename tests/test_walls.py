@@ -25,6 +25,7 @@ from squirmsim.fcm.mirror import MIRROR, doubled_box, mirror_positions, with_ima
 from squirmsim.fcm.walls import MirrorWalls, film_field
 from squirmsim.physics.squirmers import squirming_modes
 from tests.reference import lattice
+from tests.test_fcm import _mobility_matrix
 
 ETA = 1.0
 
@@ -187,16 +188,6 @@ def test_mirror_maps():
     assert np.allclose(mirror_positions(Y)[4:], Y * [1, 1, -1])
 
 
-def _film_mobility(e, n):
-    """The 3n x 3n deterministic mobility of the placed engine, by unit forces."""
-    M = np.zeros((3 * n, 3 * n))
-    for j in range(3 * n):
-        f = np.zeros((n, 3))
-        f.flat[j] = 1.0
-        M[:, j] = e.solve(F=f).V.ravel()
-    return M
-
-
 def test_random_flow_meets_the_fdt_of_the_wall_bounded_mobility():
     """Cov(V) of the symmetrised random flow = (2kT/dt) M_wall, for a sphere at h = 1.5a and
     one mid-film (6 x 6 blocks, cross terms included), from 4000 draws: every entry within
@@ -208,9 +199,8 @@ def test_random_flow_meets_the_fdt_of_the_wall_bounded_mobility():
     box = np.array([10.0, 10.0, 6.0])
     Y = np.array([[2.5, 2.5, 1.5], [7.5, 6.5, 3.0]])
     e = film_fcm(box, [1.0, 1.0], tol=1e-3)
-    e.set_positions(Y)
     kT, dt, n = 1.0, 1.0, 4000
-    M = _film_mobility(e, 2)
+    M = _mobility_matrix(e, Y)
     noise = e.random_flow(kT, dt, 5)
     V = np.array([e.average(noise.draw(k), needM=np.zeros(2, bool))[0].ravel() for k in range(n)])
     C = V.T @ V / n  # zero mean by construction (the draws are centred)
@@ -639,16 +629,12 @@ def test_fast_method_random_velocities_meet_the_film_fdt():
     n, kT, dt = 4000, m.kT, m.scene.time.dt
     V = np.array([e.average(m.noise.draw(k), needM=np.zeros(m.N, bool))[0][1:] for k in range(n)])
     full = film_fcm(m.box, m.radii, tol=1e-3)
-    full.set_positions(Y)
+    M = _mobility_matrix(full, Y)
     worst = 0.0
     for t in range(4):
         C = V[:, t].T @ V[:, t] / n
-        Mt = np.zeros((3, 3))
-        for j in range(3):
-            F = np.zeros((m.N, 3))
-            F[1 + t, j] = 1.0
-            Mt[:, j] = full.solve(F=F).V[1 + t]
-        want = 2 * kT / dt * Mt
+        i = 3 * (1 + t)
+        want = 2 * kT / dt * M[i : i + 3, i : i + 3]
         d = np.sqrt(np.diag(C))
         se = np.sqrt((np.outer(d, d) ** 2 + C**2) / n)
         worst = max(worst, float((np.abs(C - want) / se).max()))

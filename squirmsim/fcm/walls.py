@@ -149,14 +149,7 @@ class MirrorWalls:
         self.inner.set_positions(mirror_positions(Y))
 
     def solve(self, F=None, G=None, H=None, K=None, S0=None, background=None) -> Solution:
-        sol = self.inner.solve(
-            F=with_images(F, "vector"),
-            G=with_images(G, "tensor"),
-            H=with_images(H, "vector"),
-            K=with_images(K, "tensor"),
-            S0=with_images(S0, "tensor"),
-            background=background,
-        )
+        sol = self.inner.solve(**_forcing_with_images(F, G, H, K, S0), background=background)
         N = self.N
         V = sol.V[:N]
         if self._is_noise(background):
@@ -208,12 +201,7 @@ class MirrorWalls:
 
     def coarse_rigidity(self, F=None, G=None, H=None, K=None, S0=None, background_strain=None):
         S = self.inner.coarse_rigidity(
-            F=with_images(F, "vector"),
-            G=with_images(G, "tensor"),
-            H=with_images(H, "vector"),
-            K=with_images(K, "tensor"),
-            S0=with_images(S0, "tensor"),
-            background_strain=with_images(background_strain, "five"),
+            **_forcing_with_images(F, G, H, K, S0), background_strain=with_images(background_strain, "five")
         )
         return None if S is None else S[: self.N]
 
@@ -253,6 +241,13 @@ class MirrorWalls:
 
     def memory_bytes(self) -> int:
         return int(self.inner.memory_bytes())
+
+
+def _forcing_with_images(F, G, H, K, S0) -> dict:
+    """The solve's forcing of the 2N particles: each array and its images' (R F, R G R, ...)."""
+    kinds = {"F": "vector", "G": "tensor", "H": "vector", "K": "tensor", "S0": "tensor"}
+    given = {"F": F, "G": G, "H": H, "K": K, "S0": S0}
+    return {k: with_images(a, kinds[k]) for k, a in given.items()}
 
 
 def film_field(u: np.ndarray) -> np.ndarray:

@@ -1,0 +1,83 @@
+"""How long Brownian spheres stay in a film's wall-barrier zone (docs/film.md, "Noticed").
+
+Six Brownian spheres (a = 1, D0 = 1) in a film 12 x 12 x 6, the drifter-corrector, 10 000
+steps: the time per unit height at h in [1.0a, 1.1a) (the barrier acts below 1.1a) and in
+bins above it, each over the mean above 1.2a (1 = the uniform Boltzmann density; the
+barrier's 0.85 kT at contact would give less than 1 in its zone).
+
+    python benchmarks/film_barrier_zone.py [--steps 10000] -> benchmarks/results/film_barrier_zone.txt
+"""
+
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+SCENE = """
+[domain]
+box = [12.0, 12.0, 6.0]
+walls = "stress-free"
+[fluid]
+viscosity = 1.0
+[thermal]
+kT = 18.84955592153876
+[[species]]
+name = "tracer"
+radius = 1.0
+rigid = false
+count = 6
+[time]
+dt = {dt}
+steps = 1
+seed = 3
+[solver]
+tolerance = 1e-3
+[steric]
+strength = {strength}
+"""
+EDGES = np.array([1.0, 1.1, 1.5, 2.0, 2.5, 3.0])
+CASES = [(0.005, '"auto"'), (0.02, '"auto"'), (0.02, "2000.0")]
+
+
+def zone_density(case, steps):
+    from squirmsim.integrate.steppers import drifter_corrector
+    from squirmsim.model import Model
+    from squirmsim.scene import parse_scene
+
+    dt, strength = case
+    m = Model(parse_scene(SCENE.format(dt=dt, strength=strength)), threads=1)
+    Y = np.array(m.scene.species[0].positions, float)
+    p = np.tile([0.0, 0.0, 1.0], (len(Y), 1))
+    Z = np.empty((steps, len(Y)))
+    for k in range(steps):
+        Y = drifter_corrector(m, Y, p, k, dt)[0]
+        Z[k] = Y[:, 2]
+    h = np.minimum(Z, 6.0 - Z)
+    dens = np.histogram(h, bins=EDGES)[0] / np.diff(EDGES)
+    above = (h >= 1.2).sum() / 1.8
+    return dens / above, m.barrier.strength
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=10000)
+    ap.add_argument("-o", default=str(Path(__file__).parent / "results" / "film_barrier_zone.txt"))
+    a = ap.parse_args()
+    with ProcessPoolExecutor(len(CASES)) as pool:
+        out = list(pool.map(zone_density, CASES, [a.steps] * len(CASES)))
+    bins = "  ".join(f"[{lo:g},{hi:g})" for lo, hi in zip(EDGES[:-1], EDGES[1:]))
+    lines = [
+        f"# python benchmarks/film_barrier_zone.py --steps {a.steps}",
+        f"# dt  F_ref  density per unit height / mean above 1.2a, h/a bins {bins}",
+    ]
+    for (dt, _), (dens, fref) in zip(CASES, out):
+        lines.append(f"{dt:g}  {fref:.4g}  " + "  ".join(f"{d:.3f}" for d in dens))
+    Path(a.o).write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
