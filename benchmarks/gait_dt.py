@@ -1,6 +1,7 @@
 """What time step the chlamydomonas gait (beat period T = 0.0189 s) needs.
 
-    python benchmarks/gait_dt.py [--integrator midpoint|drifter-corrector] > benchmarks/results/gait_dt.txt
+    python benchmarks/gait_dt.py [--integrator midpoint|drifter-corrector|drifter-corrector-paper] \
+        [--gait steady] >> benchmarks/results/gait_dt.txt
 
 A chlamydomonas squirmer (a = 5, mean U = 49.5 um/s, the paper's gait, mean beta 0.5)
 with five tracers (a = 1) around it, no Brownian motion, explicit midpoint; the
@@ -71,7 +72,8 @@ def displacements(dt, integrator, gait):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--integrator", default="midpoint", choices=("midpoint", "drifter-corrector", "euler"))
+    schemes = ("midpoint", "drifter-corrector", "drifter-corrector-paper", "euler")
+    ap.add_argument("--integrator", default="midpoint", choices=schemes)
     ap.add_argument("--gait", default="chlamydomonas", choices=("chlamydomonas", "steady"))
     a = ap.parse_args()
     integrator, gait = a.integrator, a.gait

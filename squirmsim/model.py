@@ -22,6 +22,7 @@ from .fcm import accuracy
 from .fcm.engine import FCM
 from .fcm.predictor import RigidityPredictor
 from .fcm.protocol import EngineOptions, MobilityEngine, background_grid_of
+from .integrate.carried import CarriedVelocity
 from .physics import squirmers
 from .physics.steric import Barrier, ContactSubsteps, default_strength
 from .scene_types import Scene, SceneError
@@ -296,6 +297,7 @@ class Model:
             # for the warm start's background strain (one fine gather fewer a step)
             self.noise.on_spectrum = self._cut_noise
         self.predictor = RigidityPredictor(self.N, self.rigid, coarse=coarse_predictor)
+        self.carried = CarriedVelocity()  # the drifter-corrector's, from one step to the next
         self.cg_iterations = 0
         self.cg_residual = 0.0
         self.warm_residual = 0.0  # of the last solve's warm start, against cg_tolerance
@@ -473,14 +475,16 @@ class Model:
 
     # --- what a checkpoint keeps beyond positions and S ------------------------------------
     def predictor_state(self) -> dict:
-        """The warm start's history (RigidityPredictor.state) and the barrier's mean force."""
-        d = self.predictor.state()
+        """The warm start's history (RigidityPredictor.state), the barrier's mean force and
+        the drifter-corrector's carried velocity."""
+        d = self.predictor.state() | self.carried.state()
         if np.any(self._F_barrier_mean):
             d["F_barrier_mean"] = self._F_barrier_mean
         return d
 
     def restore_predictor(self, state: dict) -> None:
         self.predictor.restore(state)
+        self.carried.restore(state)
         v = state.get("F_barrier_mean")
         self._F_barrier_mean = np.zeros((self.N, 3)) if v is None else np.array(v, float)
 

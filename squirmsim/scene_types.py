@@ -126,7 +126,7 @@ class Time:
     dt: float
     steps: int
     seed: int = 0
-    integrator: str = "auto"  # auto | euler | midpoint | euler-maruyama | drifter-corrector
+    integrator: str = "auto"  # auto | euler | midpoint | euler-maruyama | drifter-corrector | drifter-corrector-paper
 
 
 @dataclass

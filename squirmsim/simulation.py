@@ -220,6 +220,7 @@ class Simulation:
         if Y.shape != (N, 3) or p.shape != (N, 3) or (S is not None and np.shape(S) != (N, 3, 3)):
             raise ValueError(f"state does not fit the scene's {N} particles")
         self._step, self._Y, self._p, self._V = int(step), Y, p, None
+        self.model.carried.clear()  # a checkpoint's comes back with restore_predictor
         if S is not None:
             self.model.S = np.asarray(S, float)
 

@@ -337,7 +337,8 @@ def _near_wall_share(stepper, steps=10000):
 def test_brownian_spheres_between_walls_sample_the_uniform_density():
     """Six Brownian spheres (D0 = 1, rms step 0.2a) in a film 12 x 12 x 6, 10 000 steps
     (200 D0-times): above the wall barrier the Boltzmann density is uniform, a share 0.8/1.8
-    = 0.444 at h < 2a. The drifter-corrector meets it within 3 SE (measured 0.458, +1.0 SE);
+    = 0.444 at h < 2a. The drifter-corrector meets it within 3 SE (measured 0.453, +0.6 SE;
+    the paper's form, without the carried velocity, 0.458, +1.0 SE);
     Euler-Maruyama, which misses kT ∂M_zz/∂z, piles the spheres where they are slow, near
     the walls: >= 3 SE above it (measured 0.509, +4.7 SE).
 

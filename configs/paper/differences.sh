@@ -18,6 +18,8 @@
 #                4 * 6 pi eta a_sw U); per-pair scaling. Same initial state and noise: the
 #                differences are the barrier's, not the seeds'.
 #   box230_10    10 %, L = 230 um (2 320 squirmers, 10 040 tracers), 2 s, 1 seed
+#   box230_5     5 %, L = 230 um (~1 160 squirmers), 2 s, 1 seed   (D_eff(phi_v) at L = 230 um)
+#   box230_15    15 %, L = 230 um (~3 490 squirmers), 2 s, 1 seed
 #   fcm_15       15 %, L = 115 um, 4 s, 1 seed, the full model (192^3): the spot check at 15 %
 #   barrier_2.2  2.2 %, L = 115 um, 4 s, 1 seed: range 1.1 and 1.2 (the largest effect at 10 %)
 set -eu
@@ -49,8 +51,8 @@ for stage in $stages; do
             --set "$fast" $bd --vary steric.strength=9.425,18.85,75.40,150.8 || true
         squirmsim sweep "$here/phi_10.toml" --seeds "${SEEDS:-1}" -o "$out/barrier_scaling_10" $par \
             --set "$fast" $bd --set 'steric.scaling="pair"' || true ;;
-    box230_10)
-        squirmsim sweep "$here/phi_10.toml" --seeds "${SEEDS:-1}" -o "$out/box230_10" $par \
+    box230_10 | box230_5 | box230_15)
+        squirmsim sweep "$here/phi_${stage#box230_}.toml" --seeds "${SEEDS:-1}" -o "$out/$stage" $par \
             --set "$fast" $big --set time.duration=2.0 || true ;;
     barrier_2.2)
         squirmsim sweep "$here/phi_2.2.toml" --seeds "${SEEDS:-1}" -o "$out/barrier_range_2.2" $par \

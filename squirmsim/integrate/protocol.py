@@ -14,9 +14,13 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from .carried import CarriedVelocity
+
 
 @runtime_checkable
 class SteppableModel(Protocol):
+    carried: CarriedVelocity  # what a drifter-corrector step hands to the next (checkpointed)
+
     def velocities(
         self, Y: np.ndarray, p: np.ndarray, t: float, background: Any | None = None, span: float = 0.0
     ) -> tuple[np.ndarray, np.ndarray]:

@@ -60,18 +60,38 @@ def euler_maruyama(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: in
 
 
 def drifter_corrector(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
-    """Midpoint drifter-corrector (Delmotte & Keaveny 2015; model.md §5).
+    """Midpoint drifter-corrector (Delmotte & Keaveny 2015; model.md §5), second order in
+    the deterministic flow.
 
-    Drifter: the random flow alone, Δ-averaged without stresslets, plus swimming, moves
-    the particles to the midpoint; the corrector solves everything there with the same
-    random flow. The correlation of the two random velocities supplies kT ∇·M.
+    Drifter: the random flow alone, Δ-averaged without stresslets, plus swimming, plus the
+    hydrodynamic velocity the previous step left (`carried`: for no solve, the midpoint to
+    O(dt²) instead of O(dt)), moves the particles to the midpoint; the corrector solves
+    everything there with the same random flow. The correlation of the two random
+    velocities supplies kT ∇·M; the carried velocity is independent of this step's noise,
+    so it moves the midpoint without touching that correlation.
     """
+    return _drifter_corrector(model, Y, p, step, dt, carry=True)
+
+
+def drifter_corrector_paper(model: SteppableModel, Y: np.ndarray, p: np.ndarray, step: int, dt: float) -> StepResult:
+    """The drifter-corrector as the paper's code has it: the drifter moves by the random
+    flow and swimming only (first order in the flow that advects the tracers)."""
+    return _drifter_corrector(model, Y, p, step, dt, carry=False)
+
+
+def _drifter_corrector(model, Y, p, step, dt, carry):
     t = step * dt
     field = model.random_flow(step)
-    V0 = model.noise_velocity(Y, field) + model.swim_velocity(p, t + 0.25 * dt, span=0.5 * dt)
+    Vnoise = model.noise_velocity(Y, field)
+    V0 = Vnoise + model.swim_velocity(p, t + 0.25 * dt, span=0.5 * dt)
+    carried = model.carried.get(step, Y) if carry else None
+    if carried is not None:
+        V0 = V0 + carried
     Ym = Y + 0.5 * dt * V0
     V, W = model.velocities(Ym, p, t + 0.5 * dt, background=field, span=dt)
     Yn, Vm = _advance(model, Y, V, dt)
+    if carry:  # what moved the particles, less this step's noise and their own swimming
+        model.carried.put(step, Yn, Vm - Vnoise - model.swim_velocity(p, t + 0.5 * dt, span=dt))
     return Yn, rotate(p, dt * W), Vm
 
 
@@ -80,6 +100,7 @@ INTEGRATORS: dict[str, Stepper] = {  # the registry: time.integrator names -> st
     "midpoint": midpoint,
     "euler-maruyama": euler_maruyama,
     "drifter-corrector": drifter_corrector,
+    "drifter-corrector-paper": drifter_corrector_paper,
 }
 
 
