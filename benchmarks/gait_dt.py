@@ -1,10 +1,10 @@
 """What time step the chlamydomonas gait (beat period T = 0.0189 s) needs.
 
-    python benchmarks/gait_dt.py [--integrator midpoint|drifter-corrector|drifter-corrector-paper] \
+    PYTHONPATH=. python benchmarks/gait_dt.py [--integrator midpoint|drifter-corrector|drifter-corrector-paper] \
         [--gait steady] >> benchmarks/results/gait_dt.txt
 
 A chlamydomonas squirmer (a = 5, mean U = 49.5 um/s, the paper's gait, mean beta 0.5)
-with five tracers (a = 1) around it, no Brownian motion, explicit midpoint; the
+with five tracers (a = 1) around it, no Brownian motion, the integrator asked for; the
 displacements after 0.096 s (5.08 beats, a multiple of every dt) at dt = 2.5e-4, 5e-4,
 1e-3, 2e-3 against dt = 1.25e-4 (the reference): relative error of the squirmer's and the
 tracers' displacements. The tracers sit 1.5-4 radii from the squirmer's surface, where its oscillating flow is
@@ -15,52 +15,10 @@ import argparse
 
 import numpy as np
 
-from squirmsim.scene import parse_scene
 from squirmsim.simulation import Simulation
+from tests.test_steppers import gait_scene as scene  # the scene tests/test_steppers.py holds to its order
 
 T = 0.0189
-TRACERS = [[20.0, 20.0, 31.5], [27.0, 20.0, 20.0], [20.0, 12.0, 24.0], [14.0, 26.0, 16.0], [25.0, 25.0, 27.0]]
-
-
-def scene(dt, integrator="midpoint", gait="chlamydomonas"):
-    pos = ", ".join(f"[{x}, {y}, {z}]" for x, y, z in TRACERS)
-    return parse_scene(f"""
-[domain]
-box = 40.0
-grid = "auto"
-[fluid]
-viscosity = 1.0e-3
-[thermal]
-kT = 0.0
-[[species]]
-name = "squirmer"
-radius = 5.0
-count = 1
-positions = [[20.0, 20.0, 20.0]]
-orientations = [[0.0, 0.0, 1.0]]
-swim_speed = 49.54
-beta = 0.5
-flow = true
-gait = "{gait}"
-phase = "synchronous"
-rigid = true
-[[species]]
-name = "tracer"
-radius = 1.0
-count = 5
-positions = [{pos}]
-rigid = false
-[time]
-dt = {dt!r}
-steps = {int(round(0.096 / dt))}
-seed = 1
-integrator = "{integrator}"
-[output]
-path = "unused.h5"
-checkpoint_every = 0
-[solver]
-tolerance = 1e-2
-""")
 
 
 def displacements(dt, integrator, gait):

@@ -114,3 +114,36 @@ def test_fast_engine_splits_beyond_the_dense_limit():
         out.append(sol)
     assert rel(out[1].V, out[0].V) <= 2e-4
     assert rel(out[1].S, out[0].S) <= 2e-3
+
+
+def test_dense_suspension_meets_the_velocity_tolerance():
+    """436 squirming rigid spheres in the paper box (15 %, the split map), cold start: the
+    velocities within the tolerance of the same engine converged to a 1e-7 residual with
+    the dense map. The CG's stop on the strain residual is what this tests: at 10x the
+    velocity tolerance it accepted a residual of 1.3e-3 that left 9.0e-4 in V (4.5x the
+    tolerance); at 5x, 3.3e-5 (measured)."""
+    from squirmsim.physics.squirmers import squirming_modes
+    from squirmsim.placement import random_orientations, random_positions
+
+    rng = np.random.default_rng(7)
+    nl, ns = 436, 300
+    box = np.full(3, L)
+    radii = np.concatenate([np.full(nl, A), np.full(ns, 1.0)])
+    Y = random_positions(box, radii, rng, gap=1.05)
+    p = random_orientations(nl, rng)
+    large = radii > 2.0
+    H, G, _, _ = squirming_modes(np.full(nl, A), np.full(nl, 150.0), np.full(nl, 75.0), p, ETA)
+    Gf = np.zeros((nl + ns, 3, 3))
+    Hf = np.zeros((nl + ns, 3))
+    Gf[:nl], Hf[:nl] = G, H
+    kw = dict(rigid=large, rotation=large, tolerance=2e-4)
+    ref = FastFCM(box, ETA, radii, large, dense_max_rigid=1000, **kw)
+    ref.coarse.cg_tolerance = 1e-7
+    ref.set_positions(Y)
+    want = ref.solve(G=Gf, H=Hf)
+    e = FastFCM(box, ETA, radii, large, **kw)
+    assert isinstance(e.coarse.dense_rigidity, SplitRigidity)
+    e.set_positions(Y)
+    got = e.solve(G=Gf, H=Hf)
+    assert got.residual <= e.cg_tolerance
+    assert rel(got.V, want.V) <= 2e-4, rel(got.V, want.V)

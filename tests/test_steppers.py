@@ -20,7 +20,8 @@ TRACERS = [[20.0, 20.0, 31.5], [27.0, 20.0, 20.0], [20.0, 12.0, 24.0], [14.0, 26
 DURATION = 0.096
 
 
-def _scene(dt, integrator, gait):
+def gait_scene(dt, integrator="midpoint", gait="chlamydomonas"):
+    """benchmarks/gait_dt.py's scene too."""
     pos = ", ".join(f"[{x}, {y}, {z}]" for x, y, z in TRACERS)
     return parse_scene(f"""
 [domain]
@@ -61,7 +62,7 @@ tolerance = 1e-2
 
 
 def _tracer_error(gait, integrator, dt, ref):
-    sim = Simulation(_scene(dt, integrator, gait))
+    sim = Simulation(gait_scene(dt, integrator, gait))
     Y0 = sim.positions("tracer")
     sim.step(sim.scene.time.steps)
     d = sim.positions("tracer") - Y0
@@ -69,7 +70,7 @@ def _tracer_error(gait, integrator, dt, ref):
 
 
 def _reference(gait):
-    sim = Simulation(_scene(2.5e-4, "midpoint", gait))
+    sim = Simulation(gait_scene(2.5e-4, "midpoint", gait))
     Y0 = sim.positions("tracer")
     sim.step(sim.scene.time.steps)
     return sim.positions("tracer") - Y0
@@ -109,7 +110,7 @@ def test_carried_velocity_only_for_the_step_that_follows():
     ended is not. The registry names both schemes."""
     assert INTEGRATORS["drifter-corrector"] is drifter_corrector
     assert INTEGRATORS["drifter-corrector-paper"] is drifter_corrector_paper
-    sc = _scene(2e-3, "drifter-corrector", "steady")
+    sc = gait_scene(2e-3, "drifter-corrector", "steady")
     model = Model(sc)
     Y = np.concatenate([s.positions for s in sc.species]).astype(float)
     p = np.tile([0.0, 0.0, 1.0], (model.N, 1))

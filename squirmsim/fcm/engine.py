@@ -38,7 +38,7 @@ STRESSLET_BASIS = np.array(
 )
 
 
-CG_TOLERANCE_FACTOR = 10.0
+CG_TOLERANCE_FACTOR = 5.0  # the strain residual's stop, in units of the velocity tolerance
 # The coarse solves that predict the warm start stop at this fraction of the CG tolerance
 PREDICTOR_CG_FACTOR = 0.1
 # Rigid particles up to this many get the dense rigidity map (use_dense_rigidity): its
@@ -121,9 +121,11 @@ class FCM:
         self.h = self.stokes.h
         self.eta = float(viscosity)
         self.tolerance = float(tolerance)
-        # A strain residual r moves velocities by ~ r times the rigidity's share of them:
-        # CG to 10x the velocity tolerance kept the velocity error at or below the tolerance
-        # for rigid spheres and squirmer pairs (benchmarks/accuracy_vs_cost.py, knob cg_tol).
+        # A strain residual r moves velocities by ~ r times the rigidity's share of them,
+        # a share that grows with the number of rigid neighbours: 0.15 at 15 % (436
+        # squirmers in the paper box), so CG_TOLERANCE_FACTOR = 5 keeps the velocity error
+        # below the tolerance there (10 accepted residuals that left 2.3e-4 at tolerance
+        # 2e-4 in the full model, 4e-4 in the fast one; tests/test_split_rigidity.py).
         self.cg_tolerance = CG_TOLERANCE_FACTOR * float(tolerance)
         self.cg_max_iterations = int(cg_max_iterations)
         self.radii = np.asarray(radii, float)
