@@ -45,6 +45,9 @@ STAGES = (
     "box230_2.2",
     "long_10",
     "box230_10",
+    "box230_5",
+    "box230_15",
+    "fcm_15",
     "barrier_range_10",
     "barrier_strength_10",
     "barrier_scaling_10",
@@ -434,7 +437,7 @@ def paper_size_keys(res: dict) -> dict:
 
     box = [
         brief(st, g, "d_window")
-        for st in ("long_2.2", "box230_2.2", "long_10", "box230_10")
+        for st in ("long_2.2", "box230_2.2", "long_10", "box230_10", "box230_5", "box230_15")
         for g in res.get(st, {}).get("groups", [])
     ]
     long = []
