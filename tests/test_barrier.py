@@ -176,7 +176,7 @@ def test_paper_scenes_validate_without_stability_warning(path):
     assert "sub-stepped" in line and "unstable" not in line and "marginal" not in line, line
 
 
-def _tracer_diffusivity(dt, mode, T=0.2):
+def _tracer_diffusivity(dt, mode, T=0.2, integrator="drifter-corrector"):
     """Tracers' MSD / (6 T) over T in the half-box paper scene at 10 % (fast method)."""
     from squirmsim.simulation import Simulation
 
@@ -186,6 +186,7 @@ def _tracer_diffusivity(dt, mode, T=0.2):
         'solver.method="fast"',
         'solver.fft_planning="estimate"',
         f"time.dt={dt}",
+        f'time.integrator="{integrator}"',
     ]
     sim = Simulation(Path(__file__).resolve().parents[1] / "configs" / "paper" / "phi_10.toml", overrides=ov)
     sim.model = Model(sim.scene, barrier_force=mode)
@@ -202,11 +203,17 @@ def test_contact_rich_suspension_converged_in_dt():
     the barrier exerted over the last step; with its value at the drifter's midpoint (where
     the pairs sit deeper in the barrier than they ever get) the neighbours' kicks grew with
     dt: 98.7 against 24.0 um^2/s here (8.8 against 8.6 now, and 7.34 against 7.30 for
-    seed 2; D0 = 0.34). The two time steps draw different noise: the 25 % is sampling room."""
+    seed 2; D0 = 0.34). The two time steps draw different noise: the 25 % is sampling room.
+    That failure is the paper's drifter's, which moves the particles to the midpoint by noise
+    and swimming only; the drifter that carries the previous step's velocity puts the pairs
+    where they go, and even the midpoint's force then converges (measured 8.83)."""
     fine = _tracer_diffusivity(5e-4, "mean")
     coarse = _tracer_diffusivity(2e-3, "mean")
     assert abs(coarse - fine) < 0.25 * fine, (coarse, fine)
-    assert _tracer_diffusivity(2e-3, "point") > 2 * fine  # the evaluation-point force fails it
+    # the evaluation-point force fails it with the paper's drifter
+    assert _tracer_diffusivity(2e-3, "point", integrator="drifter-corrector-paper") > 2 * fine
+    point = _tracer_diffusivity(2e-3, "point")
+    assert abs(point - fine) < 0.25 * fine, (point, fine)
 
 
 def _law(r, ai, aj, fref, scale, rng=1.1):

@@ -22,6 +22,8 @@ import numpy as np
 
 
 class CarriedVelocity:
+    """The last two steps' carried velocities, keyed by step, with the positions each left."""
+
     def __init__(self) -> None:
         self._entries: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # step -> (Y it left, velocity)
 
