@@ -169,3 +169,32 @@ def test_fig10_colour_scale_reaches_the_largest_g_shown(tmp_path):
     assert mod.gr_peak(Scene()) == 3.25
     (tmp_path / "pair_distribution.csv").write_text("r,theta,g\n31,0,0.5\n")
     assert mod.gr_peak(Scene()) == 1.0
+
+
+def test_gr_report_reads_the_front_shell_and_the_aft_wake(tmp_path):
+    """configs/paper/gr_report.py's numbers on a g(r, θ) made up to have them: a front shell
+    of g = 2 at r = 6.5 (θ < 30°), an aft wake empty to r = 12.5 and 0.5 beyond it, back to
+    1 (>= 0.9) from r = 20.5; Fig. 10 drawn from it with draw_gr."""
+    spec = importlib.util.spec_from_file_location("gr_report", REPO / "configs/paper/gr_report.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    r = np.arange(0.5, 40.0, 1.0)
+    th = np.radians(np.arange(2.5, 180.0, 5.0))
+    rows = ["r,theta,count,g,g_err"]
+    for ri in r:
+        for t in th:
+            deg = np.degrees(t)
+            g = 0.0 if ri < 6.0 else 1.0
+            if deg < 30 and ri == 6.5:
+                g = 2.0
+            if deg > 150 and ri >= 6.0:
+                g = 0.0 if ri < 12.5 else (0.5 if ri < 20.5 else 1.0)
+            rows.append(f"{ri},{t},0,{g},0")
+    table = tmp_path / "pair_distribution.csv"
+    table.write_text("\n".join(rows) + "\n")
+    got = mod.shell_and_wake(table)
+    assert got["front_peak_g"] == 2.0 and got["front_peak_r"] == 6.5
+    assert got["aft_g_at_contact"] == 0.0 and got["aft_contact_r"] == 6.5
+    assert got["aft_recovered_at_r"] == 20.5 and got["aft_wake_from_surface"] == 15.5
+    mod.draw_gr([("made up", table, 6.0)], tmp_path / "fig10.png")
+    assert (tmp_path / "fig10.png").stat().st_size > 1000

@@ -60,6 +60,7 @@ GAITS = {  # beta-bar: (steady, time-dependent); phi_2.2 is the steady beta = 0.
 }
 SEMIDILUTE = ("phi_5", "phi_10", "phi_15")
 GR_SCENES = ("phi_2.2", "phi_10", "phi_15")
+GR_SHOWN = 30.0  # µm: the part of g(r, θ) Fig. 10 draws
 
 
 def tag(lag: float) -> str:
@@ -613,45 +614,61 @@ def make_figures(fig_dir: Path, scenes: dict, entries: dict, law, phi_max: float
     # Fig 10: g(r, theta), swimming direction up, mirrored
     found = [s for s in (pick(n) for n in GR_SCENES) if s and (s.out / "pair_distribution.csv").is_file()]
     if found:
-        fig, axes = plt.subplots(1, len(found), figsize=(3.3 * len(found) + 0.8, 3.4), squeeze=False,
-                                 sharey=True, layout="constrained")
-        # one colour scale for every panel, up to the largest g shown (a scale clipped at 2
-        # hid the front shell the text describes); the colour bar marks g = 1 (uniform)
-        gmax = max(gr_peak(s) for s in found)
-        for i, (ax, s) in enumerate(zip(axes[0], found)):
-            c = read_csv(s.out / "pair_distribution.csv")
-            r, th, g = (np.asarray(c[k]) for k in ("r", "theta", "g"))
-            rc, tc = np.unique(r), np.unique(th)
-            G = g.reshape(len(rc), len(tc))
-            dr, dt = rc[1] - rc[0], tc[1] - tc[0]
-            re = np.concatenate([rc - dr / 2, [rc[-1] + dr / 2]])
-            te = np.concatenate([tc - dt / 2, [tc[-1] + dt / 2]])
-            keep = re[:-1] < 30.0
-            R, T = np.meshgrid(re[: keep.sum() + 1], te, indexing="ij")
-            inside = (re[1 : keep.sum() + 1] <= s.summary["gr"]["exclusion_radius"])[:, None]
-            Gm = np.ma.masked_where(inside & (G[keep] == 0), G[keep])  # no tracer there by construction
-            for sign in (1, -1):
-                mesh = ax.pcolormesh(sign * R * np.sin(T), R * np.cos(T), Gm, cmap="viridis", vmin=0, vmax=gmax,
-                                     shading="flat")
-            ax.set_aspect("equal")
-            ax.set_title(label(s), fontsize=8)
-            ax.set_xlabel("across p (µm)")
-            if i == 0:
-                ax.set_ylabel("along p (µm)")
-        bar = fig.colorbar(mesh, ax=list(axes[0]), shrink=0.8, label=f"g(r, θ) (0 … {gmax:.2g})")
-        bar.ax.axhline(1.0, color="w", lw=1)
-        fig.suptitle("Fig. 10: squirmer–tracer g(r, θ), swimming direction up", fontsize=9)
-        fig.savefig(fig_dir / "fig10_gr.png", dpi=90)
-        plt.close(fig)
+        panels = [(label(s), s.out / "pair_distribution.csv", s.summary["gr"]["exclusion_radius"]) for s in found]
+        draw_gr(panels, fig_dir / "fig10_gr.png")
         made.append("fig10_gr.png")
     return made
 
 
 def gr_peak(s) -> float:
     """The largest g(r, θ) of a scene within the 30 µm the figure shows."""
-    c = read_csv(s.out / "pair_distribution.csv")
+    return gr_peak_of(s.out / "pair_distribution.csv")
+
+
+def gr_peak_of(csv_path) -> float:
+    c = read_csv(csv_path)
     r, g = np.asarray(c["r"]), np.asarray(c["g"])
-    return float(np.max(g[r < 30.0], initial=1.0))
+    return float(np.max(g[r < GR_SHOWN], initial=1.0))
+
+
+def draw_gr(panels, path, title="Fig. 10: squirmer–tracer g(r, θ), swimming direction up"):
+    """g(r, θ) maps side by side, mirrored about the swimming direction (up), r < GR_SHOWN.
+    panels: (label, pair_distribution.csv, exclusion radius) each. One colour scale for
+    every panel, up to the largest g shown (a scale clipped at 2 hid the front shell the
+    text describes); the colour bar marks g = 1 (uniform)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels) + 0.8, 3.4), squeeze=False,
+                             sharey=True, layout="constrained")
+    gmax = max(gr_peak_of(csv) for _, csv, _ in panels)
+    for i, (ax, (text, csv, exclusion)) in enumerate(zip(axes[0], panels)):
+        c = read_csv(csv)
+        r, th, g = (np.asarray(c[k]) for k in ("r", "theta", "g"))
+        rc, tc = np.unique(r), np.unique(th)
+        G = g.reshape(len(rc), len(tc))
+        dr, dt = rc[1] - rc[0], tc[1] - tc[0]
+        re = np.concatenate([rc - dr / 2, [rc[-1] + dr / 2]])
+        te = np.concatenate([tc - dt / 2, [tc[-1] + dt / 2]])
+        keep = re[:-1] < GR_SHOWN
+        R, T = np.meshgrid(re[: keep.sum() + 1], te, indexing="ij")
+        inside = (re[1 : keep.sum() + 1] <= exclusion)[:, None]
+        Gm = np.ma.masked_where(inside & (G[keep] == 0), G[keep])  # no tracer there by construction
+        for sign in (1, -1):
+            mesh = ax.pcolormesh(sign * R * np.sin(T), R * np.cos(T), Gm, cmap="viridis", vmin=0, vmax=gmax,
+                                 shading="flat")
+        ax.set_aspect("equal")
+        ax.set_title(text, fontsize=8)
+        ax.set_xlabel("across p (µm)")
+        if i == 0:
+            ax.set_ylabel("along p (µm)")
+    bar = fig.colorbar(mesh, ax=list(axes[0]), shrink=0.8, label=f"g(r, θ) (0 … {gmax:.2g})")
+    bar.ax.axhline(1.0, color="w", lw=1)
+    fig.suptitle(title, fontsize=9)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 # ---------------------------------------------------------------- main
