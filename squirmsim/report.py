@@ -287,6 +287,7 @@ def _fast_method(scene, model) -> list[str]:
         f"  small particles: velocities from the grid's spectrum with their own Gaussian (Gaussian gridding, "
         f"tau = {e.tau:.4g}); forces spread with Sigma = {e.Sigma:.4g} + potential dipole, "
         f"pair corrections within {e.pair_cutoff:.4g}"
+        + (f" (small targets {e.pair_cutoffs[e.isml].max():.4g})" if e.isml.size else "")
     )
     nr = int(e.coarse.rigid.sum())
     if nr:

@@ -115,6 +115,36 @@ def test_pair_corrections_are_needed(oracle):
     assert rel(V[2:], oracle["V"][2:]) > 10 * TOL  # measured 1.4e-3; the free tracer beside a forced one: 5 %
 
 
+def test_pair_cutoff_per_target_drops_only_what_is_below_the_tolerance():
+    """Each target's pair corrections end at its own cut-off (a tracer's at 12.3 µm, a
+    squirmer's at 18.2 µm for the paper's radii, tolerance 2e-4): against every pair within
+    the largest cut-off, on 2 000 tracers, 400 of them forced, around 6 squirmers, the
+    velocities and moments move by less than a tenth of the tolerance of their largest, and
+    by something (the tracer pairs beyond 12.3 µm were summed before)."""
+    rng = np.random.default_rng(3)
+    box = np.full(3, 60.0)
+    radii = np.concatenate([np.full(6, 5.0), np.full(2000, 1.0)])
+    large = radii > 2
+    Y = rng.uniform(0, 60.0, (radii.size, 3))
+    kw = dict(rigid=large, rotation=large, tolerance=2e-4)
+    e = FastFCM(box, 1e-3, radii, large, **kw)
+    big = FastFCM(box, 1e-3, radii, large, pair_cutoff=e.pair_cutoff, **kw)
+    rc_tracer, rc_large = np.unique(np.round(e.pair_cutoffs[~large], 9)), np.unique(np.round(e.pair_cutoffs[large], 9))
+    assert rc_tracer.size == 1 and rc_large.size == 1
+    assert rc_tracer[0] < 0.75 * e.pair_cutoff and rc_large[0] == pytest.approx(e.pair_cutoff)
+    Fs = np.zeros((2000, 3))
+    forced = np.zeros(2000, bool)
+    forced[rng.choice(2000, 400, replace=False)] = True
+    Fs[forced] = rng.normal(size=(400, 3)) * 0.1
+    out = []
+    for engine in (e, big):
+        engine.set_positions(Y)
+        out.append(engine._pair_terms(Fs, forced))
+    (V, M), (Vb, Mb) = out
+    assert 0 < np.abs(V - Vb).max() <= 0.1 * 2e-4 * np.abs(Vb).max()
+    assert np.abs(M - Mb).max() <= 0.1 * 2e-4 * np.abs(Mb).max()
+
+
 def test_grid_criterion_is_needed(oracle):
     """On FCM's own criterion grid (24³ here) the band edge of the large envelopes, weighted by
     the tracers' ĝ_s ~ 1 instead of a second Gaussian, costs more than the tolerance (6.5e-4

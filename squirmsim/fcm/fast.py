@@ -242,7 +242,11 @@ class FastFCM:
         self.csmall = 0.5 * (self.Sigma**2 - self.sigD[self.isml] ** 2)
         self.tau = evaluation_width(self.Sigma)
         self.groups = self._small_groups(box, threads, planning, precision)
-        self.pair_cutoff = self._pair_cutoff() if pair_cutoff is None else float(pair_cutoff)
+        if pair_cutoff is None:
+            self.pair_cutoffs = self._pair_cutoffs()
+        else:
+            self.pair_cutoffs = np.full(self.N, float(pair_cutoff))
+        self.pair_cutoff = float(self.pair_cutoffs.max(initial=0.0))  # the neighbour search's radius
         self.direct_search_pairs = int(direct_search_pairs)
         self.noise = None
         self.positions = None
@@ -298,21 +302,29 @@ class FastFCM:
             for s in np.unique(sig_small)
         ]
 
-    def _pair_cutoff(self):
-        """The pair corrections' cut-off: the worst (source width, target width) combination,
-        both envelopes, where the tail falls below PAIR_SAFETY of the tolerance."""
+    def _pair_cutoffs(self):
+        """Each target's cut-off for the pair corrections: the worst source width against the
+        target's own envelopes (σ_Δ, and σ_Θ where its moments are needed), where the tail
+        falls below PAIR_SAFETY of the tolerance. A tracer target's tail ends sooner than a
+        squirmer's (12.5 against 18.2 µm in the paper box): most pairs of a dense tracer
+        suspension are tracer pairs, so the per-target cut-off spares ~2/3 of their terms."""
         eps = PAIR_SAFETY * self.tolerance
-        tw = set(np.round(self.sigD, 12)) | set(np.round(self.sigT[self.needM], 12))
-        rc = 0.0
-        for si in set(np.round(self.sigD[self.isml], 12)):
-            c = 0.5 * (self.Sigma**2 - si**2)
-            for sj in tw:
-                w1, w2 = math.sqrt(si**2 + sj**2), math.sqrt(self.Sigma**2 + sj**2)
-                rc = max(rc, cutoff(w1, w2, c, self.eta, eps, 0.5 * float(self.box.min())))
-        if self.isml.size and rc >= 0.5 * float(self.box.min()) * (1 - 1e-9):
+        sources = sorted(set(np.round(self.sigD[self.isml], 12)))
+        widths = np.stack([np.round(self.sigD, 12), np.where(self.needM, np.round(self.sigT, 12), 0.0)], axis=1)
+        classes, which = np.unique(widths, axis=0, return_inverse=True)
+        half = 0.5 * float(self.box.min())
+        per_class = np.zeros(len(classes))
+        for k, (sd, st) in enumerate(classes):
+            for sj in (sd, st) if st > 0 else (sd,):
+                for si in sources:
+                    c = 0.5 * (self.Sigma**2 - si**2)
+                    w1, w2 = math.sqrt(si**2 + sj**2), math.sqrt(self.Sigma**2 + sj**2)
+                    per_class[k] = max(per_class[k], cutoff(w1, w2, c, self.eta, eps, half))
+        rc = per_class[np.asarray(which).reshape(-1)] if sources else np.zeros(self.N)
+        if self.isml.size and rc.max(initial=0.0) >= half * (1 - 1e-9):
             raise ValueError(
                 f"box edge {self.box.min():g} is too small for the fast method's pair "
-                f"corrections (cut-off {rc:.3g} must be below half the box)"
+                f"corrections (cut-off {rc.max():.3g} must be below half the box)"
             )
         return rc
 
@@ -493,7 +505,7 @@ class FastFCM:
                 self.sigD,
                 self.sigT,
                 self.needM,
-                self.pair_cutoff,
+                self.pair_cutoffs,
                 self.eta,
                 Vcorr,
                 Mcorr,

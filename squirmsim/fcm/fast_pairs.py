@@ -150,40 +150,52 @@ def _add_correction(Y, box, j, i, q, self_term, F, sig_src, c_src, sig2_grid, si
 
 
 @njit(cache=True)
-def _listed_corrections(Y, box, src, start, J, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M):
+def _within(Y, box, j, i, rc2):
+    """Target j closer to source i than j's own cut-off (minimum image; rc2 its square)."""
+    x0 = _min_image(Y[j, 0] - Y[i, 0], box[0])
+    x1 = _min_image(Y[j, 1] - Y[i, 1], box[1])
+    x2 = _min_image(Y[j, 2] - Y[i, 2], box[2])
+    return x0 * x0 + x1 * x1 + x2 * x2 < rc2[j]
+
+
+@njit(cache=True)
+def _listed_corrections(
+    Y, box, rc2, src, start, J, self_terms, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M
+):
     """The corrections from each forced small particle src[q] to its listed neighbours
-    J[start[q]:start[q + 1]] (fcm.neighbours.neighbours_of), self term first, in the
-    list's order whatever the thread count."""
+    J[start[q]:start[q + 1]] (fcm.neighbours.neighbours_of) within their own cut-off
+    (rc2: its square per target), self term first, in the list's order whatever the thread
+    count; self_terms: add each source's own term too (once, with its first list)."""
     C = np.zeros((3, 3))
     Cp = np.zeros((3, 3))
     Cm = np.zeros((3, 3))
     for q in range(src.size):
         i = src[q]
-        _add_correction(Y, box, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm)
-        for k in range(start[q], start[q + 1]):
+        if self_terms:
             _add_correction(
-                Y, box, J[k], i, q, False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+                Y, box, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
             )
+        for k in range(start[q], start[q + 1]):
+            j = J[k]
+            if _within(Y, box, j, i, rc2):
+                _add_correction(
+                    Y, box, j, i, q, False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+                )
 
 
 @njit(cache=True)
-def _source_corrections(Y, box, rc, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M):
-    """The corrections from each forced small particle to every target within rc, found by
-    a direct search over the targets (few sources: cheaper than a cell list of everyone)."""
+def _source_corrections(Y, box, rc2, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M):
+    """The corrections from each forced small particle to every target within its cut-off
+    (rc2: its square per target), found by a direct search over the targets (few sources:
+    cheaper than a cell list of everyone)."""
     C = np.zeros((3, 3))
     Cp = np.zeros((3, 3))
     Cm = np.zeros((3, 3))
-    rc2 = rc * rc
     for q in range(src.size):
         i = src[q]
         _add_correction(Y, box, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm)
         for j in range(Y.shape[0]):
-            if j == i:
-                continue
-            x0 = _min_image(Y[j, 0] - Y[i, 0], box[0])
-            x1 = _min_image(Y[j, 1] - Y[i, 1], box[1])
-            x2 = _min_image(Y[j, 2] - Y[i, 2], box[2])
-            if x0 * x0 + x1 * x1 + x2 * x2 < rc2:
+            if j != i and _within(Y, box, j, i, rc2):
                 _add_correction(
                     Y, box, j, i, q, False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
                 )
@@ -200,6 +212,7 @@ def pair_corrections(
 ):
     """V[j] += Σ_i C_ij F_i (self term included) and M[j] += ∇C_ij F_i where needM[j].
 
+    rc: each target's cut-off (N,), or one for all; the search reaches the largest.
     src: particle indices of the forced small particles, F (ns, 3) their forces,
     sig_src their true σ_Δ, c_src their dipole coefficients, sig2_grid = Σ². The pairs
     closer than rc: a direct search from each source where sources x particles are few
@@ -211,6 +224,8 @@ def pair_corrections(
     Y = np.ascontiguousarray(Y, float)
     box = np.asarray(box, float)
     src = np.asarray(src, np.int64)
+    rc_target = np.broadcast_to(np.asarray(rc, float), (Y.shape[0],))
+    rc2 = np.ascontiguousarray(rc_target * rc_target)
     terms = (
         np.ascontiguousarray(F, float),
         np.asarray(sig_src, float),
@@ -224,7 +239,18 @@ def pair_corrections(
         M,
     )
     if len(src) * Y.shape[0] <= direct_search_pairs:
-        _source_corrections(Y, box, float(rc), src, *terms)
+        _source_corrections(Y, box, rc2, src, *terms)
         return
-    start, J = neighbours_of(src, Y, box, rc)
-    _listed_corrections(Y, box, src, start, J, *terms)
+    # one search per cut-off (tracers' short, squirmers' long): each class of targets among
+    # the sources and themselves, so that the many tracer pairs are listed to their own reach
+    for k, cut in enumerate(np.unique(rc_target)):
+        targets = np.flatnonzero(rc_target == cut)
+        pool = np.union1d(targets, src)
+        start, J = neighbours_of(np.searchsorted(pool, src), Y[pool], box, float(cut))
+        J = pool[J]
+        keep = rc_target[J] == cut
+        if not keep.all():  # sources of another class, listed by the search: not this class's
+            kept = np.concatenate([[0], np.cumsum(keep)])
+            start = kept[start].astype(np.int64)  # each source's list, what is kept of it
+            J = J[keep]
+        _listed_corrections(Y, box, rc2, src, start, np.ascontiguousarray(J, np.int64), k == 0, *terms)
