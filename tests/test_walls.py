@@ -492,6 +492,15 @@ def test_film_diffusivity_pools_the_film_plane(tmp_path):
     fit = fit_msd(msd)
     assert abs(fit.d_eff - d) < 3 * fit.d_eff_se and fit.d_eff_se < 0.02 * d
     assert h5md._boundary(scene) == [b"periodic", b"periodic", b"none"]
+    from click.testing import CliRunner
+
+    from squirmsim.analysis.cli import analyze  # the tables say which directions they pool
+
+    out = tmp_path / "a"
+    r = CliRunner().invoke(analyze, ["msd", str(path), "-o", str(out), "--no-figures"])
+    assert r.exit_code == 0, r.output
+    assert "averaged over x, y;" in (out / "msd.csv").read_text().splitlines()[0]
+    assert "x/y pooled" in (out / "msd_d_of_lag.csv").read_text().splitlines()[0]
 
 
 def test_film_run_end_to_end(tmp_path):

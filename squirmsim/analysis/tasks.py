@@ -25,6 +25,11 @@ from .tables import merge_summary, write_csv
 from .tails import fit_mixture, fit_power_law_tail, tail_fit_problem
 
 
+def _pooled_names(axes) -> str:
+    """'x, y, z', or 'x, y' in a film (read.diffusion_axes)."""
+    return ", ".join("xyz"[a] for a in axes)
+
+
 def _tag(lag: float) -> str:
     return f"{lag:.6g}".replace(".", "p")
 
@@ -93,7 +98,7 @@ def run_msd(
             "local_slope": slope,
             "fit": langevin_msd(msd.lags, fit.d_eff, fit.tau),
         },
-        "msd = <dx^2> per direction averaged over x, y, z; msd_se from tracer blocks"
+        f"msd = <dx^2> per direction averaged over {_pooled_names(msd.axes)}; msd_se from tracer blocks"
         + ("; each file's mean drift removed (x - v t)" if drift_removed else ""),
     )
     files = ["msd.csv"]

@@ -113,7 +113,7 @@ def run_msd_transport(
     write_csv(
         out / "msd_d_of_lag.csv",
         {"lag": lags, "d": d, "d_se": d_se},
-        "d = <dx^2>/(2 lag) per direction, x/y/z pooled (= <dr^2>/(6 lag)); se: block jackknife"
+        f"d = <dx^2>/(2 lag) per direction, {'/'.join('xyz'[a] for a in table.axes)} pooled; se: block jackknife"
         + ("; each file's mean drift removed" if drift_removed else ""),
     )
     slope = None
