@@ -5,7 +5,9 @@ steps: the time per unit height at h in [1.0a, 1.1a) (the barrier acts below 1.1
 bins above it, each over the mean above 1.2a (1 = the uniform Boltzmann density; the
 barrier's 0.85 kT at contact would give less than 1 in its zone).
 
-    python benchmarks/film_barrier_zone.py [--steps 10000] -> benchmarks/results/film_barrier_zone.txt
+    PYTHONPATH=. python benchmarks/film_barrier_zone.py [--steps 10000] -> benchmarks/results/film_barrier_zone.txt
+
+The scene is tests/test_walls.py's FILM_EQUILIBRIUM, with this benchmark's dt and barrier strength.
 """
 
 from __future__ import annotations
@@ -16,39 +18,21 @@ from pathlib import Path
 
 import numpy as np
 
-SCENE = """
-[domain]
-box = [12.0, 12.0, 6.0]
-walls = "stress-free"
-[fluid]
-viscosity = 1.0
-[thermal]
-kT = 18.84955592153876
-[[species]]
-name = "tracer"
-radius = 1.0
-rigid = false
-count = 6
-[time]
-dt = {dt}
-steps = 1
-seed = 3
-[solver]
-tolerance = 1e-3
-[steric]
-strength = {strength}
-"""
 EDGES = np.array([1.0, 1.1, 1.5, 2.0, 2.5, 3.0])
 CASES = [(0.005, '"auto"'), (0.02, '"auto"'), (0.02, "2000.0")]
 
 
 def zone_density(case, steps):
+    import tomli
+
     from squirmsim.integrate.steppers import drifter_corrector
     from squirmsim.model import Model
-    from squirmsim.scene import parse_scene
+    from squirmsim.simulation import load_scene
+    from tests.test_walls import FILM_EQUILIBRIUM
 
     dt, strength = case
-    m = Model(parse_scene(SCENE.format(dt=dt, strength=strength)), threads=1)
+    scene = load_scene(tomli.loads(FILM_EQUILIBRIUM), [f"time.dt={dt}", f"steric.strength={strength}"])
+    m = Model(scene, threads=1)
     Y = np.array(m.scene.species[0].positions, float)
     p = np.tile([0.0, 0.0, 1.0], (len(Y), 1))
     Z = np.empty((steps, len(Y)))
@@ -70,7 +54,7 @@ def main():
         out = list(pool.map(zone_density, CASES, [a.steps] * len(CASES)))
     bins = "  ".join(f"[{lo:g},{hi:g})" for lo, hi in zip(EDGES[:-1], EDGES[1:]))
     lines = [
-        f"# python benchmarks/film_barrier_zone.py --steps {a.steps}",
+        f"# PYTHONPATH=. python benchmarks/film_barrier_zone.py --steps {a.steps}",
         f"# dt  F_ref  density per unit height / mean above 1.2a, h/a bins {bins}",
     ]
     for (dt, _), (dens, fref) in zip(CASES, out):

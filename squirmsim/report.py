@@ -370,7 +370,6 @@ def trajectory_info(path) -> str:
     import tomli
 
     from .io.h5md import open_trajectory
-    from .run import checkpoint_path
     from .units import Units
 
     with open_trajectory(path, recover=True) as t:
@@ -404,12 +403,21 @@ def trajectory_info(path) -> str:
             f"{sp['frames']} frames, steps {sp['first_step']}..{sp['last_step']}"
         )
     last = max((sp["last_step"] for sp in s["species"] if sp["last_step"] is not None), default=None)
+    L += _status_lines(path, s, steps_total, last)
+    if s.get("fields"):
+        L.append(f"fields     {s['fields']}")
+    return "\n".join(L)
+
+
+def _status_lines(path, s: dict, steps_total, last) -> list[str]:
+    """`info`'s status and writer lines: complete, running or resumable, and from where."""
+    from .run import WriterLock, checkpoint_path
+
+    L: list[str] = []
     ck = checkpoint_path(path)
     got = "no frames yet" if last is None else f"frames up to step {last}"
     if steps_total:
         got += f" of {steps_total}" + (f" ({100 * last / steps_total:.0f} %)" if last is not None else "")
-    from .run import WriterLock
-
     alive = WriterLock.held(path) if s.get("open_for_write") else False
     if steps_total is not None and last is not None and last >= steps_total:
         L.append(f"status     complete: {got}")
@@ -445,6 +453,4 @@ def trajectory_info(path) -> str:
                 else "the file is marked open for writing: a run is writing it now, or was killed"
             )
         )
-    if s.get("fields"):
-        L.append(f"fields     {s['fields']}")
-    return "\n".join(L)
+    return L
