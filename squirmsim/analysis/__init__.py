@@ -6,7 +6,7 @@ Modules, one idea each:
 - scene: `SeedPool`, several files (seeds) of one scene, tracer blocks for errors
 - displacements: streaming over x(t+k) - x(t) in frame windows; moments, histograms
 - blocks: delete-one-block jackknife
-- pdf: displacement PDFs (pooled x, y, z and origins), rescaled PDFs
+- pdf: displacement PDFs (pooled x, y, z, a film's x, y, and origins), rescaled PDFs
 - tails: power-law tail exponent; Gaussian + exponential mixture (Leptos et al. 2009)
 - msd: FFT mean-squared displacement (tracers in batches), local slope
 - diffusion: fit <Δx²> = 2 D_eff Δt [1 - exp(-Δt/τ)]

@@ -30,8 +30,10 @@ def _tiles(n_frames: int, n_particles: int, kmin: int, kmax: int, budget: int):
 
 
 def iter_displacements(scene: SeedPool, frame_lags, budget: int = DEFAULT_BUDGET, label: str = "displacements"):
-    """Yield (lag index, block ids (b,), dx (origins, b, 3)) covering all data once."""
+    """Yield (lag index, block ids (b,), dx (origins, b, d)) covering all data once; d runs
+    over the pooled directions (`SeedPool.axes`: x, y, z, or x, y in a film)."""
     ks = [int(k) for k in frame_lags]
+    axes = None if tuple(scene.axes) == (0, 1, 2) else list(scene.axes)
     kmin, kmax = min(ks), max(ks)
     plans = []
     for n_frames, count in zip(scene.n_frames, scene.counts):
@@ -49,6 +51,8 @@ def iter_displacements(scene: SeedPool, frame_lags, budget: int = DEFAULT_BUDGET
                 blocks = scene.block_ids[fi][parts]
                 for s in range(0, n_frames - kmin, chunk):
                     window = traj.unwrapped(scene.species, slice(s, min(s + chunk + kmax, n_frames)), parts)
+                    if axes is not None:
+                        window = window[..., axes]
                     for j, k in enumerate(ks):
                         n = min(chunk, n_frames - k - s)  # origins s .. s+n-1
                         if n > 0:
@@ -57,24 +61,25 @@ def iter_displacements(scene: SeedPool, frame_lags, budget: int = DEFAULT_BUDGET
 
 
 class Moments:
-    """Power sums of dx per (lag, block, direction): S_p = sum dx^p, p = 0..4, and max |dx|."""
+    """Power sums of dx per (lag, block, direction): S_p = sum dx^p, p = 0..4, and max |dx|;
+    `n_dirs` pooled directions (`SeedPool.axes`)."""
 
-    def __init__(self, n_lags: int, n_blocks: int):
-        self.sums = np.zeros((n_lags, n_blocks, 3, 5))
+    def __init__(self, n_lags: int, n_blocks: int, n_dirs: int = 3):
+        self.sums = np.zeros((n_lags, n_blocks, n_dirs, 5))
         self.absmax = np.zeros(n_lags)
         self.n_blocks = n_blocks
 
     def add(self, j: int, blocks: np.ndarray, dx: np.ndarray):
         power = np.ones_like(dx)
         for p in range(5):
-            per_particle = power.sum(axis=0)  # (b, 3)
-            for d in range(3):
+            per_particle = power.sum(axis=0)  # (b, d)
+            for d in range(per_particle.shape[1]):
                 self.sums[j, :, d, p] += np.bincount(blocks, per_particle[:, d], minlength=self.n_blocks)
             power = power * dx
         self.absmax[j] = max(self.absmax[j], float(np.max(np.abs(dx))) if dx.size else 0.0)
 
     def pooled(self, sums=None) -> np.ndarray:
-        """Sums over blocks: (n_lags, 3, 5)."""
+        """Sums over blocks: (n_lags, n_dirs, 5)."""
         return (self.sums if sums is None else sums).sum(axis=1)
 
 

@@ -1,8 +1,8 @@
 """Excess kurtosis of Δx against Δt, and the lag where it first falls below a threshold.
 
 Each direction is centred on its own mean (a drift along one axis, e.g. from
-polar order, must not read as non-Gaussianity); the three directions are then
-pooled: kappa = <m4> / <m2>^2 - 3 with <.> the mean over x, y, z.
+polar order, must not read as non-Gaussianity); the directions are then
+pooled: kappa = <m4> / <m2>^2 - 3 with <.> the mean over x, y, z (x, y in a film).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ class KurtosisResult:
     frame_lags: np.ndarray
     kurtosis: np.ndarray
     kurtosis_se: np.ndarray
-    msd: np.ndarray  # <Δx²> per direction, pooled over x, y, z
+    msd: np.ndarray  # <Δx²> per direction, pooled over x, y, z (x, y in a film)
     n_samples: np.ndarray
 
     def gaussian_time(self, threshold: float):
@@ -80,7 +80,7 @@ def peak_text(res: KurtosisResult, threshold: float, time_unit: str = "") -> str
 
 def kurtosis_vs_lag(scene: SeedPool, frame_lags, budget: int = DEFAULT_BUDGET) -> KurtosisResult:
     ks = np.asarray(frame_lags, dtype=np.int64)
-    moments = Moments(len(ks), scene.n_blocks)
+    moments = Moments(len(ks), scene.n_blocks, len(scene.axes))
     for j, blocks, dx in iter_displacements(scene, ks, budget, label="kurtosis"):
         moments.add(j, blocks, dx)
     kurt, se = jackknife(excess_kurtosis, moments.sums, axis=1)

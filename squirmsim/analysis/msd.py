@@ -19,7 +19,6 @@ import numpy as np
 from .displacements import DEFAULT_BUDGET
 from .pool import SeedPool, add_by_block
 from .progress import Progress
-from .read import diffusion_axes
 
 
 def msd_fft(x: np.ndarray) -> np.ndarray:
@@ -88,8 +87,7 @@ def scene_msd(
                 m = msd_fft(x)[: kmax + 1]  # (K, b, 3)
                 add_by_block(sums, counts, m, scene.block_ids[fi][parts])
                 progress.advance(parts.stop - parts.start)
-    axes = diffusion_axes(scene.trajs[0]) if scene.trajs else (0, 1, 2)
-    return MSDResult(lags=np.arange(kmax + 1) * scene.frame_dt, block_sums=sums, block_counts=counts, axes=axes)
+    return MSDResult(lags=np.arange(kmax + 1) * scene.frame_dt, block_sums=sums, block_counts=counts, axes=scene.axes)
 
 
 def local_slope(lags: np.ndarray, msd: np.ndarray) -> np.ndarray:
@@ -122,7 +120,9 @@ def msd_problems(scene: SeedPool, full, fit, drift_removed: bool = False) -> lis
     out = fit.problems(float(slope[k]) if 0 < k < len(slope) else None)
     v = mean_drift(scene)
     T = fit.fit_max_lag
-    if not drift_removed and 0 < k < len(full.pooled) and float(v @ v) * T**2 / 3 > 0.5 * full.pooled[k]:
+    along = v[list(full.axes)]  # the drift's share of the pooled MSD: (v T)² over the pooled directions
+    drift_share = float(along @ along) * T**2 / len(along)
+    if not drift_removed and 0 < k < len(full.pooled) and drift_share > 0.5 * full.pooled[k]:
         u = scene.units.of("velocity")
         out.append(
             f"a mean drift ({', '.join(f'{x:.3g}' for x in v)}){' ' + u if u else ''} makes most "

@@ -1,4 +1,4 @@
-"""Displacement PDFs P(Δx, Δt): x, y, z and all time origins pooled.
+"""Displacement PDFs P(Δx, Δt): x, y, z (x, y in a film) and all time origins pooled.
 
 Each direction is centred on its mean displacement before pooling (a drift along one
 axis, e.g. settling, would otherwise smear the pooled PDF into three peaks); the drift
@@ -76,7 +76,7 @@ def displacement_pdfs(
     budget: int = DEFAULT_BUDGET,
 ) -> list[LagPDF]:
     ks = np.asarray(frame_lags, dtype=np.int64)
-    moments = Moments(len(ks), scene.n_blocks)
+    moments = Moments(len(ks), scene.n_blocks, len(scene.axes))
     for j, blocks, dx in iter_displacements(scene, ks, budget, label="pdf pass 1/2"):
         moments.add(j, blocks, dx)
     pooled = moments.pooled()

@@ -7,14 +7,17 @@ honest standard errors even though displacements from overlapping time origins
 are correlated. ``seed_errors`` makes each file one block: the errors are then the
 spread across seeds (independent runs), which also carries what tracers of one run
 share (the same swimmers); ``skip`` drops each file's frames before that time (burn-in),
-``until`` those after that time (e.g. to compare a run's halves).
+``until`` those after that time (e.g. to compare a run's halves). ``axes`` are the
+directions every displacement statistic pools: x, y, z, and in a film x and y only
+(`read.diffusion_axes`): across a film the walls bound the displacement, which is not
+transport and must not be mixed into the plane's PDFs, kurtosis or diffusivity.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .read import AnalysisError, TrajectoryFile, lags_to_frames, swimmer_volume_fraction
+from .read import AnalysisError, TrajectoryFile, diffusion_axes, lags_to_frames, swimmer_volume_fraction
 
 
 class SeedPool:
@@ -57,6 +60,13 @@ class SeedPool:
             for t, info in zip(self.trajs, self.infos):
                 if not np.allclose(info.box, box, rtol=1e-9):
                     raise AnalysisError(f"{t.path}: box differs from {self.paths[0]}; pool only files of one scene")
+            self.axes = diffusion_axes(self.trajs[0])
+            for t in self.trajs[1:]:
+                if diffusion_axes(t) != self.axes:
+                    raise AnalysisError(
+                        f"{t.path}: walls differ from {self.paths[0]} (a film and a periodic box); "
+                        "pool only files of one scene"
+                    )
             phis = [swimmer_volume_fraction(t) for t in self.trajs]
             for t, phi in zip(self.trajs, phis):
                 if abs(phi - phis[0]) > 1e-9:

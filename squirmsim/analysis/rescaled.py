@@ -2,7 +2,7 @@
 
 Delmotte et al. judge Gaussianity from PDFs of u = Δx / (2 D_eff Δt)^{1/2}: where
 transport is diffusive, Var(Δx) = 2 D_eff Δt per direction, so u has unit variance and
-the PDFs of all lags collapse onto the unit Gaussian φ(u). Here x, y and z are pooled,
+the PDFs of all lags collapse onto the unit Gaussian φ(u). Here x, y and z (a film: x, y) are pooled,
 each direction centred on its own mean displacement (a drift is not non-Gaussianity,
 as in `pdf`), and each lag gets numbers instead of a look at a figure:
 
@@ -50,7 +50,7 @@ def _phi_cdf(u):
 class RescaledLag:
     lag: float
     frame_lag: int
-    n: int  # displacements pooled (x, y, z and origins)
+    n: int  # displacements pooled (x, y, z or a film's x, y, and origins)
     d_eff: float
     scale: float  # (2 D_eff Δt)^{1/2}
     drift: np.ndarray  # (3,) mean Δx per direction, removed
@@ -155,7 +155,7 @@ def _null(block_counts, cdf_edges, coarse_mass, rng):
 def rescaled_pdfs(scene: SeedPool, frame_lags, d_eff: float, budget: int = DEFAULT_BUDGET, seed: int = 0):
     """One `RescaledLag` per frame lag; ``seed`` fixes the bootstrap (results are reproducible)."""
     ks_ = np.asarray(frame_lags, dtype=np.int64)
-    moments = Moments(len(ks_), scene.n_blocks)
+    moments = Moments(len(ks_), scene.n_blocks, len(scene.axes))
     for j, blocks, dx in iter_displacements(scene, ks_, budget, label="rescaled pass 1/2"):
         moments.add(j, blocks, dx)
     mean, _, _ = central_moments(moments.pooled())

@@ -83,7 +83,7 @@ def run_msd(
     msd = full if max_lag is None else full.truncated(int(round(max_lag / scene.frame_dt)))
     slope = local_slope(msd.lags, msd.pooled)
     n_blocks = len(msd.block_counts)
-    block_mean = msd.block_sums.mean(axis=2) / msd.block_counts[:, None]
+    block_mean = msd.block_sums[:, :, list(msd.axes)].mean(axis=2) / msd.block_counts[:, None]
     se = block_mean.std(axis=0, ddof=1) / math.sqrt(n_blocks) if n_blocks > 1 else np.full(len(msd.lags), np.nan)
     pd = msd.per_direction
     write_csv(
@@ -98,7 +98,8 @@ def run_msd(
             "local_slope": slope,
             "fit": langevin_msd(msd.lags, fit.d_eff, fit.tau),
         },
-        f"msd = <dx^2> per direction averaged over {_pooled_names(msd.axes)}; msd_se from tracer blocks"
+        f"msd = <dx^2> per direction averaged over {_pooled_names(msd.axes)}; "
+        f"msd_se from {'seeds' if scene.seed_errors else 'tracer blocks'}"
         + ("; each file's mean drift removed (x - v t)" if drift_removed else ""),
     )
     files = ["msd.csv"]
@@ -144,7 +145,8 @@ def run_pdf(scene: SeedPool, out: Path, pdfs, d_eff=None, mixtures=None, figures
         if d_eff is not None and d_eff > 0:
             u, y, e = p.rescaled(d_eff)
             cols.update({"x_rescaled": u, "density_rescaled": y, "density_rescaled_err": e})
-        write_csv(out / name, cols, f"lag {p.lag:g} ({p.frame_lag} frames), {p.n} displacements, x/y/z pooled")
+        pooled = _pooled_names(scene.axes)
+        write_csv(out / name, cols, f"lag {p.lag:g} ({p.frame_lag} frames), {p.n} displacements, {pooled} pooled")
         files.append(name)
         per_lag.append(
             {
@@ -227,7 +229,7 @@ def run_kurtosis(scene: SeedPool, out: Path, frame_lags=None, threshold=0.1, fig
             "msd": res.msd,
             "n": res.n_samples,
         },
-        "excess kurtosis of dx (each direction centred, x/y/z pooled); se: block jackknife",
+        f"excess kurtosis of dx (each direction centred, {_pooled_names(scene.axes)} pooled); se: block jackknife",
     )
     files = ["kurtosis.csv"]
     if figures_on:

@@ -4,7 +4,7 @@ between two lags: the tools that tell a diffusive MSD from one that is not.
 - `file_drifts`: each file's mean tracer velocity over its frames, (x(T) - x(0)) / T
   averaged over tracers (the maximum-likelihood drift of Brownian motion with drift),
   with a standard error from contiguous groups of that file's tracers.
-- `d_of_lag`: ⟨Δx²⟩/(2τ) per direction, x, y, z pooled (= ⟨|Δr|²⟩/(6τ)), with a block
+- `d_of_lag`: ⟨Δx²⟩/(2τ) per direction, x, y, z pooled (= ⟨|Δr|²⟩/(6τ); x, y in a film), with a block
   jackknife error at every lag. Constant where transport is diffusive.
 - `msd_slope`: least-squares line ⟨Δx²⟩ = a + 2 D τ over every frame lag in
   [min_lag, max_lag]: the long-time D whatever happened before min_lag (a ballistic start

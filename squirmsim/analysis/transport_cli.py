@@ -93,7 +93,8 @@ def echo_msd_transport(what, drifts, slope, removed, units):
 @_errors_as_one_line
 def vacf_cmd(traj, out, species, blocks, no_figures, max_lag, remove_drift, pool):
     """Velocity autocorrelation C(τ) = <v(t)·v(t+τ)> of frame-to-frame velocities, and
-    D(τ) = (1/3)∫₀^τ C beside the MSD's local D (they agree: discrete Green–Kubo)."""
+    D(τ) = (1/3)∫₀^τ C beside the MSD's local D (they agree: discrete Green–Kubo); in a
+    film the plane's two directions, (1/2)∫₀^τ C."""
     with pool.scene(traj, _species(traj, species), blocks) as scene:
         _warn("inputs", tasks.input_notes(scene))
         if max_lag is not None:
@@ -110,7 +111,8 @@ def vacf_cmd(traj, out, species, blocks, no_figures, max_lag, remove_drift, pool
     click.echo(
         f"vacf: C(0) = {c[0]:.6g} ± {c_se[0]:.2g}{cu}; most negative C = "
         f"{c[i]:.4g} ± {c_se[i]:.2g}{cu} at τ = {res.lags[i]:g}{' ' + tu if tu else ''}; "
-        f"(1/3)∫C to τ = {res.lags[-1]:g}{' ' + tu if tu else ''}: {_pm(d[-1], d_se[-1], units, 'diffusivity')}"
+        f"(1/{len(res.axes)})∫C to τ = {res.lags[-1]:g}{' ' + tu if tu else ''}: "
+        f"{_pm(d[-1], d_se[-1], units, 'diffusivity')}"
     )
     echo_msd_transport("vacf", drifts, None, remove_drift, units)
     click.echo(f"vacf: {len(res.lags)} lags -> {out}")

@@ -18,7 +18,8 @@ def _tu(units):
 
 
 def plot_vacf(res, d_msd, out_dir, units=NO_UNITS, notes=()) -> list[str]:
-    """C(τ)/C(0) and D(τ) = (1/3)∫C beside the MSD's local D (central differences)."""
+    """C(τ)/C(0) and D(τ) = (1/d)∫C beside the MSD's local D (central differences); d = 3,
+    or 2 in a film's plane."""
     fig, (ax, ax2) = _figure(1, 2)
     t = res.lags
     r, r_se = res.normalised()
@@ -33,9 +34,10 @@ def plot_vacf(res, d_msd, out_dir, units=NO_UNITS, notes=()) -> list[str]:
     ax.legend(fontsize=7)
     d, d_se = res.d_running()
     ax2.fill_between(t, d - d_se, d + d_se, color="0.8", lw=0)
-    ax2.plot(t, d, "k-", lw=1.2, label="(1/3)∫₀^τ C (Green–Kubo)")
+    dims = len(res.axes)
+    ax2.plot(t, d, "k-", lw=1.2, label=f"(1/{dims})∫₀^τ C (Green–Kubo)")
     if d_msd is not None:
-        ax2.plot(t[: len(d_msd)], d_msd, "r--", lw=1, label="MSD's local d⟨Δr²⟩/(6dτ)")
+        ax2.plot(t[: len(d_msd)], d_msd, "r--", lw=1, label=f"MSD's local d⟨Δr²⟩/({2 * dims}dτ)")
     ax2.set_xlabel(units.label("τ", "time"))
     ax2.set_ylabel(units.label("D(τ)", "diffusivity"))
     ax2.legend(fontsize=7)

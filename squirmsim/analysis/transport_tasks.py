@@ -32,7 +32,8 @@ def _section(out: Path, name: str) -> dict:
 
 # ---------------------------------------------------------------- VACF
 def run_vacf(scene: SeedPool, out: Path, max_lag=None, remove_drift=False, figures_on=True):
-    """C(τ), C(τ)/C(0), D(τ) = (1/3)∫C and the MSD's local D beside it; returns (vacf, drifts)."""
+    """C(τ), C(τ)/C(0), D(τ) = (1/d)∫C and the MSD's local D beside it (d = 3, or 2 in a
+    film's plane); returns (vacf, drifts)."""
     drifts = file_drifts(scene)
     v = [d.velocity for d in drifts] if remove_drift else None
     kmax = None if max_lag is None else int(round(max_lag / scene.frame_dt))
@@ -40,10 +41,11 @@ def run_vacf(scene: SeedPool, out: Path, max_lag=None, remove_drift=False, figur
         kmax = max(1, (scene.min_frames - 1) // 4)
     res = scene_vacf(scene, kmax, drifts=v)
     msd = scene_msd(scene, min(kmax + 1, scene.min_frames - 1), drifts=v)
-    m3 = 3.0 * msd.pooled
-    d_msd = np.full(len(res.lags), np.nan)  # central difference [M(n+1) - M(n-1)] / (12 Δ)
-    n = np.arange(1, min(len(res.lags), len(m3) - 1))
-    d_msd[n] = (m3[n + 1] - m3[n - 1]) / (12.0 * scene.frame_dt)
+    dims = len(msd.axes)
+    m_all = dims * msd.pooled  # <|dr|^2> over the pooled directions
+    d_msd = np.full(len(res.lags), np.nan)  # central difference [M(n+1) - M(n-1)] / (4 dims Δ)
+    n = np.arange(1, min(len(res.lags), len(m_all) - 1))
+    d_msd[n] = (m_all[n + 1] - m_all[n - 1]) / (4.0 * dims * scene.frame_dt)
     c, c_se = res.c()
     r, r_se = res.normalised()
     d, d_se = res.d_running()
@@ -63,8 +65,9 @@ def run_vacf(scene: SeedPool, out: Path, max_lag=None, remove_drift=False, figur
             "d_running_se": d_se,
             "d_msd_local": d_msd,
         },
-        "c = <v(t).v(t+lag)>, v = frame-to-frame velocity; d_running = (1/3) trapezoid integral of c "
-        "from 0 to lag; d_msd_local = [<dr^2>(lag+dt) - <dr^2>(lag-dt)] / (12 dt); se: block jackknife"
+        f"c = <v(t).v(t+lag)> over {'/'.join('xyz'[a] for a in res.axes)}, v = frame-to-frame velocity; "
+        f"d_running = (1/{dims}) trapezoid integral of c from 0 to lag; "
+        f"d_msd_local = [<dr^2>(lag+dt) - <dr^2>(lag-dt)] / ({4 * dims} dt); se: block jackknife"
         + ("; each file's mean drift removed" if remove_drift else ""),
     )
     files = ["vacf.csv"]

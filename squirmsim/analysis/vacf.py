@@ -16,7 +16,9 @@ the trapezoid integral of C:
 
 MSD3 = ⟨|Δr|²⟩, i.e. D(τ) is the MSD's local d⟨|Δr|²⟩/(6 dτ) (`running_integral`).
 With the origin-averaged estimators here the first identity holds to round-off at the
-longest lag (one origin: n = T - 1), and within errors at the others.
+longest lag (one origin: n = T - 1), and within errors at the others. In a film the dot
+product and the 1/3 run over the plane's two directions (`SeedPool.axes`: 1/2, and the
+MSD's local D is d⟨|Δr∥|²⟩/(4 dτ)), as the MSD pools them.
 """
 
 from __future__ import annotations
@@ -53,12 +55,12 @@ def green_kubo_msd(c: np.ndarray, frame_dt: float) -> np.ndarray:
     return frame_dt**2 * (n * c[0] + 2.0 * inner)
 
 
-def running_integral(c: np.ndarray, frame_dt: float) -> np.ndarray:
-    """D(τ_n) = (1/3) ∫₀^{τ_n} C (trapezoid), n = 0 .. len(c) - 1."""
+def running_integral(c: np.ndarray, frame_dt: float, dims: int = 3) -> np.ndarray:
+    """D(τ_n) = (1/dims) ∫₀^{τ_n} C (trapezoid), n = 0 .. len(c) - 1; C summed over dims directions."""
     c = np.asarray(c, dtype=float)
     cs = np.concatenate([[0.0], np.cumsum(c)])  # cs[n] = Σ_{m<n} C(m)
     n = np.arange(len(c))
-    return frame_dt / 3.0 * (cs[n + 1] - 0.5 * c[0] - 0.5 * c[n])
+    return frame_dt / dims * (cs[n + 1] - 0.5 * c[0] - 0.5 * c[n])
 
 
 @dataclass
@@ -67,6 +69,7 @@ class VACFResult:
     frame_dt: float
     block_sums: np.ndarray  # (blocks, K, 3): per block, sum over particles of <v_d(t) v_d(t+m)>
     block_counts: np.ndarray  # (blocks,)
+    axes: tuple = (0, 1, 2)  # the directions of the dot product: x, y in a film (read.diffusion_axes)
 
     @property
     def per_direction(self) -> np.ndarray:
@@ -74,16 +77,17 @@ class VACFResult:
         return self.block_sums.sum(axis=0) / self.block_counts.sum()
 
     def _per_block(self) -> np.ndarray:
-        return np.column_stack([self.block_sums.sum(axis=2), self.block_counts])
+        return np.column_stack([self.block_sums[:, :, list(self.axes)].sum(axis=2), self.block_counts])
 
     def c(self):
-        """(C(τ) = ⟨v(t)·v(t+τ)⟩, jackknife error)."""
+        """(C(τ) = ⟨v(t)·v(t+τ)⟩ over the pooled directions, jackknife error)."""
         c, se = jackknife(lambda s: s[:-1] / s[-1], self._per_block())
         return np.asarray(c), np.asarray(se)
 
     def d_running(self):
-        """(D(τ) = (1/3) ∫₀^τ C, jackknife error)."""
-        d, se = jackknife(lambda s: running_integral(s[:-1] / s[-1], self.frame_dt), self._per_block())
+        """(D(τ) = (1/d) ∫₀^τ C over the d pooled directions, jackknife error)."""
+        dims = len(self.axes)
+        d, se = jackknife(lambda s: running_integral(s[:-1] / s[-1], self.frame_dt, dims), self._per_block())
         return np.asarray(d), np.asarray(se)
 
     def normalised(self):
@@ -119,5 +123,9 @@ def scene_vacf(
                 add_by_block(sums, counts, c, scene.block_ids[fi][parts])
                 progress.advance(parts.stop - parts.start)
     return VACFResult(
-        lags=np.arange(kmax + 1) * scene.frame_dt, frame_dt=scene.frame_dt, block_sums=sums, block_counts=counts
+        lags=np.arange(kmax + 1) * scene.frame_dt,
+        frame_dt=scene.frame_dt,
+        block_sums=sums,
+        block_counts=counts,
+        axes=scene.axes,
     )
