@@ -213,3 +213,48 @@ def test_bit_identical_across_thread_counts():
         out.append(e.solve(F=F).V)
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     assert np.array_equal(out[0], out[1])
+
+
+def test_gaussian_tables_are_the_gaussians():
+    """The tables' recurrence (three exponentials a line) against exp at each node, to 1e-12
+    of the line's peak (measured 2e-14); withT=False writes neither Θ table nor distances."""
+    from squirmsim.fcm import kernels
+
+    rng = np.random.default_rng(4)
+    n = 400
+    Y = rng.uniform(0, 50, (n, 3))
+    sigD = rng.uniform(0.4, 3.0, n)
+    sigT = 0.8 * sigD
+    h = np.array([0.7, 0.8, 0.75])
+    m = np.ceil(4.5 * sigD[:, None] / h).astype(np.int64)
+    w = int(2 * m.max() + 1)
+    tabD, tabT, dist = np.zeros((n, 3, w)), np.zeros((n, 3, w)), np.zeros((n, 3, w))
+    start = np.zeros((n, 3), np.int64)
+    grid = np.array([72, 63, 67])
+    kernels.gaussian_tables(Y, sigD, sigT, m, h, grid, tabD, tabT, dist, start, np.arange(n))
+    for p in range(n):
+        for a in range(3):
+            k = 2 * m[p, a] + 1
+            d = (start[p, a] + np.arange(k)) * h[a] - Y[p, a]
+            assert np.array_equal(dist[p, a, :k], d)
+            for tab, s in ((tabD, sigD[p]), (tabT, sigT[p])):
+                want = np.exp(-0.5 * d * d / s**2) / math.sqrt(2 * math.pi * s**2)
+                assert np.abs(tab[p, a, :k] - want).max() <= 1e-12 * want.max()
+    tabT[:], dist[:] = np.nan, np.nan
+    kernels.gaussian_tables(Y, sigD, sigT, m, h, grid, tabD, tabT, dist, start, np.arange(n), False)
+    assert np.isnan(tabT).all() and np.isnan(dist).all()
+
+
+def test_engine_without_theta_tables_averages_the_same_and_refuses_dipoles():
+    box = 12.0
+    Y = np.random.default_rng(5).uniform(0, box, (6, 3))
+    a, b = make(box, [1.0] * 6), make(box, [1.0] * 6)
+    b.theta_tables = False
+    for e in (a, b):
+        e.set_positions(Y)
+    u = a._flow(F=np.random.default_rng(6).normal(size=(6, 3)))
+    assert np.array_equal(a.average_velocity(u), b.average_velocity(u))
+    with pytest.raises(ValueError, match="without Θ tables"):
+        b.spread(S=np.ones((6, 3, 3)))
+    with pytest.raises(ValueError, match="without Θ tables"):
+        b.average(u, needV=np.ones(6, bool), needM=np.ones(6, bool))

@@ -97,28 +97,33 @@ def test_neighbours_of_sources_match_brute_force(box, cutoff):
     assert np.array_equal(s2, start) and np.array_equal(J2, J)
 
 
+@pytest.mark.parametrize("big", [1.5, 0.5])  # two classes (1.5 > 2 x 0.3), and one
 @pytest.mark.parametrize("box", [40.0, 9.0])  # cells, and the all-pairs path
-def test_pairs_within_radii_is_the_filtered_list(box):
-    """The pairs closer than factor (a_i + a_j) + margin, in `pairs_within`'s order: the same
-    arrays as listing every pair within the largest reach and filtering."""
+def test_pairs_within_radii_is_the_filtered_list(box, big):
+    """The pairs closer than factor (a_i + a_j) + margin, sorted by (i, j): the same arrays
+    as listing every pair within the largest reach and filtering."""
     from squirmsim.fcm.neighbours import pairs_within_radii
     from squirmsim.fcm.periodic import min_image
 
     rng = np.random.default_rng(8)
     n = 300 if box > 10 else 60
     Y = rng.uniform(0, box, (n, 3))
-    radii = np.where(rng.random(n) < 0.1, 1.5, 0.3)
+    radii = np.where(rng.random(n) < 0.1, big, 0.3)
+    radii[:2] = big
+    Y[1] = (Y[0] + [1.0, 0.0, 0.0]) % box  # a pair of the large class, across the edge or not
     L = np.full(3, box)
     margin = 0.2
     reach = 1.1 * 2 * radii.max() + margin
     I0, J0 = pairs_within(Y, L, reach)
     d = min_image(Y[I0] - Y[J0], L)
     keep = np.sqrt((d * d).sum(axis=1)) < 1.1 * (radii[I0] + radii[J0]) + margin
+    order = np.lexsort((J0[keep], I0[keep]))
     I, J = pairs_within_radii(Y, L, radii, 1.1, margin)
-    assert np.array_equal(I, I0[keep]) and np.array_equal(J, J0[keep])
+    assert np.array_equal(I, I0[keep][order]) and np.array_equal(J, J0[keep][order])
     # and the set against a brute force over every pair (independent of the cell list)
     d = min_image(Y[:, None, :] - Y[None, :, :], L)
     close = np.sqrt((d * d).sum(-1)) < 1.1 * (radii[:, None] + radii[None, :]) + margin
     want = {(i, j) for i, j in zip(*np.nonzero(np.triu(close, 1)))}
     assert set(zip(I.tolist(), J.tolist())) == want
+    assert (radii[I] != radii[J]).any() and ((radii[I] == big) & (radii[J] == big)).any()
     assert 0 < I.size < I0.size  # the filter keeps some and drops some: the test has teeth

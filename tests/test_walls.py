@@ -313,7 +313,7 @@ tolerance = 1e-3
 """
 
 
-def _near_wall_share(stepper, steps=10000):
+def _near_wall_share(stepper, steps=20000):
     """Share of the time the tracers spend at h in [1.2a, 2a) of h in [1.2a, 3a) (above the
     wall barrier, which acts below 1.1a), with its batch-means SE (20 blocks)."""
     from squirmsim.model import Model
@@ -335,12 +335,13 @@ def _near_wall_share(stepper, steps=10000):
 
 @pytest.mark.slow
 def test_brownian_spheres_between_walls_sample_the_uniform_density():
-    """Six Brownian spheres (D0 = 1, rms step 0.2a) in a film 12 x 12 x 6, 10 000 steps
-    (200 D0-times): above the wall barrier the Boltzmann density is uniform, a share 0.8/1.8
-    = 0.444 at h < 2a. The drifter-corrector meets it within 3 SE (measured 0.453, +0.6 SE;
-    the paper's form, without the carried velocity, 0.458, +1.0 SE);
-    Euler-Maruyama, which misses kT ∂M_zz/∂z, piles the spheres where they are slow, near
-    the walls: >= 3 SE above it (measured 0.509, +4.7 SE).
+    """Six Brownian spheres (D0 = 1, rms step 0.2a) in a film 12 x 12 x 6, 20 000 steps
+    (400 D0-times): above the wall barrier the Boltzmann density is uniform, a share 0.8/1.8
+    = 0.444 at h < 2a. The drifter-corrector meets it within 3 SE (measured 0.456 ± 0.010,
+    +1.2 SE); Euler-Maruyama, which misses kT ∂M_zz/∂z, piles the spheres where they are
+    slow, near the walls: >= 3 SE above it (measured 0.507 ± 0.009, +6.7 SE). Power: its
+    excess, 0.04–0.065 in three trajectories, is 4–7 SE at this length; 10 000 steps (SE
+    0.014) left it at +2.9 SE in one of them: too short to tell it from the drifter-corrector.
 
     (In the barrier's zone, h < 1.1a, both pile up too: the step's random velocity is held
     over the step while the barrier is sub-stepped, so a sphere pushed at the wall ends the

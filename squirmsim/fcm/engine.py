@@ -151,6 +151,10 @@ class FCM:
         # sees the spectrum of each flow before its inverse transform (the fast method's
         # small particles filter it there), when set
         self.on_flow_spectrum = None
+        # the Θ envelope's tables and the nodes' distances; an engine that only ever spreads
+        # forces and averages velocities (the fast method's small-particle groups) turns
+        # them off and saves half the tables' work
+        self.theta_tables = True
         # wall time per stage (s), for `validate` and the benchmarks; a few perf_counter calls a solve
         self.timers = defaultdict(float)
         self.counts = defaultdict(int)
@@ -245,6 +249,7 @@ class FCM:
             self._dist,
             self._start,
             sel,
+            self.theta_tables,
         )
         kernels.index_tables(self._start, self.m, grid, self._idx, sel)
         if self._active is None:
@@ -266,9 +271,11 @@ class FCM:
             self._tables_for(new)
             self.timers["tables"] += time.perf_counter() - t0
 
-    def _check_active(self, need):
+    def _check_active(self, need, theta=None):
         if self._active is not None and np.any(need & ~self._active):
             raise ValueError("averages asked of particles placed without tables (set_positions active=)")
+        if not self.theta_tables and theta is not None and np.any(theta):
+            raise ValueError("dipoles, swimming modes or strains asked of an engine without Θ tables")
 
     # --- the three stages of a solve ---------------------------------------------
     def spread(self, F=None, G=None, S=None, H=None, out=None):
@@ -280,7 +287,7 @@ class FCM:
         useD = np.any(F != 0, axis=1)
         useG = np.any(G.reshape(-1, 9) != 0, axis=1)
         useT = np.any(S.reshape(-1, 9) != 0, axis=1) | np.any(H != 0, axis=1)
-        self._check_active(useD | useG | useT)
+        self._check_active(useD | useG | useT, useT | useG)
         out = np.empty(self.stokes.real.shape, self.stokes.real_dtype) if out is None else out
         t0 = time.perf_counter()
         kernels.zero(out)
@@ -362,7 +369,7 @@ class FCM:
         needV = self.needV if needV is None else needV
         needM = self.needM if needM is None else needM
         need = np.asarray(needV, bool) | np.asarray(needM, bool)
-        self._check_active(need)
+        self._check_active(need, needM)
         if self.gather_by_particle:
             V, M = self._gather_by_particle(u, background, np.flatnonzero(need), needM)
             V[~np.asarray(needV, bool)] = 0.0

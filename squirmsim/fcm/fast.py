@@ -92,6 +92,16 @@ def _filter(spec, filt):
 
 
 @njit(cache=True, parallel=True)
+def _add_into(dst, src):
+    """dst += src, two fields of one grid."""
+    for c in range(dst.shape[0]):
+        for i in prange(dst.shape[1]):
+            for j in range(dst.shape[2]):
+                for l in range(dst.shape[3]):
+                    dst[c, i, j, l] += src[c, i, j, l]
+
+
+@njit(cache=True, parallel=True)
 def _filter_into(dst, src, filt, add):
     """dst (+)= filt src: a spectrum filtered into another buffer, no copy first."""
     for c in range(3):
@@ -121,6 +131,7 @@ class _SmallGroup:
             two_grid="off",
             precision=precision,
         )
+        self.fcm.theta_tables = False  # velocities only
         st = self.fcm.stokes
         kk = st.kx[:, None, None] ** 2 + st.ky[None, :, None] ** 2 + st.kz[None, None, :] ** 2
         # on a spectrum drawn for this grid's backward transform (the random flow's), and on a
@@ -149,10 +160,14 @@ class _SmallGroup:
         _filter_into(self.fcm.stokes.spec, spec, self.filt, not first)
 
     def evaluate_summed(self, plus_noise=False):
-        """V of the summed filtered flows (3 inverse FFTs), plus the filtered random flow."""
+        """V of the summed filtered flows (3 inverse FFTs), plus the filtered random flow:
+        added to the flow first, so that the gather reads one field (its cost is the reads
+        of the supports: with 12 550 tracers two fields cost 2x one, the sum ~2 % of that)."""
         st = self.fcm.stokes
         st.backward()
-        return self.fcm.average_velocity(st.real, self.noise_real if plus_noise else None)
+        if plus_noise:
+            _add_into(st.real, self.noise_real)
+        return self.fcm.average_velocity(st.real)
 
     def evaluate_noise(self):
         return self.fcm.average_velocity(self.noise_real)

@@ -33,12 +33,16 @@ from numba import njit, prange
 
 
 @njit(cache=True, parallel=True)
-def gaussian_tables(Y, sigD, sigT, m, h, n, tabD, tabT, dist, start, sel):
+def gaussian_tables(Y, sigD, sigT, m, h, n, tabD, tabT, dist, start, sel, withT=True):
     """1-D tables per particle and axis: normalised Gaussians and signed distances, for the
-    particles `sel` (the others' rows are left as they are).
+    particles `sel` (the others' rows are left as they are); withT=False leaves tabT and
+    dist alone (an engine that only averages velocities never reads them).
 
     tabD[p, a, j] = (2 pi sD^2)^(-1/2) exp(-d^2 / 2 sD^2) at node start[p, a] + j,
-    d = dist[p, a, j] = (start + j) h_a - Y_a (unwrapped, so images are exact).
+    d = dist[p, a, j] = (start + j) h_a - Y_a (unwrapped, so images are exact). Along a
+    line the Gaussian is a product of two exponentials' powers (g_(j+1) = g_j A_j,
+    A_(j+1) = A_j exp(-h^2/s^2)): three exponentials a table instead of one a node, to
+    ~1e-15 relative (the tables were a third of a 12 550-tracer step's evaluation).
     """
     for e in prange(sel.size):
         p = sel[e]
@@ -49,11 +53,25 @@ def gaussian_tables(Y, sigD, sigT, m, h, n, tabD, tabT, dist, start, sel):
             ic = int(math.floor(Y[p, a] / h[a] + 0.5))
             s = ic - ma
             start[p, a] = s
-            for j in range(2 * ma + 1):
-                d = (s + j) * h[a] - Y[p, a]
-                dist[p, a, j] = d
-                tabD[p, a, j] = cD * math.exp(-0.5 * d * d / sigD[p] ** 2)
-                tabT[p, a, j] = cT * math.exp(-0.5 * d * d / sigT[p] ** 2)
+            d0 = s * h[a] - Y[p, a]
+            _gaussian_line(tabD[p, a], cD, sigD[p], d0, h[a], 2 * ma + 1)
+            if withT:
+                for j in range(2 * ma + 1):
+                    dist[p, a, j] = (s + j) * h[a] - Y[p, a]
+                _gaussian_line(tabT[p, a], cT, sigT[p], d0, h[a], 2 * ma + 1)
+
+
+@njit(cache=True, inline="always")
+def _gaussian_line(out, c, sig, d0, h, n):
+    """out[j] = c exp(-(d0 + j h)^2 / 2 sig^2), j < n, by the recurrence above."""
+    i2 = 0.5 / (sig * sig)
+    g = c * math.exp(-d0 * d0 * i2)
+    A = math.exp(-(2.0 * d0 * h + h * h) * i2)
+    B = math.exp(-2.0 * h * h * i2)
+    for j in range(n):
+        out[j] = g
+        g *= A
+        A *= B
 
 
 @njit(cache=True)

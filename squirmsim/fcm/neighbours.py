@@ -9,6 +9,8 @@ Geometry that fcm uses: physics (the barrier) and placement import it from here.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -187,14 +189,46 @@ def _grid_neighbours_of(sources, Y, box, cutoff, home, table, fill, nc):
     return start, np.array(out, np.int64)
 
 
+# Particles up to this many times the smallest radius share the fine cell list; larger ones
+# (squirmers among tracers) search their own neighbourhoods. One class would size every
+# cell by the largest pair's reach: with 12 550 tracers of 1 um and squirmers of 5 um
+# every tracer checked ~470 candidates in cells of 12 um for ~1 partner.
+LARGE_RADIUS_FACTOR = 2.0
+
+
 def pairs_within_radii(Y, box, radii, factor, margin=0.0):
     """(i, j), i < j, with minimum-image distance < factor (a_i + a_j) + margin: the pairs in
-    reach of a barrier that scales with the pair's radii, in `pairs_within`'s order (the
-    same pairs as filtering its list at the largest reach, without listing the rest: with
-    12 550 tracers that list held ~0.5 M pairs of tracers far out of each other's reach)."""
+    reach of a barrier that scales with the pair's radii, sorted by (i, j).
+
+    The small particles (radius <= LARGE_RADIUS_FACTOR times the smallest) are binned in
+    cells sized by their own largest reach; each large particle is then searched against
+    every particle in cells sized by its reach. O(N) with a constant set by the small
+    particles' density, not by the largest radius."""
     Y = np.ascontiguousarray(Y, float)
     box = np.asarray(box, float)
     radii = np.ascontiguousarray(radii, float)
+    if radii.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    large = radii > LARGE_RADIUS_FACTOR * radii.min()
+    if not large.any():
+        return _sorted(*_one_class_pairs(Y, box, radii, factor, margin))
+    small = np.flatnonzero(~large)
+    Is, Js = _one_class_pairs(Y[small], box, radii[small], factor, margin)
+    Il, Jl = _large_pairs(Y, box, radii, np.flatnonzero(large), factor, margin)
+    I = np.concatenate([small[Is], Il])
+    J = np.concatenate([small[Js], Jl])
+    return _sorted(np.minimum(I, J), np.maximum(I, J))
+
+
+def _sorted(I, J):
+    order = np.lexsort((J, I))
+    return np.ascontiguousarray(I[order]), np.ascontiguousarray(J[order])
+
+
+def _one_class_pairs(Y, box, radii, factor, margin):
+    """The pairs (unordered) of particles of one size class, by a cell list in compressed
+    form: particles sorted by cell, each occupied cell against itself and its 13 forward
+    neighbours (every adjacent pair of cells once), so that memory is read in order."""
     N = Y.shape[0]
     reach = float(factor) * 2.0 * float(radii.max(initial=0.0)) + float(margin)
     n = cell_counts(box, reach, N)
@@ -203,7 +237,89 @@ def pairs_within_radii(Y, box, radii, factor, margin=0.0):
         d = min_image(Y[I] - Y[J], box)
         keep = np.sqrt((d * d).sum(axis=1)) < factor * (radii[I] + radii[J]) + margin
         return I[keep], J[keep]
-    return _grid_pairs(Y, box, reach, radii, factor, margin)
+    # cells >= reach, and no more than about one per two particles: a cell visit costs
+    # what a few distance checks do, and most fine cells would be empty
+    n = np.maximum(3, np.minimum(n, int(max(3.0, (N / 2.0) ** (1.0 / 3.0)))))
+    order, start = _counting_sort(Y, box, n)
+    return _sorted_cell_pairs(Y, box, radii, float(factor), float(margin), order, start, n, _FORWARD)
+
+
+# (0, 0, 0) and the 13 offsets lexicographically after it: each pair of adjacent cells once
+_FORWARD = np.array(
+    [(ox, oy, oz) for ox in (-1, 0, 1) for oy in (-1, 0, 1) for oz in (-1, 0, 1) if (ox, oy, oz) >= (0, 0, 0)],
+    np.int64,
+)
+
+
+@njit(cache=True)
+def _counting_sort(Y, box, nc):
+    """(order, start): particle indices by cell, ascending within a cell; cell c holds
+    order[start[c]:start[c + 1]]."""
+    N = Y.shape[0]
+    ncell = nc[0] * nc[1] * nc[2]
+    cell = np.empty(N, np.int64)
+    start = np.zeros(ncell + 1, np.int64)
+    for i in range(N):
+        flat = 0
+        for a in range(3):
+            x = Y[i, a] - box[a] * math.floor(Y[i, a] / box[a])
+            k = min(max(int(math.floor(x / box[a] * nc[a])), 0), nc[a] - 1)
+            flat = flat * nc[a] + k
+        cell[i] = flat
+        start[flat + 1] += 1
+    for c in range(ncell):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(N, np.int64)
+    for i in range(N):
+        order[fill[cell[i]]] = i
+        fill[cell[i]] += 1
+    return order, start
+
+
+@njit(cache=True)
+def _sorted_cell_pairs(Y, box, radii, factor, margin, order, start, nc, forward):
+    out_i = []
+    out_j = []
+    for c in range(start.size - 1):
+        if start[c + 1] == start[c]:
+            continue
+        for k in range(forward.shape[0]):
+            cc = _adjacent(c, forward[k, 0], forward[k, 1], forward[k, 2], nc)
+            for p in range(start[c], start[c + 1]):
+                i = order[p]
+                q0 = p + 1 if k == 0 else start[cc]
+                for q in range(q0, start[cc + 1]):
+                    j = order[q]
+                    r2 = _dist2(Y, box, i, j)
+                    rc = factor * (radii[i] + radii[j]) + margin
+                    if r2 < rc * rc:
+                        out_i.append(min(i, j))
+                        out_j.append(max(i, j))
+    return np.array(out_i, np.int64), np.array(out_j, np.int64)
+
+
+def _large_pairs(Y, box, radii, large, factor, margin):
+    """Pairs of each large particle with any other (a large pair once, from its lower index)."""
+    N = Y.shape[0]
+    reach = float(factor) * (float(radii[large].max()) + float(radii.max())) + float(margin)
+    n = cell_counts(box, reach, N)
+    if np.any(n < 3):
+        start, J = _all_neighbours_of(large, Y, box, reach)
+    else:
+        grid = CellGrid(box, reach, N)
+        x = Y - box * np.floor(Y / box)
+        grid.add(np.arange(N), x)
+        home = np.asarray(grid._flat(grid._cell(x[large])), np.int64)
+        start, J = _grid_neighbours_of(large, Y, box, reach, home, grid.table, grid.fill, grid.n)
+    I = np.repeat(large, np.diff(start))
+    d = min_image(Y[I] - Y[J], box)
+    rc = factor * (radii[I] + radii[J]) + margin
+    keep = (d * d).sum(axis=1) < rc * rc  # as the cell kernels compare
+    is_large = np.zeros(N, bool)
+    is_large[large] = True
+    keep &= ~is_large[J] | (J > I)
+    return I[keep], J[keep]
 
 
 @njit(cache=True)

@@ -222,10 +222,13 @@ def _pair_force(Y, radii, box, Lz, i, j, fref, a_ref, rng_factor, d):
 
 
 @njit(cache=True)
-def _substep_forces(Y, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, F, kcontact):
-    """Barrier forces of the listed pairs on Y, and the largest relaxation rate among them."""
-    F[:] = 0.0
-    d = np.empty(3)
+def _substep_forces(Y, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, F, kcontact, idx, d):
+    """Barrier forces of the listed pairs on Y, and the largest relaxation rate among them;
+    F is zeroed on `idx`, the particles of these pairs, first; d: (3,) scratch (a cluster's
+    sub-steps are many and short: an allocation each cost more than its pairs)."""
+    for p in idx:
+        for a in range(3):
+            F[p, a] = 0.0
     rate = 0.0
     worst = np.inf
     for k in range(I.size):
@@ -245,14 +248,13 @@ def _substep_forces(Y, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, F, kc
 
 
 @njit(cache=True)
-def _entry_time(X, V, F, F0, mob, radii, box, Lz, I, J, rng_factor):
+def _entry_time(X, V, F, F0, mob, radii, box, Lz, I, J, rng_factor, d):
     """The earliest time at which a listed pair still beyond the stiffness band (r at or
     past (range + 0.05)(a_i + a_j), so rate 0 in `_substep_forces`) reaches the barrier's
     range at its present closing speed; inf if none closes. A sub-step no longer than this
     ends with such a pair at the range, where its contact rate sizes the next one: without
     it a fast pair got one sub-step of the whole dt, whose midpoint landed in the barrier."""
     t_min = np.inf
-    d = np.empty(3)
     for k in range(I.size):
         i = I[k]
         j = J[k]
@@ -274,56 +276,111 @@ def _entry_time(X, V, F, F0, mob, radii, box, Lz, I, J, rng_factor):
     return t_min
 
 
+@njit(cache=True, inline="always")
+def _root(parent, a):
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@njit(cache=True)
+def _clusters(N, I, J):
+    """The listed pairs grouped into clusters, the connected components of the particles
+    they couple: (pair order, pair starts, particles, particle starts), cluster q holding
+    the pairs order[ps[q]:ps[q + 1]] and the particles parts[qs[q]:qs[q + 1]], both in a
+    fixed order (of the lowest particle of each cluster, then of the list)."""
+    parent = np.arange(N)
+    for k in range(I.size):
+        if J[k] >= 0:
+            ra = _root(parent, I[k])
+            rb = _root(parent, J[k])
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
+    label = np.empty(I.size, np.int64)
+    for k in range(I.size):
+        label[k] = _root(parent, I[k])
+    order = np.argsort(label, kind="mergesort")
+    ps = [0]
+    parts = []
+    qs = [0]
+    seen = np.full(N, -1, np.int64)
+    q = 0
+    for e in range(order.size):
+        k = order[e]
+        if e > 0 and label[k] != label[order[e - 1]]:
+            ps.append(e)
+            qs.append(len(parts))
+            q += 1
+        for p in (I[k], J[k]):
+            if p >= 0 and seen[p] != q:
+                seen[p] = q
+                parts.append(p)
+    ps.append(order.size)
+    qs.append(len(parts))
+    return order, np.array(ps, np.int64), np.array(parts, np.int64), np.array(qs, np.int64)
+
+
 @njit(cache=True)
 def _advance(Y, V, dt, F0, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, kcontact, max_substeps):
     """Y + ∫ [V + mob (F_b(Y(t)) - F0)] dt by explicit midpoint sub-steps sized by the stiffness.
 
-    Only particles in a listed pair move by sub-steps; the rest move by dt V exactly.
-    Returns (new positions, sub-steps taken, smallest r / (a_i + a_j) met, the barrier
-    forces averaged over the step (midpoint rule of the sub-steps)).
+    Only particles in a listed pair move by sub-steps; the rest move by dt V exactly. Each
+    cluster of coupled pairs (`_clusters`) is sub-stepped at its own rate: no force of one
+    reaches another, so a contact's sub-steps are not imposed on the free pairs elsewhere
+    (with 12 550 tracers the ~5000 listed pairs all took the stiffest contact's ~30).
+    Returns (new positions, the most sub-steps a cluster took, smallest r / (a_i + a_j)
+    met, the barrier forces averaged over the step (midpoint rule of the sub-steps)).
     """
     N = Y.shape[0]
     out = Y + dt * V
     Fmean = np.zeros((N, 3))
     if I.size == 0:
         return out, 0, np.inf, Fmean
-    inpair = np.zeros(N, np.bool_)
-    for k in range(I.size):
-        inpair[I[k]] = True
-        if J[k] >= 0:
-            inpair[J[k]] = True
-    idx = np.flatnonzero(inpair)
+    order, ps, parts, qs = _clusters(N, I, J)
+    Io = I[order]
+    Jo = J[order]
+    Ko = kcontact[order]
     X = Y.copy()
     Xm = Y.copy()
     F = np.zeros((N, 3))
-    t = 0.0
-    n = 0
+    d = np.empty(3)
     worst = np.inf
-    while t < dt and n < max_substeps:
-        rate, w = _substep_forces(X, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
-        worst = min(worst, w)
-        h = dt - t
-        if rate * h > SUBSTEP_RATE:
-            h = SUBSTEP_RATE / rate
-            if t + h > dt:
-                h = dt - t
-        h = min(h, _entry_time(X, V, F, F0, mob, radii, box, Lz, I, J, rng_factor))
+    n_most = 0
+    for q in range(ps.size - 1):
+        Iq = Io[ps[q] : ps[q + 1]]
+        Jq = Jo[ps[q] : ps[q + 1]]
+        Kq = Ko[ps[q] : ps[q + 1]]
+        idx = parts[qs[q] : qs[q + 1]]
+        t = 0.0
+        n = 0
+        while t < dt and n < max_substeps:
+            rate, w = _substep_forces(X, radii, box, Lz, Iq, Jq, fref, a_ref, rng_factor, mob, F, Kq, idx, d)
+            worst = min(worst, w)
+            h = dt - t
+            if rate * h > SUBSTEP_RATE:
+                h = SUBSTEP_RATE / rate
+                if t + h > dt:
+                    h = dt - t
+            h = min(h, _entry_time(X, V, F, F0, mob, radii, box, Lz, Iq, Jq, rng_factor, d))
+            for p in idx:
+                for a in range(3):
+                    Xm[p, a] = X[p, a] + 0.5 * h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
+            _, w = _substep_forces(Xm, radii, box, Lz, Iq, Jq, fref, a_ref, rng_factor, mob, F, Kq, idx, d)
+            worst = min(worst, w)
+            for p in idx:
+                for a in range(3):
+                    X[p, a] += h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
+                    Fmean[p, a] += (h / dt) * F[p, a]
+            t += h
+            n += 1
         for p in idx:
             for a in range(3):
-                Xm[p, a] = X[p, a] + 0.5 * h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
-        _, w = _substep_forces(Xm, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
+                out[p, a] = X[p, a]
+        _, w = _substep_forces(X, radii, box, Lz, Iq, Jq, fref, a_ref, rng_factor, mob, F, Kq, idx, d)
         worst = min(worst, w)
-        for p in idx:
-            for a in range(3):
-                X[p, a] += h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
-                Fmean[p, a] += (h / dt) * F[p, a]
-        t += h
-        n += 1
-    for p in idx:
-        for a in range(3):
-            out[p, a] = X[p, a]
-    _, w = _substep_forces(X, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, F, kcontact)
-    return out, n, min(worst, w), Fmean
+        n_most = max(n_most, n)
+    return out, n_most, worst, Fmean
 
 
 def _contact_stiffness(radii, I, J, strength, a_ref, range_factor):
