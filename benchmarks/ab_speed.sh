@@ -5,7 +5,7 @@
 # runs benchmarks/paper_steps.py (full model) and benchmarks/fast_speed.py (fast method)
 # on phi_2.2 there and in this working tree, twice, so both see the same machine load.
 # FAST_ARGS are added to fast_speed.py's (e.g. "--tracers 12550 --skip-fcm"); FCM=0 skips
-# the full model's steps.
+# the full model's steps; SCENE (default phi_2.2) picks the configs/paper scene.
 set -eu
 rev=${1:-HEAD}
 repo=$(cd "$(dirname "$0")/.." && pwd)
@@ -18,10 +18,10 @@ for round in 1 2; do
         if [ "$which" = before ]; then dir=$base; else dir=$repo; fi
         echo "=== round $round: $which ($(date -u +%H:%M:%S))"
         if [ "${FCM:-1}" != 0 ]; then
-            (cd "$dir" && PYTHONPATH="$dir" python benchmarks/paper_steps.py --steps 10 --scenes phi_2.2 2>&1 | tail -4)
+            (cd "$dir" && PYTHONPATH="$dir" python benchmarks/paper_steps.py --steps 10 --scenes "${SCENE:-phi_2.2}" 2>&1 | tail -4)
         fi
         # shellcheck disable=SC2086 # FAST_ARGS: words
-        (cd "$dir" && PYTHONPATH="$dir" python benchmarks/fast_speed.py configs/paper/phi_2.2.toml --repeat 5 ${FAST_ARGS:-} 2>&1 |
+        (cd "$dir" && PYTHONPATH="$dir" python benchmarks/fast_speed.py "configs/paper/${SCENE:-phi_2.2}.toml" --repeat 5 ${FAST_ARGS:-} 2>&1 |
             grep -E "step / 9 FFTs|fcm step / fast step|median")
     done
 done
