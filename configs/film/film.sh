@@ -17,7 +17,8 @@
 #   fcm_20    the full model at Lz = 20 um, 5 %: the fast method's spot check in a film
 # Measured cost of a step (2 threads, other runs beside it): fcm 0.46 s at Lz = 15 and 5 %,
 # fast 0.107 s at Lz = 20 (`squirmsim validate`); the grid, hence the step, grows like Lz.
-# Then: squirmsim analyze msd/pdf on each folder (in-plane D_eff: x and y pooled).
+# Then: python configs/film/film_report.py runs/film docs/film (in-plane D_eff/D0 per
+# film height, power laws, kurtosis), or squirmsim analyze on a folder's files.
 set -eu
 out=${1:-runs/film}
 here=$(dirname "$0")
