@@ -58,6 +58,72 @@ def test_correction_continuous_at_contact_and_decays():
     assert fast_pairs.correction_norm(6.0, w1, w2, c, ETA) * 8 * math.pi * ETA * 6.0 > 1e-2
 
 
+@pytest.mark.parametrize("direct", [True, False])  # the direct search and the cell list
+def test_pair_corrections_add_the_images_a_short_edge_brings_within_the_cut_off(direct):
+    """A box whose z edge (7) is shorter than twice the cut-off (6): besides the minimum
+    image, the image one period away in z lies within it for pairs ~3.5 apart in z. The
+    corrections against a brute-force sum over every image n in -2..2 per axis within each
+    target's cut-off, to rounding (1e-12); the minimum image alone misses it by > 1 %."""
+    rng = np.random.default_rng(11)
+    box = np.array([20.0, 20.0, 7.0])
+    n = 24
+    Y = rng.uniform(0, 1, (n, 3)) * box
+    src = np.arange(8)  # forced small particles; the rest are targets too
+    F = rng.normal(size=(src.size, 3))
+    s, S = 0.564, 2.3
+    sig = np.full(n, s)
+    c = np.full(src.size, 0.5 * (S**2 - s**2))
+    rc = np.where(np.arange(n) % 2 == 0, 6.0, 4.5)  # two target classes, both > 3.5
+
+    def run(offsets=None):
+        V, M = np.zeros((n, 3)), np.zeros((n, 3, 3))
+        real = fast_pairs.image_offsets
+        if offsets is not None:
+            fast_pairs.image_offsets = lambda b, r: offsets
+        try:
+            fast_pairs.pair_corrections(
+                Y,
+                box,
+                src,
+                F,
+                sig[src],
+                c,
+                S**2,
+                sig,
+                sig,
+                np.zeros(n, bool),
+                rc,
+                ETA,
+                V,
+                M,
+                direct_search_pairs=10**9 if direct else 0,
+            )
+        finally:
+            fast_pairs.image_offsets = real
+        return V
+
+    want = np.zeros((n, 3))
+    C = np.zeros((3, 3))
+    w1, w2 = math.hypot(s, s), math.hypot(S, s)
+    shifts = [np.array(k) * box for k in np.ndindex(5, 5, 5)]
+    for q, i in enumerate(src):
+        fast_pairs.correction(0.0, 0.0, 0.0, w1, w2, c[q], ETA, C)
+        want[i] += C @ F[q]
+        for j in range(n):
+            for sh in shifts:
+                x = Y[j] - Y[i] + sh - 2 * box
+                r = np.sqrt(x @ x)
+                if j != i and r < rc[j] or (j == i and 0 < r < rc[j]):
+                    fast_pairs.correction(*x, w1, w2, c[q], ETA, C)
+                    want[j] += C @ F[q]
+    got = run()
+    assert rel(got, want) < 1e-12
+    assert rel(run(np.zeros((1, 3))), want) > 1e-2
+    assert fast_pairs.image_offsets(box, 6.0).shape == (3, 3)  # (0, 0, 0) and ±7 ẑ
+    with pytest.raises(ValueError, match="below the shortest edge"):
+        fast_pairs.image_offsets(box, 7.5)
+
+
 # ------------------------------------------------------------- deterministic, oracle
 
 L_OR = 24.0

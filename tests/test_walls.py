@@ -442,8 +442,11 @@ def test_scene_walls_key():
 def test_fast_method_between_walls():
     """At kT = 0 the fast method in a film gives the full model's velocities and rotations
     (a squirmer 1.5 radii from the wall among tracers) within the tolerance 1e-3 of max|V|
-    (measured 1.0e-4, rotation 1.4e-5), as tests/test_fast.py checks in the box; a film too
-    thin for its pair corrections is refused, naming solver.method."""
+    (measured 1.0e-4, rotation 1.4e-5), as tests/test_fast.py checks in the box. In a film
+    thinner than the squirmer's pair cut-off (Lz = 6.6, cut-off 10.1 in the doubled box of
+    height 13.2, forced tracers: the corrections add the images one period away) the same
+    (measured 2.1e-4, 4.3e-6); a film whose doubled height is below the cut-off itself is
+    refused, naming solver.method."""
     from squirmsim.model import Model
     from squirmsim.scene import SceneError, parse_scene
 
@@ -464,9 +467,30 @@ def test_fast_method_between_walls():
         out[method] = m.velocities(Y, p, 0.0)
     V, W = out["fcm"]
     assert rel(out["fast"][0], V) <= 1e-3 and np.abs(out["fast"][1] - W).max() <= 1e-3 * np.abs(V).max()
-    with pytest.raises(SceneError) as err:  # its pair corrections need the doubled box's half
-        thin = text.replace("[32.0, 32.0, 12.0]", "[32.0, 32.0, 8.0]").replace("[6.0, 10.0, 10.0]", "[6.0, 10.0, 5.0]")
-        Model(parse_scene(thin + '[solver]\nmethod = "fast"\n'))
+    thin_species = (
+        '[[species]]\nname = "sq"\nradius = 3.0\nswim_speed = 1.0\nbeta = 0.5\n'
+        "positions = [[10.0, 10.0, 3.3]]\norientations = [[0.6, 0.0, -0.8]]\n"
+        '[[species]]\nname = "tracer"\nradius = 1.0\nrigid = false\nforce = [0.3, -0.2, 0.5]\n'
+        "positions = [[14.2, 10.0, 3.0], [10.0, 5.5, 1.5], [6.0, 10.0, 5.0], [15.0, 15.0, 1.3], [10.0, 14.3, 5.4]]\n"
+    )
+    thin = _film_scene(species=thin_species).replace("[20.0, 20.0, 6.0]", "[32.0, 32.0, 6.6]")
+    for method in ("fcm", "fast"):
+        sc = parse_scene(thin + f'[solver]\nmethod = "{method}"\ntolerance = 1e-3\n')
+        m = Model(sc, threads=1)
+        if method == "fast":
+            assert m.engine.inner.pair_cutoff > 6.6  # beyond half the doubled box: images
+        Y = np.concatenate([s.positions for s in sc.species])
+        p = np.tile([0.0, 0.0, 1.0], (m.N, 1))
+        p[0] = sc.species[0].orientations[0]
+        out[method] = m.velocities(Y, p, 0.0)
+    V, W = out["fcm"]
+    assert rel(out["fast"][0], V) <= 1e-3 and np.abs(out["fast"][1] - W).max() <= 1e-3 * np.abs(V).max()
+    with pytest.raises(SceneError) as err:  # the cut-off (13.2 at 1e-6) beyond the doubled height
+        thinner = thin.replace("[32.0, 32.0, 6.6]", "[32.0, 32.0, 6.2]").replace("3.3]]", "3.1]]")
+        thinner = thinner.replace("[6.0, 10.0, 5.0]", "[6.0, 10.0, 4.6]").replace(
+            "[10.0, 14.3, 5.4]", "[10.0, 14.3, 4.9]"
+        )
+        Model(parse_scene(thinner + '[solver]\nmethod = "fast"\ntolerance = 1e-6\n'))
     assert err.value.key == "solver.method" and "too small" in str(err.value)
 
 

@@ -327,19 +327,21 @@ class FastFCM:
         sources = sorted(set(np.round(self.sigD[self.isml], 12)))
         widths = np.stack([np.round(self.sigD, 12), np.where(self.needM, np.round(self.sigT, 12), 0.0)], axis=1)
         classes, which = np.unique(widths, axis=0, return_inverse=True)
-        half = 0.5 * float(self.box.min())
+        # beyond half an edge the corrections add the images one period away
+        # (fast_pairs.image_offsets: a thin film's doubled box), up to the edge itself
+        limit = float(self.box.min())
         per_class = np.zeros(len(classes))
         for k, (sd, st) in enumerate(classes):
             for sj in (sd, st) if st > 0 else (sd,):
                 for si in sources:
                     c = 0.5 * (self.Sigma**2 - si**2)
                     w1, w2 = math.sqrt(si**2 + sj**2), math.sqrt(self.Sigma**2 + sj**2)
-                    per_class[k] = max(per_class[k], cutoff(w1, w2, c, self.eta, eps, half))
+                    per_class[k] = max(per_class[k], cutoff(w1, w2, c, self.eta, eps, limit))
         rc = per_class[np.asarray(which).reshape(-1)] if sources else np.zeros(self.N)
-        if self.isml.size and rc.max(initial=0.0) >= half * (1 - 1e-9):
+        if self.isml.size and rc.max(initial=0.0) >= limit * (1 - 1e-9):
             raise ValueError(
                 f"box edge {self.box.min():g} is too small for the fast method's pair "
-                f"corrections (cut-off {rc.max():.3g} must be below half the box)"
+                f"corrections (cut-off {rc.max():.3g} must be below the shortest edge)"
             )
         return rc
 

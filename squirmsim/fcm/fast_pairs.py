@@ -120,13 +120,34 @@ def cutoff(w1, w2, c, eta, eps, r_max):
 # The kernels below take every array as an argument (Numba compiles no closures over
 # them, and a struct of arrays would cost a jitclass): hence their long argument lists.
 @njit(cache=True)
-def _add_correction(Y, box, j, i, q, self_term, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm):
-    """Target j's velocity (and strain-rotation moments) from forced small particle i = src[q]."""
-    x0 = x1 = x2 = 0.0
+def _add_correction(
+    Y, box, offsets, rc2, j, i, q, self_term, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+):
+    """Target j's velocity (and strain-rotation moments) from forced small particle i = src[q]:
+    from its minimum image and, where the cut-off exceeds half an edge (a thin film's
+    doubled box), from the images one period further that fall within it (`offsets`,
+    the minimum image first; a self term has no other image within a cut-off < the edge)."""
+    m0 = m1 = m2 = 0.0
     if not self_term:
-        x0 = _min_image(Y[j, 0] - Y[i, 0], box[0])
-        x1 = _min_image(Y[j, 1] - Y[i, 1], box[1])
-        x2 = _min_image(Y[j, 2] - Y[i, 2], box[2])
+        m0 = _min_image(Y[j, 0] - Y[i, 0], box[0])
+        m1 = _min_image(Y[j, 1] - Y[i, 1], box[1])
+        m2 = _min_image(Y[j, 2] - Y[i, 2], box[2])
+    for o in range(1 if self_term else offsets.shape[0]):
+        x0 = m0 + offsets[o, 0]
+        x1 = m1 + offsets[o, 1]
+        x2 = m2 + offsets[o, 2]
+        if o > 0 and x0 * x0 + x1 * x1 + x2 * x2 >= rc2[j]:
+            continue
+        _add_image_correction(
+            x0, x1, x2, q, j, self_term, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+        )
+
+
+@njit(cache=True)
+def _add_image_correction(
+    x0, x1, x2, q, j, self_term, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+):
+    """The correction of one image of source q at separation x from target j."""
     si2 = sig_src[q] ** 2
     w1 = math.sqrt(si2 + sigD[j] ** 2)
     w2 = math.sqrt(sig2_grid + sigD[j] ** 2)
@@ -160,7 +181,7 @@ def _within(Y, box, j, i, rc2):
 
 @njit(cache=True)
 def _listed_corrections(
-    Y, box, rc2, src, start, J, self_terms, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M
+    Y, box, offsets, rc2, src, start, J, self_terms, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M
 ):
     """The corrections from each forced small particle src[q] to its listed neighbours
     J[start[q]:start[q + 1]] (fcm.neighbours.neighbours_of) within their own cut-off
@@ -173,18 +194,58 @@ def _listed_corrections(
         i = src[q]
         if self_terms:
             _add_correction(
-                Y, box, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+                Y,
+                box,
+                offsets,
+                rc2,
+                i,
+                i,
+                q,
+                True,
+                F,
+                sig_src,
+                c_src,
+                sig2_grid,
+                sigD,
+                sigT,
+                needM,
+                eta,
+                V,
+                M,
+                C,
+                Cp,
+                Cm,
             )
         for k in range(start[q], start[q + 1]):
             j = J[k]
             if _within(Y, box, j, i, rc2):
                 _add_correction(
-                    Y, box, j, i, q, False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+                    Y,
+                    box,
+                    offsets,
+                    rc2,
+                    j,
+                    i,
+                    q,
+                    False,
+                    F,
+                    sig_src,
+                    c_src,
+                    sig2_grid,
+                    sigD,
+                    sigT,
+                    needM,
+                    eta,
+                    V,
+                    M,
+                    C,
+                    Cp,
+                    Cm,
                 )
 
 
 @njit(cache=True)
-def _source_corrections(Y, box, rc2, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M):
+def _source_corrections(Y, box, offsets, rc2, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M):
     """The corrections from each forced small particle to every target within its cut-off
     (rc2: its square per target), found by a direct search over the targets (few sources:
     cheaper than a cell list of everyone)."""
@@ -193,12 +254,46 @@ def _source_corrections(Y, box, rc2, src, F, sig_src, c_src, sig2_grid, sigD, si
     Cm = np.zeros((3, 3))
     for q in range(src.size):
         i = src[q]
-        _add_correction(Y, box, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm)
+        _add_correction(
+            Y, box, offsets, rc2, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+        )
         for j in range(Y.shape[0]):
             if j != i and _within(Y, box, j, i, rc2):
                 _add_correction(
-                    Y, box, j, i, q, False, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
+                    Y,
+                    box,
+                    offsets,
+                    rc2,
+                    j,
+                    i,
+                    q,
+                    False,
+                    F,
+                    sig_src,
+                    c_src,
+                    sig2_grid,
+                    sigD,
+                    sigT,
+                    needM,
+                    eta,
+                    V,
+                    M,
+                    C,
+                    Cp,
+                    Cm,
                 )
+
+
+def image_offsets(box, rc):
+    """(K, 3) shifts from a minimum-image separation to the images a cut-off rc may reach:
+    (0, 0, 0) first, then ±L along every edge shorter than 2 rc (rc < L: no further image
+    is within rc of a minimum image, |d| <= L/2)."""
+    box = np.asarray(box, float)
+    if rc >= box.min():
+        raise ValueError(f"pair cut-off {rc:.4g} must be below the shortest edge {box.min():g}")
+    axes = [(0.0, -b, b) if b < 2.0 * rc else (0.0,) for b in box]
+    out = [(a, b, c) for a in axes[0] for b in axes[1] for c in axes[2]]
+    return np.ascontiguousarray(out, float)
 
 
 # Sources x targets below this: the direct search beats binning every particle in cells and
@@ -238,8 +333,9 @@ def pair_corrections(
         V,
         M,
     )
+    offsets = image_offsets(box, float(rc_target.max(initial=0.0)))
     if len(src) * Y.shape[0] <= direct_search_pairs:
-        _source_corrections(Y, box, rc2, src, *terms)
+        _source_corrections(Y, box, offsets, rc2, src, *terms)
         return
     # one search per cut-off (tracers' short, squirmers' long): each class of targets among
     # the sources and themselves, so that the many tracer pairs are listed to their own reach
@@ -253,4 +349,4 @@ def pair_corrections(
             kept = np.concatenate([[0], np.cumsum(keep)])
             start = kept[start].astype(np.int64)  # each source's list, what is kept of it
             J = J[keep]
-        _listed_corrections(Y, box, rc2, src, start, np.ascontiguousarray(J, np.int64), k == 0, *terms)
+        _listed_corrections(Y, box, offsets, rc2, src, start, np.ascontiguousarray(J, np.int64), k == 0, *terms)
