@@ -10,27 +10,20 @@ window, the wrong lag or a drift-carrying MSD as diffusion fails these.
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from .scripts import load_script
 from .test_analysis_synth import brownian, swimmers, write_trajectory
 
-REPO = Path(__file__).resolve().parents[1]
 DT, L, TRACERS, D = 0.01, 20.0, 80, 0.5
 DRIFT = np.array([0.6, 0.0, -0.3])  # µm/s: (v τ)² = 0.45 τ² over D's 2 D τ = τ per direction
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("differences_report", REPO / "configs/paper/differences_report.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("configs/paper/differences_report.py")
 
 
 def _run(path, rng, frames, drift=None):

@@ -16,17 +16,14 @@ relied on.
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from .scripts import load_script
 from .test_analysis_synth import write_trajectory
 
-REPO = Path(__file__).resolve().parents[1]
 BOX = [20.0, 20.0, 10.0]
 FILM = '[domain]\nbox = [20.0, 20.0, 10.0]\nwalls = "stress-free"\n'
 DT, FRAMES, TRACERS, A, N = 0.01, 401, 400, 30.0, 1.5
@@ -35,11 +32,7 @@ PHIS = (0.02, 0.05, 0.1)
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("film_report", REPO / "configs/film/film_report.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("configs/film/film_report.py")
 
 
 def _film_run(path, rng, d):

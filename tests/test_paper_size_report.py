@@ -10,11 +10,9 @@ analysis whose inputs have not changed.
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import math
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,20 +22,16 @@ from click.testing import CliRunner
 from squirmsim.analysis.cli import analyze
 from squirmsim.analysis.concentration import fit_dilute_law
 
+from .scripts import load_script
 from .test_analysis_synth import brownian, swimmers, write_trajectory
 
-REPO = Path(__file__).resolve().parents[1]
 DT, FRAMES, L, TRACERS = 0.01, 210, 20.0, 60  # 2.09 s: the report's longest lag (2 s) fits
 D0, ALPHA = 0.34, 81.3
 ONE = 4 / 3 * math.pi / L**3  # phi_v of one swimmer of radius 1
 
 
 def _load_report():
-    spec = importlib.util.spec_from_file_location("paper_size_report", REPO / "configs/paper/paper_size_report.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # its dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("configs/paper/paper_size_report.py")
 
 
 def _run_file(path, rng, n_swimmers):
@@ -175,9 +169,7 @@ def test_gr_report_reads_the_front_shell_and_the_aft_wake(tmp_path):
     """configs/paper/gr_report.py's numbers on a g(r, θ) made up to have them: a front shell
     of g = 2 at r = 6.5 (θ < 30°), an aft wake empty to r = 12.5 and 0.5 beyond it, back to
     1 (>= 0.9) from r = 20.5; Fig. 10 drawn from it with draw_gr."""
-    spec = importlib.util.spec_from_file_location("gr_report", REPO / "configs/paper/gr_report.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("configs/paper/gr_report.py")
     r = np.arange(0.5, 40.0, 1.0)
     th = np.radians(np.arange(2.5, 180.0, 5.0))
     rows = ["r,theta,count,g,g_err"]

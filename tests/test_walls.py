@@ -439,6 +439,25 @@ def test_scene_walls_key():
     assert err.value.key == "domain.walls"
 
 
+def _fast_against_full_model(text):
+    """max|ΔV|/max|V| and max|ΔΩ|/max|V| of the fast method against the full model at kT = 0
+    (tolerance 1e-3), the squirmer (first particle) along its scene orientation; and the
+    fast engine."""
+    from squirmsim.model import Model
+    from squirmsim.scene import parse_scene
+
+    out, engines = {}, {}
+    for method in ("fcm", "fast"):
+        sc = parse_scene(text + f'[solver]\nmethod = "{method}"\ntolerance = 1e-3\n')
+        m = Model(sc, threads=1)
+        Y = np.concatenate([s.positions for s in sc.species])
+        p = np.tile([0.0, 0.0, 1.0], (m.N, 1))
+        p[0] = sc.species[0].orientations[0]
+        out[method], engines[method] = m.velocities(Y, p, 0.0), m.engine
+    V, W = out["fcm"]
+    return rel(out["fast"][0], V), np.abs(out["fast"][1] - W).max() / np.abs(V).max(), engines["fast"]
+
+
 def test_fast_method_between_walls():
     """At kT = 0 the fast method in a film gives the full model's velocities and rotations
     (a squirmer 1.5 radii from the wall among tracers) within the tolerance 1e-3 of max|V|
@@ -456,17 +475,10 @@ def test_fast_method_between_walls():
         '[[species]]\nname = "tracer"\nradius = 1.0\nrigid = false\n'
         "positions = [[14.2, 10.0, 3.0], [10.0, 6.5, 1.5], [6.0, 10.0, 10.0], [15.0, 15.0, 1.3]]\n"
     )
-    text = _film_scene(species=species).replace("[20.0, 20.0, 6.0]", "[32.0, 32.0, 12.0]")
-    out = {}
-    for method in ("fcm", "fast"):
-        sc = parse_scene(text + f'[solver]\nmethod = "{method}"\ntolerance = 1e-3\n')
-        m = Model(sc, threads=1)
-        Y = np.concatenate([s.positions for s in sc.species])
-        p = np.tile([0.0, 0.0, 1.0], (m.N, 1))
-        p[0] = sc.species[0].orientations[0]
-        out[method] = m.velocities(Y, p, 0.0)
-    V, W = out["fcm"]
-    assert rel(out["fast"][0], V) <= 1e-3 and np.abs(out["fast"][1] - W).max() <= 1e-3 * np.abs(V).max()
+    dV, dW, _ = _fast_against_full_model(
+        _film_scene(species=species).replace("[20.0, 20.0, 6.0]", "[32.0, 32.0, 12.0]")
+    )
+    assert dV <= 1e-3 and dW <= 1e-3
     thin_species = (
         '[[species]]\nname = "sq"\nradius = 3.0\nswim_speed = 1.0\nbeta = 0.5\n'
         "positions = [[10.0, 10.0, 3.3]]\norientations = [[0.6, 0.0, -0.8]]\n"
@@ -474,17 +486,9 @@ def test_fast_method_between_walls():
         "positions = [[14.2, 10.0, 3.0], [10.0, 5.5, 1.5], [6.0, 10.0, 5.0], [15.0, 15.0, 1.3], [10.0, 14.3, 5.4]]\n"
     )
     thin = _film_scene(species=thin_species).replace("[20.0, 20.0, 6.0]", "[32.0, 32.0, 6.6]")
-    for method in ("fcm", "fast"):
-        sc = parse_scene(thin + f'[solver]\nmethod = "{method}"\ntolerance = 1e-3\n')
-        m = Model(sc, threads=1)
-        if method == "fast":
-            assert m.engine.inner.pair_cutoff > 6.6  # beyond half the doubled box: images
-        Y = np.concatenate([s.positions for s in sc.species])
-        p = np.tile([0.0, 0.0, 1.0], (m.N, 1))
-        p[0] = sc.species[0].orientations[0]
-        out[method] = m.velocities(Y, p, 0.0)
-    V, W = out["fcm"]
-    assert rel(out["fast"][0], V) <= 1e-3 and np.abs(out["fast"][1] - W).max() <= 1e-3 * np.abs(V).max()
+    dV, dW, fast = _fast_against_full_model(thin)
+    assert fast.inner.pair_cutoff > 6.6  # beyond half the doubled box: images
+    assert dV <= 1e-3 and dW <= 1e-3
     with pytest.raises(SceneError) as err:  # the cut-off (13.2 at 1e-6) beyond the doubled height
         thinner = thin.replace("[32.0, 32.0, 6.6]", "[32.0, 32.0, 6.2]").replace("3.3]]", "3.1]]")
         thinner = thinner.replace("[6.0, 10.0, 5.0]", "[6.0, 10.0, 4.6]").replace(

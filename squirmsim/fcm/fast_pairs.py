@@ -118,11 +118,10 @@ def cutoff(w1, w2, c, eta, eps, r_max):
 
 
 # The kernels below take every array as an argument (Numba compiles no closures over
-# them, and a struct of arrays would cost a jitclass): hence their long argument lists.
+# them, and a struct of arrays would cost a jitclass): the sources' forces and widths, the
+# targets' widths and the outputs travel as one tuple, `terms` (pair_corrections).
 @njit(cache=True)
-def _add_correction(
-    Y, box, offsets, rc2, j, i, q, self_term, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
-):
+def _add_correction(Y, box, offsets, rc2, j, i, q, self_term, terms, C, Cp, Cm):
     """Target j's velocity (and strain-rotation moments) from forced small particle i = src[q]:
     from its minimum image and, where the cut-off exceeds half an edge (a thin film's
     doubled box), from the images one period further that fall within it (`offsets`,
@@ -138,16 +137,14 @@ def _add_correction(
         x2 = m2 + offsets[o, 2]
         if o > 0 and x0 * x0 + x1 * x1 + x2 * x2 >= rc2[j]:
             continue
-        _add_image_correction(
-            x0, x1, x2, q, j, self_term, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
-        )
+        _add_image_correction(x0, x1, x2, q, j, self_term, terms, C, Cp, Cm)
 
 
 @njit(cache=True)
-def _add_image_correction(
-    x0, x1, x2, q, j, self_term, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
-):
-    """The correction of one image of source q at separation x from target j."""
+def _add_image_correction(x0, x1, x2, q, j, self_term, terms, C, Cp, Cm):
+    """The correction of one image of source q at separation x from target j; terms: the
+    sources' forces and widths and the targets' (`pair_corrections`), V and M to add to."""
+    F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M = terms
     si2 = sig_src[q] ** 2
     w1 = math.sqrt(si2 + sigD[j] ** 2)
     w2 = math.sqrt(sig2_grid + sigD[j] ** 2)
@@ -180,9 +177,7 @@ def _within(Y, box, j, i, rc2):
 
 
 @njit(cache=True)
-def _listed_corrections(
-    Y, box, offsets, rc2, src, start, J, self_terms, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M
-):
+def _listed_corrections(Y, box, offsets, rc2, src, start, J, self_terms, terms):
     """The corrections from each forced small particle src[q] to its listed neighbours
     J[start[q]:start[q + 1]] (fcm.neighbours.neighbours_of) within their own cut-off
     (rc2: its square per target), self term first, in the list's order whatever the thread
@@ -193,59 +188,15 @@ def _listed_corrections(
     for q in range(src.size):
         i = src[q]
         if self_terms:
-            _add_correction(
-                Y,
-                box,
-                offsets,
-                rc2,
-                i,
-                i,
-                q,
-                True,
-                F,
-                sig_src,
-                c_src,
-                sig2_grid,
-                sigD,
-                sigT,
-                needM,
-                eta,
-                V,
-                M,
-                C,
-                Cp,
-                Cm,
-            )
+            _add_correction(Y, box, offsets, rc2, i, i, q, True, terms, C, Cp, Cm)
         for k in range(start[q], start[q + 1]):
             j = J[k]
             if _within(Y, box, j, i, rc2):
-                _add_correction(
-                    Y,
-                    box,
-                    offsets,
-                    rc2,
-                    j,
-                    i,
-                    q,
-                    False,
-                    F,
-                    sig_src,
-                    c_src,
-                    sig2_grid,
-                    sigD,
-                    sigT,
-                    needM,
-                    eta,
-                    V,
-                    M,
-                    C,
-                    Cp,
-                    Cm,
-                )
+                _add_correction(Y, box, offsets, rc2, j, i, q, False, terms, C, Cp, Cm)
 
 
 @njit(cache=True)
-def _source_corrections(Y, box, offsets, rc2, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M):
+def _source_corrections(Y, box, offsets, rc2, src, terms):
     """The corrections from each forced small particle to every target within its cut-off
     (rc2: its square per target), found by a direct search over the targets (few sources:
     cheaper than a cell list of everyone)."""
@@ -254,34 +205,10 @@ def _source_corrections(Y, box, offsets, rc2, src, F, sig_src, c_src, sig2_grid,
     Cm = np.zeros((3, 3))
     for q in range(src.size):
         i = src[q]
-        _add_correction(
-            Y, box, offsets, rc2, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, Cp, Cm
-        )
+        _add_correction(Y, box, offsets, rc2, i, i, q, True, terms, C, Cp, Cm)
         for j in range(Y.shape[0]):
             if j != i and _within(Y, box, j, i, rc2):
-                _add_correction(
-                    Y,
-                    box,
-                    offsets,
-                    rc2,
-                    j,
-                    i,
-                    q,
-                    False,
-                    F,
-                    sig_src,
-                    c_src,
-                    sig2_grid,
-                    sigD,
-                    sigT,
-                    needM,
-                    eta,
-                    V,
-                    M,
-                    C,
-                    Cp,
-                    Cm,
-                )
+                _add_correction(Y, box, offsets, rc2, j, i, q, False, terms, C, Cp, Cm)
 
 
 def image_offsets(box, rc):
@@ -335,7 +262,7 @@ def pair_corrections(
     )
     offsets = image_offsets(box, float(rc_target.max(initial=0.0)))
     if len(src) * Y.shape[0] <= direct_search_pairs:
-        _source_corrections(Y, box, offsets, rc2, src, *terms)
+        _source_corrections(Y, box, offsets, rc2, src, terms)
         return
     # one search per cut-off (tracers' short, squirmers' long): each class of targets among
     # the sources and themselves, so that the many tracer pairs are listed to their own reach
@@ -349,4 +276,4 @@ def pair_corrections(
             kept = np.concatenate([[0], np.cumsum(keep)])
             start = kept[start].astype(np.int64)  # each source's list, what is kept of it
             J = J[keep]
-        _listed_corrections(Y, box, offsets, rc2, src, start, np.ascontiguousarray(J, np.int64), k == 0, *terms)
+        _listed_corrections(Y, box, offsets, rc2, src, start, np.ascontiguousarray(J, np.int64), k == 0, terms)
