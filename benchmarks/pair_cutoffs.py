@@ -17,25 +17,32 @@ import numpy as np
 from squirmsim.fcm.fast import FastFCM
 
 
+def forced_scene(n_t, pair_cutoff=None):
+    """(FastFCM placed, the small particles' forces, which are forced): 64 squirmers and
+    n_t tracers at random in the paper box, a third of the tracers forced."""
+    rng = np.random.default_rng(3)
+    box = np.full(3, 115.0)
+    radii = np.concatenate([np.full(64, 5.0), np.full(n_t, 1.0)])
+    large = radii > 2
+    Y = rng.uniform(0, 115.0, (radii.size, 3))
+    e = FastFCM(box, 1e-3, radii, large, rigid=large, rotation=large, tolerance=2e-4, pair_cutoff=pair_cutoff)
+    e.set_positions(Y)
+    nf = n_t // 3
+    Fs = np.zeros((n_t, 3))
+    forced = np.zeros(n_t, bool)
+    forced[rng.choice(n_t, nf, replace=False)] = True
+    Fs[forced] = rng.normal(size=(nf, 3)) * 0.1
+    return e, Fs, forced
+
+
 def main():
     print(f"# PYTHONPATH=. python benchmarks/pair_cutoffs.py {' '.join(sys.argv[1:])}   ({time.strftime('%c')})")
     for n_t in map(int, sys.argv[1:] or ["12550"]):
-        rng = np.random.default_rng(3)
-        box = np.full(3, 115.0)
-        radii = np.concatenate([np.full(64, 5.0), np.full(n_t, 1.0)])
-        large = radii > 2
-        Y = rng.uniform(0, 115.0, (radii.size, 3))
-        kw = dict(rigid=large, rotation=large, tolerance=2e-4)
-        per = FastFCM(box, 1e-3, radii, large, **kw)
-        one = FastFCM(box, 1e-3, radii, large, pair_cutoff=per.pair_cutoff, **kw)
-        nf = n_t // 3
-        Fs = np.zeros((n_t, 3))
-        forced = np.zeros(n_t, bool)
-        forced[rng.choice(n_t, nf, replace=False)] = True
-        Fs[forced] = rng.normal(size=(nf, 3)) * 0.1
+        per, Fs, forced = forced_scene(n_t)
+        one = forced_scene(n_t, pair_cutoff=per.pair_cutoff)[0]
+        nf = int(forced.sum())
         out = {}
         for e in (per, one):
-            e.set_positions(Y)
             out[id(e)] = e._pair_terms(Fs, forced)[0]
         ts = {"per target": [], "one for all": []}
         for _ in range(5):

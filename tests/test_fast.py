@@ -58,12 +58,47 @@ def test_correction_continuous_at_contact_and_decays():
     assert fast_pairs.correction_norm(6.0, w1, w2, c, ETA) * 8 * math.pi * ETA * 6.0 > 1e-2
 
 
+def test_radial_tables_are_the_closed_form():
+    """The pair corrections' velocities from the tables (four-point Lagrange on 200 nodes a
+    width) against the closed form at 2000 random separations from 0 to the cut-off, two
+    source and two target widths: within 1e-9 of |C(0)| (measured 5e-11); a table one
+    node off in r misses by > 1e-4."""
+    rng = np.random.default_rng(12)
+    S2 = 2.3**2
+    sig_src = np.array([0.564, 0.8])
+    c = 0.5 * (S2 - sig_src**2)
+    sigD = np.array([0.564, 2.82])
+    tables = fast_pairs._tables(sig_src, c, S2, sigD, 14.0, ETA)
+    worst = 0.0
+    C, C0 = np.zeros((3, 3)), np.zeros((3, 3))
+    for _ in range(2000):
+        q, j = rng.integers(2), rng.integers(2)
+        x = rng.normal(size=3)
+        x *= rng.uniform(1e-3, 14.0) / np.linalg.norm(x)
+        F = rng.normal(size=(2, 3))
+        V = np.zeros((2, 3))
+        fast_pairs._add_tabulated(*x, q, j, F, V, tables)
+        w1, w2 = math.hypot(sig_src[q], sigD[j]), math.sqrt(S2 + sigD[j] ** 2)
+        fast_pairs.correction(*x, w1, w2, c[q], ETA, C)
+        fast_pairs.correction(0.0, 0.0, 0.0, w1, w2, c[q], ETA, C0)
+        worst = max(worst, np.abs(V[j] - C @ F[q]).max() / (abs(C0[0, 0]) * np.abs(F[q]).max()))
+    assert worst < 1e-9, worst
+    src_class, tgt_class, a, b, inv_dr = tables
+    shifted = (src_class, tgt_class, np.roll(a, 1, axis=2), b, inv_dr)
+    V, W = np.zeros((1, 3)), np.zeros((1, 3))
+    F = np.array([[1.0, 0.0, 0.0]])
+    fast_pairs._add_tabulated(1.5, 0.0, 0.0, 0, 0, F, V, tables)
+    fast_pairs._add_tabulated(1.5, 0.0, 0.0, 0, 0, F, W, shifted)
+    assert abs(V - W).max() > 1e-4 * abs(V).max()
+
+
 @pytest.mark.parametrize("direct", [True, False])  # the direct search and the cell list
 def test_pair_corrections_add_the_images_a_short_edge_brings_within_the_cut_off(direct):
     """A box whose z edge (7) is shorter than twice the cut-off (6): besides the minimum
     image, the image one period away in z lies within it for pairs ~3.5 apart in z. The
     corrections against a brute-force sum over every image n in -2..2 per axis within each
-    target's cut-off, to rounding (1e-12); the minimum image alone misses it by > 1 %."""
+    target's cut-off, to 1e-10 (the velocities come from the radial tables: measured
+    1.5e-12); the minimum image alone misses it by > 1 %."""
     rng = np.random.default_rng(11)
     box = np.array([20.0, 20.0, 7.0])
     n = 24
@@ -117,7 +152,7 @@ def test_pair_corrections_add_the_images_a_short_edge_brings_within_the_cut_off(
                     fast_pairs.correction(*x, w1, w2, c[q], ETA, C)
                     want[j] += C @ F[q]
     got = run()
-    assert rel(got, want) < 1e-12
+    assert rel(got, want) < 1e-10
     assert rel(run(np.zeros((1, 3))), want) > 1e-2
     assert fast_pairs.image_offsets(box, 6.0).shape == (3, 3)  # (0, 0, 0) and ±7 ẑ
     with pytest.raises(ValueError, match="below the shortest edge"):

@@ -21,6 +21,7 @@ Strain and rotation of a target averaged with Θ_j are the gradient of the same 
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from numba import njit
@@ -120,7 +121,7 @@ def cutoff(w1, w2, c, eta, eps, r_max):
 # The kernels below take every array as an argument (Numba compiles no closures over
 # them, and a struct of arrays would cost a jitclass): the sources' forces and widths, the
 # targets' widths and the outputs travel as one tuple, `terms` (pair_corrections).
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _add_correction(Y, box, offsets, rc2, j, i, q, self_term, terms, C, Cp, Cm):
     """Target j's velocity (and strain-rotation moments) from forced small particle i = src[q]:
     from its minimum image and, where the cut-off exceeds half an edge (a thin film's
@@ -140,11 +141,15 @@ def _add_correction(Y, box, offsets, rc2, j, i, q, self_term, terms, C, Cp, Cm):
         _add_image_correction(x0, x1, x2, q, j, self_term, terms, C, Cp, Cm)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _add_image_correction(x0, x1, x2, q, j, self_term, terms, C, Cp, Cm):
     """The correction of one image of source q at separation x from target j; terms: the
-    sources' forces and widths and the targets' (`pair_corrections`), V and M to add to."""
-    F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M = terms
+    sources' forces and widths and the targets' (`pair_corrections`), V and M to add to.
+    A velocity alone (no moments asked of j) comes from the radial tables (`_tables`)."""
+    F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, tables, tabulated = terms
+    if tabulated and not self_term and not needM[j]:
+        _add_tabulated(x0, x1, x2, q, j, F, V, tables)
+        return
     si2 = sig_src[q] ** 2
     w1 = math.sqrt(si2 + sigD[j] ** 2)
     w2 = math.sqrt(sig2_grid + sigD[j] ** 2)
@@ -167,7 +172,7 @@ def _add_image_correction(x0, x1, x2, q, j, self_term, terms, C, Cp, Cm):
                 ) / (2.0 * h)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _within(Y, box, j, i, rc2):
     """Target j closer to source i than j's own cut-off (minimum image; rc2 its square)."""
     x0 = _min_image(Y[j, 0] - Y[i, 0], box[0])
@@ -223,6 +228,81 @@ def image_offsets(box, rc):
     return np.ascontiguousarray(out, float)
 
 
+# The radial tables: C(x) = a(r) I + b(r) x̂x̂ (b = C_xx - C_yy along x̂ = e_x) on nodes r = n dr,
+# dr = w1/TABLE_NODES_PER_WIDTH of the narrowest combined width, read by four-point
+# Lagrange interpolation (error ~ (dr/w1)^4 / 100 ~ 1e-11 of the pair term: tested to 1e-9).
+TABLE_NODES_PER_WIDTH = 200
+
+
+@njit(cache=True)
+def _fill_table(r, w1, w2, c, eta, a, b):
+    C = np.zeros((3, 3))
+    for n in range(r.size):
+        correction(r[n], 0.0, 0.0, w1, w2, c, eta, C)
+        a[n] = C[1, 1]
+        b[n] = C[0, 0] - C[1, 1]
+
+
+@lru_cache(maxsize=64)
+def _table(ws, wt, sig2_grid, c, eta, dr, nr):
+    """(a, b) on r = 0, dr, ..., (nr - 1) dr for source width ws and target width wt."""
+    a, b = np.empty(nr), np.empty(nr)
+    _fill_table(np.arange(nr) * dr, math.hypot(ws, wt), math.sqrt(sig2_grid + wt * wt), c, eta, a, b)
+    a.setflags(write=False)
+    b.setflags(write=False)
+    return a, b
+
+
+def _tables(sig_src, c_src, sig2_grid, sigD, rc_max, eta):
+    """(source class (ns,), target class (N,), a (K, L, nr), b (K, L, nr), 1/dr): the radial
+    tables of every source width against every target width, to rc_max and 3 nodes past it."""
+    ws, src_class = np.unique(np.round(sig_src, 12), return_inverse=True)
+    wt, tgt_class = np.unique(np.round(sigD, 12), return_inverse=True)
+    dr = math.hypot(ws.min(initial=1.0), wt.min(initial=1.0)) / TABLE_NODES_PER_WIDTH
+    nr = int(math.ceil(rc_max / dr)) + 4
+    a, b = np.empty((ws.size, wt.size, nr)), np.empty((ws.size, wt.size, nr))
+    for k, w in enumerate(ws):
+        ck = float(c_src[np.flatnonzero(src_class == k)[0]])
+        for m, t in enumerate(wt):
+            a[k, m], b[k, m] = _table(float(w), float(t), float(sig2_grid), ck, float(eta), dr, nr)
+    return (
+        np.ascontiguousarray(src_class.reshape(-1), np.int64),
+        np.ascontiguousarray(tgt_class.reshape(-1), np.int64),
+        a,
+        b,
+        1.0 / dr,
+    )
+
+
+@njit(cache=True, inline="always")
+def _lagrange(f, n, t):
+    """f at node n + t (0 <= t < 1) from nodes n - 1 .. n + 2 (node -1 is node 1: f is even)."""
+    fm = f[n - 1] if n > 0 else f[1]
+    return (
+        -fm * t * (t - 1.0) * (t - 2.0) / 6.0
+        + f[n] * (t + 1.0) * (t - 1.0) * (t - 2.0) / 2.0
+        - f[n + 1] * (t + 1.0) * t * (t - 2.0) / 2.0
+        + f[n + 2] * (t + 1.0) * t * (t - 1.0) / 6.0
+    )
+
+
+@njit(cache=True, inline="always")
+def _add_tabulated(x0, x1, x2, q, j, F, V, tables):
+    src_class, tgt_class, ta, tb, inv_dr = tables
+    r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    u = r * inv_dr
+    n = int(u)
+    t = u - n
+    k, m = src_class[q], tgt_class[j]
+    a = _lagrange(ta[k, m], n, t)
+    b = _lagrange(tb[k, m], n, t)
+    Fx = x0 * F[q, 0] + x1 * F[q, 1] + x2 * F[q, 2]
+    s = b * Fx / (r * r) if r > 0.0 else 0.0
+    V[j, 0] += a * F[q, 0] + s * x0
+    V[j, 1] += a * F[q, 1] + s * x1
+    V[j, 2] += a * F[q, 2] + s * x2
+
+
 # Sources x targets below this: the direct search beats binning every particle in cells and
 # searching the sources' neighbourhoods (benchmarks/fast_kernels.py; both paths are held
 # equal by tests/test_engine_contract.py).
@@ -230,7 +310,22 @@ DIRECT_SEARCH_PAIRS = 500_000
 
 
 def pair_corrections(
-    Y, box, src, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, rc, eta, V, M, direct_search_pairs=DIRECT_SEARCH_PAIRS
+    Y,
+    box,
+    src,
+    F,
+    sig_src,
+    c_src,
+    sig2_grid,
+    sigD,
+    sigT,
+    needM,
+    rc,
+    eta,
+    V,
+    M,
+    direct_search_pairs=DIRECT_SEARCH_PAIRS,
+    tabulated=True,
 ):
     """V[j] += Σ_i C_ij F_i (self term included) and M[j] += ∇C_ij F_i where needM[j].
 
@@ -241,7 +336,9 @@ def pair_corrections(
     (direct_search_pairs, default DIRECT_SEARCH_PAIRS), else the sources' neighbourhoods in
     the package's one cell list (fcm.neighbours.neighbours_of: O(N) binning, then only the
     cells around the sources; listing every pair of particles within rc, as before, cost
-    ~84 ms a call with 12 550 tracers). Both give the same sums to rounding.
+    ~84 ms a call with 12 550 tracers). Both give the same sums to rounding. tabulated:
+    velocities from the radial tables (else the closed form at every pair; the benchmark's
+    reference).
     """
     Y = np.ascontiguousarray(Y, float)
     box = np.asarray(box, float)
@@ -259,6 +356,8 @@ def pair_corrections(
         float(eta),
         V,
         M,
+        _tables(np.asarray(sig_src, float), np.asarray(c_src, float), sig2_grid, sigD, rc_target.max(initial=0.0), eta),
+        bool(tabulated),
     )
     offsets = image_offsets(box, float(rc_target.max(initial=0.0)))
     if len(src) * Y.shape[0] <= direct_search_pairs:
