@@ -8,7 +8,7 @@ only runs whose sweep.json status is "done" count, so the report can be made whi
 study goes on. Everything is in the film's plane (x, y pooled: analysis.pool.SeedPool's
 axes), after a 0.5 s burn-in; errors across the seeds (one seed: 8 tracer blocks, too
 small). D0 of each film is kT <mu_par> of its own box (benchmarks/film_d0.py: the
-passive runs sit 1-2 % below it, the barrier's collisions); D_eff is the Langevin fit to
+passive runs sit 0.2-1.7 % below it, within the barrier's collisions); D_eff is the Langevin fit to
 0.875 s, as in the bulk report, and <dx^2>/(2 dt) at fixed lags beside it. The power law
 D_eff - D0 = A phi^n is a weighted fit of the logs, its error scaled by sqrt(chi^2/dof)
 where that exceeds 1; with chi^2/dof >> 1 it is not a power law, and the local exponents
