@@ -1,11 +1,12 @@
 """Where the fast step goes, and the kernel choices behind it, in one process.
 
-    PYTHONPATH=. python benchmarks/fast_kernels.py [scene] [--steps 40]
+    PYTHONPATH=. python benchmarks/fast_kernels.py [scene] [--steps 40] [--tracers N] [--parts 1234]
 
 1. The step, every FFT and Numba kernel call timed by wrapping it (ms a step, by kernel
    and grid), after a few warm steps: the breakdown in docs/fast_method.md.
 2. The gathers: gather_planes (plane items) against gather_moments (by particle) for the
-   tracers (V, plane order) and the large particles (V and M), caches flushed before each.
+   tracers (V) and the large particles (V and M), and for the tracers gather_velocities
+   (V alone, their supports' plane order: the path they take), caches flushed before each.
 3. r2c float32 transforms of one component, 1 thread, FFTW_MEASURE: ns a point by size
    (why the fast grid takes sizes of factors 2 and 3).
 4. Slab transforms of 3 components on 2 workers, forward + backward, 1 or 2 slabs a
@@ -22,7 +23,9 @@ import time
 import numpy as np
 import pyfftw
 
-from squirmsim.fcm import dense_rigidity, fast, kernels, neighbours, noise, stokes
+from squirmsim import rng
+from squirmsim.fcm import dense_rigidity, fast, fast_pairs, kernels, neighbours, noise, stokes
+from squirmsim.physics import steric
 from squirmsim.scene import load_scene
 from squirmsim.simulation import Simulation
 
@@ -73,6 +76,16 @@ def install_timers():
         (fast, "_filter", lambda *a: (a[0].shape[1],)),
         (neighbours, "_grid_pairs_within_radii", lambda *a: ()),
         (neighbours, "_grid_neighbours_of", lambda *a: ()),
+        (kernels, "gather_velocities", lambda *a: (a[0].shape[1], a[3].size)),
+        (neighbours, "_sorted_cell_pairs", lambda *a: ()),
+        (neighbours, "_large_pairs", lambda *a: ()),
+        (neighbours, "_counting_sort", lambda *a: ()),
+        (fast_pairs, "_listed_corrections", lambda *a: ()),
+        (fast_pairs, "_source_corrections", lambda *a: ()),
+        (fast_pairs, "_tables", lambda *a: ()),
+        (steric, "_advance", lambda *a: ()),
+        (steric, "_barrier", lambda *a: ()),
+        (rng, "fill_normal", lambda *a: (a[0].size,)),
     ):
         wrap(T, C, mod, name, key)
 
@@ -117,13 +130,19 @@ def gathers(sim):
         plane = fcm.gather_by_particle
         fcm.gather_by_particle = False
         t_planes = median_ms(lambda: fcm.average(u, needV=needV, needM=needM), flush=True)
-        if fcm is g:
-            t_part = median_ms(lambda: g.average_velocity(u), flush=True)
-        else:
-            fcm.gather_by_particle = True
-            t_part = median_ms(lambda: fcm.average(u, needV=needV, needM=needM), flush=True)
+        fcm.gather_by_particle = True
+        t_part = median_ms(lambda: fcm.average(u, needV=needV, needM=needM), flush=True)
         fcm.gather_by_particle = plane
-        print(f"  {name:12s} gather_planes {t_planes:.2f} ms   gather_moments {t_part:.2f} ms  (caches flushed)")
+        line = f"  {name:12s} gather_planes {t_planes:.2f} ms   gather_moments {t_part:.2f} ms"
+        if fcm is g:  # the tracers' path: V alone, in their supports' plane order
+            t_vel = median_ms(lambda: g.average_velocity(u), flush=True)
+            order = g._by_plane
+            t_old = median_ms(lambda: g._gather_by_particle(u, None, order, noM), flush=True)
+            line += (
+                f"   in plane order: gather_moments {t_old:.2f} ms, gather_velocities {t_vel:.2f} ms"
+                f" (ratio {t_old / t_vel:.2f})"
+            )
+        print(line + "  (caches flushed)")
 
 
 def transform_sizes():
@@ -171,19 +190,28 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("scene", nargs="?", default="configs/paper/phi_2.2.toml")
     ap.add_argument("--steps", type=int, default=40)
+    ap.add_argument("--tracers", type=int, default=None, help="override the tracer count")
+    ap.add_argument("--parts", default="1234", help="which of the parts to run, e.g. 2")
     a = ap.parse_args()
     over = ["output.path=/tmp/fast_kernels.h5", 'solver.method="fast"', 'solver.fft_planning="measure"']
+    if a.tracers:
+        over.append(f"species.tracer.count={a.tracers}")
     T, C = install_timers()
     sim = Simulation(load_scene(a.scene, over), threads=2)
-    print(f"# {a.scene}, fast grid {sim.model.engine.grid}, 2 threads")
-    print("1. the step")
-    step_profile(sim, a.steps, T, C)
-    print("2. gathers")
-    gathers(sim)
-    print("3. r2c float32, one component, 1 thread")
-    transform_sizes()
-    print("4. slab transforms, 2 workers")
-    slabs()
+    print(f"# {a.scene}, fast grid {sim.model.engine.grid}, {sim.model.N} particles, 2 threads")
+    if "1" in a.parts:
+        print("1. the step")
+        step_profile(sim, a.steps, T, C)
+    if "2" in a.parts:
+        print("2. gathers")
+        sim.step(1)
+        gathers(sim)
+    if "3" in a.parts:
+        print("3. r2c float32, one component, 1 thread")
+        transform_sizes()
+    if "4" in a.parts:
+        print("4. slab transforms, 2 workers")
+        slabs()
 
 
 if __name__ == "__main__":

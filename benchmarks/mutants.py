@@ -61,9 +61,9 @@ MUTANTS = [
     Mutant(
         "fast-pairs-self-term",
         "squirmsim/fcm/fast_pairs.py",
-        "        _add_correction(Y, box, i, i, q, True, F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, C, "
-        "Cp, Cm)\n    for k in range(I.size):",
-        "        pass\n    for k in range(I.size):",
+        "        if self_terms:\n            _add_closed_form(0.0, 0.0, 0.0, q, i, True, terms, C, Cp, Cm)\n"
+        "        home = _home_cell(Y, i, box, nc)",
+        "        home = _home_cell(Y, i, box, nc)",
         "the cell-list path (sources x particles > DIRECT_SEARCH_PAIRS) drops each forced small particle's self term",
         [
             "tests/test_fast.py::test_correction_continuous_at_contact_and_decays",

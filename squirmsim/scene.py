@@ -467,8 +467,30 @@ def _series(gait: _Table, k: str) -> FourierSeries:
 
 def _resolve(raw: dict, source: str, base_dir: Path, place: bool = True) -> Scene:
     top = _Table(raw, "", "")
+    # the tables in this order, so that the first bad key met is the one reported
+    domain = _domain(_sub(top, "domain", "domain"))
+    viscosity = _sub(top, "fluid", "fluid").number("viscosity", gt=0)
+    notes: list[str] = []
+    species, uses_fraction = _all_species(top.get("species", None), domain, base_dir, notes)
+    scene = Scene(
+        domain=domain,
+        viscosity=viscosity,
+        species=species,
+        thermal=_thermal(_sub(top, "thermal", "thermal"), species, viscosity),
+        steric=_steric(_sub(top, "steric", "steric")),
+        time=_time(_sub(top, "time", "time")),
+        output=_output(_sub(top, "output", "output"), source),
+        solver=_solver(_sub(top, "solver", "solver")),
+        source=source,
+        units=_units(_sub(top, "units", "units")),
+        notes=notes,
+    )
+    if place:
+        _fill_random(scene, uses_fraction)
+    return scene
 
-    dom = _sub(top, "domain", "domain")
+
+def _domain(dom) -> Domain:
     box_v = dom.get("box")
     if isinstance(box_v, list):
         if len(box_v) != 3:
@@ -476,19 +498,14 @@ def _resolve(raw: dict, source: str, base_dir: Path, place: bool = True) -> Scen
         box = tuple(_number(x, f"domain.box[{i}]", gt=0) for i, x in enumerate(box_v))
     else:
         box = (_number(box_v, "domain.box", gt=0),) * 3
-    domain = Domain(box=box, grid=_grid(dom.get("grid", "auto")), walls=dom.choice("walls", "periodic", WALLS))
+    return Domain(box=box, grid=_grid(dom.get("grid", "auto")), walls=dom.choice("walls", "periodic", WALLS))
 
-    viscosity = _sub(top, "fluid", "fluid").number("viscosity", gt=0)
 
-    notes: list[str] = []
-    species, uses_fraction = _all_species(top.get("species", None), domain, base_dir, notes)
-    thermal = _thermal(_sub(top, "thermal", "thermal"), species, viscosity)
-
-    st = _sub(top, "steric", "steric")
+def _steric(st) -> Steric:
     strength = st.get("strength", "auto")
     if isinstance(strength, str) and strength != "auto":
         raise SceneError(st.key("strength"), f'must be "auto" or a positive number, got {strength!r}')
-    steric = Steric(
+    return Steric(
         enabled=st.boolean("enabled", True),
         strength=None if strength == "auto" else _number(strength, st.key("strength"), gt=0),
         range=st.number("range", 1.1, gt=1),
@@ -496,7 +513,8 @@ def _resolve(raw: dict, source: str, base_dir: Path, place: bool = True) -> Scen
         scaling=st.choice("scaling", "largest", ("largest", "pair")),
     )
 
-    tt = _sub(top, "time", "time")
+
+def _time(tt) -> Time:
     dt = tt.number("dt", gt=0)
     if ("steps" in tt) == ("duration" in tt):
         raise SceneError(
@@ -513,14 +531,15 @@ def _resolve(raw: dict, source: str, base_dir: Path, place: bool = True) -> Scen
         raise SceneError(
             tt.key("seed"), f"must be below 2^64 = {SEED_LIMIT} (the random generator's key is 64 bits), got {seed}"
         )
-    time = Time(dt=dt, steps=steps, seed=seed, integrator=tt.choice("integrator", "auto", INTEGRATORS))
+    return Time(dt=dt, steps=steps, seed=seed, integrator=tt.choice("integrator", "auto", INTEGRATORS))
 
-    ot = _sub(top, "output", "output")
+
+def _output(ot, source: str) -> Output:
     default_path = f"{Path(source).stem}.h5" if source else "squirmsim.h5"
     path = ot.get("path", default_path)
     if not isinstance(path, str) or not path:
         raise SceneError(ot.key("path"), "must be a non-empty string")
-    output = Output(
+    return Output(
         path=path,
         every=ot.integer("every", 10, ge=1),
         fields_every=ot.integer("fields_every", 0, ge=0),
@@ -528,8 +547,9 @@ def _resolve(raw: dict, source: str, base_dir: Path, place: bool = True) -> Scen
         checkpoint_every=ot.integer("checkpoint_every", 1000, ge=0),
     )
 
-    so = _sub(top, "solver", "solver")
-    solver = Solver(
+
+def _solver(so) -> Solver:
+    return Solver(
         tolerance=so.number("tolerance", 1e-4, gt=0, le=0.1),
         threads=so.integer("threads", 0, ge=0),
         cg_max_iterations=so.integer("cg_max_iterations", 200, ge=1),
@@ -539,29 +559,15 @@ def _resolve(raw: dict, source: str, base_dir: Path, place: bool = True) -> Scen
         method=so.choice("method", "fcm", METHODS),
     )
 
-    un = _sub(top, "units", "units")
+
+def _units(un) -> Units:
     names = []
     for k in ("length", "time"):
         v = un.get(k, "")
         if not isinstance(v, str):
             raise SceneError(un.key(k), f'must be a string such as "µm" or "s", not {_kind(v)}')
         names.append(v.strip())
-    scene = Scene(
-        domain=domain,
-        viscosity=viscosity,
-        species=species,
-        thermal=thermal,
-        steric=steric,
-        time=time,
-        output=output,
-        solver=solver,
-        source=source,
-        units=Units(*names),
-        notes=notes,
-    )
-    if place:
-        _fill_random(scene, uses_fraction)
-    return scene
+    return Units(*names)
 
 
 def _grid(v):

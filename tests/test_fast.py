@@ -159,6 +159,40 @@ def test_pair_corrections_add_the_images_a_short_edge_brings_within_the_cut_off(
         fast_pairs.image_offsets(box, 7.5)
 
 
+def test_cell_search_corrects_as_it_goes_with_the_listed_bits():
+    """pair_corrections' cell search visiting the sources' cells (fused, the default)
+    against the same search listing the neighbours first (fused=False): the same V and M
+    bit for bit, for two target classes (cut-offs 6 and 4.5), sources among both and
+    targets that need moments; and both against the direct search over every pair to
+    1e-12 (a pair missed or counted twice misses by > 1e-3)."""
+    rng = np.random.default_rng(12)
+    box = np.array([40.0, 36.0, 32.0])
+    n = 400
+    Y = rng.uniform(0, 1, (n, 3)) * box
+    src = np.sort(rng.choice(n, 60, replace=False))
+    F = rng.normal(size=(src.size, 3))
+    s, S = 0.564, 2.3
+    sig = np.full(n, s)
+    c = np.full(src.size, 0.5 * (S**2 - s**2))
+    rc = np.where(np.arange(n) % 3 == 0, 6.0, 4.5)
+    needM = np.arange(n) % 5 == 0
+
+    def run(**kw):
+        V, M = np.zeros((n, 3)), np.zeros((n, 3, 3))
+        args = (Y, box, src, F, sig[src], c, S**2, sig, sig, needM, rc, ETA, V, M)
+        fast_pairs.pair_corrections(*args, **kw)
+        return V, M
+
+    fused, listed = run(direct_search_pairs=0), run(direct_search_pairs=0, fused=False)
+    direct = run(direct_search_pairs=10**9)
+    assert all(fast_pairs.cell_counts(box, cut, n).min() >= 3 for cut in (4.5, 6.0))  # the cells' path
+    assert np.array_equal(fused[0], listed[0]) and np.array_equal(fused[1], listed[1])
+    assert rel(fused[0], direct[0]) < 1e-12 and rel(fused[1], direct[1]) < 1e-12
+    assert np.abs(fused[1]).max() > 0
+    F[0] = 0.0  # one source's pairs left out: what a missed neighbourhood would do
+    assert rel(run(direct_search_pairs=0)[0], fused[0]) > 1e-3
+
+
 # ------------------------------------------------------------- deterministic, oracle
 
 L_OR = 24.0

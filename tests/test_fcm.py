@@ -245,7 +245,25 @@ def test_gaussian_tables_are_the_gaussians():
     assert np.isnan(tabT).all() and np.isnan(dist).all()
 
 
+def _direct_average(e, u, Y):
+    """V_p = Σ u(x) Δ_p(x) h³ over each particle's truncated support (the nodes within
+    e.m of the nearest, periodic), the Gaussian evaluated by exp at every node: no tables,
+    no recurrence, no kernel."""
+    h, n = np.asarray(e.h, float), np.asarray(e.stokes.grid)
+    V = np.zeros((len(Y), 3))
+    for p, y in enumerate(Y):
+        s = e.sigD[p]
+        nodes = [np.arange(-e.m[p, a], e.m[p, a] + 1) + int(np.floor(y[a] / h[a] + 0.5)) for a in range(3)]
+        g = [np.exp(-((j * h[a] - y[a]) ** 2) / (2 * s * s)) / np.sqrt(2 * np.pi * s * s) for a, j in enumerate(nodes)]
+        ix, iy, iz = (j % n[a] for a, j in enumerate(nodes))
+        block = u[:, ix[:, None, None], iy[None, :, None], iz[None, None, :]]
+        V[p] = np.einsum("cijk,i,j,k->c", block, *g) * np.prod(h)
+    return V
+
+
 def test_engine_without_theta_tables_averages_the_same_and_refuses_dipoles():
+    """Without Θ tables (the fast method's tracer groups) the velocities are the direct
+    quadrature of u against each Gaussian (_direct_average) to 1e-12, as with them."""
     box = 12.0
     Y = np.random.default_rng(5).uniform(0, box, (6, 3))
     a, b = make(box, [1.0] * 6), make(box, [1.0] * 6)
@@ -253,7 +271,9 @@ def test_engine_without_theta_tables_averages_the_same_and_refuses_dipoles():
     for e in (a, b):
         e.set_positions(Y)
     u = a._flow(F=np.random.default_rng(6).normal(size=(6, 3)))
-    assert np.array_equal(a.average_velocity(u), b.average_velocity(u))
+    want = _direct_average(a, u, Y)
+    assert rel(b.average_velocity(u), want) < 1e-12
+    assert rel(a.average_velocity(u), want) < 1e-12
     with pytest.raises(ValueError, match="without Θ tables"):
         b.spread(S=np.ones((6, 3, 3)))
     with pytest.raises(ValueError, match="without Θ tables"):

@@ -413,6 +413,13 @@ def test_gathers_by_particle_match_the_plane_items(precision):
         assert not got[0][1].any() and not got[1][2].any()  # left out as asked
         V = e.average_velocity(u, background=bg)
         assert rel(V, e.average(u, needV=np.ones(4, bool), needM=np.zeros(4, bool), background=bg)[0]) < 1e-12
+        # kernels.gather_velocities (V alone) is gather_moments' V bit for bit, for supports
+        # read straight along z and for those that wrap
+        order = e._by_plane
+        assert np.array_equal(V, e._gather_by_particle(u, bg, order, np.zeros(4, bool))[0])
+    z0, wz = e._idx[:, 2, 0], 2 * e.m[:, 2] + 1
+    straight = z0 + wz <= e.stokes.grid[2]
+    assert straight.any() and not straight.all(), (z0, wz)
 
 
 def test_tables_of_the_active_particles_only():

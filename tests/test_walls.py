@@ -692,14 +692,16 @@ def test_fast_method_carries_the_films_thermal_drift():
     """As test_drifter_corrector_carries_the_walls_thermal_drift, with the fast method: the
     mean drifter-corrector step less the Euler-Maruyama step of the same noise is kT ∂M_zz/∂z
     of the full model's wall mobility (central differences), within 4 SE at h = 1.3a, 2a, 3a
-    and zero mid-film and along the wall; the drift at 1.3a and 2a is >= 5 SE (3000 steps,
-    ~60 s). The remainder's own share of the drift, kT ∂r_zz/∂z, is ~1 % of it on this grid."""
+    and zero mid-film and along the wall; the drift at 1.3a and 2a is >= 5 SE (2000 steps,
+    ~45 s; measured 12.6 and 6.0 SE, the deviations 1.7, -1.5, -1.3 SE; 3000 steps gave
+    15.2 and 7.6 SE). The remainder's own share of the drift, kT ∂r_zz/∂z, is ~1 %
+    of it on this grid."""
     from squirmsim.model import Model
     from squirmsim.scene import parse_scene
 
     m = _fast_film_model()
     idx = np.arange(1, 5)
-    mean, se = _dc_minus_em(m, 3000, idx)
+    mean, se = _dc_minus_em(m, 2000, idx)
     full = Model(parse_scene(FAST_FILM.format(dt=0.05).replace('method = "fast"', 'method = "fcm"')), threads=1)
     slope = _mzz_slopes(full.engine, np.concatenate([s.positions for s in m.scene.species]), idx)
     assert np.all(np.abs(mean[:, 2] - slope) <= 4 * se[:, 2]), (mean[:, 2], slope, se[:, 2])

@@ -14,6 +14,11 @@ D_eff - D0 = A phi^n is a weighted fit of the logs, its error scaled by sqrt(chi
 where that exceeds 1; with chi^2/dof >> 1 it is not a power law, and the local exponents
 between neighbouring concentrations say how it bends.
 
+Beside the films: the full model's spot checks (fcm_<Lz> folders, one seed) against the
+fast method's runs of the same film and concentration, and, given the bulk study's
+paper_size.json (--bulk), D_eff/D0 against film height at each concentration with the
+bulk's beside it (its D0 the tracers alone in the periodic box, scene phi_0).
+
 Writes DOCS/film_tables.md and DOCS/film.json.
 """
 
@@ -135,7 +140,96 @@ def collect(root: Path) -> dict:
     return films
 
 
-def tables(films: dict) -> str:
+def _phi_v(files) -> float:
+    """The squirmers' volume fraction of a run, from its file (spot checks vary nothing)."""
+    with TrajectoryFile(files[0]) as tr:
+        box = tr.info("tracer").box
+        vol = sum(tr.info(s).count * 4.0 / 3.0 * math.pi * tr.info(s).radius ** 3 for s in tr.species if s != "tracer")
+    return vol / float(np.prod(box))
+
+
+def _same(a, b, rel=0.05) -> bool:
+    return abs(a - b) <= rel * max(abs(a), abs(b))
+
+
+def spot_checks(root: Path, films: dict) -> list:
+    """Each fcm_<Lz> run against the fast runs of its film and concentration: D_eff of each
+    (one seed: tracer-block errors) and the fast seeds' mean, the difference in units of one
+    seed's scatter about that mean (the fast seeds' SD, times sqrt(1 + 1/n) for the mean's
+    own error)."""
+    out = []
+    for folder in sorted(root.glob("fcm_*")):
+        try:
+            _, runs = read_sweep_dir(folder)
+        except AnalysisError:
+            continue
+        film = films.get("film_" + folder.name[len("fcm_") :])
+        for _values, files, seeds in group_runs(runs)[0]:
+            phi = _phi_v(files)
+            row = next((r for r in film["rows"] if _same(r["phi_v"], phi)), None) if film else None
+            for f, seed in zip(files, seeds):
+                fcm = analyse([f])
+                check = {"folder": folder.name, "phi_v": phi, "seed": seed, "fcm": fcm}
+                if row is not None:
+                    sd = row["d_eff_err"] * math.sqrt(row["seeds"])
+                    check["fast_mean"] = {"d_eff": row["d_eff"], "d_eff_err": row["d_eff_err"], "seeds": row["seeds"]}
+                    check["z"] = (fcm["d_eff"] - row["d_eff"]) / (sd * math.sqrt(1.0 + 1.0 / row["seeds"]))
+                out.append(check)
+    return out
+
+
+def towards_bulk(films: dict, bulk: dict) -> list:
+    """Per concentration of the bulk study's fast scenes phi_<x>: D_eff/D0 in each film
+    (its own D0) and in the bulk (D0 from scene phi_0, the tracers alone)."""
+    scenes = bulk["scenes"]
+    d0 = next(s["D_eff"] for s in scenes if s["scene"] == "phi_0")
+    rows = []
+    for s in sorted(scenes, key=lambda s: s["phi_v"]):
+        if s["method"] != "fast" or not s["scene"].startswith("phi_"):
+            continue
+        row = {"phi_v": s["phi_v"], "bulk": s["D_eff"] / d0, "bulk_err": s["D_eff_err"] / d0, "films": {}}
+        for f in films.values():
+            r = next((r for r in f["rows"] if _same(r["phi_v"], s["phi_v"])), None)
+            if r is not None:
+                row["films"][f"{r['box'][2]:g}"] = {"value": r["d_eff_over_d0"], "err": r["d_eff_err"] / f["d0"]}
+        if row["films"]:
+            rows.append(row)
+    return rows
+
+
+def _bulk_table(rows) -> list:
+    heights = sorted({h for r in rows for h in r["films"]}, key=float)
+    out = [
+        "## Towards the bulk: D_eff/D0 against film height",
+        "",
+        "| φ_v | " + " | ".join(f"Lz = {h} µm" for h in heights) + " | bulk (L = 115 µm) |",
+        "|---|" + "---|" * (len(heights) + 1),
+    ]
+    for r in rows:
+        cells = [_pm(r["films"][h]["value"], r["films"][h]["err"]) if h in r["films"] else "–" for h in heights]
+        out.append(f"| {100 * r['phi_v']:.2g} % | " + " | ".join(cells) + f" | {_pm(r['bulk'], r['bulk_err'])} |")
+    return out + [""]
+
+
+def _spot_table(checks) -> list:
+    out = [
+        "## The full model's spot checks (one seed, tracer-block errors)",
+        "",
+        "| film, φ_v, seed | D_eff fcm | D_eff fast, mean of seeds | (fcm − fast mean) / one seed's SD |",
+        "|---|---|---|---|",
+    ]
+    for c in checks:
+        fast = c.get("fast_mean")
+        mean = f"{_pm(fast['d_eff'], fast['d_eff_err'])} ({fast['seeds']})" if fast else "–"
+        z = f"{c['z']:+.2f}" if "z" in c else "–"
+        out.append(
+            f"| {c['folder']}, {100 * c['phi_v']:.2g} %, {c['seed']} | {_pm(c['fcm']['d_eff'], c['fcm']['d_eff_err'])} "
+            f"| {mean} | {z} |"
+        )
+    return out + [""]
+
+
+def tables(films: dict, checks=(), bulk_rows=()) -> str:
     out = ["# Film study: tables", "", "Made by `python configs/film/film_report.py RUNS DOCS`.", ""]
     for name, f in films.items():
         box = f["rows"][0]["box"]
@@ -172,6 +266,10 @@ def tables(films: dict) -> str:
                 f" (Kurtuldu et al.: {KURTULDU_EXPONENT})."
             )
         out += ["", line, ""]
+    if bulk_rows:
+        out += _bulk_table(bulk_rows)
+    if checks:
+        out += _spot_table(checks)
     return "\n".join(out) + "\n"
 
 
@@ -179,11 +277,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", type=Path)
     ap.add_argument("docs", type=Path)
+    ap.add_argument("--bulk", type=Path, help="the bulk study's paper_size.json (configs/paper/paper_size_report.py)")
     a = ap.parse_args(argv)
     films = collect(a.runs)
+    checks = spot_checks(a.runs, films)
+    bulk_rows = towards_bulk(films, json.loads(a.bulk.read_text())) if a.bulk else []
     a.docs.mkdir(parents=True, exist_ok=True)
-    (a.docs / "film.json").write_text(json.dumps(films, indent=1) + "\n")
-    (a.docs / "film_tables.md").write_text(tables(films))
+    report = {**films, "spot_checks": checks, "towards_bulk": bulk_rows}
+    (a.docs / "film.json").write_text(json.dumps(report, indent=1) + "\n")
+    (a.docs / "film_tables.md").write_text(tables(films, checks, bulk_rows))
     print(f"report: {a.docs / 'film_tables.md'}", file=sys.stderr)
     return 0
 

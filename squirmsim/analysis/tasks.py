@@ -83,7 +83,8 @@ def run_msd(
     msd = full if max_lag is None else full.truncated(int(round(max_lag / scene.frame_dt)))
     slope = local_slope(msd.lags, msd.pooled)
     n_blocks = len(msd.block_counts)
-    block_mean = msd.block_sums[:, :, list(msd.axes)].mean(axis=2) / msd.block_counts[:, None]
+    per_block = msd.block_pooled()
+    block_mean = per_block[:, :-1] / per_block[:, -1:]
     se = block_mean.std(axis=0, ddof=1) / math.sqrt(n_blocks) if n_blocks > 1 else np.full(len(msd.lags), np.nan)
     pd = msd.per_direction
     write_csv(

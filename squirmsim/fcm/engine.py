@@ -402,12 +402,27 @@ class FCM:
 
     def average_velocity(self, u, background=None):
         """V = ∫ u Δ of every particle (of u + background if given), no M: by particle in
-        the order of their supports' first plane (kernels.gather_moments), for many small
+        the order of their supports' first plane (kernels.gather_velocities), for many small
         supports."""
         self._check_active(np.ones(self.N, bool))
         if self._by_plane is None:
             self._by_plane = np.argsort(self._start[:, 0] * self.stokes.grid[1] + self._start[:, 1], kind="stable")
-        return self._gather_by_particle(u, background, self._by_plane, np.zeros(self.N, bool))[0]
+        t0 = time.perf_counter()
+        V = np.zeros((self.N, 3))
+        kernels.gather_velocities(
+            u,
+            u if background is None else background,
+            background is not None,
+            self._by_plane,
+            self._idx,
+            self.m,
+            self._tabD,
+            self.stokes.cell_volume,
+            V,
+        )
+        self.timers["gather"] += time.perf_counter() - t0
+        self.counts["gather"] += 1
+        return V
 
     def _gather_by_particle(self, u, background, sel, needM):
         t0 = time.perf_counter()

@@ -26,7 +26,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-from .neighbours import _min_image, neighbours_of
+from .neighbours import _adjacent, _counting_sort, _min_image, cell_counts, neighbours_of
 
 _SQ2 = math.sqrt(2.0)
 _SQPI = math.sqrt(math.pi)
@@ -120,36 +120,39 @@ def cutoff(w1, w2, c, eta, eps, r_max):
 
 # The kernels below take every array as an argument (Numba compiles no closures over
 # them, and a struct of arrays would cost a jitclass): the sources' forces and widths, the
-# targets' widths and the outputs travel as one tuple, `terms` (pair_corrections).
+# targets' widths and the outputs travel as one tuple, `terms` (pair_corrections), which
+# only the closed form (a call of its own, rare) reads; each kernel unpacks what a
+# tabulated pair needs. An inline="always" helper handed `terms` made every pair ~5x dearer
+# than the table's arithmetic (Numba's inlining copies the tuple's arrays, with their
+# reference counts, at each pair: benchmarks/results/pair_search.txt), hence the few lines
+# of dispatch each kernel repeats rather than one helper.
 @njit(cache=True, inline="always")
-def _add_correction(Y, box, offsets, rc2, j, i, q, self_term, terms, C, Cp, Cm):
-    """Target j's velocity (and strain-rotation moments) from forced small particle i = src[q]:
-    from its minimum image and, where the cut-off exceeds half an edge (a thin film's
-    doubled box), from the images one period further that fall within it (`offsets`,
-    the minimum image first; a self term has no other image within a cut-off < the edge)."""
-    m0 = m1 = m2 = 0.0
-    if not self_term:
-        m0 = _min_image(Y[j, 0] - Y[i, 0], box[0])
-        m1 = _min_image(Y[j, 1] - Y[i, 1], box[1])
-        m2 = _min_image(Y[j, 2] - Y[i, 2], box[2])
-    for o in range(1 if self_term else offsets.shape[0]):
+def _images(Y, box, offsets, rc2, j, i, X):
+    """How many images of source i lie within target j's cut-off (rc2: its square), their
+    separations x_j - x_image in X[:n]: the minimum image and, where the cut-off exceeds
+    half an edge (a thin film's doubled box), those one period further (`offsets`, the
+    minimum image first)."""
+    m0 = _min_image(Y[j, 0] - Y[i, 0], box[0])
+    m1 = _min_image(Y[j, 1] - Y[i, 1], box[1])
+    m2 = _min_image(Y[j, 2] - Y[i, 2], box[2])
+    n = 0
+    for o in range(offsets.shape[0]):
         x0 = m0 + offsets[o, 0]
         x1 = m1 + offsets[o, 1]
         x2 = m2 + offsets[o, 2]
-        if o > 0 and x0 * x0 + x1 * x1 + x2 * x2 >= rc2[j]:
-            continue
-        _add_image_correction(x0, x1, x2, q, j, self_term, terms, C, Cp, Cm)
+        if x0 * x0 + x1 * x1 + x2 * x2 < rc2[j]:
+            X[n, 0] = x0
+            X[n, 1] = x1
+            X[n, 2] = x2
+            n += 1
+    return n
 
 
-@njit(cache=True, inline="always")
-def _add_image_correction(x0, x1, x2, q, j, self_term, terms, C, Cp, Cm):
-    """The correction of one image of source q at separation x from target j; terms: the
-    sources' forces and widths and the targets' (`pair_corrections`), V and M to add to.
-    A velocity alone (no moments asked of j) comes from the radial tables (`_tables`)."""
+@njit(cache=True)
+def _add_closed_form(x0, x1, x2, q, j, self_term, terms, C, Cp, Cm):
+    """The correction of one image of source q at separation x from target j from its closed
+    form, with j's strain-rotation moments where needM[j] (a self term: the velocity only)."""
     F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, tables, tabulated = terms
-    if tabulated and not self_term and not needM[j]:
-        _add_tabulated(x0, x1, x2, q, j, F, V, tables)
-        return
     si2 = sig_src[q] ** 2
     w1 = math.sqrt(si2 + sigD[j] ** 2)
     w2 = math.sqrt(sig2_grid + sigD[j] ** 2)
@@ -174,7 +177,8 @@ def _add_image_correction(x0, x1, x2, q, j, self_term, terms, C, Cp, Cm):
 
 @njit(cache=True, inline="always")
 def _within(Y, box, j, i, rc2):
-    """Target j closer to source i than j's own cut-off (minimum image; rc2 its square)."""
+    """Target j closer to source i than j's own cut-off (minimum image; rc2 its square):
+    the searches' cheap test over every candidate, before the few within take their images."""
     x0 = _min_image(Y[j, 0] - Y[i, 0], box[0])
     x1 = _min_image(Y[j, 1] - Y[i, 1], box[1])
     x2 = _min_image(Y[j, 2] - Y[i, 2], box[2])
@@ -186,18 +190,22 @@ def _listed_corrections(Y, box, offsets, rc2, src, start, J, self_terms, terms):
     """The corrections from each forced small particle src[q] to its listed neighbours
     J[start[q]:start[q + 1]] (fcm.neighbours.neighbours_of) within their own cut-off
     (rc2: its square per target), self term first, in the list's order whatever the thread
-    count; self_terms: add each source's own term too (once, with its first list)."""
-    C = np.zeros((3, 3))
-    Cp = np.zeros((3, 3))
-    Cm = np.zeros((3, 3))
+    count; self_terms: add each source's own term too (once, with its first list). The
+    velocity of a target that asks no moments comes from the radial tables (`_tables`)."""
+    F, _, _, _, _, _, needM, _, V, _, tables, tabulated = terms
+    C, Cp, Cm = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
+    X = np.empty((offsets.shape[0], 3))
     for q in range(src.size):
         i = src[q]
         if self_terms:
-            _add_correction(Y, box, offsets, rc2, i, i, q, True, terms, C, Cp, Cm)
+            _add_closed_form(0.0, 0.0, 0.0, q, i, True, terms, C, Cp, Cm)
         for k in range(start[q], start[q + 1]):
             j = J[k]
-            if _within(Y, box, j, i, rc2):
-                _add_correction(Y, box, offsets, rc2, j, i, q, False, terms, C, Cp, Cm)
+            for o in range(_images(Y, box, offsets, rc2, j, i, X)):
+                if tabulated and not needM[j]:
+                    _add_tabulated(X[o, 0], X[o, 1], X[o, 2], q, j, F, V, tables)
+                else:
+                    _add_closed_form(X[o, 0], X[o, 1], X[o, 2], q, j, False, terms, C, Cp, Cm)
 
 
 @njit(cache=True)
@@ -205,15 +213,61 @@ def _source_corrections(Y, box, offsets, rc2, src, terms):
     """The corrections from each forced small particle to every target within its cut-off
     (rc2: its square per target), found by a direct search over the targets (few sources:
     cheaper than a cell list of everyone)."""
-    C = np.zeros((3, 3))
-    Cp = np.zeros((3, 3))
-    Cm = np.zeros((3, 3))
+    F, _, _, _, _, _, needM, _, V, _, tables, tabulated = terms
+    C, Cp, Cm = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
+    X = np.empty((offsets.shape[0], 3))
     for q in range(src.size):
         i = src[q]
-        _add_correction(Y, box, offsets, rc2, i, i, q, True, terms, C, Cp, Cm)
+        _add_closed_form(0.0, 0.0, 0.0, q, i, True, terms, C, Cp, Cm)
         for j in range(Y.shape[0]):
-            if j != i and _within(Y, box, j, i, rc2):
-                _add_correction(Y, box, offsets, rc2, j, i, q, False, terms, C, Cp, Cm)
+            if j == i or not _within(Y, box, j, i, rc2):
+                continue
+            for o in range(_images(Y, box, offsets, rc2, j, i, X)):
+                if tabulated and not needM[j]:
+                    _add_tabulated(X[o, 0], X[o, 1], X[o, 2], q, j, F, V, tables)
+                else:
+                    _add_closed_form(X[o, 0], X[o, 1], X[o, 2], q, j, False, terms, C, Cp, Cm)
+
+
+@njit(cache=True, inline="always")
+def _home_cell(Y, i, box, nc):
+    """The flat cell of particle i (fcm.neighbours' binning: CellGrid, _counting_sort)."""
+    flat = 0
+    for a in range(3):
+        x = Y[i, a] - box[a] * math.floor(Y[i, a] / box[a])
+        flat = flat * nc[a] + min(max(int(math.floor(x / box[a] * nc[a])), 0), nc[a] - 1)
+    return flat
+
+
+@njit(cache=True)
+def _cell_corrections(Y, box, offsets, rc2, src, pool, order, start, nc, in_class, self_terms, terms):
+    """The corrections from each forced small particle src[q] to the targets of one class
+    (in_class) within their cut-off, found in the 27 cells around it: the cells of pool
+    (the class and the sources, ascending), edge >= the class's cut-off, cell c holding
+    pool[order[start[c]:start[c + 1]]] (neighbours._counting_sort of Y[pool]). The order
+    neighbours_of lists them in, so the same sums as _listed_corrections of that list, bit
+    for bit, without the list and without binning in NumPy."""
+    F, _, _, _, _, _, needM, _, V, _, tables, tabulated = terms
+    C, Cp, Cm = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
+    X = np.empty((offsets.shape[0], 3))
+    for q in range(src.size):
+        i = src[q]
+        if self_terms:
+            _add_closed_form(0.0, 0.0, 0.0, q, i, True, terms, C, Cp, Cm)
+        home = _home_cell(Y, i, box, nc)
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                for oz in range(-1, 2):
+                    cc = _adjacent(home, ox, oy, oz, nc)
+                    for k in range(start[cc], start[cc + 1]):
+                        j = pool[order[k]]
+                        if j == i or not in_class[j] or not _within(Y, box, j, i, rc2):
+                            continue
+                        for o in range(_images(Y, box, offsets, rc2, j, i, X)):
+                            if tabulated and not needM[j]:
+                                _add_tabulated(X[o, 0], X[o, 1], X[o, 2], q, j, F, V, tables)
+                            else:
+                                _add_closed_form(X[o, 0], X[o, 1], X[o, 2], q, j, False, terms, C, Cp, Cm)
 
 
 def image_offsets(box, rc):
@@ -253,9 +307,21 @@ def _table(ws, wt, sig2_grid, c, eta, dr, nr):
     return a, b
 
 
+_last_tables: list = [None, None]  # [key, tables]: the step's widths rarely change
+
+
 def _tables(sig_src, c_src, sig2_grid, sigD, rc_max, eta):
     """(source class (ns,), target class (N,), a (K, L, nr), b (K, L, nr), 1/dr): the radial
-    tables of every source width against every target width, to rc_max and 3 nodes past it."""
+    tables of every source width against every target width, to rc_max and 3 nodes past it.
+    The last call's answer is kept: a run asks for the same widths twice a step, and the
+    classes' search and copies cost ~1 ms with 12 550 tracers."""
+    key = (sig_src.tobytes(), c_src.tobytes(), float(sig2_grid), sigD.tobytes(), float(rc_max), float(eta))
+    if _last_tables[0] != key:
+        _last_tables[:] = [key, _build_tables(sig_src, c_src, sig2_grid, sigD, rc_max, eta)]
+    return _last_tables[1]
+
+
+def _build_tables(sig_src, c_src, sig2_grid, sigD, rc_max, eta):
     ws, src_class = np.unique(np.round(sig_src, 12), return_inverse=True)
     wt, tgt_class = np.unique(np.round(sigD, 12), return_inverse=True)
     dr = math.hypot(ws.min(initial=1.0), wt.min(initial=1.0)) / TABLE_NODES_PER_WIDTH
@@ -326,6 +392,7 @@ def pair_corrections(
     M,
     direct_search_pairs=DIRECT_SEARCH_PAIRS,
     tabulated=True,
+    fused=True,
 ):
     """V[j] += Σ_i C_ij F_i (self term included) and M[j] += ∇C_ij F_i where needM[j].
 
@@ -336,7 +403,10 @@ def pair_corrections(
     (direct_search_pairs, default DIRECT_SEARCH_PAIRS), else the sources' neighbourhoods in
     the package's one cell list (fcm.neighbours.neighbours_of: O(N) binning, then only the
     cells around the sources; listing every pair of particles within rc, as before, cost
-    ~84 ms a call with 12 550 tracers). Both give the same sums to rounding. tabulated:
+    ~84 ms a call with 12 550 tracers). Both give the same sums to rounding. The cell
+    search visits the sources' cells and corrects as it goes (`_cell_corrections`; fused=False:
+    it lists the neighbours first, `neighbours_of`, as before, the same bits), so that its
+    memory stays O(N) where the pairs are many (125 500 tracers: ~6e7). tabulated:
     velocities from the radial tables (else the closed form at every pair; the benchmark's
     reference).
     """
@@ -356,7 +426,14 @@ def pair_corrections(
         float(eta),
         V,
         M,
-        _tables(np.asarray(sig_src, float), np.asarray(c_src, float), sig2_grid, sigD, rc_target.max(initial=0.0), eta),
+        _tables(
+            np.ascontiguousarray(sig_src, float),
+            np.ascontiguousarray(c_src, float),
+            sig2_grid,
+            np.ascontiguousarray(sigD, float),
+            rc_target.max(initial=0.0),
+            eta,
+        ),
         bool(tabulated),
     )
     offsets = image_offsets(box, float(rc_target.max(initial=0.0)))
@@ -364,10 +441,16 @@ def pair_corrections(
         _source_corrections(Y, box, offsets, rc2, src, terms)
         return
     # one search per cut-off (tracers' short, squirmers' long): each class of targets among
-    # the sources and themselves, so that the many tracer pairs are listed to their own reach
+    # the sources and themselves, so that the many tracer pairs are found to their own reach
     for k, cut in enumerate(np.unique(rc_target)):
         targets = np.flatnonzero(rc_target == cut)
         pool = np.union1d(targets, src)
+        nc = cell_counts(box, cut, pool.size)
+        if fused and np.all(nc >= 3):
+            order, start = _counting_sort(Y[pool], box, nc)
+            in_class = np.ascontiguousarray(rc_target == cut)
+            _cell_corrections(Y, box, offsets, rc2, src, pool, order, start, nc, in_class, k == 0, terms)
+            continue
         start, J = neighbours_of(np.searchsorted(pool, src), Y[pool], box, float(cut))
         J = pool[J]
         keep = rc_target[J] == cut

@@ -20,8 +20,8 @@ A support wider than the box wraps onto itself, which sums the periodic images e
 Long kernels and long argument lists are Numba's constraint, not a design: a compiled
 kernel takes every table as an array argument (no closures over them, no objects
 without a jitclass), and a parallel loop's body stays in one function for Numba to
-compile it as one (spread_idx, _gather_item, gather_planes, gather_moments are the
-ones over 60 lines).
+compile it as one (spread_idx, _gather_item, gather_planes, gather_moments and
+gather_velocities are the ones over 60 lines).
 """
 
 from __future__ import annotations
@@ -633,3 +633,60 @@ def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needM, dV, V
         for a in range(3):
             for c in range(3):
                 M[p, a, c] = acc[3 + 3 * a + c] * dV
+
+
+@njit(cache=True, parallel=True)
+def gather_velocities(u, b, useb, sel, idx, m, tabD, dV, V):
+    """V_p = ∫ (u [+ b]) Δ_p of the particles `sel`, parallel over them: gather_moments
+    without the moments, bit for bit its V (the same products summed in the same order).
+
+    A support that does not wrap in z reads its lines straight from u's rows, without the
+    index table: 1.14-1.16x gather_moments in the same order for the fast method's 1255
+    and 12 550 tracers (9³ points each on 72³; benchmarks/results/gather_velocities.txt),
+    which pays for M's branches and the z indirection at every point.
+    """
+    nz = u.shape[3]
+    for e in prange(sel.size):
+        p = sel[e]
+        wx = 2 * m[p, 0] + 1
+        wy = 2 * m[p, 1] + 1
+        wz = 2 * m[p, 2] + 1
+        z0 = idx[p, 2, 0]
+        straight = z0 + wz <= nz and idx[p, 2, wz - 1] == z0 + wz - 1
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for jx in range(wx):
+            ix = idx[p, 0, jx]
+            y0 = 0.0
+            y1 = 0.0
+            y2 = 0.0
+            for jy in range(wy):
+                iy = idx[p, 1, jy]
+                l0 = 0.0
+                l1 = 0.0
+                l2 = 0.0
+                for jz in range(wz):
+                    iz = z0 + jz if straight else idx[p, 2, jz]
+                    a0 = np.float64(u[0, ix, iy, iz])
+                    a1 = np.float64(u[1, ix, iy, iz])
+                    a2 = np.float64(u[2, ix, iy, iz])
+                    if useb:
+                        a0 += b[0, ix, iy, iz]
+                        a1 += b[1, ix, iy, iz]
+                        a2 += b[2, ix, iy, iz]
+                    g = tabD[p, 2, jz]
+                    l0 += g * a0
+                    l1 += g * a1
+                    l2 += g * a2
+                gy = tabD[p, 1, jy]
+                y0 += gy * l0
+                y1 += gy * l1
+                y2 += gy * l2
+            gx = tabD[p, 0, jx]
+            s0 += gx * y0
+            s1 += gx * y1
+            s2 += gx * y2
+        V[p, 0] = s0 * dV
+        V[p, 1] = s1 * dV
+        V[p, 2] = s2 * dV

@@ -150,10 +150,7 @@ def run_sweep(
     """Run the runs of ``prep`` that are not complete on ``client``: a distributed Client,
     or a function returning (client, threads per run or None), called only when some run
     is left to do (a rerun of a complete sweep starts no cluster)."""
-    from distributed import wait
-
-    out_dir, specs, scenes, varies = prep.out_dir, prep.specs, prep.scenes, prep.varies
-    seeds, sets, seed_list, scene_path = len(prep.seeds), prep.sets, prep.seeds, prep.scene_path
+    out_dir, specs, scenes = prep.out_dir, prep.specs, prep.scenes
     # a file made from another scene stops the sweep before anything is written or started
     states = {spec.name: file_state(scenes[spec.name], spec.path) for spec in specs}
     for spec in specs:
@@ -161,7 +158,47 @@ def run_sweep(
             raise SweepError(f"run {spec.name}: {states[spec.name][1]}")
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    previous = {r.get("name"): r for r in read_record(out_dir).get("runs", [])}
+    entries = _entries(specs, scenes, {r.get("name"): r for r in read_record(out_dir).get("runs", [])})
+    record = _new_record(prep, [entries[s.name] for s in specs])
+    todo = []
+    for spec in specs:  # complete runs are skipped here, without a task
+        if states[spec.name][0] == "complete":
+            entries[spec.name]["status"] = "done"
+        else:
+            todo.append(spec)
+    already = sum(1 for e in entries.values() if e["status"] == "done")
+    prog = Progress(len(specs), already, sum(1 for e in entries.values() if e["status"] == "failed"), echo)
+    summarise(record)
+    write_record(out_dir, record)
+    echo(
+        f"sweep: {len(specs)} runs ({len(prep.varies)} parameter(s) x {len(prep.seeds)} seed(s)) in {out_dir}: "
+        f"{already} complete, {len(todo)} to run" + (f", {prog.failed} failed" if prog.failed else "")
+    )
+    stopped = None
+    if todo:
+        if callable(client) and not hasattr(client, "submit"):
+            client, per_run = client()
+            threads = per_run if threads is None else threads
+        runs = _Runs(client, entries, prog)
+        try:
+            runs.submit(todo, scenes, threads, slots_by_host(client) if threads is None else None)
+            write_record(out_dir, record)
+            runs.wait_all(heartbeat_s, echo, lambda: _save(out_dir, record))
+        except (KeyboardInterrupt, SweepStopped) as exc:
+            stopped = "SIGINT" if isinstance(exc, KeyboardInterrupt) else exc.signame
+            runs.stop(stopped, stop_wait_s, echo)
+            _save(out_dir, record)
+    if stopped:
+        return _stopped_result(record, len(specs), stopped, out_dir, echo)
+    failed = [e for e in record["runs"] if e["status"] != "done"]
+    for e in failed:
+        echo(f"sweep: FAILED {e['name']}: {e['error']}")
+    echo(f"sweep: {len(specs) - len(failed)}/{len(specs)} runs done -> {out_dir / SWEEP_JSON}")
+    return SweepResult(record, failed)
+
+
+def _entries(specs, scenes, previous: dict) -> dict:
+    """sweep.json's entry of every run, pending, keeping a previous sweep's wall time and attempts."""
     entries = {}
     for spec in specs:
         old = previous.get(spec.name, {})
@@ -176,114 +213,103 @@ def run_sweep(
             "steps": scenes[spec.name].time.steps,
             "attempts": list(old.get("attempts", [])),
         }
-    record = {
-        "scene": str(Path(scene_path).resolve()),
-        "vary": {k: v for k, v in varies},
-        "set": list(sets),
-        "seeds": seed_list,
-        "created": read_record(out_dir).get("created", utc_now()),
+    return entries
+
+
+def _new_record(prep: Prepared, runs: list) -> dict:
+    return {
+        "scene": str(Path(prep.scene_path).resolve()),
+        "vary": {k: v for k, v in prep.varies},
+        "set": list(prep.sets),
+        "seeds": prep.seeds,
+        "created": read_record(prep.out_dir).get("created", utc_now()),
         "updated": utc_now(),
-        "total": len(specs),
-        "runs": [entries[s.name] for s in specs],
+        "total": len(prep.specs),
+        "runs": runs,
     }
 
-    todo = []
-    for spec in specs:  # complete runs are skipped here, without a task
-        state, _ = states[spec.name]
-        e = entries[spec.name]
-        if state == "complete":
-            e["status"] = "done"
-        else:
-            todo.append(spec)
-    already = sum(1 for e in entries.values() if e["status"] == "done")
-    prog = Progress(len(specs), already, sum(1 for e in entries.values() if e["status"] == "failed"), echo)
+
+def _save(out_dir, record) -> None:
+    record["updated"] = utc_now()
     summarise(record)
     write_record(out_dir, record)
-    echo(
-        f"sweep: {len(specs)} runs ({len(varies)} parameter(s) x {seeds} seed(s)) in {out_dir}: "
-        f"{already} complete, {len(todo)} to run" + (f", {prog.failed} failed" if prog.failed else "")
-    )
 
-    stopped = None
-    if todo:
-        if callable(client) and not hasattr(client, "submit"):
-            client, per_run = client()
-            threads = per_run if threads is None else threads
-        slots = slots_by_host(client) if threads is None else None
-        sweep_id = uuid.uuid4().hex
-        futures: dict = {}
-        pending: set = set()
 
-        def settle(done):
-            for fut in done:
-                spec = futures[fut]
-                try:
-                    res = fut.result()
-                except Exception as exc:  # noqa: BLE001 - the worker died (KilledWorker), or the task could not run
-                    res = {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "wall_s": 0.0}
-                e = entries[spec.name]
-                if res.get("start_step") is not None or res["status"] != "interrupted":  # it ran
-                    e["attempts"].append(
-                        {k: res.get(k) for k in ATTEMPT_KEYS} | {"at": utc_now()},
-                    )
-                e["wall_s"] += float(res.get("wall_s") or 0.0)
-                e["status"] = res["status"] if res["status"] in ("done", "interrupted") else "failed"
-                e["error"] = res.get("error")
-                if res["status"] == "interrupted" and res.get("start_step") is None:
-                    e["status"], e["error"] = "pending", None  # never started
-                prog.run_finished(spec.name, res, *_running(client, pending, futures))
+class _Runs:
+    """The sweep's tasks on the client: submitted, waited for, each result settled into
+    its sweep.json entry, stopped on a signal."""
 
-        try:
-            for spec in todo:
-                fut = client.submit(
-                    execute_run,
-                    scenes[spec.name],
-                    spec.path,
-                    threads,
-                    slots,
-                    sweep_id=sweep_id,
-                    key=f"squirmsim-run-{spec.name}-{os.getpid()}",
-                    pure=False,
+    def __init__(self, client, entries: dict, prog: Progress):
+        self.client, self.entries, self.prog = client, entries, prog
+        self.sweep_id = uuid.uuid4().hex
+        self.futures: dict = {}
+        self.pending: set = set()
+
+    def submit(self, todo, scenes, threads, slots) -> None:
+        for spec in todo:
+            fut = self.client.submit(
+                execute_run,
+                scenes[spec.name],
+                spec.path,
+                threads,
+                slots,
+                sweep_id=self.sweep_id,
+                key=f"squirmsim-run-{spec.name}-{os.getpid()}",
+                pure=False,
+            )
+            self.futures[fut] = spec
+            self.pending.add(fut)
+            self.entries[spec.name]["status"] = "queued"
+
+    def settle(self, done) -> None:
+        for fut in done:
+            spec = self.futures[fut]
+            try:
+                res = fut.result()
+            except Exception as exc:  # noqa: BLE001 - the worker died (KilledWorker), or the task could not run
+                res = {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "wall_s": 0.0}
+            e = self.entries[spec.name]
+            if res.get("start_step") is not None or res["status"] != "interrupted":  # it ran
+                e["attempts"].append(
+                    {k: res.get(k) for k in ATTEMPT_KEYS} | {"at": utc_now()},
                 )
-                futures[fut] = spec
-                pending.add(fut)
-                entries[spec.name]["status"] = "queued"
-            write_record(out_dir, record)
-            while pending:
-                try:
-                    done, pending = wait(pending, timeout=heartbeat_s, return_when="FIRST_COMPLETED")
-                except WAIT_TIMEOUT:  # nothing finished for a while: say where the sweep is
-                    echo(f"sweep: {prog.line(*_running(client, pending, futures))}")
-                    continue
-                settle(done)
-                record["updated"] = utc_now()
-                summarise(record)
-                write_record(out_dir, record)
-        except (KeyboardInterrupt, SweepStopped) as exc:
-            stopped = "SIGINT" if isinstance(exc, KeyboardInterrupt) else exc.signame
-            pending = _stop(client, sweep_id, futures, pending, settle, stopped, stop_wait_s, echo)
-            for fut in pending:  # no answer in time: the run keeps its last periodic checkpoint
-                spec = futures[fut]
-                if entries[spec.name]["status"] == "queued":
-                    entries[spec.name]["status"] = "interrupted"
-            record["updated"] = utc_now()
-            summarise(record)
-            write_record(out_dir, record)
-    if stopped:
-        left = [e for e in record["runs"] if e["status"] != "done"]
-        n = {k: sum(1 for e in left if e["status"] == k) for k in ("interrupted", "failed")}
-        fail = f", {n['failed']} failed" if n["failed"] else ""
-        echo(
-            f"sweep: stopped by {stopped}: {len(specs) - len(left)}/{len(specs)} runs done, {n['interrupted']} "
-            f"stopped with a checkpoint, {len(left) - sum(n.values())} not started{fail}; every run can be "
-            f"resumed: run the same command again to continue ({out_dir / SWEEP_JSON})"
-        )
-        return SweepResult(record, left, stopped=stopped)
-    failed = [e for e in record["runs"] if e["status"] != "done"]
-    for e in failed:
-        echo(f"sweep: FAILED {e['name']}: {e['error']}")
-    echo(f"sweep: {len(specs) - len(failed)}/{len(specs)} runs done -> {out_dir / SWEEP_JSON}")
-    return SweepResult(record, failed)
+            e["wall_s"] += float(res.get("wall_s") or 0.0)
+            e["status"] = res["status"] if res["status"] in ("done", "interrupted") else "failed"
+            e["error"] = res.get("error")
+            if res["status"] == "interrupted" and res.get("start_step") is None:
+                e["status"], e["error"] = "pending", None  # never started
+            self.prog.run_finished(spec.name, res, *_running(self.client, self.pending, self.futures))
+
+    def wait_all(self, heartbeat_s, echo, save) -> None:
+        from distributed import wait
+
+        while self.pending:
+            try:
+                done, self.pending = wait(self.pending, timeout=heartbeat_s, return_when="FIRST_COMPLETED")
+            except WAIT_TIMEOUT:  # nothing finished for a while: say where the sweep is
+                echo(f"sweep: {self.prog.line(*_running(self.client, self.pending, self.futures))}")
+                continue
+            self.settle(done)
+            save()
+
+    def stop(self, signame, stop_wait_s, echo) -> None:
+        left = _stop(self.client, self.sweep_id, self.futures, self.pending, self.settle, signame, stop_wait_s, echo)
+        for fut in left:  # no answer in time: the run keeps its last periodic checkpoint
+            spec = self.futures[fut]
+            if self.entries[spec.name]["status"] == "queued":
+                self.entries[spec.name]["status"] = "interrupted"
+
+
+def _stopped_result(record, total, stopped, out_dir, echo) -> SweepResult:
+    left = [e for e in record["runs"] if e["status"] != "done"]
+    n = {k: sum(1 for e in left if e["status"] == k) for k in ("interrupted", "failed")}
+    fail = f", {n['failed']} failed" if n["failed"] else ""
+    echo(
+        f"sweep: stopped by {stopped}: {total - len(left)}/{total} runs done, {n['interrupted']} "
+        f"stopped with a checkpoint, {len(left) - sum(n.values())} not started{fail}; every run can be "
+        f"resumed: run the same command again to continue ({out_dir / SWEEP_JSON})"
+    )
+    return SweepResult(record, left, stopped=stopped)
 
 
 def _running(client, pending, futures) -> tuple[int, int]:

@@ -196,7 +196,7 @@ def execute_run(
     that can execute at once on this worker's host (asked of the scheduler; ``host_slots``,
     counted at submission, where it cannot be asked). sweep_id: the sweep's, for
     `stop_runs` (a run of a stopped sweep checkpoints and returns "interrupted")."""
-    from ..run import RunError, WriterLock, request_stop, run
+    from ..run import RunError, WriterLock, request_stop
     from ..scene_types import SceneError
 
     t0 = time.perf_counter()
@@ -235,34 +235,42 @@ def execute_run(
         elif state == "complete":
             out.update(status="done", skipped=True, step=scene.time.steps, start_step=scene.time.steps)
         else:
-            out["start_step"] = _checkpoint_step(path) if state == "incomplete" else 0
-            if state == "incomplete":  # checkpoint_every as the file was made (not foreign: only such keys differ)
-                scene = continue_as_stored(scene, path)
-            try:
-                res = run(scene, path=path, resume=state == "incomplete", threads=threads, progress=stopping)
-            except RuntimeError as e:
-                # HDF5 refuses to start SWMR writing while any attribute of the file is still
-                # open; a thread of the worker that holds a frame of ours for a moment (the
-                # profiler) can keep one alive. Seen once in ~100 runs: free it, go on by resume.
-                if "swmr" not in str(e).lower() or isinstance(e, RunError):
-                    raise
-                gc.collect()
-                resume = file_state(scene, path)[0] == "incomplete"
-                res = run(scene, path=path, resume=resume, threads=threads, progress=stopping)
-            out.update(
-                start_step=res.start_step,
-                step=res.step,
-                steps_done=res.steps_done,
-                frames=res.frames,
-                cg_iterations_max=res.stats.get("cg_iterations_max"),
-            )
-            if res.interrupted:
-                out.update(status="interrupted", error=f"interrupted at step {res.step}: checkpoint written")
-            else:
-                out["status"] = "done"
+            _run_or_resume(scene, path, state, threads, stopping, out)
     except (SceneError, RunError) as e:
         out["error"] = str(e)
     except Exception as e:  # noqa: BLE001 - a bug or the machine: report it, let the other runs go on
         out["error"] = f"{type(e).__name__}: {e}"
     out["wall_s"] = time.perf_counter() - t0
     return out
+
+
+def _run_or_resume(scene, path, state, threads, stopping, out) -> None:
+    """Run the scene into path from the start or (state "incomplete") from its checkpoint;
+    the run's figures into ``out``."""
+    from ..run import RunError, run
+
+    out["start_step"] = _checkpoint_step(path) if state == "incomplete" else 0
+    if state == "incomplete":  # checkpoint_every as the file was made (not foreign: only such keys differ)
+        scene = continue_as_stored(scene, path)
+    try:
+        res = run(scene, path=path, resume=state == "incomplete", threads=threads, progress=stopping)
+    except RuntimeError as e:
+        # HDF5 refuses to start SWMR writing while any attribute of the file is still
+        # open; a thread of the worker that holds a frame of ours for a moment (the
+        # profiler) can keep one alive. Seen once in ~100 runs: free it, go on by resume.
+        if "swmr" not in str(e).lower() or isinstance(e, RunError):
+            raise
+        gc.collect()
+        resume = file_state(scene, path)[0] == "incomplete"
+        res = run(scene, path=path, resume=resume, threads=threads, progress=stopping)
+    out.update(
+        start_step=res.start_step,
+        step=res.step,
+        steps_done=res.steps_done,
+        frames=res.frames,
+        cg_iterations_max=res.stats.get("cg_iterations_max"),
+    )
+    if res.interrupted:
+        out.update(status="interrupted", error=f"interrupted at step {res.step}: checkpoint written")
+    else:
+        out["status"] = "done"

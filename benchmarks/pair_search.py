@@ -1,0 +1,117 @@
+"""The fast method's pair corrections on one step's forced sources: this tree's
+fcm/fast_pairs.py against another revision's, with the cell search and the direct one.
+
+    PYTHONPATH=. python benchmarks/pair_search.py configs/paper/phi_15.toml --rev ee15e24
+    PYTHONPATH=. python benchmarks/pair_search.py configs/paper/phi_2.2.toml --rev ee15e24 \\
+        --set species.tracer.count=12550
+
+The arguments of the step's last pair_corrections call (after --steps steps) are kept and
+replayed; both versions must give the same bits (printed), their times are medians of
+--repeat (7) alternated calls. --tracers-on-lattice N: N tracers on a lattice clear of the
+squirmers (benchmarks/fast_speed.py: too dense for random placement).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from squirmsim.fcm import fast, fast_pairs
+from squirmsim.scene import load_scene
+from squirmsim.simulation import Simulation
+
+DIRECT, CELLS = 10**12, 0  # direct_search_pairs: always the direct search / always the cells
+
+
+def _module_at(rev: str):
+    """fcm/fast_pairs.py of git revision rev, importable beside this tree's (its relative
+    import made absolute)."""
+    text = subprocess.run(
+        ["git", "show", f"{rev}:squirmsim/fcm/fast_pairs.py"], capture_output=True, text=True, check=True
+    ).stdout
+    text = text.replace("from .neighbours import", "from squirmsim.fcm.neighbours import")
+    path = Path(tempfile.mkdtemp()) / "fast_pairs_rev.py"
+    path.write_text(text)
+    spec = importlib.util.spec_from_file_location("fast_pairs_rev", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _captured_call(scene_path, sets, steps):
+    seen = {}
+    real = fast.pair_corrections
+
+    def spy(*a, **k):
+        seen["args"] = a
+        return real(*a, **k)
+
+    fast.pair_corrections = spy
+    sc = load_scene(scene_path, ["output.path=/tmp/pair_search.h5", 'solver.method="fast"', *sets])
+    sim = Simulation(sc, threads=2)
+    sim.step(steps)
+    fast.pair_corrections = real
+    return seen["args"]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("scene")
+    ap.add_argument("--rev", default="HEAD")
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--searches", default="cells,direct")
+    ap.add_argument("--tracers-on-lattice", type=int, default=None)
+    a = ap.parse_args()
+    sets = list(a.set)
+    if a.tracers_on_lattice:
+        from benchmarks.fast_speed import lattice_tracers
+
+        n = a.tracers_on_lattice
+        sets += [f"species.tracer.count={n}", f'species.tracer.positions="{lattice_tracers(a.scene, n)}"']
+    args = _captured_call(a.scene, sets, a.steps)
+    print(f"# {a.scene} {' '.join(sets)}: {len(args[2])} forced sources, {args[0].shape[0]} particles")
+    versions = {"this tree": fast_pairs, a.rev: _module_at(a.rev)}
+
+    def call(mod, dsp):
+        V, M = np.zeros_like(args[12]), np.zeros_like(args[13])
+        mod.pair_corrections(*args[:12], V, M, *args[14:], direct_search_pairs=dsp)
+        return V, M
+
+    for mod in versions.values():  # compiled before any timing: one source
+        V, M = np.zeros_like(args[12]), np.zeros_like(args[13])
+        few = (args[2][:1], args[3][:1], args[4][:1], args[5][:1])
+        mod.pair_corrections(args[0], args[1], *few, *args[6:12], V, M, *args[14:], direct_search_pairs=0)
+    searches = [(d, lab) for d, lab in ((CELLS, "cells"), (DIRECT, "direct")) if lab in a.searches.split(",")]
+    times: dict = {}
+    for dsp, label in searches:  # the first calls, timed too where there is one round
+        out = []
+        for name, mod in versions.items():
+            t0 = time.perf_counter()
+            out.append(call(mod, dsp))
+            times.setdefault((name, label), []).append(time.perf_counter() - t0)
+        (Vn, Mn), (Vo, Mo) = out
+        print(f"  {label}: the same bits {np.array_equal(Vn, Vo) and np.array_equal(Mn, Mo)}")
+    if a.repeat > 1:
+        times = {}
+    for _ in range(a.repeat if a.repeat > 1 else 0):
+        for name, mod in versions.items():
+            for dsp, label in searches:
+                t0 = time.perf_counter()
+                call(mod, dsp)
+                times.setdefault((name, label), []).append(time.perf_counter() - t0)
+    for (name, label), ts in times.items():
+        print(f"  {name:10s} {label:6s} {1e3 * float(np.median(ts)):7.2f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
