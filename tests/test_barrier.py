@@ -156,6 +156,63 @@ def test_substeps_relax_a_pressed_pair_to_the_force_balance():
         pass
 
 
+def _pressed_clusters(seed=5):
+    """64 clusters of 2 or 3 spheres (radii 1 and 2) on a lattice 12 apart in a box of 48,
+    each pressed together by random velocities at different strengths (so that their
+    sub-step counts differ), with the lowest indices at the stiffest: the barrier's
+    clusters, as the squirmers' are in a suspension."""
+    rng = np.random.default_rng(seed)
+    Y, radii, V = [], [], []
+    for n, c in enumerate(np.ndindex(4, 4, 4)):
+        centre = 6.0 + 12.0 * np.array(c, float)
+        k = 2 + n % 2
+        a = np.where(rng.random(k) < 0.5, 2.0, 1.0) if k == 2 else np.ones(k)
+        gap = 1.01 if n < 8 else 1.2  # the first eight near contact, stiff; the rest beyond reach
+        x = np.cumsum(np.concatenate([[0.0], gap * (a[1:] + a[:-1])]))
+        for i in range(k):
+            Y.append(centre + np.array([x[i] - x[-1] / 2, 0.1 * rng.standard_normal(), 0.0]))
+            radii.append(a[i])
+            V.append((4.0 if n < 8 else 1.0) * rng.standard_normal(3) * np.array([1.0, 0.2, 0.2]))
+    return np.array(Y), np.array(radii), np.array(V)
+
+
+def test_clusters_substep_alone_whatever_the_threads():
+    """The barrier's clusters are sub-stepped in parallel: a cluster's path is the same, bit
+    for bit, with one thread or two and when it is the only cluster in the box (the barrier
+    reaches 1.1 (a_i + a_j) and lists pairs a step's travel beyond: the clusters are further
+    apart than both), and the sub-step counts differ
+    between clusters (the stiff ones are not imposed on the others)."""
+    import numba
+
+    Y, radii, V = _pressed_clusters()
+    box = np.array([48.0] * 3)
+    bar = Barrier(radii, box, strength=200.0)
+    F0 = bar.forces(Y)
+    dt = 0.05
+    n0 = numba.get_num_threads()
+    try:
+        outs = []
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            outs.append(ContactSubsteps(bar, ETA).advance(Y, V + F0 / (6 * math.pi * ETA * radii[:, None]), dt, F0)[0])
+    finally:
+        numba.set_num_threads(n0)
+    np.testing.assert_array_equal(outs[0], outs[1])
+    counts = []
+    start = 0
+    for n in range(64):
+        k = 2 + n % 2
+        sl = slice(start, start + k)
+        start += k
+        alone = Barrier(radii[sl], box, strength=200.0)
+        alone.a_ref = bar.a_ref  # the barrier's strength is scaled by the suspension's largest radius
+        cs = ContactSubsteps(alone, ETA)
+        Vn = V[sl] + F0[sl] / (6 * math.pi * ETA * radii[sl, None])
+        np.testing.assert_array_equal(cs.advance(Y[sl], Vn, dt, F0[sl])[0], outs[0][sl])
+        counts.append(cs.substeps)
+    assert min(counts) < max(counts) / 3, counts
+
+
 PAPER = sorted((Path(__file__).resolve().parents[1] / "configs" / "paper").glob("*.toml"))
 
 

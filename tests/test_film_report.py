@@ -123,7 +123,12 @@ def test_report_finds_each_in_plane_d_eff_and_d0(report):
         assert r["d_eff"] == pytest.approx(truth, rel=0.04)
         assert 0.002 < r["d_eff_err"] / truth < 0.03  # across the seeds: of the size stated
         assert r["d_eff_over_d0"] == pytest.approx(r["d_eff"] / d0)
+        # the figure's curve: increasing lags within the run, <dx^2>/(2 dt) of the walk
+        t, d = np.array(r["msd_curve"]["t"]), np.array(r["msd_curve"]["d"])
+        assert len(t) >= 10 and np.all(np.diff(t) > 0) and t[-1] <= 4.0
+        assert np.median(d) == pytest.approx(truth, rel=0.05)
     assert "film_10.0" in (docs / "film_tables.md").read_text()
+    assert (docs / "msd_films.png").stat().st_size > 10_000
 
 
 def test_report_finds_the_power_law(report):

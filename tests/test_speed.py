@@ -420,6 +420,36 @@ def test_gathers_by_particle_match_the_plane_items(precision):
     z0, wz = e._idx[:, 2, 0], 2 * e.m[:, 2] + 1
     straight = z0 + wz <= e.stokes.grid[2]
     assert straight.any() and not straight.all(), (z0, wz)
+    assert (e._start[:, 0] < 0).any()  # a support wrapping below x = 0: the plane order's lowest key
+
+
+def test_plane_order_is_numpys_stable_argsort():
+    """kernels.stable_order (average_velocity's visiting order, by counting) is NumPy's
+    stable argsort of the same keys: many ties (12 550 keys in 5184 planes, as the fast
+    method's tracers on 72²), few, none, a key at each end."""
+    from squirmsim.fcm import kernels
+
+    rng = np.random.default_rng(8)
+    for n, nkeys in ((12550, 72 * 72), (7, 3), (0, 5), (40, 1000)):
+        keys = rng.integers(0, nkeys, n)
+        if n:
+            keys[0], keys[-1] = nkeys - 1, 0
+        assert np.array_equal(kernels.stable_order(keys, nkeys), np.argsort(keys, kind="stable"))
+    with pytest.raises(ValueError, match="outside"):
+        kernels.stable_order(np.array([2, -1]), 3)
+
+
+def test_nonzero_rows_is_numpys_any():
+    """kernels.nonzero_rows (which particles a spread or the fast method's forced set holds)
+    is np.any(A != 0, axis=1): rows zero, nonzero in any column, NaN, -0.0, no rows."""
+    from squirmsim.fcm import kernels
+
+    rng = np.random.default_rng(9)
+    A = rng.normal(size=(500, 9))
+    A[rng.random(500) < 0.5] = 0.0
+    A[3, 8], A[5, 0], A[7, 4] = np.nan, -0.0, 1e-300
+    for X in (A, A[:, :3], np.zeros((0, 3))):
+        assert np.array_equal(kernels.nonzero_rows(np.ascontiguousarray(X)), np.any(X != 0, axis=1))
 
 
 def test_tables_of_the_active_particles_only():

@@ -266,29 +266,28 @@ FILM_TRACERS = _brownian_film(
 )
 
 
-@pytest.mark.parametrize(
-    "n, powered", [(3000, 2), pytest.param(12000, 4, marks=pytest.mark.slow)], ids=["3000", "12000"]
-)
-def test_drifter_corrector_carries_the_walls_thermal_drift(n, powered):
+def test_drifter_corrector_carries_the_walls_thermal_drift():
     """The mean drifter-corrector step minus the Euler-Maruyama step of the same random flow
     (whose mean is zero: a control variate that removes the step's O(√dt) noise) is
     dt kT ∂M_zz/∂z, the drift kT ∇·M of a sphere at h = 1.5a, 2a, 2.5a, 3a, against central
     differences of the deterministic wall mobility (±0.05a). Each sphere's mean within 4 SE
     of kT ∂M_zz/∂z and of zero along the wall. Power: the drift (0.25, 0.15, 0.09, 0.05
-    μ0 kT/a) is >= 5 SE at the first `powered` heights (3000 steps: measured 12.7 and 7.5
-    SE at 1.5a and 2a; 12 000 steps: twice that, 5.0 SE at 3a)."""
+    μ0 kT/a) is >= 5 SE at 1.5a and 2a (3000 steps: measured 12.7 and 7.5 SE). At 2.5a and
+    3a it is 4.5 and 2.5 SE here: benchmarks/wall_drift.py runs the same measurement for
+    12 000 steps, where it is 9.0 and 5.1 SE, the deviations -0.50 ... +0.46 SE
+    (benchmarks/results/wall_drift.txt; a test of 40 s, kept out of the suite for time)."""
     from squirmsim.model import Model
     from squirmsim.scene import parse_scene
 
     model = Model(parse_scene(FILM_TRACERS.format(dt=0.05)), threads=1)
     idx = np.arange(4)
-    mean, se = _dc_minus_em(model, n, idx)
+    mean, se = _dc_minus_em(model, 3000, idx)
     # ∂M_zz/∂z of each sphere alone (the others' images are far: their share is < 1 % here)
     Y = np.array(model.scene.species[0].positions, float)
     slope = _mzz_slopes(model.engine, Y, idx)
     assert np.all(np.abs(mean[:, 2] - slope) <= 4 * se[:, 2]), (mean[:, 2], slope, se[:, 2])
     assert np.all(np.abs(mean[:, :2]) <= 4 * se[:, :2])
-    assert np.all(slope[:powered] >= 5 * se[:powered, 2]), slope / se[:, 2]
+    assert np.all(slope[:2] >= 5 * se[:2, 2]), slope / se[:, 2]
 
 
 FILM_EQUILIBRIUM = """
@@ -305,7 +304,7 @@ radius = 1.0
 rigid = false
 count = 6
 [time]
-dt = 0.02
+dt = 0.04
 steps = 1
 seed = 3
 [solver]
@@ -313,7 +312,7 @@ tolerance = 1e-3
 """
 
 
-def _near_wall_share(stepper, steps=20000):
+def _near_wall_share(stepper, steps=10000):
     """Share of the time the tracers spend at h in [1.2a, 2a) of h in [1.2a, 3a) (above the
     wall barrier, which acts below 1.1a), with its batch-means SE (20 blocks)."""
     from squirmsim.model import Model
@@ -335,13 +334,15 @@ def _near_wall_share(stepper, steps=20000):
 
 @pytest.mark.slow
 def test_brownian_spheres_between_walls_sample_the_uniform_density():
-    """Six Brownian spheres (D0 = 1, rms step 0.2a) in a film 12 x 12 x 6, 20 000 steps
-    (400 D0-times): above the wall barrier the Boltzmann density is uniform, a share 0.8/1.8
-    = 0.444 at h < 2a. The drifter-corrector meets it within 3 SE (measured 0.456 ± 0.010,
-    +1.2 SE); Euler-Maruyama, which misses kT ∂M_zz/∂z, piles the spheres where they are
-    slow, near the walls: >= 3 SE above it (measured 0.507 ± 0.009, +6.7 SE). Power: its
-    excess, 0.04–0.065 in three trajectories, is 4–7 SE at this length; 10 000 steps (SE
-    0.014) left it at +2.9 SE in one of them: too short to tell it from the drifter-corrector.
+    """Six Brownian spheres (D0 = 1, rms step 0.28a) in a film 12 x 12 x 6, 10 000 steps
+    of 0.04 (400 D0-times): above the wall barrier the Boltzmann density is uniform, a share
+    0.8/1.8 = 0.444 at h < 2a. The drifter-corrector meets it within 3 SE (measured 0.453 ±
+    0.011, +0.8 SE; seeds 4 and 5: +1.6, +1.8 SE); Euler-Maruyama, which misses kT ∂M_zz/∂z,
+    piles the spheres where they are slow, near the walls: >= 3 SE above it (measured 0.507
+    ± 0.014, +4.6 SE; seeds 4 and 5: +4.7, +6.2 SE). Power: the SE is set by the D0-times
+    (a sphere crosses the layer in ~1), not the steps: 20 000 steps of 0.02 gave the same
+    SE, 0.010 (DC +1.2, EM +6.7 SE), at twice the cost; 200 D0-times (SE 0.014) left EM at
+    +2.9 SE in one of three trajectories: too short to tell it from the drifter-corrector.
 
     (In the barrier's zone, h < 1.1a, both pile up too: the step's random velocity is held
     over the step while the barrier is sub-stepped, so a sphere pushed at the wall ends the

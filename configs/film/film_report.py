@@ -19,7 +19,8 @@ fast method's runs of the same film and concentration, and, given the bulk study
 paper_size.json (--bulk), D_eff/D0 against film height at each concentration with the
 bulk's beside it (its D0 the tracers alone in the periodic box, scene phi_0).
 
-Writes DOCS/film_tables.md and DOCS/film.json.
+Writes DOCS/film_tables.md, DOCS/film.json and DOCS/msd_films.png (the in-plane MSD over
+2Δt against the lag, a panel per film height).
 """
 
 from __future__ import annotations
@@ -70,6 +71,9 @@ def analyse(files) -> dict:
     with TrajectoryFile(files[0]) as tr:
         box = tr.info("tracer").box
         squirmers = sum(tr.info(s).count for s in tr.species if s != "tracer")
+    # the curve at ~30 log-spaced lags, for the figure
+    keep = np.unique(np.geomspace(1, len(d) - 1, 30).astype(int)) if len(d) > 1 else np.array([], int)
+    curve = {"t": t[keep].tolist(), "d": d[keep].tolist(), "err": se[keep].tolist()}
     at = {}
     for lag in LAGS:
         i = int(round(lag / (t[1] - t[0])))
@@ -83,6 +87,7 @@ def analyse(files) -> dict:
         "d_eff_err": float(fit.d_eff_se),
         "tau": float(fit.tau),
         "msd_over_2dt": at,
+        "msd_curve": curve,
         "kurtosis": {
             f"{lag:.3g}": {"value": float(v), "err": float(e)} for lag, v, e in zip(k.lags, k.kurtosis, k.kurtosis_se)
         },
@@ -273,6 +278,37 @@ def tables(films: dict, checks=(), bulk_rows=()) -> str:
     return "\n".join(out) + "\n"
 
 
+def msd_figure(films: dict, path: Path) -> None:
+    """⟨Δx²⟩/(2Δt)/D0 in the plane against the lag, a panel per film height, a curve per
+    concentration with its seeds' error band (as the bulk report's fig4)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = sorted(films, key=lambda n: films[n]["rows"][0]["box"][2])
+    phis = sorted({r["phi_v"] for f in films.values() for r in f["rows"]})  # one colour each
+    fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3.2), sharey=True, squeeze=False)
+    for ax, name in zip(axes[0], names):
+        film = films[name]
+        for r in film["rows"]:
+            c = r["msd_curve"]
+            t, d, e = (np.asarray(c[k]) for k in ("t", "d", "err"))
+            colour = f"C{phis.index(r['phi_v'])}"
+            ax.plot(t, d / film["d0"], color=colour, label=f"{100 * r['phi_v']:.3g} %")
+            ax.fill_between(t, (d - e) / film["d0"], (d + e) / film["d0"], color=colour, alpha=0.25)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("lag (s)")
+        ax.set_title(f"Lz = {film['rows'][0]['box'][2]:g} µm")
+    axes[0][0].set_ylabel("⟨Δx²⟩/(2Δt) / D0, in the plane")
+    fullest = max(range(len(names)), key=lambda i: len(films[names[i]]["rows"]))
+    axes[0][fullest].legend(title="φ_v", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", type=Path)
@@ -286,6 +322,8 @@ def main(argv=None) -> int:
     report = {**films, "spot_checks": checks, "towards_bulk": bulk_rows}
     (a.docs / "film.json").write_text(json.dumps(report, indent=1) + "\n")
     (a.docs / "film_tables.md").write_text(tables(films, checks, bulk_rows))
+    if films:
+        msd_figure(films, a.docs / "msd_films.png")
     print(f"report: {a.docs / 'film_tables.md'}", file=sys.stderr)
     return 0
 

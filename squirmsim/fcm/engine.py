@@ -234,8 +234,8 @@ class FCM:
         self.timers["tables"] += time.perf_counter() - t0
 
     def _tables_for(self, sel):
-        """Tables of the particles sel at the current positions, and the plane lists of the
-        particles with tables."""
+        """Tables of the particles sel at the current positions (the plane lists follow at
+        the next spread)."""
         grid = np.asarray(self.stokes.grid, np.int64)
         kernels.gaussian_tables(
             self.positions,
@@ -252,13 +252,20 @@ class FCM:
             self.theta_tables,
         )
         kernels.index_tables(self._start, self.m, grid, self._idx, sel)
+        # the plane lists are the spread's alone: made on its first call (many small
+        # particles are only ever gathered: the fast method's tracers)
+        self._planes = None
+        if self._active is not None:
+            self._active[sel] = True
+
+    def _plane_lists(self):
+        """For each x-plane, the (particle, x-offset) pairs of the particles with tables
+        whose supports cover it (kernels.plane_lists), for spread_idx."""
         if self._active is None:
-            self._planes = kernels.plane_lists(self._start, self.m, self.stokes.grid[0])
-            return
-        self._active[sel] = True
+            return kernels.plane_lists(self._start, self.m, self.stokes.grid[0])
         act = np.flatnonzero(self._active)
         ptr, part, offs = kernels.plane_lists(self._start[act], self.m[act], self.stokes.grid[0])
-        self._planes = (ptr, act[part], offs)
+        return ptr, act[part], offs
 
     def activate(self, active):
         """Give tables to these particles too (same positions): they may spread and be averaged."""
@@ -284,13 +291,15 @@ class FCM:
         G = self._zero33 if G is None else np.ascontiguousarray(G, float)
         S = self._zero33 if S is None else np.ascontiguousarray(S, float)
         H = self._zero3 if H is None else np.ascontiguousarray(H, float)
-        useD = np.any(F != 0, axis=1)
-        useG = np.any(G.reshape(-1, 9) != 0, axis=1)
-        useT = np.any(S.reshape(-1, 9) != 0, axis=1) | np.any(H != 0, axis=1)
+        useD = kernels.nonzero_rows(F)
+        useG = kernels.nonzero_rows(G.reshape(-1, 9))
+        useT = kernels.nonzero_rows(S.reshape(-1, 9)) | kernels.nonzero_rows(H)
         self._check_active(useD | useG | useT, useT | useG)
         out = np.empty(self.stokes.real.shape, self.stokes.real_dtype) if out is None else out
         t0 = time.perf_counter()
         kernels.zero(out)
+        if self._planes is None:
+            self._planes = self._plane_lists()
         ptr, part, offs = self._planes
         kernels.spread_idx(
             out,
@@ -406,7 +415,10 @@ class FCM:
         supports."""
         self._check_active(np.ones(self.N, bool))
         if self._by_plane is None:
-            self._by_plane = np.argsort(self._start[:, 0] * self.stokes.grid[1] + self._start[:, 1], kind="stable")
+            # the supports' first planes (which start below 0 where they wrap), counted from the lowest
+            keys = self._start[:, 0] * self.stokes.grid[1] + self._start[:, 1]
+            low = int(keys.min(initial=0))
+            self._by_plane = kernels.stable_order(keys - low, int(keys.max(initial=0)) - low + 1)
         t0 = time.perf_counter()
         V = np.zeros((self.N, 3))
         kernels.gather_velocities(
@@ -591,7 +603,7 @@ class FCM:
         resolves; ~1 %, an approximation good enough for a warm start). Needs `two_grid`."""
         rigid = self.rigid
         ca = self._coarse_forces()
-        ca.set_positions(self.positions, active=np.flatnonzero(rigid | np.any(F != 0, axis=1)))
+        ca.set_positions(self.positions, active=np.flatnonzero(rigid | kernels.nonzero_rows(np.asarray(F, float))))
         _, Mf = ca.average(ca._flow(F=F), needV=np.zeros(self.N, bool), needM=rigid)
         return to_five(Mf[rigid])
 
@@ -640,7 +652,7 @@ class FCM:
             act = rigid.copy()
             for X in (F, H):
                 if X is not None:
-                    act |= np.any(np.asarray(X, float) != 0, axis=1)
+                    act |= kernels.nonzero_rows(np.asarray(X, float))
             ca.set_positions(self.positions, active=np.flatnonzero(act))
         self._place_rigidity_map()
         if ca is not None and self._coarse_forces_is_coarse():

@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit, prange
 
 from .. import rng
-from . import accuracy
+from . import accuracy, kernels
 from .engine import DENSE_MAX_RIGID, FCM, Solution, _sym, rotation_from_gradient, to_five
 from .fast_pairs import DIRECT_SEARCH_PAIRS, cutoff, pair_corrections
 from .noise import RandomFlow
@@ -482,7 +482,7 @@ class FastFCM:
         N, nl, Nc = self.N, self.il.size, self.coarse.N
         F = np.zeros((N, 3)) if F is None else np.asarray(F, float)
         Fs = F[self.isml]
-        forced = np.any(Fs != 0, axis=1)
+        forced = kernels.nonzero_rows(Fs)
         Fc = np.zeros((Nc, 3))
         Hc = np.zeros((Nc, 3))
         Fc[:nl] = F[self.il]

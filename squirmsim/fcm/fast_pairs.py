@@ -415,7 +415,30 @@ def pair_corrections(
     src = np.asarray(src, np.int64)
     rc_target = np.broadcast_to(np.asarray(rc, float), (Y.shape[0],))
     rc2 = np.ascontiguousarray(rc_target * rc_target)
-    terms = (
+    rc_max = float(rc_target.max(initial=0.0))
+    terms = _terms(F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, rc_max, tabulated)
+    offsets = image_offsets(box, rc_max)
+    if len(src) * Y.shape[0] <= direct_search_pairs:
+        _source_corrections(Y, box, offsets, rc2, src, terms)
+        return
+    # one search per cut-off (tracers' short, squirmers' long): each class of targets among
+    # the sources and themselves, so that the many tracer pairs are found to their own reach
+    for k, cut in enumerate(np.unique(rc_target)):
+        _class_corrections(Y, box, offsets, rc2, rc_target, src, cut, k == 0, terms, fused)
+
+
+def _terms(F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, rc_max, tabulated):
+    """What every pair kernel reads, as one tuple of arrays and scalars (each kernel unpacks
+    it once, not at every pair: the comment above `_images`)."""
+    tables = _tables(
+        np.ascontiguousarray(sig_src, float),
+        np.ascontiguousarray(c_src, float),
+        sig2_grid,
+        np.ascontiguousarray(sigD, float),
+        rc_max,
+        eta,
+    )
+    return (
         np.ascontiguousarray(F, float),
         np.asarray(sig_src, float),
         np.asarray(c_src, float),
@@ -426,36 +449,31 @@ def pair_corrections(
         float(eta),
         V,
         M,
-        _tables(
-            np.ascontiguousarray(sig_src, float),
-            np.ascontiguousarray(c_src, float),
-            sig2_grid,
-            np.ascontiguousarray(sigD, float),
-            rc_target.max(initial=0.0),
-            eta,
-        ),
+        tables,
         bool(tabulated),
     )
-    offsets = image_offsets(box, float(rc_target.max(initial=0.0)))
-    if len(src) * Y.shape[0] <= direct_search_pairs:
-        _source_corrections(Y, box, offsets, rc2, src, terms)
+
+
+def _class_corrections(Y, box, offsets, rc2, rc_target, src, cut, self_terms, terms, fused):
+    """The pairs of the sources with the targets whose cut-off is `cut`, found by a cell
+    search over those targets and the sources: corrected as the search visits the sources'
+    cells (fused), or listed first (`neighbours_of`) where the box holds fewer than three
+    cells a side or fused is False. self_terms: add the sources' own terms (once, in the
+    first class)."""
+    in_class = np.ascontiguousarray(rc_target == cut)
+    in_pool = in_class.copy()
+    in_pool[src] = True
+    pool = np.flatnonzero(in_pool)  # np.union1d(targets, src), in O(N)
+    nc = cell_counts(box, cut, pool.size)
+    if fused and np.all(nc >= 3):
+        order, start = _counting_sort(Y[pool], box, nc)
+        _cell_corrections(Y, box, offsets, rc2, src, pool, order, start, nc, in_class, self_terms, terms)
         return
-    # one search per cut-off (tracers' short, squirmers' long): each class of targets among
-    # the sources and themselves, so that the many tracer pairs are found to their own reach
-    for k, cut in enumerate(np.unique(rc_target)):
-        targets = np.flatnonzero(rc_target == cut)
-        pool = np.union1d(targets, src)
-        nc = cell_counts(box, cut, pool.size)
-        if fused and np.all(nc >= 3):
-            order, start = _counting_sort(Y[pool], box, nc)
-            in_class = np.ascontiguousarray(rc_target == cut)
-            _cell_corrections(Y, box, offsets, rc2, src, pool, order, start, nc, in_class, k == 0, terms)
-            continue
-        start, J = neighbours_of(np.searchsorted(pool, src), Y[pool], box, float(cut))
-        J = pool[J]
-        keep = rc_target[J] == cut
-        if not keep.all():  # sources of another class, listed by the search: not this class's
-            kept = np.concatenate([[0], np.cumsum(keep)])
-            start = kept[start].astype(np.int64)  # each source's list, what is kept of it
-            J = J[keep]
-        _listed_corrections(Y, box, offsets, rc2, src, start, np.ascontiguousarray(J, np.int64), k == 0, terms)
+    start, J = neighbours_of(np.searchsorted(pool, src), Y[pool], box, float(cut))
+    J = pool[J]
+    keep = rc_target[J] == cut
+    if not keep.all():  # sources of another class, listed by the search: not this class's
+        kept = np.concatenate([[0], np.cumsum(keep)])
+        start = kept[start].astype(np.int64)  # each source's list, what is kept of it
+        J = J[keep]
+    _listed_corrections(Y, box, offsets, rc2, src, start, np.ascontiguousarray(J, np.int64), self_terms, terms)

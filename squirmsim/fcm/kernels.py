@@ -96,6 +96,39 @@ def plane_lists(start, m, nx):
     return counts, part, offs
 
 
+@njit(cache=True)
+def nonzero_rows(A):
+    """np.any(A != 0, axis=1) of a 2-D array, in one pass that stops at a row's first
+    nonzero: 0.03 ms on 12 614 x 3 against NumPy's 0.25 ms (0.08 against 0.28 on x 9),
+    eleven times a fast step."""
+    out = np.zeros(A.shape[0], np.bool_)
+    for i in range(A.shape[0]):
+        for j in range(A.shape[1]):
+            if A[i, j] != 0.0:
+                out[i] = True
+                break
+    return out
+
+
+@njit(cache=True)
+def stable_order(keys, nkeys):
+    """np.argsort(keys, kind="stable") of integer keys in [0, nkeys), by counting: O(N + nkeys).
+    A key outside that range is refused (the loops index without bounds checks)."""
+    for k in keys:
+        if k < 0 or k >= nkeys:
+            raise ValueError("stable_order: a key outside [0, nkeys)")
+    start = np.zeros(nkeys + 1, np.int64)
+    for k in keys:
+        start[k + 1] += 1
+    for c in range(nkeys):
+        start[c + 1] += start[c]
+    order = np.empty(keys.size, np.int64)
+    for i in range(keys.size):
+        order[start[keys[i]]] = i
+        start[keys[i]] += 1
+    return order
+
+
 @njit(cache=True, parallel=True)
 def spread_idx(out, ptr, part, offs, idx, m, tabD, tabT, dist, sigD, sigT, F, G, S, H, useD, useG, useT):
     """`spread` with the supports' grid indices from index_tables (no modulo in the loops):

@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ..fcm.neighbours import _min_image, pairs_within_radii
 
@@ -321,16 +322,18 @@ def _clusters(N, I, J):
     return order, np.array(ps, np.int64), np.array(parts, np.int64), np.array(qs, np.int64)
 
 
-@njit(cache=True)
-def _advance(Y, V, dt, F0, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, kcontact, max_substeps):
+@njit(cache=True, parallel=True)
+def _advance(Y, V, dt, F0, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, kcontact, max_substeps, threads):
     """Y + ∫ [V + mob (F_b(Y(t)) - F0)] dt by explicit midpoint sub-steps sized by the stiffness.
 
     Only particles in a listed pair move by sub-steps; the rest move by dt V exactly. Each
     cluster of coupled pairs (`_clusters`) is sub-stepped at its own rate: no force of one
     reaches another, so a contact's sub-steps are not imposed on the free pairs elsewhere
-    (with 12 550 tracers the ~5000 listed pairs all took the stiffest contact's ~30).
-    Returns (new positions, the most sub-steps a cluster took, smallest r / (a_i + a_j)
-    met, the barrier forces averaged over the step (midpoint rule of the sub-steps)).
+    (with 12 550 tracers the ~5000 listed pairs all took the stiffest contact's ~30). The
+    clusters run in parallel (`threads`: Numba's count, for the dealing below): each writes
+    only its own particles' rows, so the bits do not depend on the threads. Returns (new
+    positions, the most sub-steps a cluster took, smallest r / (a_i + a_j) met, the barrier
+    forces averaged over the step (midpoint rule of the sub-steps)).
     """
     N = Y.shape[0]
     out = Y + dt * V
@@ -344,43 +347,58 @@ def _advance(Y, V, dt, F0, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, k
     X = Y.copy()
     Xm = Y.copy()
     F = np.zeros((N, 3))
+    nq = ps.size - 1
+    worst_q = np.empty(nq)
+    n_q = np.empty(nq, np.int64)
+    # the clusters come in the order of their lowest particle, so the first species'
+    # first (the squirmers': the most pairs and sub-steps; with 12 550 tracers the first
+    # half of the clusters held 60 % of the work): dealt round-robin, so that each
+    # thread's equal chunk of the loop holds every threads-th cluster of the whole range
+    dealt = np.argsort(np.arange(nq) % threads, kind="mergesort")
+    for e in prange(nq):
+        q = dealt[e]
+        worst_q[q], n_q[q] = _cluster_substeps(
+            X, Xm, F, Fmean, out, V, dt, F0, radii, box, Lz, fref, a_ref, rng_factor, mob, max_substeps,
+            Io[ps[q] : ps[q + 1]], Jo[ps[q] : ps[q + 1]], Ko[ps[q] : ps[q + 1]], parts[qs[q] : qs[q + 1]],
+        )  # fmt: skip
+    return out, n_q.max(), worst_q.min(), Fmean
+
+
+@njit(cache=True)
+def _cluster_substeps(
+    X, Xm, F, Fmean, out, V, dt, F0, radii, box, Lz, fref, a_ref, rng_factor, mob, max_substeps, Iq, Jq, Kq, idx
+):
+    """One cluster's sub-steps over dt (`_advance`): its particles' rows of X, Xm, F, Fmean
+    and out, and nothing else, are written. Returns (smallest ratio met, sub-steps taken)."""
     d = np.empty(3)
     worst = np.inf
-    n_most = 0
-    for q in range(ps.size - 1):
-        Iq = Io[ps[q] : ps[q + 1]]
-        Jq = Jo[ps[q] : ps[q + 1]]
-        Kq = Ko[ps[q] : ps[q + 1]]
-        idx = parts[qs[q] : qs[q + 1]]
-        t = 0.0
-        n = 0
-        while t < dt and n < max_substeps:
-            rate, w = _substep_forces(X, radii, box, Lz, Iq, Jq, fref, a_ref, rng_factor, mob, F, Kq, idx, d)
-            worst = min(worst, w)
-            h = dt - t
-            if rate * h > SUBSTEP_RATE:
-                h = SUBSTEP_RATE / rate
-                if t + h > dt:
-                    h = dt - t
-            h = min(h, _entry_time(X, V, F, F0, mob, radii, box, Lz, Iq, Jq, rng_factor, d))
-            for p in idx:
-                for a in range(3):
-                    Xm[p, a] = X[p, a] + 0.5 * h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
-            _, w = _substep_forces(Xm, radii, box, Lz, Iq, Jq, fref, a_ref, rng_factor, mob, F, Kq, idx, d)
-            worst = min(worst, w)
-            for p in idx:
-                for a in range(3):
-                    X[p, a] += h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
-                    Fmean[p, a] += (h / dt) * F[p, a]
-            t += h
-            n += 1
+    t = 0.0
+    n = 0
+    while t < dt and n < max_substeps:
+        rate, w = _substep_forces(X, radii, box, Lz, Iq, Jq, fref, a_ref, rng_factor, mob, F, Kq, idx, d)
+        worst = min(worst, w)
+        h = dt - t
+        if rate * h > SUBSTEP_RATE:
+            h = SUBSTEP_RATE / rate
+            if t + h > dt:
+                h = dt - t
+        h = min(h, _entry_time(X, V, F, F0, mob, radii, box, Lz, Iq, Jq, rng_factor, d))
         for p in idx:
             for a in range(3):
-                out[p, a] = X[p, a]
-        _, w = _substep_forces(X, radii, box, Lz, Iq, Jq, fref, a_ref, rng_factor, mob, F, Kq, idx, d)
+                Xm[p, a] = X[p, a] + 0.5 * h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
+        _, w = _substep_forces(Xm, radii, box, Lz, Iq, Jq, fref, a_ref, rng_factor, mob, F, Kq, idx, d)
         worst = min(worst, w)
-        n_most = max(n_most, n)
-    return out, n_most, worst, Fmean
+        for p in idx:
+            for a in range(3):
+                X[p, a] += h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
+                Fmean[p, a] += (h / dt) * F[p, a]
+        t += h
+        n += 1
+    for p in idx:
+        for a in range(3):
+            out[p, a] = X[p, a]
+    _, w = _substep_forces(X, radii, box, Lz, Iq, Jq, fref, a_ref, rng_factor, mob, F, Kq, idx, d)
+    return min(worst, w), n
 
 
 def _contact_stiffness(radii, I, J, strength, a_ref, range_factor):
@@ -439,6 +457,7 @@ class ContactSubsteps:
             self.mob,
             k,
             self.max_substeps,
+            numba.get_num_threads(),
         )
         self.substeps = int(n)
         if worst < b.overlap_stop:
