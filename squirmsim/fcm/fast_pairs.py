@@ -26,7 +26,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-from .neighbours import _adjacent, _counting_sort, _min_image, cell_counts, neighbours_of
+from .neighbours import _adjacent, _counting_sort, _flat_cell, _min_image, cell_counts, neighbours_of
 
 _SQ2 = math.sqrt(2.0)
 _SQPI = math.sqrt(math.pi)
@@ -229,16 +229,6 @@ def _source_corrections(Y, box, offsets, rc2, src, terms):
                     _add_closed_form(X[o, 0], X[o, 1], X[o, 2], q, j, False, terms, C, Cp, Cm)
 
 
-@njit(cache=True, inline="always")
-def _home_cell(Y, i, box, nc):
-    """The flat cell of particle i (fcm.neighbours' binning: CellGrid, _counting_sort)."""
-    flat = 0
-    for a in range(3):
-        x = Y[i, a] - box[a] * math.floor(Y[i, a] / box[a])
-        flat = flat * nc[a] + min(max(int(math.floor(x / box[a] * nc[a])), 0), nc[a] - 1)
-    return flat
-
-
 @njit(cache=True)
 def _cell_corrections(Y, box, offsets, rc2, src, pool, order, start, nc, in_class, self_terms, terms):
     """The corrections from each forced small particle src[q] to the targets of one class
@@ -254,7 +244,7 @@ def _cell_corrections(Y, box, offsets, rc2, src, pool, order, start, nc, in_clas
         i = src[q]
         if self_terms:
             _add_closed_form(0.0, 0.0, 0.0, q, i, True, terms, C, Cp, Cm)
-        home = _home_cell(Y, i, box, nc)
+        home = _flat_cell(Y, i, box, nc)
         for ox in range(-1, 2):
             for oy in range(-1, 2):
                 for oz in range(-1, 2):

@@ -99,8 +99,7 @@ def plane_lists(start, m, nx):
 @njit(cache=True)
 def nonzero_rows(A):
     """np.any(A != 0, axis=1) of a 2-D array, in one pass that stops at a row's first
-    nonzero: 0.03 ms on 12 614 x 3 against NumPy's 0.25 ms (0.08 against 0.28 on x 9),
-    eleven times a fast step."""
+    nonzero (no temporary boolean array: eleven calls a fast step on every particle's row)."""
     out = np.zeros(A.shape[0], np.bool_)
     for i in range(A.shape[0]):
         for j in range(A.shape[1]):

@@ -251,6 +251,17 @@ _FORWARD = np.array(
 )
 
 
+@njit(cache=True, inline="always")
+def _flat_cell(Y, i, box, nc):
+    """The flat index of particle i's cell among nc cells a side (wrapped into the box; a
+    coordinate rounding up to the edge lands in the last cell, as CellGrid bins)."""
+    flat = 0
+    for a in range(3):
+        x = Y[i, a] - box[a] * math.floor(Y[i, a] / box[a])
+        flat = flat * nc[a] + min(max(int(math.floor(x / box[a] * nc[a])), 0), nc[a] - 1)
+    return flat
+
+
 @njit(cache=True)
 def _counting_sort(Y, box, nc):
     """(order, start): particle indices by cell, ascending within a cell; cell c holds
@@ -260,11 +271,7 @@ def _counting_sort(Y, box, nc):
     cell = np.empty(N, np.int64)
     start = np.zeros(ncell + 1, np.int64)
     for i in range(N):
-        flat = 0
-        for a in range(3):
-            x = Y[i, a] - box[a] * math.floor(Y[i, a] / box[a])
-            k = min(max(int(math.floor(x / box[a] * nc[a])), 0), nc[a] - 1)
-            flat = flat * nc[a] + k
+        flat = _flat_cell(Y, i, box, nc)
         cell[i] = flat
         start[flat + 1] += 1
     for c in range(ncell):
