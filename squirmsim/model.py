@@ -81,6 +81,16 @@ def envelopes(scene: Scene):
     return out
 
 
+def fast_spacing_of(scene: Scene) -> tuple[float, list]:
+    """(largest spacing of the fast method's grid, the large species that set it: none where
+    solver.fast_width does); ValueError where "fast" cannot apply (fcm.fast.classify)."""
+    from .fcm.fast import classify, fast_spacing
+
+    large, _ = classify(species_kinds(scene), scene.solver.fast_width)
+    env = [(sg, d) for n, _, sg, d in envelopes(scene) if n in large]
+    return fast_spacing(env, scene.solver.tolerance, scene.solver.fast_width)[0], large
+
+
 def resolve_grid(scene: Scene) -> tuple[int, int, int]:
     tol = scene.solver.tolerance
     h_max = accuracy.max_spacing([(s, d) for _, _, s, d in envelopes(scene)], tol)
@@ -123,7 +133,7 @@ def make_engine(scene: Scene, radii, rigid, swims, squirms, threads: int, wisdom
     from .fcm.fast import check_fast  # the engine is the only difference
 
     try:
-        check_fast([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0], scene.thermal.kT, box)
+        check_fast(species_kinds(scene), scene.thermal.kT, box, scene.solver.fast_width)
         return _fast_model(scene, opts, wisdom, box, radii, rigid, swims, squirms)
     except ValueError as e:
         raise SceneError("solver.method", str(e)) from None
@@ -144,6 +154,11 @@ def _full_model(scene: Scene, opts: dict, wisdom, box, grid, radii, rigid, rotat
     )
 
 
+def species_kinds(scene: Scene) -> list:
+    """[(name, radius, rigid, swims)] of the species present: what the fast method classifies."""
+    return [(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0]
+
+
 def _fast_model(scene: Scene, opts: dict, wisdom, box, radii, rigid, rotation, squirms, grid=None):
     from .fcm.fast import FastFCM
 
@@ -157,6 +172,7 @@ def _fast_model(scene: Scene, opts: dict, wisdom, box, radii, rigid, rotation, s
         squirms=squirms,
         grid=grid,
         wisdom=wisdom,
+        width=scene.solver.fast_width,
         **opts,
     )
 
@@ -175,15 +191,10 @@ def film_engine(scene: Scene, radii, rigid, swims, squirms, opts: dict, wisdom=N
             return _full_model(scene, opts, wisdom, box2, (nx, ny, 2 * nz), radii2, rigid2, rotation2, velocity)
 
         return MirrorWalls(box, radii, make_inner, rigid=rigid, rotation=swims, squirms=squirms)
-    from .fcm.fast import classify, fast_spacing, large_envelopes
-
     try:
-        classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
+        h, _ = fast_spacing_of(scene)
     except ValueError as e:
         raise SceneError("solver.method", str(e)) from None
-    large = rigid | swims
-    env = large_envelopes(radii[large], rigid[large], swims[large], squirms[large])
-    h, _ = fast_spacing(env, scene.solver.tolerance)
     nx, ny, nz = accuracy.smooth_grid(box, h)
 
     def make_fast(box2, radii2, rigid2, rotation2, squirms2, _velocity):

@@ -80,16 +80,15 @@ FAST_GROUP_FACTOR = 1.5
 
 def fast_grid(scene: Scene):
     """(grid, number of small-particle groups) of the fast method (fcm/fast.py: the grid
-    resolves the large species' envelopes alone), or None when no species is large."""
-    from .fcm.fast import fast_spacing
-    from .model import envelopes
+    resolves the large species' envelopes alone, or solver.fast_width's), or None where
+    the fast method cannot apply (its refusal is the engine's to report)."""
+    from .model import fast_spacing_of
 
-    sp = [s for s in scene.species if s.count > 0]
-    large = {s.name for s in sp if s.rigid or s.swims}
-    env = [(sg, d) for n, _, sg, d in envelopes(scene) if n in large]
-    if not env:
+    try:
+        h, large = fast_spacing_of(scene)
+    except ValueError:
         return None
-    h, _ = fast_spacing(env, scene.solver.tolerance)
+    sp = [s for s in scene.species if s.count > 0]
     groups = len({s.radius for s in sp if s.name not in large})
     return accuracy.smooth_grid(scene.domain.box, h), groups
 

@@ -221,19 +221,15 @@ def _spacing_needed(scene: Scene) -> tuple[float, str]:
     """(largest grid spacing meeting the tolerance for the method in use, what sets it).
 
     The full model resolves every particle's Gaussians; the fast method only the large
-    species' (rigid or swimming), with one Gaussian factor (fcm.fast.fast_spacing)."""
-    from .model import envelopes
+    species' (rigid or swimming) or solver.fast_width's, with one Gaussian factor
+    (fcm.fast.fast_spacing)."""
+    from .model import envelopes, fast_spacing_of
 
-    tol = scene.solver.tolerance
-    env = envelopes(scene)
     if scene.solver.method == "fast":
-        from .fcm.fast import classify, fast_spacing
-
-        large, _ = classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
-        big = [(sg, d) for n, _, sg, d in env if n in large]
-        if big:
-            return fast_spacing(big, tol)[0], f"fast method, set by {', '.join(large)}: "
-    return accuracy.max_spacing([(sg, d) for _, _, sg, d in env], tol), ""
+        h, large = fast_spacing_of(scene)
+        by = ", ".join(large) if large else f"solver.fast_width = {scene.solver.fast_width:g}"
+        return h, f"fast method, set by {by}: "
+    return accuracy.max_spacing([(sg, d) for _, _, sg, d in envelopes(scene)], scene.solver.tolerance), ""
 
 
 def _frames_written(steps: int, every: int) -> int:
@@ -261,12 +257,17 @@ def _fast_method(scene, model) -> list[str]:
     if scene.solver.method != "fast":
         return []
     from .fcm.fast import classify
-    from .model import envelopes
+    from .model import envelopes, species_kinds
 
     e = getattr(model.engine, "inner", model.engine)  # a film's: the engine of its doubled box
     tol = scene.solver.tolerance
-    large, small = classify([(s.name, s.radius, s.rigid, s.swims) for s in scene.species if s.count > 0])
+    large, small = classify(species_kinds(scene), scene.solver.fast_width)
     env = envelopes(scene)
+    by = (
+        f"the large species {', '.join(large)}"
+        if large
+        else f"solver.fast_width = {scene.solver.fast_width:g} (no species is rigid or swimming)"
+    )
 
     def grid_of(names):
         h = accuracy.max_spacing([(sg, d) for n, _, sg, d in env if n in names], tol)
@@ -275,7 +276,7 @@ def _fast_method(scene, model) -> list[str]:
     full = grid_of({s.name for s in scene.species})
     L = [
         (
-            f"method     fast: grid {'x'.join(map(str, e.grid))} set by the large species {', '.join(large)} "
+            f"method     fast: grid {'x'.join(map(str, e.grid))} set by {by} "
             f"(the full model needs {full}); spectrally coupled: {', '.join(small) or 'none'}"
         )
     ]

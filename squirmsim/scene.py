@@ -93,7 +93,16 @@ _KEYS = {
     "steric": ("enabled", "strength", "range", "overlap_stop", "scaling"),
     "time": ("dt", "steps", "duration", "seed", "integrator"),
     "output": ("path", "every", "fields_every", "fields_stride", "checkpoint_every"),
-    "solver": ("tolerance", "threads", "cg_max_iterations", "fft_planning", "two_grid", "precision", "method"),
+    "solver": (
+        "tolerance",
+        "threads",
+        "cg_max_iterations",
+        "fft_planning",
+        "two_grid",
+        "precision",
+        "method",
+        "fast_width",
+    ),
 }
 INTEGRATORS = integrator_names()  # "auto" and the steppers registered in squirmsim.integrate
 FFT_PLANNING = ("estimate", "measure")
@@ -485,6 +494,12 @@ def _resolve(raw: dict, source: str, base_dir: Path, place: bool = True) -> Scen
         units=_units(_sub(top, "units", "units")),
         notes=notes,
     )
+    large = [s.name for s in species if s.count > 0 and (s.rigid or s.swims)]
+    if scene.solver.fast_width is not None and large:
+        raise SceneError(
+            "solver.fast_width",
+            f"is for scenes without a rigid or swimming species (here '{large[0]}' sets the fast method's width)",
+        )
     if place:
         _fill_random(scene, uses_fraction)
     return scene
@@ -557,7 +572,17 @@ def _solver(so) -> Solver:
         two_grid=so.choice("two_grid", "auto", TWO_GRID),
         precision=so.choice("precision", "double", PRECISION),
         method=so.choice("method", "fcm", METHODS),
+        fast_width=_fast_width(so),
     )
+
+
+def _fast_width(so):
+    """solver.fast_width: "auto" (None: the large species' envelopes set the fast method's
+    width) or a length, the width Σ where no species is rigid or swimming."""
+    v = so.get("fast_width", "auto")
+    if isinstance(v, str) and v != "auto":
+        raise SceneError(so.key("fast_width"), f'must be "auto" or a positive length, got {v!r}')
+    return None if v == "auto" else so.number("fast_width", gt=0)
 
 
 def _units(un) -> Units:
@@ -807,7 +832,7 @@ def scene_to_toml(scene: Scene) -> str:
             "integrator": scene.time.integrator,
         },
         "output": vars(scene.output).copy(),
-        "solver": vars(scene.solver).copy(),
+        "solver": {k: ("auto" if v is None else v) for k, v in vars(scene.solver).items()},
     }
     if scene.units.stated:
         doc["units"] = {"length": scene.units.length, "time": scene.units.time}

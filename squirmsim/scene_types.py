@@ -147,6 +147,7 @@ class Solver:
     two_grid: str = "auto"  # rigidity CG on a coarse grid when the rigid particles are large
     precision: str = "double"  # "single": float32 grids (velocity error ~1e-6, fcm/stokes.py)
     method: str = "fcm"  # "fast": one grid set by the large particles, small ones coupled spectrally
+    fast_width: float | None = None  # the fast method's Σ where no species is large ("auto": None)
 
 
 @dataclass

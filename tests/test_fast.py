@@ -495,13 +495,140 @@ def test_fast_run_steps(tmp_path):
     assert np.array_equal(outs[0], outs[2])
 
 
+# ------------------------------------------------ no large species: solver.fast_width
+
+L_TR = 16.0
+R_TR = np.full(7, 0.5)
+Y_TR = np.array(
+    [[3, 3, 3], [4.05, 3, 3], [8, 9, 10], [8.3, 9.6, 10.8], [13, 4, 12], [4, 13, 8], [12, 12, 3]], float
+)  # two pairs in contact (r = 1.05 and 1.04 for a + a = 1), the rest 6-11 apart
+F_TR = np.array(
+    [[0, 0, 1], [0.5, -0.2, 0.3], [0, 0, 0], [-0.4, 0.1, 0.6], [0.2, 0.2, -0.2], [0, 0, 0], [0, 0, 0]], float
+)
+W_TR = 1.2  # Σ, the width solver.fast_width gives: 4.3 times the tracers' σ_Δ
+
+
+def tracers_alone(**kw):
+    return FastFCM((L_TR,) * 3, ETA, R_TR, np.zeros(R_TR.size, bool), tolerance=TOL, width=W_TR, **kw)
+
+
+@pytest.fixture(scope="module")
+def tracer_mobility():
+    e = tracers_alone()
+    return e, tb.mobility(e, Y_TR)
+
+
+def test_tracers_alone_meet_the_lattice_oracle(tracer_mobility):
+    """No rigid or swimming particle: Σ = solver.fast_width sets the grid (20³ here, where
+    the full model needs 56³). Forced tracers, two pairs in contact, against the continuum
+    FCM's lattice sum: within the tolerance (measured 2.2e-6 at 1e-4); without the pair
+    corrections 9.7e-2, so the test tells them apart. The mobility is symmetric to the
+    tolerance (measured 1.6e-6) and positive definite."""
+    e, M = tracer_mobility
+    assert e.grid[0] < 0.5 * 56 and e.Sigma == W_TR and e.il.size == 0
+    ref = lattice.fcm_lattice(L_TR, Y_TR, R_TR, forces=F_TR, eta=ETA)["V"]
+    e.set_positions(Y_TR)
+    assert rel(e.solve(F=F_TR).V, ref) <= TOL
+    bare = tracers_alone(pair_cutoff=1e-9)
+    bare.set_positions(Y_TR)
+    assert rel(bare.solve(F=F_TR).V, ref) > 100 * TOL
+    assert np.abs(M - M.T).max() <= TOL * np.abs(M).max()
+    assert np.linalg.eigvalsh(0.5 * (M + M.T)).min() > 0
+
+
+def test_tracers_alone_brownian_split(tracer_mobility):
+    """The split without large particles: each tracer's variance is the exact periodic
+    self-mobility (the grid's share, 0.917 here, plus the independent remainder), and the
+    covariance of tracers 6-11 apart (beyond the pair terms' reach: the grid carries it
+    all) is the mobility.
+
+    Power: 3000 samples of 21 components (SE 0.56 %, bound 4 SE; the components are not
+    independent, so the true SE is somewhat larger: measured +2.1 SE); a missing remainder
+    is 15 SE off. Each far-pair entry within 4.5 SE of M (measured max 3.0 over 171).
+    """
+    e, M = tracer_mobility
+    rf = e.random_flow(1.0, 1.0, 77)
+    e.set_positions(Y_TR)
+    n = 3000
+    X = np.array([e.average(rf.draw(s))[0].ravel() for s in range(n)]) * math.sqrt(0.5)
+    mu, m = e.small_mobility
+    ref = lattice.periodic_self_mobility(0.5, L_TR, ETA)
+    assert np.allclose(mu, ref, rtol=1e-6)
+    se = math.sqrt(2.0 / X.size)
+    assert abs(np.mean(X**2) / ref - 1.0) < 4 * se
+    assert m[0] / mu[0] < 1 - 10 * se
+    _, z = tb.cov_z(X, 0.5 * (M + M.T))
+    d = np.linalg.norm((Y_TR[:, None] - Y_TR[None] + L_TR / 2) % L_TR - L_TR / 2, axis=2)
+    far = [(i, j) for i in range(R_TR.size) for j in range(i + 1, R_TR.size) if d[i, j] > 5]
+    assert len(far) == 19
+    assert max(np.abs(z[3 * i : 3 * i + 3, 3 * j : 3 * j + 3]).max() for i, j in far) < 4.5
+
+
+def test_fast_width_is_for_scenes_without_large_species(tmp_path):
+    """solver.fast_width: "auto" by default and kept through the resolved scene; a length
+    runs a tracers-only scene on its grid (validate says what set it); refused, by key, with
+    a rigid or swimming species present, and as a string other than "auto"."""
+    from click.testing import CliRunner
+
+    from squirmsim import cli
+    from squirmsim.scene import parse_scene, scene_to_toml
+
+    head = "[domain]\nbox = 30.0\n[fluid]\nviscosity = 1.0\n[thermal]\nkT = 0.001\n"
+    tr = '[[species]]\nname = "tr"\nradius = 0.75\ncount = 10\nrigid = false\n'
+    tail = '[time]\ndt = 0.01\nsteps = 2\n[output]\npath = "o.h5"\n[solver]\nmethod = "fast"\n'
+    assert parse_scene(head + tr + tail).solver.fast_width is None
+    sc = parse_scene(head + tr + tail + "fast_width = 2.0\n")
+    assert sc.solver.fast_width == 2.0
+    assert parse_scene(scene_to_toml(sc)).solver.fast_width == 2.0
+    assert 'fast_width = "auto"' in scene_to_toml(parse_scene(head + tr + tail))
+    scene = tmp_path / "s.toml"
+    scene.write_text(head + tr + tail + "fast_width = 2.0\n")
+    r = CliRunner().invoke(cli.main, ["validate", str(scene)])
+    assert r.exit_code == 0, r.output
+    assert "set by solver.fast_width = 2" in r.output and "spectrally coupled: tr" in r.output
+    sq = '[[species]]\nname = "sq"\nradius = 2.5\ncount = 1\nrigid = true\n'
+    for bad, words in ((sq + tr, "'sq' sets the fast method's width"), (tr, 'must be "auto" or a positive')):
+        scene.write_text(head + bad + tail + ("fast_width = 2.0\n" if "sq" in bad else 'fast_width = "x"\n'))
+        r = CliRunner().invoke(cli.main, ["validate", str(scene)])
+        lines = r.output.strip().splitlines()
+        assert r.exit_code == 2 and len(lines) == 1, r.output
+        assert "solver.fast_width" in lines[0] and words in lines[0], r.output
+
+
+def test_tracers_alone_in_a_film_match_the_full_model():
+    """A film between stress-free walls (fcm.walls: the fast engine on the doubled box) with
+    tracers alone, all forced towards a wall: the fast method on solver.fast_width's grid
+    gives the full model's velocities to within twice the tolerance (both are within it of
+    the continuum)."""
+    from squirmsim.scene import parse_scene
+
+    text = (
+        '[domain]\nbox = [30.0, 30.0, 10.0]\nwalls = "stress-free"\n[fluid]\nviscosity = 1.0\n'
+        '[[species]]\nname = "tr"\nradius = 0.75\ncount = 10\nrigid = false\nforce = [0.05, 0.0, 0.1]\n'
+        '[time]\ndt = 0.01\nsteps = 2\nseed = 4\n[output]\npath = "o.h5"\n'
+        '[solver]\nmethod = "fast"\nfast_width = 2.0\n'
+    )
+    sc = parse_scene(text)
+    Y = np.concatenate([s.positions for s in sc.species])
+    p = np.tile([0.0, 0.0, 1.0], (len(Y), 1))
+    fast = Model(sc, threads=1)
+    V = fast.velocities(Y, p, 0.0)[0]
+    sc.solver.method = "fcm"
+    full = Model(sc, threads=1)
+    assert fast.engine.inner.grid[0] < 0.5 * full.grid[0]
+    assert rel(V, full.velocities(Y, p, 0.0)[0]) <= 2 * TOL
+
+
 # ---------------------------------------------------------------------------- refusals
 
 
 def test_classify_names_species_and_refuses():
     assert classify([("sq", 5.0, True, True), ("tr", 1.0, False, False)]) == (["sq"], ["tr"])
-    with pytest.raises(ValueError, match="rigid or swimming species"):
+    with pytest.raises(ValueError, match="rigid or swimming species.*solver.fast_width"):
         classify([("tr", 1.0, False, False)])
+    assert classify([("tr", 1.0, False, False)], width=2.0) == ([], ["tr"])
+    with pytest.raises(ValueError, match="fast_width.*'sq' sets the width"):
+        classify([("sq", 5.0, True, True), ("tr", 1.0, False, False)], width=2.0)
     with pytest.raises(ValueError, match="'tr' is small.*rigid"):
         classify([("sq", 5.0, True, True), ("tr", 1.0, True, False)])
     with pytest.raises(ValueError, match="'tr' is small.*swimming"):

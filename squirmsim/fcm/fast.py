@@ -55,12 +55,18 @@ def large_envelopes(radii, rigid, rotation, squirms):
     return out
 
 
-def fast_spacing(envelopes, tolerance):
+def fast_spacing(envelopes, tolerance, width=None):
     """(h_max, Σ): spacing resolving the large envelopes and the spreading width Σ.
 
-    Σ is the narrowest large envelope; its potential dipole carries k², hence derivative.
+    Σ is the narrowest large envelope, or `width` where there is none (no rigid or
+    swimming particle: then Σ only sets which of the small particles' noise correlations
+    the grid carries, and the grid resolves Σ alone); its potential dipole carries k²,
+    hence derivative.
     """
-    sigma = min(s for s, _ in envelopes)
+    envelopes = list(envelopes)
+    if (width is None) == (not envelopes):
+        raise ValueError("the fast method's width comes from the large envelopes or, without any, from `width`")
+    sigma = float(width) if width is not None else min(s for s, _ in envelopes)
     h_pair = accuracy.max_spacing(list(envelopes) + [(sigma, True)], tolerance)
     h_single = sigma * math.pi / math.sqrt(2.0 * math.log(1.0 / tolerance))
     return min(h_pair, h_single), sigma
@@ -225,6 +231,7 @@ class FastFCM:
         pair_cutoff=None,
         direct_search_pairs=DIRECT_SEARCH_PAIRS,
         dense_max_rigid=DENSE_MAX_RIGID,
+        width=None,
     ):
         self.radii = np.asarray(radii, float)
         N = self.N = self.radii.size
@@ -232,8 +239,10 @@ class FastFCM:
         rigid, rotation, squirms = (
             np.zeros(N, bool) if x is None else np.asarray(x, bool) for x in (rigid, rotation, squirms)
         )
-        if not self.large.any():
-            raise ValueError("the fast method needs at least one large particle")
+        if not self.large.any() and width is None:
+            raise ValueError("the fast method needs at least one large particle, or a width Σ to spread with")
+        if self.large.any() and width is not None:
+            raise ValueError("the fast method's width is set by its large particles: no width may be given")
         if np.any((rigid | rotation) & ~self.large):
             raise ValueError("small particles must be non-rigid and need no rotation")
         self.eta = float(viscosity)
@@ -241,7 +250,7 @@ class FastFCM:
         self.il = np.flatnonzero(self.large)
         self.isml = np.flatnonzero(~self.large)
         env = large_envelopes(self.radii[self.il], rigid[self.il], rotation[self.il], squirms[self.il])
-        h, self.Sigma = fast_spacing(env, self.tolerance)
+        h, self.Sigma = fast_spacing(env, self.tolerance, width)
         box = np.broadcast_to(np.asarray(box, float), (3,)).copy()
         self.grid = tuple(grid) if grid is not None else accuracy.smooth_grid(box, h)
         self.sigD = accuracy.sigma_delta(self.radii)
@@ -635,20 +644,27 @@ class FastFCM:
 SMALL_FRACTION = 0.5  # a rigid or swimming species this much smaller than the largest is "small"
 
 
-def classify(species):
+def classify(species, width=None):
     """(large names, spectrally coupled names) of [(name, radius, rigid, swims)], or ValueError.
 
     Large: rigid or swimming species, whose envelopes set the grid. Coupled spectrally:
     non-rigid passive species. A rigid or swimming species under SMALL_FRACTION of the
-    largest radius would set a grid as fine as the full model's: refused, by name.
+    largest radius would set a grid as fine as the full model's: refused, by name. Without
+    a large species the grid needs `width` (solver.fast_width: the Σ the forces are spread
+    with); with one, `width` is refused (its envelopes set Σ).
     """
     species = [s for s in species]
     lg = [s for s in species if s[2] or s[3]]
-    if not lg:
+    if not lg and width is None:
         raise ValueError(
-            '"fast" needs a rigid or swimming species to set the grid and this scene has none; use method = "fcm"'
+            '"fast" needs a rigid or swimming species to set the grid and this scene has none; '
+            'give solver.fast_width (the width it spreads forces with) or use method = "fcm"'
         )
-    amax = max(s[1] for s in lg)
+    if lg and width is not None:
+        raise ValueError(
+            f"solver.fast_width is for scenes without a rigid or swimming species: here '{lg[0][0]}' sets the width"
+        )
+    amax = max((s[1] for s in lg), default=0.0)
     for name, a, rigid, _swims in lg:
         if a < SMALL_FRACTION * amax:
             why = "rigid" if rigid else "swimming"
@@ -660,10 +676,10 @@ def classify(species):
     return [s[0] for s in lg], [s[0] for s in species if not (s[2] or s[3])]
 
 
-def check_fast(large_species, kT, box):
+def check_fast(large_species, kT, box, width=None):
     """ValueError where the fast method cannot apply: `classify`'s refusals, and Brownian
     motion in a box that is not a cube. large_species: [(name, radius, rigid, swims)]."""
-    classify(large_species)
+    classify(large_species, width)
     box = np.asarray(box, float)
     if kT > 0 and np.ptp(box) > 1e-12 * box.max():
         raise ValueError(
