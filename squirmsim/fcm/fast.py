@@ -67,7 +67,7 @@ def fast_spacing(envelopes, tolerance, width=None):
     if (width is None) == (not envelopes):
         raise ValueError("the fast method's width comes from the large envelopes or, without any, from `width`")
     sigma = float(width) if width is not None else min(s for s, _ in envelopes)
-    h_pair = accuracy.max_spacing(list(envelopes) + [(sigma, True)], tolerance)
+    h_pair = accuracy.max_spacing(envelopes + [(sigma, True)], tolerance)
     h_single = sigma * math.pi / math.sqrt(2.0 * math.log(1.0 / tolerance))
     return min(h_pair, h_single), sigma
 
@@ -203,7 +203,9 @@ class FastFCM:
     """FCM for large particles on their own grid, small non-rigid particles coupled spectrally.
 
     large[n]: particle n is resolved by the grid (rigid or swimming); the others must be
-    non-rigid and need no rotation. grid: default the coarsest meeting the tolerance.
+    non-rigid and need no rotation. width: the spreading width Σ where no particle is
+    large (then required; refused otherwise). grid: default the coarsest meeting the
+    tolerance.
     Implements fcm.protocol.MobilityEngine. Thresholds that select a code path (the
     tests put a small scene on either side): direct_search_pairs (fast_pairs: direct
     search against a cell list for the pair corrections), dense_max_rigid (the dense
