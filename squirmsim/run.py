@@ -66,9 +66,9 @@ def _scene_key(text: str) -> dict:
     """The parts of a resolved scene that fix the results (threads and paths do not)."""
     import tomli
 
-    from .scene import as_written_now
+    from .scene import as_written_now, results_keys
 
-    d = tomli.loads(as_written_now(text))
+    d = results_keys(tomli.loads(as_written_now(text)))
     d.get("solver", {}).pop("threads", None)
     d.get("output", {}).pop("path", None)
     return d

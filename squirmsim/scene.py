@@ -789,6 +789,16 @@ def _fill_random(scene: Scene, uses_fraction: dict[str, bool]) -> None:
 # ---------------------------------------------------------------------------- write back
 
 
+def results_keys(doc: dict) -> dict:
+    """A resolved scene's TOML (as a dict) without the keys its method does not read, so that
+    comparing two scenes (resume, sweeps) compares what fixes the results: the full model
+    ignores solver.fast_width."""
+    solver = doc.get("solver", {})
+    if solver.get("method", "fcm") != "fast":
+        solver.pop("fast_width", None)
+    return doc
+
+
 def as_written_now(text: str) -> str:
     """A stored resolved scene as this version writes it: keys added since it was stored
     come at their defaults, so comparing two scenes compares what fixes the results, not

@@ -870,3 +870,28 @@ def test_a_key_added_since_a_run_at_its_default_is_no_difference():
     assert [d[0] for d in scene_differences(old, other)] == ["steric.range"]
     # and `resume` of such a file (run compares the same way)
     assert R._same_scene(old, stored) and not R._same_scene(old, scene_to_toml(other))
+
+
+def test_a_key_the_method_does_not_read_is_no_difference():
+    """solver.fast_width is read by the fast method alone: a full-model file written before
+    the scene gained it (phi_0.toml's) resumes and is continued by a sweep of the scene
+    that gives it; under method = "fast" the same change is a difference."""
+    from squirmsim.scene import parse_scene, scene_to_toml
+    from squirmsim.sweep.task import scene_differences
+
+    def text(solver):
+        return (
+            "[domain]\nbox = 12.0\n[fluid]\nviscosity = 1.0\n[thermal]\nkT = 0.001\n"
+            '[[species]]\nname = "tracer"\nradius = 0.5\ncount = 6\nrigid = false\n'
+            '[time]\ndt = 0.01\nsteps = 4\nseed = 3\n[output]\npath = "run.h5"\n[solver]\n' + solver
+        )
+
+    sc = parse_scene(text("fast_width = 2.0\n"))
+    assert sc.solver.method == "fcm" and sc.solver.fast_width == 2.0
+    old = scene_to_toml(parse_scene(text("")))
+    assert scene_differences(old, sc) == []
+    assert R._same_scene(old, scene_to_toml(sc))
+    fast = parse_scene(text('method = "fast"\nfast_width = 2.0\n'))
+    old_fast = scene_to_toml(parse_scene(text('method = "fast"\nfast_width = 1.0\n')))
+    assert [d[0] for d in scene_differences(old_fast, fast)] == ["solver.fast_width"]
+    assert not R._same_scene(old_fast, scene_to_toml(fast))

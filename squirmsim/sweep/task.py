@@ -50,10 +50,12 @@ def scene_differences(stored_text: str, scene) -> list[tuple[str, object, object
     (`OUTPUT_ONLY`, output.every: `file_state` decides those); keys in the file's order."""
     import tomli
 
-    from ..scene import as_written_now, scene_to_toml
+    from ..scene import as_written_now, results_keys, scene_to_toml
 
-    # the stored scene as this version writes it: a key added since, at its default, is no difference
-    a, b = _flat(tomli.loads(as_written_now(stored_text))), _flat(tomli.loads(scene_to_toml(scene)))
+    # the stored scene as this version writes it: a key added since, at its default, is no
+    # difference; nor is a key the scene's method does not read
+    a = _flat(results_keys(tomli.loads(as_written_now(stored_text))))
+    b = _flat(results_keys(tomli.loads(scene_to_toml(scene))))
     skip = set(NOT_COMPARED) | set(OUTPUT_ONLY) | {"output.every"}
     keys = [k for k in a if k not in skip] + [k for k in b if k not in a and k not in skip]
     return [(k, a.get(k, "(not set)"), b.get(k, "(not set)")) for k in keys if a.get(k, None) != b.get(k, None)]
