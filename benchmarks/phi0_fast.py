@@ -22,7 +22,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "configs" / "paper"))
 import paper_size_report as rep  # noqa: E402
 
-D_SELF = 0.3316  # kT μ_s of the scene (validate: "periodic-box diffusivities tracer: D = 0.3316")
+
+def self_diffusivity(scene_path="configs/paper/phi_0.toml"):
+    """kT μ_s of the scene's tracers in its periodic box (Model.diffusivity, model.md §2)."""
+    from squirmsim.model import Model
+    from squirmsim.scene import load_scene
+
+    sc = load_scene(scene_path, ['solver.method="fast"'])
+    return Model(sc, threads=1).diffusivity(next(s.radius for s in sc.species if s.name == "tracer"))
 
 
 def main():
@@ -34,6 +41,7 @@ def main():
     sc = next(s for s in rep.discover(a.runs) if s.key == "fast_phi_0")
     rep.analyze_scene(sc, a.runs / "analysis", figures=False)
     fast = rep.scene_entry(sc)
+    d_self = self_diffusivity()
     rows = [("D_eff (fit)", "D_eff", "D_eff_err")]
     for lag in rep.MSD_LAGS:
         rows.append((f"<dx^2>/(2 dt) at {lag:g} s", f"msd_over_2dt:{lag:g}", None))
@@ -45,6 +53,7 @@ def main():
             return v["value"], v["err"]
         return e[key], e[err]
 
+    print(f"kT mu_s of the tracers: {d_self:.5f}")
     print(
         f"phi_0, 4 s: fcm ({fcm['seeds']} seeds, 192^3, {a.fcm}) against fast "
         f"({fast['seeds']} seeds {fast['seed_ids']}, 72^3, {a.runs / 'fast_phi_0'})"
@@ -53,7 +62,7 @@ def main():
     for name, key, err in rows:
         (vf, ef), (vs, es) = get(fcm, key, err), get(fast, key, err)
         d = (vs - vf) / math.hypot(ef, es)
-        ref = "" if key.startswith("kurtosis") else f"{(vs - D_SELF) / es:+.2f}"
+        ref = "" if key.startswith("kurtosis") else f"{(vs - d_self) / es:+.2f}"
         print(f"{name:28s} {vf:10.4f} ± {ef:.4f} {vs:10.4f} ± {es:.4f} {d:+14.2f} {ref:>21s}")
 
 

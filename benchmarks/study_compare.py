@@ -13,10 +13,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 
 
 def entries(path):
-    d = json.load(open(path))
+    d = json.loads(Path(path).read_text())
     out = {}
     for e in d["scenes"]:
         if e["method"] == "fast" or e["scene"] not in out:

@@ -524,8 +524,11 @@ def test_tracers_alone_meet_the_lattice_oracle(tracer_mobility):
     FCM's lattice sum: within the tolerance (measured 2.2e-6 at 1e-4); without the pair
     corrections 9.7e-2, so the test tells them apart. The mobility is symmetric to the
     tolerance (measured 1.6e-6) and positive definite."""
+    from squirmsim.fcm import accuracy
+
     e, M = tracer_mobility
-    assert e.grid[0] < 0.5 * 56 and e.Sigma == W_TR and e.il.size == 0
+    full = accuracy.auto_grid((L_TR,) * 3, accuracy.max_spacing([(accuracy.sigma_delta(0.5), False)], TOL))
+    assert full[0] == 56 and e.grid[0] < 0.5 * full[0] and e.Sigma == W_TR and e.il.size == 0
     ref = lattice.fcm_lattice(L_TR, Y_TR, R_TR, forces=F_TR, eta=ETA)["V"]
     e.set_positions(Y_TR)
     assert rel(e.solve(F=F_TR).V, ref) <= TOL
