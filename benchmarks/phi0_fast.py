@@ -24,7 +24,7 @@ import paper_size_report as rep  # noqa: E402
 
 
 def self_diffusivity(scene_path="configs/paper/phi_0.toml"):
-    """kT μ_s of the scene's tracers in its periodic box (Model.diffusivity, model.md §2)."""
+    """kT μ_s of the scene's tracers: their periodic self-mobility (Model.diffusivity, model.md §2)."""
     from squirmsim.model import Model
     from squirmsim.scene import load_scene
 
