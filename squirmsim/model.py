@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .fcm import accuracy
-from .fcm.engine import FCM
-from .fcm.predictor import RigidityPredictor
+from .fcm.engine import BEATING_COARSE_ACCURACY, COARSE_ACCURACY, FCM
+from .fcm.predictor import NOISY_HISTORY, RigidityPredictor
 from .fcm.protocol import EngineOptions, MobilityEngine, background_grid_of
 from .integrate.carried import CarriedVelocity
 from .physics import squirmers
@@ -112,12 +112,14 @@ def phases_of(sp) -> np.ndarray:
 def engine_options(scene: Scene, threads: int) -> EngineOptions:
     """The scene's `[solver]` options as the engines take them."""
     sol = scene.solver
+    beating = any(s.count > 0 and s.swims and s.gait.kind != "steady" for s in scene.species)
     return EngineOptions(
         tolerance=sol.tolerance,
         threads=threads,
         planning=sol.fft_planning,
         cg_max_iterations=sol.cg_max_iterations,
         precision=getattr(sol, "precision", "double"),
+        coarse_accuracy=BEATING_COARSE_ACCURACY if beating else COARSE_ACCURACY,
     )
 
 
@@ -307,7 +309,10 @@ class Model:
             # the step's random flow cut to a grid that keeps the squirmers' strain of it,
             # for the warm start's background strain (one fine gather fewer a step)
             self.noise.on_spectrum = self._cut_noise
-        self.predictor = RigidityPredictor(self.N, self.rigid, coarse=coarse_predictor)
+        # a noisy history is fitted over more points, unless a beat curves it (predictor doc)
+        steady = self.beat is None or not self.beat.time_dependent
+        history = NOISY_HISTORY if self.noise is not None and steady else 2
+        self.predictor = RigidityPredictor(self.N, self.rigid, coarse=coarse_predictor, history=history)
         self.carried = CarriedVelocity()  # the drifter-corrector's, from one step to the next
         self.cg_iterations = 0
         self.cg_residual = 0.0

@@ -236,7 +236,7 @@ def test_predictor_same_answer_as_cold(kind, coarse):
         if coarse:
             assert sol.warm_residual < 0.5 * e.cg_tolerance and sol.iterations == 0, (n, sol.warm_residual)
     state = pred.state()
-    keys = {"S_prev", "F_prev", "F_prev2"} | ({"Sc", "Sc_prev"} if coarse else set())
+    keys = {"S_prev", "F_prev", "F_prev2"} | ({"Sc_history", "D_history"} if coarse else set())
     assert set(state) == keys
     again = RigidityPredictor(N, LARGE, coarse=coarse)
     again.restore(state)

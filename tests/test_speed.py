@@ -26,7 +26,7 @@ from squirmsim.fcm.engine import FCM
 from squirmsim.fcm.noise import RandomFlow
 from squirmsim.fcm.stokes import SpectralStokes
 from squirmsim.integrate import INTEGRATORS
-from squirmsim.model import Model
+from squirmsim.model import Model, engine_options
 from tests.test_brownian import scene
 
 ETA = 1.0e-3
@@ -218,7 +218,125 @@ def test_coarse_predictor_beats_extrapolation_and_keeps_velocities():
     assert me.fine_corrections > mc.fine_corrections
     assert np.median(wc) < 0.5  # (this pair is far apart: extrapolation does as well after two steps)
     assert np.abs(dc - de).max() < 1e-3 * np.abs(de).max()
-    assert "Sc" in mc.predictor_state() and "Sc_prev" in mc.predictor_state()
+    assert {"Sc_history", "D_history"} <= set(mc.predictor_state())
+
+
+def test_line_ahead_is_the_least_squares_line():
+    """fcm.predictor.line_ahead against closed forms: a line's points give its next value
+    exactly, two points give 2 p1 - p0 (the predictor's extrapolation before the fit), one
+    point itself; the weights sum to 1 and their norm is the stated noise factor
+    sqrt(1/n + 3(n+1)/(n(n-1))), which 20 000 draws of unit noise reproduce to 2 % (the
+    standard error of a variance from 20 000 draws is 1 %)."""
+    from squirmsim.fcm.predictor import line_ahead, line_ahead_noise, line_ahead_weights
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(2, 4, 3, 3))
+    for n in (2, 3, 8):
+        pts = [a + b * j for j in range(n)]
+        assert np.allclose(line_ahead(pts), a + b * n, atol=1e-12)
+        w = line_ahead_weights(n)
+        assert math.isclose(float(w.sum()), 1.0, abs_tol=1e-12)
+        assert math.isclose(line_ahead_noise(n), math.sqrt(1 / n + 3 * (n + 1) / (n * (n - 1))), rel_tol=1e-12)
+        noise = rng.normal(size=(n, 20000))
+        assert abs(float(np.std(w @ noise)) / line_ahead_noise(n) - 1.0) < 0.02
+    assert np.allclose(line_ahead_weights(2), [-1.0, 2.0])
+    assert line_ahead([a]) is a and line_ahead([]) is None
+    assert math.isclose(line_ahead_noise(2), math.sqrt(5.0)) and line_ahead_noise(8) < 0.8
+
+
+def test_fitted_line_takes_the_random_flow_out_of_the_warm_start():
+    """The paper's 15 % squirmers in a box of 80 um (147 of them, the split rigidity map
+    forced), Brownian, fast method: the warm start's fine-coarse difference carries the
+    random flow's response, which the two-point line doubles. The least-squares line of
+    the Model's choice (NOISY_HISTORY points, a steady gait) leaves under half the warm
+    residual and fewer fine corrections over steps 10-29 (measured: 1.06 against 3.61 of
+    the CG target, 10 corrections against 20); both meet the CG tolerance, so their
+    positions agree to it times the ~6 um the squirmers swim in 30 steps (6e-3; measured
+    2.2e-4)."""
+    from squirmsim import Simulation
+    from squirmsim.fcm.predictor import NOISY_HISTORY
+    from squirmsim.scene import load_scene
+
+    out = {}
+    for history in (2, None):
+        sc = load_scene(
+            "configs/paper/phi_15.toml",
+            ['solver.method="fast"', "domain.box=80", "species.tracer.count=20", "solver.threads=2"],
+        )
+        sim = Simulation(sc)
+        assert sim.model.engine.coarse.use_dense_rigidity(max_rigid=0)
+        assert sim.model.predictor.history == NOISY_HISTORY
+        if history is not None:
+            sim.model.predictor.history = history
+        warm, fine = [], 0
+        for n in range(30):
+            k = sim.model.fine_corrections
+            sim.step()
+            assert sim.model.cg_residual <= sim.model.engine.cg_tolerance
+            if n >= 10:
+                warm.append(sim.model.warm_residual / sim.model.engine.cg_tolerance)
+                fine += sim.model.fine_corrections - k
+        out[history] = (float(np.mean(warm)), fine, sim.positions().copy())
+    (w2, f2, Y2), (wn, fn, Yn) = out[2], out[None]
+    assert wn < 0.5 * w2 and fn < f2, (out[2][:2], out[None][:2])
+    assert np.abs(Yn - Y2).max() < 1e-2, np.abs(Yn - Y2).max()
+
+
+def test_a_beat_gets_a_coarse_grid_its_warm_start_can_follow():
+    """The C. reinhardtii scene (beta 0.12, 2.2 %) in a box of 100 um (42 squirmers, fast
+    method, Brownian): its modes change within a step (9.4 steps a beat), and so does the
+    coarse grid's error on them, which the extrapolated fine-coarse difference then cannot
+    follow. At COARSE_ACCURACY of the CG tolerance (50³) the warm residual over steps 10-29
+    is 0.84 of the CG target with fine corrections (measured: 3); at the Model's choice for a
+    beat, BEATING_COARSE_ACCURACY (54³), 0.19 and none. A steady gait keeps the coarser grid."""
+    from squirmsim import Simulation
+    from squirmsim import model as model_module
+    from squirmsim.fcm.engine import BEATING_COARSE_ACCURACY, COARSE_ACCURACY
+    from squirmsim.scene import load_scene
+
+    sets = ['solver.method="fast"', "domain.box=100", "species.tracer.count=10", "solver.threads=2"]
+    out = {}
+    for acc in (COARSE_ACCURACY, BEATING_COARSE_ACCURACY):
+        keep = model_module.BEATING_COARSE_ACCURACY
+        model_module.BEATING_COARSE_ACCURACY = acc
+        try:
+            sim = Simulation(load_scene("configs/paper/chlamy_beta_0.12_2.2.toml", sets))
+        finally:
+            model_module.BEATING_COARSE_ACCURACY = keep
+        warm, fine = [], 0
+        for n in range(30):
+            k = sim.model.fine_corrections
+            sim.step()
+            if n >= 10:
+                warm.append(sim.model.warm_residual / sim.model.engine.cg_tolerance)
+                fine += sim.model.fine_corrections - k
+        out[acc] = (float(np.mean(warm)), float(np.max(warm)), fine, sim.model.engine.coarse.coarse.stokes.grid[0])
+    (w1, _, f1, g1), (w3, m3, f3, g3) = out[COARSE_ACCURACY], out[BEATING_COARSE_ACCURACY]
+    assert g3 > g1 and w3 < 0.5 * w1 and m3 < 1.0 and f3 == 0 < f1, out
+    steady = load_scene("configs/paper/steady_beta_0.12_2.2.toml", sets)
+    assert engine_options(steady, 1).coarse_accuracy == COARSE_ACCURACY
+    assert engine_options(load_scene("configs/paper/chlamy_beta_0.12_2.2.toml", sets), 1).coarse_accuracy == acc
+
+
+def test_old_checkpoints_give_the_two_point_history():
+    """A checkpoint written before the fitted line kept the last two coarse solutions as
+    "Sc" and "Sc_prev": restored, they are the histories' two points, S - Sc the difference."""
+    from squirmsim.fcm.predictor import RigidityPredictor
+
+    rng = np.random.default_rng(4)
+    S, S_prev, Sc, Sc_prev = rng.normal(size=(4, 3, 3, 3))
+    rigid = np.array([True, True, False])
+    p = RigidityPredictor(3, rigid, history=8)
+    p.S = S
+    p.restore({"S_prev": S_prev, "Sc": Sc, "Sc_prev": Sc_prev})
+    assert np.array_equal(np.stack(p.Sc_history), np.stack([Sc_prev, Sc]))
+    assert np.array_equal(np.stack(p.D_history), np.stack([S_prev - Sc_prev, S - Sc]))
+    again = RigidityPredictor(3, rigid, history=8)
+    again.S = S
+    again.restore(p.state())
+    assert np.array_equal(np.stack(again.D_history), np.stack(p.D_history))
+    with pytest.raises(ValueError, match="history"):
+        RigidityPredictor(3, rigid, history=1)
 
 
 def _small_run(tmp_path, tag, threads, steps=16):
@@ -295,7 +413,7 @@ def test_fast_run_bit_identical_for_1_and_2_threads_and_after_resume(tmp_path):
     r = runmod.run(sc3, progress=Interrupt())
     assert r.interrupted
     state = ckpt.read(r.checkpoint)
-    assert state["wisdom"] and "S_prev" in state["predictor"] and "Sc_prev" in state["predictor"]
+    assert state["wisdom"] and {"S_prev", "Sc_history", "D_history"} <= set(state["predictor"])
     pyfftw.forget_wisdom()
     _, sc3b = _small_run(tmp_path, "t3", 1)
     runmod.run(sc3b, resume=True)
@@ -342,7 +460,7 @@ def test_background_grid_averages_match_the_fine_gathers(kT):
     field = model.random_flow(3)
     V1, W1 = model.velocities(Y, p, 0.0, background=field)
     model.S[:] = 0.0
-    model.predictor.restore({})  # no history: S_prev, Sc, Sc_prev (and F_prev) unset
+    model.predictor.restore({})  # no history: S_prev, Sc_history, D_history (and F_prev) unset
     cut, model._noise_cut = model._noise_cut, None
     e._bg_fcm = False  # no background grid: every average on the fine grid
     V0, W0 = model.velocities(Y, p, 0.0, background=field)

@@ -39,6 +39,14 @@ STRESSLET_BASIS = np.array(
 
 
 CG_TOLERANCE_FACTOR = 5.0  # the strain residual's stop, in units of the velocity tolerance
+# The coarse grid's tolerance, in units of the CG tolerance. Its error on a steady forcing
+# follows the configuration smoothly, and the warm start's extrapolated fine-coarse
+# difference takes it out (fcm.predictor). A beat's modes change within a step, and the
+# difference then changes with them: at 0.1 the C. reinhardtii scene (9.4 steps a beat)
+# had a warm residual 1.2 times the CG target and a fine correction most steps (56³); at
+# 0.03 (60³) it is 0.25 of the target and there are none (benchmarks/results/coarse_accuracy.txt).
+COARSE_ACCURACY = 0.1
+BEATING_COARSE_ACCURACY = 0.03
 # The coarse solves that predict the warm start stop at this fraction of the CG tolerance
 PREDICTOR_CG_FACTOR = 0.1
 # Rigid particles up to this many get the dense rigidity map (use_dense_rigidity): its
@@ -112,6 +120,7 @@ class FCM:
         velocity=None,
         sigma_theta=None,
         gather_by_particle=False,
+        coarse_accuracy=COARSE_ACCURACY,
     ):
         self.stokes = SpectralStokes(
             box, grid, viscosity, threads=threads, planning=planning, precision=precision, wisdom=wisdom
@@ -145,6 +154,7 @@ class FCM:
         self._items = None
         self._active = None  # set_positions(active=): the particles with tables
         self._by_plane = None
+        self.coarse_accuracy = float(coarse_accuracy)
         self.coarse = self._make_coarse(planning, threads, two_grid, precision)
         self.dense_rigidity = None  # use_dense_rigidity: the coarse map as a matrix
         self.gather_by_particle = bool(gather_by_particle)
@@ -190,13 +200,14 @@ class FCM:
         The CG only moves stresslets of rigid particles, whose Θ is resolved by a grid set
         by their own widths: for squirmers five times the tracers' radius it has ~40x fewer
         points than the grid the tracers need. Its operator approximates the fine one to
-        a tenth of the CG tolerance, so one fine correction usually converges.
+        `coarse_accuracy` of the CG tolerance (a tenth unless a beat asks for more), so one
+        fine correction usually converges.
         """
         if two_grid is False or two_grid == "off" or not self.rigid.any():
             return None
         r = self.radii[self.rigid]
         env = [(accuracy.sigma_theta(r.min()), True)]
-        h = accuracy.max_spacing(env, 0.1 * self.cg_tolerance)
+        h = accuracy.max_spacing(env, self.coarse_accuracy * self.cg_tolerance)
         grid = accuracy.auto_grid(self.box, h)
         if two_grid == "auto" and any(2 * gc > gf for gc, gf in zip(grid, self.stokes.grid)):
             return None

@@ -32,7 +32,7 @@ from numba import njit, prange
 
 from .. import rng
 from . import accuracy, kernels
-from .engine import DENSE_MAX_RIGID, FCM, Solution, _sym, rotation_from_gradient, to_five
+from .engine import COARSE_ACCURACY, DENSE_MAX_RIGID, FCM, Solution, _sym, rotation_from_gradient, to_five
 from .fast_pairs import DIRECT_SEARCH_PAIRS, cutoff, pair_corrections
 from .noise import RandomFlow
 
@@ -234,6 +234,7 @@ class FastFCM:
         direct_search_pairs=DIRECT_SEARCH_PAIRS,
         dense_max_rigid=DENSE_MAX_RIGID,
         width=None,
+        coarse_accuracy=COARSE_ACCURACY,
     ):
         self.radii = np.asarray(radii, float)
         N = self.N = self.radii.size
@@ -257,7 +258,9 @@ class FastFCM:
         self.grid = tuple(grid) if grid is not None else accuracy.smooth_grid(box, h)
         self.sigD = accuracy.sigma_delta(self.radii)
         self.sigT = accuracy.sigma_theta(self.radii)
-        self.coarse = self._grid_engine(box, rigid, rotation, threads, planning, cg_max_iterations, wisdom, precision)
+        self.coarse = self._grid_engine(
+            box, rigid, rotation, threads, planning, cg_max_iterations, wisdom, precision, coarse_accuracy
+        )
         # (two_grid "on": the rigidity CG on a grid resolving Θ alone, one correction on this
         # grid per pass; halves the fast step on phi_2.2 with its 4 -> 1 fine solves)
         # The CG's products as a dense matrix where the large particles are few and alike:
@@ -280,7 +283,9 @@ class FastFCM:
         self._coarse_active = None
         self._flows = 0  # the solve's flows seen so far (the first one starts the small sums)
 
-    def _grid_engine(self, box, rigid, rotation, threads, planning, cg_max_iterations, wisdom, precision):
+    def _grid_engine(
+        self, box, rigid, rotation, threads, planning, cg_max_iterations, wisdom, precision, coarse_accuracy
+    ):
         """The large particles' FCM, then one slot per small particle that spreads only
         while forced: its force on Δ_Σ, its potential dipole -c F on ∇²Θ_Σ (same width),
         no velocity asked of it (the small particles' come spectrally)."""
@@ -305,6 +310,7 @@ class FastFCM:
             # its averages are the large particles' alone (17³ supports on the paper's 72³):
             # by particle: cheaper than by plane item for few large supports (benchmarks/fast_kernels.py)
             gather_by_particle=True,
+            coarse_accuracy=coarse_accuracy,
         )
 
     def _share_grid_engine(self):

@@ -10,7 +10,18 @@ time for every stepper) is the warm start. The history is checkpointed (`state`,
 With the coarse predictor (default), the warm start is the coarse map's solution of this
 configuration plus the extrapolated fine-coarse difference (measured at the paper's
 2.2 % scene: warm residual 0.1-0.2 of the CG target instead of 1-3, so no fine
-correction; benchmarks/results/paper_steps_after.txt). Without it, or without a coarse
+correction; benchmarks/results/paper_steps_after.txt).
+
+Both that difference and the coarse solution carry the random flow's response, fresh each
+step: a line through the last two points doubles it (2η₁ - η₀, √5 of its size), which at
+10 and 15 % left the warm residual 1.1-1.9 of the target and cost a fine correction every
+step. With `history` = n > 2 the line is fitted to the last n points by least squares:
+the noise it carries falls to √(1/n + 3(n+1)/(n(n-1))) of its size (0.78 at n = 8,
+`line_ahead_noise`), and a curvature's error grows to (n+1)(n+2)/12 of the two-point
+line's (7.5 at 8), so a time-dependent gait keeps two points
+(benchmarks/results/predictor_history.txt).
+
+Without it, or without a coarse
 map, the extrapolated S is corrected on the coarse map for what extrapolation misses:
 the background's (random flow's) rigid response, and the forces' change beyond linear
 (the barrier's), so that a contact does not cost a fine correction.
@@ -26,7 +37,11 @@ from .engine import PREDICTOR_CG_FACTOR, Solution, from_five
 from .protocol import MobilityEngine
 
 # the history a checkpoint keeps (S itself is stored with the positions)
-STATE_KEYS = ("S_prev", "F_prev", "F_prev2", "Sc", "Sc_prev")
+STATE_KEYS = ("S_prev", "F_prev", "F_prev2", "Sc_history", "D_history")
+# points of the least-squares line for Brownian scenes with a steady gait (module doc):
+# measured warm residuals over 20 steps at 15 %: 1.44 of the target (2 points), 0.73 (4),
+# 0.59 (8); at 2.2 % 0.17, 0.17, 0.34 (benchmarks/results/predictor_history.txt)
+NOISY_HISTORY = 8
 # the force change's coarse CG stops at this fraction of the CG tolerance
 FORCE_CHANGE_CG_FACTOR = 0.1
 
@@ -35,12 +50,17 @@ class RigidityPredictor:
     """The warm start of the rigidity CG for N particles (``rigid`` (N,) bool).
 
     coarse: predict from the coarse map's solve of each configuration (else extrapolate
-    S alone, corrected for the background and the forces' change).
+    S alone, corrected for the background and the forces' change). history: the points of
+    the coarse predictor's lines (2: through the last two; more: least squares, for a
+    history the random flow makes noisy; module doc).
     """
 
-    def __init__(self, N: int, rigid: np.ndarray, coarse: bool = True):
+    def __init__(self, N: int, rigid: np.ndarray, coarse: bool = True, history: int = 2):
+        if int(history) < 2:
+            raise ValueError(f"history must be at least 2 points, not {history}")
         self.rigid = np.asarray(rigid, bool)
         self.coarse = bool(coarse)
+        self.history = int(history)
         self.S = np.zeros((N, 3, 3))  # the last solve's stresslets, less the background's part
         self.reset()
 
@@ -49,7 +69,8 @@ class RigidityPredictor:
         self.S[:] = 0.0
         self.S_prev = None  # None: one point of history, no extrapolation yet
         self.F_prev = self.F_prev2 = None  # forces of the last two solves (for the force change)
-        self.Sc = self.Sc_prev = None  # coarse-map stresslets of the last two solves
+        self.Sc_history = []  # coarse-map stresslets (less S_jacobi) of the last solves, oldest first
+        self.D_history = []  # their fine-coarse differences, S - Sc
 
     # --- the predicted solve -----------------------------------------------------------
     def solve(self, engine: MobilityEngine, F, G=None, H=None, K=None, background=None, cut=None) -> Solution:
@@ -72,7 +93,7 @@ class RigidityPredictor:
         own extrapolation; the background (random flow) joins the same CG (one CG, not
         two), its response kept out of the history by its self-term estimate S_jacobi
         (the self term is ~95 % of it at 2.2 %). (None, None) without a coarse map."""
-        Sc_guess = None if self.Sc is None else (self.Sc if self.Sc_prev is None else 2.0 * self.Sc - self.Sc_prev)
+        Sc_guess = line_ahead(self.Sc_history)
         rb = S_jacobi = None
         if background is not None and self.rigid.any():
             rb = engine.rigid_strain(background, **_cut(cut, "cut"))
@@ -83,14 +104,11 @@ class RigidityPredictor:
         return (None, None) if Sc is None else (Sc, S_jacobi)
 
     def _extrapolated(self, Sc):
-        """The warm start from the history: S (or S + the coarse solution's change) carried
-        linearly through the last two solves."""
-        if Sc is not None and self.Sc is None:
-            return Sc
-        if Sc is not None and self.Sc_prev is None:
-            return self.S + (Sc - self.Sc)
+        """The warm start from the history: Sc plus the fine-coarse difference carried along
+        its line, or S carried linearly through the last two solves (no coarse map)."""
         if Sc is not None:
-            return 2.0 * self.S - self.S_prev + (Sc - (2.0 * self.Sc - self.Sc_prev))
+            D = line_ahead(self.D_history)
+            return Sc if D is None else Sc + D
         return self.S if self.S_prev is None else 2.0 * self.S - self.S_prev
 
     def _force_change(self, F):
@@ -128,26 +146,70 @@ class RigidityPredictor:
     def _remember(self, F, Sc, S_jacobi, Sbg, sol):
         """The history after a solve: S less the background's part (S_jacobi with the
         coarse predictor, Sbg without), from the refined S where the engine gives one."""
-        if Sc is not None:
-            self.Sc_prev = self.Sc
-            self.Sc = Sc if S_jacobi is None else Sc - S_jacobi
         self.F_prev2, self.F_prev = self.F_prev, F
         self.S_prev = self.S
         base = sol.S if sol.S_refined is None else sol.S_refined
         if S_jacobi is not None:
             base = base - S_jacobi  # differences S - Sc (all the warm start uses) unchanged
         self.S = base if Sbg is None else base - Sbg
+        if Sc is not None:
+            Sc = Sc if S_jacobi is None else Sc - S_jacobi
+            self.Sc_history = (self.Sc_history + [Sc])[-self.history :]
+            self.D_history = (self.D_history + [self.S - Sc])[-self.history :]
 
     # --- checkpoint --------------------------------------------------------------------
     def state(self) -> dict:
-        """The history beyond S, for a checkpoint (the arrays that are set)."""
-        return {k: getattr(self, k) for k in STATE_KEYS if getattr(self, k) is not None}
+        """The history beyond S, for a checkpoint (the arrays that are set; the lines'
+        points stacked, oldest first)."""
+        out = {k: getattr(self, k) for k in ("S_prev", "F_prev", "F_prev2") if getattr(self, k) is not None}
+        for k in ("Sc_history", "D_history"):
+            if getattr(self, k):
+                out[k] = np.stack(getattr(self, k))
+        return out
 
     def restore(self, state: dict) -> None:
-        """The history of `state` (keys missing: not set)."""
-        for k in STATE_KEYS:
+        """The history of `state` (keys missing: not set), S already in place. A checkpoint
+        written before the histories (its last two coarse solutions as "Sc", "Sc_prev")
+        gives the same two points."""
+        for k in ("S_prev", "F_prev", "F_prev2"):
             v = state.get(k)
             setattr(self, k, None if v is None else np.asarray(v, float))
+        self.Sc_history = [np.asarray(a, float) for a in state.get("Sc_history", ())][-self.history :]
+        self.D_history = [np.asarray(a, float) for a in state.get("D_history", ())][-self.history :]
+        if "Sc_history" not in state and "Sc" in state:
+            Sc, Sc_prev = np.asarray(state["Sc"], float), state.get("Sc_prev")
+            if Sc_prev is not None and self.S_prev is not None:
+                self.Sc_history.append(np.asarray(Sc_prev, float))
+                self.D_history.append(self.S_prev - self.Sc_history[0])
+            self.Sc_history.append(Sc)
+            self.D_history.append(self.S - Sc)
+
+
+def line_ahead(points):
+    """The least-squares line through equally spaced points (oldest first), one spacing past
+    the last: the last point alone, 2 p₁ - p₀ for two, None for none."""
+    n = len(points)
+    if n == 0:
+        return None
+    if n == 1:
+        return points[0]
+    w = line_ahead_weights(n)
+    out = w[0] * points[0]
+    for wj, pj in zip(w[1:], points[1:]):
+        out = out + wj * pj
+    return out
+
+
+def line_ahead_weights(n: int) -> np.ndarray:
+    """Weights of the n points in `line_ahead`: 1/n + t_j t* / Σ t², t centred, t* = (n+1)/2."""
+    t = np.arange(n) - 0.5 * (n - 1)
+    return 1.0 / n + t * (0.5 * (n + 1)) / float(np.sum(t * t))
+
+
+def line_ahead_noise(n: int) -> float:
+    """The standard deviation `line_ahead` leaves of independent unit noise on the points:
+    √(Σ w²) = √(1/n + 3(n+1)/(n(n-1)))."""
+    return float(np.sqrt(np.sum(line_ahead_weights(n) ** 2)))
 
 
 def _cut(cut, name) -> dict:

@@ -31,7 +31,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from .engine import Solution
+from .engine import COARSE_ACCURACY, Solution
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,9 @@ class EngineOptions:
     planning: str = "estimate"  # FFTW planning: "estimate" | "measure"
     cg_max_iterations: int = 200
     precision: str = "double"  # grid precision: "double" | "single"
+    # the coarse grid's tolerance in units of the CG tolerance (engine.COARSE_ACCURACY; finer
+    # where a beat makes the modes change within a step: engine.BEATING_COARSE_ACCURACY)
+    coarse_accuracy: float = COARSE_ACCURACY
 
     def kwargs(self) -> dict:
         return asdict(self)
