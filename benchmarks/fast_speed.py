@@ -1,6 +1,6 @@
 """Fast method against the full model on a paper scene: agreement and step time, one run.
 
-    PYTHONPATH=. python benchmarks/fast_speed.py configs/paper/phi_2.2.toml [--tracers N] [--repeat R]
+    PYTHONPATH=. python benchmarks/fast_speed.py configs/paper/phi_2.2.toml [--tracers N] [--repeat R] [--warm W]
 
 Both models are built from the same scene (solver.method = fcm | fast), 2 threads.
 Agreement: deterministic velocities (kT = 0 solve, no random flow) at the scene's
@@ -110,6 +110,9 @@ def main():
     ap.add_argument("scene")
     ap.add_argument("--tracers", type=int, default=None, help="override the tracer count")
     ap.add_argument("--repeat", type=int, default=5)
+    # untimed steps first: one compiles; more fill the rigidity warm start's history
+    # (fcm.predictor.NOISY_HISTORY points), which the scene's later steps have
+    ap.add_argument("--warm", type=int, default=1)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--skip-fcm", action="store_true", help="no full model (too large a box)")
     a = ap.parse_args()
@@ -152,7 +155,7 @@ def main():
     nine = fft_floor(grid, a.threads)
     for sim in sims.values():
         sim.set_state(0, Y, p)
-        sim.step(1)  # compile / warm
+        sim.step(a.warm)  # compile / warm
     # rounds: the floor, then one step of each model (the full model every other round)
     floor, steps = [], {m: [] for m in sims}
     ratios = {m: [] for m in sims}
