@@ -112,7 +112,9 @@ def phases_of(sp) -> np.ndarray:
 def engine_options(scene: Scene, threads: int) -> EngineOptions:
     """The scene's `[solver]` options as the engines take them."""
     sol = scene.solver
-    beating = any(s.count > 0 and s.swims and s.gait.kind != "steady" for s in scene.species)
+    # a beat's modes change within a step: the coarse grid must then meet more of the CG
+    # tolerance itself (engine.BEATING_COARSE_ACCURACY)
+    beating = any(s.count > 0 and s.swims and s.flow and s.gait.kind != "steady" for s in scene.species)
     return EngineOptions(
         tolerance=sol.tolerance,
         threads=threads,

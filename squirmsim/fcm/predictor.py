@@ -18,8 +18,10 @@ step: a line through the last two points doubles it (2η₁ - η₀, √5 of its
 step. With `history` = n > 2 the line is fitted to the last n points by least squares:
 the noise it carries falls to √(1/n + 3(n+1)/(n(n-1))) of its size (0.78 at n = 8,
 `line_ahead_noise`), and a curvature's error grows to (n+1)(n+2)/12 of the two-point
-line's (7.5 at 8), so a time-dependent gait keeps two points
-(benchmarks/results/predictor_history.txt).
+line's (7.5 at 8), so a time-dependent gait keeps two points (the C. reinhardtii scene,
+measured before its finer coarse grid, engine.BEATING_COARSE_ACCURACY: 1.15 of the target
+with two points, 1.30 with four or eight; a throwaway measurement). Per scene:
+benchmarks/results/predictor_history.txt.
 
 Without it, or without a coarse
 map, the extrapolated S is corrected on the coarse map for what extrapolation misses:
@@ -39,8 +41,9 @@ from .protocol import MobilityEngine
 # the history a checkpoint keeps (S itself is stored with the positions)
 STATE_KEYS = ("S_prev", "F_prev", "F_prev2", "Sc_history", "D_history")
 # points of the least-squares line for Brownian scenes with a steady gait (module doc):
-# measured warm residuals over 20 steps at 15 %: 1.44 of the target (2 points), 0.73 (4),
-# 0.59 (8); at 2.2 % 0.17, 0.17, 0.34 (benchmarks/results/predictor_history.txt)
+# warm residuals over steps 10-39 at 15 %: 1.38 of the target with 2 points, 0.47 with 8;
+# at 2.2 % 0.16 and 0.35 (benchmarks/results/predictor_history.txt). Four points, in a
+# first throwaway run fitting the difference alone: 0.73 at 15 %, against 0.59 for eight.
 NOISY_HISTORY = 8
 # the force change's coarse CG stops at this fraction of the CG tolerance
 FORCE_CHANGE_CG_FACTOR = 0.1
@@ -161,10 +164,14 @@ class RigidityPredictor:
     def state(self) -> dict:
         """The history beyond S, for a checkpoint (the arrays that are set; the lines'
         points stacked, oldest first)."""
-        out = {k: getattr(self, k) for k in ("S_prev", "F_prev", "F_prev2") if getattr(self, k) is not None}
-        for k in ("Sc_history", "D_history"):
-            if getattr(self, k):
-                out[k] = np.stack(getattr(self, k))
+        out = {}
+        for k in STATE_KEYS:
+            v = getattr(self, k)
+            if isinstance(v, list):
+                if v:
+                    out[k] = np.stack(v)
+            elif v is not None:
+                out[k] = v
         return out
 
     def restore(self, state: dict) -> None:
