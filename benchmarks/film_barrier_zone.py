@@ -7,7 +7,7 @@ barrier's 0.85 kT at contact would give less than 1 in its zone).
 
     PYTHONPATH=. python benchmarks/film_barrier_zone.py [--steps 10000] -> benchmarks/results/film_barrier_zone.txt
 
-The scene is tests/test_walls.py's FILM_EQUILIBRIUM, with this benchmark's dt and barrier strength.
+The scene is benchmarks/film_equilibrium.py's, with this benchmark's dt and barrier strength.
 """
 
 from __future__ import annotations
@@ -25,13 +25,13 @@ CASES = [(0.005, '"auto"'), (0.02, '"auto"'), (0.02, "2000.0")]
 def zone_density(case, steps):
     import tomli
 
+    from benchmarks.film_equilibrium import SCENE
     from squirmsim.integrate.steppers import drifter_corrector
     from squirmsim.model import Model
     from squirmsim.simulation import load_scene
-    from tests.test_walls import FILM_EQUILIBRIUM
 
     dt, strength = case
-    scene = load_scene(tomli.loads(FILM_EQUILIBRIUM), [f"time.dt={dt}", f"steric.strength={strength}"])
+    scene = load_scene(tomli.loads(SCENE.format(dt=dt, seed=3)), [f"time.dt={dt}", f"steric.strength={strength}"])
     m = Model(scene, threads=1)
     Y = np.array(m.scene.species[0].positions, float)
     p = np.tile([0.0, 0.0, 1.0], (len(Y), 1))

@@ -8,6 +8,14 @@ against kT dM_zz/dz of the deterministic wall mobility by central differences (+
 Each height's deviation in SE and the drift's size in SE (12 000 steps: >= 5 SE at 3a).
 
     PYTHONPATH=. python benchmarks/wall_drift.py [--steps 12000] -> benchmarks/results/wall_drift.txt
+
+--method fast: the fast method's film (tests/test_walls.py's FAST_FILM: a rigid sphere of
+radius 3 and four tracers at h = 1.3a, 2a, 3a and mid-film, in 40 x 40 x 14), against the
+full model's M_zz of the same positions (the suite's
+test_fast_method_carries_the_films_thermal_drift runs it for 700 steps).
+
+    PYTHONPATH=. python benchmarks/wall_drift.py --method fast --steps 3000 \
+        --out benchmarks/results/wall_drift_fast.txt
 """
 
 from __future__ import annotations
@@ -19,27 +27,33 @@ from pathlib import Path
 import numpy as np
 
 
-def measure(steps):
+def measure(steps, method="fcm"):
     from squirmsim.model import Model
     from squirmsim.scene import parse_scene
-    from tests.test_walls import FILM_TRACERS, _dc_minus_em, _mzz_slopes
+    from tests.test_walls import FAST_FILM, FILM_TRACERS, _dc_minus_em, _mzz_slopes
 
-    model = Model(parse_scene(FILM_TRACERS.format(dt=0.05)), threads=1)
-    idx = np.arange(4)
+    if method == "fast":
+        model = Model(parse_scene(FAST_FILM.format(dt=0.05)), threads=1)
+        full = Model(parse_scene(FAST_FILM.format(dt=0.05).replace('method = "fast"', 'method = "fcm"')), threads=1)
+        idx = np.arange(1, 5)
+    else:
+        model = full = Model(parse_scene(FILM_TRACERS.format(dt=0.05)), threads=1)
+        idx = np.arange(4)
     mean, se = _dc_minus_em(model, steps, idx)
-    Y = np.array(model.scene.species[0].positions, float)
-    return Y[idx, 2], mean, se, _mzz_slopes(model.engine, Y, idx)
+    Y = np.concatenate([s.positions for s in model.scene.species]).astype(float)
+    return Y[idx, 2], mean, se, _mzz_slopes(full.engine, Y, idx)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=12000)
+    ap.add_argument("--method", choices=["fcm", "fast"], default="fcm")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/wall_drift.txt"))
     args = ap.parse_args()
     t0 = time.perf_counter()
-    h, mean, se, slope = measure(args.steps)
+    h, mean, se, slope = measure(args.steps, args.method)
     lines = [
-        f"# benchmarks/wall_drift.py --steps {args.steps} ({time.perf_counter() - t0:.0f} s)",
+        f"# benchmarks/wall_drift.py --method {args.method} --steps {args.steps} ({time.perf_counter() - t0:.0f} s)",
         "# h/a  kT dMzz/dz  measured (z)  SE  deviation/SE  drift/SE  |x, y|/SE (largest)",
     ]
     for k in range(len(h)):

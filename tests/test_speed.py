@@ -315,7 +315,10 @@ def test_a_beat_gets_a_coarse_grid_its_warm_start_can_follow():
     assert g3 > g1 and w3 < 0.5 * w1 and m3 < 1.0 and f3 == 0 < f1, out
     steady = load_scene("configs/paper/steady_beta_0.12_2.2.toml", sets)
     assert engine_options(steady, 1).coarse_accuracy == COARSE_ACCURACY
-    assert engine_options(load_scene("configs/paper/chlamy_beta_0.12_2.2.toml", sets), 1).coarse_accuracy == acc
+    assert (
+        engine_options(load_scene("configs/paper/chlamy_beta_0.12_2.2.toml", sets), 1).coarse_accuracy
+        == BEATING_COARSE_ACCURACY
+    )
 
 
 def test_old_checkpoints_give_the_two_point_history():

@@ -290,72 +290,6 @@ def test_drifter_corrector_carries_the_walls_thermal_drift():
     assert np.all(slope[:2] >= 5 * se[:2, 2]), slope / se[:, 2]
 
 
-FILM_EQUILIBRIUM = """
-[domain]
-box = [12.0, 12.0, 6.0]
-walls = "stress-free"
-[fluid]
-viscosity = 1.0
-[thermal]
-kT = 18.84955592153876  # 6 pi eta a: D0 = 1
-[[species]]
-name = "tracer"
-radius = 1.0
-rigid = false
-count = 6
-[time]
-dt = 0.04
-steps = 1
-seed = 3
-[solver]
-tolerance = 1e-3
-"""
-
-
-def _near_wall_share(stepper, steps=10000):
-    """Share of the time the tracers spend at h in [1.2a, 2a) of h in [1.2a, 3a) (above the
-    wall barrier, which acts below 1.1a), with its batch-means SE (20 blocks)."""
-    from squirmsim.model import Model
-    from squirmsim.scene import parse_scene
-
-    model = Model(parse_scene(FILM_EQUILIBRIUM), threads=1)
-    Y = np.array(model.scene.species[0].positions, float)
-    p = np.tile([0.0, 0.0, 1.0], (len(Y), 1))
-    Z = np.empty((steps, len(Y)))
-    for k in range(steps):
-        Y = stepper(model, Y, p, k, model.scene.time.dt)[0]
-        Z[k] = Y[:, 2]
-    h = np.minimum(Z, 6.0 - Z)
-    near = ((h >= 1.2) & (h < 2.0)).reshape(20, -1).sum(axis=1)
-    above = (h >= 1.2).reshape(20, -1).sum(axis=1)
-    share = near / above
-    return float(share.mean()), float(share.std(ddof=1) / np.sqrt(share.size))
-
-
-@pytest.mark.slow
-def test_brownian_spheres_between_walls_sample_the_uniform_density():
-    """Six Brownian spheres (D0 = 1, rms step 0.28a) in a film 12 x 12 x 6, 10 000 steps
-    of 0.04 (400 D0-times): above the wall barrier the Boltzmann density is uniform, a share
-    0.8/1.8 = 0.444 at h < 2a. The drifter-corrector meets it within 3 SE (measured 0.453 ±
-    0.011, +0.8 SE; seeds 4 and 5: +1.6, +1.8 SE); Euler-Maruyama, which misses kT ∂M_zz/∂z,
-    piles the spheres where they are slow, near the walls: >= 3 SE above it (measured 0.507
-    ± 0.014, +4.6 SE; seeds 4 and 5: +4.7, +6.2 SE). Power: the SE is set by the D0-times
-    (a sphere crosses the layer in ~1), not the steps: 20 000 steps of 0.02 gave the same
-    SE, 0.010 (DC +1.2, EM +6.7 SE), at twice the cost; 200 D0-times (SE 0.014) left EM at
-    +2.9 SE in one of three trajectories: too short to tell it from the drifter-corrector.
-
-    (In the barrier's zone, h < 1.1a, both pile up too: the step's random velocity is held
-    over the step while the barrier is sub-stepped, so a sphere pushed at the wall ends the
-    step where the barrier balances that velocity; docs/film.md.)"""
-    from squirmsim.integrate.steppers import drifter_corrector, euler_maruyama
-
-    uniform = 0.8 / 1.8
-    dc, se_dc = _near_wall_share(drifter_corrector)
-    em, se_em = _near_wall_share(euler_maruyama)
-    assert abs(dc - uniform) <= 3 * se_dc, (dc, se_dc)
-    assert em - uniform >= 3 * se_em, (em, se_em)
-
-
 # --- the walls in the barrier ----------------------------------------------------------
 def test_wall_barrier_is_the_pair_law_with_the_mirror_image():
     """A sphere at height h feels F_ref (a/a_ref) q⁴ 2h/(2a) along the normal, q = (R² - 4h²)
@@ -688,26 +622,25 @@ def test_fast_method_random_velocities_meet_the_film_fdt():
     assert worst <= 4.5, worst
 
 
-@pytest.mark.slow
 def test_fast_method_carries_the_films_thermal_drift():
     """As test_drifter_corrector_carries_the_walls_thermal_drift, with the fast method: the
     mean drifter-corrector step less the Euler-Maruyama step of the same noise is kT ∂M_zz/∂z
     of the full model's wall mobility (central differences), within 4 SE at h = 1.3a, 2a, 3a
-    and zero mid-film and along the wall; the drift at 1.3a and 2a is >= 5 SE (2000 steps,
-    ~45 s; measured 12.6 and 6.0 SE, the deviations 1.7, -1.5, -1.3 SE; 3000 steps gave
-    15.2 and 7.6 SE). The remainder's own share of the drift, kT ∂r_zz/∂z, is ~1 %
-    of it on this grid."""
+    and zero mid-film and along the wall; the drift at 1.3a is >= 5 SE (700 steps, ~15 s;
+    measured 7.3 SE, deviations <= 2.2 SE). benchmarks/wall_drift.py --method fast runs it for 3000 steps,
+    where the drift is >= 5 SE at 2a too (benchmarks/results/wall_drift_fast.txt). The
+    remainder's own share of the drift, kT ∂r_zz/∂z, is ~1 % of it on this grid."""
     from squirmsim.model import Model
     from squirmsim.scene import parse_scene
 
     m = _fast_film_model()
     idx = np.arange(1, 5)
-    mean, se = _dc_minus_em(m, 2000, idx)
+    mean, se = _dc_minus_em(m, 700, idx)
     full = Model(parse_scene(FAST_FILM.format(dt=0.05).replace('method = "fast"', 'method = "fcm"')), threads=1)
     slope = _mzz_slopes(full.engine, np.concatenate([s.positions for s in m.scene.species]), idx)
     assert np.all(np.abs(mean[:, 2] - slope) <= 4 * se[:, 2]), (mean[:, 2], slope, se[:, 2])
     assert np.all(np.abs(mean[:, :2]) <= 4 * se[:, :2])
-    assert np.all(slope[:2] >= 5 * se[:2, 2]), slope / se[:, 2]
+    assert slope[0] >= 5 * se[0, 2], slope / se[:, 2]
 
 
 def test_preflight_memory_counts_the_doubled_box():

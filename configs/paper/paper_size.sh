@@ -9,11 +9,13 @@
 # full model only as spot checks, where FCM_SCENES names them (runs/.../fcm_*; the
 # reproduction's: FCM_SCENES="phi_0 phi_2.2 phi_10", hours on this machine).
 # Two passes, seed 1 of every scene first, then seeds 2-3: a sweep cut short still covers
-# every scene. The first pass runs two lanes of scenes side by side, one 1-thread run
-# each (two 1-thread runs get more steps out of 2 cores than one 2-thread run), the
-# scenes dealt to the lanes costliest first so that both end together; the second runs
-# each scene's seeds 2 and 3 side by side (--workers 2). WORKERS and THREADS override the
-# second pass's; SCENES / FCM_SCENES pick subsets. Idempotent (rerun to resume: complete
+# every scene. Both passes are one queue of jobs, costliest first (seed 1 of each scene,
+# then each scene's seeds 2-3 one after the other), taken by LANES lanes (default 2) of
+# THREADS-thread runs (default 1: two 1-thread runs get more steps out of 2 cores than one
+# 2-thread run): a lane takes the next job as soon as its last one ends, so the lanes end
+# within a job of each other and the second pass starts while the first's last runs go on.
+# A scene's seeds 2-3 stay in one lane: two sweeps of one folder would wait on each other's
+# runs. SEEDS (3) / SCENES / FCM_SCENES pick subsets. Idempotent (rerun to resume: complete
 # runs are skipped, interrupted ones resume bitwise from their checkpoints). Each
 # invocation's wall time goes into DIR/study.json (wall_s summed over the invocations,
 # the runs done, the commit). Then: python configs/paper/paper_size_report.py DIR docs/reproduction.
@@ -36,31 +38,33 @@ sweep() {  # method scene seeds [sweep options...]
     fi
 }
 
-lane() {  # lane k of 2: the k-th, then every scene dealt to it by a snake (A B B A A B ...)
-    ln_k=$1 ln_m=$2
-    shift 2
-    ln_i=0
-    for ln_s in "$@"; do
-        case $((ln_i % 4)) in 0 | 3) ln_mine=0 ;; *) ln_mine=1 ;; esac
-        if [ "$ln_mine" = "$ln_k" ]; then
-            sweep "$ln_m" "$ln_s" 1 --workers 1 --threads 1
-        fi
-        ln_i=$((ln_i + 1))
-    done
+# the queue: one job a line, "method scene seeds"; seed 1 of every scene, then the rest
+queue=$(mktemp -d "${TMPDIR:-/tmp}/paper_size.XXXXXX")
+trap 'rm -rf "$queue"' EXIT
+# shellcheck disable=SC2086
+{
+    for s in $fast_scenes; do echo "fast $s 1"; done
+    for s in $fcm_scenes; do echo "fcm $s 1"; done
+    if [ "${SEEDS:-3}" -gt 1 ]; then
+        for s in $fast_scenes; do echo "fast $s ${SEEDS:-3}"; done
+        for s in $fcm_scenes; do echo "fcm $s ${SEEDS:-3}"; done
+    fi
+} >"$queue/jobs"
+
+lane() {  # take the queue's jobs in order, each claimed by the first lane to mkdir its claim
+    ln_k=0
+    while read -r ln_m ln_s ln_n; do
+        ln_k=$((ln_k + 1))
+        mkdir "$queue/claim.$ln_k" 2>/dev/null || continue
+        sweep "$ln_m" "$ln_s" "$ln_n" --workers 1 --threads "${THREADS:-1}" </dev/null  # the loop's stdin is the queue
+    done <"$queue/jobs"
 }
 
-# pass 1: seed 1 of every scene, two lanes (word splitting of the lists is intended)
-# shellcheck disable=SC2086
-{ lane 0 fast $fast_scenes; lane 0 fcm $fcm_scenes; } &
-# shellcheck disable=SC2086
-{ lane 1 fast $fast_scenes; lane 1 fcm $fcm_scenes; } &
+ln_i=0
+while [ "$ln_i" -lt "${LANES:-2}" ]; do
+    lane &
+    ln_i=$((ln_i + 1))
+done
 wait
-# pass 2: seeds 2 and 3 of each scene side by side
-par="--workers ${WORKERS:-2}"
-[ -n "${THREADS:-}" ] && par="$par --threads $THREADS"
-# shellcheck disable=SC2086
-for s in $fast_scenes; do sweep fast "$s" "${SEEDS:-3}" $par; done
-# shellcheck disable=SC2086
-for s in $fcm_scenes; do sweep fcm "$s" "${SEEDS:-3}" $par; done
 
 python "$here/study_time.py" "$out" "$t0" "$(date +%s)"
