@@ -1,6 +1,6 @@
 """The film's Boltzmann equilibrium: Brownian spheres between stress-free walls sample a
 uniform density above the wall barrier only if the integrator supplies kT dM_zz/dz
-(docs/film.md; moved out of tests/test_walls.py for its 47 s, the suite keeps the drift
+(docs/film.md; moved out of tests/test_walls.py for its ~80 s; the suite keeps the drift
 itself, tests/test_walls.py::test_drifter_corrector_carries_the_walls_thermal_drift).
 
 Six Brownian spheres (D0 = 1, rms step 0.28a at dt = 0.04) in a film 12 x 12 x 6, 10 000
