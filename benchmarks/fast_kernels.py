@@ -82,6 +82,7 @@ def install_timers():
         (neighbours, "_counting_sort", lambda *a: ()),
         (fast_pairs, "_listed_corrections", lambda *a: ()),
         (fast_pairs, "_source_corrections", lambda *a: ()),
+        (fast_pairs, "_gathered_corrections", lambda *a: ()),
         (fast_pairs, "_tables", lambda *a: ()),
         (steric, "_advance", lambda *a: ()),
         (steric, "_barrier", lambda *a: ()),

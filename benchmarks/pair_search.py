@@ -6,7 +6,8 @@ fcm/fast_pairs.py against another revision's, with the cell search and the direc
         --set species.tracer.count=12550
 
 The arguments of the step's last pair_corrections call (after --steps steps) are kept and
-replayed; both versions must give the same bits (printed), their times are medians of
+replayed; whether both versions give the same bits is printed (and else how far apart,
+relative to the largest value: a summation order moves ~1e-16), their times are medians of
 --repeat (7) alternated calls. --tracers-on-lattice N: N tracers on a lattice clear of the
 squirmers (benchmarks/fast_speed.py: too dense for random placement).
 """
@@ -99,7 +100,10 @@ def main() -> int:
             out.append(call(mod, dsp))
             times.setdefault((name, label), []).append(time.perf_counter() - t0)
         (Vn, Mn), (Vo, Mo) = out
-        print(f"  {label}: the same bits {np.array_equal(Vn, Vo) and np.array_equal(Mn, Mo)}")
+        same = np.array_equal(Vn, Vo) and np.array_equal(Mn, Mo)
+        dV = np.abs(Vn - Vo).max() / max(np.abs(Vo).max(), 1e-300)
+        dM = np.abs(Mn - Mo).max() / max(np.abs(Mo).max(), 1e-300)
+        print(f"  {label}: the same bits {same} (largest difference, of the largest: V {dV:.1e}, M {dM:.1e})")
     if a.repeat > 1:
         times = {}
     for _ in range(a.repeat if a.repeat > 1 else 0):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import pytest
 
@@ -159,12 +160,13 @@ def test_pair_corrections_add_the_images_a_short_edge_brings_within_the_cut_off(
         fast_pairs.image_offsets(box, 7.5)
 
 
-def test_cell_search_corrects_as_it_goes_with_the_listed_bits():
-    """pair_corrections' cell search visiting the sources' cells (fused, the default)
-    against the same search listing the neighbours first (fused=False): the same V and M
-    bit for bit, for two target classes (cut-offs 6 and 4.5), sources among both and
-    targets that need moments; and both against the direct search over every pair to
-    1e-12 (a pair missed or counted twice misses by > 1e-3)."""
+def test_cell_search_gathers_what_the_list_scatters():
+    """pair_corrections' cell search, each target gathering its sources in parallel (fused,
+    the default), against the same search listing the sources' neighbours first and
+    scattering (fused=False): the same V and M to 1e-14 (one sum in another order), for
+    two target classes (cut-offs 6 and 4.5), sources among both and targets that need
+    moments; both against the direct search over every pair to 1e-12 (a pair missed or
+    counted twice misses by > 1e-3); and the gather bit for bit at 1 and 2 threads."""
     rng = np.random.default_rng(12)
     box = np.array([40.0, 36.0, 32.0])
     n = 400
@@ -186,7 +188,16 @@ def test_cell_search_corrects_as_it_goes_with_the_listed_bits():
     fused, listed = run(direct_search_pairs=0), run(direct_search_pairs=0, fused=False)
     direct = run(direct_search_pairs=10**9)
     assert all(fast_pairs.cell_counts(box, cut, n).min() >= 3 for cut in (4.5, 6.0))  # the cells' path
-    assert np.array_equal(fused[0], listed[0]) and np.array_equal(fused[1], listed[1])
+    assert rel(fused[0], listed[0]) < 1e-14 and rel(fused[1], listed[1]) < 1e-14
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = run(direct_search_pairs=0)
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        many = run(direct_search_pairs=0)
+    finally:
+        numba.set_num_threads(threads)
+    assert all(np.array_equal(a, b) for a, b in zip(one + many, fused + fused))
     assert rel(fused[0], direct[0]) < 1e-12 and rel(fused[1], direct[1]) < 1e-12
     assert np.abs(fused[1]).max() > 0
     F[0] = 0.0  # one source's pairs left out: what a missed neighbourhood would do

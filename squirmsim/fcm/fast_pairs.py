@@ -24,9 +24,9 @@ import math
 from functools import lru_cache
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
-from .neighbours import _adjacent, _counting_sort, _flat_cell, _min_image, cell_counts, neighbours_of
+from .neighbours import _adjacent, _counting_sort, _min_image, cell_counts, neighbours_of
 
 _SQ2 = math.sqrt(2.0)
 _SQPI = math.sqrt(math.pi)
@@ -229,35 +229,58 @@ def _source_corrections(Y, box, offsets, rc2, src, terms):
                     _add_closed_form(X[o, 0], X[o, 1], X[o, 2], q, j, False, terms, C, Cp, Cm)
 
 
-@njit(cache=True)
-def _cell_corrections(Y, box, offsets, rc2, src, pool, order, start, nc, in_class, self_terms, terms):
-    """The corrections from each forced small particle src[q] to the targets of one class
-    (in_class) within their cut-off, found in the 27 cells around it: the cells of pool
-    (the class and the sources, ascending), edge >= the class's cut-off, cell c holding
-    pool[order[start[c]:start[c + 1]]] (neighbours._counting_sort of Y[pool]). The order
-    neighbours_of lists them in, so the same sums as _listed_corrections of that list, bit
-    for bit, without the list and without binning in NumPy."""
-    F, _, _, _, _, _, needM, _, V, _, tables, tabulated = terms
-    C, Cp, Cm = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
-    X = np.empty((offsets.shape[0], 3))
-    for q in range(src.size):
-        i = src[q]
-        if self_terms:
-            _add_closed_form(0.0, 0.0, 0.0, q, i, True, terms, C, Cp, Cm)
-        home = _flat_cell(Y, i, box, nc)
-        for ox in range(-1, 2):
-            for oy in range(-1, 2):
-                for oz in range(-1, 2):
-                    cc = _adjacent(home, ox, oy, oz, nc)
-                    for k in range(start[cc], start[cc + 1]):
-                        j = pool[order[k]]
-                        if j == i or not in_class[j] or not _within(Y, box, j, i, rc2):
-                            continue
-                        for o in range(_images(Y, box, offsets, rc2, j, i, X)):
-                            if tabulated and not needM[j]:
-                                _add_tabulated(X[o, 0], X[o, 1], X[o, 2], q, j, F, V, tables)
-                            else:
-                                _add_closed_form(X[o, 0], X[o, 1], X[o, 2], q, j, False, terms, C, Cp, Cm)
+@njit(cache=True, parallel=True)
+def _gathered_corrections(Y, box, offsets, rc2, src, targets, torder, tstart, sorder, sstart, nc, self_terms, terms):
+    """The corrections to the targets of one class from the forced small particles src[q]
+    within each target's cut-off: cell by cell (edge >= the class's cut-off), the sources
+    of the 27 cells around a cell gathered once, then every target of the cell summing
+    them (targets[torder[tstart[c]:tstart[c + 1]]] and src[sorder[sstart[c]:sstart[c + 1]]]
+    in cell c: neighbours._counting_sort). Each target's sum is its own, so the cells go
+    in parallel without a race, in an order fixed by the positions alone (the 27 cells in
+    turn, q ascending within one) whatever the thread count; the sources' scatter it
+    replaced was serial. self_terms: each source's own term first (once, in the first
+    class)."""
+    if self_terms:
+        S, Sp, Sm = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
+        for q in range(src.size):
+            _add_closed_form(0.0, 0.0, 0.0, q, src[q], True, terms, S, Sp, Sm)
+    # a parallel loop takes arrays and scalars, not tuples: unpacked here, packed in each block
+    F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, tables, tabulated = terms
+    t0, t1, t2, t3, t4 = tables
+    ncell = nc[0] * nc[1] * nc[2]
+    most = 0
+    for c in range(ncell):
+        most = max(most, sstart[c + 1] - sstart[c])
+    blocks = min(ncell, 1024)  # scratch once a block, not once a cell
+    for b in prange(blocks):
+        tabs = (t0, t1, t2, t3, t4)
+        block_terms = (F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, tabs, tabulated)
+        C, Cp, Cm = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
+        X = np.empty((offsets.shape[0], 3))
+        near = np.empty(27 * most, np.int64)
+        for c in range(b * ncell // blocks, (b + 1) * ncell // blocks):
+            if tstart[c] == tstart[c + 1]:
+                continue
+            n = 0
+            for ox in range(-1, 2):
+                for oy in range(-1, 2):
+                    for oz in range(-1, 2):
+                        cc = _adjacent(c, ox, oy, oz, nc)
+                        for k in range(sstart[cc], sstart[cc + 1]):
+                            near[n] = sorder[k]
+                            n += 1
+            for t in range(tstart[c], tstart[c + 1]):
+                j = targets[torder[t]]
+                for m in range(n):
+                    q = near[m]
+                    i = src[q]
+                    if i == j or not _within(Y, box, j, i, rc2):
+                        continue
+                    for o in range(_images(Y, box, offsets, rc2, j, i, X)):
+                        if tabulated and not needM[j]:
+                            _add_tabulated(X[o, 0], X[o, 1], X[o, 2], q, j, F, V, tabs)
+                        else:
+                            _add_closed_form(X[o, 0], X[o, 1], X[o, 2], q, j, False, block_terms, C, Cp, Cm)
 
 
 def image_offsets(box, rc):
@@ -394,8 +417,9 @@ def pair_corrections(
     the package's one cell list (fcm.neighbours.neighbours_of: O(N) binning, then only the
     cells around the sources; listing every pair of particles within rc, as before, cost
     ~84 ms a call with 12 550 tracers). Both give the same sums to rounding. The cell
-    search visits the sources' cells and corrects as it goes (`_cell_corrections`; fused=False:
-    it lists the neighbours first, `neighbours_of`, as before, the same bits), so that its
+    search has each target gather its sources from the cells around it, in parallel
+    (`_gathered_corrections`; fused=False: the sources' neighbours listed first,
+    `neighbours_of`, and scattered serially, the same sums to rounding), so that its
     memory stays O(N) where the pairs are many (125 500 tracers: ~6e7). tabulated:
     velocities from the radial tables (else the closed form at every pair; the benchmark's
     reference).
@@ -446,19 +470,21 @@ def _terms(F, sig_src, c_src, sig2_grid, sigD, sigT, needM, eta, V, M, rc_max, t
 
 def _class_corrections(Y, box, offsets, rc2, rc_target, src, cut, self_terms, terms, fused):
     """The pairs of the sources with the targets whose cut-off is `cut`, found by a cell
-    search over those targets and the sources: corrected as the search visits the sources'
-    cells (fused), or listed first (`neighbours_of`) where the box holds fewer than three
+    search over those targets and the sources: each target gathering the sources in the
+    cells around it (fused), or listed first (`neighbours_of`) where the box holds fewer than three
     cells a side or fused is False. self_terms: add the sources' own terms (once, in the
     first class)."""
     in_class = np.ascontiguousarray(rc_target == cut)
+    targets = np.flatnonzero(in_class)
+    nc = cell_counts(box, cut, targets.size + src.size)
+    if fused and np.all(nc >= 3):
+        torder, tstart = _counting_sort(Y[targets], box, nc)
+        sorder, sstart = _counting_sort(Y[src], box, nc)
+        _gathered_corrections(Y, box, offsets, rc2, src, targets, torder, tstart, sorder, sstart, nc, self_terms, terms)
+        return
     in_pool = in_class.copy()
     in_pool[src] = True
     pool = np.flatnonzero(in_pool)  # np.union1d(targets, src), in O(N)
-    nc = cell_counts(box, cut, pool.size)
-    if fused and np.all(nc >= 3):
-        order, start = _counting_sort(Y[pool], box, nc)
-        _cell_corrections(Y, box, offsets, rc2, src, pool, order, start, nc, in_class, self_terms, terms)
-        return
     start, J = neighbours_of(np.searchsorted(pool, src), Y[pool], box, float(cut))
     J = pool[J]
     keep = rc_target[J] == cut
