@@ -25,7 +25,7 @@ CASES = [(0.005, '"auto"'), (0.02, '"auto"'), (0.02, "2000.0")]
 def zone_density(case, steps):
     import tomli
 
-    from benchmarks.film_equilibrium import SCENE
+    from benchmarks.film_equilibrium import SCENE, wall_distances
     from squirmsim.integrate.steppers import drifter_corrector
     from squirmsim.model import Model
     from squirmsim.simulation import load_scene
@@ -33,13 +33,7 @@ def zone_density(case, steps):
     dt, strength = case
     scene = load_scene(tomli.loads(SCENE.format(dt=dt, seed=3)), [f"time.dt={dt}", f"steric.strength={strength}"])
     m = Model(scene, threads=1)
-    Y = np.array(m.scene.species[0].positions, float)
-    p = np.tile([0.0, 0.0, 1.0], (len(Y), 1))
-    Z = np.empty((steps, len(Y)))
-    for k in range(steps):
-        Y = drifter_corrector(m, Y, p, k, dt)[0]
-        Z[k] = Y[:, 2]
-    h = np.minimum(Z, 6.0 - Z)
+    h = wall_distances(m, drifter_corrector, steps, dt)
     dens = np.histogram(h, bins=EDGES)[0] / np.diff(EDGES)
     above = (h >= 1.2).sum() / 1.8
     return dens / above, m.barrier.strength

@@ -47,19 +47,25 @@ tolerance = 1e-3
 UNIFORM = 0.8 / 1.8
 
 
-def near_wall_share(stepper, seed, steps, dt):
-    """Share of the time at h in [1.2a, 2a) of h in [1.2a, 3a), with its batch-means SE."""
-    from squirmsim.model import Model
-    from squirmsim.scene import parse_scene
-
-    model = Model(parse_scene(SCENE.format(dt=dt, seed=seed)), threads=1)
+def wall_distances(model, stepper, steps, dt):
+    """Each sphere's distance from the nearer wall of SCENE's film (6 high) after every
+    step, (steps, spheres)."""
     Y = np.array(model.scene.species[0].positions, float)
     p = np.tile([0.0, 0.0, 1.0], (len(Y), 1))
     Z = np.empty((steps, len(Y)))
     for k in range(steps):
         Y = stepper(model, Y, p, k, dt)[0]
         Z[k] = Y[:, 2]
-    h = np.minimum(Z, 6.0 - Z)
+    return np.minimum(Z, 6.0 - Z)
+
+
+def near_wall_share(stepper, seed, steps, dt):
+    """Share of the time at h in [1.2a, 2a) of h in [1.2a, 3a), with its batch-means SE."""
+    from squirmsim.model import Model
+    from squirmsim.scene import parse_scene
+
+    model = Model(parse_scene(SCENE.format(dt=dt, seed=seed)), threads=1)
+    h = wall_distances(model, stepper, steps, dt)
     near = ((h >= 1.2) & (h < 2.0)).reshape(20, -1).sum(axis=1)
     above = (h >= 1.2).reshape(20, -1).sum(axis=1)
     share = near / above
