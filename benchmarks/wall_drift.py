@@ -30,11 +30,10 @@ import numpy as np
 def measure(steps, method="fcm"):
     from squirmsim.model import Model
     from squirmsim.scene import parse_scene
-    from tests.test_walls import FAST_FILM, FILM_TRACERS, _dc_minus_em, _mzz_slopes
+    from tests.test_walls import FILM_TRACERS, _dc_minus_em, _fast_film_model, _mzz_slopes
 
     if method == "fast":
-        model = Model(parse_scene(FAST_FILM.format(dt=0.05)), threads=1)
-        full = Model(parse_scene(FAST_FILM.format(dt=0.05).replace('method = "fast"', 'method = "fcm"')), threads=1)
+        model, full = _fast_film_model(), _fast_film_model(method="fcm")
         idx = np.arange(1, 5)
     else:
         model = full = Model(parse_scene(FILM_TRACERS.format(dt=0.05)), threads=1)

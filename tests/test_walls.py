@@ -541,11 +541,12 @@ FAST_FILM = _brownian_film(
 )
 
 
-def _fast_film_model(dt=0.05):
+def _fast_film_model(dt=0.05, method="fast"):
+    """FAST_FILM's model, with the fast method or (method="fcm") the full one as reference."""
     from squirmsim.model import Model
     from squirmsim.scene import parse_scene
 
-    return Model(parse_scene(FAST_FILM.format(dt=dt)), threads=1)
+    return Model(parse_scene(FAST_FILM.format(dt=dt).replace('method = "fast"', f'method = "{method}"')), threads=1)
 
 
 def test_small_particles_remainder_completes_the_grid_to_the_exact_mobility():
@@ -627,16 +628,14 @@ def test_fast_method_carries_the_films_thermal_drift():
     mean drifter-corrector step less the Euler-Maruyama step of the same noise is kT ∂M_zz/∂z
     of the full model's wall mobility (central differences), within 4 SE at h = 1.3a, 2a, 3a
     and zero mid-film and along the wall; the drift at 1.3a is >= 5 SE (700 steps, ~15 s;
-    measured 7.3 SE, deviations <= 2.2 SE). benchmarks/wall_drift.py --method fast runs it for 3000 steps,
-    where the drift is >= 5 SE at 2a too (benchmarks/results/wall_drift_fast.txt). The
-    remainder's own share of the drift, kT ∂r_zz/∂z, is ~1 % of it on this grid."""
-    from squirmsim.model import Model
-    from squirmsim.scene import parse_scene
-
+    measured 7.3 SE, deviations <= 2.2 SE). benchmarks/wall_drift.py --method fast runs it
+    for 3000 steps, where the drift is >= 5 SE at 2a too
+    (benchmarks/results/wall_drift_fast.txt). The remainder's own share of the drift,
+    kT ∂r_zz/∂z, is ~1 % of it on this grid."""
     m = _fast_film_model()
     idx = np.arange(1, 5)
     mean, se = _dc_minus_em(m, 700, idx)
-    full = Model(parse_scene(FAST_FILM.format(dt=0.05).replace('method = "fast"', 'method = "fcm"')), threads=1)
+    full = _fast_film_model(method="fcm")
     slope = _mzz_slopes(full.engine, np.concatenate([s.positions for s in m.scene.species]), idx)
     assert np.all(np.abs(mean[:, 2] - slope) <= 4 * se[:, 2]), (mean[:, 2], slope, se[:, 2])
     assert np.all(np.abs(mean[:, :2]) <= 4 * se[:, :2])
