@@ -127,3 +127,41 @@ def test_pairs_within_radii_is_the_filtered_list(box, big):
     assert set(zip(I.tolist(), J.tolist())) == want
     assert (radii[I] != radii[J]).any() and ((radii[I] == big) & (radii[J] == big)).any()
     assert 0 < I.size < I0.size  # the filter keeps some and drops some: the test has teeth
+
+
+@pytest.mark.parametrize(
+    "L,n,big",
+    [
+        ([12.0, 30.0, 18.0], 400, 1.5),  # a box of unequal edges, two classes
+        (6.9, 80, 0.5),  # exactly 3 cells an axis for the one class: the wrap in every direction
+        (8.0, 60, 1.2),  # the large class's cells at 3 an axis
+    ],
+)
+def test_pairs_within_radii_wraps_like_the_brute_force(L, n, big):
+    """The cell searches read each neighbouring cell's particles at the image next to the
+    cell (a shift, not a minimum image per pair): against all 27 images of every pair, for
+    positions unwrapped far outside the box, on edges that hold exactly 3 cells."""
+    from squirmsim.fcm.neighbours import LARGE_RADIUS_FACTOR, _one_class_pairs, pairs_within_radii
+
+    rng = np.random.default_rng(n)
+    box = np.broadcast_to(np.asarray(L, float), (3,)).copy()
+    radii = np.where(rng.random(n) < 0.1, big, 0.3)
+    Y = rng.uniform(-3, 4, (n, 3)) * box
+    Y[0], Y[1] = 1e-13 * box, box * (1 - 1e-16)  # on the cell boundaries at the box's edge
+    factor, margin = 1.1, 0.25
+    shifts = np.array(list(itertools.product((-1, 0, 1), repeat=3))) * box
+    Yw = np.mod(Y, box)
+    d = np.linalg.norm(Yw[:, None, None, :] - Yw[None, :, None, :] + shifts[None, None], axis=-1).min(axis=2)
+    close = d < factor * (radii[:, None] + radii[None, :]) + margin
+    want = set(zip(*(x.tolist() for x in np.nonzero(np.triu(close, 1)))))
+    I, J = pairs_within_radii(Y, box, radii, factor, margin)
+    got = list(zip(I.tolist(), J.tolist()))
+    assert len(got) == len(set(got)) and set(got) == want and len(want) > 20
+    assert got == sorted(got)
+    # the layouts the parameters claim (one class's cells, capped as the search caps them)
+    small = radii <= LARGE_RADIUS_FACTOR * radii.min()
+    reach = factor * 2 * radii[small].max() + margin
+    cells = np.maximum(3, np.minimum(cell_counts(box, reach, small.sum()), int(max(3.0, (small.sum() / 2) ** (1 / 3)))))
+    assert cells.min() >= 3 and (L != 6.9 or np.all(cells == 3))
+    Is, Js = _one_class_pairs(Y[small], box, radii[small], factor, margin)
+    assert Is.size == len({p for p in want if small[p[0]] and small[p[1]]})

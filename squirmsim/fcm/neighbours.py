@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .periodic import min_image
 
@@ -76,17 +76,16 @@ class CellGrid:
 
 
 def pairs_within(Y, box, cutoff):
-    """(i, j) with i < j and minimum-image distance < cutoff, in a deterministic order
-    (i ascending; for each i, the 27 neighbouring cells in turn, j ascending within a
-    cell). With fewer than three cells along an axis every pair is checked (small boxes only)."""
+    """(i, j) with i < j and minimum-image distance < cutoff, sorted by (i, j). With fewer
+    than three cells along an axis every pair is checked (small boxes only)."""
     Y = np.ascontiguousarray(Y, float)
     box = np.asarray(box, float)
     N = Y.shape[0]
     n = cell_counts(box, cutoff, N)
     if np.any(n < 3):
         return _all_pairs_within(Y, box, cutoff)
-    # the radii kernel with no radii: every pair closer than the margin, the cut-off
-    return _grid_pairs(Y, box, cutoff, np.zeros(N), 0.0, cutoff)
+    # the radii search with no radii: every pair closer than the margin, the cut-off
+    return _sorted(*_cell_pairs(Y, box, np.zeros(N), 0.0, cutoff, n))
 
 
 @njit(cache=True, inline="always")
@@ -106,16 +105,6 @@ def _adjacent(c, ox, oy, oz, nc):
     cy = (c // nc[2]) % nc[1]
     cx = c // (nc[1] * nc[2])
     return (((cx + ox) % nc[0]) * nc[1] + (cy + oy) % nc[1]) * nc[2] + (cz + oz) % nc[2]
-
-
-def _grid_pairs(Y, box, reach, radii, factor, margin):
-    """Bin Y in cells of edge >= reach and list the pairs closer than factor (a_i + a_j) + margin."""
-    N = Y.shape[0]
-    grid = CellGrid(box, reach, N)
-    x = Y - box * np.floor(Y / box)
-    grid.add(np.arange(N), x)
-    home = grid._flat(grid._cell(x))
-    return _grid_pairs_within_radii(Y, box, radii, float(factor), float(margin), home, grid.table, grid.fill, grid.n)
 
 
 @njit(cache=True)
@@ -240,8 +229,23 @@ def _one_class_pairs(Y, box, radii, factor, margin):
     # cells >= reach, and no more than about one per two particles: a cell visit costs
     # what a few distance checks do, and most fine cells would be empty
     n = np.maximum(3, np.minimum(n, int(max(3.0, (N / 2.0) ** (1.0 / 3.0)))))
+    return _cell_pairs(Y, box, radii, factor, margin, n)
+
+
+def _cell_pairs(Y, box, radii, factor, margin, n):
+    """The pairs (lower, higher index; in cell order) closer than factor (a_i + a_j) +
+    margin, on n cells an axis (>= 3, each edge >= the largest reach)."""
     order, start = _counting_sort(Y, box, n)
-    return _sorted_cell_pairs(Y, box, radii, float(factor), float(margin), order, start, n, _FORWARD)
+    X, r = _in_cell_order(Y, box, radii, order)
+    args = (X, r, order, start, n, box, float(factor), float(margin), _FORWARD)
+    counts = np.zeros(start.size, np.int64)
+    I = J = np.zeros(0, np.int64)
+    _forward_cell_pairs(*args, counts, I, J, False)
+    _first_slots(counts)
+    I = np.empty(int(counts[-1]), np.int64)
+    J = np.empty(int(counts[-1]), np.int64)
+    _forward_cell_pairs(*args, counts, I, J, True)
+    return I, J
 
 
 # (0, 0, 0) and the 13 offsets lexicographically after it: each pair of adjacent cells once
@@ -284,26 +288,85 @@ def _counting_sort(Y, box, nc):
     return order, start
 
 
+def _first_slots(counts):
+    """counts (one per search item, then a spare) -> each item's first slot, the total last."""
+    counts[1:] = np.cumsum(counts[:-1])
+    counts[0] = 0
+
+
 @njit(cache=True)
-def _sorted_cell_pairs(Y, box, radii, factor, margin, order, start, nc, forward):
-    out_i = []
-    out_j = []
-    for c in range(start.size - 1):
+def _in_cell_order(Y, box, radii, order):
+    """Positions wrapped into the box and radii, in the cell order of a counting sort: a
+    cell's particles are then read from consecutive rows."""
+    X = np.empty((order.size, 3))
+    r = np.empty(order.size)
+    for p in range(order.size):
+        i = order[p]
+        for a in range(3):
+            X[p, a] = Y[i, a] - box[a] * math.floor(Y[i, a] / box[a])
+        r[p] = radii[i]
+    return X, r
+
+
+@njit(cache=True, inline="always")
+def _wrapped(x, n, L):
+    """A cell coordinate x (one cell outside at most) wrapped into [0, n), and what the wrap
+    adds to the positions of that cell's particles (their image next to the cell)."""
+    if x >= n:
+        return x - n, L
+    if x < 0:
+        return x + n, -L
+    return x, 0.0
+
+
+@njit(cache=True, inline="always")
+def _shifted_cell(cx, cy, cz, nc, box, ox, oy, oz):
+    """(flat index, shift x, y, z) of the cell (ox, oy, oz) away from cell (cx, cy, cz),
+    periodic. No integer division: the cell visits, not the distance checks, were the
+    search's cost (14 neighbours a cell, each an index split into three by division)."""
+    x, s0 = _wrapped(cx + ox, nc[0], box[0])
+    y, s1 = _wrapped(cy + oy, nc[1], box[1])
+    z, s2 = _wrapped(cz + oz, nc[2], box[2])
+    return (x * nc[1] + y) * nc[2] + z, s0, s1, s2
+
+
+@njit(cache=True, parallel=True)
+def _forward_cell_pairs(X, r, order, start, nc, box, factor, margin, forward, counts, I, J, fill):
+    """The pairs closer than factor (r_p + r_q) + margin among particles in cell order (X, r):
+    every occupied cell against itself and its 13 forward neighbours, parallel over cells.
+    Without `fill`, counts[c] = the pairs cell c finds; with it, they are written from slot
+    counts[c] on as (lower, higher) original index. With >= 3 cells an axis and edges >=
+    the reach, each pair within reach is met once and at its minimum image (the shifted
+    cell's image), so no rounding of a minimum image is needed."""
+    for c in prange(start.size - 1):
         if start[c + 1] == start[c]:
             continue
+        cz = c % nc[2]
+        cy = (c // nc[2]) % nc[1]
+        cx = c // (nc[1] * nc[2])
+        w = counts[c] if fill else 0
+        n = 0
         for k in range(forward.shape[0]):
-            cc = _adjacent(c, forward[k, 0], forward[k, 1], forward[k, 2], nc)
+            cc, s0, s1, s2 = _shifted_cell(cx, cy, cz, nc, box, forward[k, 0], forward[k, 1], forward[k, 2])
             for p in range(start[c], start[c + 1]):
-                i = order[p]
                 q0 = p + 1 if k == 0 else start[cc]
                 for q in range(q0, start[cc + 1]):
-                    j = order[q]
-                    r2 = _dist2(Y, box, i, j)
-                    rc = factor * (radii[i] + radii[j]) + margin
-                    if r2 < rc * rc:
-                        out_i.append(min(i, j))
-                        out_j.append(max(i, j))
-    return np.array(out_i, np.int64), np.array(out_j, np.int64)
+                    d0 = X[q, 0] + s0 - X[p, 0]
+                    d1 = X[q, 1] + s1 - X[p, 1]
+                    d2 = X[q, 2] + s2 - X[p, 2]
+                    rc = factor * (r[p] + r[q]) + margin
+                    if d0 * d0 + d1 * d1 + d2 * d2 < rc * rc:
+                        if fill:
+                            i, j = order[p], order[q]
+                            I[w + n] = min(i, j)
+                            J[w + n] = max(i, j)
+                        n += 1
+        if not fill:
+            counts[c] = n
+
+
+# the 27 cells around a cell (distinct with >= 3 cells an axis)
+_AROUND = np.array([(ox, oy, oz) for ox in (-1, 0, 1) for oy in (-1, 0, 1) for oz in (-1, 0, 1)], np.int64)
 
 
 def _large_pairs(Y, box, radii, large, factor, margin):
@@ -313,38 +376,58 @@ def _large_pairs(Y, box, radii, large, factor, margin):
     n = cell_counts(box, reach, N)
     if np.any(n < 3):
         start, J = _all_neighbours_of(large, Y, box, reach)
-    else:
-        grid = CellGrid(box, reach, N)
-        x = Y - box * np.floor(Y / box)
-        grid.add(np.arange(N), x)
-        home = np.asarray(grid._flat(grid._cell(x[large])), np.int64)
-        start, J = _grid_neighbours_of(large, Y, box, reach, home, grid.table, grid.fill, grid.n)
-    I = np.repeat(large, np.diff(start))
-    d = min_image(Y[I] - Y[J], box)
-    rc = factor * (radii[I] + radii[J]) + margin
-    keep = (d * d).sum(axis=1) < rc * rc  # as the cell kernels compare
+        I = np.repeat(large, np.diff(start))
+        d = min_image(Y[I] - Y[J], box)
+        rc = factor * (radii[I] + radii[J]) + margin
+        keep = (d * d).sum(axis=1) < rc * rc  # as the cell kernels compare
+        is_large = np.zeros(N, bool)
+        is_large[large] = True
+        keep &= ~is_large[J] | (J > I)
+        return I[keep], J[keep]
+    order, start = _counting_sort(Y, box, n)
+    X, r = _in_cell_order(Y, box, radii, order)
     is_large = np.zeros(N, bool)
     is_large[large] = True
-    keep &= ~is_large[J] | (J > I)
-    return I[keep], J[keep]
+    args = (Y, X, r, order, start, n, box, radii, np.ascontiguousarray(large, np.int64), is_large)
+    counts = np.zeros(large.size + 1, np.int64)
+    I = J = np.zeros(0, np.int64)
+    _large_neighbours(*args, float(factor), float(margin), counts, I, J, False)
+    _first_slots(counts)
+    I = np.empty(int(counts[-1]), np.int64)
+    J = np.empty(int(counts[-1]), np.int64)
+    _large_neighbours(*args, float(factor), float(margin), counts, I, J, True)
+    return I, J
 
 
-@njit(cache=True)
-def _grid_pairs_within_radii(Y, box, radii, factor, margin, home, table, fill, nc):
-    N = Y.shape[0]
-    out_i = []
-    out_j = []
-    for i in range(N):
-        for ox in range(-1, 2):
-            for oy in range(-1, 2):
-                for oz in range(-1, 2):
-                    cc = _adjacent(home[i], ox, oy, oz, nc)
-                    for s in range(fill[cc]):
-                        j = table[cc, s]
-                        if j > i:
-                            r2 = _dist2(Y, box, i, j)
-                            rc = factor * (radii[i] + radii[j]) + margin
-                            if r2 < rc * rc:
-                                out_i.append(i)
-                                out_j.append(j)
-    return np.array(out_i, np.int64), np.array(out_j, np.int64)
+@njit(cache=True, parallel=True)
+def _large_neighbours(Y, X, r, order, start, nc, box, radii, large, is_large, factor, margin, counts, I, J, fill):
+    """`_large_pairs` on a cell list in cell order (X, r): each large particle's 27 cells,
+    parallel over the large particles; two passes as `_forward_cell_pairs`."""
+    for e in prange(large.size):
+        i = large[e]
+        x0 = Y[i, 0] - box[0] * math.floor(Y[i, 0] / box[0])
+        x1 = Y[i, 1] - box[1] * math.floor(Y[i, 1] / box[1])
+        x2 = Y[i, 2] - box[2] * math.floor(Y[i, 2] / box[2])
+        home = _flat_cell(Y, i, box, nc)
+        cz = home % nc[2]
+        cy = (home // nc[2]) % nc[1]
+        cx = home // (nc[1] * nc[2])
+        w = counts[e] if fill else 0
+        n = 0
+        for k in range(_AROUND.shape[0]):
+            cc, s0, s1, s2 = _shifted_cell(cx, cy, cz, nc, box, _AROUND[k, 0], _AROUND[k, 1], _AROUND[k, 2])
+            for q in range(start[cc], start[cc + 1]):
+                j = order[q]
+                if j == i or (is_large[j] and j < i):
+                    continue
+                d0 = X[q, 0] + s0 - x0
+                d1 = X[q, 1] + s1 - x1
+                d2 = X[q, 2] + s2 - x2
+                rc = factor * (radii[i] + r[q]) + margin
+                if d0 * d0 + d1 * d1 + d2 * d2 < rc * rc:
+                    if fill:
+                        I[w + n] = i
+                        J[w + n] = j
+                    n += 1
+        if not fill:
+            counts[e] = n
