@@ -224,6 +224,9 @@ class FCM:
             planning=planning,
             two_grid=False,
             precision=precision,
+            # the strains of large supports by particle: 13 % less than by plane item for
+            # phi_15's 436 squirmers on 56³ (benchmarks/rigidity_gathers.py)
+            gather_by_particle=True,
         )
 
     # --- configuration -------------------------------------------------------------
@@ -842,6 +845,7 @@ class FCM:
                 two_grid=False,
                 precision=c.precision,
                 sigma_theta=np.full(n, sigma),
+                gather_by_particle=True,  # 25 % less than by plane item (9³ supports on 32³)
             )
 
         try:
