@@ -224,8 +224,8 @@ class FCM:
             planning=planning,
             two_grid=False,
             precision=precision,
-            # the strains of large supports by particle: 13 % less than by plane item for
-            # phi_15's 436 squirmers on 56³ (benchmarks/rigidity_gathers.py)
+            # strains alone, by particle: 0.72-0.79x by plane item at phi_2.2 ... phi_15
+            # (13³ supports on 56³; benchmarks/results/rigidity_gathers.txt)
             gather_by_particle=True,
         )
 
@@ -394,9 +394,7 @@ class FCM:
         need = np.asarray(needV, bool) | np.asarray(needM, bool)
         self._check_active(need, needM)
         if self.gather_by_particle:
-            V, M = self._gather_by_particle(u, background, np.flatnonzero(need), needM)
-            V[~np.asarray(needV, bool)] = 0.0
-            return V, M
+            return self._gather_by_particle(u, background, np.flatnonzero(need), needM, needV)
         t0 = time.perf_counter()
         V = np.zeros((self.N, 3))
         M = np.zeros((self.N, 3, 3))
@@ -450,7 +448,10 @@ class FCM:
         self.counts["gather"] += 1
         return V
 
-    def _gather_by_particle(self, u, background, sel, needM):
+    def _gather_by_particle(self, u, background, sel, needM, needV=None):
+        """(V, M) by particle (kernels.gather_moments) of `sel`; V only where needV (default
+        every particle): the rigidity grids' strain-only gathers skip V's sums."""
+        needV = np.ones(self.N, bool) if needV is None else needV
         t0 = time.perf_counter()
         V = np.zeros((self.N, 3))
         M = np.zeros((self.N, 3, 3))
@@ -465,6 +466,7 @@ class FCM:
             self._tabT,
             self._dist,
             self.sigT,
+            np.asarray(needV, np.bool_),
             np.asarray(needM, np.bool_),
             self.stokes.cell_volume,
             V,
@@ -845,7 +847,7 @@ class FCM:
                 two_grid=False,
                 precision=c.precision,
                 sigma_theta=np.full(n, sigma),
-                gather_by_particle=True,  # 25 % less than by plane item (9³ supports on 32³)
+                gather_by_particle=True,  # 0.61x by plane item (9³ supports on 32³, strains alone)
             )
 
         try:

@@ -572,10 +572,10 @@ def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT,
 
 
 @njit(cache=True, parallel=True)
-def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needM, dV, V, M):
-    """V_p = ∫ (u [+ b]) Δ_p and, where needM[p], M_p,ij = ∫ ∂_j u_i Θ_p, for the particles
-    `sel`, parallel over them, in that order (a fixed order inside each particle: bits
-    independent of the thread count and of `sel`'s order).
+def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needV, needM, dV, V, M):
+    """Where needV[p], V_p = ∫ (u [+ b]) Δ_p (else 0), and where needM[p], M_p,ij =
+    ∫ ∂_j u_i Θ_p, for the particles `sel`, parallel over them, in that order (a fixed
+    order inside each particle: bits independent of the thread count and of `sel`'s order).
 
     Against gather_planes' plane items: no scratch for the particles left out (the fast
     method's squirmers, 17³ points each on 72³: ~25 % less for V and M), and no per-line
@@ -585,6 +585,7 @@ def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needM, dV, V
     """
     for e in prange(sel.size):
         p = sel[e]
+        nV = needV[p]
         nM = needM[p]
         iT2 = 1.0 / sigT[p] ** 2
         wx = 2 * m[p, 0] + 1
@@ -619,10 +620,11 @@ def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needM, dV, V
                         a0 += b[0, ix, iy, iz]
                         a1 += b[1, ix, iy, iz]
                         a2 += b[2, ix, iy, iz]
-                    g = tabD[p, 2, jz]
-                    l0 += g * a0
-                    l1 += g * a1
-                    l2 += g * a2
+                    if nV:
+                        g = tabD[p, 2, jz]
+                        l0 += g * a0
+                        l1 += g * a1
+                        l2 += g * a2
                     if nM:
                         w = tabT[p, 2, jz]
                         wd = w * dist[p, 2, jz]
