@@ -1,5 +1,7 @@
 """The barrier's pair search (fcm.neighbours.pairs_within_radii) on one step's positions:
-this tree's against another revision's, the same arguments replayed.
+this tree's against another revision's, the same arguments replayed; with --advance, the
+contact sub-steps (steric.ContactSubsteps.advance) with the big clusters sub-stepped in
+parallel against every cluster on one thread.
 
     PYTHONPATH=. python benchmarks/barrier_search.py configs/paper/phi_2.2.toml --rev 590aeea \\
         --set species.tracer.count=12550
@@ -9,6 +11,9 @@ steps) are kept and replayed; whether both versions list the same arrays is prin
 the medians of --repeat (7) alternated rounds of 10 calls, 2 threads, with the median of
 the rounds' ratios. --tracers-on-lattice N: N tracers on a lattice clear of the squirmers
 (benchmarks/fast_speed.py: too dense for random placement).
+
+    PYTHONPATH=. python benchmarks/barrier_search.py configs/paper/phi_2.2.toml --advance \
+        --tracers-on-lattice 125500 --steps 1 --repeat 3
 """
 
 from __future__ import annotations
@@ -57,6 +62,43 @@ def _captured_search(scene_path, sets, steps):
     return seen["args"]
 
 
+def _captured_advance(scene_path, sets, steps):
+    seen = {}
+    real = steric.ContactSubsteps.advance
+
+    def spy(self, *a):
+        seen["call"] = (self, a)
+        return real(self, *a)
+
+    steric.ContactSubsteps.advance = spy
+    sc = load_scene(scene_path, ["output.path=/tmp/barrier_search.h5", 'solver.method="fast"', *sets])
+    Simulation(sc, threads=2).step(steps)
+    steric.ContactSubsteps.advance = real
+    return seen["call"]
+
+
+def advance_ab(scene_path, sets, steps, repeat) -> int:
+    cs, args = _captured_advance(scene_path, sets, steps)
+    ways = {"big clusters in parallel": steric.BIG_CLUSTER_PAIRS, "every cluster on one thread": 2**62}
+    outs, times = {}, {k: [] for k in ways}
+    for k, big in ways.items():
+        cs.big_cluster_pairs = big
+        outs[k] = cs.advance(*args)[0]
+    for _ in range(repeat):
+        for k, big in ways.items():
+            cs.big_cluster_pairs = big
+            t0 = time.perf_counter()
+            cs.advance(*args)
+            times[k].append(time.perf_counter() - t0)
+    same = np.array_equal(*outs.values())
+    print(f"# {scene_path} {' '.join(sets)}: {args[0].shape[0]} particles, {cs.substeps} sub-steps; same bits: {same}")
+    for k, ts in times.items():
+        print(f"{k:28s} median {np.median(ts):.3f} s an advance  rounds {[round(t, 3) for t in ts]}")
+    a, b = (np.array(t) for t in times.values())
+    print(f"parallel / one thread each: {np.median(a / b):.2f} (median of the rounds' ratios), 2 threads")
+    return 0 if same else 1
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scene")
@@ -65,6 +107,7 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--tracers-on-lattice", type=int, default=None)
+    ap.add_argument("--advance", action="store_true", help="time the contact sub-steps instead")
     a = ap.parse_args()
     sets = list(a.set)
     if a.tracers_on_lattice:
@@ -72,6 +115,8 @@ def main() -> int:
 
         n = a.tracers_on_lattice
         sets += [f"species.tracer.count={n}", f'species.tracer.positions="{lattice_tracers(a.scene, n)}"']
+    if a.advance:
+        return advance_ab(a.scene, sets, a.steps, a.repeat)
     args = _captured_search(a.scene, sets, a.steps)
     Y, radii, margin = args[0], args[2], args[4] if len(args) > 4 else 0.0
     versions = {"this tree": neighbours, a.rev: _module_at(a.rev)}

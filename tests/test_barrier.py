@@ -216,6 +216,48 @@ def test_clusters_substep_alone_whatever_the_threads():
 PAPER = sorted((Path(__file__).resolve().parents[1] / "configs" / "paper").glob("*.toml"))
 
 
+def test_a_big_cluster_substeps_in_parallel_to_the_same_bits():
+    """A cluster of many pairs (a dense suspension's candidates percolate) is sub-stepped in
+    parallel over its pairs and particles (steric._big_cluster_substeps): the same
+    positions, bit for bit, as the serial loop and at 1 or 2 threads, on a jittered lattice
+    of 1000 spheres whose candidate pairs form one cluster with pairs in contact (many
+    sub-steps), plus the small clusters of `_pressed_clusters` beside it."""
+    import numba
+
+    rng = np.random.default_rng(11)
+    lattice = 2.3 * np.array(list(np.ndindex(10, 10, 10)), float) + 0.04 * rng.standard_normal((1000, 3))
+    Yc, rc, Vc = _pressed_clusters()
+    Y = np.concatenate([lattice, Yc * 0.5 + 100.0])  # the small clusters beyond the lattice's reach
+    radii = np.concatenate([np.ones(1000), rc * 0.5])
+    box = np.array([200.0] * 3)
+    V = np.concatenate([5.0 * rng.standard_normal((1000, 3)), Vc])
+    bar = Barrier(radii, box, strength=200.0)
+    F0 = bar.forces(Y)
+    dt = 0.05
+    Vn = V + F0 / (6 * math.pi * ETA * radii[:, None])
+    n0 = numba.get_num_threads()
+    outs, counts = [], []
+    try:
+        for big, threads in ((10**9, 1), (10**9, 2), (64, 1), (64, 2)):
+            numba.set_num_threads(threads)
+            cs = ContactSubsteps(bar, ETA, big_cluster_pairs=big)
+            outs.append(cs.advance(Y, Vn, dt, F0)[0])
+            counts.append(cs.substeps)
+    finally:
+        numba.set_num_threads(n0)
+    for out in outs[1:]:
+        np.testing.assert_array_equal(out, outs[0])
+    assert min(counts) == max(counts) > 10, counts  # contacts in the lattice: many sub-steps
+    moved = np.abs(outs[0] - (Y + dt * Vn)).max(axis=1)
+    assert (moved[:1000] > 1e-3).sum() > 100  # the barrier acted across the lattice
+    from squirmsim.physics.steric import _clusters
+
+    I, J = bar.candidates(Y, 2.0 * np.abs(Vn).max() * dt + 0.05 * radii.min())
+    _, ps, _, _ = _clusters(Y.shape[0], I, J)
+    sizes = np.diff(ps)
+    assert sizes.max() >= 1000 and (sizes < 64).sum() > 5, sizes  # one big cluster, small ones beside it
+
+
 @pytest.mark.parametrize("path", PAPER, ids=[p.stem for p in PAPER])
 def test_paper_scenes_validate_without_stability_warning(path):
     """Every shipped paper scene: a time step of at least 1e-3 and `validate`'s stability

@@ -13,6 +13,7 @@ Both are inverted here so that the user states a tolerance and never a grid or s
 
 from __future__ import annotations
 
+import functools
 import math
 
 SQRT_PI = math.sqrt(math.pi)
@@ -30,8 +31,10 @@ def sigma_theta(a):
     return a * SIGMA_THETA_OVER_A
 
 
+@functools.lru_cache(maxsize=64)
 def erfcinv(y: float) -> float:
-    """Inverse of erfc on (0, 1], by bisection (no scipy dependency; called a few times per run)."""
+    """Inverse of erfc on (0, 1], by bisection (no scipy dependency): 200 halvings, so kept
+    per argument (the supports ask it for one tolerance, once per width and axis)."""
     if not 0.0 < y <= 1.0:
         raise ValueError("erfcinv needs 0 < y <= 1")
     lo, hi = 0.0, 30.0

@@ -173,9 +173,10 @@ class FCM:
         """The Gaussian tables' buffers, sized by the supports (Δ is the wider envelope, so
         its support covers Θ's terms too)."""
         N = self.N
-        self.m = np.array(
-            [[accuracy.support_halfwidth(s, h, self.tolerance) for h in self.h] for s in self.sigD], dtype=np.int64
-        ).reshape(N, 3)
+        # once per width, not per particle (125 500 tracers of one width: 36 s -> nothing)
+        widths, which = np.unique(self.sigD, return_inverse=True)
+        per_width = [[accuracy.support_halfwidth(s, h, self.tolerance) for h in self.h] for s in widths]
+        self.m = np.array(per_width, dtype=np.int64).reshape(-1, 3)[np.asarray(which).reshape(-1)].reshape(N, 3)
         w = 2 * int(self.m.max(initial=1)) + 1
         self._tabD = np.zeros((N, 3, w))
         self._tabT = np.zeros((N, 3, w))

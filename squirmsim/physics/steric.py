@@ -199,6 +199,10 @@ def contact_relaxation_rate(a_i, a_j, a_ref, strength, range_factor, viscosity):
 # Explicit midpoint sub-steps are stable for h * rate < 2; a quarter of that keeps a contact's
 # relaxation resolved (its error per sub-step ~ (h rate)^3 / 6 < 0.3 %).
 SUBSTEP_RATE = 0.5
+# A cluster of at least this many candidate pairs is sub-stepped in parallel over its pairs
+# and particles, where the others run a cluster per thread (the serial loop beats the
+# parallel one's overheads on the few pairs of a dilute suspension's clusters)
+BIG_CLUSTER_PAIRS = 4096
 
 
 @njit(cache=True)
@@ -257,24 +261,29 @@ def _entry_time(X, V, F, F0, mob, radii, box, Lz, I, J, rng_factor, d):
     it a fast pair got one sub-step of the whole dt, whose midpoint landed in the barrier."""
     t_min = np.inf
     for k in range(I.size):
-        i = I[k]
-        j = J[k]
-        r2, aj = _partner(X, radii, box, Lz, i, j, d)
-        s = radii[i] + aj
-        r = math.sqrt(r2)
-        if r < (rng_factor + 0.05) * s:
-            continue
-        closing = 0.0
-        for a in range(3):
-            wi = V[i, a] + mob[i] * (F[i, a] - F0[i, a])
-            if j >= 0:
-                w = wi - (V[j, a] + mob[j] * (F[j, a] - F0[j, a]))
-            else:  # the image moves as the mirror of its particle
-                w = 2.0 * wi if a == 2 else 0.0
-            closing -= w * d[a] / r
-        if closing > 0.0:
-            t_min = min(t_min, (r - rng_factor * s) / closing)
+        t_min = min(t_min, _pair_entry_time(X, V, F, F0, mob, radii, box, Lz, I[k], J[k], rng_factor, d))
     return t_min
+
+
+@njit(cache=True, inline="always")
+def _pair_entry_time(X, V, F, F0, mob, radii, box, Lz, i, j, rng_factor, d):
+    """One pair's time to the barrier's range at its closing speed (`_entry_time`), or inf."""
+    r2, aj = _partner(X, radii, box, Lz, i, j, d)
+    s = radii[i] + aj
+    r = math.sqrt(r2)
+    if r < (rng_factor + 0.05) * s:
+        return np.inf
+    closing = 0.0
+    for a in range(3):
+        wi = V[i, a] + mob[i] * (F[i, a] - F0[i, a])
+        if j >= 0:
+            w = wi - (V[j, a] + mob[j] * (F[j, a] - F0[j, a]))
+        else:  # the image moves as the mirror of its particle
+            w = 2.0 * wi if a == 2 else 0.0
+        closing -= w * d[a] / r
+    if closing > 0.0:
+        return (r - rng_factor * s) / closing
+    return np.inf
 
 
 @njit(cache=True, inline="always")
@@ -323,7 +332,9 @@ def _clusters(N, I, J):
 
 
 @njit(cache=True, parallel=True)
-def _advance(Y, V, dt, F0, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, kcontact, max_substeps, threads):
+def _advance(
+    Y, V, dt, F0, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, kcontact, max_substeps, threads, big_pairs
+):
     """Y + ∫ [V + mob (F_b(Y(t)) - F0)] dt by explicit midpoint sub-steps sized by the stiffness.
 
     Only particles in a listed pair move by sub-steps; the rest move by dt V exactly. Each
@@ -334,6 +345,10 @@ def _advance(Y, V, dt, F0, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, k
     only its own particles' rows, so the bits do not depend on the threads. Returns (new
     positions, the most sub-steps a cluster took, smallest r / (a_i + a_j) met, the barrier
     forces averaged over the step (midpoint rule of the sub-steps)).
+
+    A cluster of at least `big_pairs` pairs (a dense suspension's candidates percolate:
+    125 500 tracers on a lattice are one cluster) is sub-stepped on its own, parallel over
+    its pairs and particles (`_big_cluster_substeps`: the same bits as the serial loop).
     """
     N = Y.shape[0]
     out = Y + dt * V
@@ -355,8 +370,19 @@ def _advance(Y, V, dt, F0, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, k
     # half of the clusters held 60 % of the work): dealt round-robin, so that each
     # thread's equal chunk of the loop holds every threads-th cluster of the whole range
     dealt = np.argsort(np.arange(nq) % threads, kind="mergesort")
+    big = np.zeros(nq, np.bool_)
+    for q in range(nq):
+        big[q] = ps[q + 1] - ps[q] >= big_pairs
+    for q in range(nq):
+        if big[q]:
+            worst_q[q], n_q[q] = _big_cluster_substeps(
+                X, Xm, F, Fmean, out, V, dt, F0, radii, box, Lz, fref, a_ref, rng_factor, mob, max_substeps,
+                Io[ps[q] : ps[q + 1]], Jo[ps[q] : ps[q + 1]], Ko[ps[q] : ps[q + 1]], parts[qs[q] : qs[q + 1]],
+            )  # fmt: skip
     for e in prange(nq):
         q = dealt[e]
+        if big[q]:
+            continue
         worst_q[q], n_q[q] = _cluster_substeps(
             X, Xm, F, Fmean, out, V, dt, F0, radii, box, Lz, fref, a_ref, rng_factor, mob, max_substeps,
             Io[ps[q] : ps[q + 1]], Jo[ps[q] : ps[q + 1]], Ko[ps[q] : ps[q + 1]], parts[qs[q] : qs[q + 1]],
@@ -401,6 +427,136 @@ def _cluster_substeps(
     return min(worst, w), n
 
 
+@njit(cache=True, parallel=True)
+def _big_cluster_forces(Y, radii, box, Lz, I, J, fref, a_ref, rng_factor, mob, kcontact, Fp, ratio, rate):
+    """Each pair's barrier force on its first particle (Fp), r / (a_i + a_j) and relaxation
+    rate, as `_substep_forces` computes them, parallel over the pairs."""
+    n = I.size
+    chunks = (n + 1023) // 1024
+    for ch in prange(chunks):
+        d = np.empty(3)  # scratch once a chunk
+        for k in range(ch * 1024, min(n, (ch + 1) * 1024)):
+            i = I[k]
+            j = J[k]
+            ratio[k], stiff = _pair_force(Y, radii, box, Lz, i, j, fref, a_ref, rng_factor, d)
+            for a in range(3):
+                Fp[k, a] = d[a]
+            if ratio[k] < rng_factor + 0.05:
+                stiff = max(stiff, kcontact[k])
+            rate[k] = stiff * (mob[i] + (mob[j] if j >= 0 else mob[i]))
+
+
+@njit(cache=True, parallel=True)
+def _sum_pair_forces(idx, inc_start, inc_pair, inc_sign, Fp, F):
+    """F on each particle of idx: its pairs' forces in the pairs' order, as the serial loop
+    adds them (+ on a pair's first particle, - on its second), so the same bits."""
+    for e in prange(idx.size):
+        p = idx[e]
+        f0 = 0.0
+        f1 = 0.0
+        f2 = 0.0
+        for t in range(inc_start[e], inc_start[e + 1]):
+            k = inc_pair[t]
+            if inc_sign[t] > 0:
+                f0 += Fp[k, 0]
+                f1 += Fp[k, 1]
+                f2 += Fp[k, 2]
+            else:
+                f0 -= Fp[k, 0]
+                f1 -= Fp[k, 1]
+                f2 -= Fp[k, 2]
+        F[p, 0] = f0
+        F[p, 1] = f1
+        F[p, 2] = f2
+
+
+@njit(cache=True, parallel=True)
+def _entry_times(X, V, F, F0, mob, radii, box, Lz, I, J, rng_factor, t):
+    """`_entry_time` pair by pair (inf where the pair is in the band or opening), in parallel."""
+    n = I.size
+    chunks = (n + 1023) // 1024
+    for ch in prange(chunks):
+        d = np.empty(3)
+        for k in range(ch * 1024, min(n, (ch + 1) * 1024)):
+            t[k] = _pair_entry_time(X, V, F, F0, mob, radii, box, Lz, I[k], J[k], rng_factor, d)
+
+
+@njit(cache=True, parallel=True)
+def _move(idx, X, Y, V, F, F0, mob, h, Fmean, dt, mean):
+    """Y[p] = X[p] + h (V + mob (F - F0)) on the particles idx; Fmean += (h / dt) F if mean."""
+    for e in prange(idx.size):
+        p = idx[e]
+        for a in range(3):
+            Y[p, a] = X[p, a] + h * (V[p, a] + mob[p] * (F[p, a] - F0[p, a]))
+            if mean:
+                Fmean[p, a] += (h / dt) * F[p, a]
+
+
+@njit(cache=True)
+def _big_cluster_substeps(
+    X, Xm, F, Fmean, out, V, dt, F0, radii, box, Lz, fref, a_ref, rng_factor, mob, max_substeps, Iq, Jq, Kq, idx
+):
+    """`_cluster_substeps` of one large cluster, parallel over its pairs and particles. Each
+    particle's force is the sum of its pairs' in the serial loop's order, and the rate, the
+    smallest ratio and the entry time are a max or min of the same numbers: the same bits."""
+    N = X.shape[0]
+    loc = np.full(N, -1, np.int64)
+    for e in range(idx.size):
+        loc[idx[e]] = e
+    inc_start = np.zeros(idx.size + 1, np.int64)
+    for k in range(Iq.size):
+        inc_start[loc[Iq[k]] + 1] += 1
+        if Jq[k] >= 0:
+            inc_start[loc[Jq[k]] + 1] += 1
+    for e in range(idx.size):
+        inc_start[e + 1] += inc_start[e]
+    fill = inc_start[:-1].copy()
+    inc_pair = np.empty(inc_start[-1], np.int64)
+    inc_sign = np.empty(inc_start[-1], np.int64)
+    for k in range(Iq.size):  # in the pairs' order: each particle's pairs ascending
+        e = loc[Iq[k]]
+        inc_pair[fill[e]] = k
+        inc_sign[fill[e]] = 1
+        fill[e] += 1
+        if Jq[k] >= 0:
+            e = loc[Jq[k]]
+            inc_pair[fill[e]] = k
+            inc_sign[fill[e]] = -1
+            fill[e] += 1
+    Fp = np.empty((Iq.size, 3))
+    ratio = np.empty(Iq.size)
+    rate_k = np.empty(Iq.size)
+    t_k = np.empty(Iq.size)
+    worst = np.inf
+    t = 0.0
+    n = 0
+    while t < dt and n < max_substeps:
+        _big_cluster_forces(X, radii, box, Lz, Iq, Jq, fref, a_ref, rng_factor, mob, Kq, Fp, ratio, rate_k)
+        _sum_pair_forces(idx, inc_start, inc_pair, inc_sign, Fp, F)
+        rate = max(0.0, rate_k.max())
+        worst = min(worst, ratio.min())
+        h = dt - t
+        if rate * h > SUBSTEP_RATE:
+            h = SUBSTEP_RATE / rate
+            if t + h > dt:
+                h = dt - t
+        _entry_times(X, V, F, F0, mob, radii, box, Lz, Iq, Jq, rng_factor, t_k)
+        h = min(h, t_k.min())
+        _move(idx, X, Xm, V, F, F0, mob, 0.5 * h, Fmean, dt, False)
+        _big_cluster_forces(Xm, radii, box, Lz, Iq, Jq, fref, a_ref, rng_factor, mob, Kq, Fp, ratio, rate_k)
+        _sum_pair_forces(idx, inc_start, inc_pair, inc_sign, Fp, F)
+        worst = min(worst, ratio.min())
+        _move(idx, X, X, V, F, F0, mob, h, Fmean, dt, True)
+        t += h
+        n += 1
+    for p in idx:
+        for a in range(3):
+            out[p, a] = X[p, a]
+    _big_cluster_forces(X, radii, box, Lz, Iq, Jq, fref, a_ref, rng_factor, mob, Kq, Fp, ratio, rate_k)
+    _sum_pair_forces(idx, inc_start, inc_pair, inc_sign, Fp, F)
+    return min(worst, ratio.min()), n
+
+
 def _contact_stiffness(radii, I, J, strength, a_ref, range_factor):
     aj = radii[np.where(J >= 0, J, I)]  # a wall's partner: the particle's image
     s = radii[I] + aj
@@ -424,8 +580,10 @@ class ContactSubsteps:
     nothing of dt (tests/test_barrier.py).
     """
 
-    def __init__(self, barrier: Barrier, viscosity: float, max_substeps: int = 100000):
+    def __init__(self, barrier: Barrier, viscosity: float, max_substeps: int = 100000, big_cluster_pairs=None):
         self.barrier = barrier
+        # clusters of this many pairs sub-step in parallel over their pairs (`_advance`)
+        self.big_cluster_pairs = BIG_CLUSTER_PAIRS if big_cluster_pairs is None else int(big_cluster_pairs)
         self.eta = float(viscosity)
         self.mob = 1.0 / (6.0 * math.pi * float(viscosity) * barrier.radii)
         self.max_substeps = int(max_substeps)
@@ -458,6 +616,7 @@ class ContactSubsteps:
             k,
             self.max_substeps,
             numba.get_num_threads(),
+            self.big_cluster_pairs,
         )
         self.substeps = int(n)
         if worst < b.overlap_stop:
