@@ -19,66 +19,17 @@ the rounds' ratios. --tracers-on-lattice N: N tracers on a lattice clear of the 
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import subprocess
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
+from benchmarks.revisions import captured_call, module_at
 from squirmsim.fcm import neighbours
 from squirmsim.physics import steric
-from squirmsim.scene import load_scene
-from squirmsim.simulation import Simulation
-
-
-def _module_at(rev: str):
-    """fcm/neighbours.py of git revision rev, importable beside this tree's."""
-    text = subprocess.run(
-        ["git", "show", f"{rev}:squirmsim/fcm/neighbours.py"], capture_output=True, text=True, check=True
-    ).stdout
-    text = text.replace("from .periodic import", "from squirmsim.fcm.periodic import")
-    path = Path(tempfile.mkdtemp()) / "neighbours_rev.py"
-    path.write_text(text)
-    spec = importlib.util.spec_from_file_location("neighbours_rev", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def _captured_search(scene_path, sets, steps):
-    seen = {}
-    real = steric.pairs_within_radii
-
-    def spy(*a, **k):
-        seen["args"] = a
-        return real(*a, **k)
-
-    steric.pairs_within_radii = spy
-    sc = load_scene(scene_path, ["output.path=/tmp/barrier_search.h5", 'solver.method="fast"', *sets])
-    Simulation(sc, threads=2).step(steps)
-    steric.pairs_within_radii = real
-    return seen["args"]
-
-
-def _captured_advance(scene_path, sets, steps):
-    seen = {}
-    real = steric.ContactSubsteps.advance
-
-    def spy(self, *a):
-        seen["call"] = (self, a)
-        return real(self, *a)
-
-    steric.ContactSubsteps.advance = spy
-    sc = load_scene(scene_path, ["output.path=/tmp/barrier_search.h5", 'solver.method="fast"', *sets])
-    Simulation(sc, threads=2).step(steps)
-    steric.ContactSubsteps.advance = real
-    return seen["call"]
 
 
 def advance_ab(scene_path, sets, steps, repeat) -> int:
-    cs, args = _captured_advance(scene_path, sets, steps)
+    cs, *args = captured_call(steric.ContactSubsteps, "advance", scene_path, sets, steps, "/tmp/barrier_search.h5")
     ways = {"big clusters in parallel": steric.BIG_CLUSTER_PAIRS, "every cluster on one thread": 2**62}
     outs, times = {}, {k: [] for k in ways}
     for k, big in ways.items():
@@ -117,9 +68,9 @@ def main() -> int:
         sets += [f"species.tracer.count={n}", f'species.tracer.positions="{lattice_tracers(a.scene, n)}"']
     if a.advance:
         return advance_ab(a.scene, sets, a.steps, a.repeat)
-    args = _captured_search(a.scene, sets, a.steps)
+    args = captured_call(steric, "pairs_within_radii", a.scene, sets, a.steps, "/tmp/barrier_search.h5")
     Y, radii, margin = args[0], args[2], args[4] if len(args) > 4 else 0.0
-    versions = {"this tree": neighbours, a.rev: _module_at(a.rev)}
+    versions = {"this tree": neighbours, a.rev: module_at(a.rev, "squirmsim/fcm/neighbours.py")}
     out = {k: m.pairs_within_radii(*args) for k, m in versions.items()}
     (I0, J0), (I1, J1) = out.values()
     same = np.array_equal(I0, I1) and np.array_equal(J0, J1)

@@ -15,51 +15,15 @@ squirmers (benchmarks/fast_speed.py: too dense for random placement).
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import subprocess
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
+from benchmarks.revisions import captured_call, module_at
 from squirmsim.fcm import fast, fast_pairs
-from squirmsim.scene import load_scene
-from squirmsim.simulation import Simulation
 
 DIRECT, CELLS = 10**12, 0  # direct_search_pairs: always the direct search / always the cells
-
-
-def _module_at(rev: str):
-    """fcm/fast_pairs.py of git revision rev, importable beside this tree's (its relative
-    import made absolute)."""
-    text = subprocess.run(
-        ["git", "show", f"{rev}:squirmsim/fcm/fast_pairs.py"], capture_output=True, text=True, check=True
-    ).stdout
-    text = text.replace("from .neighbours import", "from squirmsim.fcm.neighbours import")
-    path = Path(tempfile.mkdtemp()) / "fast_pairs_rev.py"
-    path.write_text(text)
-    spec = importlib.util.spec_from_file_location("fast_pairs_rev", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def _captured_call(scene_path, sets, steps):
-    seen = {}
-    real = fast.pair_corrections
-
-    def spy(*a, **k):
-        seen["args"] = a
-        return real(*a, **k)
-
-    fast.pair_corrections = spy
-    sc = load_scene(scene_path, ["output.path=/tmp/pair_search.h5", 'solver.method="fast"', *sets])
-    sim = Simulation(sc, threads=2)
-    sim.step(steps)
-    fast.pair_corrections = real
-    return seen["args"]
 
 
 def main() -> int:
@@ -78,9 +42,9 @@ def main() -> int:
 
         n = a.tracers_on_lattice
         sets += [f"species.tracer.count={n}", f'species.tracer.positions="{lattice_tracers(a.scene, n)}"']
-    args = _captured_call(a.scene, sets, a.steps)
+    args = captured_call(fast, "pair_corrections", a.scene, sets, a.steps, "/tmp/pair_search.h5")
     print(f"# {a.scene} {' '.join(sets)}: {len(args[2])} forced sources, {args[0].shape[0]} particles")
-    versions = {"this tree": fast_pairs, a.rev: _module_at(a.rev)}
+    versions = {"this tree": fast_pairs, a.rev: module_at(a.rev, "squirmsim/fcm/fast_pairs.py")}
 
     def call(mod, dsp):
         V, M = np.zeros_like(args[12]), np.zeros_like(args[13])

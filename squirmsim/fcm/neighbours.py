@@ -238,13 +238,19 @@ def _cell_pairs(Y, box, radii, factor, margin, n):
     order, start = _counting_sort(Y, box, n)
     X, r = _in_cell_order(Y, box, radii, order)
     args = (X, r, order, start, n, box, float(factor), float(margin), _FORWARD)
-    counts = np.zeros(start.size, np.int64)
-    I = J = np.zeros(0, np.int64)
-    _forward_cell_pairs(*args, counts, I, J, False)
+    return _two_passes(_forward_cell_pairs, args, start.size - 1)
+
+
+def _two_passes(kernel, args, items):
+    """(I, J) of a search kernel run twice: counting each of its `items` pairs, then
+    writing them from each item's first slot into arrays of the counted size."""
+    counts = np.zeros(items + 1, np.int64)
+    none = np.zeros(0, np.int64)
+    kernel(*args, counts, none, none, False)
     _first_slots(counts)
     I = np.empty(int(counts[-1]), np.int64)
     J = np.empty(int(counts[-1]), np.int64)
-    _forward_cell_pairs(*args, counts, I, J, True)
+    kernel(*args, counts, I, J, True)
     return I, J
 
 
@@ -320,6 +326,12 @@ def _wrapped(x, n, L):
 
 
 @njit(cache=True, inline="always")
+def _cell_coords(c, nc):
+    """(x, y, z) of flat cell c among nc cells a side (once a cell, not once a neighbour)."""
+    return c // (nc[1] * nc[2]), (c // nc[2]) % nc[1], c % nc[2]
+
+
+@njit(cache=True, inline="always")
 def _shifted_cell(cx, cy, cz, nc, box, ox, oy, oz):
     """(flat index, shift x, y, z) of the cell (ox, oy, oz) away from cell (cx, cy, cz),
     periodic. No integer division: the cell visits, not the distance checks, were the
@@ -341,9 +353,7 @@ def _forward_cell_pairs(X, r, order, start, nc, box, factor, margin, forward, co
     for c in prange(start.size - 1):
         if start[c + 1] == start[c]:
             continue
-        cz = c % nc[2]
-        cy = (c // nc[2]) % nc[1]
-        cx = c // (nc[1] * nc[2])
+        cx, cy, cz = _cell_coords(c, nc)
         w = counts[c] if fill else 0
         n = 0
         for k in range(forward.shape[0]):
@@ -389,14 +399,7 @@ def _large_pairs(Y, box, radii, large, factor, margin):
     is_large = np.zeros(N, bool)
     is_large[large] = True
     args = (Y, X, r, order, start, n, box, radii, np.ascontiguousarray(large, np.int64), is_large)
-    counts = np.zeros(large.size + 1, np.int64)
-    I = J = np.zeros(0, np.int64)
-    _large_neighbours(*args, float(factor), float(margin), counts, I, J, False)
-    _first_slots(counts)
-    I = np.empty(int(counts[-1]), np.int64)
-    J = np.empty(int(counts[-1]), np.int64)
-    _large_neighbours(*args, float(factor), float(margin), counts, I, J, True)
-    return I, J
+    return _two_passes(_large_neighbours, args + (float(factor), float(margin)), large.size)
 
 
 @njit(cache=True, parallel=True)
@@ -408,10 +411,7 @@ def _large_neighbours(Y, X, r, order, start, nc, box, radii, large, is_large, fa
         x0 = Y[i, 0] - box[0] * math.floor(Y[i, 0] / box[0])
         x1 = Y[i, 1] - box[1] * math.floor(Y[i, 1] / box[1])
         x2 = Y[i, 2] - box[2] * math.floor(Y[i, 2] / box[2])
-        home = _flat_cell(Y, i, box, nc)
-        cz = home % nc[2]
-        cy = (home // nc[2]) % nc[1]
-        cx = home // (nc[1] * nc[2])
+        cx, cy, cz = _cell_coords(_flat_cell(Y, i, box, nc), nc)
         w = counts[e] if fill else 0
         n = 0
         for k in range(_AROUND.shape[0]):
