@@ -5,7 +5,8 @@ differences in combined standard errors, and the dilute law's alpha.
     python benchmarks/study_compare.py docs/reproduction/paper_size.json OUT/paper_size.json
 
 Each report's scene by the fast method where it has one, else by the full model (as the
-report's dilute law takes them).
+report's dilute law takes them). OLD may also be a saved output of this script (.txt): its
+"new" columns, to three decimals, stand for a study whose report was not kept.
 """
 
 from __future__ import annotations
@@ -13,10 +14,31 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 from pathlib import Path
+
+_ROW = re.compile(r"^(\S+)\s+\S+±\S+\s+(\S+)±(\S+)\s+\S+\s+\S+ /\s+(\S+)\s+\S+ / (\S+)$")
+_ALPHA = re.compile(r"new (\S+) ± (\S+)")
+
+
+def saved(path):
+    """(report, scenes) from a saved comparison: the rows' new D_eff, SE, kurtosis and method."""
+    out, d = {}, {}
+    for line in Path(path).read_text().splitlines():
+        m = _ROW.match(line.strip())
+        if m:
+            k, D, se, kurt, method = m.groups()
+            out[k] = {"scene": k, "D_eff": float(D), "D_eff_err": float(se), "kurtosis_0.12": float(kurt)}
+            out[k]["method"] = method
+        elif line.startswith("alpha:"):
+            a, e = _ALPHA.search(line).groups()
+            d = {"alpha": float(a), "alpha_err": float(e)}
+    return d, out
 
 
 def entries(path):
+    if str(path).endswith(".txt"):
+        return saved(path)
     d = json.loads(Path(path).read_text())
     out = {}
     for e in d["scenes"]:

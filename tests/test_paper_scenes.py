@@ -58,3 +58,24 @@ def test_chlamydomonas_scenes_follow_the_tuned_rule():
     np.testing.assert_array_equal(U12, U5)
     np.testing.assert_allclose(B5, B12 * 0.5 / 0.12, rtol=1e-12, atol=1e-12 * 100)
     assert abs(B12.mean() / (1.5 * U12.mean()) - 4.5347 / (1.5 * 49.54)) < 1e-12
+
+
+PAPER_LAGS = (0.06, 0.12, 0.3, 2.0)  # the paper's PDF lags (configs/paper/paper_size_report.py LAGS)
+
+
+def test_every_paper_scene_stores_frames_on_the_papers_lags():
+    """A scene's dt and frame stride change together: the frame interval divides the
+    paper's lags and the run, and checkpoints fall every 0.5 s. A dt of 2.5e-3 left at
+    every = 5 (0.0125 s frames) fails, as would a dt whose 4 s is not a whole step count."""
+    scenes = sorted(PAPER.glob("*.toml"))
+    assert len(scenes) == 13
+    for path in scenes:
+        sc = load_scene(path)
+        dt, steps = sc.time.dt, sc.time.steps
+        assert abs(steps * dt - 4.0) < 1e-9, (path.name, steps, dt)
+        frame = sc.output.every * dt
+        for lag in PAPER_LAGS:
+            k = lag / frame
+            assert abs(k - round(k)) < 1e-6 and round(k) >= 1, (path.name, lag, frame)
+        assert abs(sc.output.checkpoint_every * dt - 0.5) < 1e-9, (path.name, sc.output.checkpoint_every)
+        assert steps % sc.output.every == 0, path.name
