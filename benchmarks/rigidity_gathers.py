@@ -13,23 +13,13 @@ alternated rounds.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 
+from benchmarks.fast_kernels import median_ms
 from squirmsim.fcm.split_rigidity import SplitRigidity
 from squirmsim.scene import load_scene
 from squirmsim.simulation import Simulation
-
-
-def median_ms(fn, n=20):
-    fn()
-    ts = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(ts))
 
 
 def main() -> int:
