@@ -13,17 +13,21 @@ from squirmsim.scene import load_scene
 from squirmsim.simulation import Simulation
 
 
+def _absolute(line: str, package: str) -> str:
+    """A relative import of the package's own modules made absolute ("from .x" and "from . import x")."""
+    if line.startswith("from . "):
+        return f"from {package} {line[len('from . ') :]}"
+    if line.startswith("from .") and not line.startswith("from .."):
+        return f"from {package}.{line[len('from .') :]}"
+    return line
+
+
 def module_at(rev: str, path: str):
     """The module at `path` (e.g. squirmsim/fcm/fast_pairs.py) of git revision rev, its
     relative imports made absolute (so it runs against this tree's package)."""
     text = subprocess.run(["git", "show", f"{rev}:{path}"], capture_output=True, text=True, check=True).stdout
     package = path.rsplit("/", 1)[0].replace("/", ".")
-    text = "\n".join(
-        f"from {package}.{line[len('from .') :]}"
-        if line.startswith("from .") and not line.startswith("from ..")
-        else line
-        for line in text.splitlines()
-    )
+    text = "\n".join(_absolute(line, package) for line in text.splitlines())
     name = Path(path).stem + "_rev"
     file = Path(tempfile.mkdtemp()) / f"{name}.py"
     file.write_text(text + "\n")

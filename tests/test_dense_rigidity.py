@@ -117,3 +117,38 @@ def test_fast_engine_uses_the_dense_map():
     """The fast engine's large particles of one radius get the dense map."""
     e = FastFCM(np.full(3, 30.0), 1.0, [3.0, 3.0, 1.0], [True, True, False], rigid=[True, True, False])
     assert e.dense_rigidity and e.coarse.dense_rigidity is not None
+
+
+def test_pair_blocks_sum_the_remainder_node_by_node():
+    """Each pair block is -(free block + the remainder's 4x4x4 Lagrange interpolation),
+    the nodes summed in (x, y, z) order, recomputed here in Python floats: equal to the
+    last bit for every entry of every pair (the build keeps its 15 sums as scalars, and
+    its bits must not change with how it is written). A missed node, a weight or an
+    entry of the wrong node moves entries by far more than one rounding."""
+    from squirmsim.fcm import dense_rigidity as dr
+
+    D = dense()
+    n = len(Y)
+    blk, b, q5 = np.empty((5, 5)), np.empty((5, 3)), np.empty(5)
+    w = [np.empty(4) for _ in range(3)]
+    checked = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            x = [float(dr._min_image(Y[i, a] - Y[j, a], D.box[a])) for a in range(3)]
+            dr.free_block(x[0], x[1], x[2], D.w, D.eta, D.basis, blk, b, q5)
+            t = [x[a] / D.h[a] + D.i0[a] for a in range(3)]
+            lo = [int(math.floor(t[a])) for a in range(3)]
+            for a in range(3):
+                dr._lagrange4(t[a] - lo[a], w[a])
+            for q, (k, m) in enumerate(dr._PAIRS):
+                r = 0.0
+                for p in range(4):
+                    for s in range(4):
+                        wps = w[0][p] * w[1][s]
+                        for u in range(4):
+                            r += wps * w[2][u] * float(D.table[lo[0] - 1 + p, lo[1] - 1 + s, lo[2] - 1 + u, q])
+                v = -(blk[k, m] + r)
+                for row, col in ((5 * i + k, 5 * j + m), (5 * i + m, 5 * j + k), (5 * j + k, 5 * i + m)):
+                    assert D.matrix[row, col] == v, (i, j, k, m)
+                checked += 1
+    assert checked == 15 * n * (n - 1) // 2

@@ -544,6 +544,42 @@ def test_gathers_by_particle_match_the_plane_items(precision):
     assert (e._start[:, 0] < 0).any()  # a support wrapping below x = 0: the plane order's lowest key
 
 
+def test_prefetched_gathers_are_the_same_bits():
+    """kernels.gather_moments with its supports' lines prefetched (ahead > 0, as on fields
+    out of L2: engine.prefetch_lines) gives V and M bit for bit as without, for supports
+    read straight along z and for those that wrap, with and without a background, and a
+    prefetch distance beyond a support's lines. prefetch_lines: on for the fast method's
+    72³ float32 flow (4.5 MB), off for its 32³ rigidity grid (393 KB)."""
+    from squirmsim.fcm import kernels
+    from squirmsim.fcm.engine import prefetch_lines
+
+    e = FCM([L] * 3, (40, 40, 40), ETA, RADII, rigid=[True, False, True, False], tolerance=1e-4)
+    e.set_positions(Y0)
+    rng = np.random.default_rng(5)
+    u = rng.normal(size=e.stokes.real.shape).astype(e.stokes.real_dtype)
+    b = rng.normal(size=e.stokes.real.shape).astype(e.stokes.real_dtype)
+    sel = np.arange(4)
+    needV = np.array([True, False, True, True])
+    needM = np.array([True, True, False, True])
+    z0, wz = e._idx[:, 2, 0], 2 * e.m[:, 2] + 1
+    assert (z0 + wz <= e.stokes.grid[2]).any() and not (z0 + wz <= e.stokes.grid[2]).all()
+    lines = int((2 * e.m[:, 0] + 1).max() * (2 * e.m[:, 1] + 1).max())
+    for bg in (None, b):
+        out = []
+        for ahead in (0, 1, 2, lines + 5):
+            V, M = np.zeros((4, 3)), np.zeros((4, 3, 3))
+            kernels.gather_moments(
+                u, u if bg is None else bg, bg is not None, sel, e._idx, e.m, e._tabD, e._tabT, e._dist, e.sigT,
+                needV, needM, e.stokes.cell_volume, V, M, ahead,
+            )  # fmt: skip
+            out.append((V, M))
+        assert np.abs(out[0][0]).max() > 0 and np.abs(out[0][1]).max() > 0
+        for V, M in out[1:]:
+            assert np.array_equal(V, out[0][0]) and np.array_equal(M, out[0][1])
+    assert prefetch_lines(np.zeros((3, 72, 72, 72), np.float32)) == 2
+    assert prefetch_lines(np.zeros((3, 32, 32, 32), np.float32)) == 0
+
+
 def test_plane_order_is_numpys_stable_argsort():
     """kernels.stable_order (average_velocity's visiting order, by counting) is NumPy's
     stable argsort of the same keys: many ties (12 550 keys in 5184 planes, as the fast

@@ -173,8 +173,6 @@ def _pair_block(Y, box, w, eta, basis, pairs, table, h, i0, out, n, e, blk, rem,
     while (i + 1) * n - (i + 1) * (i + 2) // 2 <= e:
         i += 1
     j = e - (i * n - i * (i + 1) // 2) + i + 1
-    for q in range(15):
-        rem[q] = 0.0
     x0 = _min_image(Y[i, 0] - Y[j, 0], box[0])
     x1 = _min_image(Y[i, 1] - Y[j, 1], box[1])
     x2 = _min_image(Y[i, 2] - Y[j, 2], box[2])
@@ -188,13 +186,62 @@ def _pair_block(Y, box, w, eta, basis, pairs, table, h, i0, out, n, e, blk, rem,
     _lagrange4(t0 - a0, wx)
     _lagrange4(t1 - a1, wy)
     _lagrange4(t2 - a2, wz)
+    # the 15 sums as scalars, not as rem's entries (stored and reloaded at each of the 64
+    # nodes): the same products in the same order, so the same bits, at 0.81-0.83x the
+    # map's build with 145 squirmers (5 %; docs/performance.md)
+    r0 = 0.0
+    r1 = 0.0
+    r2 = 0.0
+    r3 = 0.0
+    r4 = 0.0
+    r5 = 0.0
+    r6 = 0.0
+    r7 = 0.0
+    r8 = 0.0
+    r9 = 0.0
+    r10 = 0.0
+    r11 = 0.0
+    r12 = 0.0
+    r13 = 0.0
+    r14 = 0.0
     for p in range(4):
+        x = a0 - 1 + p
         for s in range(4):
+            y = a1 - 1 + s
             wps = wx[p] * wy[s]
             for t in range(4):
+                z = a2 - 1 + t
                 c = wps * wz[t]
-                for q in range(15):
-                    rem[q] += c * table[a0 - 1 + p, a1 - 1 + s, a2 - 1 + t, q]
+                r0 += c * np.float64(table[x, y, z, 0])
+                r1 += c * np.float64(table[x, y, z, 1])
+                r2 += c * np.float64(table[x, y, z, 2])
+                r3 += c * np.float64(table[x, y, z, 3])
+                r4 += c * np.float64(table[x, y, z, 4])
+                r5 += c * np.float64(table[x, y, z, 5])
+                r6 += c * np.float64(table[x, y, z, 6])
+                r7 += c * np.float64(table[x, y, z, 7])
+                r8 += c * np.float64(table[x, y, z, 8])
+                r9 += c * np.float64(table[x, y, z, 9])
+                r10 += c * np.float64(table[x, y, z, 10])
+                r11 += c * np.float64(table[x, y, z, 11])
+                r12 += c * np.float64(table[x, y, z, 12])
+                r13 += c * np.float64(table[x, y, z, 13])
+                r14 += c * np.float64(table[x, y, z, 14])
+    rem[0] = r0
+    rem[1] = r1
+    rem[2] = r2
+    rem[3] = r3
+    rem[4] = r4
+    rem[5] = r5
+    rem[6] = r6
+    rem[7] = r7
+    rem[8] = r8
+    rem[9] = r9
+    rem[10] = r10
+    rem[11] = r11
+    rem[12] = r12
+    rem[13] = r13
+    rem[14] = r14
     for q in range(15):
         k = pairs[q, 0]
         m = pairs[q, 1]

@@ -58,6 +58,19 @@ DENSE_MAX_RIGID = 150
 # checks: no fine CG iteration more a step at 2.2 % (L = 230) and 10 % (L = 115), measured.
 SPLIT_TOLERANCE_FACTOR = 0.01
 
+# gather_moments prefetches the supports' lines this many lines ahead where the field is
+# larger than PREFETCH_MIN_BYTES (this machine's L2 is 512 KiB a core): there a support is
+# read from L3 line by line. Alternated on the paper scenes' captured 1-thread gathers
+# (72³ float32, 4.5 MB): 0.64-0.69x at 2.2 and 5 %, 0.80-0.88 at 10 and 15 %; on their
+# 32³ rigidity grid (393 KB, in L2) 1.10-1.15x, so none there (docs/performance.md).
+PREFETCH_LINES = 2
+PREFETCH_MIN_BYTES = 1 << 20
+
+
+def prefetch_lines(u) -> int:
+    """gather_moments' `ahead` for a field u: PREFETCH_LINES where u is out of L2, else 0."""
+    return PREFETCH_LINES if u.nbytes > PREFETCH_MIN_BYTES else 0
+
 
 def to_five(T: np.ndarray) -> np.ndarray:
     """(n, 3, 3) -> (n, 5): coordinates of the symmetric traceless part."""
@@ -472,6 +485,7 @@ class FCM:
             self.stokes.cell_volume,
             V,
             M,
+            prefetch_lines(u),
         )
         self.timers["gather"] += time.perf_counter() - t0
         self.counts["gather"] += 1

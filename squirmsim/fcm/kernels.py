@@ -31,6 +31,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .prefetch import prefetch4
+
 
 @njit(cache=True, parallel=True)
 def gaussian_tables(Y, sigD, sigT, m, h, n, tabD, tabT, dist, start, sel, withT=True):
@@ -571,8 +573,25 @@ def gather_planes(u, b, useb, items_p, items_jx, idx, m, tabD, tabT, dist, sigT,
                 M[p, a, c] = total[3 + 3 * a + c] * dV
 
 
+@njit(cache=True, inline="always")
+def _prefetch_line(u, b, useb, idx, p, wy, wz, line):
+    """Prefetch the z-line `line` (jx * wy + jy) of particle p's support: its first and last
+    points, so both cache lines a short line may straddle, in each component."""
+    jx = line // wy
+    ix = idx[p, 0, jx]
+    iy = idx[p, 1, line - jx * wy]
+    z0 = idx[p, 2, 0]
+    z1 = idx[p, 2, wz - 1]
+    for c in range(3):
+        prefetch4(u, c, ix, iy, z0)
+        prefetch4(u, c, ix, iy, z1)
+        if useb:
+            prefetch4(b, c, ix, iy, z0)
+            prefetch4(b, c, ix, iy, z1)
+
+
 @njit(cache=True, parallel=True)
-def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needV, needM, dV, V, M):
+def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needV, needM, dV, V, M, ahead=0):
     """Where needV[p], V_p = ∫ (u [+ b]) Δ_p (else 0), and where needM[p], M_p,ij =
     ∫ ∂_j u_i Θ_p, for the particles `sel`, parallel over them, in that order (a fixed
     order inside each particle: bits independent of the thread count and of `sel`'s order).
@@ -582,6 +601,10 @@ def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needV, needM
     overhead on small supports (its 1255 tracers, 9³ points each: about half for V,
     visited by their supports' first plane so that neighbours share cache lines); caches
     flushed before each, benchmarks/fast_kernels.py.
+
+    ahead > 0: each z-line of a support (of u, and of b if used) is prefetched that many
+    lines before it is read (fcm.prefetch; the sums are untouched, so the same bits), for
+    supports that are not in cache: few particles on a large grid (`prefetch_lines`).
     """
     for e in prange(sel.size):
         p = sel[e]
@@ -591,6 +614,8 @@ def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needV, needM
         wx = 2 * m[p, 0] + 1
         wy = 2 * m[p, 1] + 1
         wz = 2 * m[p, 2] + 1
+        for line in range(min(ahead, wx * wy)):
+            _prefetch_line(u, b, useb, idx, p, wy, wz, line)
         acc = np.zeros(12)
         ya = np.zeros(9)
         for jx in range(wx):
@@ -601,6 +626,8 @@ def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needV, needM
             y1 = 0.0
             y2 = 0.0
             for jy in range(wy):
+                if ahead > 0 and jx * wy + jy + ahead < wx * wy:
+                    _prefetch_line(u, b, useb, idx, p, wy, wz, jx * wy + jy + ahead)
                 iy = idx[p, 1, jy]
                 l0 = 0.0
                 l1 = 0.0

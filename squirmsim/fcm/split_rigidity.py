@@ -68,21 +68,26 @@ def _near_block(x0, x1, x2, w, wf, xi2, eta, basis, out, t, b, q):
             out[k, m] -= c * t[k, m]
 
 
+_NEAR_CHUNK = 64  # pairs a scratch set serves (four allocations a pair were ~1/3 of the loop)
+
+
 @njit(cache=True, parallel=True)
 def _near_blocks(Y, box, I, J, w, wf, xi2, eta, basis, blocks):
-    for e in prange(I.size):
+    nchunk = (I.size + _NEAR_CHUNK - 1) // _NEAR_CHUNK
+    for ch in prange(nchunk):
         t = np.empty((5, 5))
         b = np.empty((5, 3))
         q = np.empty(5)
         out = np.empty((5, 5))
-        i, j = I[e], J[e]
-        x0 = _min_image(Y[i, 0] - Y[j, 0], box[0])
-        x1 = _min_image(Y[i, 1] - Y[j, 1], box[1])
-        x2 = _min_image(Y[i, 2] - Y[j, 2], box[2])
-        _near_block(x0, x1, x2, w, wf, xi2, eta, basis, out, t, b, q)
-        for k in range(5):
-            for m in range(5):
-                blocks[e, k, m] = out[k, m]
+        for e in range(ch * _NEAR_CHUNK, min(I.size, (ch + 1) * _NEAR_CHUNK)):
+            i, j = I[e], J[e]
+            x0 = _min_image(Y[i, 0] - Y[j, 0], box[0])
+            x1 = _min_image(Y[i, 1] - Y[j, 1], box[1])
+            x2 = _min_image(Y[i, 2] - Y[j, 2], box[2])
+            _near_block(x0, x1, x2, w, wf, xi2, eta, basis, out, t, b, q)
+            for k in range(5):
+                for m in range(5):
+                    blocks[e, k, m] = out[k, m]
 
 
 @njit(cache=True)
