@@ -12,6 +12,10 @@ moves both; the versions give the same bits
 tests/test_dense_rigidity.py::test_pair_blocks_sum_the_remainder_node_by_node, and the
 near blocks' loop only regrouped), so the blocks integrate one trajectory. Printed: the
 medians of the blocks' step times and the median of the rounds' ratios.
+
+--bits N: instead, N steps from the scene's start with each version in a Simulation of
+its own, and whether their positions agree bit for bit (end to end, with the random flow,
+the barrier and the warm start).
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ def main():
     ap.add_argument("--rounds", type=int, default=10)
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--set", dest="sets", action="append", default=[])
+    ap.add_argument("--bits", type=int, default=0, help="compare N steps' positions instead of timing")
     a = ap.parse_args()
     old = [getattr(module_at(a.rev, path), name) for _, path, name in KERNELS]
     versions = {
@@ -48,12 +53,24 @@ def main():
         "after": (engine.prefetch_lines, *(getattr(mod, name) for mod, _, name in KERNELS)),
     }
     sets = ["output.path=/tmp/step_kernels.h5", 'solver.method="fast"', *a.sets]
-    sim = Simulation(load_scene(a.scene, sets), threads=a.threads)
 
     def use(v):
         engine.prefetch_lines = v[0]
         for (mod, _, name), f in zip(KERNELS, v[1:]):
             setattr(mod, name, f)
+
+    if a.bits:
+        end = []
+        for v in versions.values():
+            use(v)
+            run = Simulation(load_scene(a.scene, sets), threads=a.threads)
+            run.step(a.bits)
+            end.append(run.positions().copy())
+        use(versions["after"])
+        same = np.array_equal(*end)
+        print(f"{a.scene} {a.bits} steps, {a.threads} thread(s): the same positions bit for bit: {same}")
+        return
+    sim = Simulation(load_scene(a.scene, sets), threads=a.threads)
 
     for v in versions.values():  # compile both, warm the predictor
         use(v)

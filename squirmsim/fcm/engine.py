@@ -61,8 +61,8 @@ SPLIT_TOLERANCE_FACTOR = 0.01
 # gather_moments prefetches the supports' lines this many lines ahead where the field is
 # larger than PREFETCH_MIN_BYTES (this machine's L2 is 512 KiB a core): there a support is
 # read from L3 line by line. Alternated on the paper scenes' captured 1-thread gathers
-# (72³ float32, 4.5 MB): 0.64-0.69x at 2.2 and 5 %, 0.80-0.88 at 10 and 15 %; on their
-# 32³ rigidity grid (393 KB, in L2) 1.10-1.15x, so none there (docs/performance.md).
+# (72³ float32, 4.5 MB): 0.64-0.69x at 2.2 and 5 %, 0.79-0.88 at 10 and 15 %; on their
+# 32³ rigidity grid (393 KB, in L2) 1.09-1.15x, so none there (docs/performance.md).
 PREFETCH_LINES = 2
 PREFETCH_MIN_BYTES = 1 << 20
 

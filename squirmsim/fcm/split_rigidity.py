@@ -68,7 +68,7 @@ def _near_block(x0, x1, x2, w, wf, xi2, eta, basis, out, t, b, q):
             out[k, m] -= c * t[k, m]
 
 
-_NEAR_CHUNK = 64  # pairs a scratch set serves (four allocations a pair were ~1/3 of the loop)
+_NEAR_CHUNK = 64  # pairs a scratch set serves (four allocations a pair: 1/0.87 of the loop at 15 %)
 
 
 @njit(cache=True, parallel=True)
