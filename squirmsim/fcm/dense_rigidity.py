@@ -164,30 +164,11 @@ _PAIR_CHUNK = 64
 
 
 @njit(cache=True, inline="always")
-def _pair_block(Y, box, w, eta, basis, pairs, table, h, i0, out, n, e, blk, rem, wx, wy, wz, b, q5):
-    """Blocks (i, j) and (j, i) of pair e of the upper triangle."""
-    # row i of the upper triangle holds pairs [i n - i(i+1)/2, ...)
-    i = int((2 * n - 1 - math.sqrt((2 * n - 1) ** 2 - 8 * e)) // 2)
-    while i > 0 and i * n - i * (i + 1) // 2 > e:
-        i -= 1
-    while (i + 1) * n - (i + 1) * (i + 2) // 2 <= e:
-        i += 1
-    j = e - (i * n - i * (i + 1) // 2) + i + 1
-    x0 = _min_image(Y[i, 0] - Y[j, 0], box[0])
-    x1 = _min_image(Y[i, 1] - Y[j, 1], box[1])
-    x2 = _min_image(Y[i, 2] - Y[j, 2], box[2])
-    free_block(x0, x1, x2, w, eta, basis, blk, b, q5)
-    t0 = x0 / h[0] + i0[0]
-    t1 = x1 / h[1] + i0[1]
-    t2 = x2 / h[2] + i0[2]
-    a0 = int(math.floor(t0))
-    a1 = int(math.floor(t1))
-    a2 = int(math.floor(t2))
-    _lagrange4(t0 - a0, wx)
-    _lagrange4(t1 - a1, wy)
-    _lagrange4(t2 - a2, wz)
+def _remainder(table, a0, a1, a2, wx, wy, wz, rem):
+    """rem (15,): the remainder table's 4x4x4 Lagrange interpolation at the nodes from
+    (a0 - 1, a1 - 1, a2 - 1), weights wx, wy, wz, the nodes summed in (x, y, z) order."""
     # the 15 sums as scalars, not as rem's entries (stored and reloaded at each of the 64
-    # nodes): the same products in the same order, so the same bits, at 0.81-0.83x the
+    # nodes): the same products in the same order, so the same bits, at 0.81-0.89x the
     # map's build with 145 squirmers (5 %; docs/performance.md)
     r0 = 0.0
     r1 = 0.0
@@ -242,6 +223,32 @@ def _pair_block(Y, box, w, eta, basis, pairs, table, h, i0, out, n, e, blk, rem,
     rem[12] = r12
     rem[13] = r13
     rem[14] = r14
+
+
+@njit(cache=True, inline="always")
+def _pair_block(Y, box, w, eta, basis, pairs, table, h, i0, out, n, e, blk, rem, wx, wy, wz, b, q5):
+    """Blocks (i, j) and (j, i) of pair e of the upper triangle."""
+    # row i of the upper triangle holds pairs [i n - i(i+1)/2, ...)
+    i = int((2 * n - 1 - math.sqrt((2 * n - 1) ** 2 - 8 * e)) // 2)
+    while i > 0 and i * n - i * (i + 1) // 2 > e:
+        i -= 1
+    while (i + 1) * n - (i + 1) * (i + 2) // 2 <= e:
+        i += 1
+    j = e - (i * n - i * (i + 1) // 2) + i + 1
+    x0 = _min_image(Y[i, 0] - Y[j, 0], box[0])
+    x1 = _min_image(Y[i, 1] - Y[j, 1], box[1])
+    x2 = _min_image(Y[i, 2] - Y[j, 2], box[2])
+    free_block(x0, x1, x2, w, eta, basis, blk, b, q5)
+    t0 = x0 / h[0] + i0[0]
+    t1 = x1 / h[1] + i0[1]
+    t2 = x2 / h[2] + i0[2]
+    a0 = int(math.floor(t0))
+    a1 = int(math.floor(t1))
+    a2 = int(math.floor(t2))
+    _lagrange4(t0 - a0, wx)
+    _lagrange4(t1 - a1, wy)
+    _lagrange4(t2 - a2, wz)
+    _remainder(table, a0, a1, a2, wx, wy, wz, rem)
     for q in range(15):
         k = pairs[q, 0]
         m = pairs[q, 1]
