@@ -5,8 +5,9 @@
 1. The step, every FFT and Numba kernel call timed by wrapping it (ms a step, by kernel
    and grid), after a few warm steps: the breakdown in docs/fast_method.md.
 2. The gathers: gather_planes (plane items) against gather_moments (by particle) for the
-   tracers (V) and the large particles (V and M), and for the tracers gather_velocities
-   (V alone, their supports' plane order: the path they take), caches flushed before each.
+   tracers (V) and the large particles (V and M), the scalar kernels, and for the tracers
+   gather_velocities (V alone in four lanes, their supports' plane order: the path they
+   take with enough of them), caches flushed before each.
 3. r2c float32 transforms of one component, 1 thread, FFTW_MEASURE: ns a point by size
    (why the fast grid takes sizes of factors 2 and 3).
 4. Slab transforms of 3 components on 2 workers, forward + backward, 1 or 2 slabs a
@@ -24,7 +25,7 @@ import numpy as np
 import pyfftw
 
 from squirmsim import rng
-from squirmsim.fcm import dense_rigidity, fast, fast_pairs, kernels, neighbours, noise, stokes
+from squirmsim.fcm import dense_rigidity, engine, fast, fast_pairs, kernels, neighbours, noise, stokes
 from squirmsim.physics import steric
 from squirmsim.scene import load_scene
 from squirmsim.simulation import Simulation
@@ -76,7 +77,11 @@ def install_timers():
         (fast, "_filter", lambda *a: (a[0].shape[1],)),
         (neighbours, "_forward_cell_pairs", lambda *a: ()),
         (neighbours, "_grid_neighbours_of", lambda *a: ()),
-        (kernels, "gather_velocities", lambda *a: (a[0].shape[1], a[3].size)),
+        (kernels, "gather_velocities", lambda *a: (a[0].shape[0], a[1].size)),
+        (kernels, "interleave_components", lambda *a: (a[0].shape[1],)),
+        (kernels, "gather_moments_lanes", lambda *a: (a[0].shape[0], a[1].size)),
+        (kernels, "spread_lanes", lambda *a: (a[0].shape[0],)),
+        (kernels, "deinterleave_components", lambda *a: (a[0].shape[0],)),
         (neighbours, "_large_neighbours", lambda *a: ()),
         (neighbours, "_large_pairs", lambda *a: ()),
         (neighbours, "_counting_sort", lambda *a: ()),
@@ -127,7 +132,9 @@ def gathers(sim):
     noM = np.zeros(g.N, bool)
     c_V = np.zeros(c.N, bool)
     c_V[: e.il.size] = True
+    pay = engine.LANE_POINTS
     for name, fcm, needV, needM in (("tracers, V", g, np.ones(g.N, bool), noM), ("large, V+M", c, c_V, c_V)):
+        engine.LANE_POINTS = np.inf  # the scalar kernels (gather_moments, not its lanes)
         plane = fcm.gather_by_particle
         fcm.gather_by_particle = False
         t_planes = median_ms(lambda: fcm.average(u, needV=needV, needM=needM), flush=True)
@@ -136,13 +143,15 @@ def gathers(sim):
         fcm.gather_by_particle = plane
         line = f"  {name:12s} gather_planes {t_planes:.2f} ms   gather_moments {t_part:.2f} ms"
         if fcm is g:  # the tracers' path: V alone, in their supports' plane order
-            t_vel = median_ms(lambda: g.average_velocity(u), flush=True)
             order = g._by_plane
             t_old = median_ms(lambda: g._gather_by_particle(u, None, order, noM), flush=True)
+            engine.LANE_POINTS = 0.0
+            t_vel = median_ms(lambda: g.average_velocity(u), flush=True)
             line += (
-                f"   in plane order: gather_moments {t_old:.2f} ms, gather_velocities {t_vel:.2f} ms"
-                f" (ratio {t_old / t_vel:.2f})"
+                f"   in plane order: gather_moments {t_old:.2f} ms, gather_velocities in four lanes"
+                f" (interleaving included) {t_vel:.2f} ms (ratio {t_old / t_vel:.2f})"
             )
+        engine.LANE_POINTS = pay
         print(line + "  (caches flushed)")
 
 

@@ -511,11 +511,15 @@ def test_random_flow_joins_the_coarse_predictor_cg(monkeypatch):
 
 
 @pytest.mark.parametrize("precision", ["double", "single"])
-def test_gathers_by_particle_match_the_plane_items(precision):
+def test_gathers_by_particle_match_the_plane_items(precision, monkeypatch):
     """kernels.gather_moments (the fast method's gathers) against gather_planes, an
     independent loop structure over the same tables: V and M of a mix of particles, with
     and without a background, to 1e-12 of their largest values; V of everyone in plane
-    order (average_velocity) likewise. A wrong moment term (e.g. dx for dy) misses by O(1)."""
+    order (average_velocity) likewise. A wrong moment term (e.g. dx for dy) misses by O(1).
+    The gathers from the interleaved flow (gather_moments_lanes, gather_velocities: taken
+    where engine.LANE_POINTS says they pay, forced here both ways) give the same bits."""
+    from squirmsim.fcm import engine
+
     e = FCM([L] * 3, (40, 40, 40), ETA, RADII, rigid=[True, False, True, False], tolerance=1e-4, precision=precision)
     e.set_positions(Y0)
     kw = dict(rigid=[True, False, True, False], tolerance=1e-4, precision=precision, gather_by_particle=True)
@@ -526,18 +530,29 @@ def test_gathers_by_particle_match_the_plane_items(precision):
     b = rng.normal(size=e.stokes.real.shape).astype(e.stokes.real_dtype)
     needV = np.array([True, False, True, True])
     needM = np.array([True, True, False, True])
-    for bg in (None, b):
-        ref = e.average(u, needV=needV, needM=needM, background=bg)
-        got = by_particle.average(u, needV=needV, needM=needM, background=bg)
-        for x, y in zip(got, ref):
-            assert rel(x, y) < 1e-12
-        assert not got[0][1].any() and not got[1][2].any()  # left out as asked
-        V = e.average_velocity(u, background=bg)
-        assert rel(V, e.average(u, needV=np.ones(4, bool), needM=np.zeros(4, bool), background=bg)[0]) < 1e-12
-        # kernels.gather_velocities (V alone) is gather_moments' V bit for bit, for supports
-        # read straight along z and for those that wrap
-        order = e._by_plane
-        assert np.array_equal(V, e._gather_by_particle(u, bg, order, np.zeros(4, bool))[0])
+    results = {}
+    for lanes, points in ((False, np.inf), (True, 0.0)):
+        monkeypatch.setattr(engine, "LANE_POINTS", points)
+        monkeypatch.setattr(engine, "LANE_POINTS_BACKGROUND", points)
+        for fcm in (e, by_particle):
+            fcm._lanes.clear()
+        out = results[lanes] = []
+        for bg in (None, b):
+            ref = e.average(u, needV=needV, needM=needM, background=bg)
+            got = by_particle.average(u, needV=needV, needM=needM, background=bg)
+            for x, y in zip(got, ref):
+                assert rel(x, y) < 1e-12
+            assert not got[0][1].any() and not got[1][2].any()  # left out as asked
+            V = e.average_velocity(u, background=bg)
+            assert rel(V, e.average(u, needV=np.ones(4, bool), needM=np.zeros(4, bool), background=bg)[0]) < 1e-12
+            # V alone is gather_moments' V bit for bit, for supports read straight along z
+            # and for those that wrap
+            order = e._by_plane
+            assert np.array_equal(V, e._gather_by_particle(u, bg, order, np.zeros(4, bool))[0])
+            out += [*got, V]
+        assert bool(e._lanes) == lanes and bool(by_particle._lanes) == lanes
+    for x, y in zip(results[True], results[False]):
+        assert np.array_equal(x, y)
     z0, wz = e._idx[:, 2, 0], 2 * e.m[:, 2] + 1
     straight = z0 + wz <= e.stokes.grid[2]
     assert straight.any() and not straight.all(), (z0, wz)
@@ -578,6 +593,79 @@ def test_prefetched_gathers_are_the_same_bits():
             assert np.array_equal(V, out[0][0]) and np.array_equal(M, out[0][1])
     assert prefetch_lines(np.zeros((3, 72, 72, 72), np.float32)) == 2
     assert prefetch_lines(np.zeros((3, 32, 32, 32), np.float32)) == 0
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_four_lane_line_sums_add_in_the_scalar_order(dtype):
+    """lanes.line_sums4 (the tracers' gathers' z-lines) against the same sums in Python
+    floats, term by term in the order j = 0, 1, ...: equal to the last bit for lines of 1 to 9
+    points, wrapping or not, on values of mixed magnitude (1e8 beside 1: another order of the
+    additions, or a fused multiply-add, changes the low bits). interleave_components puts the
+    components side by side with a zero fourth lane, and sums a background in float64."""
+    from numba import njit
+
+    from squirmsim.fcm import kernels
+    from squirmsim.fcm.lanes import line_sums4
+
+    @njit
+    def one_line(w, ix, iy, idx, tab, p, n):
+        return line_sums4(w, ix, iy, idx, tab, p, n)
+
+    rng = np.random.default_rng(11)
+    shape = (5, 6, 7)
+    u = (rng.normal(size=(3, *shape)) * 10.0 ** rng.integers(-2, 9, size=(3, *shape))).astype(dtype)
+    w = np.empty(shape + (4,), dtype)
+    kernels.interleave_components(u, u, False, w)
+    assert np.array_equal(w[..., :3], np.moveaxis(u, 0, -1)) and not w[..., 3].any()
+    b = rng.normal(size=(3, *shape)).astype(dtype)
+    w64 = np.empty(shape + (4,), np.float64)
+    kernels.interleave_components(u, b, True, w64)
+    assert np.array_equal(w64[..., :3], np.moveaxis(u.astype(np.float64) + b.astype(np.float64), 0, -1))
+    tab = rng.normal(size=(4, 3, 9)) * 10.0 ** rng.integers(-3, 4, size=(4, 3, 9))
+    idx = np.zeros((4, 3, 9), np.int64)
+    idx[:, 2] = (rng.integers(0, shape[2], size=(4, 1)) + np.arange(9)) % shape[2]  # lines that wrap in z
+    checked = 0
+    for p in range(4):
+        for n in range(1, 10):
+            ix, iy = int(rng.integers(shape[0])), int(rng.integers(shape[1]))
+            got = one_line(w, ix, iy, idx, tab, p, n)
+            for c in range(4):
+                want = 0.0
+                for j in range(n):
+                    want += float(tab[p, 2, j]) * float(w[ix, iy, idx[p, 2, j], c])
+                assert got[c] == want, (p, n, c, got[c], want)
+                checked += 1
+    assert checked == 4 * 9 * 4
+
+
+@pytest.mark.parametrize("precision", ["double", "single"])
+def test_spread_into_lanes_is_spread_idx_bit_for_bit(precision, monkeypatch):
+    """kernels.spread_lanes (the force density in four lanes, then made planar) against
+    spread_idx: the same grid bit for bit, for particles forced by each term alone (F, G,
+    S, H), by all of them, and by none, with supports that wrap, forced both ways through
+    engine.SPREAD_LANE_POINTS; and the density is not zero (the test sees the terms)."""
+    from squirmsim.fcm import engine
+
+    radii = [1.0, 1.2, 0.9, 1.5, 1.1, 1.0]
+    Y = np.array([[0.3, 2.0, 11.8], [4.1, 2.2, 5.0], [7.5, 8.0, 6.0], [3.0, 9.0, 10.5], [11.9, 0.2, 3.3], [6, 6, 6]])
+    e = FCM([L] * 3, (40, 40, 40), ETA, radii, tolerance=1e-4, precision=precision)
+    e.set_positions(Y)
+    rng = np.random.default_rng(8)
+    F, H = rng.normal(size=(6, 3)), rng.normal(size=(6, 3))
+    G, S = rng.normal(size=(6, 3, 3)), rng.normal(size=(6, 3, 3))
+    S = S + S.transpose(0, 2, 1)
+    keep = {"F": [0, 4], "G": [1, 4], "S": [2, 4], "H": [3, 4]}  # 4 has every term, 5 none
+    for name, arr in (("F", F), ("G", G), ("S", S), ("H", H)):
+        arr[[p for p in range(6) if p not in keep[name]]] = 0.0
+    grids = []
+    for points in (np.inf, 0.0):
+        monkeypatch.setattr(engine, "SPREAD_LANE_POINTS", points)
+        e._lanes.clear()
+        grids.append(e.spread(F=F, G=G, S=S, H=H).copy())
+        assert bool(e._lanes) == (points == 0.0)
+    assert np.abs(grids[0]).max() > 0
+    assert np.array_equal(grids[0], grids[1])
+    assert (e._start < 0).any() or (e._start + 2 * e.m >= 40).any()  # a support wraps
 
 
 def test_plane_order_is_numpys_stable_argsort():

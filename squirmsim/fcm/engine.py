@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import accuracy, kernels
+from . import accuracy, kernels, lanes
 from .dense_rigidity import DenseRigidity
 from .noise import RandomFlow
 from .split_rigidity import SplitRigidity
@@ -65,6 +65,22 @@ SPLIT_TOLERANCE_FACTOR = 0.01
 # 32³ rigidity grid (393 KB, in L2) 1.09-1.15x, so none there (docs/performance.md).
 PREFETCH_LINES = 2
 PREFETCH_MIN_BYTES = 1 << 20
+
+# The gathers from the interleaved flow (fcm.lanes: about half the scalar loop's time a
+# support point) pay a pass over the grid to interleave it first (~1 ms on one thread at
+# 72³ float32, ~2.5 ms in float64 with a background): taken where a call's supports hold
+# at least this many points a grid point. Captured calls, after / before, the pass
+# included (benchmarks/four_lanes.py, docs/performance.md): the 1255 tracers (2.4 a grid
+# point) 0.84-0.93x, phi_5's strains (1.9) 0.90x but 1.08x with a background, phi_10's
+# (3.6-6.5) 0.58-0.89x but 0.96x with a background, phi_15's (5.5-9.7) 0.53-0.80x and
+# 0.70-0.93x with one; the 64 squirmers at 2.2 % (0.8) 0.87-2.8x. The choice moves no bit.
+LANE_POINTS = 2.0
+LANE_POINTS_BACKGROUND = 4.0
+# The spread into the interleaved density (kernels.spread_lanes) adds one pass over the grid
+# (its components made planar again for the transforms): 0.82-0.90x the spread at 0.8-2.3
+# support points a grid point (phi_2.2 with 1255 and 12 550 tracers), 0.66-0.81x at 5.5-9.7
+# (phi_15), so taken from 0.75 (captured calls, 1 and 2 threads). The choice moves no bit.
+SPREAD_LANE_POINTS = 0.75
 
 
 def prefetch_lines(u) -> int:
@@ -167,6 +183,7 @@ class FCM:
         self._items = None
         self._active = None  # set_positions(active=): the particles with tables
         self._by_plane = None
+        self._lanes = {}  # the interleaved fields of the gathers and spreads, by dtype (_lane_buffer)
         self.coarse_accuracy = float(coarse_accuracy)
         self.coarse = self._make_coarse(planning, threads, two_grid, precision)
         self.dense_rigidity = None  # use_dense_rigidity: the coarse map as a matrix
@@ -190,6 +207,8 @@ class FCM:
         widths, which = np.unique(self.sigD, return_inverse=True)
         per_width = [[accuracy.support_halfwidth(s, h, self.tolerance) for h in self.h] for s in widths]
         self.m = np.array(per_width, dtype=np.int64).reshape(-1, 3)[np.asarray(which).reshape(-1)].reshape(N, 3)
+        self._points = np.prod(2 * self.m + 1, axis=1)  # each support's grid points (LANE_POINTS)
+        self._points_total = int(self._points.sum())
         w = 2 * int(self.m.max(initial=1)) + 1
         self._tabD = np.zeros((N, 3, w))
         self._tabT = np.zeros((N, 3, w))
@@ -325,30 +344,19 @@ class FCM:
         self._check_active(useD | useG | useT, useT | useG)
         out = np.empty(self.stokes.real.shape, self.stokes.real_dtype) if out is None else out
         t0 = time.perf_counter()
-        kernels.zero(out)
         if self._planes is None:
             self._planes = self._plane_lists()
         ptr, part, offs = self._planes
-        kernels.spread_idx(
-            out,
-            ptr,
-            part,
-            offs,
-            self._idx,
-            self.m,
-            self._tabD,
-            self._tabT,
-            self._dist,
-            self.sigD,
-            self.sigT,
-            F,
-            G,
-            S,
-            H,
-            useD,
-            useG,
-            useT,
-        )
+        forcing = (self._idx, self.m, self._tabD, self._tabT, self._dist, self.sigD, self.sigT, F, G, S, H)
+        points = int(self._points[useD | useG | useT].sum())
+        if points >= SPREAD_LANE_POINTS * math.prod(self.stokes.grid):
+            w = self._lane_buffer(out.dtype)
+            kernels.zero(w)
+            kernels.spread_lanes(w, ptr, part, offs, *forcing, useD, useG, useT)
+            kernels.deinterleave_components(w, out)
+        else:
+            kernels.zero(out)
+            kernels.spread_idx(out, ptr, part, offs, *forcing, useD, useG, useT)
         self.timers["spread"] += time.perf_counter() - t0
         self.counts["spread"] += 1
         return out
@@ -437,56 +445,62 @@ class FCM:
 
     def average_velocity(self, u, background=None):
         """V = ∫ u Δ of every particle (of u + background if given), no M: by particle in
-        the order of their supports' first plane (kernels.gather_velocities), for many small
-        supports."""
+        the order of their supports' first plane, for many small supports."""
         self._check_active(np.ones(self.N, bool))
         if self._by_plane is None:
             # the supports' first planes (which start below 0 where they wrap), counted from the lowest
             keys = self._start[:, 0] * self.stokes.grid[1] + self._start[:, 1]
             low = int(keys.min(initial=0))
             self._by_plane = kernels.stable_order(keys - low, int(keys.max(initial=0)) - low + 1)
+        sel = self._by_plane
+        if not self._lanes_pay(sel, background):
+            return self._gather_by_particle(u, background, sel, np.zeros(self.N, bool))[0]
         t0 = time.perf_counter()
         V = np.zeros((self.N, 3))
-        kernels.gather_velocities(
-            u,
-            u if background is None else background,
-            background is not None,
-            self._by_plane,
-            self._idx,
-            self.m,
-            self._tabD,
-            self.stokes.cell_volume,
-            V,
-        )
+        w = self._interleave(u, background)
+        kernels.gather_velocities(w, sel, self._idx, self.m, self._tabD, self.stokes.cell_volume, V)
         self.timers["gather"] += time.perf_counter() - t0
         self.counts["gather"] += 1
         return V
 
+    def _lanes_pay(self, sel, background) -> bool:
+        """Whether the gathers of `sel` go through the interleaved flow (LANE_POINTS)."""
+        need = LANE_POINTS_BACKGROUND if background is not None else LANE_POINTS
+        points = self._points_total if sel.size == self.N else int(self._points[sel].sum())
+        return points >= need * math.prod(self.stokes.grid)
+
+    def _lane_buffer(self, dtype):
+        """A field of this grid with its components side by side at each point (x, y, z, 4),
+        one per dtype, shared by the gathers and spreads (each done with it on return)."""
+        dtype = np.dtype(dtype)
+        w = self._lanes.get(dtype)
+        if w is None:
+            w = self._lanes[dtype] = np.empty(tuple(self.stokes.grid) + (lanes.LANES,), dtype)
+        return w
+
+    def _interleave(self, u, background):
+        """u (+ background, summed in float64 as gather_moments sums them) interleaved."""
+        w = self._lane_buffer(np.float64 if background is not None else u.dtype)
+        kernels.interleave_components(u, u if background is None else background, background is not None, w)
+        return w
+
     def _gather_by_particle(self, u, background, sel, needM, needV=None):
-        """(V, M) by particle (kernels.gather_moments) of `sel`; V only where needV (default
-        every particle): the rigidity grids' strain-only gathers skip V's sums."""
-        needV = np.ones(self.N, bool) if needV is None else needV
+        """(V, M) by particle of `sel`; V only where needV (default every particle): the
+        rigidity grids' strain-only gathers skip V's sums. From the interleaved flow
+        (kernels.gather_moments_lanes) where that pays, else from u (gather_moments): the
+        same bits either way."""
+        needV = np.asarray(np.ones(self.N, bool) if needV is None else needV, np.bool_)
+        needM = np.asarray(needM, np.bool_)
         t0 = time.perf_counter()
         V = np.zeros((self.N, 3))
         M = np.zeros((self.N, 3, 3))
-        kernels.gather_moments(
-            u,
-            u if background is None else background,
-            background is not None,
-            sel,
-            self._idx,
-            self.m,
-            self._tabD,
-            self._tabT,
-            self._dist,
-            self.sigT,
-            np.asarray(needV, np.bool_),
-            np.asarray(needM, np.bool_),
-            self.stokes.cell_volume,
-            V,
-            M,
-            prefetch_lines(u),
-        )
+        tables = (sel, self._idx, self.m, self._tabD, self._tabT, self._dist, self.sigT, needV, needM)
+        dV = self.stokes.cell_volume
+        if self._lanes_pay(sel, background):
+            kernels.gather_moments_lanes(self._interleave(u, background), *tables, dV, V, M)
+        else:
+            b = u if background is None else background
+            kernels.gather_moments(u, b, background is not None, *tables, dV, V, M, prefetch_lines(u))
         self.timers["gather"] += time.perf_counter() - t0
         self.counts["gather"] += 1
         return V, M
@@ -929,6 +943,7 @@ class FCM:
             total += self._bg_fcm.memory_bytes() + sum(a.nbytes for a in self._bg_buffers[:2])
         if self.dense_rigidity is not None:
             total += self.dense_rigidity.memory_bytes()
+        total += sum(w.nbytes for w in self._lanes.values())
         return int(total)
 
 

@@ -20,8 +20,8 @@ A support wider than the box wraps onto itself, which sums the periodic images e
 Long kernels and long argument lists are Numba's constraint, not a design: a compiled
 kernel takes every table as an array argument (no closures over them, no objects
 without a jitclass), and a parallel loop's body stays in one function for Numba to
-compile it as one (spread_idx, _gather_item, gather_planes, gather_moments and
-gather_velocities are the ones over 60 lines).
+compile it as one (spread_idx, _gather_item, gather_planes and gather_moments are the
+ones over 60 lines).
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .lanes import line_moments4, line_strains4, line_sums4, spread_line4
 from .prefetch import prefetch4
 
 
@@ -197,6 +198,50 @@ def spread_idx(out, ptr, part, offs, idx, m, tabD, tabT, dist, sigD, sigT, F, G,
                     out[0, ix, iy, iz] += f0
                     out[1, ix, iy, iz] += f1
                     out[2, ix, iy, iz] += f2
+
+
+@njit(cache=True, parallel=True)
+def spread_lanes(w, ptr, part, offs, idx, m, tabD, tabT, dist, sigD, sigT, F, G, S, H, useD, useG, useT):
+    """spread_idx into the interleaved force density w (x, y, z, 4; zero on entry; its
+    components planar again by deinterleave_components), each z-line's three sums in
+    four lanes (lanes.spread_line4): the same operations in the same order at every point,
+    so the same bits."""
+    nx = w.shape[0]
+    for ix in prange(nx):
+        coef = np.zeros((8, 4))  # F, Gx, Gy, Gz, Sx, Sy, Sz, H: the fourth lane stays zero
+        for e in range(ptr[ix], ptr[ix + 1]):
+            p = part[e]
+            if not (useD[p] or useG[p] or useT[p]):
+                continue
+            jx = offs[e]
+            dx = dist[p, 0, jx]
+            gDx = tabD[p, 0, jx]
+            gTx = tabT[p, 0, jx]
+            iD2 = 1.0 / sigD[p] ** 2
+            iT2 = 1.0 / sigT[p] ** 2
+            iT4 = iT2 * iT2
+            for c in range(3):
+                coef[0, c] = F[p, c]
+                coef[7, c] = H[p, c]
+                for a in range(3):
+                    # spread_idx's g_ab, s_ab: the upper triangle's entry for both (a, b) and (b, a)
+                    coef[1 + a, c] = G[p, min(a, c), max(a, c)] * iD2
+                    coef[4 + a, c] = S[p, min(a, c), max(a, c)] * iT2
+            for jy in range(2 * m[p, 1] + 1):
+                spread_line4(
+                    w, ix, idx[p, 1, jy], idx, tabD, tabT, dist, p, 2 * m[p, 2] + 1, coef, useD[p], useG[p], useT[p],
+                    gDx * tabD[p, 1, jy], gTx * tabT[p, 1, jy], dx, dist[p, 1, jy], iT2, iT4,
+                )  # fmt: skip
+
+
+@njit(cache=True, parallel=True)
+def deinterleave_components(w, out):
+    """out[c, i, j, k] = w[i, j, k, c]: interleave_components undone (the fourth lane dropped)."""
+    for i in prange(w.shape[0]):
+        for j in range(w.shape[1]):
+            for k in range(w.shape[2]):
+                for c in range(3):
+                    out[c, i, j, k] = w[i, j, k, c]
 
 
 @njit(cache=True, parallel=True)
@@ -697,23 +742,101 @@ def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needV, needM
 
 
 @njit(cache=True, parallel=True)
-def gather_velocities(u, b, useb, sel, idx, m, tabD, dV, V):
-    """V_p = ∫ (u [+ b]) Δ_p of the particles `sel`, parallel over them: gather_moments
-    without the moments, bit for bit its V (the same products summed in the same order).
+def gather_moments_lanes(w, sel, idx, m, tabD, tabT, dist, sigT, needV, needM, dV, V, M):
+    """gather_moments from the interleaved flow w (interleave_components), each z-line's nine
+    sums in three vector chains (lanes.line_moments4): the same products summed in the same
+    order, so V and M bit for bit gather_moments'; where a particle needs no V its Δ chain
+    is not summed (lanes.line_strains4), where it needs no M its Θ chains are summed and
+    dropped, as gather_moments' zeros leave its V (M) zero. No
+    prefetch: a line is one contiguous run here, which the hardware's prefetch follows
+    (ahead = 1, 2 or 4 cost 1.00-1.10x on phi_5's and phi_15's captured calls)."""
+    for e in prange(sel.size):
+        p = sel[e]
+        nV = needV[p]
+        nM = needM[p]
+        iT2 = 1.0 / sigT[p] ** 2
+        wx = 2 * m[p, 0] + 1
+        wy = 2 * m[p, 1] + 1
+        wz = 2 * m[p, 2] + 1
+        acc = np.zeros(12)
+        ya = np.zeros(9)
+        for jx in range(wx):
+            ix = idx[p, 0, jx]
+            for c in range(9):
+                ya[c] = 0.0
+            y0 = 0.0
+            y1 = 0.0
+            y2 = 0.0
+            for jy in range(wy):
+                iy = idx[p, 1, jy]
+                if nV:
+                    l0, l1, l2, _, t0, t1, t2, _, z0, z1, z2, _ = line_moments4(w, ix, iy, idx, tabD, tabT, dist, p, wz)
+                else:
+                    t0, t1, t2, _, z0, z1, z2, _ = line_strains4(w, ix, iy, idx, tabT, dist, p, wz)
+                    l0 = l1 = l2 = 0.0
+                if nV:
+                    gy = tabD[p, 1, jy]
+                    y0 += gy * l0
+                    y1 += gy * l1
+                    y2 += gy * l2
+                if nM:
+                    ty = tabT[p, 1, jy]
+                    dy = dist[p, 1, jy]
+                    ya[0] += ty * t0
+                    ya[1] += ty * t1
+                    ya[2] += ty * t2
+                    ya[3] += ty * dy * t0
+                    ya[4] += ty * dy * t1
+                    ya[5] += ty * dy * t2
+                    ya[6] += ty * z0
+                    ya[7] += ty * z1
+                    ya[8] += ty * z2
+            gx = tabD[p, 0, jx]
+            acc[0] += gx * y0
+            acc[1] += gx * y1
+            acc[2] += gx * y2
+            if nM:
+                tx = tabT[p, 0, jx] * iT2
+                dx = dist[p, 0, jx]
+                for c in range(3):
+                    acc[3 + 3 * c] += tx * dx * ya[c]
+                    acc[4 + 3 * c] += tx * ya[3 + c]
+                    acc[5 + 3 * c] += tx * ya[6 + c]
+        for c in range(3):
+            V[p, c] = acc[c] * dV
+        for a in range(3):
+            for c in range(3):
+                M[p, a, c] = acc[3 + 3 * a + c] * dV
 
-    A support that does not wrap in z reads its lines straight from u's rows, without the
-    index table: 1.14-1.16x gather_moments in the same order for the fast method's 1255
-    and 12 550 tracers (9³ points each on 72³; benchmarks/results/gather_velocities.txt),
-    which pays for M's branches and the z indirection at every point.
+
+@njit(cache=True, parallel=True)
+def interleave_components(u, b, useb, w):
+    """w[i, j, k, c] = u[c, i, j, k] (+ b[c, i, j, k], in float64 as the gathers add them),
+    w[..., 3] = 0: the three components side by side at each point, for gather_velocities."""
+    for i in prange(u.shape[1]):
+        for j in range(u.shape[2]):
+            for k in range(u.shape[3]):
+                for c in range(3):
+                    if useb:
+                        w[i, j, k, c] = np.float64(u[c, i, j, k]) + b[c, i, j, k]
+                    else:
+                        w[i, j, k, c] = u[c, i, j, k]
+                w[i, j, k, 3] = 0.0
+
+
+@njit(cache=True, parallel=True)
+def gather_velocities(w, sel, idx, m, tabD, dV, V):
+    """V_p = ∫ u Δ_p of the particles `sel`, parallel over them, from the interleaved flow w
+    (interleave_components): gather_moments without the moments, bit for bit its V (the
+    same products summed in the same order), each z-line's three sums in one vector chain
+    (lanes.line_sums4): 0.5x the scalar loop on the fast method's 12 550 tracers (9³ points
+    each on 72³; benchmarks/results/four_lanes_2026-12-25.txt).
     """
-    nz = u.shape[3]
     for e in prange(sel.size):
         p = sel[e]
         wx = 2 * m[p, 0] + 1
         wy = 2 * m[p, 1] + 1
         wz = 2 * m[p, 2] + 1
-        z0 = idx[p, 2, 0]
-        straight = z0 + wz <= nz and idx[p, 2, wz - 1] == z0 + wz - 1
         s0 = 0.0
         s1 = 0.0
         s2 = 0.0
@@ -723,23 +846,7 @@ def gather_velocities(u, b, useb, sel, idx, m, tabD, dV, V):
             y1 = 0.0
             y2 = 0.0
             for jy in range(wy):
-                iy = idx[p, 1, jy]
-                l0 = 0.0
-                l1 = 0.0
-                l2 = 0.0
-                for jz in range(wz):
-                    iz = z0 + jz if straight else idx[p, 2, jz]
-                    a0 = np.float64(u[0, ix, iy, iz])
-                    a1 = np.float64(u[1, ix, iy, iz])
-                    a2 = np.float64(u[2, ix, iy, iz])
-                    if useb:
-                        a0 += b[0, ix, iy, iz]
-                        a1 += b[1, ix, iy, iz]
-                        a2 += b[2, ix, iy, iz]
-                    g = tabD[p, 2, jz]
-                    l0 += g * a0
-                    l1 += g * a1
-                    l2 += g * a2
+                l0, l1, l2, _ = line_sums4(w, ix, idx[p, 1, jy], idx, tabD, p, wz)
                 gy = tabD[p, 1, jy]
                 y0 += gy * l0
                 y1 += gy * l1
