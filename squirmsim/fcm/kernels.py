@@ -635,6 +635,48 @@ def _prefetch_line(u, b, useb, idx, p, wy, wz, line):
             prefetch4(b, c, ix, iy, z1)
 
 
+@njit(cache=True, inline="always")
+def _line_into_plane(ya, tabT, dist, p, jy, t0, t1, t2, z0, z1, z2):
+    """A z-line's Θ sums into its x-plane's (gather_moments): (u_i Θ) summed over the line,
+    times Θy and Θy dy; (u_i Θ dz) times Θy."""
+    ty = tabT[p, 1, jy]
+    dy = dist[p, 1, jy]
+    ya[0] += ty * t0
+    ya[1] += ty * t1
+    ya[2] += ty * t2
+    ya[3] += ty * dy * t0
+    ya[4] += ty * dy * t1
+    ya[5] += ty * dy * t2
+    ya[6] += ty * z0
+    ya[7] += ty * z1
+    ya[8] += ty * z2
+
+
+@njit(cache=True, inline="always")
+def _plane_into_sums(acc, y0, y1, y2, ya, tabD, tabT, dist, iT2, p, jx, nM):
+    """An x-plane's sums into V's three and, where nM, M's nine (gather_moments)."""
+    gx = tabD[p, 0, jx]
+    acc[0] += gx * y0
+    acc[1] += gx * y1
+    acc[2] += gx * y2
+    if nM:
+        tx = tabT[p, 0, jx] * iT2
+        dx = dist[p, 0, jx]
+        for c in range(3):
+            acc[3 + 3 * c] += tx * dx * ya[c]
+            acc[4 + 3 * c] += tx * ya[3 + c]
+            acc[5 + 3 * c] += tx * ya[6 + c]
+
+
+@njit(cache=True, inline="always")
+def _store_moments(acc, dV, V, M, p):
+    for c in range(3):
+        V[p, c] = acc[c] * dV
+    for a in range(3):
+        for c in range(3):
+            M[p, a, c] = acc[3 + 3 * a + c] * dV
+
+
 @njit(cache=True, parallel=True)
 def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needV, needM, dV, V, M, ahead=0):
     """Where needV[p], V_p = ∫ (u [+ b]) Δ_p (else 0), and where needM[p], M_p,ij =
@@ -711,34 +753,9 @@ def gather_moments(u, b, useb, sel, idx, m, tabD, tabT, dist, sigT, needV, needM
                 y1 += gy * l1
                 y2 += gy * l2
                 if nM:
-                    ty = tabT[p, 1, jy]
-                    dy = dist[p, 1, jy]
-                    # (u_i Θ) summed over the line, times Θy and Θy dy; (u_i Θ dz) times Θy
-                    ya[0] += ty * t0
-                    ya[1] += ty * t1
-                    ya[2] += ty * t2
-                    ya[3] += ty * dy * t0
-                    ya[4] += ty * dy * t1
-                    ya[5] += ty * dy * t2
-                    ya[6] += ty * z0
-                    ya[7] += ty * z1
-                    ya[8] += ty * z2
-            gx = tabD[p, 0, jx]
-            acc[0] += gx * y0
-            acc[1] += gx * y1
-            acc[2] += gx * y2
-            if nM:
-                tx = tabT[p, 0, jx] * iT2
-                dx = dist[p, 0, jx]
-                for c in range(3):
-                    acc[3 + 3 * c] += tx * dx * ya[c]
-                    acc[4 + 3 * c] += tx * ya[3 + c]
-                    acc[5 + 3 * c] += tx * ya[6 + c]
-        for c in range(3):
-            V[p, c] = acc[c] * dV
-        for a in range(3):
-            for c in range(3):
-                M[p, a, c] = acc[3 + 3 * a + c] * dV
+                    _line_into_plane(ya, tabT, dist, p, jy, t0, t1, t2, z0, z1, z2)
+            _plane_into_sums(acc, y0, y1, y2, ya, tabD, tabT, dist, iT2, p, jx, nM)
+        _store_moments(acc, dV, V, M, p)
 
 
 @njit(cache=True, parallel=True)
@@ -747,9 +764,11 @@ def gather_moments_lanes(w, sel, idx, m, tabD, tabT, dist, sigT, needV, needM, d
     sums in three vector chains (lanes.line_moments4): the same products summed in the same
     order, so V and M bit for bit gather_moments'; where a particle needs no V its Δ chain
     is not summed (lanes.line_strains4), where it needs no M its Θ chains are summed and
-    dropped, as gather_moments' zeros leave its V (M) zero. No
-    prefetch: a line is one contiguous run here, which the hardware's prefetch follows
-    (ahead = 1, 2 or 4 cost 1.00-1.10x on phi_5's and phi_15's captured calls)."""
+    dropped, as gather_moments' zeros leave its V (M) zero.
+
+    No prefetch: a line is one contiguous run here, which the hardware's prefetch follows
+    (gather_moments' prefetch 1, 2 or 4 lines ahead cost 1.01-1.15x on phi_5's captured
+    calls, 1 and 2 threads)."""
     for e in prange(sel.size):
         p = sel[e]
         nV = needV[p]
@@ -780,33 +799,9 @@ def gather_moments_lanes(w, sel, idx, m, tabD, tabT, dist, sigT, needV, needM, d
                     y1 += gy * l1
                     y2 += gy * l2
                 if nM:
-                    ty = tabT[p, 1, jy]
-                    dy = dist[p, 1, jy]
-                    ya[0] += ty * t0
-                    ya[1] += ty * t1
-                    ya[2] += ty * t2
-                    ya[3] += ty * dy * t0
-                    ya[4] += ty * dy * t1
-                    ya[5] += ty * dy * t2
-                    ya[6] += ty * z0
-                    ya[7] += ty * z1
-                    ya[8] += ty * z2
-            gx = tabD[p, 0, jx]
-            acc[0] += gx * y0
-            acc[1] += gx * y1
-            acc[2] += gx * y2
-            if nM:
-                tx = tabT[p, 0, jx] * iT2
-                dx = dist[p, 0, jx]
-                for c in range(3):
-                    acc[3 + 3 * c] += tx * dx * ya[c]
-                    acc[4 + 3 * c] += tx * ya[3 + c]
-                    acc[5 + 3 * c] += tx * ya[6 + c]
-        for c in range(3):
-            V[p, c] = acc[c] * dV
-        for a in range(3):
-            for c in range(3):
-                M[p, a, c] = acc[3 + 3 * a + c] * dV
+                    _line_into_plane(ya, tabT, dist, p, jy, t0, t1, t2, z0, z1, z2)
+            _plane_into_sums(acc, y0, y1, y2, ya, tabD, tabT, dist, iT2, p, jx, nM)
+        _store_moments(acc, dV, V, M, p)
 
 
 @njit(cache=True, parallel=True)

@@ -1,4 +1,4 @@
-"""Four-lane line sums for the tracers' gathers (LLVM vector arithmetic, from Numba).
+"""Four-lane line sums for the gathers and spreads (LLVM vector arithmetic, from Numba).
 
 A tracer's velocity is a sum over its support of g_x g_y g_z u_c: per z-line, three
 chains l_c = g_0 u_c(0) + g_1 u_c(1) + ..., one per component. Numba compiles each chain
@@ -11,8 +11,9 @@ no reassociation), so the sums, and their bits, are unchanged. The squirmers' ga
 (V and M) sum three chains a line, with the weights g_z (Δ), t_z and t_z d_z (Θ):
 line_moments4; the spread adds a point's three force components at once: spread_line4.
 
-Numba's cache keys a kernel on its own file: after changing this module, touch
-kernels.py (or clear its __pycache__), or its cached kernels keep the old code.
+Numba's cache keys a kernel on the contents of its own file: after a change to this
+module, clear squirmsim/fcm/__pycache__/kernels.*, or the kernels of kernels.py cached
+before it keep the old code.
 """
 
 from __future__ import annotations
@@ -36,6 +37,32 @@ def _flow_field(w):
     return isinstance(w, types.Array) and w.ndim == 4 and w.dtype in (types.float32, types.float64)
 
 
+def _item_pointer(context, builder, signature, args, k, indices):
+    """A pointer to args[k][indices] (an array argument; indices in range)."""
+    ary = context.make_array(signature.args[k])(context, builder, args[k])
+    return cgutils.get_item_pointer(context, builder, signature.args[k], ary, indices, wraparound=False)
+
+
+def _open_loop(builder, intp, name):
+    """A loop over j = 0, 1, ... entered here: (entry block, loop block, exit block, j)."""
+    entry = builder.basic_block
+    loop = builder.append_basic_block(f"{name}.loop")
+    done = builder.append_basic_block(f"{name}.done")
+    builder.branch(loop)
+    builder.position_at_end(loop)
+    j = builder.phi(intp)
+    j.add_incoming(ir.Constant(intp, 0), entry)
+    return entry, loop, done, j
+
+
+def _close_loop(builder, intp, loop, done, j, n):
+    """The loop's step and test (j + 1 < n: the body runs at least once); continues after it."""
+    j1 = builder.add(j, ir.Constant(intp, 1))
+    j.add_incoming(j1, loop)
+    builder.cbranch(builder.icmp_signed("<", j1, n), loop, done)
+    builder.position_at_end(done)
+
+
 def _emit_line(context, builder, signature, args, tables, chains, weights):
     """The loop over a z-line shared by the intrinsics: args (w, ix, iy, idx, *tables, p, n);
     weights(builder, j, rows) gives the `chains` scalar weights at point j from the rows
@@ -47,8 +74,7 @@ def _emit_line(context, builder, signature, args, tables, chains, weights):
     zero, two = ir.Constant(intp, 0), ir.Constant(intp, 2)
 
     def pointer(k, indices):
-        ary = context.make_array(signature.args[k])(context, builder, args[k])
-        return cgutils.get_item_pointer(context, builder, signature.args[k], ary, indices, wraparound=False)
+        return _item_pointer(context, builder, signature, args, k, indices)
 
     row = pointer(0, [ixv, iyv, zero, zero])
     zrow = pointer(3, [pv, two, zero])
@@ -56,13 +82,7 @@ def _emit_line(context, builder, signature, args, tables, chains, weights):
     single = wty.dtype == types.float32
     vd = ir.VectorType(ir.DoubleType(), LANES)
     vw = ir.VectorType(context.get_value_type(wty.dtype), LANES)
-    entry = builder.basic_block
-    loop = builder.append_basic_block("lanes.loop")
-    done = builder.append_basic_block("lanes.done")
-    builder.branch(loop)
-    builder.position_at_end(loop)
-    j = builder.phi(intp)
-    j.add_incoming(zero, entry)
+    entry, loop, done, j = _open_loop(builder, intp, "lanes")
     accs = [builder.phi(vd) for _ in range(chains)]
     for acc in accs:
         acc.add_incoming(ir.Constant(vd, [0.0] * LANES), entry)
@@ -75,12 +95,9 @@ def _emit_line(context, builder, signature, args, tables, chains, weights):
     if single:
         x = builder.fpext(x, vd)
     nxt = [builder.fadd(acc, builder.fmul(_splat(builder, g, vd), x)) for acc, g in zip(accs, ws)]
-    j1 = builder.add(j, ir.Constant(intp, 1))
-    j.add_incoming(j1, loop)
     for acc, v in zip(accs, nxt):
         acc.add_incoming(v, loop)
-    builder.cbranch(builder.icmp_signed("<", j1, nv), loop, done)
-    builder.position_at_end(done)
+    _close_loop(builder, intp, loop, done, j, nv)
     return nxt
 
 
@@ -146,8 +163,7 @@ def spread_line4(typingctx, w, ix, iy, idx, tabD, tabT, dist, p, n, coef, uD, uG
         zero, two = ir.Constant(intp, 0), ir.Constant(intp, 2)
 
         def pointer(k, indices):
-            ary = context.make_array(signature.args[k])(context, builder, args[k])
-            return cgutils.get_item_pointer(context, builder, signature.args[k], ary, indices, wraparound=False)
+            return _item_pointer(context, builder, signature, args, k, indices)
 
         row = pointer(0, [ixv, iyv, zero, zero])
         zrow, drow, trow, xrow = (pointer(k, [pv, two, zero]) for k in (3, 4, 5, 6))
@@ -166,13 +182,7 @@ def spread_line4(typingctx, w, ix, iy, idx, tabD, tabT, dist, p, n, coef, uD, uG
         dxy2 = builder.fadd(builder.fmul(dx_, dx_), builder.fmul(dy_, dy_))
         three_iT2 = builder.fmul(ir.Constant(f64, 3.0), iT2_)
         zv = ir.Constant(vd, [0.0] * LANES)
-        entry = builder.basic_block
-        loop = builder.append_basic_block("spread.loop")
-        done = builder.append_basic_block("spread.done")
-        builder.branch(loop)
-        builder.position_at_end(loop)
-        j = builder.phi(intp)
-        j.add_incoming(zero, entry)
+        _, loop, done, j = _open_loop(builder, intp, "spread")
         iz = builder.load(builder.gep(zrow, [j]))
         dz = builder.load(builder.gep(xrow, [j]))
         gD = builder.fmul(gDxy_, builder.load(builder.gep(drow, [j])))
@@ -188,10 +198,7 @@ def spread_line4(typingctx, w, ix, iy, idx, tabD, tabT, dist, p, n, coef, uD, uG
         old = builder.load(at, align=4 if single else 8)
         new = builder.fadd(builder.fpext(old, vd) if single else old, f)
         builder.store(builder.fptrunc(new, vw) if single else new, at, align=4 if single else 8)
-        j1 = builder.add(j, ir.Constant(intp, 1))
-        j.add_incoming(j1, loop)
-        builder.cbranch(builder.icmp_signed("<", j1, nv), loop, done)
-        builder.position_at_end(done)
+        _close_loop(builder, intp, loop, done, j, nv)
         return context.get_dummy_value()
 
     return sig, codegen
