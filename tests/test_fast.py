@@ -471,7 +471,11 @@ def test_small_increments_shared_by_both_stages():
     e.noise = None
     V0b = e.average(f)[0]
     e.noise = model.noise
-    assert np.allclose(V0[ns] - V0b[ns], a, rtol=0, atol=1e-12 * np.abs(a).max())
+    # the two solves round apart at the velocities' scale (6e-14 of 0.6 on an AMD EPYC),
+    # so that sets the tolerance; a missing or redrawn increment is off by ~|a| ~ 0.06
+    atol = 1e-12 * np.abs(V0[ns]).max()
+    assert atol < 1e-9 * np.abs(a).max()
+    assert np.allclose(V0[ns] - V0b[ns], a, rtol=0, atol=atol)
     assert np.array_equal(V0[e.il], V0b[e.il])
     p = np.zeros((len(Y), 3))
     p[:2] = [[0, 0, 1], [1, 0, 0]]
