@@ -12,11 +12,15 @@ import os as _os
 
 __version__ = "0.1.0"  # the one place the version is written (pyproject reads it)
 
-# Numba's OpenMP layer spins idle threads by default; next to FFTW's own threads on a
-# few cores that made every small parallel kernel slow by an order of magnitude
-# (README, "Reproducibility"). Passive waiting must be set before libgomp loads, so it is the one
-# thing importing squirmsim changes; a value already set (by the user) is kept.
+# Numba's OpenMP layer spins idle threads by default (300 000 spins); next to FFTW's own
+# threads on a few cores that made every small parallel kernel slow by an order of
+# magnitude (README, "Reproducibility"). Passive waiting alone (0 spins) costs a wake-up of
+# the team, ~70 us, at every parallel kernel and threaded transform instead: 3000 spins
+# catch the next kernel of a short step and still leave the core to FFTW's threads
+# (benchmarks/omp_wait.py). Both must be set before libgomp loads, so they are the only
+# things importing squirmsim changes; values already set (by the user) are kept.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+_os.environ.setdefault("GOMP_SPINCOUNT", "3000")
 
 _API = {
     "Simulation": "api",

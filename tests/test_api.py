@@ -193,11 +193,13 @@ def test_threads_are_scoped():
 
 def test_import_is_light_and_has_no_side_effects_beyond_omp_wait():
     code = (
-        "import os, sys; os.environ.pop('OMP_WAIT_POLICY', None); env = dict(os.environ); "
-        "import squirmsim; "
+        "import os, sys; os.environ.pop('OMP_WAIT_POLICY', None); os.environ['GOMP_SPINCOUNT'] = '7'; "
+        "env = dict(os.environ); import squirmsim; "
         "assert 'numba' not in sys.modules and 'pyfftw' not in sys.modules, 'heavy import'; "
         "changed = {k for k in set(env) | set(os.environ) if env.get(k) != os.environ.get(k)}; "
-        "assert changed == {'OMP_WAIT_POLICY'}, changed; print(squirmsim.__version__)"
+        "assert changed == {'OMP_WAIT_POLICY'}, changed; assert os.environ['GOMP_SPINCOUNT'] == '7'; "
+        "os.environ.pop('GOMP_SPINCOUNT'); import importlib; importlib.reload(squirmsim); "
+        "assert os.environ['GOMP_SPINCOUNT'] == '3000'; print(squirmsim.__version__)"
     )
     r = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}

@@ -718,3 +718,28 @@ def test_tables_of_the_active_particles_only():
         part.average(uf)
     part.activate([1, 3])
     assert np.array_equal(part.flow(F=F0), full.flow(F=F0))
+
+
+def test_positions_wrap_into_the_box_as_np_mod_does():
+    """kernels.wrap_into_box is np.mod(Y, box) to the bit, on the values where a wrap can
+    round: a tiny negative coordinate (which lands on the edge itself), -0.0, exact
+    multiples of the edge, coordinates many boxes out, on an uneven box."""
+    from squirmsim.fcm import kernels
+
+    box = np.array([115.0, 57.5, 23.0 / 3.0])
+    rng = np.random.default_rng(7)
+    Y = rng.uniform(-5, 5, (4000, 3)) * box
+    Y[:12] = [
+        [-1e-17, -0.0, 0.0],
+        [115.0, 57.5, 23.0 / 3.0],
+        [-115.0, -57.5, -23.0 / 3.0],
+        [230.0, -1e-300, 5e-324],
+        [-5e-324, 1e17, -1e17],
+        [np.nextafter(115.0, 0), np.nextafter(57.5, 1e3), np.nextafter(0.0, -1)],
+        *rng.uniform(-1e6, 1e6, (6, 3)),
+    ]
+    got = kernels.wrap_into_box(Y, box)
+    ref = np.mod(Y, box)
+    assert np.array_equal(got.view(np.int64), ref.view(np.int64))  # -0.0 and 0.0 apart
+    assert got[0, 0] == box[0]  # -1e-17 wraps onto the edge itself
+    assert not np.shares_memory(got, Y)

@@ -268,10 +268,10 @@ class FCM:
         averaged until the next call (the others' forcing must be zero and they must not be
         asked for averages); default all."""
         t0 = time.perf_counter()
-        Y = np.mod(np.asarray(Y, float), self.box)
+        Y = np.asarray(Y, float)
         if Y.shape != (self.N, 3):  # the kernels index without bounds checks
             raise ValueError(f"positions must have shape ({self.N}, 3), not {Y.shape}")
-        self.positions = Y
+        self.positions = kernels.wrap_into_box(Y, self.box)
         self._by_plane = None  # average_velocity's visiting order, made on its first call
         self._active = None if active is None else np.zeros(self.N, bool)
         sel = np.arange(self.N) if active is None else np.asarray(active, np.int64)

@@ -423,10 +423,10 @@ class FastFCM:
 
     # --- configuration ---------------------------------------------------------------
     def set_positions(self, Y):
-        Y = np.mod(np.asarray(Y, float), self.box)
-        if Y.shape != (self.N, 3):
+        Y = np.asarray(Y, float)
+        if Y.shape != (self.N, 3):  # the kernels index without bounds checks
             raise ValueError(f"positions must have shape ({self.N}, 3), not {Y.shape}")
-        self.positions = Y
+        self.positions = Y = kernels.wrap_into_box(Y, self.box)
         t0 = time.perf_counter()
         Ys = Y[self.isml]
         for g in self.groups:

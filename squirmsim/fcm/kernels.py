@@ -315,6 +315,20 @@ def zero(y):
 
 
 @njit(cache=True)
+def wrap_into_box(Y, box):
+    """Y modulo the box edges, as np.mod(Y, box) gives it to the bit: a float's % in Numba
+    is Python's (fmod, then the edge added where the signs differ; -1e-17 wraps onto the
+    edge itself, -0.0 to +0.0). A coordinate already inside, 0 < y < L, is its own
+    remainder (fmod is exact), so only the others pay for fmod's libm call."""
+    out = np.empty(Y.shape)
+    for i in range(Y.shape[0]):
+        for c in range(3):
+            y = Y[i, c]
+            out[i, c] = y if 0.0 < y < box[c] else y % box[c]
+    return out
+
+
+@njit(cache=True)
 def plane_items(m, N):
     """Work items of a gather: one per (particle, x-offset of its support), in particle order.
 

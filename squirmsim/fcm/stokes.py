@@ -42,6 +42,14 @@ SLABS = 8
 # are within noise of one slab's (benchmarks/fast_kernels.py, docs/fast_method.md "Speed").
 SMALL_GRID_POINTS = 2**19
 SMALL_GRID_SLABS = 2
+# Estimate plans on grids up to this many points run on one thread whatever `threads` is.
+# A threaded FFTW call wakes its own OpenMP team (pyFFTW bundles a libgomp of its own,
+# beside Numba's): with passive waiting alone that cost ~230 us a forward and backward pair
+# on 2 cores, against 10 us on one thread at 12^3 and 150 at 32^3; with squirmsim's 3000
+# spins, in a step whose Numba kernels alternate with the transforms, one thread was
+# 0.75-1.11x the threaded step at 12^3-32^3 (benchmarks/results/estimate_serial_*.txt).
+# An estimate plan's arithmetic does not depend on its thread count: this moves no bit.
+ESTIMATE_SERIAL_POINTS = 32**3
 
 
 def slab_count(shape) -> int:
@@ -257,9 +265,10 @@ class SpectralStokes:
         # 3-D array than for the batched 4-D one (measured when the engine was written;
         # the measured-plan path above is the one the paper scenes use).
         fl = ("FFTW_ESTIMATE", "FFTW_DESTROY_INPUT")
-        fwd = [pyfftw.FFTW(real[c], spec[c], axes=(0, 1, 2), threads=self.threads, flags=fl) for c in range(3)]
+        th = 1 if nx * ny * nz <= ESTIMATE_SERIAL_POINTS else self.threads
+        fwd = [pyfftw.FFTW(real[c], spec[c], axes=(0, 1, 2), threads=th, flags=fl) for c in range(3)]
         bwd = [
-            pyfftw.FFTW(spec[c], real[c], axes=(0, 1, 2), direction="FFTW_BACKWARD", threads=self.threads, flags=fl)
+            pyfftw.FFTW(spec[c], real[c], axes=(0, 1, 2), direction="FFTW_BACKWARD", threads=th, flags=fl)
             for c in range(3)
         ]
         return real, spec, _sequence(fwd), _sequence(bwd)
