@@ -25,7 +25,7 @@ import numpy as np
 import pyfftw
 
 from squirmsim import rng
-from squirmsim.fcm import dense_rigidity, engine, fast, fast_pairs, kernels, neighbours, noise, stokes
+from squirmsim.fcm import dense_rigidity, engine, fast, fast_pairs, kernels, neighbours, noise, split_rigidity, stokes
 from squirmsim.physics import steric
 from squirmsim.scene import load_scene
 from squirmsim.simulation import Simulation
@@ -46,7 +46,9 @@ def median_ms(fn, n=20, flush=False):
 
 
 def wrap(T, C, mod, name, key):
-    f = getattr(mod, name)
+    f = getattr(mod, name, None)
+    if f is None:  # a kernel of another revision than this script's
+        return
 
     def g(*a, **k):
         t0 = time.perf_counter()
@@ -72,6 +74,10 @@ def install_timers():
         (kernels, "index_tables", lambda *a: ()),
         (kernels, "plane_lists", lambda *a: ()),
         (dense_rigidity, "_fill", lambda *a: (a[0].shape[0],)),
+        (split_rigidity, "_near_blocks", lambda *a: ()),
+        (split_rigidity, "_tabulated_near_blocks", lambda *a: ()),
+        (split_rigidity, "_near_apply", lambda *a: ()),
+        (split_rigidity, "pairs_within", lambda *a: ()),
         (noise, "draw_colour", lambda *a: (a[0].shape[1],)),
         (fast, "_filter_into", lambda *a: (a[0].shape[1],)),
         (fast, "_filter", lambda *a: (a[0].shape[1],)),

@@ -90,6 +90,37 @@ def test_split_map_ablations_miss():
     assert rel(S.apply(p), ref) > 1e-2
 
 
+@pytest.mark.parametrize("start, bound", [(1.0, 3e-4), (3.0, 3e-6), (5.0, 1e-6)])
+def test_tabulated_near_blocks_are_the_closed_form(start, bound):
+    """The near blocks read from the radial tables against `_near_block`'s closed form, at
+    4000 random separations from `start` w to the cut-off: within `bound` of d. Against a
+    40-digit evaluation both are off by the same amount (the closed form's nested central
+    differences: 6e-5, 6e-6, 7e-7, 1e-7 of d at 1-2, 2-3, 3-5, 5-11 w; the table 9e-5, 5e-6,
+    8e-7, 6e-8; measured), so the bounds are that rounding's (measured here 1.3e-4, 8.7e-6
+    at 2-3 w, 3.0e-6, 4.5e-7). A table read one node off, or with C2 r² for C2 r⁴, is off
+    by > 1e-3 of d; pairs closer than the table's start take the closed form, bit for bit."""
+    from squirmsim.fcm import split_rigidity as sr
+
+    _, S = maps(configuration(8), 2e-5)
+    table, r0, inv_dr = S._near_table()
+    n = 4000
+    rng = np.random.default_rng(5)
+    r = rng.uniform(start * S.w, S.rc, n)
+    r[:20] = rng.uniform(0.3 * S.w, r0, 20)  # closer than the table: the closed form
+    u = rng.normal(size=(n, 3))
+    Y = np.full((2 * n, 3), 50.0)
+    Y[1::2] += r[:, None] * u / np.linalg.norm(u, axis=1)[:, None]
+    I, J = np.arange(0, 2 * n, 2), np.arange(1, 2 * n, 2)
+    want, got = np.empty((n, 5, 5)), np.empty((n, 5, 5))
+    args = (S.w, S.wf, S.xi2, S.eta, S.basis)
+    sr._near_blocks(Y, S.box, I, J, *args, want)
+    sr._tabulated_near_blocks(Y, S.box, I, J, table, r0, inv_dr, *args, got)
+    assert np.array_equal(got[:20], want[:20])
+    err = np.abs(got - want).max(axis=(1, 2)) / D_SELF
+    assert err[20:].max() < bound, err.max()
+    assert np.abs(want).max() > 1e-2 * D_SELF  # blocks large enough that the bound means something
+
+
 def test_fast_engine_splits_beyond_the_dense_limit():
     """A fast engine with more rigid particles than dense_max_rigid uses the split map and
     solves to the same velocities and stresslets as with the dense map (the CG tolerance)."""

@@ -25,6 +25,15 @@ each term the unbounded closed form of `dense_rigidity.free_block`, the w-deriva
 central difference (relative error ~1e-6). At x = 0 every term is isotropic with
 K_w(0) = -d (w/w₀)⁻³ scaled from the self-strain d of the Θ width w₀.
 
+Every term has free_block's form c0 δ_km + 2 c1 b_k·b_m + c2 q_k q_m (b_k = B_k x,
+q_k = xᵀ B_k x), so K_near has it too, with the same combination of the four widths'
+coefficients. Its radial functions C0, C1 r², C2 r⁴ are tabulated once per map on nodes
+w/NEAR_NODES_PER_WIDTH apart and read by four-point Lagrange interpolation (the block then
+costs three reads where the closed form costs twelve erf/exp pairs): the interpolation's
+error, ~(dr/w)⁴/100, is ~1e-9 of d, below the closed form's own rounding (its nested central
+differences, 1e-7–1e-5 of d at the near pairs' distances, measured); pairs closer than
+NEAR_TABLE_FROM w, which the barrier does not let squirmers reach, take the closed form.
+
 Cost per product: the coarse grid's solve (~8x fewer points than the Θ grid's for w_f = 2w)
 plus ~25 flops per near pair; per configuration: the pair list (cell list) and one 5×5
 block per near pair. Accuracy: the far grid meets a tolerance chosen by the caller; the
@@ -40,7 +49,8 @@ import numpy as np
 from numba import njit, prange
 
 from . import accuracy
-from .dense_rigidity import free_block
+from .dense_rigidity import free_block, strain_coefficients
+from .fast_pairs import _lagrange
 from .neighbours import _min_image, pairs_within
 
 # w_f = FAR_WIDTH_FACTOR * w: a grid ~2x coarser per axis than the Θ grid, near pairs within
@@ -88,6 +98,83 @@ def _near_blocks(Y, box, I, J, w, wf, xi2, eta, basis, blocks):
             for k in range(5):
                 for m in range(5):
                     blocks[e, k, m] = out[k, m]
+
+
+# The near kernel's radial tables (module doc): nodes w/NEAR_NODES_PER_WIDTH apart from
+# NEAR_TABLE_FROM w to the cut-off (measured against the closed form in
+# tests/test_split_rigidity.py::test_tabulated_near_blocks_are_the_closed_form)
+NEAR_NODES_PER_WIDTH = 64
+NEAR_TABLE_FROM = 1.0
+
+
+@njit(cache=True)
+def _fill_near_table(r, w, wf, xi2, eta, table):
+    """table (3, nr): C0, C1 r², C2 r⁴ of K_near (module doc) at the distances r, combined
+    from the four widths' strain coefficients as `_near_block` combines their blocks."""
+    h = 1e-3 * wf
+    c = 0.5 * xi2 / wf / (2.0 * h)
+    for n in range(r.size):
+        a0, a1, a2 = strain_coefficients(r[n], w, eta)
+        b0, b1, b2 = strain_coefficients(r[n], wf, eta)
+        p0, p1, p2 = strain_coefficients(r[n], wf + h, eta)
+        m0, m1, m2 = strain_coefficients(r[n], wf - h, eta)
+        r2 = r[n] * r[n]
+        table[0, n] = a0 - b0 + c * p0 - c * m0
+        table[1, n] = (a1 - b1 + c * p1 - c * m1) * r2
+        table[2, n] = (a2 - b2 + c * p2 - c * m2) * r2 * r2
+
+
+def near_table(w, wf, xi2, eta, rc):
+    """(table (3, nr), r0, 1/dr): node n at r0 + (n - 1) dr, from r0 = NEAR_TABLE_FROM w to
+    three nodes past rc (the interpolation reads nodes n - 1 .. n + 2)."""
+    dr = w / NEAR_NODES_PER_WIDTH
+    r0 = NEAR_TABLE_FROM * w
+    nr = int(math.ceil(max(rc - r0, 0.0) / dr)) + 4
+    r = r0 + (np.arange(nr) - 1.0) * dr
+    table = np.empty((3, nr))
+    _fill_near_table(r, w, wf, xi2, eta, table)
+    return table, r0, 1.0 / dr
+
+
+@njit(cache=True, parallel=True)
+def _tabulated_near_blocks(Y, box, I, J, table, r0, inv_dr, w, wf, xi2, eta, basis, blocks):
+    """`_near_blocks` from the radial tables (pairs closer than r0 from the closed form)."""
+    nchunk = (I.size + _NEAR_CHUNK - 1) // _NEAR_CHUNK
+    for ch in prange(nchunk):
+        t = np.empty((5, 5))
+        b = np.empty((5, 3))
+        q = np.empty(5)
+        out = np.empty((5, 5))
+        for e in range(ch * _NEAR_CHUNK, min(I.size, (ch + 1) * _NEAR_CHUNK)):
+            i, j = I[e], J[e]
+            x0 = _min_image(Y[i, 0] - Y[j, 0], box[0])
+            x1 = _min_image(Y[i, 1] - Y[j, 1], box[1])
+            x2 = _min_image(Y[i, 2] - Y[j, 2], box[2])
+            r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+            if r < r0:
+                _near_block(x0, x1, x2, w, wf, xi2, eta, basis, out, t, b, q)
+                for k in range(5):
+                    for m in range(5):
+                        blocks[e, k, m] = out[k, m]
+                continue
+            u = (r - r0) * inv_dr + 1.0
+            n = int(u)
+            s = u - n
+            c0 = _lagrange(table[0], n, s)
+            c1 = _lagrange(table[1], n, s)
+            c2 = _lagrange(table[2], n, s)
+            u0, u1, u2 = x0 / r, x1 / r, x2 / r
+            for k in range(5):
+                for a in range(3):
+                    b[k, a] = basis[k, a, 0] * u0 + basis[k, a, 1] * u1 + basis[k, a, 2] * u2
+                q[k] = u0 * b[k, 0] + u1 * b[k, 1] + u2 * b[k, 2]
+            for k in range(5):
+                for m in range(k, 5):
+                    v = 2.0 * c1 * (b[k, 0] * b[m, 0] + b[k, 1] * b[m, 1] + b[k, 2] * b[m, 2]) + c2 * q[k] * q[m]
+                    if k == m:
+                        v += c0
+                    blocks[e, k, m] = v
+                    blocks[e, m, k] = v
 
 
 @njit(cache=True)
@@ -159,6 +246,7 @@ class SplitRigidity:
         self.far = None
         self._key = None
         self.I = self.J = self.blocks = None
+        self._table_key = self._table = None
 
     def _far_engine(self, n):
         """The far grid's engine for n particles, its Green's function times (1 + k²ξ²/2)."""
@@ -182,8 +270,19 @@ class SplitRigidity:
         I, J = pairs_within(Y, self.box, self.rc)
         self.I, self.J = np.ascontiguousarray(I), np.ascontiguousarray(J)
         self.blocks = np.empty((self.I.size, 5, 5))
-        _near_blocks(Y, self.box, self.I, self.J, self.w, self.wf, self.xi2, self.eta, self.basis, self.blocks)
+        table, r0, inv_dr = self._near_table()
+        _tabulated_near_blocks(
+            Y, self.box, self.I, self.J, table, r0, inv_dr, self.w, self.wf, self.xi2, self.eta, self.basis, self.blocks
+        )
         self._key = key
+
+    def _near_table(self):
+        """The near kernel's radial tables, made again if a width changed (the tests' ablations)."""
+        key = (self.w, self.wf, self.xi2, self.eta, self.rc)
+        if self._table_key != key:
+            self._table = near_table(self.w, self.wf, self.xi2, self.eta, self.rc)
+            self._table_key = key
+        return self._table
 
     def apply(self, p):
         """B p for p (n, 5)."""
