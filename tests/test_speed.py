@@ -65,13 +65,22 @@ def rel(a, b):
     return np.abs(a - b).max() / np.abs(b).max()
 
 
-def test_measured_slab_plans_match_estimate_and_any_thread_count():
+@pytest.mark.parametrize("serial_points", [0, None])
+def test_measured_slab_plans_match_estimate_and_any_thread_count(serial_points, monkeypatch):
+    """With the slabs dealt to a pool of workers (serial_points 0) and, on this 40³ grid, run
+    on the caller's thread alone (stokes.SERIAL_SLAB_POINTS): the same bits at 1-3 threads."""
+    from squirmsim.fcm import stokes
+
+    if serial_points is not None:
+        monkeypatch.setattr(stokes, "SERIAL_SLAB_POINTS", serial_points)
     ref, _ = solve("estimate")
     one, _ = solve("measure", threads=1)
     assert rel(one.V, ref.V) < 1e-12
     assert rel(one.S, ref.S) < 1e-10
     for th in (2, 3):
-        other, _ = solve("measure", threads=th)
+        other, e = solve("measure", threads=th)
+        pooled = e.stokes._fwd.__self__._pool is not None  # the SlabTransforms of its plans
+        assert pooled == (serial_points == 0), (th, pooled)
         assert np.array_equal(other.V, one.V), th
         assert np.array_equal(other.S, one.S), th
 
@@ -743,3 +752,68 @@ def test_positions_wrap_into_the_box_as_np_mod_does():
     assert np.array_equal(got.view(np.int64), ref.view(np.int64))  # -0.0 and 0.0 apart
     assert got[0, 0] == box[0]  # -1e-17 wraps onto the edge itself
     assert not np.shares_memory(got, Y)
+
+
+def _slab_transforms(n=48, threads=2):
+    from squirmsim.fcm import stokes
+
+    real = pyfftw.empty_aligned((3, n, n, n), "float32")
+    spec = pyfftw.empty_aligned((3, n, n, n // 2 + 1), "complex64")
+    return stokes.SlabTransforms(real, spec, threads), real, spec
+
+
+def _fake_whole_plans(monkeypatch, t, ulp):
+    """pyfftw.FFTW replaced, for `_adopt_whole_plans`, by plans that run t's own slabs, one
+    output then moved by `ulp` units in the last place."""
+    from squirmsim.fcm import stokes
+
+    class Plan:
+        def __init__(self, inp, out, axes=None, threads=1, direction="FFTW_FORWARD", flags=()):
+            self.out, self.forward = out, direction == "FFTW_FORWARD"
+
+        def execute(self):
+            t._run(t._stages_fwd if self.forward else t._stages_bwd)
+            flat = self.out.reshape(-1).view(np.float32)
+            for _ in range(ulp):
+                flat[7] = np.nextafter(flat[7], np.float32(np.inf))
+
+    monkeypatch.setattr(stokes.pyfftw, "FFTW", Plan)
+
+
+def test_whole_transform_plans_are_kept_only_with_the_slabs_bits(monkeypatch):
+    """stokes.SlabTransforms keeps FFTW's plan of the whole transform (two-slab grid, two
+    workers) only where it gives the slabs' bits: a plan that runs the slabs' own arithmetic
+    is kept in both directions, one that is one ulp off at one output of a random field is
+    kept in neither; and with FFTW's real plans, whatever was kept gives the slabs' bits on
+    another field, forward and backward (what keeps the bits off the thread count)."""
+    t, real, spec = _slab_transforms()
+    assert t._pool is not None
+    kept = (t.whole_forward, t.whole_backward)
+    x = np.random.default_rng(8).standard_normal(real.shape).astype(np.float32)
+    t.whole_forward = t.whole_backward = None
+    real[...] = x
+    t.forward()
+    want = spec.copy()
+    t.backward()
+    want_real = real.copy()
+    t.whole_forward, t.whole_backward = kept
+    real[...] = x
+    t.forward()
+    assert np.array_equal(spec, want)
+    spec[...] = want
+    t.backward()
+    assert np.array_equal(real, want_real)
+    for ulp, keep in ((0, True), (1, False)):
+        t.whole_forward = t.whole_backward = None
+        with monkeypatch.context() as m:
+            _fake_whole_plans(m, t, ulp)
+            t._adopt_whole_plans(real, spec)
+        assert (t.whole_forward is not None) == keep and (t.whole_backward is not None) == keep, ulp
+    t.close()
+
+
+def test_whole_transform_plans_only_where_the_pool_would_run():
+    """One worker (threads 1), or a grid within SERIAL_SLAB_POINTS: the slabs alone."""
+    for n, threads in ((48, 1), (32, 2)):
+        t, _, _ = _slab_transforms(n, threads)
+        assert t._pool is None and t.whole_forward is None and t.whole_backward is None, (n, threads)
