@@ -52,19 +52,12 @@ SMALL_GRID_SLABS = 2
 ESTIMATE_SERIAL_POINTS = 32**3
 # Measured plans' slabs on grids up to this many points run on the caller's thread alone:
 # a hand-off to the pool's worker (two a transform) costs more than the half of the work
-# it takes. Forward and backward, 3 float32 components, alternated: 24³ 0.33 against 0.53 ms
-# with two workers, 32³ 0.31 against 0.52, 40³ 1.00 against 1.10, 48³ 1.56 against 1.62,
-# 56³ 3.20 against 2.68 (benchmarks/results/serial_slabs_2026-12-25.txt). The slabs and their
-# plans are the same either way: this moves no bit.
+# it takes. Forward and backward, 3 float32 components, alternated: 24³ 0.36 against 0.55 ms
+# with two workers, 32³ 0.32 against 0.54, 40³ 0.96 against 1.06, 48³ 1.60 against 1.63,
+# 56³ 2.59 against 2.51 (benchmarks/serial_slabs.py, results/serial_slabs_2026-12-25.txt;
+# in phi_15's step, whose split map's far grid is 32³, 0.94-1.03: within the step's noise).
+# The slabs and their plans are the same either way: this moves no bit.
 SERIAL_SLAB_POINTS = 40**3
-# Measured plans on two-slab grids (up to SMALL_GRID_POINTS) run by more than one worker
-# also try FFTW's own threaded plan of the whole transform, kept where it gives the slabs'
-# bits (SlabTransforms._adopt_whole_plans): the pool's two hand-offs a transform cost most
-# at these sizes. The step with them kept, against the same slabs alone, alternated in one
-# process: 0.92-0.96 at phi_2.2, 0.96 with 12 550 tracers, 0.96-1.00 at phi_15; the full
-# model's 192³ (eight slabs a component) gained nothing, 1.03, and is left to the slabs
-# (benchmarks/whole_plans.py, results/whole_plans_2026-12-25.txt).
-WHOLE_PLANS = True
 
 
 def slab_count(shape) -> int:
@@ -140,37 +133,6 @@ class SlabTransforms:
         self._stages_fwd = tuple(_deal(st, n) for st in (f1, f2))
         self._stages_bwd = tuple(_deal(st, n) for st in (b2, b1))
         self._pool = _StaticPool(n) if n > 1 else None
-        self.whole_forward = self.whole_backward = None
-        if WHOLE_PLANS and self._pool is not None and slabs == SMALL_GRID_SLABS:
-            self._adopt_whole_plans(real, spec)
-
-    def _adopt_whole_plans(self, real, spec):
-        """FFTW's own plans of the whole (3, nx, ny, nz) transform at this thread count, each
-        direction kept only where it gives the slabs' bits on a random field: the slabs stay
-        the arithmetic (so the bits follow neither the thread count nor this choice), FFTW's
-        threads replace the pool where they agree with it. A different sequence of operations
-        would round differently at almost every output of a random field; measured, FFTW's
-        plans agree at 32³ and 72³ (float32 and float64), and at 56³ backward, not forward."""
-        flags = ("FFTW_MEASURE", "FFTW_DESTROY_INPUT")
-        fwd = pyfftw.FFTW(real, spec, axes=(1, 2, 3), threads=self.threads, flags=flags)
-        bwd = pyfftw.FFTW(spec, real, axes=(1, 2, 3), threads=self.threads, direction="FFTW_BACKWARD", flags=flags)
-        x = np.random.default_rng(20261225).standard_normal(real.shape).astype(real.dtype)
-        real[...] = x
-        self._run(self._stages_fwd)
-        want = spec.copy()
-        real[...] = x
-        fwd.execute()
-        if np.array_equal(spec, want):
-            self.whole_forward = fwd
-        spec[...] = want
-        self._run(self._stages_bwd)
-        want_real = real.copy()
-        spec[...] = want
-        bwd.execute()
-        if np.array_equal(real, want_real):
-            self.whole_backward = bwd
-        real[...] = 0.0
-        spec[...] = 0.0
 
     def _run(self, stages):
         for groups in stages:
@@ -181,16 +143,10 @@ class SlabTransforms:
                 self._pool.run(groups)
 
     def forward(self):
-        if self.whole_forward is not None:
-            self.whole_forward.execute()
-        else:
-            self._run(self._stages_fwd)
+        self._run(self._stages_fwd)
 
     def backward(self):
-        if self.whole_backward is not None:
-            self.whole_backward.execute()
-        else:
-            self._run(self._stages_bwd)
+        self._run(self._stages_bwd)
 
     def close(self):
         if self._pool is not None:
