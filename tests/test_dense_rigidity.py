@@ -152,3 +152,29 @@ def test_pair_blocks_sum_the_remainder_node_by_node():
                     assert D.matrix[row, col] == v, (i, j, k, m)
                 checked += 1
     assert checked == 15 * n * (n - 1) // 2
+
+
+def test_map_product_is_the_matrix_product_on_its_own_thread():
+    """DenseRigidity.apply (dense_rigidity._matvec, Bᵀp on one thread, not BLAS) against
+    numpy's B p: 150 particles (5n = 750, past the size where OpenBLAS takes threads), B
+    symmetric bit for bit as the product assumes, the product within 1e-14 of numpy's and
+    the same bits at 1 and 2 Numba threads. A product that drops the last row of B is off
+    by ~1/750 of it, a transposed row order by O(1)."""
+    import numba
+
+    rng = np.random.default_rng(3)
+    D = dense(rng.uniform(0.0, L, (150, 3)))
+    B = D.matrix
+    assert B.shape == (750, 750) and np.array_equal(B, B.T)
+    p = rng.normal(size=(150, 5))
+    want = (B @ p.ravel()).reshape(-1, 5)
+    n = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = D.apply(p)
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        two = D.apply(p)
+    finally:
+        numba.set_num_threads(n)
+    assert rel(one, want) < 1e-14
+    assert np.array_equal(one, two)

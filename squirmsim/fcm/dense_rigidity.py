@@ -64,6 +64,30 @@ def strain_coefficients(r, w, eta):
 # no longer dominate the map's build (docs/fast_method.md, "Speed").
 TABLE_STRIDE = 2
 
+
+@njit(cache=True)
+def _matvec(A, x, out):
+    """out = Aᵀ x (= A x: B is symmetric), row k of A added in turn, each out[j] summed in
+    the order of k, on one thread (the inner loop runs along a row, so it vectorises).
+
+    Not numpy's `@`: OpenBLAS runs a matrix-vector product of more than ~460 000 entries
+    (5n × 5n from n = 136) on a thread team of its own, which then spins on the cores the
+    step's Numba and FFTW threads need: at 145 squirmers (phi_5) the fast step took 1.69x
+    as long with `@` as with this loop, 1.20x with BLAS held to one thread, though the
+    product alone took 31 µs on BLAS's two threads against this loop's 57
+    (benchmarks/dense_matvec.py, results/dense_matvec_2026-12-25.txt). Its bits follow
+    neither the thread count nor the BLAS library.
+    """
+    n, m = A.shape
+    for j in range(m):
+        out[j] = 0.0
+    for k in range(n):
+        xk = x[k]
+        row = A[k]
+        for j in range(m):
+            out[j] += row[j] * xk
+
+
 # (k, l) of the 15 independent entries of a symmetric 5x5 block
 _PAIRS = np.array([(k, m) for k in range(5) for m in range(k, 5)], np.int64)
 
@@ -351,7 +375,9 @@ class DenseRigidity:
 
     def apply(self, p):
         """B p for p (n, 5)."""
-        return (self.matrix @ np.asarray(p, float).ravel()).reshape(-1, 5)
+        out = np.empty(self.matrix.shape[0])
+        _matvec(self.matrix, np.ascontiguousarray(p, float).ravel(), out)
+        return out.reshape(-1, 5)
 
     def memory_bytes(self) -> int:
         return int(self.table.nbytes + (0 if self.matrix is None else self.matrix.nbytes))
