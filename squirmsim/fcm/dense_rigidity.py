@@ -102,6 +102,12 @@ def free_block(x0, x1, x2, w, eta, basis, out, b, q):
     """
     r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     c0, c1, c2 = strain_coefficients(r, w, eta)
+    assemble_block(x0, x1, x2, c0, c1, c2, basis, out, b, q)
+
+
+@njit(cache=True, inline="always")
+def assemble_block(x0, x1, x2, c0, c1, c2, basis, out, b, q):
+    """out (5, 5) = c0 δ_km + 2 c1 b_k·b_m + c2 q_k q_m with b_k = B_k x, q_k = xᵀ B_k x."""
     for k in range(5):
         for a in range(3):
             b[k, a] = basis[k, a, 0] * x0 + basis[k, a, 1] * x1 + basis[k, a, 2] * x2

@@ -49,7 +49,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import accuracy
-from .dense_rigidity import free_block, strain_coefficients
+from .dense_rigidity import assemble_block, free_block, strain_coefficients
 from .fast_pairs import _lagrange
 from .neighbours import _min_image, pairs_within
 
@@ -79,25 +79,6 @@ def _near_block(x0, x1, x2, w, wf, xi2, eta, basis, out, t, b, q):
 
 
 _NEAR_CHUNK = 64  # pairs a scratch set serves (four allocations a pair: 1/0.87 of the loop at 15 %)
-
-
-@njit(cache=True, parallel=True)
-def _near_blocks(Y, box, I, J, w, wf, xi2, eta, basis, blocks):
-    nchunk = (I.size + _NEAR_CHUNK - 1) // _NEAR_CHUNK
-    for ch in prange(nchunk):
-        t = np.empty((5, 5))
-        b = np.empty((5, 3))
-        q = np.empty(5)
-        out = np.empty((5, 5))
-        for e in range(ch * _NEAR_CHUNK, min(I.size, (ch + 1) * _NEAR_CHUNK)):
-            i, j = I[e], J[e]
-            x0 = _min_image(Y[i, 0] - Y[j, 0], box[0])
-            x1 = _min_image(Y[i, 1] - Y[j, 1], box[1])
-            x2 = _min_image(Y[i, 2] - Y[j, 2], box[2])
-            _near_block(x0, x1, x2, w, wf, xi2, eta, basis, out, t, b, q)
-            for k in range(5):
-                for m in range(5):
-                    blocks[e, k, m] = out[k, m]
 
 
 # The near kernel's radial tables (module doc): nodes w/NEAR_NODES_PER_WIDTH apart from
@@ -136,9 +117,18 @@ def near_table(w, wf, xi2, eta, rc):
     return table, r0, 1.0 / dr
 
 
+_NO_TABLE = np.zeros((3, 4))
+
+
+def _near_blocks(Y, box, I, J, w, wf, xi2, eta, basis, blocks):
+    """blocks[e] = K_near at pair e's minimum image, every pair in closed form (`_near_block`)."""
+    _tabulated_near_blocks(Y, box, I, J, _NO_TABLE, math.inf, 0.0, w, wf, xi2, eta, basis, blocks)
+
+
 @njit(cache=True, parallel=True)
 def _tabulated_near_blocks(Y, box, I, J, table, r0, inv_dr, w, wf, xi2, eta, basis, blocks):
-    """`_near_blocks` from the radial tables (pairs closer than r0 from the closed form)."""
+    """blocks[e] = K_near at pair e's minimum image from the radial tables (module doc);
+    pairs closer than r0 in closed form."""
     nchunk = (I.size + _NEAR_CHUNK - 1) // _NEAR_CHUNK
     for ch in prange(nchunk):
         t = np.empty((5, 5))
@@ -163,18 +153,10 @@ def _tabulated_near_blocks(Y, box, I, J, table, r0, inv_dr, w, wf, xi2, eta, bas
             c0 = _lagrange(table[0], n, s)
             c1 = _lagrange(table[1], n, s)
             c2 = _lagrange(table[2], n, s)
-            u0, u1, u2 = x0 / r, x1 / r, x2 / r
+            assemble_block(x0 / r, x1 / r, x2 / r, c0, c1, c2, basis, out, b, q)
             for k in range(5):
-                for a in range(3):
-                    b[k, a] = basis[k, a, 0] * u0 + basis[k, a, 1] * u1 + basis[k, a, 2] * u2
-                q[k] = u0 * b[k, 0] + u1 * b[k, 1] + u2 * b[k, 2]
-            for k in range(5):
-                for m in range(k, 5):
-                    v = 2.0 * c1 * (b[k, 0] * b[m, 0] + b[k, 1] * b[m, 1] + b[k, 2] * b[m, 2]) + c2 * q[k] * q[m]
-                    if k == m:
-                        v += c0
-                    blocks[e, k, m] = v
-                    blocks[e, m, k] = v
+                for m in range(5):
+                    blocks[e, k, m] = out[k, m]
 
 
 @njit(cache=True)
