@@ -30,7 +30,9 @@ from squirmsim.fcm import dense_rigidity, engine, split_rigidity
 from squirmsim.scene import load_scene
 from squirmsim.simulation import Simulation
 
-# (module, file, kernel) swapped for the revision's
+# (module, file, kernel) swapped for the revision's (since 2026-12-25 the split map's blocks
+# come from `_tabulated_near_blocks`, so its `_near_blocks` swap changes nothing in the step
+# against later revisions; the results kept were made before)
 KERNELS = (
     (dense_rigidity, "squirmsim/fcm/dense_rigidity.py", "_fill"),
     (split_rigidity, "squirmsim/fcm/split_rigidity.py", "_near_blocks"),

@@ -31,7 +31,8 @@ coefficients. Its radial functions C0, C1 r², C2 r⁴ are tabulated once per ma
 w/NEAR_NODES_PER_WIDTH apart and read by four-point Lagrange interpolation (the block then
 costs three reads where the closed form costs twelve erf/exp pairs): the interpolation's
 error, ~(dr/w)⁴/100, is ~1e-9 of d, below the closed form's own rounding (its nested central
-differences, 1e-7–1e-5 of d at the near pairs' distances, measured); pairs closer than
+differences: 6e-5 of d at 1-2 w, 7e-7 at 3-5 w where squirmers touch, 1e-7 beyond, against a
+40-digit evaluation; benchmarks/near_tables.py); pairs closer than
 NEAR_TABLE_FROM w, which the barrier does not let squirmers reach, take the closed form.
 
 Cost per product: the coarse grid's solve (~8x fewer points than the Θ grid's for w_f = 2w)
