@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from squirmsim.fcm import split_rigidity as sr
-from squirmsim.fcm.dense_rigidity import strain_coefficients
+from squirmsim.fcm.fast_pairs import _lagrange
 from squirmsim.scene import load_scene
 from squirmsim.simulation import Simulation
 
@@ -34,26 +34,17 @@ def median_ms(fn, repeat):
 
 
 def closed_coefficients(m, r):
-    h = 1e-3 * m.wf
-    c = 0.5 * m.xi2 / m.wf / (2.0 * h)
-    a, b, p, q = (np.array(strain_coefficients(r, w, m.eta)) for w in (m.w, m.wf, m.wf + h, m.wf - h))
-    return (a - b + c * p - c * q) * np.array([1.0, r * r, r**4])
+    """C0, C1 r², C2 r⁴ at r in closed form: the values the tables are filled with."""
+    out = np.empty((3, 1))
+    sr._fill_near_table(np.array([r]), m.w, m.wf, m.xi2, m.eta, out)
+    return out[:, 0]
 
 
 def table_coefficients(table, r0, inv_dr, r):
+    """The same read from the tables as `_tabulated_near_blocks` reads them."""
     u = (r - r0) * inv_dr + 1.0
     n = int(u)
-    t = u - n
-    f = table[:, n - 1 : n + 3]
-    wts = np.array(
-        [
-            -t * (t - 1) * (t - 2) / 6,
-            (t + 1) * (t - 1) * (t - 2) / 2,
-            -(t + 1) * t * (t - 2) / 2,
-            (t + 1) * t * (t - 1) / 6,
-        ]
-    )
-    return f @ wts
+    return np.array([_lagrange(table[k], n, u - n) for k in range(3)])
 
 
 def digits40(m, r):

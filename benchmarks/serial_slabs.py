@@ -2,6 +2,7 @@
 
     PYTHONPATH=. python benchmarks/serial_slabs.py [--rounds 200]
     PYTHONPATH=. python benchmarks/serial_slabs.py --scene configs/paper/phi_15.toml [--rounds 10] [--steps 5]
+    PYTHONPATH=. python benchmarks/serial_slabs.py --whole [--rounds 60]
 
 For each grid edge, the same SlabTransforms (the same slabs, the same plans) built twice:
 with its slabs dealt to two workers and with them all on the caller's thread
@@ -14,6 +15,11 @@ grids up to SERIAL_SLAB_POINTS on the caller's thread against the same plans dea
 pool, in alternated blocks of --steps steps of one Simulation (one trajectory: the plans
 and so the bits are the same, which a second pair of Simulations, one each way, checks
 over the same number of steps).
+
+--whole: instead, FFTW's own threaded plan of the whole (3, n, n, n) float32 transform
+(FFTW_MEASURE, two threads) against the slab pool of two workers, alone, alternated, at
+the two-slab sizes: the experiment of 55a731c (removed at 902b1fc), whose speed alone did
+not carry into the step.
 """
 
 from __future__ import annotations
@@ -106,12 +112,41 @@ def scene_steps(path, rounds, steps):
     print(f"the same positions after {steps} steps either way: {np.array_equal(ends[0], ends[1])}")
 
 
+def whole_plans(rounds):
+    print(f"# forward + backward, 3 float32 components, two threads, medians of {rounds} alternated rounds")
+    for n in (56, 72):
+        slabs = build(n, serial=False)
+        real = pyfftw.empty_aligned((3, n, n, n), "float32")
+        spec = pyfftw.empty_aligned((3, n, n, n // 2 + 1), "complex64")
+        flags = ("FFTW_MEASURE", "FFTW_DESTROY_INPUT")
+        fwd = pyfftw.FFTW(real, spec, axes=(1, 2, 3), threads=2, flags=flags)
+        bwd = pyfftw.FFTW(spec, real, axes=(1, 2, 3), threads=2, direction="FFTW_BACKWARD", flags=flags)
+        real[...] = np.random.default_rng(0).random(real.shape)
+        ts = {"whole": [], "slabs": []}
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            fwd.execute()
+            bwd.execute()
+            ts["whole"].append(1e3 * (time.perf_counter() - t0))
+            t0 = time.perf_counter()
+            slabs.forward()
+            slabs.backward()
+            ts["slabs"].append(1e3 * (time.perf_counter() - t0))
+        w, p = np.median(ts["whole"]), np.median(ts["slabs"])
+        print(f"{n}³: FFTW's whole plan {w:.3f} ms, the slab pool {p:.3f} ms (whole / slabs {w / p:.2f})")
+        slabs.close()
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=200)
     ap.add_argument("--scene", default=None)
     ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--whole", action="store_true")
     a = ap.parse_args()
+    if a.whole:
+        whole_plans(a.rounds)
+        return
     if a.scene:
         scene_steps(a.scene, a.rounds, a.steps)
         return
